@@ -1,0 +1,166 @@
+//! The attitude loop's logic: the inner laws of the thesis on roll, pitch and yaw, the mixer,
+//! and the laws of the chapter 4.2 example plant.
+//!
+//! [`AttitudeController::update`] is a pure function of the state, the setpoint, the nominal
+//! model and the sample time (plus a PID's integral): no IO and no clock. It returns the rotor
+//! command fields and the internals of every axis.
+//!
+//! ```
+//! use rig_contract::{scenario::Scenario, AttitudeSetpoint, PlantState};
+//! let s = Scenario::from_toml(include_str!("../../scenarios/default.toml"), "default").unwrap();
+//! let mut ctl = attitude_ctl::AttitudeController::new(&s);
+//! let state = PlantState { euler_rad: [0.1, 0.0, 0.0], ..Default::default() };
+//! let out = ctl.update(&state, &AttitudeSetpoint { thrust_vertical_n: 9.81, ..Default::default() }, 1e-3);
+//! assert!(out.internals[0].u < 0.0); // rolled right: push back
+//! ```
+
+pub mod example;
+pub mod law;
+pub mod mixer;
+
+use law::{AxisInput, AxisLaw, AxisModel, Pid, Smc};
+use mixer::Mixer;
+use rig_contract::msg::{AttitudeSetpoint, AxisInternals, PlantState};
+use rig_contract::scenario::{AttitudeLawConfig, Axis, ErrorRate, PlantConfig, Scenario};
+
+/// What the controller flies.
+#[derive(Debug, Clone, PartialEq)]
+enum Target {
+    /// All three axes and the mixer.
+    Quadrotor { mixer: Mixer },
+    /// One axis of the single-axis model; its `u` goes out directly.
+    SingleAxis(Axis),
+    /// The example plant.
+    Example(example::ExampleLaw),
+}
+
+/// One sample's result.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AttitudeOutput {
+    /// `[u1, u2, u3, u4]` demanded.
+    pub wrench_demand: [f64; 4],
+    pub rotor_rpm_unclamped: [f64; 4],
+    pub rotor_rpm: [f64; 4],
+    pub saturated_mask: u32,
+    /// `[roll, pitch, yaw]` internals (the example plant's in `[0]`).
+    pub internals: [AxisInternals; 3],
+    /// Collective after tilt compensation, and as the clamped rotors give it.
+    pub thrust_n: f64,
+    pub thrust_applied_n: f64,
+}
+
+/// The inner loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AttitudeController {
+    laws: [Option<AxisLaw>; 3],
+    error_rate: ErrorRate,
+    target: Target,
+}
+
+impl AttitudeController {
+    /// Builds the laws of a validated scenario.
+    pub fn new(s: &Scenario) -> Self {
+        let nominal = s.nominal_or_thesis();
+        let model = |axis: Axis| AxisModel {
+            inertia_kg_m2: nominal.inertia_kg_m2[axis.index()],
+            arm_m: if axis == Axis::Yaw { 1.0 } else { nominal.arm_m },
+        };
+        let build = |axis: Axis| -> Option<AxisLaw> {
+            let m = model(axis);
+            Some(match &s.attitude.law {
+                AttitudeLawConfig::Pid(g) => AxisLaw::Pid(Pid::new(g.get(axis)?)),
+                AttitudeLawConfig::SignExact(g) => AxisLaw::Smc(Smc::sign_exact(g.get(axis)?, m)),
+                AttitudeLawConfig::SignRobust(g) => AxisLaw::Smc(Smc::sign_robust(g.get(axis)?)),
+                AttitudeLawConfig::Sat(g) => AxisLaw::Smc(Smc::sat(g.get(axis)?, m)),
+                AttitudeLawConfig::SatRobust(g) => AxisLaw::Smc(Smc::sat_robust(g.get(axis)?)),
+                AttitudeLawConfig::Approx(g) => AxisLaw::Smc(Smc::approx(g.get(axis)?)),
+                AttitudeLawConfig::Mixed(g) => AxisLaw::Smc(Smc::mixed(g.get(axis)?)),
+                AttitudeLawConfig::Ch7(g) => AxisLaw::Smc(Smc::ch7(g.get(axis)?)),
+                AttitudeLawConfig::ExampleSign(_) | AttitudeLawConfig::ExamplePid(_) => return None,
+            })
+        };
+        let target = match &s.plant {
+            PlantConfig::Quadrotor(_) => Target::Quadrotor {
+                mixer: Mixer {
+                    thrust_coeff: nominal.thrust_coeff_n_per_rpm2,
+                    torque_coeff: nominal.torque_coeff_nm_per_rpm2,
+                    rotor_max_rpm: nominal.rotor_max_rpm,
+                },
+            },
+            PlantConfig::SingleAxis(p) => Target::SingleAxis(p.axis),
+            PlantConfig::Example(_) => Target::Example(example::ExampleLaw::new(&s.attitude.law)),
+        };
+        let laws = match &target {
+            Target::Quadrotor { .. } => [build(Axis::Roll), build(Axis::Pitch), build(Axis::Yaw)],
+            Target::SingleAxis(axis) => std::array::from_fn(|i| (i == axis.index()).then(|| build(*axis)).flatten()),
+            Target::Example(_) => [None, None, None],
+        };
+        Self { laws, error_rate: s.attitude.error_rate, target }
+    }
+
+    /// One sample: the state it flies with, the setpoint in effect, the sample time in seconds.
+    ///
+    /// For the reduced plants the setpoint's `euler_ref_rad` carries the reference of the
+    /// modelled coordinate (the example plant's scalar reference in entry 0).
+    pub fn update(&mut self, state: &PlantState, sp: &AttitudeSetpoint, dt_s: f64) -> AttitudeOutput {
+        let mut out = AttitudeOutput::default();
+        if let Target::Example(law) = &mut self.target {
+            let (u, internals) = law.update(state.position_m[0], sp.euler_ref_rad[0], dt_s);
+            out.wrench_demand[0] = u;
+            out.internals[0] = internals;
+            return out;
+        }
+        let mut u = [0.0; 3];
+        for (i, law) in self.laws.iter_mut().enumerate() {
+            let Some(law) = law else { continue };
+            let x = AxisInput {
+                angle_rad: state.euler_rad[i],
+                rate_rad_s: state.body_rate_rad_s[i],
+                angle_ref_rad: sp.euler_ref_rad[i],
+                rate_ref_rad_s: sp.euler_rate_ref_rad_s[i],
+            };
+            let e_dot = match self.error_rate {
+                ErrorRate::BodyRate => x.rate_rad_s,
+                ErrorRate::RateError => x.rate_rad_s - x.rate_ref_rad_s,
+            };
+            let step = law.update(&x, e_dot, dt_s);
+            u[i] = step.u;
+            out.internals[i] = AxisInternals { e: step.e, e_dot: step.e_dot, s: step.s, u: step.u, u_applied: step.u };
+        }
+        match &self.target {
+            Target::Quadrotor { mixer } => {
+                // Collective: the vertical demand over the tilt, recomputed at this loop's rate.
+                let tilt = (state.euler_rad[0].cos() * state.euler_rad[1].cos()).max(0.5);
+                let thrust = sp.thrust_vertical_n / tilt;
+                out.wrench_demand = [thrust, u[0], u[1], u[2]];
+                let m = mixer.mix(out.wrench_demand);
+                out.rotor_rpm_unclamped = m.rotor_rpm_unclamped;
+                out.rotor_rpm = m.rotor_rpm;
+                out.saturated_mask = m.saturated_mask;
+                out.thrust_n = thrust;
+                out.thrust_applied_n = m.wrench_applied[0];
+                for i in 0..3 {
+                    let applied = m.wrench_applied[i + 1];
+                    out.internals[i].u_applied = applied;
+                    let dir = if m.saturated_mask == 0 { 0 } else { (u[i] - applied).signum() as i8 };
+                    if let Some(law) = &mut self.laws[i] {
+                        law.set_saturation(dir);
+                    }
+                }
+            }
+            Target::SingleAxis(axis) => out.wrench_demand[axis.index() + 1] = u[axis.index()],
+            Target::Example(_) => unreachable!("handled above"),
+        }
+        out
+    }
+
+    /// Clears every law's state (integrals).
+    pub fn reset(&mut self) {
+        for law in self.laws.iter_mut().flatten() {
+            law.reset();
+        }
+        if let Target::Example(l) = &mut self.target {
+            l.reset();
+        }
+    }
+}

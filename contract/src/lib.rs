@@ -1,0 +1,26 @@
+//! The contract between the processes of a rig: message layouts, topic names, the scenario schema.
+//!
+//! Everything two processes must agree on is defined here once and shared:
+//! - [`msg`]: fixed-size `#[repr(C)]` payloads with explicit type names (iceoryx2's
+//!   `ZeroCopySend`), the same values `rig sim` passes in-process;
+//! - [`topic`]: one constant per channel;
+//! - [`scenario`]: the typed TOML schema of a run, with [`scenario::Scenario::validate`];
+//! - [`sink`]: the [`sink::MessageSink`] trait every consumer of a run's messages implements;
+//! - [`time`] and [`rng`]: integer-nanosecond time and keyed random streams, so every process
+//!   and every replay draws the same numbers.
+//!
+//! ```
+//! use rig_contract::scenario::Scenario;
+//! let err = Scenario::from_toml("schema_version = 1\nname = 'x'\nbogus = 1\n", "x.toml").unwrap_err();
+//! assert!(err.to_string().starts_with("x.toml:"));
+//! ```
+
+pub mod msg;
+pub mod rng;
+pub mod scenario;
+pub mod sink;
+pub mod time;
+pub mod topic;
+
+pub use msg::*;
+pub use sink::MessageSink;

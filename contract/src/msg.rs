@@ -1,0 +1,249 @@
+//! Message layouts: the payloads every rig channel carries.
+//!
+//! Each message is plain `Copy` data, `#[repr(C)]` + [`ZeroCopySend`] with an explicit type name,
+//! so the same bytes travel through shared memory, are replayed in lockstep and are passed by
+//! value in `rig sim`. Units are in the field names; times are integer nanoseconds.
+//!
+//! Axis conventions (see `docs/decisions/0002-thesis-conventions.md`): earth frame z up, Euler
+//! angles ZYX `[roll, pitch, yaw]`, body rates `[p, q, r]`, rotors numbered 1..4 as in eq 2.24
+//! (index 0..3 here).
+
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+
+/// Bumped whenever any layout below changes; processes refuse peers with another version.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// Common header of every message.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::Header")]
+pub struct Header {
+    /// Producer's sequence number, counting from 0 for each topic.
+    pub seq: u64,
+    /// Simulation time at which the sample is valid.
+    pub sim_time_ns: u64,
+    /// CLOCK_MONOTONIC time at which the producer made the message; 0 in `rig sim`.
+    pub mono_time_ns: u64,
+}
+
+/// Bits of [`PlantState::flags`].
+pub mod state_flags {
+    /// The vehicle rests on the ground (z = 0 contact active).
+    pub const ON_GROUND: u32 = 1 << 0;
+    /// The watchdog's failsafe is being applied instead of the newest command.
+    pub const FAILSAFE: u32 = 1 << 1;
+    /// A command was rejected as non-finite since the previous state; the last good one is held.
+    pub const INPUT_REJECTED: u32 = 1 << 2;
+    /// At least one rotor is at its speed bound in the command in effect.
+    pub const ROTOR_SATURATED: u32 = 1 << 3;
+}
+
+/// Plant state, published by the plant every plant period.
+///
+/// Reduced plant kinds fill only what they model: the single-axis model (eqs 4.20-4.21) its
+/// axis's entry of `euler_rad` and `body_rate_rad_s`; the chapter 4.2 example plant its scalar
+/// state in `position_m[0]`. Every other field is zero.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::PlantState")]
+pub struct PlantState {
+    pub header: Header,
+    /// Plant integration step index at which this state holds (`sim_time_ns / step_ns`).
+    pub step: u64,
+    /// Position in the earth frame, z up.
+    pub position_m: [f64; 3],
+    /// Velocity in the earth frame.
+    pub velocity_m_s: [f64; 3],
+    /// ZYX Euler angles `[roll, pitch, yaw]`.
+    pub euler_rad: [f64; 3],
+    /// Body rates `[p, q, r]`.
+    pub body_rate_rad_s: [f64; 3],
+    /// Attitude quaternion `[w, x, y, z]` (body to earth); what the 3D view shows.
+    pub attitude_wxyz: [f64; 4],
+    /// Actual rotor speeds (after the clamp and, when enabled, the motor lag).
+    pub rotor_rpm: [f64; 4],
+    /// Sequence number of the rotor command in effect (`u64::MAX` before the first one).
+    pub cmd_seq: u64,
+    /// Plant step at which that command took effect.
+    pub cmd_effect_step: u64,
+    /// [`state_flags`] bits.
+    pub flags: u32,
+    pub _reserved: u32,
+}
+
+/// Bits of [`AttitudeSetpoint::flags`].
+pub mod setpoint_flags {
+    /// The tilt limit cut the requested attitude.
+    pub const TILT_LIMITED: u32 = 1 << 0;
+}
+
+/// What the position loop hands the attitude loop.
+///
+/// The position loop owns the reference and differentiates it (backward difference at its own
+/// rate, zero on its first sample): the attitude loop never differentiates a reference.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::AttitudeSetpoint")]
+pub struct AttitudeSetpoint {
+    pub header: Header,
+    /// Sequence number of the state this setpoint was computed from.
+    pub source_state_seq: u64,
+    /// Reference ZYX Euler angles `[roll, pitch, yaw]`.
+    pub euler_ref_rad: [f64; 3],
+    /// Time derivative of `euler_ref_rad`.
+    pub euler_rate_ref_rad_s: [f64; 3],
+    /// Demanded thrust along earth z, before tilt compensation. The attitude loop divides it by
+    /// `max(cos(roll) cos(pitch), 0.5)` of the state it flies with, at its own rate.
+    pub thrust_vertical_n: f64,
+    /// [`setpoint_flags`] bits.
+    pub flags: u32,
+    pub _reserved: u32,
+}
+
+/// What the attitude loop hands the plant.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::RotorCommand")]
+pub struct RotorCommand {
+    pub header: Header,
+    /// Sequence number of the state this command was computed from.
+    pub source_state_seq: u64,
+    /// `sim_time_ns` of that state.
+    pub source_state_sim_time_ns: u64,
+    /// `mono_time_ns` of that state (0 in `rig sim`): the start of sensor-to-actuator latency.
+    pub source_state_mono_time_ns: u64,
+    /// Sequence number of the setpoint used (`u64::MAX` when the reference is direct).
+    pub setpoint_seq: u64,
+    /// The laws' demand `[u1 (N), u2 (N), u3 (N), u4 (N m)]` before mixing (eq 2.24). Reduced
+    /// plants read their input here: the single-axis model its axis's entry, the example plant `u[0]`.
+    pub wrench_demand: [f64; 4],
+    /// Rotor speeds from the mixer before the clamp; negative when the mixer asks for a negative
+    /// squared speed (signed square root), so the distance past the bound is visible.
+    pub rotor_rpm_unclamped: [f64; 4],
+    /// Rotor speeds after the clamp to `[0, rotor_max_rpm]`: what the plant applies.
+    pub rotor_rpm: [f64; 4],
+    /// Bit i set: rotor i was clamped.
+    pub saturated_mask: u32,
+    pub _reserved: u32,
+}
+
+/// One control axis's internals for one sample: what phase portraits and chattering plots use.
+///
+/// Attitude axes: `e` = angle - reference (rad), `e_dot` in rad/s, `u` in N (roll, pitch) or
+/// N m (yaw). Position axes: `e` = reference - position (m), `e_dot` in m/s, `u` dimensionless
+/// (an angle reference in rad for x and y, a fractional collective for z).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::AxisInternals")]
+pub struct AxisInternals {
+    pub e: f64,
+    pub e_dot: f64,
+    /// Sliding surface (for PID: 0).
+    pub s: f64,
+    /// The law's output before any limit.
+    pub u: f64,
+    /// What was actually applied: after the mixer's rotor clamp (attitude) or the tilt limit (position).
+    pub u_applied: f64,
+}
+
+/// Attitude law internals, published with every rotor command.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::AttitudeInternals")]
+pub struct AttitudeInternals {
+    pub header: Header,
+    pub source_state_seq: u64,
+    pub roll: AxisInternals,
+    pub pitch: AxisInternals,
+    pub yaw: AxisInternals,
+    /// Collective `u1` demanded after tilt compensation, and as applied after the clamp.
+    pub thrust_n: f64,
+    pub thrust_applied_n: f64,
+}
+
+/// Position law internals, published with every attitude setpoint.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::PositionInternals")]
+pub struct PositionInternals {
+    pub header: Header,
+    pub source_state_seq: u64,
+    pub x: AxisInternals,
+    pub y: AxisInternals,
+    pub z: AxisInternals,
+}
+
+/// The reference the controllers follow, as sampled by the loop that owns it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::Reference")]
+pub struct Reference {
+    pub header: Header,
+    pub position_m: [f64; 3],
+    pub velocity_m_s: [f64; 3],
+    /// Attitude reference `[roll, pitch, yaw]`: for position flight only yaw is the reference's
+    /// own, the rest come from the position law (see [`AttitudeSetpoint`]).
+    pub euler_rad: [f64; 3],
+}
+
+/// The plant's record of when a rotor command took effect: the explicit schedule, as it happened.
+///
+/// Published once per command, at the step it took effect. A command that was superseded before
+/// it took effect is published with `effect_step = u64::MAX`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::Actuation")]
+pub struct Actuation {
+    pub header: Header,
+    pub cmd_seq: u64,
+    /// Plant step of the state the command was computed from.
+    pub source_state_step: u64,
+    /// Plant step at which the command took effect.
+    pub effect_step: u64,
+    /// Sensor-to-actuator latency: effect time minus source-state time (sim time in `rig sim`,
+    /// CLOCK_MONOTONIC on the rig).
+    pub latency_ns: u64,
+}
+
+/// Sentinel for "no such sequence number yet".
+pub const NO_SEQ: u64 = u64::MAX;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn type_name<T: ZeroCopySend>() -> &'static str {
+        // SAFETY: `type_name` only returns the string given to the derive.
+        unsafe { T::type_name() }
+    }
+
+    #[test]
+    fn type_names_are_explicit_and_unique() {
+        let names = [
+            type_name::<PlantState>(),
+            type_name::<AttitudeSetpoint>(),
+            type_name::<RotorCommand>(),
+            type_name::<AttitudeInternals>(),
+            type_name::<PositionInternals>(),
+            type_name::<Reference>(),
+            type_name::<Actuation>(),
+        ];
+        for (i, a) in names.iter().enumerate() {
+            assert!(a.starts_with("rig::"), "{a}");
+            for b in &names[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
+    }
+
+    #[test]
+    fn layouts_have_no_implicit_padding() {
+        // Every field is 8 bytes or a u32 pair, so size is the sum of fields: a layout change that
+        // adds padding shows up here before it shows up on the wire.
+        assert_eq!(std::mem::size_of::<Header>(), 24);
+        assert_eq!(std::mem::size_of::<PlantState>(), 24 + 8 + 8 * (3 * 4 + 4 + 4) + 16 + 8);
+        assert_eq!(std::mem::size_of::<AxisInternals>(), 40);
+        assert_eq!(std::mem::size_of::<RotorCommand>(), 24 + 32 + 8 * 12 + 8);
+    }
+}

@@ -1,0 +1,51 @@
+//! Keyed random streams: a value depends on `(seed, stream, index)` only, never on call order.
+//!
+//! Each `(seed, stream)` pair is its own ChaCha8 stream (ChaCha's 64-bit stream id), and `index`
+//! is a word position in it, so any sample of any stream can be drawn directly: two processes, or
+//! a replay, that ask for the same key get the same number whatever else they drew before.
+
+use rand_chacha::ChaCha8Rng;
+use rand_core::{RngCore, SeedableRng};
+
+/// Stream ids in use, so no two consumers share one.
+pub mod stream {
+    /// Band-limited disturbance noise: `DISTURBANCE + channel index`.
+    pub const DISTURBANCE: u64 = 0x100;
+}
+
+/// One uniform sample in `[0, 1)` of stream `stream` at position `index`.
+pub fn uniform(seed: u64, stream: u64, index: u64) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    rng.set_word_pos(index as u128 * 2);
+    // 53 random bits: every f64 in [0, 1) with spacing 2^-53.
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// One uniform sample in `[-1, 1)`.
+pub fn symmetric(seed: u64, stream: u64, index: u64) -> f64 {
+    2.0 * uniform(seed, stream, index) - 1.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keyed_not_ordered() {
+        let a = uniform(7, 1, 1000);
+        let _ = uniform(7, 1, 3);
+        assert_eq!(a, uniform(7, 1, 1000));
+        assert_ne!(a, uniform(7, 2, 1000));
+        assert_ne!(a, uniform(8, 1, 1000));
+        assert_ne!(a, uniform(7, 1, 1001));
+    }
+
+    #[test]
+    fn roughly_uniform() {
+        let n = 20_000;
+        let mean: f64 = (0..n).map(|i| uniform(1, 0, i)).sum::<f64>() / n as f64;
+        assert!((mean - 0.5).abs() < 0.01, "{mean}");
+        assert!((0..n).all(|i| (0.0..1.0).contains(&uniform(1, 0, i))));
+    }
+}

@@ -1,0 +1,1300 @@
+//! The scenario: one TOML file that describes one run.
+//!
+//! Parameters flow one way: TOML, then these typed structs (unknown fields rejected), then
+//! [`Scenario::validate`], then the laws and the plant. Every unit is in the field name. Values
+//! with a thesis default (drag, rotor constants, rates) may be left out; what a run cannot do
+//! without (masses, gains, the reference) is required. See `README.md#scenario-format` for a
+//! walk through the format and `scenarios/` for a file per gain table of the thesis.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use crate::time::{period_ns, s_to_ns};
+
+/// The schema version this build reads.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// Standard gravity used by default, m/s^2 (the thesis's value).
+pub const GRAVITY_M_S2: f64 = 9.81;
+/// Rotor speed bound of the thesis, RPM.
+pub const ROTOR_MAX_RPM: f64 = 7000.0;
+/// Thrust coefficient, N/RPM^2: four rotors at 7000 RPM lift twice the nominal 1 kg (notes).
+pub const THRUST_COEFF: f64 = 2.0 * 1.0 * GRAVITY_M_S2 / (4.0 * 7000.0 * 7000.0);
+/// Torque coefficient, N m/RPM^2: 0.016 m times the thrust coefficient (notes).
+pub const TORQUE_COEFF: f64 = 0.016 * THRUST_COEFF;
+/// Drag coefficient per earth axis, N s/m (eq 2.29, Table 7.1).
+pub const DRAG: f64 = 0.01;
+
+/// One run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Must be [`SCHEMA_VERSION`].
+    pub schema_version: u32,
+    /// Short name, used in folder names and reports.
+    pub name: String,
+    /// What the run shows, and where its numbers come from.
+    #[serde(default)]
+    pub description: String,
+    /// Simulated duration, s; a whole number of plant steps.
+    pub duration_s: f64,
+    /// Seed of every random stream of the run.
+    #[serde(default)]
+    pub seed: u64,
+    pub plant: PlantConfig,
+    /// The model the controllers assume (the thesis's nominal values). Required by every law
+    /// that uses a model (all but PID and the example-plant laws).
+    #[serde(default)]
+    pub nominal: Option<NominalParams>,
+    #[serde(default)]
+    pub disturbance: Disturbances,
+    /// The inner loop. Required for every plant kind.
+    pub attitude: AttitudeConfig,
+    /// The outer loop. Required when the reference is a position reference.
+    #[serde(default)]
+    pub position: Option<PositionConfig>,
+    pub reference: ReferenceConfig,
+    #[serde(default)]
+    pub schedule: ScheduleConfig,
+    #[serde(default)]
+    pub limits: Limits,
+}
+
+/// Which plant, and its true parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum PlantConfig {
+    /// The nonlinear 6-DOF quadrotor of the notes (eqs 2.18-2.24, 2.29, 2.30).
+    Quadrotor(QuadrotorPlant),
+    /// The single-axis design model `q_dot = l u / J + d`, `theta_dot = q` (eqs 4.20-4.21).
+    SingleAxis(SingleAxisPlant),
+    /// The chapter 4.2 example `x_dot = a1 x + a2 x^2 + u + d` (eq 4.1).
+    Example(ExamplePlant),
+}
+
+/// Integration step and publication rate, common to every plant kind.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantTiming {
+    /// Fixed RK4 step, ns (default 100_000 = 0.1 ms).
+    #[serde(default = "default_step_ns")]
+    pub step_ns: u64,
+    /// State publication rate, Hz (default 1000); its period is a whole number of steps. Commands
+    /// may take effect at any step.
+    #[serde(default = "default_plant_rate")]
+    pub rate_hz: u32,
+}
+
+impl Default for PlantTiming {
+    fn default() -> Self {
+        Self { step_ns: default_step_ns(), rate_hz: default_plant_rate() }
+    }
+}
+
+fn default_step_ns() -> u64 {
+    100_000
+}
+fn default_plant_rate() -> u32 {
+    1000
+}
+
+/// True parameters of the 6-DOF plant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QuadrotorPlant {
+    #[serde(default)]
+    pub timing: PlantTiming,
+    /// Mass, kg (> 0).
+    pub mass_kg: f64,
+    /// Moment arm about body x and y, m (> 0).
+    pub arm_m: f64,
+    /// `[Jx, Jy, Jz]`, kg m^2 (> 0).
+    pub inertia_kg_m2: [f64; 3],
+    /// Drag per earth axis, N s/m (>= 0; default 0.01).
+    #[serde(default = "default_drag")]
+    pub drag_n_s_m: [f64; 3],
+    /// `KT`, N/RPM^2 (> 0; default [`THRUST_COEFF`]).
+    #[serde(default = "default_kt")]
+    pub thrust_coeff_n_per_rpm2: f64,
+    /// `KQ`, N m/RPM^2 (> 0; default [`TORQUE_COEFF`]).
+    #[serde(default = "default_kq")]
+    pub torque_coeff_nm_per_rpm2: f64,
+    /// Upper rotor speed bound, RPM (> 0; default 7000). The lower bound is 0.
+    #[serde(default = "default_rotor_max")]
+    pub rotor_max_rpm: f64,
+    /// Ground effect of eq 2.30 (default on).
+    #[serde(default = "yes")]
+    pub ground_effect: bool,
+    /// First-order motor lag time constant, s (> 0). Absent: no lag, as in the thesis.
+    #[serde(default)]
+    pub motor_time_constant_s: Option<f64>,
+    /// m/s^2 (> 0; default 9.81).
+    #[serde(default = "default_gravity")]
+    pub gravity_m_s2: f64,
+    #[serde(default)]
+    pub initial: QuadrotorInitial,
+}
+
+/// Initial state of the 6-DOF plant.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QuadrotorInitial {
+    /// m, earth frame, z up (z >= 0).
+    #[serde(default)]
+    pub position_m: [f64; 3],
+    #[serde(default)]
+    pub velocity_m_s: [f64; 3],
+    /// ZYX `[roll, pitch, yaw]`, rad.
+    #[serde(default)]
+    pub euler_rad: [f64; 3],
+    /// `[p, q, r]`, rad/s.
+    #[serde(default)]
+    pub body_rate_rad_s: [f64; 3],
+    /// Initial rotor speeds, RPM (only meaningful with a motor lag). Absent: the true hover speed.
+    #[serde(default)]
+    pub rotor_rpm: Option<[f64; 4]>,
+}
+
+/// The single-axis design model (eqs 4.20-4.21).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SingleAxisPlant {
+    #[serde(default)]
+    pub timing: PlantTiming,
+    /// Which attitude axis the model stands for (default pitch, as in the thesis).
+    #[serde(default)]
+    pub axis: Axis,
+    /// True inertia about the axis, kg m^2 (> 0).
+    pub inertia_kg_m2: f64,
+    /// True moment arm, m (> 0); use 1 for yaw, where `u` is a torque.
+    pub arm_m: f64,
+    /// Initial angle, rad.
+    #[serde(default)]
+    pub initial_angle_rad: f64,
+    /// Initial rate, rad/s.
+    #[serde(default)]
+    pub initial_rate_rad_s: f64,
+}
+
+/// The chapter 4.2 example plant (eq 4.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExamplePlant {
+    #[serde(default)]
+    pub timing: PlantTiming,
+    /// Linear coefficient (thesis: 1).
+    pub a1: f64,
+    /// True quadratic coefficient (thesis: 1 nominal, 1 +- 0.5 uncertain).
+    pub a2: f64,
+    #[serde(default)]
+    pub initial_x: f64,
+}
+
+/// An attitude axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Axis {
+    Roll,
+    #[default]
+    Pitch,
+    Yaw,
+}
+
+impl Axis {
+    /// Index in `[roll, pitch, yaw]` arrays.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+    pub fn name(self) -> &'static str {
+        ["roll", "pitch", "yaw"][self.index()]
+    }
+}
+
+/// What every controller assumes about the vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NominalParams {
+    /// kg (> 0).
+    pub mass_kg: f64,
+    /// m (> 0).
+    pub arm_m: f64,
+    /// `[Jx, Jy, Jz]`, kg m^2 (> 0).
+    pub inertia_kg_m2: [f64; 3],
+    #[serde(default = "default_drag")]
+    pub drag_n_s_m: [f64; 3],
+    #[serde(default = "default_kt")]
+    pub thrust_coeff_n_per_rpm2: f64,
+    #[serde(default = "default_kq")]
+    pub torque_coeff_nm_per_rpm2: f64,
+    #[serde(default = "default_rotor_max")]
+    pub rotor_max_rpm: f64,
+    #[serde(default = "default_gravity")]
+    pub gravity_m_s2: f64,
+}
+
+impl NominalParams {
+    /// The thesis's nominal vehicle (Table 7.1).
+    pub fn thesis() -> Self {
+        Self {
+            mass_kg: 1.0,
+            arm_m: 0.25,
+            inertia_kg_m2: [0.05, 0.05, 0.09],
+            drag_n_s_m: default_drag(),
+            thrust_coeff_n_per_rpm2: THRUST_COEFF,
+            torque_coeff_nm_per_rpm2: TORQUE_COEFF,
+            rotor_max_rpm: ROTOR_MAX_RPM,
+            gravity_m_s2: GRAVITY_M_S2,
+        }
+    }
+}
+
+fn default_drag() -> [f64; 3] {
+    [DRAG; 3]
+}
+fn default_kt() -> f64 {
+    THRUST_COEFF
+}
+fn default_kq() -> f64 {
+    TORQUE_COEFF
+}
+fn default_rotor_max() -> f64 {
+    ROTOR_MAX_RPM
+}
+fn default_gravity() -> f64 {
+    GRAVITY_M_S2
+}
+fn yes() -> bool {
+    true
+}
+
+/// Bounded disturbances: `d1` on the translational accelerations (earth frame), `d2` on the
+/// angular accelerations, each `bias + varying(t)`. Absent channels are zero.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Disturbances {
+    /// `d1`, m/s^2, per earth axis `x`, `y`, `z`.
+    #[serde(default)]
+    pub outer: Xyz<DisturbanceChannel>,
+    /// `d2`, rad/s^2, per body axis `roll`, `pitch`, `yaw` (also the single-axis model's `d`).
+    #[serde(default)]
+    pub inner: Rpy<DisturbanceChannel>,
+    /// `d` of the chapter 4.2 example plant.
+    #[serde(default)]
+    pub example: DisturbanceChannel,
+}
+
+/// Per earth axis.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Xyz<T> {
+    #[serde(default)]
+    pub x: T,
+    #[serde(default)]
+    pub y: T,
+    #[serde(default)]
+    pub z: T,
+}
+
+/// Per attitude axis.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rpy<T> {
+    #[serde(default)]
+    pub roll: T,
+    #[serde(default)]
+    pub pitch: T,
+    #[serde(default)]
+    pub yaw: T,
+}
+
+impl<T> Rpy<T> {
+    pub fn get(&self, axis: Axis) -> &T {
+        match axis {
+            Axis::Roll => &self.roll,
+            Axis::Pitch => &self.pitch,
+            Axis::Yaw => &self.yaw,
+        }
+    }
+}
+
+/// One disturbance channel: `bias + varying(t)`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisturbanceChannel {
+    /// Constant part (Table 7.1: 0.2 on d1, 1 on d2).
+    #[serde(default)]
+    pub bias: f64,
+    /// Time-varying part; absent: none.
+    #[serde(default)]
+    pub varying: Option<Varying>,
+}
+
+/// The varying part of a disturbance: bounded by `amplitude` by construction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Varying {
+    /// `amplitude sin(2 pi frequency_hz t + phase_rad)`.
+    Sinusoid { amplitude: f64, frequency_hz: f64, #[serde(default)] phase_rad: f64 },
+    /// Seeded band-limited noise in `[-amplitude, amplitude]`: random knots every
+    /// `1 / (2 bandwidth_hz)`, joined by smoothstep, so it has no energy to speak of above the
+    /// bandwidth and never exceeds the bound.
+    Noise { amplitude: f64, bandwidth_hz: f64 },
+}
+
+/// The inner loop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AttitudeConfig {
+    /// Hz (default 1000); its period is a whole number of plant periods.
+    #[serde(default = "default_attitude_rate")]
+    pub rate_hz: u32,
+    /// What `e_dot` is for the sliding-mode laws (eq 4.29 uses the body rate).
+    #[serde(default)]
+    pub error_rate: ErrorRate,
+    pub law: AttitudeLawConfig,
+}
+
+fn default_attitude_rate() -> u32 {
+    1000
+}
+
+/// What the inner laws use as `e_dot`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorRate {
+    /// The body rate itself (eq 4.29; the thesis).
+    #[default]
+    BodyRate,
+    /// Body rate minus the setpoint's reference rate (a documented variant).
+    RateError,
+}
+
+/// Gains per attitude axis; axes a plant does not have may be left out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisGains<G> {
+    // serde takes a missing `Option` as `None`; no `default` attribute, which would ask `G: Default`.
+    pub roll: Option<G>,
+    pub pitch: Option<G>,
+    pub yaw: Option<G>,
+}
+
+impl<G> AxisGains<G> {
+    pub fn get(&self, axis: Axis) -> Option<&G> {
+        match axis {
+            Axis::Roll => self.roll.as_ref(),
+            Axis::Pitch => self.pitch.as_ref(),
+            Axis::Yaw => self.yaw.as_ref(),
+        }
+    }
+}
+
+/// The inner law and its gains. `e = angle - reference`, `s = a e + e_dot` (notes, ch. 4-5, 7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum AttitudeLawConfig {
+    /// PID (eq 7.1, Tables 3.x and 7.3).
+    Pid(AxisGains<PidGains>),
+    /// Sign SMC with the exact model, eq 4.24: `u = -k sgn(s) - (J/l) a e_dot`.
+    SignExact(AxisGains<SignExactGains>),
+    /// Robust sign SMC, eq 4.40: `u = -(k1 + k2 |e_dot|) sgn(s)`.
+    SignRobust(AxisGains<SignRobustGains>),
+    /// Boundary layer, eq 5.6: `u = -k sat(s/eps) - (J/l) a e_dot`.
+    Sat(AxisGains<SatGains>),
+    /// Robust boundary layer, eq 5.11: `u = -(k1 + k2 |e_dot|) sat(s/eps)`.
+    SatRobust(AxisGains<SatRobustGains>),
+    /// Approximate sign, eq 5.2: `u = -k s / (|s| + eps2)`.
+    Approx(AxisGains<ApproxGains>),
+    /// Mixed, eq 5.17: `u = -k1a sat(s/eps) - (k1b + k2 |e_dot|) sgn(s)`.
+    Mixed(AxisGains<MixedGains>),
+    /// Chapter 7, eq 7.2: `u = -k1 sat(s/eps) - k2 e_dot` (Table 7.2).
+    Ch7(AxisGains<Ch7Gains>),
+    /// Sign SMC of the chapter 4.2 example plant, eq 4.10 (example plant only).
+    ExampleSign(ExampleSignGains),
+    /// PID of the chapter 4.2 example plant, Tables 4.1/4.2 (example plant only).
+    ExamplePid(PidGains),
+}
+
+impl AttitudeLawConfig {
+    /// The name used in the scenario file.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Pid(_) => "pid",
+            Self::SignExact(_) => "sign_exact",
+            Self::SignRobust(_) => "sign_robust",
+            Self::Sat(_) => "sat",
+            Self::SatRobust(_) => "sat_robust",
+            Self::Approx(_) => "approx",
+            Self::Mixed(_) => "mixed",
+            Self::Ch7(_) => "ch7",
+            Self::ExampleSign(_) => "example_sign",
+            Self::ExamplePid(_) => "example_pid",
+        }
+    }
+    fn is_example(&self) -> bool {
+        matches!(self, Self::ExampleSign(_) | Self::ExamplePid(_))
+    }
+    fn needs_model(&self) -> bool {
+        !matches!(self, Self::Pid(_) | Self::ExampleSign(_) | Self::ExamplePid(_))
+    }
+}
+
+/// `u = kp e + ki int(e) + kd e_dot`, integral by forward Euler at the loop rate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PidGains {
+    pub kp: f64,
+    pub ki: f64,
+    pub kd: f64,
+    /// Which error the gains act on. Tables 3.x: `reference_minus_measured`; Tables 4.x and 7.3
+    /// (negative angle gains): `measured_minus_reference`.
+    pub error_sign: ErrorSign,
+    /// Anti-windup: stop integrating while the output is saturated (rotor clamp or tilt limit)
+    /// and the error would drive it further in. Off in the thesis presets.
+    #[serde(default)]
+    pub anti_windup: bool,
+    /// Clamp on `|ki int(e)|`, in output units (> 0). Absent: unbounded (the thesis).
+    #[serde(default)]
+    pub integral_limit: Option<f64>,
+}
+
+/// Sign convention of a PID's error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorSign {
+    ReferenceMinusMeasured,
+    MeasuredMinusReference,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SignExactGains {
+    pub a: f64,
+    pub k: f64,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SignRobustGains {
+    pub a: f64,
+    pub k1: f64,
+    pub k2: f64,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SatGains {
+    pub a: f64,
+    pub k: f64,
+    pub eps: f64,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SatRobustGains {
+    pub a: f64,
+    pub k1: f64,
+    pub k2: f64,
+    pub eps: f64,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApproxGains {
+    pub a: f64,
+    pub k: f64,
+    pub eps2: f64,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MixedGains {
+    pub a: f64,
+    pub k1a: f64,
+    pub k1b: f64,
+    pub k2: f64,
+    pub eps: f64,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Ch7Gains {
+    pub a: f64,
+    pub k1: f64,
+    pub k2: f64,
+    pub eps: f64,
+}
+/// Eq 4.10: `u = -k1 sgn(s) x^2 - k2 sgn(s) - a1 x`, with `s = e = x - x_ref`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExampleSignGains {
+    pub k1: f64,
+    pub k2: f64,
+    /// The known linear coefficient the law cancels (thesis: 1).
+    pub a1: f64,
+}
+
+/// The outer loop: x and y by one law, altitude by its own, yaw reference held.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PositionConfig {
+    /// Hz (default 100); its period is a whole number of plant periods.
+    #[serde(default = "default_position_rate")]
+    pub rate_hz: u32,
+    /// Limit on the tilt of the attitude reference, degrees (0 < limit < 90). Absent: none (thesis).
+    #[serde(default)]
+    pub tilt_limit_deg: Option<f64>,
+    pub law: PositionLawConfig,
+    pub altitude: PositionLawConfig,
+}
+
+fn default_position_rate() -> u32 {
+    100
+}
+
+/// Gains for x and y.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct XyGains<G> {
+    pub x: G,
+    pub y: G,
+}
+
+/// A position law. `e = reference - position`, `e_dot = reference rate - velocity`, output `w`:
+/// `pitch_ref = w_x`, `roll_ref = -w_y` (at zero yaw), thrust `m0 g (1 + w_z)` (notes, ch. 6-7).
+/// For `law`, the gains are given per axis (`x`, `y`); for `altitude`, once.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum PositionLawConfig {
+    /// PID (Tables 3.3, 7.3 position rows).
+    Pid(AxesOrOne<PidGains>),
+    /// CSMC with switching term, eq 6.3.
+    CsmcSwitching(AxesOrOne<CsmcSwitchingGains>),
+    /// CSMC for uncertain mass, eqs 6.10/7.3 (Table 7.2).
+    Csmc(AxesOrOne<CsmcGains>),
+    /// Agile adaptive-surface law, eq 7.4 (Table 7.4).
+    Agile(AxesOrOne<AgileGains>),
+    /// CSMC plus integral action: removes the sag under mass error (the rig's altitude default).
+    CsmcIntegral(AxesOrOne<CsmcIntegralGains>),
+}
+
+impl PositionLawConfig {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Pid(_) => "pid",
+            Self::CsmcSwitching(_) => "csmc_switching",
+            Self::Csmc(_) => "csmc",
+            Self::Agile(_) => "agile",
+            Self::CsmcIntegral(_) => "csmc_integral",
+        }
+    }
+}
+
+/// Either one gain set (altitude) or one per horizontal axis (`x`, `y`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum AxesOrOne<G> {
+    Xy(XyGains<G>),
+    One(G),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CsmcSwitchingGains {
+    pub a2: f64,
+    pub k3: f64,
+    /// `L = max |d1|`, m/s^2.
+    pub disturbance_bound: f64,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CsmcGains {
+    pub a2: f64,
+    pub k3: f64,
+    pub k4: f64,
+    /// Documented variant: add 6.3's robust term in boundary-layer form, `(m0/T) L sat(s/eps)`.
+    #[serde(default)]
+    pub robust: Option<RobustTerm>,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobustTerm {
+    /// `L`, m/s^2 (>= 0).
+    pub disturbance_bound: f64,
+    /// Boundary-layer width (> 0).
+    pub eps: f64,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgileGains {
+    pub a2: f64,
+    pub a3: f64,
+    pub k3: f64,
+    pub k4: f64,
+}
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CsmcIntegralGains {
+    pub a2: f64,
+    pub k3: f64,
+    pub k4: f64,
+    /// Integral gain on `e`, 1/(m s) (>= 0).
+    pub ki: f64,
+    /// Clamp on `|ki int(e)|`, dimensionless (> 0).
+    pub integral_limit: f64,
+}
+
+/// What the vehicle follows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ReferenceConfig {
+    /// Hold one position.
+    Hold { position_m: [f64; 3], #[serde(default)] yaw_rad: f64 },
+    /// Jump from `from_m` to `to_m` at `at_s`.
+    Step { from_m: [f64; 3], to_m: [f64; 3], at_s: f64, #[serde(default)] yaw_rad: f64 },
+    /// Piecewise-constant positions; each point holds from its `at_s` on (the first at 0).
+    Waypoints { points: Vec<Waypoint> },
+    /// A horizontal circle starting at `center + (radius, 0, 0)`, counter-clockwise.
+    Circle { center_m: [f64; 3], radius_m: f64, period_s: f64, #[serde(default)] yaw_rad: f64 },
+    /// A horizontal figure-eight (Gerono lemniscate) of half-width `size_m`.
+    FigureEight { center_m: [f64; 3], size_m: f64, period_s: f64, #[serde(default)] yaw_rad: f64 },
+    /// A direct attitude reference (no position loop): `[roll, pitch, yaw]` from `from_rad` to
+    /// `to_rad` at `at_s`. For the single-axis model, or the 6-DOF plant flown on its inner loop
+    /// with hover thrust.
+    AttitudeStep { from_rad: [f64; 3], to_rad: [f64; 3], at_s: f64 },
+    /// The example plant's scalar reference, from `from` to `to` at `at_s`.
+    ScalarStep { from: f64, to: f64, at_s: f64 },
+}
+
+impl ReferenceConfig {
+    /// Whether this is a position reference (needs the position loop).
+    pub fn is_position(&self) -> bool {
+        !matches!(self, Self::AttitudeStep { .. } | Self::ScalarStep { .. })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Waypoint {
+    pub at_s: f64,
+    pub position_m: [f64; 3],
+    #[serde(default)]
+    pub yaw_rad: f64,
+}
+
+/// Settings of the explicit schedule.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleConfig {
+    /// A rotor command takes effect this many plant steps after the state it was computed from
+    /// (default 0: the thesis's ideal).
+    #[serde(default)]
+    pub actuation_delay_steps: u64,
+}
+
+/// When a run counts as diverged (and stops).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// Tilt (angle between body z and earth z), degrees (default 80).
+    #[serde(default = "default_max_tilt")]
+    pub max_tilt_deg: f64,
+    /// Distance from the reference, m (default 50).
+    #[serde(default = "default_max_pos_err")]
+    pub max_position_error_m: f64,
+    /// Single-axis model: `|angle - reference|`, rad (default 1.5).
+    #[serde(default = "default_max_angle_err")]
+    pub max_angle_error_rad: f64,
+    /// Example plant: `|x - reference|` (default 100).
+    #[serde(default = "default_max_scalar_err")]
+    pub max_scalar_error: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_tilt_deg: default_max_tilt(),
+            max_position_error_m: default_max_pos_err(),
+            max_angle_error_rad: default_max_angle_err(),
+            max_scalar_error: default_max_scalar_err(),
+        }
+    }
+}
+fn default_max_tilt() -> f64 {
+    80.0
+}
+fn default_max_pos_err() -> f64 {
+    50.0
+}
+fn default_max_angle_err() -> f64 {
+    1.5
+}
+fn default_max_scalar_err() -> f64 {
+    100.0
+}
+
+impl PlantConfig {
+    pub fn timing(&self) -> PlantTiming {
+        match self {
+            Self::Quadrotor(p) => p.timing,
+            Self::SingleAxis(p) => p.timing,
+            Self::Example(p) => p.timing,
+        }
+    }
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Quadrotor(_) => "quadrotor",
+            Self::SingleAxis(_) => "single_axis",
+            Self::Example(_) => "example",
+        }
+    }
+}
+
+/// Integer-nanosecond timing of a validated scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunTiming {
+    pub step_ns: u64,
+    pub plant_period_ns: u64,
+    pub attitude_period_ns: u64,
+    /// `None` when the run has no position loop.
+    pub position_period_ns: Option<u64>,
+    pub duration_ns: u64,
+}
+
+impl Scenario {
+    /// Parses TOML; `origin` names the source in errors (a path, or `<built-in default>`).
+    pub fn from_toml(src: &str, origin: &str) -> Result<Self, ScenarioError> {
+        let scenario: Scenario = toml::from_str(src).map_err(|e| ScenarioError {
+            origin: origin.to_string(),
+            line: e.span().map(|s| line_of(src, s.start)),
+            field: None,
+            message: e.message().trim().to_string(),
+        })?;
+        scenario.validate().map_err(|mut errors| {
+            // Locate the first problem's field in the file.
+            let first = errors.remove(0);
+            let line = locate(src, &first.path);
+            let more = errors.iter().map(|e| format!("\n  also {}: {}", e.path, e.message)).collect::<String>();
+            ScenarioError {
+                origin: origin.to_string(),
+                line,
+                field: Some(first.path),
+                message: format!("{}{more}", first.message),
+            }
+        })?;
+        Ok(scenario)
+    }
+
+    /// Reads and validates a scenario file.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let src = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+            origin: path.display().to_string(),
+            line: None,
+            field: None,
+            message: format!("cannot read the scenario: {e}"),
+        })?;
+        Self::from_toml(&src, &path.display().to_string())
+    }
+
+    /// The scenario as TOML (what a log stores to explain itself).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a scenario always serialises")
+    }
+
+    /// Integer timing; call on a validated scenario.
+    pub fn timing(&self) -> RunTiming {
+        let t = self.plant.timing();
+        RunTiming {
+            step_ns: t.step_ns,
+            plant_period_ns: period_ns(t.rate_hz).unwrap_or(t.step_ns),
+            attitude_period_ns: period_ns(self.attitude.rate_hz).unwrap_or(t.step_ns),
+            position_period_ns: self
+                .position
+                .as_ref()
+                .filter(|_| self.reference.is_position())
+                .map(|p| period_ns(p.rate_hz).unwrap_or(t.step_ns)),
+            duration_ns: s_to_ns(self.duration_s).unwrap_or(0),
+        }
+    }
+
+    /// The nominal model, or the thesis's when the scenario gives none.
+    pub fn nominal_or_thesis(&self) -> NominalParams {
+        self.nominal.clone().unwrap_or_else(NominalParams::thesis)
+    }
+
+    /// Checks ranges and everything that spans fields. Returns every problem found.
+    pub fn validate(&self) -> Result<(), Vec<FieldError>> {
+        let mut v = Validator::default();
+        v.check(self.schema_version == SCHEMA_VERSION, "schema_version", || {
+            format!("this rig reads schema version {SCHEMA_VERSION}, the file says {}", self.schema_version)
+        });
+        v.check(!self.name.trim().is_empty(), "name", || "must not be empty".into());
+
+        let t = self.plant.timing();
+        let plant_path = format!("plant.{}.timing", self.plant.kind());
+        v.check(t.step_ns > 0, &format!("{plant_path}.step_ns"), || "must be > 0".into());
+        let plant_period = period_ns(t.rate_hz);
+        match plant_period {
+            None => v.fail(&format!("{plant_path}.rate_hz"), format!("{} Hz does not divide a second into whole nanoseconds", t.rate_hz)),
+            Some(p) if t.step_ns > 0 && p % t.step_ns != 0 => v.fail(
+                &format!("{plant_path}.rate_hz"),
+                format!("the plant period ({p} ns) must be a whole number of plant steps ({} ns)", t.step_ns),
+            ),
+            _ => {}
+        }
+        match s_to_ns(self.duration_s) {
+            Some(d) if d > 0 && t.step_ns > 0 && d % t.step_ns == 0 => {}
+            Some(d) if d > 0 => v.fail("duration_s", format!("must be a whole number of plant steps ({} ns)", t.step_ns)),
+            _ => v.fail("duration_s", format!("must be > 0 s (got {})", self.duration_s)),
+        }
+        let loop_rate = |rate: u32, path: &str, v: &mut Validator| match (period_ns(rate), plant_period) {
+            (None, _) => v.fail(path, format!("{rate} Hz does not divide a second into whole nanoseconds")),
+            (Some(p), Some(pp)) if p % pp != 0 => v.fail(
+                path,
+                format!("the loop period ({p} ns) must be a whole number of plant periods ({pp} ns): a loop reads published states"),
+            ),
+            _ => {}
+        };
+        loop_rate(self.attitude.rate_hz, "attitude.rate_hz", &mut v);
+        if let Some(p) = &self.position {
+            loop_rate(p.rate_hz, "position.rate_hz", &mut v);
+        }
+
+        // Plant parameters.
+        match &self.plant {
+            PlantConfig::Quadrotor(q) => {
+                let b = "plant.quadrotor";
+                v.positive(q.mass_kg, &format!("{b}.mass_kg"));
+                v.positive(q.arm_m, &format!("{b}.arm_m"));
+                v.positive_all(&q.inertia_kg_m2, &format!("{b}.inertia_kg_m2"));
+                v.non_negative_all(&q.drag_n_s_m, &format!("{b}.drag_n_s_m"));
+                v.positive(q.thrust_coeff_n_per_rpm2, &format!("{b}.thrust_coeff_n_per_rpm2"));
+                v.positive(q.torque_coeff_nm_per_rpm2, &format!("{b}.torque_coeff_nm_per_rpm2"));
+                v.positive(q.rotor_max_rpm, &format!("{b}.rotor_max_rpm"));
+                v.positive(q.gravity_m_s2, &format!("{b}.gravity_m_s2"));
+                if let Some(tau) = q.motor_time_constant_s {
+                    v.positive(tau, &format!("{b}.motor_time_constant_s"));
+                }
+                let i = &q.initial;
+                v.finite_all(&i.position_m, &format!("{b}.initial.position_m"));
+                v.check(i.position_m[2] >= 0.0, &format!("{b}.initial.position_m"), || "z must be >= 0 (the ground is z = 0)".into());
+                v.finite_all(&i.velocity_m_s, &format!("{b}.initial.velocity_m_s"));
+                v.finite_all(&i.euler_rad, &format!("{b}.initial.euler_rad"));
+                v.check(i.euler_rad[1].abs() < 1.5, &format!("{b}.initial.euler_rad"), || "|pitch| must be < 1.5 rad".into());
+                v.finite_all(&i.body_rate_rad_s, &format!("{b}.initial.body_rate_rad_s"));
+                if let Some(r) = &i.rotor_rpm {
+                    v.check(r.iter().all(|w| (0.0..=q.rotor_max_rpm).contains(w)), &format!("{b}.initial.rotor_rpm"), || {
+                        format!("each must be within [0, {}]", q.rotor_max_rpm)
+                    });
+                }
+            }
+            PlantConfig::SingleAxis(p) => {
+                v.positive(p.inertia_kg_m2, "plant.single_axis.inertia_kg_m2");
+                v.positive(p.arm_m, "plant.single_axis.arm_m");
+                v.finite(p.initial_angle_rad, "plant.single_axis.initial_angle_rad");
+                v.finite(p.initial_rate_rad_s, "plant.single_axis.initial_rate_rad_s");
+            }
+            PlantConfig::Example(p) => {
+                v.finite(p.a1, "plant.example.a1");
+                v.finite(p.a2, "plant.example.a2");
+                v.finite(p.initial_x, "plant.example.initial_x");
+            }
+        }
+        if let Some(n) = &self.nominal {
+            v.positive(n.mass_kg, "nominal.mass_kg");
+            v.positive(n.arm_m, "nominal.arm_m");
+            v.positive_all(&n.inertia_kg_m2, "nominal.inertia_kg_m2");
+            v.non_negative_all(&n.drag_n_s_m, "nominal.drag_n_s_m");
+            v.positive(n.thrust_coeff_n_per_rpm2, "nominal.thrust_coeff_n_per_rpm2");
+            v.positive(n.torque_coeff_nm_per_rpm2, "nominal.torque_coeff_nm_per_rpm2");
+            v.positive(n.rotor_max_rpm, "nominal.rotor_max_rpm");
+            v.positive(n.gravity_m_s2, "nominal.gravity_m_s2");
+        }
+
+        // Disturbances.
+        let d = &self.disturbance;
+        for (name, ch) in [
+            ("outer.x", &d.outer.x),
+            ("outer.y", &d.outer.y),
+            ("outer.z", &d.outer.z),
+            ("inner.roll", &d.inner.roll),
+            ("inner.pitch", &d.inner.pitch),
+            ("inner.yaw", &d.inner.yaw),
+            ("example", &d.example),
+        ] {
+            let p = format!("disturbance.{name}");
+            v.finite(ch.bias, &format!("{p}.bias"));
+            match &ch.varying {
+                Some(Varying::Sinusoid { amplitude, frequency_hz, phase_rad }) => {
+                    v.non_negative(*amplitude, &format!("{p}.varying.sinusoid.amplitude"));
+                    v.positive(*frequency_hz, &format!("{p}.varying.sinusoid.frequency_hz"));
+                    v.finite(*phase_rad, &format!("{p}.varying.sinusoid.phase_rad"));
+                }
+                Some(Varying::Noise { amplitude, bandwidth_hz }) => {
+                    v.non_negative(*amplitude, &format!("{p}.varying.noise.amplitude"));
+                    v.positive(*bandwidth_hz, &format!("{p}.varying.noise.bandwidth_hz"));
+                    if let Some(pp) = plant_period {
+                        let nyquist = 0.5e9 / pp as f64;
+                        v.check(*bandwidth_hz <= nyquist, &format!("{p}.varying.noise.bandwidth_hz"), || {
+                            format!("must be <= {nyquist} Hz (half the plant rate)")
+                        });
+                    }
+                }
+                None => {}
+            }
+        }
+
+        // Loops against the plant kind and the reference.
+        let law = &self.attitude.law;
+        match &self.plant {
+            PlantConfig::Example(_) => {
+                v.check(law.is_example(), &format!("attitude.law.{}", law.name()), || {
+                    "the example plant is flown by `example_sign` or `example_pid`".into()
+                });
+                v.check(matches!(self.reference, ReferenceConfig::ScalarStep { .. }), "reference", || {
+                    "the example plant follows a `scalar_step` reference".into()
+                });
+            }
+            PlantConfig::SingleAxis(p) => {
+                v.check(!law.is_example(), &format!("attitude.law.{}", law.name()), || {
+                    "example-plant laws fly only the example plant".into()
+                });
+                v.check(matches!(self.reference, ReferenceConfig::AttitudeStep { .. }), "reference", || {
+                    "the single-axis model follows an `attitude_step` reference".into()
+                });
+                self.check_axis_gains(&mut v, &[p.axis]);
+            }
+            PlantConfig::Quadrotor(_) => {
+                v.check(!law.is_example(), &format!("attitude.law.{}", law.name()), || {
+                    "example-plant laws fly only the example plant".into()
+                });
+                v.check(!matches!(self.reference, ReferenceConfig::ScalarStep { .. }), "reference", || {
+                    "`scalar_step` is for the example plant".into()
+                });
+                self.check_axis_gains(&mut v, &[Axis::Roll, Axis::Pitch, Axis::Yaw]);
+                if self.reference.is_position() {
+                    v.check(self.position.is_some(), "position", || "a position reference needs a [position] loop".into());
+                }
+            }
+        }
+        if law.needs_model() && self.nominal.is_none() {
+            v.fail("nominal", format!("the `{}` law uses the nominal model: add a [nominal] table", law.name()));
+        }
+        if let Some(p) = &self.position {
+            if self.nominal.is_none() {
+                v.fail("nominal", "the position loop uses the nominal model: add a [nominal] table".into());
+            }
+            if let Some(t) = p.tilt_limit_deg {
+                v.check(t > 0.0 && t < 90.0, "position.tilt_limit_deg", || format!("must be within (0, 90) (got {t})"));
+            }
+            check_position_law(&mut v, &p.law, "position.law", true);
+            check_position_law(&mut v, &p.altitude, "position.altitude", false);
+        }
+
+        // Reference.
+        let dur = self.duration_s;
+        match &self.reference {
+            ReferenceConfig::Hold { position_m, yaw_rad } => {
+                v.finite_all(position_m, "reference.hold.position_m");
+                v.finite(*yaw_rad, "reference.hold.yaw_rad");
+            }
+            ReferenceConfig::Step { from_m, to_m, at_s, yaw_rad } => {
+                v.finite_all(from_m, "reference.step.from_m");
+                v.finite_all(to_m, "reference.step.to_m");
+                v.check(at_s.is_finite() && *at_s >= 0.0, "reference.step.at_s", || format!("must be >= 0 (got {at_s})"));
+                v.finite(*yaw_rad, "reference.step.yaw_rad");
+            }
+            ReferenceConfig::Waypoints { points } => {
+                v.check(!points.is_empty(), "reference.waypoints.points", || "needs at least one point".into());
+                v.check(points.first().is_none_or(|p| p.at_s == 0.0), "reference.waypoints.points", || {
+                    "the first point holds from at_s = 0".into()
+                });
+                v.check(points.windows(2).all(|w| w[1].at_s > w[0].at_s), "reference.waypoints.points", || {
+                    "at_s must increase".into()
+                });
+                for (i, p) in points.iter().enumerate() {
+                    v.finite_all(&p.position_m, &format!("reference.waypoints.points.{i}.position_m"));
+                }
+            }
+            ReferenceConfig::Circle { center_m, radius_m, period_s, .. } => {
+                v.finite_all(center_m, "reference.circle.center_m");
+                v.positive(*radius_m, "reference.circle.radius_m");
+                v.positive(*period_s, "reference.circle.period_s");
+            }
+            ReferenceConfig::FigureEight { center_m, size_m, period_s, .. } => {
+                v.finite_all(center_m, "reference.figure_eight.center_m");
+                v.positive(*size_m, "reference.figure_eight.size_m");
+                v.positive(*period_s, "reference.figure_eight.period_s");
+            }
+            ReferenceConfig::AttitudeStep { from_rad, to_rad, at_s } => {
+                v.finite_all(from_rad, "reference.attitude_step.from_rad");
+                v.finite_all(to_rad, "reference.attitude_step.to_rad");
+                v.check(at_s.is_finite() && *at_s >= 0.0, "reference.attitude_step.at_s", || format!("must be >= 0 (got {at_s})"));
+            }
+            ReferenceConfig::ScalarStep { from, to, at_s } => {
+                v.finite(*from, "reference.scalar_step.from");
+                v.finite(*to, "reference.scalar_step.to");
+                v.check(at_s.is_finite() && *at_s >= 0.0, "reference.scalar_step.at_s", || format!("must be >= 0 (got {at_s})"));
+            }
+        }
+        let _ = dur;
+
+        let l = &self.limits;
+        v.check(l.max_tilt_deg > 0.0 && l.max_tilt_deg < 90.0, "limits.max_tilt_deg", || {
+            format!("must be within (0, 90) (got {})", l.max_tilt_deg)
+        });
+        v.positive(l.max_position_error_m, "limits.max_position_error_m");
+        v.positive(l.max_angle_error_rad, "limits.max_angle_error_rad");
+        v.positive(l.max_scalar_error, "limits.max_scalar_error");
+
+        if v.errors.is_empty() { Ok(()) } else { Err(v.errors) }
+    }
+
+    fn check_axis_gains(&self, v: &mut Validator, axes: &[Axis]) {
+        let law = &self.attitude.law;
+        let base = format!("attitude.law.{}", law.name());
+        for &axis in axes {
+            let path = format!("{base}.{}", axis.name());
+            let present = match law {
+                AttitudeLawConfig::Pid(g) => g.get(axis).map(|g| check_pid(v, g, &path)).is_some(),
+                AttitudeLawConfig::SignExact(g) => g.get(axis).map(|g| {
+                    v.positive(g.a, &format!("{path}.a"));
+                    v.non_negative(g.k, &format!("{path}.k"));
+                }).is_some(),
+                AttitudeLawConfig::SignRobust(g) => g.get(axis).map(|g| {
+                    v.positive(g.a, &format!("{path}.a"));
+                    v.non_negative(g.k1, &format!("{path}.k1"));
+                    v.non_negative(g.k2, &format!("{path}.k2"));
+                }).is_some(),
+                AttitudeLawConfig::Sat(g) => g.get(axis).map(|g| {
+                    v.positive(g.a, &format!("{path}.a"));
+                    v.non_negative(g.k, &format!("{path}.k"));
+                    v.positive(g.eps, &format!("{path}.eps"));
+                }).is_some(),
+                AttitudeLawConfig::SatRobust(g) => g.get(axis).map(|g| {
+                    v.positive(g.a, &format!("{path}.a"));
+                    v.non_negative(g.k1, &format!("{path}.k1"));
+                    v.non_negative(g.k2, &format!("{path}.k2"));
+                    v.positive(g.eps, &format!("{path}.eps"));
+                }).is_some(),
+                AttitudeLawConfig::Approx(g) => g.get(axis).map(|g| {
+                    v.positive(g.a, &format!("{path}.a"));
+                    v.non_negative(g.k, &format!("{path}.k"));
+                    v.positive(g.eps2, &format!("{path}.eps2"));
+                }).is_some(),
+                AttitudeLawConfig::Mixed(g) => g.get(axis).map(|g| {
+                    v.positive(g.a, &format!("{path}.a"));
+                    v.non_negative(g.k1a, &format!("{path}.k1a"));
+                    v.non_negative(g.k1b, &format!("{path}.k1b"));
+                    v.non_negative(g.k2, &format!("{path}.k2"));
+                    v.positive(g.eps, &format!("{path}.eps"));
+                }).is_some(),
+                AttitudeLawConfig::Ch7(g) => g.get(axis).map(|g| {
+                    v.positive(g.a, &format!("{path}.a"));
+                    v.non_negative(g.k1, &format!("{path}.k1"));
+                    v.non_negative(g.k2, &format!("{path}.k2"));
+                    v.positive(g.eps, &format!("{path}.eps"));
+                }).is_some(),
+                AttitudeLawConfig::ExampleSign(_) | AttitudeLawConfig::ExamplePid(_) => true,
+            };
+            if !present {
+                v.fail(&base, format!("gains for `{}` are missing: this plant has that axis", axis.name()));
+            }
+        }
+        if let AttitudeLawConfig::ExampleSign(g) = law {
+            v.non_negative(g.k1, &format!("{base}.k1"));
+            v.non_negative(g.k2, &format!("{base}.k2"));
+            v.finite(g.a1, &format!("{base}.a1"));
+        }
+        if let AttitudeLawConfig::ExamplePid(g) = law {
+            check_pid(v, g, &base);
+        }
+    }
+}
+
+fn check_pid(v: &mut Validator, g: &PidGains, path: &str) {
+    v.finite(g.kp, &format!("{path}.kp"));
+    v.finite(g.ki, &format!("{path}.ki"));
+    v.finite(g.kd, &format!("{path}.kd"));
+    if let Some(l) = g.integral_limit {
+        v.positive(l, &format!("{path}.integral_limit"));
+    }
+}
+
+fn check_position_law(v: &mut Validator, law: &PositionLawConfig, base: &str, horizontal: bool) {
+    let base = format!("{base}.{}", law.name());
+    fn each<'a, G>(g: &'a AxesOrOne<G>, horizontal: bool, base: &str, v: &mut Validator) -> Vec<(String, &'a G)> {
+        match (g, horizontal) {
+            (AxesOrOne::Xy(xy), true) => vec![(format!("{base}.x"), &xy.x), (format!("{base}.y"), &xy.y)],
+            (AxesOrOne::One(g), false) => vec![(base.to_string(), g)],
+            (AxesOrOne::Xy(_), false) => {
+                v.fail(base, "altitude takes one gain set, not `x` and `y`".into());
+                vec![]
+            }
+            (AxesOrOne::One(_), true) => {
+                v.fail(base, "give the horizontal gains per axis: `x = {...}` and `y = {...}`".into());
+                vec![]
+            }
+        }
+    }
+    match law {
+        PositionLawConfig::Pid(g) => {
+            for (p, g) in each(g, horizontal, &base, v) {
+                check_pid(v, g, &p);
+            }
+        }
+        PositionLawConfig::CsmcSwitching(g) => {
+            for (p, g) in each(g, horizontal, &base, v) {
+                v.positive(g.a2, &format!("{p}.a2"));
+                v.non_negative(g.k3, &format!("{p}.k3"));
+                v.non_negative(g.disturbance_bound, &format!("{p}.disturbance_bound"));
+            }
+        }
+        PositionLawConfig::Csmc(g) => {
+            for (p, g) in each(g, horizontal, &base, v) {
+                v.positive(g.a2, &format!("{p}.a2"));
+                v.non_negative(g.k3, &format!("{p}.k3"));
+                v.non_negative(g.k4, &format!("{p}.k4"));
+                if let Some(r) = &g.robust {
+                    v.non_negative(r.disturbance_bound, &format!("{p}.robust.disturbance_bound"));
+                    v.positive(r.eps, &format!("{p}.robust.eps"));
+                }
+            }
+        }
+        PositionLawConfig::Agile(g) => {
+            for (p, g) in each(g, horizontal, &base, v) {
+                v.positive(g.a2, &format!("{p}.a2"));
+                v.non_negative(g.a3, &format!("{p}.a3"));
+                v.positive(g.k3, &format!("{p}.k3"));
+                v.non_negative(g.k4, &format!("{p}.k4"));
+            }
+        }
+        PositionLawConfig::CsmcIntegral(g) => {
+            for (p, g) in each(g, horizontal, &base, v) {
+                v.positive(g.a2, &format!("{p}.a2"));
+                v.non_negative(g.k3, &format!("{p}.k3"));
+                v.non_negative(g.k4, &format!("{p}.k4"));
+                v.non_negative(g.ki, &format!("{p}.ki"));
+                v.positive(g.integral_limit, &format!("{p}.integral_limit"));
+            }
+        }
+    }
+}
+
+/// One invalid value: its dotted path in the file and what is wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldError {
+    pub path: String,
+    pub message: String,
+}
+
+#[derive(Default)]
+struct Validator {
+    errors: Vec<FieldError>,
+}
+
+impl Validator {
+    fn fail(&mut self, path: &str, message: String) {
+        self.errors.push(FieldError { path: path.to_string(), message });
+    }
+    fn check(&mut self, ok: bool, path: &str, message: impl FnOnce() -> String) {
+        if !ok {
+            self.fail(path, message());
+        }
+    }
+    fn finite(&mut self, x: f64, path: &str) {
+        self.check(x.is_finite(), path, || format!("must be a finite number (got {x})"));
+    }
+    fn positive(&mut self, x: f64, path: &str) {
+        self.check(x.is_finite() && x > 0.0, path, || format!("must be > 0 (got {x})"));
+    }
+    fn non_negative(&mut self, x: f64, path: &str) {
+        self.check(x.is_finite() && x >= 0.0, path, || format!("must be >= 0 (got {x})"));
+    }
+    fn finite_all(&mut self, xs: &[f64], path: &str) {
+        self.check(xs.iter().all(|x| x.is_finite()), path, || format!("must be finite numbers (got {xs:?})"));
+    }
+    fn positive_all(&mut self, xs: &[f64], path: &str) {
+        self.check(xs.iter().all(|x| x.is_finite() && *x > 0.0), path, || format!("each must be > 0 (got {xs:?})"));
+    }
+    fn non_negative_all(&mut self, xs: &[f64], path: &str) {
+        self.check(xs.iter().all(|x| x.is_finite() && *x >= 0.0), path, || format!("each must be >= 0 (got {xs:?})"));
+    }
+}
+
+/// A scenario that cannot be used: where, which field, and what to change.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub struct ScenarioError {
+    /// The file (or `<built-in default>`).
+    pub origin: String,
+    /// 1-based line, when the problem has a place in the file.
+    pub line: Option<usize>,
+    /// Dotted path of the field.
+    pub field: Option<String>,
+    pub message: String,
+}
+
+impl fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.origin)?;
+        if let Some(l) = self.line {
+            write!(f, ":{l}")?;
+        }
+        write!(f, ": ")?;
+        if let Some(field) = &self.field {
+            write!(f, "{field}: ")?;
+        }
+        write!(f, "{}", self.message)
+    }
+}
+
+fn line_of(src: &str, offset: usize) -> usize {
+    src[..offset.min(src.len())].bytes().filter(|&b| b == b'\n').count() + 1
+}
+
+/// The line of the deepest part of a dotted path that exists in the document.
+fn locate(src: &str, path: &str) -> Option<usize> {
+    let doc = toml_edit::Document::parse(src.to_string()).ok()?;
+    let segs: Vec<&str> = path.split('.').collect();
+    let mut best = None;
+    walk_table(doc.as_table(), &segs, &mut best);
+    best.map(|offset| line_of(src, offset))
+}
+
+fn walk_table(table: &dyn toml_edit::TableLike, segs: &[&str], best: &mut Option<usize>) {
+    let Some((seg, rest)) = segs.split_first() else { return };
+    let Some((key, item)) = table.get_key_value(seg) else { return };
+    if let Some(s) = key.span().or_else(|| item.span()) {
+        *best = Some(s.start);
+    }
+    let index = rest.first().and_then(|s| s.parse::<usize>().ok());
+    match item {
+        toml_edit::Item::Table(t) => walk_table(t, rest, best),
+        toml_edit::Item::Value(v) => walk_value(v, rest, index, best),
+        toml_edit::Item::ArrayOfTables(a) => {
+            if let Some(t) = index.and_then(|i| a.get(i)) {
+                if let Some(s) = t.span() {
+                    *best = Some(s.start);
+                }
+                walk_table(t, &rest[1..], best);
+            }
+        }
+        toml_edit::Item::None => {}
+    }
+}
+
+fn walk_value(value: &toml_edit::Value, segs: &[&str], index: Option<usize>, best: &mut Option<usize>) {
+    match value {
+        toml_edit::Value::InlineTable(t) => walk_table(t, segs, best),
+        toml_edit::Value::Array(a) => {
+            if let Some(v) = index.and_then(|i| a.get(i)) {
+                if let Some(s) = v.span() {
+                    *best = Some(s.start);
+                }
+                let rest = &segs[1..];
+                walk_value(v, rest, rest.first().and_then(|s| s.parse().ok()), best);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Where a scenario comes from, for messages.
+pub fn origin_of(path: Option<&PathBuf>) -> String {
+    path.map_or_else(|| "<built-in default>".to_string(), |p| p.display().to_string())
+}

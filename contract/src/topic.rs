@@ -1,0 +1,29 @@
+//! Topic names: one constant per channel, shared by every producer, consumer and the recorder.
+//!
+//! On the bus a run's service name is `rig/<run id>/<topic>`; in logs the topic is the channel name.
+
+/// [`crate::msg::PlantState`], from the plant, every plant period.
+pub const PLANT_STATE: &str = "plant/state";
+/// [`crate::msg::Actuation`], from the plant, once per rotor command.
+pub const PLANT_ACTUATION: &str = "plant/actuation";
+/// [`crate::msg::RotorCommand`], from the attitude loop.
+pub const ROTOR_COMMAND: &str = "attitude/rotor_command";
+/// [`crate::msg::AttitudeInternals`], from the attitude loop with every command.
+pub const ATTITUDE_INTERNALS: &str = "attitude/internals";
+/// [`crate::msg::AttitudeSetpoint`], from the position loop (or the direct reference).
+pub const ATTITUDE_SETPOINT: &str = "position/attitude_setpoint";
+/// [`crate::msg::PositionInternals`], from the position loop with every setpoint.
+pub const POSITION_INTERNALS: &str = "position/internals";
+/// [`crate::msg::Reference`], from the loop that owns the reference.
+pub const REFERENCE: &str = "position/reference";
+
+/// Every topic, in a fixed order (what the recorder subscribes to).
+pub const ALL: [&str; 7] = [
+    PLANT_STATE,
+    PLANT_ACTUATION,
+    ROTOR_COMMAND,
+    ATTITUDE_INTERNALS,
+    ATTITUDE_SETPOINT,
+    POSITION_INTERNALS,
+    REFERENCE,
+];

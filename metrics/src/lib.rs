@@ -1,0 +1,443 @@
+//! The run summary: step-response, saturation, chattering and divergence estimators.
+//!
+//! [`SummaryBuilder`] is a [`MessageSink`]: it sees only the messages of a run, in order, so the
+//! same estimators summarise `rig sim`, a rig run, or a recorded log. All figures are in SI units
+//! (seconds, metres, radians, RPM); undefined figures (a rise time on an axis that never stepped)
+//! are `None`, written as JSON `null`, never NaN.
+//!
+//! ```
+//! use rig_contract::scenario::Scenario;
+//! let mut s = Scenario::from_toml(include_str!("../../scenarios/default.toml"), "default").unwrap();
+//! s.duration_s = 0.5;
+//! let mut summary = rig_metrics::SummaryBuilder::new(&s);
+//! let outcome = rig_sim::Simulation::new(&s).run(&mut summary);
+//! let summary = summary.finish(&outcome.into());
+//! assert!(summary.saturation.share >= 0.0);
+//! ```
+
+use std::collections::{BTreeMap, VecDeque};
+
+use rig_contract::msg::*;
+use rig_contract::scenario::{PlantConfig, Scenario};
+use rig_contract::sink::MessageSink;
+use rig_contract::time::ns_to_s;
+use serde::Serialize;
+
+/// Version of the summary's JSON layout.
+pub const SUMMARY_SCHEMA: &str = "rig.summary.v1";
+
+/// Share of the analysis window, at its end, whose mean is the final value.
+pub const FINAL_WINDOW: f64 = 0.1;
+/// Settling band, relative to the size of the step.
+pub const SETTLING_BAND: f64 = 0.02;
+
+/// How a run ended, as the summary needs it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RunEnd {
+    pub end_ns: u64,
+    pub steps: u64,
+    pub divergence: Option<(u64, String)>,
+    pub rejected_commands: u64,
+}
+
+impl From<rig_sim::Outcome> for RunEnd {
+    fn from(o: rig_sim::Outcome) -> Self {
+        Self {
+            end_ns: o.end_ns,
+            steps: o.steps,
+            divergence: o.divergence.map(|d| (d.at_ns, d.reason)),
+            rejected_commands: o.rejected_commands,
+        }
+    }
+}
+
+/// The whole summary of a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    pub schema: &'static str,
+    pub scenario: String,
+    pub plant: &'static str,
+    pub attitude_law: &'static str,
+    pub position_law: Option<&'static str>,
+    pub altitude_law: Option<&'static str>,
+    /// Sim time flown, s.
+    pub duration_s: f64,
+    pub plant_steps: u64,
+    /// Per axis: `x`, `y`, `z` (m) and `roll`, `pitch`, `yaw` (rad) as the plant has them.
+    pub axes: BTreeMap<&'static str, AxisMetrics>,
+    pub saturation: Saturation,
+    pub chattering: Chattering,
+    pub divergence: Option<DivergenceInfo>,
+    /// Rotor commands the plant refused as non-finite.
+    pub rejected_commands: u64,
+    /// Wall-clock figures: the only fields that differ between identical runs.
+    pub wall: Option<Wall>,
+}
+
+/// Tracking of one axis against its reference.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AxisMetrics {
+    /// Rise time from 10 % to 90 % of the way from the value at the last reference step to the
+    /// final value, s. `None` when the axis did not step or never got there.
+    pub rise_time_s: Option<f64>,
+    /// Time from the last reference step until the axis stays within 2 % (of the step size) of
+    /// its final value, s.
+    pub settling_time_s: Option<f64>,
+    /// Largest excursion past the final value, % of the step size.
+    pub overshoot_pct: Option<f64>,
+    /// Mean over the last 10 % of the window since the last reference step.
+    pub final_value: f64,
+    /// Reference at the end of the run.
+    pub final_reference: f64,
+    /// `final_reference - final_value`.
+    pub steady_state_error: f64,
+    /// RMS of `reference - value` over the whole run.
+    pub rms_error: f64,
+}
+
+/// Time the rotors spend at a speed bound (in the command in effect).
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct Saturation {
+    /// Time at least one rotor was at a bound, s.
+    pub total_time_s: f64,
+    /// That time over the run's duration.
+    pub share: f64,
+    /// Longest stretch with at least one rotor at a bound, s.
+    pub longest_episode_s: f64,
+    pub per_rotor: Vec<RotorSaturation>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct RotorSaturation {
+    pub time_s: f64,
+    pub share: f64,
+    pub longest_episode_s: f64,
+}
+
+/// How much the commands chatter.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct Chattering {
+    /// RMS of the first difference of each rotor's (clamped) commanded speed, RPM per sample.
+    pub rotor_cmd_diff_rms_rpm: Vec<f64>,
+    /// Sign changes of each sliding surface per second (`roll`, `pitch`, `yaw`, `x`, `y`, `z`).
+    pub surface_zero_crossings_per_s: BTreeMap<&'static str, f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DivergenceInfo {
+    pub at_s: f64,
+    pub reason: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Wall {
+    pub elapsed_s: f64,
+    /// Sim time over wall time.
+    pub real_time_factor: f64,
+}
+
+#[derive(Default)]
+struct ZeroCrossings {
+    last_sign: f64,
+    count: u64,
+}
+
+impl ZeroCrossings {
+    fn push(&mut self, s: f64) {
+        let sign = if s > 0.0 {
+            1.0
+        } else if s < 0.0 {
+            -1.0
+        } else {
+            return;
+        };
+        if self.last_sign != 0.0 && sign != self.last_sign {
+            self.count += 1;
+        }
+        self.last_sign = sign;
+    }
+}
+
+#[derive(Default, Clone, Copy)]
+struct Episode {
+    total_ns: u64,
+    current_ns: u64,
+    longest_ns: u64,
+}
+
+impl Episode {
+    fn add(&mut self, on: bool, dt_ns: u64) {
+        if on {
+            self.total_ns += dt_ns;
+            self.current_ns += dt_ns;
+            self.longest_ns = self.longest_ns.max(self.current_ns);
+        } else {
+            self.current_ns = 0;
+        }
+    }
+}
+
+/// Collects a run's messages and computes its [`Summary`].
+pub struct SummaryBuilder {
+    scenario: String,
+    plant: &'static str,
+    attitude_law: &'static str,
+    position_law: Option<&'static str>,
+    altitude_law: Option<&'static str>,
+    axes: Vec<(&'static str, Source)>,
+    /// `(t_ns, position, euler)` of every state.
+    states: Vec<(u64, [f64; 3], [f64; 3])>,
+    /// `(t_ns, position, euler)` of every reference sample.
+    references: Vec<(u64, [f64; 3], [f64; 3])>,
+    // Rotor commands not yet in effect, and the one in effect.
+    pending: VecDeque<(u64, u32)>,
+    mask_in_effect: u32,
+    mask_since_ns: u64,
+    any: Episode,
+    rotors: [Episode; 4],
+    prev_rpm: Option<[f64; 4]>,
+    diff_sq: [f64; 4],
+    diffs: u64,
+    surfaces: [ZeroCrossings; 6],
+    has_rotors: bool,
+}
+
+#[derive(Clone, Copy)]
+enum Source {
+    Position(usize),
+    Euler(usize),
+}
+
+const SURFACES: [&str; 6] = ["roll", "pitch", "yaw", "x", "y", "z"];
+
+impl SummaryBuilder {
+    /// A builder for a run of `s` (which axes exist depends on the plant).
+    pub fn new(s: &Scenario) -> Self {
+        let axes = match &s.plant {
+            PlantConfig::Quadrotor(_) => {
+                let mut a = vec![];
+                if s.reference.is_position() {
+                    a.extend([("x", Source::Position(0)), ("y", Source::Position(1)), ("z", Source::Position(2))]);
+                }
+                a.extend([("roll", Source::Euler(0)), ("pitch", Source::Euler(1)), ("yaw", Source::Euler(2))]);
+                a
+            }
+            PlantConfig::SingleAxis(p) => vec![(p.axis.name(), Source::Euler(p.axis.index()))],
+            PlantConfig::Example(_) => vec![("x", Source::Position(0))],
+        };
+        let position = s.position.as_ref().filter(|_| s.reference.is_position());
+        Self {
+            scenario: s.name.clone(),
+            plant: s.plant.kind(),
+            attitude_law: s.attitude.law.name(),
+            position_law: position.map(|p| p.law.name()),
+            altitude_law: position.map(|p| p.altitude.name()),
+            axes,
+            states: Vec::new(),
+            references: Vec::new(),
+            pending: VecDeque::new(),
+            mask_in_effect: 0,
+            mask_since_ns: 0,
+            any: Episode::default(),
+            rotors: [Episode::default(); 4],
+            prev_rpm: None,
+            diff_sq: [0.0; 4],
+            diffs: 0,
+            surfaces: Default::default(),
+            has_rotors: matches!(s.plant, PlantConfig::Quadrotor(_)),
+        }
+    }
+
+    fn advance_saturation(&mut self, to_ns: u64) {
+        let dt = to_ns.saturating_sub(self.mask_since_ns);
+        if dt > 0 {
+            self.any.add(self.mask_in_effect != 0, dt);
+            for (i, r) in self.rotors.iter_mut().enumerate() {
+                r.add(self.mask_in_effect >> i & 1 == 1, dt);
+            }
+        }
+        self.mask_since_ns = to_ns;
+    }
+
+    /// The summary; `wall` adds the wall-clock figures.
+    pub fn finish(mut self, end: &RunEnd) -> Summary {
+        self.advance_saturation(end.end_ns);
+        let duration_s = ns_to_s(end.end_ns);
+        let share = |ns: u64| if end.end_ns > 0 { ns as f64 / end.end_ns as f64 } else { 0.0 };
+        let saturation = Saturation {
+            total_time_s: ns_to_s(self.any.total_ns),
+            share: share(self.any.total_ns),
+            longest_episode_s: ns_to_s(self.any.longest_ns),
+            per_rotor: if self.has_rotors {
+                self.rotors
+                    .iter()
+                    .map(|r| RotorSaturation { time_s: ns_to_s(r.total_ns), share: share(r.total_ns), longest_episode_s: ns_to_s(r.longest_ns) })
+                    .collect()
+            } else {
+                vec![]
+            },
+        };
+        let chattering = Chattering {
+            rotor_cmd_diff_rms_rpm: if self.has_rotors && self.diffs > 0 {
+                self.diff_sq.iter().map(|s| (s / self.diffs as f64).sqrt()).collect()
+            } else {
+                vec![]
+            },
+            surface_zero_crossings_per_s: SURFACES
+                .iter()
+                .zip(&self.surfaces)
+                .filter(|(_, z)| z.last_sign != 0.0)
+                .map(|(n, z)| (*n, if duration_s > 0.0 { z.count as f64 / duration_s } else { 0.0 }))
+                .collect(),
+        };
+        let axes = self.axes.iter().map(|(name, src)| (*name, self.axis(*src))).collect();
+        Summary {
+            schema: SUMMARY_SCHEMA,
+            scenario: self.scenario,
+            plant: self.plant,
+            attitude_law: self.attitude_law,
+            position_law: self.position_law,
+            altitude_law: self.altitude_law,
+            duration_s,
+            plant_steps: end.steps,
+            axes,
+            saturation,
+            chattering,
+            divergence: end.divergence.as_ref().map(|(at, reason)| DivergenceInfo { at_s: ns_to_s(*at), reason: reason.clone() }),
+            rejected_commands: end.rejected_commands,
+            wall: None,
+        }
+    }
+
+    fn axis(&self, src: Source) -> AxisMetrics {
+        let pick = |p: &[f64; 3], e: &[f64; 3]| match src {
+            Source::Position(i) => p[i],
+            Source::Euler(i) => e[i],
+        };
+        // Pair every state with the reference sampled at or before it.
+        let mut r = 0;
+        let mut pairs = Vec::with_capacity(self.states.len());
+        for (t, p, e) in &self.states {
+            while r + 1 < self.references.len() && self.references[r + 1].0 <= *t {
+                r += 1;
+            }
+            let reference = self.references.get(r).filter(|x| x.0 <= *t).map(|x| pick(&x.1, &x.2));
+            pairs.push((*t, pick(p, e), reference.unwrap_or(f64::NAN)));
+        }
+        let valid: Vec<_> = pairs.iter().filter(|p| p.2.is_finite()).copied().collect();
+        let rms_error = if valid.is_empty() { 0.0 } else { (valid.iter().map(|(_, y, r)| (r - y).powi(2)).sum::<f64>() / valid.len() as f64).sqrt() };
+        let final_reference = valid.last().map_or(0.0, |p| p.2);
+
+        // The analysis window starts at the last change of the reference (a step response).
+        let changes: Vec<usize> = (1..valid.len()).filter(|&i| valid[i].2 != valid[i - 1].2).collect();
+        let start = changes.last().copied().unwrap_or(0);
+        let end_t = valid.last().map_or(0, |p| p.0);
+        let piecewise_constant = changes.len() <= 20 && valid.get(start).is_none_or(|p| p.0 <= valid.first().map_or(0, |f| f.0) + (end_t - valid[0].0) / 2);
+        let window = &valid[start.min(valid.len())..];
+        let tail = ((window.len() as f64 * FINAL_WINDOW).ceil() as usize).clamp(1, window.len().max(1));
+        let final_value = if window.is_empty() { 0.0 } else { window[window.len() - tail..].iter().map(|p| p.1).sum::<f64>() / tail as f64 };
+        let mut m = AxisMetrics {
+            rise_time_s: None,
+            settling_time_s: None,
+            overshoot_pct: None,
+            final_value,
+            final_reference,
+            steady_state_error: final_reference - final_value,
+            rms_error,
+        };
+        if !piecewise_constant || window.len() < 2 {
+            return m;
+        }
+        let (t0, y0) = (window[0].0, window[0].1);
+        let change = final_value - y0;
+        // The demanded step: from where the axis was to where the reference then pointed. An axis
+        // whose reference never asked it to move (held yaw) has no step response.
+        let step_size = (window[0].2 - y0).abs();
+        if step_size < 1e-6 || change.abs() < 1e-9 {
+            return m;
+        }
+        let dir = change.signum();
+        let progress = |y: f64| (y - y0) / change;
+        let t10 = window.iter().find(|p| progress(p.1) >= 0.1).map(|p| p.0);
+        let t90 = window.iter().find(|p| progress(p.1) >= 0.9).map(|p| p.0);
+        if let (Some(a), Some(b)) = (t10, t90) {
+            m.rise_time_s = Some(ns_to_s(b - a));
+        }
+        let band = SETTLING_BAND * change.abs();
+        m.settling_time_s = Some(match window.iter().rposition(|p| (p.1 - final_value).abs() > band) {
+            Some(i) if i + 1 < window.len() => ns_to_s(window[i + 1].0 - t0),
+            Some(_) => ns_to_s(end_t - t0),
+            None => 0.0,
+        });
+        let peak = window.iter().map(|p| (p.1 - final_value) * dir).fold(0.0, f64::max);
+        m.overshoot_pct = Some(100.0 * peak / change.abs());
+        m
+    }
+}
+
+impl MessageSink for SummaryBuilder {
+    fn plant_state(&mut self, m: &PlantState) {
+        self.states.push((m.header.sim_time_ns, m.position_m, m.euler_rad));
+    }
+    fn reference(&mut self, m: &Reference) {
+        self.references.push((m.header.sim_time_ns, m.position_m, m.euler_rad));
+    }
+    fn rotor_command(&mut self, m: &RotorCommand) {
+        self.pending.push_back((m.header.seq, m.saturated_mask));
+        if let Some(prev) = self.prev_rpm {
+            for i in 0..4 {
+                self.diff_sq[i] += (m.rotor_rpm[i] - prev[i]).powi(2);
+            }
+            self.diffs += 1;
+        }
+        self.prev_rpm = Some(m.rotor_rpm);
+    }
+    fn actuation(&mut self, m: &Actuation) {
+        if m.effect_step == u64::MAX {
+            return;
+        }
+        while let Some(&(seq, mask)) = self.pending.front() {
+            if seq > m.cmd_seq {
+                break;
+            }
+            self.pending.pop_front();
+            if seq == m.cmd_seq {
+                self.advance_saturation(m.header.sim_time_ns);
+                self.mask_in_effect = mask;
+            }
+        }
+    }
+    fn attitude_internals(&mut self, m: &AttitudeInternals) {
+        self.surfaces[0].push(m.roll.s);
+        self.surfaces[1].push(m.pitch.s);
+        self.surfaces[2].push(m.yaw.s);
+    }
+    fn position_internals(&mut self, m: &PositionInternals) {
+        self.surfaces[3].push(m.x.s);
+        self.surfaces[4].push(m.y.s);
+        self.surfaces[5].push(m.z.s);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episodes() {
+        let mut e = Episode::default();
+        for on in [true, true, false, true, true, true, false] {
+            e.add(on, 10);
+        }
+        assert_eq!((e.total_ns, e.longest_ns), (50, 30));
+    }
+
+    #[test]
+    fn zero_crossings_ignore_exact_zeros() {
+        let mut z = ZeroCrossings::default();
+        for s in [1.0, 0.0, -1.0, -2.0, 0.0, 0.0, 3.0, 3.0] {
+            z.push(s);
+        }
+        assert_eq!(z.count, 2);
+    }
+}

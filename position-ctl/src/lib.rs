@@ -1,0 +1,150 @@
+//! The position loop's logic: x, y, altitude and yaw, and the reference trajectories.
+//!
+//! [`PositionController::update`] turns the state and a reference sample into an attitude
+//! setpoint (the contract between the loops, [`AttitudeSetpoint`]) and the internals of each
+//! axis. It owns the reference: it differentiates its attitude reference by backward difference
+//! at its own rate (zero on its first sample, so there is no derivative kick at start).
+//!
+//! ```
+//! use rig_contract::{scenario::Scenario, PlantState};
+//! let s = Scenario::from_toml(include_str!("../../scenarios/default.toml"), "default").unwrap();
+//! let mut ctl = position_ctl::PositionController::new(&s).unwrap();
+//! let r = position_ctl::reference::RefSample { position_m: [0.5, 0.0, 10.0], ..Default::default() };
+//! let state = PlantState { position_m: [0.0, 0.0, 10.0], ..Default::default() };
+//! let out = ctl.update(&state, &r, 0.01);
+//! assert!(out.setpoint.euler_ref_rad[1] > 0.0); // pitch forward toward +x
+//! ```
+
+pub mod law;
+pub mod reference;
+
+use law::{AxisModel, OuterLaw};
+use reference::RefSample;
+use rig_contract::msg::{setpoint_flags, AttitudeSetpoint, AxisInternals, PlantState};
+use rig_contract::scenario::{AxesOrOne, PositionLawConfig, Scenario};
+
+/// One sample's result (headers are the caller's).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PositionOutput {
+    pub setpoint: AttitudeSetpoint,
+    /// `[x, y, z]`.
+    pub internals: [AxisInternals; 3],
+}
+
+/// The outer loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PositionController {
+    laws: [OuterLaw; 3],
+    models: [AxisModel; 3],
+    gravity_m_s2: f64,
+    mass_kg: f64,
+    tilt_limit_rad: Option<f64>,
+    prev_ref: Option<[f64; 3]>,
+}
+
+impl PositionController {
+    /// The loop of a validated scenario; `None` when the scenario has no position loop.
+    pub fn new(s: &Scenario) -> Option<Self> {
+        let p = s.position.as_ref().filter(|_| s.reference.is_position())?;
+        let n = s.nominal_or_thesis();
+        let thrust = n.mass_kg * n.gravity_m_s2;
+        let models = std::array::from_fn(|i| AxisModel { mass_kg: n.mass_kg, thrust_n: thrust, drag_n_s_m: n.drag_n_s_m[i] });
+        let x = horizontal(&p.law, 0)?;
+        let y = horizontal(&p.law, 1)?;
+        let z = single(&p.altitude)?;
+        Some(Self {
+            laws: [x, y, z],
+            models,
+            gravity_m_s2: n.gravity_m_s2,
+            mass_kg: n.mass_kg,
+            tilt_limit_rad: p.tilt_limit_deg.map(f64::to_radians),
+            prev_ref: None,
+        })
+    }
+
+    /// One sample: state, reference, sample time in seconds.
+    pub fn update(&mut self, state: &PlantState, r: &RefSample, dt_s: f64) -> PositionOutput {
+        let mut out = PositionOutput::default();
+        let mut w = [0.0; 3];
+        for i in 0..3 {
+            let e = r.position_m[i] - state.position_m[i];
+            let e_dot = r.velocity_m_s[i] - state.velocity_m_s[i];
+            let step = self.laws[i].update(e, e_dot, state.velocity_m_s[i], &self.models[i], dt_s);
+            w[i] = step.w;
+            out.internals[i] = AxisInternals { e: step.e, e_dot: step.e_dot, s: step.s, u: step.w, u_applied: step.w };
+        }
+        // Earth-frame demand to attitude: at yaw psi, pitch = wx cos psi + wy sin psi,
+        // roll = wx sin psi - wy cos psi (at psi = 0: pitch = wx, roll = -wy; notes, ch. 6).
+        let (sp, cp) = state.euler_rad[2].sin_cos();
+        let mut pitch = w[0] * cp + w[1] * sp;
+        let mut roll = w[0] * sp - w[1] * cp;
+        if let Some(limit) = self.tilt_limit_rad {
+            let tilt = roll.hypot(pitch);
+            if tilt > limit {
+                let k = limit / tilt;
+                roll *= k;
+                pitch *= k;
+                out.setpoint.flags |= setpoint_flags::TILT_LIMITED;
+                // What was applied, in the earth frame.
+                for i in 0..2 {
+                    out.internals[i].u_applied = w[i] * k;
+                    let dir = (w[i] - out.internals[i].u_applied).signum() as i8;
+                    self.laws[i].set_saturation(dir);
+                }
+            } else {
+                self.laws[0].set_saturation(0);
+                self.laws[1].set_saturation(0);
+            }
+        }
+        let euler_ref = [roll, pitch, r.euler_rad[2]];
+        let rate = match self.prev_ref {
+            Some(prev) => std::array::from_fn(|i| (euler_ref[i] - prev[i]) / dt_s),
+            None => [0.0; 3],
+        };
+        self.prev_ref = Some(euler_ref);
+        out.setpoint.euler_ref_rad = euler_ref;
+        out.setpoint.euler_rate_ref_rad_s = rate;
+        out.setpoint.thrust_vertical_n = self.mass_kg * self.gravity_m_s2 * (1.0 + w[2]);
+        out
+    }
+
+    /// Clears integrals and the reference history.
+    pub fn reset(&mut self) {
+        for l in &mut self.laws {
+            l.reset();
+        }
+        self.prev_ref = None;
+    }
+}
+
+fn horizontal(cfg: &PositionLawConfig, axis: usize) -> Option<OuterLaw> {
+    fn pick<G>(g: &AxesOrOne<G>, axis: usize) -> Option<&G> {
+        match g {
+            AxesOrOne::Xy(xy) => Some(if axis == 0 { &xy.x } else { &xy.y }),
+            AxesOrOne::One(_) => None,
+        }
+    }
+    Some(match cfg {
+        PositionLawConfig::Pid(g) => OuterLaw::pid(pick(g, axis)?),
+        PositionLawConfig::CsmcSwitching(g) => OuterLaw::csmc_switching(pick(g, axis)?),
+        PositionLawConfig::Csmc(g) => OuterLaw::csmc(pick(g, axis)?),
+        PositionLawConfig::Agile(g) => OuterLaw::agile(pick(g, axis)?),
+        PositionLawConfig::CsmcIntegral(g) => OuterLaw::csmc_integral(pick(g, axis)?),
+    })
+}
+
+fn single(cfg: &PositionLawConfig) -> Option<OuterLaw> {
+    fn one<G>(g: &AxesOrOne<G>) -> Option<&G> {
+        match g {
+            AxesOrOne::One(g) => Some(g),
+            AxesOrOne::Xy(_) => None,
+        }
+    }
+    Some(match cfg {
+        PositionLawConfig::Pid(g) => OuterLaw::pid(one(g)?),
+        PositionLawConfig::CsmcSwitching(g) => OuterLaw::csmc_switching(one(g)?),
+        PositionLawConfig::Csmc(g) => OuterLaw::csmc(one(g)?),
+        PositionLawConfig::Agile(g) => OuterLaw::agile(one(g)?),
+        PositionLawConfig::CsmcIntegral(g) => OuterLaw::csmc_integral(one(g)?),
+    })
+}
