@@ -58,7 +58,8 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     summary.wall = Some(Wall { elapsed_s: elapsed, real_time_factor: summary.duration_s / elapsed.max(1e-12) });
 
     let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")?;
-    std::fs::write(&json_path, json + "\n").with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
+    std::fs::write(&json_path, json + "\n")
+        .with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
     print_summary(&summary);
     println!("summary: {}", json_path.display());
     Ok(if summary.divergence.is_some() { ExitCode::from(1) } else { ExitCode::SUCCESS })
@@ -69,7 +70,8 @@ fn default_run_dir(name: &str) -> PathBuf {
     let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let (d, s) = (secs / 86_400, secs % 86_400);
     let (y, m, day) = civil_from_days(d as i64);
-    let safe: String = name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
+    let safe: String =
+        name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
     PathBuf::from("runs").join(format!("{y:04}{m:02}{day:02}T{:02}{:02}{:02}Z-{safe}", s / 3600, s / 60 % 60, s % 60))
 }
 
@@ -99,7 +101,10 @@ fn print_summary(s: &Summary) {
         s.position_law.map_or(String::new(), |p| format!(", position {p}, altitude {}", s.altitude_law.unwrap_or("-"))),
         s.duration_s
     );
-    println!("{:<6} {:>10} {:>10} {:>10} {:>12} {:>12}", "axis", "rise", "settle", "overshoot", "ss error", "rms error");
+    println!(
+        "{:<6} {:>10} {:>10} {:>10} {:>12} {:>12}",
+        "axis", "rise", "settle", "overshoot", "ss error", "rms error"
+    );
     for (name, a) in &s.axes {
         println!(
             "{:<6} {:>10} {:>10} {:>10} {:>12.6} {:>12.6}",
@@ -112,7 +117,12 @@ fn print_summary(s: &Summary) {
         );
     }
     let sat = &s.saturation;
-    println!("rotor saturation: {:.3} s ({:.2} % of the run), longest {:.3} s", sat.total_time_s, 100.0 * sat.share, sat.longest_episode_s);
+    println!(
+        "rotor saturation: {:.3} s ({:.2} % of the run), longest {:.3} s",
+        sat.total_time_s,
+        100.0 * sat.share,
+        sat.longest_episode_s
+    );
     if !s.chattering.rotor_cmd_diff_rms_rpm.is_empty() {
         let r: Vec<String> = s.chattering.rotor_cmd_diff_rms_rpm.iter().map(|v| format!("{v:.1}")).collect();
         println!("chattering: rotor command first-difference RMS [{}] RPM", r.join(", "));

@@ -3,17 +3,19 @@
 //! Sign SMC, eq 4.10: `u = -k1 sgn(s) x^2 - k2 sgn(s) - a1 x`. On this first-order plant the
 //! printed surface `s = a e + e_dot` would put `u` inside `e_dot` (an algebraic loop); the proof
 //! (eq 4.15, `s_dot = a x_dot`) uses `sgn(s) = sgn(e)`, so the rig takes `s = e = x - x_ref`
-//! (docs/decisions/0002). PID (Tables 4.1-4.2): `e_dot` by backward difference at the loop rate.
+//! (docs/decisions/0002). PID (Tables 4.1-4.2): the same loop, `e_dot = x_dot = f(x) + u`, solved
+//! for `u` with the nominal `f(x) = a1 x + a2 x^2` (a backward difference of `e` instead makes the
+//! sampled loop unstable: with `kd = -2.5` each sample's change is -2.5 times the previous one).
 
 use rig_contract::msg::AxisInternals;
-use rig_contract::scenario::AttitudeLawConfig;
+use rig_contract::scenario::{AttitudeLawConfig, ErrorSign, PidGains};
 
-use crate::law::{sgn, Pid};
+use crate::law::{Pid, sgn};
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum ExampleLaw {
     Sign { k1: f64, k2: f64, a1: f64 },
-    Pid { pid: Pid, sign: f64, prev_e: Option<f64> },
+    Pid { pid: Pid, sign: f64, kd: f64, a1: f64, a2: f64 },
 }
 
 impl ExampleLaw {
@@ -21,12 +23,23 @@ impl ExampleLaw {
         match cfg {
             AttitudeLawConfig::ExampleSign(g) => Self::Sign { k1: g.k1, k2: g.k2, a1: g.a1 },
             AttitudeLawConfig::ExamplePid(g) => Self::Pid {
-                pid: Pid::new(g),
+                // The algebraic part (kd) is solved below; the Pid keeps kp, ki and the integral.
+                pid: Pid::new(&PidGains {
+                    kp: g.kp,
+                    ki: g.ki,
+                    kd: 0.0,
+                    error_sign: ErrorSign::MeasuredMinusReference,
+                    anti_windup: false,
+                    integral_limit: None,
+                    derivative_on: Default::default(),
+                }),
                 sign: match g.error_sign {
-                    rig_contract::scenario::ErrorSign::MeasuredMinusReference => 1.0,
-                    rig_contract::scenario::ErrorSign::ReferenceMinusMeasured => -1.0,
+                    ErrorSign::MeasuredMinusReference => 1.0,
+                    ErrorSign::ReferenceMinusMeasured => -1.0,
                 },
-                prev_e: None,
+                kd: g.kd,
+                a1: g.a1,
+                a2: g.a2,
             },
             other => panic!("`{}` is not an example-plant law; Scenario::validate rejects this", other.name()),
         }
@@ -41,19 +54,18 @@ impl ExampleLaw {
                 let u = -*k1 * sgn(s) * x * x - *k2 * sgn(s) - *a1 * x;
                 (u, AxisInternals { e, e_dot: 0.0, s, u, u_applied: u })
             }
-            Self::Pid { pid, sign, prev_e } => {
-                let e_dot = prev_e.map_or(0.0, |p| (e - p) / dt_s);
-                *prev_e = Some(e);
-                let u = pid.output(*sign * e, *sign * e_dot, dt_s);
-                (u, AxisInternals { e, e_dot, s: 0.0, u, u_applied: u })
+            Self::Pid { pid, sign, kd, a1, a2 } => {
+                let f = *a1 * x + *a2 * x * x;
+                let kp_ki = pid.output(*sign * e, 0.0, dt_s);
+                let u = (kp_ki + *kd * *sign * f) / (1.0 - *kd * *sign);
+                (u, AxisInternals { e, e_dot: f + u, s: 0.0, u, u_applied: u })
             }
         }
     }
 
     pub fn reset(&mut self) {
-        if let Self::Pid { pid, prev_e, .. } = self {
+        if let Self::Pid { pid, .. } = self {
             pid.reset();
-            *prev_e = None;
         }
     }
 }

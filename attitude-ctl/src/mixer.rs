@@ -37,7 +37,12 @@ impl Mixer {
     /// Eq 2.24 forward: the wrench of squared speeds.
     pub fn wrench(&self, w: [f64; 4]) -> [f64; 4] {
         let (kt, kq) = (self.thrust_coeff, self.torque_coeff);
-        [kt * (w[0] + w[1] + w[2] + w[3]), kt * (w[0] - w[1] - w[2] + w[3]), kt * (-w[0] + w[1] - w[2] + w[3]), kq * (-w[0] - w[1] + w[2] + w[3])]
+        [
+            kt * (w[0] + w[1] + w[2] + w[3]),
+            kt * (w[0] - w[1] - w[2] + w[3]),
+            kt * (-w[0] + w[1] - w[2] + w[3]),
+            kq * (-w[0] - w[1] + w[2] + w[3]),
+        ]
     }
 
     /// Mixes and clamps.
@@ -51,7 +56,12 @@ impl Mixer {
                 mask |= 1 << i;
             }
         }
-        Mixed { rotor_rpm_unclamped: unclamped, rotor_rpm: rpm, saturated_mask: mask, wrench_applied: self.wrench(rpm.map(|o| o * o)) }
+        Mixed {
+            rotor_rpm_unclamped: unclamped,
+            rotor_rpm: rpm,
+            saturated_mask: mask,
+            wrench_applied: self.wrench(rpm.map(|o| o * o)),
+        }
     }
 }
 
@@ -98,7 +108,8 @@ mod tests {
     fn exhaustive_clamp_combinations() {
         // Every rotor below, inside and above its range: the mask matches the clamp.
         for code in 0..81u32 {
-            let levels: [f64; 4] = std::array::from_fn(|i| [-1.0e6, 2.0e7, 6.0e7][((code / 3u32.pow(i as u32)) % 3) as usize]);
+            let levels: [f64; 4] =
+                std::array::from_fn(|i| [-1.0e6, 2.0e7, 6.0e7][((code / 3u32.pow(i as u32)) % 3) as usize]);
             let u = MIXER.wrench(levels);
             let m = MIXER.mix(u);
             for i in 0..4 {

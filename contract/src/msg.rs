@@ -215,7 +215,7 @@ mod tests {
 
     fn type_name<T: ZeroCopySend>() -> &'static str {
         // SAFETY: `type_name` only returns the string given to the derive.
-        unsafe { T::type_name() }
+        unsafe { <T as ZeroCopySend>::type_name() }
     }
 
     #[test]

@@ -335,7 +335,12 @@ pub struct DisturbanceChannel {
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum Varying {
     /// `amplitude sin(2 pi frequency_hz t + phase_rad)`.
-    Sinusoid { amplitude: f64, frequency_hz: f64, #[serde(default)] phase_rad: f64 },
+    Sinusoid {
+        amplitude: f64,
+        frequency_hz: f64,
+        #[serde(default)]
+        phase_rad: f64,
+    },
     /// Seeded band-limited noise in `[-amplitude, amplitude]`: random knots every
     /// `1 / (2 bandwidth_hz)`, joined by smoothstep, so it has no energy to speak of above the
     /// bandwidth and never exceeds the bound.
@@ -413,7 +418,7 @@ pub enum AttitudeLawConfig {
     /// Sign SMC of the chapter 4.2 example plant, eq 4.10 (example plant only).
     ExampleSign(ExampleSignGains),
     /// PID of the chapter 4.2 example plant, Tables 4.1/4.2 (example plant only).
-    ExamplePid(PidGains),
+    ExamplePid(ExamplePidGains),
 }
 
 impl AttitudeLawConfig {
@@ -457,6 +462,38 @@ pub struct PidGains {
     /// Clamp on `|ki int(e)|`, in output units (> 0). Absent: unbounded (the thesis).
     #[serde(default)]
     pub integral_limit: Option<f64>,
+    /// What the derivative acts on (default `error`: the notes' reading; `measurement` makes the
+    /// Table 7.3 cascade unstable even linearised).
+    #[serde(default)]
+    pub derivative_on: DerivativeOn,
+}
+
+/// What a PID differentiates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DerivativeOn {
+    /// The error's rate: `rate - reference rate` (no kick, with the reference differentiated by
+    /// the loop that owns it).
+    #[default]
+    Error,
+    /// The measured rate alone (the reference's rate is ignored).
+    Measurement,
+}
+
+/// PID of the chapter 4.2 example plant. On this first-order plant `e_dot = x_dot` contains `u`
+/// itself, so the law is solved for `u` with the nominal model `f(x) = a1 x + a2 x^2`:
+/// `u = (kp e + ki int(e) + kd sigma f(x)) / (1 - kd sigma)`, `sigma` the error sign.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExamplePidGains {
+    pub kp: f64,
+    pub ki: f64,
+    pub kd: f64,
+    pub error_sign: ErrorSign,
+    /// Nominal linear coefficient (thesis: 1).
+    pub a1: f64,
+    /// Nominal quadratic coefficient (thesis: 1).
+    pub a2: f64,
 }
 
 /// Sign convention of a PID's error.
@@ -644,15 +681,37 @@ pub struct CsmcIntegralGains {
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum ReferenceConfig {
     /// Hold one position.
-    Hold { position_m: [f64; 3], #[serde(default)] yaw_rad: f64 },
+    Hold {
+        position_m: [f64; 3],
+        #[serde(default)]
+        yaw_rad: f64,
+    },
     /// Jump from `from_m` to `to_m` at `at_s`.
-    Step { from_m: [f64; 3], to_m: [f64; 3], at_s: f64, #[serde(default)] yaw_rad: f64 },
+    Step {
+        from_m: [f64; 3],
+        to_m: [f64; 3],
+        at_s: f64,
+        #[serde(default)]
+        yaw_rad: f64,
+    },
     /// Piecewise-constant positions; each point holds from its `at_s` on (the first at 0).
     Waypoints { points: Vec<Waypoint> },
     /// A horizontal circle starting at `center + (radius, 0, 0)`, counter-clockwise.
-    Circle { center_m: [f64; 3], radius_m: f64, period_s: f64, #[serde(default)] yaw_rad: f64 },
+    Circle {
+        center_m: [f64; 3],
+        radius_m: f64,
+        period_s: f64,
+        #[serde(default)]
+        yaw_rad: f64,
+    },
     /// A horizontal figure-eight (Gerono lemniscate) of half-width `size_m`.
-    FigureEight { center_m: [f64; 3], size_m: f64, period_s: f64, #[serde(default)] yaw_rad: f64 },
+    FigureEight {
+        center_m: [f64; 3],
+        size_m: f64,
+        period_s: f64,
+        #[serde(default)]
+        yaw_rad: f64,
+    },
     /// A direct attitude reference (no position loop): `[roll, pitch, yaw]` from `from_rad` to
     /// `to_rad` at `at_s`. For the single-axis model, or the 6-DOF plant flown on its inner loop
     /// with hover thrust.
@@ -830,7 +889,10 @@ impl Scenario {
         v.check(t.step_ns > 0, &format!("{plant_path}.step_ns"), || "must be > 0".into());
         let plant_period = period_ns(t.rate_hz);
         match plant_period {
-            None => v.fail(&format!("{plant_path}.rate_hz"), format!("{} Hz does not divide a second into whole nanoseconds", t.rate_hz)),
+            None => v.fail(
+                &format!("{plant_path}.rate_hz"),
+                format!("{} Hz does not divide a second into whole nanoseconds", t.rate_hz),
+            ),
             Some(p) if t.step_ns > 0 && p % t.step_ns != 0 => v.fail(
                 &format!("{plant_path}.rate_hz"),
                 format!("the plant period ({p} ns) must be a whole number of plant steps ({} ns)", t.step_ns),
@@ -839,16 +901,20 @@ impl Scenario {
         }
         match s_to_ns(self.duration_s) {
             Some(d) if d > 0 && t.step_ns > 0 && d % t.step_ns == 0 => {}
-            Some(d) if d > 0 => v.fail("duration_s", format!("must be a whole number of plant steps ({} ns)", t.step_ns)),
+            Some(d) if d > 0 => {
+                v.fail("duration_s", format!("must be a whole number of plant steps ({} ns)", t.step_ns))
+            }
             _ => v.fail("duration_s", format!("must be > 0 s (got {})", self.duration_s)),
         }
-        let loop_rate = |rate: u32, path: &str, v: &mut Validator| match (period_ns(rate), plant_period) {
+        let loop_rate = |rate: u32, path: &str, v: &mut Validator| {
+            match (period_ns(rate), plant_period) {
             (None, _) => v.fail(path, format!("{rate} Hz does not divide a second into whole nanoseconds")),
             (Some(p), Some(pp)) if p % pp != 0 => v.fail(
                 path,
                 format!("the loop period ({p} ns) must be a whole number of plant periods ({pp} ns): a loop reads published states"),
             ),
             _ => {}
+        }
         };
         loop_rate(self.attitude.rate_hz, "attitude.rate_hz", &mut v);
         if let Some(p) = &self.position {
@@ -872,15 +938,21 @@ impl Scenario {
                 }
                 let i = &q.initial;
                 v.finite_all(&i.position_m, &format!("{b}.initial.position_m"));
-                v.check(i.position_m[2] >= 0.0, &format!("{b}.initial.position_m"), || "z must be >= 0 (the ground is z = 0)".into());
+                v.check(i.position_m[2] >= 0.0, &format!("{b}.initial.position_m"), || {
+                    "z must be >= 0 (the ground is z = 0)".into()
+                });
                 v.finite_all(&i.velocity_m_s, &format!("{b}.initial.velocity_m_s"));
                 v.finite_all(&i.euler_rad, &format!("{b}.initial.euler_rad"));
-                v.check(i.euler_rad[1].abs() < 1.5, &format!("{b}.initial.euler_rad"), || "|pitch| must be < 1.5 rad".into());
+                v.check(i.euler_rad[1].abs() < 1.5, &format!("{b}.initial.euler_rad"), || {
+                    "|pitch| must be < 1.5 rad".into()
+                });
                 v.finite_all(&i.body_rate_rad_s, &format!("{b}.initial.body_rate_rad_s"));
                 if let Some(r) = &i.rotor_rpm {
-                    v.check(r.iter().all(|w| (0.0..=q.rotor_max_rpm).contains(w)), &format!("{b}.initial.rotor_rpm"), || {
-                        format!("each must be within [0, {}]", q.rotor_max_rpm)
-                    });
+                    v.check(
+                        r.iter().all(|w| (0.0..=q.rotor_max_rpm).contains(w)),
+                        &format!("{b}.initial.rotor_rpm"),
+                        || format!("each must be within [0, {}]", q.rotor_max_rpm),
+                    );
                 }
             }
             PlantConfig::SingleAxis(p) => {
@@ -968,7 +1040,9 @@ impl Scenario {
                 });
                 self.check_axis_gains(&mut v, &[Axis::Roll, Axis::Pitch, Axis::Yaw]);
                 if self.reference.is_position() {
-                    v.check(self.position.is_some(), "position", || "a position reference needs a [position] loop".into());
+                    v.check(self.position.is_some(), "position", || {
+                        "a position reference needs a [position] loop".into()
+                    });
                 }
             }
         }
@@ -996,7 +1070,9 @@ impl Scenario {
             ReferenceConfig::Step { from_m, to_m, at_s, yaw_rad } => {
                 v.finite_all(from_m, "reference.step.from_m");
                 v.finite_all(to_m, "reference.step.to_m");
-                v.check(at_s.is_finite() && *at_s >= 0.0, "reference.step.at_s", || format!("must be >= 0 (got {at_s})"));
+                v.check(at_s.is_finite() && *at_s >= 0.0, "reference.step.at_s", || {
+                    format!("must be >= 0 (got {at_s})")
+                });
                 v.finite(*yaw_rad, "reference.step.yaw_rad");
             }
             ReferenceConfig::Waypoints { points } => {
@@ -1024,12 +1100,16 @@ impl Scenario {
             ReferenceConfig::AttitudeStep { from_rad, to_rad, at_s } => {
                 v.finite_all(from_rad, "reference.attitude_step.from_rad");
                 v.finite_all(to_rad, "reference.attitude_step.to_rad");
-                v.check(at_s.is_finite() && *at_s >= 0.0, "reference.attitude_step.at_s", || format!("must be >= 0 (got {at_s})"));
+                v.check(at_s.is_finite() && *at_s >= 0.0, "reference.attitude_step.at_s", || {
+                    format!("must be >= 0 (got {at_s})")
+                });
             }
             ReferenceConfig::ScalarStep { from, to, at_s } => {
                 v.finite(*from, "reference.scalar_step.from");
                 v.finite(*to, "reference.scalar_step.to");
-                v.check(at_s.is_finite() && *at_s >= 0.0, "reference.scalar_step.at_s", || format!("must be >= 0 (got {at_s})"));
+                v.check(at_s.is_finite() && *at_s >= 0.0, "reference.scalar_step.at_s", || {
+                    format!("must be >= 0 (got {at_s})")
+                });
             }
         }
         let _ = dur;
@@ -1052,44 +1132,65 @@ impl Scenario {
             let path = format!("{base}.{}", axis.name());
             let present = match law {
                 AttitudeLawConfig::Pid(g) => g.get(axis).map(|g| check_pid(v, g, &path)).is_some(),
-                AttitudeLawConfig::SignExact(g) => g.get(axis).map(|g| {
-                    v.positive(g.a, &format!("{path}.a"));
-                    v.non_negative(g.k, &format!("{path}.k"));
-                }).is_some(),
-                AttitudeLawConfig::SignRobust(g) => g.get(axis).map(|g| {
-                    v.positive(g.a, &format!("{path}.a"));
-                    v.non_negative(g.k1, &format!("{path}.k1"));
-                    v.non_negative(g.k2, &format!("{path}.k2"));
-                }).is_some(),
-                AttitudeLawConfig::Sat(g) => g.get(axis).map(|g| {
-                    v.positive(g.a, &format!("{path}.a"));
-                    v.non_negative(g.k, &format!("{path}.k"));
-                    v.positive(g.eps, &format!("{path}.eps"));
-                }).is_some(),
-                AttitudeLawConfig::SatRobust(g) => g.get(axis).map(|g| {
-                    v.positive(g.a, &format!("{path}.a"));
-                    v.non_negative(g.k1, &format!("{path}.k1"));
-                    v.non_negative(g.k2, &format!("{path}.k2"));
-                    v.positive(g.eps, &format!("{path}.eps"));
-                }).is_some(),
-                AttitudeLawConfig::Approx(g) => g.get(axis).map(|g| {
-                    v.positive(g.a, &format!("{path}.a"));
-                    v.non_negative(g.k, &format!("{path}.k"));
-                    v.positive(g.eps2, &format!("{path}.eps2"));
-                }).is_some(),
-                AttitudeLawConfig::Mixed(g) => g.get(axis).map(|g| {
-                    v.positive(g.a, &format!("{path}.a"));
-                    v.non_negative(g.k1a, &format!("{path}.k1a"));
-                    v.non_negative(g.k1b, &format!("{path}.k1b"));
-                    v.non_negative(g.k2, &format!("{path}.k2"));
-                    v.positive(g.eps, &format!("{path}.eps"));
-                }).is_some(),
-                AttitudeLawConfig::Ch7(g) => g.get(axis).map(|g| {
-                    v.positive(g.a, &format!("{path}.a"));
-                    v.non_negative(g.k1, &format!("{path}.k1"));
-                    v.non_negative(g.k2, &format!("{path}.k2"));
-                    v.positive(g.eps, &format!("{path}.eps"));
-                }).is_some(),
+                AttitudeLawConfig::SignExact(g) => g
+                    .get(axis)
+                    .map(|g| {
+                        v.positive(g.a, &format!("{path}.a"));
+                        v.non_negative(g.k, &format!("{path}.k"));
+                    })
+                    .is_some(),
+                AttitudeLawConfig::SignRobust(g) => g
+                    .get(axis)
+                    .map(|g| {
+                        v.positive(g.a, &format!("{path}.a"));
+                        v.non_negative(g.k1, &format!("{path}.k1"));
+                        v.non_negative(g.k2, &format!("{path}.k2"));
+                    })
+                    .is_some(),
+                AttitudeLawConfig::Sat(g) => g
+                    .get(axis)
+                    .map(|g| {
+                        v.positive(g.a, &format!("{path}.a"));
+                        v.non_negative(g.k, &format!("{path}.k"));
+                        v.positive(g.eps, &format!("{path}.eps"));
+                    })
+                    .is_some(),
+                AttitudeLawConfig::SatRobust(g) => g
+                    .get(axis)
+                    .map(|g| {
+                        v.positive(g.a, &format!("{path}.a"));
+                        v.non_negative(g.k1, &format!("{path}.k1"));
+                        v.non_negative(g.k2, &format!("{path}.k2"));
+                        v.positive(g.eps, &format!("{path}.eps"));
+                    })
+                    .is_some(),
+                AttitudeLawConfig::Approx(g) => g
+                    .get(axis)
+                    .map(|g| {
+                        v.positive(g.a, &format!("{path}.a"));
+                        v.non_negative(g.k, &format!("{path}.k"));
+                        v.positive(g.eps2, &format!("{path}.eps2"));
+                    })
+                    .is_some(),
+                AttitudeLawConfig::Mixed(g) => g
+                    .get(axis)
+                    .map(|g| {
+                        v.positive(g.a, &format!("{path}.a"));
+                        v.non_negative(g.k1a, &format!("{path}.k1a"));
+                        v.non_negative(g.k1b, &format!("{path}.k1b"));
+                        v.non_negative(g.k2, &format!("{path}.k2"));
+                        v.positive(g.eps, &format!("{path}.eps"));
+                    })
+                    .is_some(),
+                AttitudeLawConfig::Ch7(g) => g
+                    .get(axis)
+                    .map(|g| {
+                        v.positive(g.a, &format!("{path}.a"));
+                        v.non_negative(g.k1, &format!("{path}.k1"));
+                        v.non_negative(g.k2, &format!("{path}.k2"));
+                        v.positive(g.eps, &format!("{path}.eps"));
+                    })
+                    .is_some(),
                 AttitudeLawConfig::ExampleSign(_) | AttitudeLawConfig::ExamplePid(_) => true,
             };
             if !present {
@@ -1102,7 +1203,13 @@ impl Scenario {
             v.finite(g.a1, &format!("{base}.a1"));
         }
         if let AttitudeLawConfig::ExamplePid(g) = law {
-            check_pid(v, g, &base);
+            for (x, f) in [(g.kp, "kp"), (g.ki, "ki"), (g.kd, "kd"), (g.a1, "a1"), (g.a2, "a2")] {
+                v.finite(x, &format!("{base}.{f}"));
+            }
+            let sigma = if g.error_sign == ErrorSign::MeasuredMinusReference { 1.0 } else { -1.0 };
+            v.check((1.0 - g.kd * sigma).abs() > 1e-9, &format!("{base}.kd"), || {
+                "with this kd and error sign the algebraic loop u = ... + kd e_dot(u) has no solution".into()
+            });
         }
     }
 }

@@ -18,12 +18,5 @@ pub const POSITION_INTERNALS: &str = "position/internals";
 pub const REFERENCE: &str = "position/reference";
 
 /// Every topic, in a fixed order (what the recorder subscribes to).
-pub const ALL: [&str; 7] = [
-    PLANT_STATE,
-    PLANT_ACTUATION,
-    ROTOR_COMMAND,
-    ATTITUDE_INTERNALS,
-    ATTITUDE_SETPOINT,
-    POSITION_INTERNALS,
-    REFERENCE,
-];
+pub const ALL: [&str; 7] =
+    [PLANT_STATE, PLANT_ACTUATION, ROTOR_COMMAND, ATTITUDE_INTERNALS, ATTITUDE_SETPOINT, POSITION_INTERNALS, REFERENCE];

@@ -199,6 +199,7 @@ pub struct SummaryBuilder {
     diff_sq: [f64; 4],
     diffs: u64,
     surfaces: [ZeroCrossings; 6],
+    surface_names: [&'static str; 6],
     has_rotors: bool,
 }
 
@@ -244,6 +245,12 @@ impl SummaryBuilder {
             diff_sq: [0.0; 4],
             diffs: 0,
             surfaces: Default::default(),
+            // The example plant's law sits in the attitude loop's first slot; its state is `x`.
+            surface_names: if matches!(s.plant, PlantConfig::Example(_)) {
+                ["x", "-", "-", "-", "-", "-"]
+            } else {
+                SURFACES
+            },
             has_rotors: matches!(s.plant, PlantConfig::Quadrotor(_)),
         }
     }
@@ -271,7 +278,11 @@ impl SummaryBuilder {
             per_rotor: if self.has_rotors {
                 self.rotors
                     .iter()
-                    .map(|r| RotorSaturation { time_s: ns_to_s(r.total_ns), share: share(r.total_ns), longest_episode_s: ns_to_s(r.longest_ns) })
+                    .map(|r| RotorSaturation {
+                        time_s: ns_to_s(r.total_ns),
+                        share: share(r.total_ns),
+                        longest_episode_s: ns_to_s(r.longest_ns),
+                    })
                     .collect()
             } else {
                 vec![]
@@ -283,7 +294,8 @@ impl SummaryBuilder {
             } else {
                 vec![]
             },
-            surface_zero_crossings_per_s: SURFACES
+            surface_zero_crossings_per_s: self
+                .surface_names
                 .iter()
                 .zip(&self.surfaces)
                 .filter(|(_, z)| z.last_sign != 0.0)
@@ -303,7 +315,10 @@ impl SummaryBuilder {
             axes,
             saturation,
             chattering,
-            divergence: end.divergence.as_ref().map(|(at, reason)| DivergenceInfo { at_s: ns_to_s(*at), reason: reason.clone() }),
+            divergence: end
+                .divergence
+                .as_ref()
+                .map(|(at, reason)| DivergenceInfo { at_s: ns_to_s(*at), reason: reason.clone() }),
             rejected_commands: end.rejected_commands,
             wall: None,
         }
@@ -325,17 +340,26 @@ impl SummaryBuilder {
             pairs.push((*t, pick(p, e), reference.unwrap_or(f64::NAN)));
         }
         let valid: Vec<_> = pairs.iter().filter(|p| p.2.is_finite()).copied().collect();
-        let rms_error = if valid.is_empty() { 0.0 } else { (valid.iter().map(|(_, y, r)| (r - y).powi(2)).sum::<f64>() / valid.len() as f64).sqrt() };
+        let rms_error = if valid.is_empty() {
+            0.0
+        } else {
+            (valid.iter().map(|(_, y, r)| (r - y).powi(2)).sum::<f64>() / valid.len() as f64).sqrt()
+        };
         let final_reference = valid.last().map_or(0.0, |p| p.2);
 
         // The analysis window starts at the last change of the reference (a step response).
         let changes: Vec<usize> = (1..valid.len()).filter(|&i| valid[i].2 != valid[i - 1].2).collect();
         let start = changes.last().copied().unwrap_or(0);
         let end_t = valid.last().map_or(0, |p| p.0);
-        let piecewise_constant = changes.len() <= 20 && valid.get(start).is_none_or(|p| p.0 <= valid.first().map_or(0, |f| f.0) + (end_t - valid[0].0) / 2);
+        let piecewise_constant = changes.len() <= 20
+            && valid.get(start).is_none_or(|p| p.0 <= valid.first().map_or(0, |f| f.0) + (end_t - valid[0].0) / 2);
         let window = &valid[start.min(valid.len())..];
         let tail = ((window.len() as f64 * FINAL_WINDOW).ceil() as usize).clamp(1, window.len().max(1));
-        let final_value = if window.is_empty() { 0.0 } else { window[window.len() - tail..].iter().map(|p| p.1).sum::<f64>() / tail as f64 };
+        let final_value = if window.is_empty() {
+            0.0
+        } else {
+            window[window.len() - tail..].iter().map(|p| p.1).sum::<f64>() / tail as f64
+        };
         let mut m = AxisMetrics {
             rise_time_s: None,
             settling_time_s: None,

@@ -53,7 +53,9 @@ impl Disturbance {
         self.bias
             + match &mut self.kind {
                 Kind::None => 0.0,
-                Kind::Sinusoid { amplitude, omega_rad_s, phase_rad } => *amplitude * (*omega_rad_s * ns_to_s(t_ns) + *phase_rad).sin(),
+                Kind::Sinusoid { amplitude, omega_rad_s, phase_rad } => {
+                    *amplitude * (*omega_rad_s * ns_to_s(t_ns) + *phase_rad).sin()
+                }
                 Kind::Noise { amplitude, knot_s, seed, stream, cache } => {
                     let u = ns_to_s(t_ns) / *knot_s;
                     let knot = u.floor() as u64;
@@ -104,7 +106,10 @@ mod tests {
 
     #[test]
     fn sinusoid_value() {
-        let cfg = DisturbanceChannel { bias: 1.0, varying: Some(Varying::Sinusoid { amplitude: 0.5, frequency_hz: 1.0, phase_rad: 0.0 }) };
+        let cfg = DisturbanceChannel {
+            bias: 1.0,
+            varying: Some(Varying::Sinusoid { amplitude: 0.5, frequency_hz: 1.0, phase_rad: 0.0 }),
+        };
         let mut d = Disturbance::new(&cfg, 0, 0);
         assert!((d.at(250_000_000) - 1.5).abs() < 1e-12);
         assert!((d.at(0) - 1.0).abs() < 1e-12);

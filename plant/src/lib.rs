@@ -12,15 +12,13 @@
 //! assert!(plant.state_msg(1, Default::default()).position_m[2] > 9.9);
 //! ```
 
-
-
 pub mod disturbance;
 pub mod quadrotor;
 pub mod reduced;
 pub mod rk4;
 
 use nalgebra::SVector;
-use rig_contract::msg::{state_flags, Header, PlantState, RotorCommand, NO_SEQ};
+use rig_contract::msg::{Header, NO_SEQ, PlantState, RotorCommand, state_flags};
 use rig_contract::scenario::{Axis, PlantConfig, Scenario};
 use rig_contract::time::ns_to_s;
 
@@ -67,13 +65,14 @@ impl Plant {
     /// The plant of a validated scenario, at its initial state.
     pub fn new(s: &Scenario) -> Self {
         let d = &s.disturbance;
-        let disturbances: [Disturbance; 7] = [&d.outer.x, &d.outer.y, &d.outer.z, &d.inner.roll, &d.inner.pitch, &d.inner.yaw, &d.example]
-            .iter()
-            .enumerate()
-            .map(|(i, c)| Disturbance::new(c, s.seed, i as u64))
-            .collect::<Vec<_>>()
-            .try_into()
-            .expect("seven channels");
+        let disturbances: [Disturbance; 7] =
+            [&d.outer.x, &d.outer.y, &d.outer.z, &d.inner.roll, &d.inner.pitch, &d.inner.yaw, &d.example]
+                .iter()
+                .enumerate()
+                .map(|(i, c)| Disturbance::new(c, s.seed, i as u64))
+                .collect::<Vec<_>>()
+                .try_into()
+                .expect("seven channels");
         let model = match &s.plant {
             PlantConfig::Quadrotor(q) => Model::Quadrotor(Quadrotor::new(q)),
             PlantConfig::SingleAxis(p) => Model::SingleAxis(
@@ -138,7 +137,11 @@ impl Plant {
         let wrench = self.command.map_or([0.0; 4], |c| c.wrench_demand);
         match &mut self.model {
             Model::Quadrotor(q) => {
-                let inputs = QuadInputs { rotor_cmd_rpm: self.rotor_cmd_rpm, d1_m_s2: [d[0], d[1], d[2]], d2_rad_s2: [d[3], d[4], d[5]] };
+                let inputs = QuadInputs {
+                    rotor_cmd_rpm: self.rotor_cmd_rpm,
+                    d1_m_s2: [d[0], d[1], d[2]],
+                    d2_rad_s2: [d[3], d[4], d[5]],
+                };
                 q.step(&inputs, h_s);
             }
             Model::SingleAxis(m, axis) => m.step(wrench[axis.index() + 1], d[3 + axis.index()], h_s),

@@ -206,10 +206,12 @@ fn derivative(p: &QuadParams, u: &QuadInputs, x: &StateVec) -> StateVec {
     let (qw, qx, qy, qz) = (x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3]);
     // Third column of R (body z in the earth frame), exact for a quaternion of any norm.
     let n2 = qw * qw + qx * qx + qy * qy + qz * qz;
-    let body_z = Vector3::new(2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), qw * qw - qx * qx - qy * qy + qz * qz) / n2;
+    let body_z =
+        Vector3::new(2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), qw * qw - qx * qx - qy * qy + qz * qz) / n2;
     let vel = Vector3::new(x[VEL], x[VEL + 1], x[VEL + 2]);
     let drag = Vector3::new(p.drag_n_s_m[0] * vel.x, p.drag_n_s_m[1] * vel.y, p.drag_n_s_m[2] * vel.z);
-    let acc = (body_z * u1 - drag) / p.mass_kg + Vector3::new(u.d1_m_s2[0], u.d1_m_s2[1], u.d1_m_s2[2] - p.gravity_m_s2);
+    let acc =
+        (body_z * u1 - drag) / p.mass_kg + Vector3::new(u.d1_m_s2[0], u.d1_m_s2[1], u.d1_m_s2[2] - p.gravity_m_s2);
 
     let (pr, qr, rr) = (x[RATE], x[RATE + 1], x[RATE + 2]);
     let [jx, jy, jz] = p.inertia_kg_m2;
@@ -300,7 +302,8 @@ mod tests {
         for (delta, axis) in [([1.0, -1.0, -1.0, 1.0], 0), ([-1.0, 1.0, -1.0, 1.0], 1), ([-1.0, -1.0, 1.0, 1.0], 2)] {
             let mut q = Quadrotor::new(&plant(airborne()));
             let hover = q.params.hover_rpm();
-            let inputs = QuadInputs { rotor_cmd_rpm: std::array::from_fn(|i| hover + 50.0 * delta[i]), ..Default::default() };
+            let inputs =
+                QuadInputs { rotor_cmd_rpm: std::array::from_fn(|i| hover + 50.0 * delta[i]), ..Default::default() };
             q.step(&inputs, H);
             assert!(q.body_rate_rad_s()[axis] > 0.0, "axis {axis}: {:?}", q.body_rate_rad_s());
         }

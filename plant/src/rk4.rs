@@ -5,7 +5,11 @@ use nalgebra::SVector;
 /// One RK4 step of `x_dot = f(x)` over `h` seconds; inputs are held over the step (zero-order
 /// hold), so `f` takes no time argument.
 #[inline]
-pub fn rk4<const N: usize>(x: &SVector<f64, N>, h: f64, mut f: impl FnMut(&SVector<f64, N>) -> SVector<f64, N>) -> SVector<f64, N> {
+pub fn rk4<const N: usize>(
+    x: &SVector<f64, N>,
+    h: f64,
+    mut f: impl FnMut(&SVector<f64, N>) -> SVector<f64, N>,
+) -> SVector<f64, N> {
     let k1 = f(x);
     let k2 = f(&(x + k1 * (0.5 * h)));
     let k3 = f(&(x + k2 * (0.5 * h)));

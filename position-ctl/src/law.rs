@@ -3,8 +3,10 @@
 //! `e = reference - position`, `e_dot = reference rate - velocity`, `T = m0 g`. The output `w` is
 //! dimensionless: an angle reference for x and y, a fractional collective for altitude.
 
-use attitude_ctl::law::{sat, sgn, Pid};
-use rig_contract::scenario::{AgileGains, CsmcGains, CsmcIntegralGains, CsmcSwitchingGains, ErrorSign, PidGains};
+use attitude_ctl::law::{Pid, sat, sgn};
+use rig_contract::scenario::{
+    AgileGains, CsmcGains, CsmcIntegralGains, CsmcSwitchingGains, DerivativeOn, ErrorSign, PidGains,
+};
 
 /// The nominal model one axis needs.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -67,7 +69,10 @@ impl OuterLaw {
         let drag = m.drag_n_s_m / m.thrust_n * x_dot;
         let m_over_t = m.mass_kg / m.thrust_n;
         let (s, w) = match self {
-            Self::Pid { pid, sign } => (0.0, pid.output(*sign * e, *sign * e_dot, dt_s)),
+            Self::Pid { pid, sign } => {
+                let rate = if pid.derivative_on() == DerivativeOn::Measurement { -x_dot } else { e_dot };
+                (0.0, pid.output(*sign * e, *sign * rate, dt_s))
+            }
             Self::CsmcSwitching { a2, k3, l } => {
                 let s = *a2 * e + e_dot;
                 (s, *k3 * s + m_over_t * *a2 * e_dot + m_over_t * *l * sgn(s) + drag)
@@ -119,7 +124,15 @@ mod tests {
 
     fn laws() -> Vec<OuterLaw> {
         vec![
-            OuterLaw::pid(&PidGains { kp: 0.2, ki: 0.05, kd: 0.1, error_sign: ErrorSign::ReferenceMinusMeasured, anti_windup: false, integral_limit: None }),
+            OuterLaw::pid(&PidGains {
+                kp: 0.2,
+                ki: 0.05,
+                kd: 0.1,
+                error_sign: ErrorSign::ReferenceMinusMeasured,
+                anti_windup: false,
+                integral_limit: None,
+                derivative_on: DerivativeOn::Error,
+            }),
             OuterLaw::csmc_switching(&CsmcSwitchingGains { a2: 1.5, k3: 0.6, disturbance_bound: 0.5 }),
             OuterLaw::csmc(&CsmcGains { a2: 1.5, k3: 0.6, k4: 2.25, robust: None }),
             OuterLaw::agile(&AgileGains { a2: 0.2, a3: 1.0, k3: 8.0, k4: 0.1 }),
@@ -165,7 +178,8 @@ mod tests {
     #[test]
     fn integral_removes_the_offset() {
         // A constant error keeps growing the integral term until its clamp.
-        let mut law = OuterLaw::csmc_integral(&CsmcIntegralGains { a2: 1.5, k3: 0.0, k4: 0.0, ki: 0.1, integral_limit: 0.2 });
+        let mut law =
+            OuterLaw::csmc_integral(&CsmcIntegralGains { a2: 1.5, k3: 0.0, k4: 0.0, ki: 0.1, integral_limit: 0.2 });
         let first = law.update(0.1, 0.0, 0.0, &M, DT).w;
         let mut last = first;
         for _ in 0..100_000 {

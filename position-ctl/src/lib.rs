@@ -20,7 +20,7 @@ pub mod reference;
 
 use law::{AxisModel, OuterLaw};
 use reference::RefSample;
-use rig_contract::msg::{setpoint_flags, AttitudeSetpoint, AxisInternals, PlantState};
+use rig_contract::msg::{AttitudeSetpoint, AxisInternals, PlantState, setpoint_flags};
 use rig_contract::scenario::{AxesOrOne, PositionLawConfig, Scenario};
 
 /// One sample's result (headers are the caller's).
@@ -48,7 +48,8 @@ impl PositionController {
         let p = s.position.as_ref().filter(|_| s.reference.is_position())?;
         let n = s.nominal_or_thesis();
         let thrust = n.mass_kg * n.gravity_m_s2;
-        let models = std::array::from_fn(|i| AxisModel { mass_kg: n.mass_kg, thrust_n: thrust, drag_n_s_m: n.drag_n_s_m[i] });
+        let models =
+            std::array::from_fn(|i| AxisModel { mass_kg: n.mass_kg, thrust_n: thrust, drag_n_s_m: n.drag_n_s_m[i] });
         let x = horizontal(&p.law, 0)?;
         let y = horizontal(&p.law, 1)?;
         let z = single(&p.altitude)?;

@@ -77,7 +77,12 @@ mod tests {
 
     #[test]
     fn circle_velocity_is_the_derivative() {
-        let t = Trajectory::new(&ReferenceConfig::Circle { center_m: [0.0, 0.0, 10.0], radius_m: 2.0, period_s: 8.0, yaw_rad: 0.0 });
+        let t = Trajectory::new(&ReferenceConfig::Circle {
+            center_m: [0.0, 0.0, 10.0],
+            radius_m: 2.0,
+            period_s: 8.0,
+            yaw_rad: 0.0,
+        });
         let (a, b) = (t.sample(1.0), t.sample(1.0 + 1e-6));
         for i in 0..3 {
             assert!(((b.position_m[i] - a.position_m[i]) / 1e-6 - a.velocity_m_s[i]).abs() < 1e-5);
@@ -86,7 +91,12 @@ mod tests {
 
     #[test]
     fn figure_eight_velocity_is_the_derivative() {
-        let t = Trajectory::new(&ReferenceConfig::FigureEight { center_m: [0.0, 0.0, 10.0], size_m: 2.0, period_s: 10.0, yaw_rad: 0.0 });
+        let t = Trajectory::new(&ReferenceConfig::FigureEight {
+            center_m: [0.0, 0.0, 10.0],
+            size_m: 2.0,
+            period_s: 10.0,
+            yaw_rad: 0.0,
+        });
         let (a, b) = (t.sample(2.3), t.sample(2.3 + 1e-6));
         for i in 0..3 {
             assert!(((b.position_m[i] - a.position_m[i]) / 1e-6 - a.velocity_m_s[i]).abs() < 1e-5);
@@ -95,7 +105,12 @@ mod tests {
 
     #[test]
     fn step_switches_at_its_time() {
-        let t = Trajectory::new(&ReferenceConfig::Step { from_m: [0.0; 3], to_m: [0.5, 0.0, 0.0], at_s: 1.0, yaw_rad: 0.0 });
+        let t = Trajectory::new(&ReferenceConfig::Step {
+            from_m: [0.0; 3],
+            to_m: [0.5, 0.0, 0.0],
+            at_s: 1.0,
+            yaw_rad: 0.0,
+        });
         assert_eq!(t.sample(0.999).position_m[0], 0.0);
         assert_eq!(t.sample(1.0).position_m[0], 0.5);
     }

@@ -21,7 +21,7 @@ pub mod schedule;
 use std::collections::VecDeque;
 
 use attitude_ctl::AttitudeController;
-use position_ctl::{reference::Trajectory, PositionController};
+use position_ctl::{PositionController, reference::Trajectory};
 use rig_contract::msg::*;
 use rig_contract::scenario::{PlantConfig, RunTiming, Scenario};
 use rig_contract::sink::MessageSink;
@@ -159,9 +159,13 @@ impl<S: Schedule> Simulation<S> {
     }
 
     fn outcome(&self, steps: u64, divergence: Option<Divergence>) -> Outcome {
-        Outcome { steps, end_ns: steps * self.timing.step_ns, divergence, rejected_commands: self.plant.rejected_commands() }
+        Outcome {
+            steps,
+            end_ns: steps * self.timing.step_ns,
+            divergence,
+            rejected_commands: self.plant.rejected_commands(),
+        }
     }
-
 
     fn release(&mut self, r: &Release, state: &PlantState, sink: &mut dyn MessageSink) {
         let t_ns = r.step * self.timing.step_ns;
@@ -236,12 +240,20 @@ impl<S: Schedule> Simulation<S> {
     fn direct_setpoint(&mut self, step: u64, sink: &mut dyn MessageSink) {
         let sample = self.trajectory.sample(ns_to_s(step * self.timing.step_ns));
         let changed = sample.euler_rad != self.reference.euler_rad || self.setpoint.source_state_seq == NO_SEQ;
-        let header = make_header(self.timing.step_ns, step, if changed { next(&mut self.seq.setpoint) } else { self.setpoint.header.seq });
+        let header = make_header(
+            self.timing.step_ns,
+            step,
+            if changed { next(&mut self.seq.setpoint) } else { self.setpoint.header.seq },
+        );
         self.setpoint = AttitudeSetpoint {
             header,
             source_state_seq: 0,
             euler_ref_rad: sample.euler_rad,
-            thrust_vertical_n: if matches!(self.scenario.plant, PlantConfig::Quadrotor(_)) { self.hover_thrust_n } else { 0.0 },
+            thrust_vertical_n: if matches!(self.scenario.plant, PlantConfig::Quadrotor(_)) {
+                self.hover_thrust_n
+            } else {
+                0.0
+            },
             ..Default::default()
         };
         if changed {
@@ -290,7 +302,10 @@ impl<S: Schedule> Simulation<S> {
                 if self.trajectory.is_position() && self.seq.reference > 0 {
                     let d = (0..3).map(|i| (s.position_m[i] - r.position_m[i]).powi(2)).sum::<f64>().sqrt();
                     if d > l.max_position_error_m {
-                        return Some(format!("{d:.1} m from the reference is past limits.max_position_error_m = {}", l.max_position_error_m));
+                        return Some(format!(
+                            "{d:.1} m from the reference is past limits.max_position_error_m = {}",
+                            l.max_position_error_m
+                        ));
                     }
                 }
             }
@@ -298,7 +313,11 @@ impl<S: Schedule> Simulation<S> {
                 let i = p.axis.index();
                 let e = (s.euler_rad[i] - r.euler_rad[i]).abs();
                 if self.seq.reference > 0 && e > l.max_angle_error_rad {
-                    return Some(format!("{} error {e:.3} rad is past limits.max_angle_error_rad = {}", p.axis.name(), l.max_angle_error_rad));
+                    return Some(format!(
+                        "{} error {e:.3} rad is past limits.max_angle_error_rad = {}",
+                        p.axis.name(),
+                        l.max_angle_error_rad
+                    ));
                 }
             }
             PlantConfig::Example(_) => {

@@ -5,7 +5,7 @@
 //! The integral is forward Euler at the loop rate: the output of sample k uses the integral of
 //! the errors up to sample k - 1.
 
-use rig_contract::scenario::{ErrorSign, PidGains};
+use rig_contract::scenario::{DerivativeOn, ErrorSign, PidGains};
 
 use super::{AxisInput, AxisStep};
 
@@ -16,6 +16,7 @@ pub struct Pid {
     ki: f64,
     kd: f64,
     sign: f64,
+    derivative_on: DerivativeOn,
     // Limits
     anti_windup: bool,
     integral_limit: Option<f64>,
@@ -34,6 +35,7 @@ impl Pid {
                 ErrorSign::MeasuredMinusReference => 1.0,
                 ErrorSign::ReferenceMinusMeasured => -1.0,
             },
+            derivative_on: g.derivative_on,
             anti_windup: g.anti_windup,
             integral_limit: g.integral_limit,
             integral: 0.0,
@@ -44,7 +46,10 @@ impl Pid {
     /// One sample on an attitude axis.
     pub fn update(&mut self, x: &AxisInput, dt_s: f64) -> AxisStep {
         let e = x.angle_rad - x.angle_ref_rad;
-        let e_dot = x.rate_rad_s - x.rate_ref_rad_s;
+        let e_dot = match self.derivative_on {
+            DerivativeOn::Error => x.rate_rad_s - x.rate_ref_rad_s,
+            DerivativeOn::Measurement => x.rate_rad_s,
+        };
         let u = self.output(self.sign * e, self.sign * e_dot, dt_s);
         AxisStep { e, e_dot, s: 0.0, u }
     }
@@ -73,6 +78,11 @@ impl Pid {
         self.saturation = 0;
     }
 
+    /// What the derivative acts on.
+    pub fn derivative_on(&self) -> DerivativeOn {
+        self.derivative_on
+    }
+
     /// The integral of the error so far.
     pub fn integral(&self) -> f64 {
         self.integral
@@ -86,7 +96,15 @@ mod tests {
     const DT: f64 = 1e-3;
 
     fn gains(kp: f64, ki: f64, kd: f64, sign: ErrorSign) -> PidGains {
-        PidGains { kp, ki, kd, error_sign: sign, anti_windup: false, integral_limit: None }
+        PidGains {
+            kp,
+            ki,
+            kd,
+            error_sign: sign,
+            anti_windup: false,
+            integral_limit: None,
+            derivative_on: DerivativeOn::Error,
+        }
     }
 
     #[test]

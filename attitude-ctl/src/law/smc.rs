@@ -4,9 +4,11 @@
 //! (a documented variant, chosen by the controller). `J` and `l` are the nominal model's; for yaw
 //! `l = 1` (`u4` acts directly, eq 2.22).
 
-use rig_contract::scenario::{ApproxGains, Ch7Gains, MixedGains, SatGains, SatRobustGains, SignExactGains, SignRobustGains};
+use rig_contract::scenario::{
+    ApproxGains, Ch7Gains, MixedGains, SatGains, SatRobustGains, SignExactGains, SignRobustGains,
+};
 
-use super::{sat, sgn, AxisInput, AxisModel, AxisStep};
+use super::{AxisInput, AxisModel, AxisStep, sat, sgn};
 
 /// One sliding-mode law with its gains. Stateless: the output depends on this sample only.
 #[derive(Debug, Clone, PartialEq)]
@@ -131,7 +133,8 @@ mod tests {
             for e in [-0.2, 0.0, 0.2] {
                 for r in [-1.0, 0.0, 1.0] {
                     let step = law.update(&AxisInput { angle_rad: e, rate_rad_s: r, ..Default::default() }, r);
-                    if let Smc::SignRobust { .. } | Smc::SatRobust { .. } | Smc::Approx { .. } | Smc::Mixed { .. } = law {
+                    if let Smc::SignRobust { .. } | Smc::SatRobust { .. } | Smc::Approx { .. } | Smc::Mixed { .. } = law
+                    {
                         assert!(step.u * step.s <= 0.0, "{law:?} e={e} r={r}: {step:?}");
                     }
                 }

@@ -1,0 +1,79 @@
+//! Helpers shared by the integration tests.
+
+use std::path::PathBuf;
+
+use rig_contract::msg::*;
+use rig_contract::scenario::Scenario;
+use rig_contract::sink::MessageSink;
+use rig_metrics::{Summary, SummaryBuilder};
+use rig_sim::{Outcome, Simulation};
+
+/// Path of a file under the repository's `scenarios/`.
+pub fn scenario_path(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(format!("{name}.toml"))
+}
+
+/// A shipped scenario, validated.
+pub fn preset(name: &str) -> Scenario {
+    Scenario::load(&scenario_path(name)).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Every message of a run, kept.
+#[derive(Default)]
+pub struct Recording {
+    pub states: Vec<PlantState>,
+    pub commands: Vec<RotorCommand>,
+    pub attitude: Vec<AttitudeInternals>,
+    pub position: Vec<PositionInternals>,
+    pub setpoints: Vec<AttitudeSetpoint>,
+    pub references: Vec<Reference>,
+    pub actuations: Vec<Actuation>,
+}
+
+impl MessageSink for Recording {
+    fn plant_state(&mut self, m: &PlantState) {
+        self.states.push(*m);
+    }
+    fn rotor_command(&mut self, m: &RotorCommand) {
+        self.commands.push(*m);
+    }
+    fn attitude_internals(&mut self, m: &AttitudeInternals) {
+        self.attitude.push(*m);
+    }
+    fn position_internals(&mut self, m: &PositionInternals) {
+        self.position.push(*m);
+    }
+    fn attitude_setpoint(&mut self, m: &AttitudeSetpoint) {
+        self.setpoints.push(*m);
+    }
+    fn reference(&mut self, m: &Reference) {
+        self.references.push(*m);
+    }
+    fn actuation(&mut self, m: &Actuation) {
+        self.actuations.push(*m);
+    }
+}
+
+/// Flies a scenario, keeping every message and the summary.
+pub fn fly(s: &Scenario) -> (Recording, Summary, Outcome) {
+    let mut rec = Recording::default();
+    let mut summary = SummaryBuilder::new(s);
+    let outcome = Simulation::new(s).run(&mut rig_contract::sink::Tee(&mut rec, &mut summary));
+    let summary = summary.finish(&outcome.clone().into());
+    (rec, summary, outcome)
+}
+
+/// Mean of `f` over the samples whose sim time is within the last `window_s` of the run.
+pub fn tail_mean<T>(xs: &[T], time_ns: impl Fn(&T) -> u64, window_s: f64, f: impl Fn(&T) -> f64) -> f64 {
+    let end = xs.last().map_or(0, &time_ns);
+    let from = end.saturating_sub((window_s * 1e9) as u64);
+    let tail: Vec<f64> = xs.iter().filter(|x| time_ns(x) >= from).map(f).collect();
+    tail.iter().sum::<f64>() / tail.len() as f64
+}
+
+/// Largest `|f|` over the last `window_s`.
+pub fn tail_max_abs<T>(xs: &[T], time_ns: impl Fn(&T) -> u64, window_s: f64, f: impl Fn(&T) -> f64) -> f64 {
+    let end = xs.last().map_or(0, &time_ns);
+    let from = end.saturating_sub((window_s * 1e9) as u64);
+    xs.iter().filter(|x| time_ns(x) >= from).map(|x| f(x).abs()).fold(0.0, f64::max)
+}

@@ -1,0 +1,7 @@
+//! Integration tests of the rig, grouped by topic (one target, so they build once).
+
+mod common;
+mod determinism;
+mod scenario_errors;
+mod schedule;
+mod thesis;
