@@ -62,6 +62,7 @@ pub struct Scenario {
 }
 
 /// Which plant, and its true parameters.
+#[allow(clippy::large_enum_variant)] // read once per run; boxing would only obscure the schema
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum PlantConfig {

@@ -17,7 +17,7 @@ pub fn s_to_ns(s: f64) -> Option<u64> {
 
 /// Period of a rate in Hz, when the rate divides one second into whole nanoseconds.
 pub fn period_ns(rate_hz: u32) -> Option<u64> {
-    (rate_hz > 0 && NS_PER_S % rate_hz as u64 == 0).then(|| NS_PER_S / rate_hz as u64)
+    (rate_hz > 0 && NS_PER_S.is_multiple_of(rate_hz as u64)).then(|| NS_PER_S / rate_hz as u64)
 }
 
 #[cfg(test)]

@@ -27,6 +27,7 @@ use quadrotor::{QuadInputs, Quadrotor};
 use reduced::{Example, SingleAxis};
 
 /// Which model, with its state.
+#[allow(clippy::large_enum_variant)] // one per run, stepped 10^4 times a second: no indirection
 #[derive(Debug, Clone)]
 pub enum Model {
     /// The 6-DOF quadrotor.

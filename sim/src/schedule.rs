@@ -56,12 +56,12 @@ impl PeriodicSchedule {
 
 impl Schedule for PeriodicSchedule {
     fn releases(&mut self, step: u64, out: &mut Vec<Release>) {
-        if let Some(p) = self.position_period_steps {
-            if step % p == 0 {
-                out.push(Release { loop_id: LoopId::Position, step, effect_step: Some(step) });
-            }
+        if let Some(p) = self.position_period_steps
+            && step.is_multiple_of(p)
+        {
+            out.push(Release { loop_id: LoopId::Position, step, effect_step: Some(step) });
         }
-        if step % self.attitude_period_steps == 0 {
+        if step.is_multiple_of(self.attitude_period_steps) {
             out.push(Release { loop_id: LoopId::Attitude, step, effect_step: Some(step + self.actuation_delay_steps) });
         }
     }
