@@ -456,6 +456,63 @@ mod tests {
         assert_eq!((e.total_ns, e.longest_ns), (50, 30));
     }
 
+    use rig_contract::scenario::Scenario;
+
+    /// A single-axis builder fed a synthetic response `y(t)` to a unit step at 1 s.
+    fn step_response(y: impl Fn(f64) -> f64) -> AxisMetrics {
+        let mut s = Scenario::from_toml(include_str!("../../scenarios/ch5-sat-exact.toml"), "x").unwrap();
+        s.duration_s = 10.0;
+        let mut b = SummaryBuilder::new(&s);
+        for k in 0..=10_000u64 {
+            let t_ns = k * 1_000_000;
+            let t = k as f64 * 1e-3;
+            let r = if t >= 1.0 { 1.0 } else { 0.0 };
+            b.reference(&Reference {
+                header: Header { sim_time_ns: t_ns, ..Default::default() },
+                euler_rad: [0.0, r, 0.0],
+                ..Default::default()
+            });
+            let value = if t >= 1.0 { y(t - 1.0) } else { 0.0 };
+            b.plant_state(&PlantState {
+                header: Header { sim_time_ns: t_ns, ..Default::default() },
+                euler_rad: [0.0, value, 0.0],
+                ..Default::default()
+            });
+        }
+        let summary = b.finish(&RunEnd { end_ns: 10_000_000_000, steps: 100_000, ..Default::default() });
+        summary.axes["pitch"].clone()
+    }
+
+    #[test]
+    fn first_order_step_response() {
+        // y = 1 - e^(-t/tau): rise time tau ln 9, 2 % settling tau ln 50, no overshoot.
+        let tau = 0.5;
+        let m = step_response(|t| 1.0 - (-t / tau).exp());
+        assert!((m.rise_time_s.unwrap() - tau * 9f64.ln()).abs() < 2e-3, "{m:?}");
+        assert!((m.settling_time_s.unwrap() - tau * 50f64.ln()).abs() < 2e-3, "{m:?}");
+        assert!(m.overshoot_pct.unwrap() < 1e-3, "{m:?}");
+        assert!(m.steady_state_error.abs() < 1e-6);
+    }
+
+    #[test]
+    fn second_order_overshoot() {
+        // Underdamped, zeta = 0.5: overshoot exp(-pi zeta / sqrt(1 - zeta^2)) = 16.3 %.
+        let (zeta, wn) = (0.5f64, 4.0f64);
+        let wd = wn * (1.0 - zeta * zeta).sqrt();
+        let m = step_response(|t| {
+            1.0 - (-zeta * wn * t).exp() * ((wd * t).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * t).sin())
+        });
+        let expected = 100.0 * (-std::f64::consts::PI * zeta / (1.0 - zeta * zeta).sqrt()).exp();
+        assert!((m.overshoot_pct.unwrap() - expected).abs() < 0.05, "{m:?} vs {expected}");
+    }
+
+    #[test]
+    fn a_constant_offset_is_the_steady_state_error() {
+        let m = step_response(|t| 0.9 * (1.0 - (-t / 0.2).exp()));
+        assert!((m.steady_state_error - 0.1).abs() < 1e-6, "{m:?}");
+        assert!(m.rms_error > 0.1);
+    }
+
     #[test]
     fn zero_crossings_ignore_exact_zeros() {
         let mut z = ZeroCrossings::default();
