@@ -206,6 +206,156 @@ pub struct Actuation {
     pub latency_ns: u64,
 }
 
+/// A process of the rig (the `role` of timing, stats and event messages).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Role {
+    Launcher = 0,
+    Plant = 1,
+    Attitude = 2,
+    Position = 3,
+    Recorder = 4,
+}
+
+impl Role {
+    /// Every role, in start order after the launcher.
+    pub const ALL: [Role; 5] = [Role::Launcher, Role::Recorder, Role::Plant, Role::Position, Role::Attitude];
+
+    /// The process name users see (and the `rig` subcommand that runs it).
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Launcher => "launcher",
+            Role::Plant => "plant",
+            Role::Attitude => "attitude-ctl",
+            Role::Position => "position-ctl",
+            Role::Recorder => "recorder",
+        }
+    }
+
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| *r as u32 == v)
+    }
+}
+
+/// Bits of [`LoopTiming::flags`].
+pub mod timing_flags {
+    /// The cycle finished after its deadline.
+    pub const DEADLINE_MISSED: u32 = 1 << 0;
+    /// The cycle was skipped (miss policy `skip`): no output.
+    pub const SKIPPED: u32 = 1 << 1;
+    /// Hybrid wake: the sleep woke after the spin margin (the spin could not absorb it).
+    pub const SPIN_OVERRUN: u32 = 1 << 2;
+    /// The loop was released by new data rather than by its clock.
+    pub const DATA_TRIGGERED: u32 = 1 << 3;
+}
+
+/// One cycle of a periodic process, published every cycle.
+///
+/// Times are CLOCK_MONOTONIC nanoseconds. Wake latency in cyclictest's sense is
+/// `wake_ns - release_ns`; slack is `deadline_ns - end of compute` (negative on a miss).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::LoopTiming")]
+pub struct LoopTiming {
+    pub header: Header,
+    /// [`Role`] as u32.
+    pub role: u32,
+    /// [`timing_flags`] bits.
+    pub flags: u32,
+    /// Cycle counter since the process started (skipped cycles included).
+    pub cycle: u64,
+    /// Programmed release time (for a data-triggered loop: the stamp of the triggering sample).
+    pub release_ns: u64,
+    /// When the process actually woke.
+    pub wake_ns: u64,
+    /// Time from wake to the output being published.
+    pub compute_ns: u64,
+    /// Absolute deadline of this cycle.
+    pub deadline_ns: u64,
+    /// Deadline minus end of compute.
+    pub slack_ns: i64,
+    /// Age at wake of each input used (`[state, setpoint]` for attitude, `[state, -]` for position,
+    /// `[command, -]` for the plant); `u64::MAX` when the input was never received.
+    pub input_age_ns: [u64; 2],
+    /// Inputs that arrived but were never used, since the previous cycle.
+    pub inputs_missed: [u32; 2],
+    /// Cycles that reused the previous input because no new one had arrived.
+    pub inputs_repeated: [u32; 2],
+    /// Deadline misses and skipped cycles since the process started.
+    pub misses_total: u64,
+    pub skipped_total: u64,
+}
+
+/// What the machine did to a process, published once a second.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::MachineStats")]
+pub struct MachineStats {
+    pub header: Header,
+    pub role: u32,
+    pub _reserved: u32,
+    /// Involuntary context switches of the process since it started (getrusage).
+    pub involuntary_switches: u64,
+    pub voluntary_switches: u64,
+    /// User plus system CPU time of the process since it started.
+    pub cpu_time_ns: u64,
+    /// Share of the last second the host stole from this VM (/proc/stat, all CPUs).
+    pub steal_share: f64,
+    /// Share of the last second the machine's CPUs were busy (not idle, not iowait, not steal).
+    pub busy_share: f64,
+}
+
+/// Kinds of [`RunEvent`].
+pub mod event_kind {
+    pub const STARTED: u32 = 1;
+    pub const REALTIME_SETTINGS: u32 = 2;
+    pub const DEADLINE_MISS: u32 = 3;
+    pub const WATCHDOG: u32 = 4;
+    pub const FAILSAFE: u32 = 5;
+    pub const INPUT_REJECTED: u32 = 6;
+    pub const PROCESS_EXIT: u32 = 7;
+    pub const WARNING: u32 = 8;
+    pub const STOPPING: u32 = 9;
+    pub const DIVERGED: u32 = 10;
+}
+
+/// Room for an event's text.
+pub const EVENT_TEXT_BYTES: usize = 200;
+
+/// Something that happened in a run, for people: logged, shown in Foxglove's log panel.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("rig::RunEvent")]
+pub struct RunEvent {
+    pub header: Header,
+    pub role: u32,
+    /// [`event_kind`].
+    pub kind: u32,
+    /// 1 info, 2 warning, 3 error (Foxglove's log levels less one).
+    pub level: u32,
+    /// Length of `text` in use.
+    pub text_len: u32,
+    /// UTF-8, not NUL-terminated.
+    pub text: [u8; EVENT_TEXT_BYTES],
+}
+
+impl RunEvent {
+    /// An event with `text` cut to fit (on a character boundary).
+    pub fn new(header: Header, role: Role, kind: u32, level: u32, text: &str) -> Self {
+        let mut cut = text.len().min(EVENT_TEXT_BYTES);
+        while !text.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        let mut buf = [0u8; EVENT_TEXT_BYTES];
+        buf[..cut].copy_from_slice(&text.as_bytes()[..cut]);
+        Self { header, role: role as u32, kind, level, text_len: cut as u32, text: buf }
+    }
+
+    pub fn text(&self) -> &str {
+        std::str::from_utf8(&self.text[..(self.text_len as usize).min(EVENT_TEXT_BYTES)]).unwrap_or("<invalid utf-8>")
+    }
+}
+
 /// Sentinel for "no such sequence number yet".
 pub const NO_SEQ: u64 = u64::MAX;
 
@@ -228,6 +378,9 @@ mod tests {
             type_name::<PositionInternals>(),
             type_name::<Reference>(),
             type_name::<Actuation>(),
+            type_name::<LoopTiming>(),
+            type_name::<MachineStats>(),
+            type_name::<RunEvent>(),
         ];
         for (i, a) in names.iter().enumerate() {
             assert!(a.starts_with("rig::"), "{a}");
@@ -245,5 +398,13 @@ mod tests {
         assert_eq!(std::mem::size_of::<PlantState>(), 24 + 8 + 8 * (3 * 4 + 4 + 4) + 16 + 8);
         assert_eq!(std::mem::size_of::<AxisInternals>(), 40);
         assert_eq!(std::mem::size_of::<RotorCommand>(), 24 + 32 + 8 * 12 + 8);
+        assert_eq!(std::mem::size_of::<LoopTiming>(), 24 + 8 + 8 * 6 + 16 + 16 + 16);
+    }
+
+    #[test]
+    fn event_text_is_cut_on_a_char_boundary() {
+        let long = "é".repeat(150);
+        let e = RunEvent::new(Header::default(), Role::Plant, event_kind::WARNING, 2, &long);
+        assert!(e.text().len() <= EVENT_TEXT_BYTES && e.text().chars().all(|c| c == 'é'));
     }
 }

@@ -15,6 +15,9 @@ pub trait MessageSink {
     fn attitude_setpoint(&mut self, msg: &AttitudeSetpoint) {}
     fn position_internals(&mut self, msg: &PositionInternals) {}
     fn reference(&mut self, msg: &Reference) {}
+    fn loop_timing(&mut self, msg: &LoopTiming) {}
+    fn machine_stats(&mut self, msg: &MachineStats) {}
+    fn run_event(&mut self, msg: &RunEvent) {}
 }
 
 /// Forwards to two sinks, for a run that both summarises and records.
@@ -29,7 +32,8 @@ macro_rules! tee {
 }
 tee!(plant_state: PlantState, actuation: Actuation, rotor_command: RotorCommand,
      attitude_internals: AttitudeInternals, attitude_setpoint: AttitudeSetpoint,
-     position_internals: PositionInternals, reference: Reference);
+     position_internals: PositionInternals, reference: Reference, loop_timing: LoopTiming,
+     machine_stats: MachineStats, run_event: RunEvent);
 
 /// The sink that drops everything (benchmarks, quick checks).
 impl MessageSink for () {}

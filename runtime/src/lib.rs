@@ -1,0 +1,13 @@
+//! The process runtime every rig process shares: the loop owns the wait, the period, the
+//! deadline, the miss policy and the per-cycle timing record; a process supplies only "given these
+//! inputs, produce these outputs".
+//!
+//! - [`clock`]: the [`clock::Clock`] trait, CLOCK_MONOTONIC with absolute sleeps, a manual clock;
+//! - [`periodic`]: absolute releases, sleep or hybrid wake, deadlines, the miss policy;
+//! - [`rt`]: core, SCHED_FIFO, mlockall, pre-faulted stack, with refusals as warnings;
+//! - [`stats`]: context switches, CPU time, host steal and machine load, once a second.
+
+pub mod clock;
+pub mod periodic;
+pub mod rt;
+pub mod stats;

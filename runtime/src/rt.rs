@@ -1,0 +1,174 @@
+//! Real-time placement and priority: CPU core, SCHED_FIFO, mlockall, a pre-faulted stack.
+//!
+//! Every request may be refused (no CAP_SYS_NICE, RLIMIT_RTPRIO 0, an 8 MiB memlock limit). A
+//! refusal never stops a run: it becomes a warning that says what was refused and how to allow
+//! it, and [`RtReport::in_effect`] records what the kernel reports afterwards.
+
+use std::fmt::Write as _;
+
+/// What a process asks for.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RtRequest {
+    /// Pin to this core.
+    pub core: Option<usize>,
+    /// SCHED_FIFO at this priority (1..=99); `None`: SCHED_OTHER.
+    pub fifo_priority: Option<u8>,
+    /// mlockall(MCL_CURRENT | MCL_FUTURE).
+    pub lock_memory: bool,
+    /// Touch this much stack now, so the loop never page-faults on it.
+    pub prefault_stack_kib: usize,
+}
+
+/// What the kernel granted.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct InEffect {
+    /// "SCHED_FIFO" or "SCHED_OTHER" (or another policy name).
+    pub policy: String,
+    pub priority: i32,
+    /// Cores the process may run on.
+    pub cores: Vec<usize>,
+    /// Locked memory, KiB (VmLck of /proc/self/status).
+    pub locked_kib: u64,
+}
+
+impl InEffect {
+    /// One line for logs and summaries.
+    pub fn describe(&self) -> String {
+        format!("{} priority {} on cores {:?}, {} KiB locked", self.policy, self.priority, self.cores, self.locked_kib)
+    }
+}
+
+/// The result of [`apply`].
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RtReport {
+    pub warnings: Vec<String>,
+    pub in_effect: InEffect,
+}
+
+/// Applies a request to the calling thread and process.
+pub fn apply(req: &RtRequest) -> RtReport {
+    let mut warnings = Vec::new();
+    if let Some(core) = req.core {
+        let ids = core_affinity::get_core_ids().unwrap_or_default();
+        match ids.into_iter().find(|c| c.id == core) {
+            Some(id) if core_affinity::set_for_current(id) => {}
+            Some(_) => warnings.push(format!("pinning to core {core} was refused by the kernel; the process runs on any core")),
+            None => warnings.push(format!("core {core} does not exist on this machine (see `nproc`); the process runs on any core")),
+        }
+    }
+    if let Some(prio) = req.fifo_priority {
+        use thread_priority::*;
+        let policy = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
+        let value = ThreadPriorityValue::try_from(prio.min(99)).map(ThreadPriority::Crossplatform);
+        let result = value.map_err(|e| format!("{e:?}")).and_then(|v| set_thread_priority_and_policy(thread_native_id(), v, policy).map_err(|e| format!("{e:?}")));
+        if let Err(e) = result {
+            let rtprio = rlimit(libc::RLIMIT_RTPRIO);
+            warnings.push(format!(
+                "SCHED_FIFO priority {prio} was refused ({e}; RLIMIT_RTPRIO is {}): the loop runs under SCHED_OTHER. \
+                 Allow it by running as root, granting CAP_SYS_NICE (`setcap cap_sys_nice+ep <binary>`), \
+                 or raising the limit (`ulimit -r {prio}`, or `rtprio {prio}` in /etc/security/limits.conf)",
+                rtprio.map_or("unknown".into(), |v| v.to_string())
+            ));
+        }
+    }
+    if req.lock_memory {
+        // SAFETY: plain syscall.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc != 0 {
+            let err = std::io::Error::last_os_error();
+            let limit = rlimit(libc::RLIMIT_MEMLOCK);
+            warnings.push(format!(
+                "mlockall was refused ({err}; RLIMIT_MEMLOCK is {} bytes): pages may fault during the run. \
+                 Allow it with `ulimit -l unlimited` or `memlock unlimited` in /etc/security/limits.conf \
+                 (non-root users get 8 MiB by default)",
+                limit.map_or("unknown".into(), |v| v.to_string())
+            ));
+        }
+    }
+    if req.prefault_stack_kib > 0 {
+        prefault_stack(req.prefault_stack_kib);
+    }
+    RtReport { warnings, in_effect: in_effect() }
+}
+
+/// What the kernel reports for the calling thread.
+pub fn in_effect() -> InEffect {
+    // SAFETY: plain queries of the calling thread.
+    let (policy, priority) = unsafe {
+        let mut param = libc::sched_param { sched_priority: 0 };
+        let mut policy = 0;
+        libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param);
+        (policy, param.sched_priority)
+    };
+    let policy = match policy {
+        libc::SCHED_FIFO => "SCHED_FIFO",
+        libc::SCHED_RR => "SCHED_RR",
+        libc::SCHED_OTHER => "SCHED_OTHER",
+        libc::SCHED_BATCH => "SCHED_BATCH",
+        libc::SCHED_IDLE => "SCHED_IDLE",
+        _ => "unknown",
+    }
+    .to_string();
+    let cores = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0 {
+            (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect()
+        } else {
+            vec![]
+        }
+    };
+    let locked_kib = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("VmLck:")).and_then(|l| l.split_whitespace().nth(1)?.parse().ok()))
+        .unwrap_or(0);
+    InEffect { policy, priority, cores, locked_kib }
+}
+
+fn rlimit(resource: libc::__rlimit_resource_t) -> Option<u64> {
+    let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: valid out-pointer.
+    (unsafe { libc::getrlimit(resource, &mut r) } == 0).then_some(r.rlim_cur)
+}
+
+#[inline(never)]
+fn prefault_stack(kib: usize) {
+    // Touch each page of a stack buffer once; black_box keeps the writes.
+    const CHUNK: usize = 64 * 1024;
+    fn touch(left: usize) {
+        let mut buf = [0u8; CHUNK];
+        for i in (0..CHUNK).step_by(4096) {
+            buf[i] = 1;
+        }
+        std::hint::black_box(&mut buf);
+        if left > CHUNK {
+            touch(left - CHUNK);
+        }
+    }
+    touch(kib * 1024);
+}
+
+/// A human summary of the machine's real-time limits (used by `rig doctor`).
+pub fn limits_report() -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "RLIMIT_RTPRIO {:?}, RLIMIT_MEMLOCK {:?} bytes", rlimit(libc::RLIMIT_RTPRIO), rlimit(libc::RLIMIT_MEMLOCK));
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_empty_request_changes_nothing_and_reports() {
+        let r = apply(&RtRequest::default());
+        assert!(r.warnings.is_empty());
+        assert!(!r.in_effect.policy.is_empty());
+        assert!(!r.in_effect.cores.is_empty());
+    }
+
+    #[test]
+    fn a_missing_core_is_a_warning_not_an_error() {
+        let r = apply(&RtRequest { core: Some(4096), ..Default::default() });
+        assert!(r.warnings[0].contains("does not exist"), "{:?}", r.warnings);
+    }
+}
