@@ -28,10 +28,14 @@ impl Clock for Monotonic {
     }
 
     fn sleep_until(&self, t_ns: u64) -> bool {
-        let ts = libc::timespec { tv_sec: (t_ns / 1_000_000_000) as libc::time_t, tv_nsec: (t_ns % 1_000_000_000) as libc::c_long };
+        let ts = libc::timespec {
+            tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
+        };
         loop {
             // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
-            let rc = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+            let rc =
+                unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
             match rc {
                 0 => return true,
                 libc::EINTR => return false,

@@ -1,7 +1,7 @@
 //! The periodic loop: absolute releases, wake modes, deadlines, the miss policy and the timing
 //! record of every cycle. A process supplies only "given these inputs, produce these outputs".
 
-use rig_contract::msg::{timing_flags, LoopTiming};
+use rig_contract::msg::{LoopTiming, timing_flags};
 
 use crate::clock::Clock;
 
@@ -180,7 +180,13 @@ mod tests {
         let clock = crate::clock::Monotonic;
         let start = clock.now_ns() + 1_000_000;
         for wake in [WakeMode::Sleep, WakeMode::Hybrid { spin_ns: 100_000 }] {
-            let mut p = Periodic::new(start + 20_000_000 * (wake != WakeMode::Sleep) as u64, 500_000, 500_000, wake, MissPolicy::RunLate);
+            let mut p = Periodic::new(
+                start + 20_000_000 * (wake != WakeMode::Sleep) as u64,
+                500_000,
+                500_000,
+                wake,
+                MissPolicy::RunLate,
+            );
             for _ in 0..20 {
                 let c = p.wait(&clock).unwrap();
                 assert!(c.wake_ns >= c.release_ns, "{wake:?}: woke {} ns early", c.release_ns - c.wake_ns);

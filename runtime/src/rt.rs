@@ -52,15 +52,21 @@ pub fn apply(req: &RtRequest) -> RtReport {
         let ids = core_affinity::get_core_ids().unwrap_or_default();
         match ids.into_iter().find(|c| c.id == core) {
             Some(id) if core_affinity::set_for_current(id) => {}
-            Some(_) => warnings.push(format!("pinning to core {core} was refused by the kernel; the process runs on any core")),
-            None => warnings.push(format!("core {core} does not exist on this machine (see `nproc`); the process runs on any core")),
+            Some(_) => {
+                warnings.push(format!("pinning to core {core} was refused by the kernel; the process runs on any core"))
+            }
+            None => warnings.push(format!(
+                "core {core} does not exist on this machine (see `nproc`); the process runs on any core"
+            )),
         }
     }
     if let Some(prio) = req.fifo_priority {
         use thread_priority::*;
         let policy = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
         let value = ThreadPriorityValue::try_from(prio.min(99)).map(ThreadPriority::Crossplatform);
-        let result = value.map_err(|e| format!("{e:?}")).and_then(|v| set_thread_priority_and_policy(thread_native_id(), v, policy).map_err(|e| format!("{e:?}")));
+        let result = value
+            .map_err(|e| format!("{e:?}"))
+            .and_then(|v| set_thread_priority_and_policy(thread_native_id(), v, policy).map_err(|e| format!("{e:?}")));
         if let Err(e) = result {
             let rtprio = rlimit(libc::RLIMIT_RTPRIO);
             warnings.push(format!(
@@ -119,7 +125,9 @@ pub fn in_effect() -> InEffect {
     };
     let locked_kib = std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmLck:")).and_then(|l| l.split_whitespace().nth(1)?.parse().ok()))
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmLck:")).and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        })
         .unwrap_or(0);
     InEffect { policy, priority, cores, locked_kib }
 }
@@ -150,7 +158,12 @@ fn prefault_stack(kib: usize) {
 /// A human summary of the machine's real-time limits (used by `rig doctor`).
 pub fn limits_report() -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "RLIMIT_RTPRIO {:?}, RLIMIT_MEMLOCK {:?} bytes", rlimit(libc::RLIMIT_RTPRIO), rlimit(libc::RLIMIT_MEMLOCK));
+    let _ = writeln!(
+        s,
+        "RLIMIT_RTPRIO {:?}, RLIMIT_MEMLOCK {:?} bytes",
+        rlimit(libc::RLIMIT_RTPRIO),
+        rlimit(libc::RLIMIT_MEMLOCK)
+    );
     s
 }
 

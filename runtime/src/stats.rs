@@ -23,7 +23,8 @@ impl CpuTicks {
         }
         let v: Vec<u64> = it.map(|x| x.parse().unwrap_or(0)).collect();
         let get = |i: usize| v.get(i).copied().unwrap_or(0);
-        let (user, nice, system, idle, iowait, irq, softirq, steal) = (get(0), get(1), get(2), get(3), get(4), get(5), get(6), get(7));
+        let (user, nice, system, idle, iowait, irq, softirq, steal) =
+            (get(0), get(1), get(2), get(3), get(4), get(5), get(6), get(7));
         Some(Self { busy: user + nice + system + irq + softirq, idle: idle + iowait, steal })
     }
 

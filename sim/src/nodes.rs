@@ -1,0 +1,264 @@
+//! The three nodes of a run: what the plant, the position loop and the attitude loop each do with
+//! the messages they receive, independent of how those messages travel.
+//!
+//! `rig sim` composes them in one process on the explicit schedule; the rig's processes wrap each
+//! in its bus and clock. The same code runs in both, which is what makes a lockstep run equal to
+//! `rig sim` bit for bit.
+
+use std::collections::VecDeque;
+
+use attitude_ctl::AttitudeController;
+use position_ctl::{PositionController, reference::Trajectory};
+use rig_contract::msg::*;
+use rig_contract::scenario::{PlantConfig, Scenario};
+use rig_contract::time::ns_to_s;
+use rig_plant::Plant;
+
+fn next(seq: &mut u64) -> u64 {
+    let s = *seq;
+    *seq += 1;
+    s
+}
+
+/// A command waiting for its effect step.
+#[derive(Debug, Clone, Copy)]
+struct Pending<T> {
+    effect_step: u64,
+    source_state_step: u64,
+    msg: T,
+}
+
+/// The plant: publishes states, holds commands until their effect step, integrates.
+pub struct PlantNode {
+    pub plant: Plant,
+    step_ns: u64,
+    state_seq: u64,
+    actuation_seq: u64,
+    pending: VecDeque<Pending<RotorCommand>>,
+}
+
+impl PlantNode {
+    pub fn new(s: &Scenario) -> Self {
+        Self {
+            plant: Plant::new(s),
+            step_ns: s.plant.timing().step_ns,
+            state_seq: 0,
+            actuation_seq: 0,
+            pending: VecDeque::new(),
+        }
+    }
+
+    /// The state at plant step `k`, as the next message of the state topic.
+    pub fn publish_state(&mut self, k: u64, mono_time_ns: u64) -> PlantState {
+        let header = Header { seq: next(&mut self.state_seq), sim_time_ns: k * self.step_ns, mono_time_ns };
+        self.plant.state_msg(k, header)
+    }
+
+    /// Queues a command computed from the state of `source_state_step`, to take effect at
+    /// `effect_step` (never before the current step).
+    pub fn submit(&mut self, cmd: RotorCommand, source_state_step: u64, effect_step: u64) {
+        self.pending.push_back(Pending { effect_step, source_state_step, msg: cmd });
+    }
+
+    /// Every queued command whose effect step is `k` or earlier takes effect now, in order (the
+    /// last one wins). Returns the actuation record of each; `mono_time_ns` stamps them (and is the
+    /// end of the sensor-to-actuator latency on the rig; 0 in `rig sim`, where latency is sim time).
+    pub fn actuate(&mut self, k: u64, mono_time_ns: u64, mut out: impl FnMut(&Actuation)) {
+        while let Some(p) = self.pending.front().copied() {
+            if p.effect_step > k {
+                break;
+            }
+            self.pending.pop_front();
+            let took_effect = self.plant.apply(&p.msg, k).is_ok();
+            let latency_ns = if mono_time_ns > 0 && p.msg.source_state_mono_time_ns > 0 {
+                mono_time_ns.saturating_sub(p.msg.source_state_mono_time_ns)
+            } else {
+                (k - p.source_state_step) * self.step_ns
+            };
+            out(&Actuation {
+                header: Header { seq: next(&mut self.actuation_seq), sim_time_ns: k * self.step_ns, mono_time_ns },
+                cmd_seq: p.msg.header.seq,
+                source_state_step: p.source_state_step,
+                effect_step: if took_effect { k } else { u64::MAX },
+                latency_ns,
+            });
+        }
+    }
+
+    /// Integrates plant step `k`.
+    pub fn step(&mut self, k: u64) {
+        self.plant.step(k);
+    }
+
+    pub fn step_ns(&self) -> u64 {
+        self.step_ns
+    }
+}
+
+/// What one position-loop sample produces.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionOut {
+    pub reference: Reference,
+    pub setpoint: AttitudeSetpoint,
+    pub internals: PositionInternals,
+}
+
+/// The position loop: reference, law, setpoint.
+pub struct PositionNode {
+    ctl: PositionController,
+    trajectory: Trajectory,
+    dt_s: f64,
+    setpoint_seq: u64,
+    reference_seq: u64,
+}
+
+impl PositionNode {
+    /// `None` when the scenario has no position loop.
+    pub fn new(s: &Scenario) -> Option<Self> {
+        let t = s.timing();
+        Some(Self {
+            ctl: PositionController::new(s)?,
+            trajectory: Trajectory::new(&s.reference),
+            dt_s: ns_to_s(t.position_period_ns?),
+            setpoint_seq: 0,
+            reference_seq: 0,
+        })
+    }
+
+    /// One sample on `state`, stamped with the state's sim time and `mono_time_ns`.
+    pub fn run(&mut self, state: &PlantState, mono_time_ns: u64) -> PositionOut {
+        let t_ns = state.header.sim_time_ns;
+        let sample = self.trajectory.sample(ns_to_s(t_ns));
+        let out = self.ctl.update(state, &sample, self.dt_s);
+        let reference = Reference {
+            header: Header { seq: next(&mut self.reference_seq), sim_time_ns: t_ns, mono_time_ns },
+            position_m: sample.position_m,
+            velocity_m_s: sample.velocity_m_s,
+            euler_rad: out.setpoint.euler_ref_rad,
+        };
+        let header = Header { seq: next(&mut self.setpoint_seq), sim_time_ns: t_ns, mono_time_ns };
+        let setpoint = AttitudeSetpoint { header, source_state_seq: state.header.seq, ..out.setpoint };
+        let internals = PositionInternals {
+            header,
+            source_state_seq: state.header.seq,
+            x: out.internals[0],
+            y: out.internals[1],
+            z: out.internals[2],
+        };
+        PositionOut { reference, setpoint, internals }
+    }
+}
+
+/// What one attitude-loop sample produces.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeOut {
+    pub command: RotorCommand,
+    pub internals: AttitudeInternals,
+    /// Without a position loop the attitude loop owns the reference: the setpoint it made (when
+    /// it changed) and the reference sample.
+    pub direct_setpoint: Option<AttitudeSetpoint>,
+    pub direct_reference: Option<Reference>,
+}
+
+/// The attitude loop: the setpoint in effect, the law, the mixer.
+pub struct AttitudeNode {
+    ctl: AttitudeController,
+    /// `Some` when there is no position loop.
+    direct: Option<Trajectory>,
+    hover_thrust_n: f64,
+    quadrotor: bool,
+    dt_s: f64,
+    setpoint: AttitudeSetpoint,
+    pending: VecDeque<(u64, AttitudeSetpoint)>,
+    command_seq: u64,
+    setpoint_seq: u64,
+    reference_seq: u64,
+    last_direct: Option<[f64; 3]>,
+}
+
+impl AttitudeNode {
+    pub fn new(s: &Scenario) -> Self {
+        let n = s.nominal_or_thesis();
+        let t = s.timing();
+        Self {
+            ctl: AttitudeController::new(s),
+            direct: t.position_period_ns.is_none().then(|| Trajectory::new(&s.reference)),
+            hover_thrust_n: n.mass_kg * n.gravity_m_s2,
+            quadrotor: matches!(s.plant, PlantConfig::Quadrotor(_)),
+            dt_s: ns_to_s(t.attitude_period_ns),
+            setpoint: AttitudeSetpoint {
+                header: Header { seq: NO_SEQ, ..Default::default() },
+                source_state_seq: NO_SEQ,
+                ..Default::default()
+            },
+            pending: VecDeque::new(),
+            command_seq: 0,
+            setpoint_seq: 0,
+            reference_seq: 0,
+            last_direct: None,
+        }
+    }
+
+    /// A setpoint from the position loop that becomes visible at plant step `effect_step`.
+    pub fn offer_setpoint(&mut self, sp: AttitudeSetpoint, effect_step: u64) {
+        self.pending.push_back((effect_step, sp));
+    }
+
+    /// The setpoint in effect.
+    pub fn setpoint(&self) -> &AttitudeSetpoint {
+        &self.setpoint
+    }
+
+    /// One sample on `state` (its `step` decides which offered setpoints are visible).
+    pub fn run(&mut self, state: &PlantState, mono_time_ns: u64) -> AttitudeOut {
+        while self.pending.front().is_some_and(|(e, _)| *e <= state.step) {
+            self.setpoint = self.pending.pop_front().expect("checked").1;
+        }
+        let t_ns = state.header.sim_time_ns;
+        let (mut direct_setpoint, mut direct_reference) = (None, None);
+        if let Some(traj) = &self.direct {
+            let sample = traj.sample(ns_to_s(t_ns));
+            if self.last_direct != Some(sample.euler_rad) {
+                self.last_direct = Some(sample.euler_rad);
+                self.setpoint = AttitudeSetpoint {
+                    header: Header { seq: next(&mut self.setpoint_seq), sim_time_ns: t_ns, mono_time_ns },
+                    source_state_seq: state.header.seq,
+                    euler_ref_rad: sample.euler_rad,
+                    thrust_vertical_n: if self.quadrotor { self.hover_thrust_n } else { 0.0 },
+                    ..Default::default()
+                };
+                direct_setpoint = Some(self.setpoint);
+            }
+            direct_reference = Some(Reference {
+                header: Header { seq: next(&mut self.reference_seq), sim_time_ns: t_ns, mono_time_ns },
+                position_m: sample.position_m,
+                velocity_m_s: sample.velocity_m_s,
+                euler_rad: sample.euler_rad,
+            });
+        }
+        let out = self.ctl.update(state, &self.setpoint, self.dt_s);
+        let header = Header { seq: next(&mut self.command_seq), sim_time_ns: t_ns, mono_time_ns };
+        let command = RotorCommand {
+            header,
+            source_state_seq: state.header.seq,
+            source_state_sim_time_ns: state.header.sim_time_ns,
+            source_state_mono_time_ns: state.header.mono_time_ns,
+            setpoint_seq: self.setpoint.header.seq,
+            wrench_demand: out.wrench_demand,
+            rotor_rpm_unclamped: out.rotor_rpm_unclamped,
+            rotor_rpm: out.rotor_rpm,
+            saturated_mask: out.saturated_mask,
+            _reserved: 0,
+        };
+        let internals = AttitudeInternals {
+            header,
+            source_state_seq: state.header.seq,
+            roll: out.internals[0],
+            pitch: out.internals[1],
+            yaw: out.internals[2],
+            thrust_n: out.thrust_n,
+            thrust_applied_n: out.thrust_applied_n,
+        };
+        AttitudeOut { command, internals, direct_setpoint, direct_reference }
+    }
+}
