@@ -59,6 +59,128 @@ pub struct Scenario {
     pub schedule: ScheduleConfig,
     #[serde(default)]
     pub limits: Limits,
+    /// How `rig run` places and times the processes (ignored by `rig sim`).
+    #[serde(default)]
+    pub rig: RigConfig,
+}
+
+/// `rig run` settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigConfig {
+    /// `realtime` (wall clock) or `lockstep` (the plant waits for every command).
+    #[serde(default)]
+    pub mode: RunMode,
+    #[serde(default)]
+    pub plant: ProcessConfig,
+    #[serde(default)]
+    pub attitude: ProcessConfig,
+    #[serde(default)]
+    pub position: ProcessConfig,
+    #[serde(default)]
+    pub recorder: ProcessConfig,
+    /// What releases the attitude loop in realtime: its clock, or each new plant state that opens
+    /// one of its periods (a faster plant is decimated).
+    #[serde(default)]
+    pub attitude_trigger: Trigger,
+    /// The plant applies the failsafe when no command arrived for this long, ms (default 500: well
+    /// above this machine's 4-5 ms host stalls).
+    #[serde(default = "default_watchdog_ms")]
+    pub watchdog_ms: u64,
+    #[serde(default)]
+    pub failsafe: Failsafe,
+    /// How long a process waits for its peers (and for the launcher's run) before giving up, ms.
+    #[serde(default = "default_startup_timeout_ms")]
+    pub startup_timeout_ms: u64,
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        Self {
+            mode: RunMode::default(),
+            plant: ProcessConfig::default(),
+            attitude: ProcessConfig::default(),
+            position: ProcessConfig::default(),
+            recorder: ProcessConfig::default(),
+            attitude_trigger: Trigger::default(),
+            watchdog_ms: default_watchdog_ms(),
+            failsafe: Failsafe::default(),
+            startup_timeout_ms: default_startup_timeout_ms(),
+        }
+    }
+}
+
+fn default_watchdog_ms() -> u64 {
+    500
+}
+fn default_startup_timeout_ms() -> u64 {
+    5000
+}
+
+/// How the processes advance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunMode {
+    /// Wall clock: the mode for latency and jitter testing.
+    #[default]
+    Realtime,
+    /// The plant advances only when the commands for the current step have arrived and the
+    /// recorder has taken the step's messages; bit for bit equal to `rig sim`.
+    Lockstep,
+}
+
+/// What releases a loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Trigger {
+    #[default]
+    Clock,
+    Data,
+}
+
+/// What the plant does when its watchdog fires.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Failsafe {
+    /// Hold hover speed for the nominal mass, level (the vehicle drifts, does not fall).
+    #[default]
+    Hold,
+    /// Stop the rotors.
+    Cut,
+}
+
+/// Placement, priority and timing of one process. Absent fields take the mode's default
+/// (realtime on 2 cores: attitude alone on core 1 at SCHED_FIFO 80; plant at 85, position at 70
+/// and the recorder at SCHED_OTHER on core 0; lockstep: everything on core 0, SCHED_OTHER).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessConfig {
+    /// CPU core to pin to.
+    pub core: Option<usize>,
+    /// SCHED_FIFO priority 1..=99; 0 asks for SCHED_OTHER.
+    pub priority: Option<u8>,
+    /// mlockall (default true in realtime).
+    pub lock_memory: Option<bool>,
+    /// `sleep` (default) or `hybrid`: sleep, then spin the last `spin_us`.
+    pub wake: Option<WakeConfig>,
+    /// Relative deadline, us (default: the period).
+    pub deadline_us: Option<u64>,
+    /// What a cycle that wakes past its deadline does (default `run_late`).
+    pub miss: Option<MissConfig>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum WakeConfig {
+    Sleep,
+    Hybrid { spin_us: u64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MissConfig {
+    RunLate,
+    Skip,
 }
 
 /// Which plant, and its true parameters.
@@ -1114,6 +1236,27 @@ impl Scenario {
             }
         }
         let _ = dur;
+
+        for (name, p) in [
+            ("plant", &self.rig.plant),
+            ("attitude", &self.rig.attitude),
+            ("position", &self.rig.position),
+            ("recorder", &self.rig.recorder),
+        ] {
+            if let Some(prio) = p.priority {
+                v.check(prio <= 99, &format!("rig.{name}.priority"), || {
+                    format!("SCHED_FIFO priorities are 1..=99, 0 for SCHED_OTHER (got {prio})")
+                });
+            }
+            if let Some(WakeConfig::Hybrid { spin_us }) = p.wake {
+                v.check(spin_us > 0, &format!("rig.{name}.wake.hybrid.spin_us"), || "must be > 0".into());
+            }
+            if let Some(d) = p.deadline_us {
+                v.check(d > 0, &format!("rig.{name}.deadline_us"), || "must be > 0".into());
+            }
+        }
+        v.check(self.rig.watchdog_ms > 0, "rig.watchdog_ms", || "must be > 0".into());
+        v.check(self.rig.startup_timeout_ms > 0, "rig.startup_timeout_ms", || "must be > 0".into());
 
         let l = &self.limits;
         v.check(l.max_tilt_deg > 0.0 && l.max_tilt_deg < 90.0, "limits.max_tilt_deg", || {
