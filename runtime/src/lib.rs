@@ -5,9 +5,13 @@
 //! - [`clock`]: the [`clock::Clock`] trait, CLOCK_MONOTONIC with absolute sleeps, a manual clock;
 //! - [`periodic`]: absolute releases, sleep or hybrid wake, deadlines, the miss policy;
 //! - [`rt`]: core, SCHED_FIFO, mlockall, pre-faulted stack, with refusals as warnings;
-//! - [`stats`]: context switches, CPU time, host steal and machine load, once a second.
+//! - [`stats`]: context switches, CPU time, host steal and machine load, once a second;
+//! - [`signal`]: a stop flag set by SIGINT/SIGTERM;
+//! - [`supervise`]: children in their own process groups, parent-death signal, always reaped.
 
 pub mod clock;
 pub mod periodic;
 pub mod rt;
+pub mod signal;
 pub mod stats;
+pub mod supervise;
