@@ -356,6 +356,52 @@ impl RunEvent {
     }
 }
 
+/// Commands of [`RunControl`].
+pub mod control {
+    /// Start the run: the loops' release grids begin at `t0_mono_ns`.
+    pub const START: u32 = 1;
+    /// Stop at the next cycle and exit cleanly.
+    pub const STOP: u32 = 2;
+}
+
+/// From the launcher to every process of a run.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::RunControl")]
+pub struct RunControl {
+    pub header: Header,
+    /// [`control`].
+    pub command: u32,
+    /// [`LAYOUT_VERSION`] of the launcher.
+    pub layout_version: u32,
+    /// CLOCK_MONOTONIC time of sim time 0.
+    pub t0_mono_ns: u64,
+    /// UTC (ns since the Unix epoch) at `t0_mono_ns`: maps monotonic stamps to wall-clock dates.
+    pub t0_utc_ns: u64,
+}
+
+/// From each process to the launcher once its ports are open.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::Ready")]
+pub struct Ready {
+    pub header: Header,
+    /// [`Role`] as u32.
+    pub role: u32,
+    /// [`LAYOUT_VERSION`] the process was built with.
+    pub layout_version: u32,
+    pub pid: u64,
+}
+
+/// Lockstep: the recorder has taken every message derived from plant state `state_seq`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rig::StepAck")]
+pub struct StepAck {
+    pub header: Header,
+    pub state_seq: u64,
+}
+
 /// Sentinel for "no such sequence number yet".
 pub const NO_SEQ: u64 = u64::MAX;
 

@@ -9,8 +9,10 @@
 //! - [`signal`]: a stop flag set by SIGINT/SIGTERM;
 //! - [`supervise`]: children in their own process groups, parent-death signal, always reaped.
 
+pub mod bus;
 pub mod clock;
 pub mod periodic;
+pub mod placement;
 pub mod rt;
 pub mod signal;
 pub mod stats;

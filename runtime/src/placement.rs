@@ -1,0 +1,106 @@
+//! Each process's placement, priority and timing: the scenario's `[rig.<role>]` over the mode's
+//! defaults.
+//!
+//! Realtime on 2 cores: the attitude loop alone on core 1 (SCHED_FIFO 80); the plant (85), the
+//! position loop (70) and the recorder (SCHED_OTHER) on core 0. Lockstep: every process that hands
+//! off each step on core 0 at SCHED_OTHER (a same-core wake-up costs 5-8 us here, cross-core about
+//! 40 us) and no memory locking. On a 1-core machine everything goes to core 0.
+
+use rig_contract::msg::Role;
+use rig_contract::scenario::{MissConfig, ProcessConfig, RunMode, Scenario, WakeConfig};
+
+use crate::periodic::{MissPolicy, WakeMode};
+use crate::rt::RtRequest;
+
+/// Resolved settings of one process.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Placement {
+    pub rt: RtRequest,
+    pub wake: WakeMode,
+    /// Relative deadline; `None`: the period.
+    pub deadline_ns: Option<u64>,
+    pub miss: MissPolicy,
+}
+
+/// The settings of `role` in scenario `s`, on a machine with `cores` cores.
+pub fn resolve(s: &Scenario, role: Role, cores: usize) -> Placement {
+    let cfg: &ProcessConfig = match role {
+        Role::Plant => &s.rig.plant,
+        Role::Attitude => &s.rig.attitude,
+        Role::Position => &s.rig.position,
+        Role::Recorder | Role::Launcher => &s.rig.recorder,
+    };
+    let last = cores.saturating_sub(1);
+    let (core, prio, lock) = match (s.rig.mode, role) {
+        (RunMode::Realtime, Role::Attitude) => (last.min(1), 80, true),
+        (RunMode::Realtime, Role::Plant) => (0, 85, true),
+        (RunMode::Realtime, Role::Position) => (0, 70, true),
+        (RunMode::Realtime, _) => (0, 0, false),
+        (RunMode::Lockstep, _) => (0, 0, false),
+    };
+    let priority = cfg.priority.unwrap_or(prio);
+    Placement {
+        rt: RtRequest {
+            core: Some(cfg.core.unwrap_or(core)),
+            fifo_priority: (priority > 0).then_some(priority),
+            lock_memory: cfg.lock_memory.unwrap_or(lock),
+            prefault_stack_kib: if s.rig.mode == RunMode::Realtime { 512 } else { 0 },
+        },
+        wake: match cfg.wake {
+            Some(WakeConfig::Hybrid { spin_us }) => WakeMode::Hybrid { spin_ns: spin_us * 1000 },
+            _ => WakeMode::Sleep,
+        },
+        deadline_ns: cfg.deadline_us.map(|d| d * 1000),
+        miss: match cfg.miss {
+            Some(MissConfig::Skip) => MissPolicy::Skip,
+            _ => MissPolicy::RunLate,
+        },
+    }
+}
+
+/// Cores of this machine.
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scenario(extra: &str) -> Scenario {
+        let src = format!("{}\n{extra}", include_str!("../../scenarios/default.toml"));
+        Scenario::from_toml(&src, "x").unwrap()
+    }
+
+    #[test]
+    fn realtime_defaults_put_attitude_alone() {
+        let s = scenario("");
+        let a = resolve(&s, Role::Attitude, 2);
+        let p = resolve(&s, Role::Plant, 2);
+        let r = resolve(&s, Role::Recorder, 2);
+        assert_eq!((a.rt.core, a.rt.fifo_priority), (Some(1), Some(80)));
+        assert_eq!((p.rt.core, p.rt.fifo_priority), (Some(0), Some(85)));
+        assert_eq!((r.rt.core, r.rt.fifo_priority), (Some(0), None));
+        assert_eq!(resolve(&s, Role::Attitude, 1).rt.core, Some(0));
+    }
+
+    #[test]
+    fn lockstep_puts_everything_on_one_core_without_fifo() {
+        let s = scenario("[rig]\nmode = \"lockstep\"\n");
+        for role in [Role::Plant, Role::Attitude, Role::Position, Role::Recorder] {
+            let p = resolve(&s, role, 2);
+            assert_eq!((p.rt.core, p.rt.fifo_priority, p.rt.lock_memory), (Some(0), None, false));
+        }
+    }
+
+    #[test]
+    fn scenario_overrides_win() {
+        let s = scenario(
+            "[rig.attitude]\ncore = 0\npriority = 0\nwake = { hybrid = { spin_us = 50 } }\nmiss = \"skip\"\ndeadline_us = 700\n",
+        );
+        let a = resolve(&s, Role::Attitude, 2);
+        assert_eq!((a.rt.core, a.rt.fifo_priority), (Some(0), None));
+        assert_eq!(a.wake, WakeMode::Hybrid { spin_ns: 50_000 });
+        assert_eq!((a.miss, a.deadline_ns), (MissPolicy::Skip, Some(700_000)));
+    }
+}
