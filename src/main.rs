@@ -6,8 +6,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use rig_contract::msg::Role;
+use rig_contract::scenario::RunMode;
 use rig_contract::scenario::Scenario;
-use rig_metrics::{Summary, SummaryBuilder, Wall};
+use rig_metrics::{SummaryBuilder, Wall};
+use rig_processes::common::ProcessArgs;
+use rig_processes::launcher::{self, RunRequest};
 use rig_sim::Simulation;
 
 /// The scenario `rig sim` runs when given none (the same file as `scenarios/default.toml`).
@@ -25,8 +29,17 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
-    match cli.command.unwrap_or(Command::Sim(SimArgs::default())) {
+    match cli.command.unwrap_or(Command::Run(RunArgs::default())) {
         Command::Sim(args) => sim(args),
+        Command::Run(args) => run_rig(args),
+        Command::Plant(a) => role(Role::Plant, a, None),
+        Command::AttitudeCtl(a) => role(Role::Attitude, a, None),
+        Command::PositionCtl(a) => role(Role::Position, a, None),
+        Command::Recorder { process, out } => role(Role::Recorder, process, Some(out)),
+        Command::Doctor => {
+            print!("{}", rig_processes::doctor::report());
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Check { scenarios } => {
             for path in &scenarios {
                 Scenario::load(path)?;
@@ -42,6 +55,42 @@ fn load(path: Option<&Path>) -> Result<Scenario> {
         Some(p) => Scenario::load(p)?,
         None => Scenario::from_toml(DEFAULT_SCENARIO, "<built-in default scenario>")?,
     })
+}
+
+fn role(role: Role, args: ProcessArgs, out: Option<PathBuf>) -> Result<ExitCode> {
+    rig_processes::run_role(role, args, out).map_err(|e| e.context(format!("{} process", role.name())))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_rig(args: RunArgs) -> Result<ExitCode> {
+    let mut scenario = load(args.scenario.as_deref())?;
+    if let Some(mode) = args.mode {
+        scenario.rig.mode = mode;
+    }
+    if let Some(d) = args.duration {
+        scenario.duration_s = d;
+    }
+    // Overrides are validated like the file.
+    let origin = args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
+    let scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with command-line overrides)"))?;
+    let out_dir = args.out.clone().unwrap_or_else(|| default_run_dir(&scenario.name));
+    let req = RunRequest {
+        scenario,
+        out_dir,
+        json: args.json.clone(),
+        run_id: args.run_id.clone(),
+        process_bin: args.process_bin.clone(),
+        verbose: true,
+    };
+    let report = launcher::run(&req)?;
+    if let Some(summary) = &report.summary {
+        print!("{}", rig_metrics::render::render(summary));
+    }
+    for f in &report.failures {
+        eprintln!("rig: {f}");
+    }
+    println!("run folder: {}", report.out_dir.display());
+    Ok(ExitCode::from(report.exit_code()))
 }
 
 fn sim(args: SimArgs) -> Result<ExitCode> {
@@ -60,7 +109,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")?;
     std::fs::write(&json_path, json + "\n")
         .with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
-    print_summary(&summary);
+    print!("{}", rig_metrics::render::render(&summary));
     println!("summary: {}", json_path.display());
     Ok(if summary.divergence.is_some() { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }
@@ -88,61 +137,6 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
     (yoe + era * 400 + i64::from(m <= 2), m, d)
 }
 
-fn opt(v: Option<f64>, scale: f64, unit: &str) -> String {
-    v.map_or_else(|| "-".into(), |v| format!("{:.3}{unit}", v * scale))
-}
-
-fn print_summary(s: &Summary) {
-    println!(
-        "{}: {} plant, attitude {}{}, {:.2} s simulated",
-        s.scenario,
-        s.plant,
-        s.attitude_law,
-        s.position_law.map_or(String::new(), |p| format!(", position {p}, altitude {}", s.altitude_law.unwrap_or("-"))),
-        s.duration_s
-    );
-    println!(
-        "{:<6} {:>10} {:>10} {:>10} {:>12} {:>12}",
-        "axis", "rise", "settle", "overshoot", "ss error", "rms error"
-    );
-    for (name, a) in &s.axes {
-        println!(
-            "{:<6} {:>10} {:>10} {:>10} {:>12.6} {:>12.6}",
-            name,
-            opt(a.rise_time_s, 1.0, " s"),
-            opt(a.settling_time_s, 1.0, " s"),
-            opt(a.overshoot_pct, 1.0, " %"),
-            a.steady_state_error,
-            a.rms_error
-        );
-    }
-    let sat = &s.saturation;
-    println!(
-        "rotor saturation: {:.3} s ({:.2} % of the run), longest {:.3} s",
-        sat.total_time_s,
-        100.0 * sat.share,
-        sat.longest_episode_s
-    );
-    if !s.chattering.rotor_cmd_diff_rms_rpm.is_empty() {
-        let r: Vec<String> = s.chattering.rotor_cmd_diff_rms_rpm.iter().map(|v| format!("{v:.1}")).collect();
-        println!("chattering: rotor command first-difference RMS [{}] RPM", r.join(", "));
-    }
-    let z: Vec<String> = s.chattering.surface_zero_crossings_per_s.iter().map(|(k, v)| format!("{k} {v:.1}")).collect();
-    if !z.is_empty() {
-        println!("sliding-surface zero crossings per s: {}", z.join(", "));
-    }
-    if s.rejected_commands > 0 {
-        println!("rejected non-finite commands: {}", s.rejected_commands);
-    }
-    match &s.divergence {
-        Some(d) => println!("DIVERGED at {:.3} s: {}", d.at_s, d.reason),
-        None => println!("no divergence"),
-    }
-    if let Some(w) = &s.wall {
-        println!("wall time {:.3} s, {:.0}x real time", w.elapsed_s, w.real_time_factor);
-    }
-}
-
 // ---------------------------------------------------------------------------------------------
 // Argument parsing.
 
@@ -156,14 +150,66 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Fly a scenario on the rig: plant, attitude and position loops and the recorder as separate
+    /// processes over shared memory (the default command).
+    Run(RunArgs),
     /// Fly a scenario in one process on its explicit schedule, as fast as the CPU allows.
     Sim(SimArgs),
+    /// What this machine allows for real-time runs, and what to change.
+    Doctor,
+    /// The plant process (started by `rig run`; can be started by hand with a run's id).
+    Plant(ProcessArgs),
+    /// The attitude-loop process.
+    AttitudeCtl(ProcessArgs),
+    /// The position-loop process.
+    PositionCtl(ProcessArgs),
+    /// The recorder process.
+    Recorder {
+        #[command(flatten)]
+        process: ProcessArgs,
+        /// The run folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Check scenario files without running them.
     Check {
         /// Scenario files.
         #[arg(required = true)]
         scenarios: Vec<PathBuf>,
     },
+}
+
+#[derive(clap::Args, Default)]
+struct RunArgs {
+    /// Scenario file (TOML). Default: the built-in default scenario (scenarios/default.toml).
+    scenario: Option<PathBuf>,
+    /// `realtime` (wall clock) or `lockstep` (bit for bit `rig sim`); overrides the scenario's.
+    #[arg(long, value_parser = parse_mode)]
+    mode: Option<RunMode>,
+    /// Simulated duration, s; overrides the scenario's.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Run folder (default: runs/<UTC time>-<scenario name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also write the JSON summary here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Run id (default: a fresh one).
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Start the processes from this folder's rig-plant, rig-attitude-ctl, ... instead of this
+    /// executable's subcommands.
+    #[arg(long)]
+    process_bin: Option<PathBuf>,
+}
+
+fn parse_mode(s: &str) -> Result<RunMode, String> {
+    match s {
+        "realtime" => Ok(RunMode::Realtime),
+        "lockstep" => Ok(RunMode::Lockstep),
+        other => Err(format!("`{other}` is not a mode: use realtime or lockstep")),
+    }
 }
 
 #[derive(clap::Args, Default)]

@@ -10,13 +10,14 @@
 
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use serde::{Deserialize, Serialize};
 
 /// Bumped whenever any layout below changes; processes refuse peers with another version.
 pub const LAYOUT_VERSION: u32 = 1;
 
 /// Common header of every message.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::Header")]
 pub struct Header {
     /// Producer's sequence number, counting from 0 for each topic.
@@ -45,7 +46,7 @@ pub mod state_flags {
 /// axis's entry of `euler_rad` and `body_rate_rad_s`; the chapter 4.2 example plant its scalar
 /// state in `position_m[0]`. Every other field is zero.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::PlantState")]
 pub struct PlantState {
     pub header: Header,
@@ -83,7 +84,7 @@ pub mod setpoint_flags {
 /// The position loop owns the reference and differentiates it (backward difference at its own
 /// rate, zero on its first sample): the attitude loop never differentiates a reference.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::AttitudeSetpoint")]
 pub struct AttitudeSetpoint {
     pub header: Header,
@@ -103,7 +104,7 @@ pub struct AttitudeSetpoint {
 
 /// What the attitude loop hands the plant.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::RotorCommand")]
 pub struct RotorCommand {
     pub header: Header,
@@ -134,7 +135,7 @@ pub struct RotorCommand {
 /// N m (yaw). Position axes: `e` = reference - position (m), `e_dot` in m/s, `u` dimensionless
 /// (an angle reference in rad for x and y, a fractional collective for z).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::AxisInternals")]
 pub struct AxisInternals {
     pub e: f64,
@@ -149,7 +150,7 @@ pub struct AxisInternals {
 
 /// Attitude law internals, published with every rotor command.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::AttitudeInternals")]
 pub struct AttitudeInternals {
     pub header: Header,
@@ -164,7 +165,7 @@ pub struct AttitudeInternals {
 
 /// Position law internals, published with every attitude setpoint.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::PositionInternals")]
 pub struct PositionInternals {
     pub header: Header,
@@ -176,7 +177,7 @@ pub struct PositionInternals {
 
 /// The reference the controllers follow, as sampled by the loop that owns it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::Reference")]
 pub struct Reference {
     pub header: Header,
@@ -192,7 +193,7 @@ pub struct Reference {
 /// Published once per command, at the step it took effect. A command that was superseded before
 /// it took effect is published with `effect_step = u64::MAX`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::Actuation")]
 pub struct Actuation {
     pub header: Header,
@@ -254,7 +255,7 @@ pub mod timing_flags {
 /// Times are CLOCK_MONOTONIC nanoseconds. Wake latency in cyclictest's sense is
 /// `wake_ns - release_ns`; slack is `deadline_ns - end of compute` (negative on a miss).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::LoopTiming")]
 pub struct LoopTiming {
     pub header: Header,
@@ -288,7 +289,7 @@ pub struct LoopTiming {
 
 /// What the machine did to a process, published once a second.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::MachineStats")]
 pub struct MachineStats {
     pub header: Header,
@@ -339,6 +340,19 @@ pub struct RunEvent {
     pub text: [u8; EVENT_TEXT_BYTES],
 }
 
+impl Serialize for RunEvent {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let mut st = s.serialize_struct("RunEvent", 5)?;
+        st.serialize_field("header", &self.header)?;
+        st.serialize_field("role", &self.role)?;
+        st.serialize_field("kind", &self.kind)?;
+        st.serialize_field("level", &self.level)?;
+        st.serialize_field("text", self.text())?;
+        st.end()
+    }
+}
+
 impl RunEvent {
     /// An event with `text` cut to fit (on a character boundary).
     pub fn new(header: Header, role: Role, kind: u32, level: u32, text: &str) -> Self {
@@ -366,7 +380,7 @@ pub mod control {
 
 /// From the launcher to every process of a run.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::RunControl")]
 pub struct RunControl {
     pub header: Header,
@@ -382,7 +396,7 @@ pub struct RunControl {
 
 /// From each process to the launcher once its ports are open.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::Ready")]
 pub struct Ready {
     pub header: Header,
@@ -395,7 +409,7 @@ pub struct Ready {
 
 /// Lockstep: the recorder has taken every message derived from plant state `state_seq`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("rig::StepAck")]
 pub struct StepAck {
     pub header: Header,

@@ -20,3 +20,26 @@ pub const REFERENCE: &str = "position/reference";
 /// Every topic, in a fixed order (what the recorder subscribes to).
 pub const ALL: [&str; 7] =
     [PLANT_STATE, PLANT_ACTUATION, ROTOR_COMMAND, ATTITUDE_INTERNALS, ATTITUDE_SETPOINT, POSITION_INTERNALS, REFERENCE];
+
+/// [`crate::msg::LoopTiming`] of one process: `timing/<role>`.
+pub fn timing(role: crate::msg::Role) -> String {
+    format!("timing/{}", role.name())
+}
+
+/// [`crate::msg::MachineStats`] of one process: `stats/<role>`.
+pub fn stats(role: crate::msg::Role) -> String {
+    format!("stats/{}", role.name())
+}
+
+/// [`crate::msg::RunEvent`], from every process.
+pub const EVENTS: &str = "run/events";
+
+/// [`crate::msg::RunControl`], from the launcher. The launcher creates it; a process that finds
+/// no such service was given a run id that no launcher started.
+pub const CONTROL: &str = "run/control";
+
+/// [`crate::msg::Ready`], from each process to the launcher.
+pub const READY: &str = "run/ready";
+
+/// [`crate::msg::StepAck`], from the recorder to the plant (lockstep).
+pub const STEP_ACK: &str = "run/step_ack";

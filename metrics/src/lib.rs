@@ -15,13 +15,16 @@
 //! assert!(summary.saturation.share >= 0.0);
 //! ```
 
+pub mod render;
+pub mod timing;
+
 use std::collections::{BTreeMap, VecDeque};
 
 use rig_contract::msg::*;
 use rig_contract::scenario::{PlantConfig, Scenario};
 use rig_contract::sink::MessageSink;
 use rig_contract::time::ns_to_s;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Version of the summary's JSON layout.
 pub const SUMMARY_SCHEMA: &str = "rig.summary.v1";
@@ -40,6 +43,13 @@ pub struct RunEnd {
     pub rejected_commands: u64,
 }
 
+impl Summary {
+    /// Parses a `summary.json`.
+    pub fn from_json(text: &str) -> Option<Self> {
+        serde_json::from_str(text).ok()
+    }
+}
+
 impl From<rig_sim::Outcome> for RunEnd {
     fn from(o: rig_sim::Outcome) -> Self {
         Self {
@@ -52,30 +62,34 @@ impl From<rig_sim::Outcome> for RunEnd {
 }
 
 /// The whole summary of a run.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
-    pub schema: &'static str,
+    pub schema: String,
     pub scenario: String,
-    pub plant: &'static str,
-    pub attitude_law: &'static str,
-    pub position_law: Option<&'static str>,
-    pub altitude_law: Option<&'static str>,
+    pub plant: String,
+    pub attitude_law: String,
+    pub position_law: Option<String>,
+    pub altitude_law: Option<String>,
     /// Sim time flown, s.
     pub duration_s: f64,
     pub plant_steps: u64,
     /// Per axis: `x`, `y`, `z` (m) and `roll`, `pitch`, `yaw` (rad) as the plant has them.
-    pub axes: BTreeMap<&'static str, AxisMetrics>,
+    pub axes: BTreeMap<String, AxisMetrics>,
     pub saturation: Saturation,
     pub chattering: Chattering,
     pub divergence: Option<DivergenceInfo>,
     /// Rotor commands the plant refused as non-finite.
     pub rejected_commands: u64,
+    /// How the run was made: `sim`, `realtime` or `lockstep`.
+    pub mode: String,
+    /// Timing of a rig run (`rig run`); absent for `rig sim`.
+    pub timing: Option<timing::TimingSummary>,
     /// Wall-clock figures: the only fields that differ between identical runs.
     pub wall: Option<Wall>,
 }
 
 /// Tracking of one axis against its reference.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AxisMetrics {
     /// Rise time from 10 % to 90 % of the way from the value at the last reference step to the
     /// final value, s. `None` when the axis did not step or never got there.
@@ -96,7 +110,7 @@ pub struct AxisMetrics {
 }
 
 /// Time the rotors spend at a speed bound (in the command in effect).
-#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct Saturation {
     /// Time at least one rotor was at a bound, s.
     pub total_time_s: f64,
@@ -107,7 +121,7 @@ pub struct Saturation {
     pub per_rotor: Vec<RotorSaturation>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct RotorSaturation {
     pub time_s: f64,
     pub share: f64,
@@ -115,21 +129,21 @@ pub struct RotorSaturation {
 }
 
 /// How much the commands chatter.
-#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct Chattering {
     /// RMS of the first difference of each rotor's (clamped) commanded speed, RPM per sample.
     pub rotor_cmd_diff_rms_rpm: Vec<f64>,
     /// Sign changes of each sliding surface per second (`roll`, `pitch`, `yaw`, `x`, `y`, `z`).
-    pub surface_zero_crossings_per_s: BTreeMap<&'static str, f64>,
+    pub surface_zero_crossings_per_s: BTreeMap<String, f64>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DivergenceInfo {
     pub at_s: f64,
     pub reason: String,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Wall {
     pub elapsed_s: f64,
     /// Sim time over wall time.
@@ -299,17 +313,17 @@ impl SummaryBuilder {
                 .iter()
                 .zip(&self.surfaces)
                 .filter(|(_, z)| z.last_sign != 0.0)
-                .map(|(n, z)| (*n, if duration_s > 0.0 { z.count as f64 / duration_s } else { 0.0 }))
+                .map(|(n, z)| (n.to_string(), if duration_s > 0.0 { z.count as f64 / duration_s } else { 0.0 }))
                 .collect(),
         };
-        let axes = self.axes.iter().map(|(name, src)| (*name, self.axis(*src))).collect();
+        let axes = self.axes.iter().map(|(name, src)| (name.to_string(), self.axis(*src))).collect();
         Summary {
-            schema: SUMMARY_SCHEMA,
+            schema: SUMMARY_SCHEMA.to_string(),
             scenario: self.scenario,
-            plant: self.plant,
-            attitude_law: self.attitude_law,
-            position_law: self.position_law,
-            altitude_law: self.altitude_law,
+            plant: self.plant.to_string(),
+            attitude_law: self.attitude_law.to_string(),
+            position_law: self.position_law.map(str::to_string),
+            altitude_law: self.altitude_law.map(str::to_string),
             duration_s,
             plant_steps: end.steps,
             axes,
@@ -320,6 +334,8 @@ impl SummaryBuilder {
                 .as_ref()
                 .map(|(at, reason)| DivergenceInfo { at_s: ns_to_s(*at), reason: reason.clone() }),
             rejected_commands: end.rejected_commands,
+            mode: "sim".to_string(),
+            timing: None,
             wall: None,
         }
     }

@@ -196,7 +196,7 @@ impl Bus {
             .service_builder(&name)
             .publish_subscribe::<T>()
             .max_publishers(8)
-            .max_subscribers(8)
+            .max_subscribers(10)
             .max_nodes(12)
             .subscriber_max_buffer_size(MAX_BUFFER)
             .history_size(0)
@@ -224,8 +224,8 @@ impl Bus {
             .node
             .service_builder(&name)
             .event()
-            .max_notifiers(4)
-            .max_listeners(8)
+            .max_notifiers(12)
+            .max_listeners(12)
             .max_nodes(12)
             .open_or_create()
             .map_err(|e| err(format!("{e:?}")))?;

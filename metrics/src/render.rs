@@ -1,0 +1,128 @@
+//! The summary as people read it in a terminal.
+
+use std::fmt::Write as _;
+
+use crate::Summary;
+use crate::timing::Percentiles;
+
+fn opt(v: Option<f64>, unit: &str) -> String {
+    v.map_or_else(|| "-".into(), |v| format!("{v:.3}{unit}"))
+}
+
+fn pct(p: &Percentiles) -> String {
+    let mut s = format!(
+        "p50 {:.1}  p99 {:.1}  p99.9 {:.1}  max {:.1} us  (n={})",
+        p.p50_us, p.p99_us, p.p999_us, p.max_us, p.count
+    );
+    if let Some(w) = &p.warning {
+        let _ = write!(s, "  [{w}]");
+    }
+    s
+}
+
+/// The summary as text.
+pub fn render(s: &Summary) -> String {
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "{}: {} plant, attitude {}{}, {:.2} s {}",
+        s.scenario,
+        s.plant,
+        s.attitude_law,
+        s.position_law.as_ref().map_or(String::new(), |p| format!(
+            ", position {p}, altitude {}",
+            s.altitude_law.as_deref().unwrap_or("-")
+        )),
+        s.duration_s,
+        if s.mode == "sim" { "simulated".to_string() } else { format!("flown ({})", s.mode) }
+    );
+    let _ = writeln!(
+        o,
+        "{:<6} {:>10} {:>10} {:>10} {:>12} {:>12}",
+        "axis", "rise", "settle", "overshoot", "ss error", "rms error"
+    );
+    for (name, a) in &s.axes {
+        let _ = writeln!(
+            o,
+            "{:<6} {:>10} {:>10} {:>10} {:>12.6} {:>12.6}",
+            name,
+            opt(a.rise_time_s, " s"),
+            opt(a.settling_time_s, " s"),
+            opt(a.overshoot_pct, " %"),
+            a.steady_state_error,
+            a.rms_error
+        );
+    }
+    let sat = &s.saturation;
+    let _ = writeln!(
+        o,
+        "rotor saturation: {:.3} s ({:.2} % of the run), longest {:.3} s",
+        sat.total_time_s,
+        100.0 * sat.share,
+        sat.longest_episode_s
+    );
+    if !s.chattering.rotor_cmd_diff_rms_rpm.is_empty() {
+        let r: Vec<String> = s.chattering.rotor_cmd_diff_rms_rpm.iter().map(|v| format!("{v:.1}")).collect();
+        let _ = writeln!(o, "chattering: rotor command first-difference RMS [{}] RPM", r.join(", "));
+    }
+    let z: Vec<String> = s.chattering.surface_zero_crossings_per_s.iter().map(|(k, v)| format!("{k} {v:.1}")).collect();
+    if !z.is_empty() {
+        let _ = writeln!(o, "sliding-surface zero crossings per s: {}", z.join(", "));
+    }
+    if s.rejected_commands > 0 {
+        let _ = writeln!(o, "rejected non-finite commands: {}", s.rejected_commands);
+    }
+    if let Some(t) = &s.timing {
+        for (name, p) in &t.processes {
+            if p.cycles == 0 {
+                continue;
+            }
+            let _ = writeln!(
+                o,
+                "{name}: {} cycles, {} deadline misses, {} skipped, {} wakes over 1 ms late",
+                p.cycles, p.deadline_misses, p.skipped, p.wakes_over_1ms
+            );
+            let _ = writeln!(o, "  wake latency   {}", pct(&p.wake_latency));
+            let _ = writeln!(o, "  period jitter  {}", pct(&p.period_jitter));
+            let _ = writeln!(o, "  compute        {}", pct(&p.compute));
+            let _ = writeln!(o, "  input age      {}", pct(&p.input_age));
+            let _ = writeln!(
+                o,
+                "  inputs missed {}, repeated {}; involuntary switches {}; host steal up to {:.1} %, machine busy up to {:.0} %",
+                p.inputs_missed,
+                p.inputs_repeated,
+                p.involuntary_switches,
+                100.0 * p.max_steal_share,
+                100.0 * p.max_busy_share
+            );
+            if p.spin_overruns > 0 {
+                let _ = writeln!(
+                    o,
+                    "  hybrid wake overruns {} ({:.2} % of cycles)",
+                    p.spin_overruns,
+                    100.0 * p.spin_overruns as f64 / p.cycles as f64
+                );
+            }
+        }
+        let _ = writeln!(o, "sensor-to-actuator latency {}", pct(&t.sensor_to_actuator));
+        let _ = writeln!(o, "messages lost: {}", t.messages_lost_total);
+        for (role, setting) in &t.realtime_settings {
+            let _ = writeln!(o, "in effect, {role}: {setting}");
+        }
+        for w in &t.warnings {
+            let _ = writeln!(o, "warning: {w}");
+        }
+    }
+    match &s.divergence {
+        Some(d) => {
+            let _ = writeln!(o, "DIVERGED at {:.3} s: {}", d.at_s, d.reason);
+        }
+        None => {
+            let _ = writeln!(o, "no divergence");
+        }
+    }
+    if let Some(w) = &s.wall {
+        let _ = writeln!(o, "wall time {:.3} s, {:.0}x real time", w.elapsed_s, w.real_time_factor);
+    }
+    o
+}

@@ -1,0 +1,316 @@
+//! Timing figures of a rig run, the way real-time engineers read them: wake latency in
+//! cyclictest's sense (actual wake minus programmed release), period jitter, compute time,
+//! deadline misses, input age, sensor-to-actuator latency, and every message lost.
+
+use std::collections::BTreeMap;
+
+use hdrhistogram::Histogram;
+use rig_contract::msg::*;
+use serde::{Deserialize, Serialize};
+
+/// Below this many samples a p99.9 is not worth printing without a warning.
+pub const MIN_SAMPLES_P999: u64 = 10_000;
+/// Below this many samples a p99 is not worth printing without a warning.
+pub const MIN_SAMPLES_P99: u64 = 1_000;
+
+/// Percentiles of a distribution of nanosecond values, reported in microseconds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Percentiles {
+    pub count: u64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+    /// Set when a percentile rests on too few samples to mean much.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub warning: Option<String>,
+}
+
+/// A histogram of nanoseconds, 1 ns to 100 s, 3 significant digits.
+#[derive(Debug, Clone)]
+pub struct NsHistogram(Histogram<u64>);
+
+impl Default for NsHistogram {
+    fn default() -> Self {
+        Self(Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid bounds"))
+    }
+}
+
+impl NsHistogram {
+    pub fn record(&mut self, ns: u64) {
+        self.0.saturating_record(ns.max(1));
+    }
+    pub fn len(&self) -> u64 {
+        self.0.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+    /// Samples above `ns`.
+    pub fn count_above(&self, ns: u64) -> u64 {
+        self.0.len() - self.0.count_between(1, ns)
+    }
+    pub fn percentiles(&self) -> Percentiles {
+        let h = &self.0;
+        let n = h.len();
+        let us = |q: f64| if n == 0 { 0.0 } else { h.value_at_quantile(q) as f64 / 1000.0 };
+        let warning = if n == 0 {
+            Some("no samples".to_string())
+        } else if n < MIN_SAMPLES_P99 {
+            Some(format!("only {n} samples: p99 and p99.9 are not meaningful"))
+        } else if n < MIN_SAMPLES_P999 {
+            Some(format!("only {n} samples: p99.9 is not meaningful"))
+        } else {
+            None
+        };
+        Percentiles {
+            count: n,
+            p50_us: us(0.5),
+            p99_us: us(0.99),
+            p999_us: us(0.999),
+            max_us: if n == 0 { 0.0 } else { h.max() as f64 / 1000.0 },
+            warning,
+        }
+    }
+}
+
+/// One process's timing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct ProcessTiming {
+    pub cycles: u64,
+    /// Wake latency: actual wake minus programmed release.
+    pub wake_latency: Percentiles,
+    /// Cycles woken more than 1 ms late (on a VM that tail is the host's).
+    pub wakes_over_1ms: u64,
+    /// `|interval between wakes - period|`.
+    pub period_jitter: Percentiles,
+    pub compute: Percentiles,
+    pub deadline_misses: u64,
+    pub skipped: u64,
+    /// Hybrid wake: cycles whose sleep woke past the spin margin.
+    pub spin_overruns: u64,
+    /// Age at wake of the main input (state for the loops, command for the plant).
+    pub input_age: Percentiles,
+    pub inputs_missed: u64,
+    pub inputs_repeated: u64,
+    /// From the once-a-second machine statistics.
+    pub involuntary_switches: u64,
+    pub cpu_time_s: f64,
+    pub max_steal_share: f64,
+    pub max_busy_share: f64,
+}
+
+/// Timing of a whole run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct TimingSummary {
+    pub processes: BTreeMap<String, ProcessTiming>,
+    /// Effect time of each command minus the stamp of the state it was computed from.
+    pub sensor_to_actuator: Percentiles,
+    /// Messages lost per topic (gaps in the producers' sequences seen by the recorder).
+    pub messages_lost: BTreeMap<String, u64>,
+    pub messages_lost_total: u64,
+    /// Real-time settings in effect per process, as each reported them.
+    pub realtime_settings: BTreeMap<String, String>,
+    /// Warnings the processes raised (refused settings and the like).
+    pub warnings: Vec<String>,
+}
+
+#[derive(Default)]
+struct PerProcess {
+    cycles: u64,
+    wake: NsHistogram,
+    jitter: NsHistogram,
+    compute: NsHistogram,
+    age: NsHistogram,
+    last_wake: Option<u64>,
+    period_ns: Option<u64>,
+    misses: u64,
+    skipped: u64,
+    overruns: u64,
+    missed: u64,
+    repeated: u64,
+    stats: Option<MachineStats>,
+    max_steal: f64,
+    max_busy: f64,
+}
+
+/// Counts gaps in one producer's sequence.
+#[derive(Default, Debug, Clone, Copy)]
+pub struct GapCounter {
+    next: Option<u64>,
+    pub lost: u64,
+}
+
+impl GapCounter {
+    /// Returns how many were lost just before `seq`.
+    pub fn see(&mut self, seq: u64) -> u64 {
+        let lost = match self.next {
+            Some(n) if seq > n => seq - n,
+            _ => 0,
+        };
+        self.lost += lost;
+        self.next = Some(seq + 1);
+        lost
+    }
+}
+
+/// Builds a [`TimingSummary`] from a run's messages.
+#[derive(Default)]
+pub struct TimingBuilder {
+    processes: BTreeMap<u32, PerProcess>,
+    latency: NsHistogram,
+    gaps: BTreeMap<String, GapCounter>,
+    settings: BTreeMap<String, String>,
+    warnings: Vec<String>,
+}
+
+impl TimingBuilder {
+    /// Tells the builder the period of a role's loop, for the jitter figure.
+    pub fn set_period(&mut self, role: Role, period_ns: u64) {
+        self.processes.entry(role as u32).or_default().period_ns = Some(period_ns);
+    }
+
+    /// Sees a sequence number on `topic`; returns how many were lost just before it.
+    pub fn sequence(&mut self, topic: &str, seq: u64) -> u64 {
+        if let Some(g) = self.gaps.get_mut(topic) {
+            return g.see(seq);
+        }
+        self.gaps.entry(topic.to_string()).or_default().see(seq)
+    }
+
+    pub fn loop_timing(&mut self, m: &LoopTiming) {
+        let p = self.processes.entry(m.role).or_default();
+        p.cycles += 1;
+        p.wake.record(m.wake_ns.saturating_sub(m.release_ns));
+        if let (Some(last), Some(period)) = (p.last_wake, p.period_ns) {
+            p.jitter.record(m.wake_ns.saturating_sub(last).abs_diff(period));
+        }
+        p.last_wake = Some(m.wake_ns);
+        if m.flags & timing_flags::SKIPPED == 0 {
+            p.compute.record(m.compute_ns);
+        }
+        if m.input_age_ns[0] != u64::MAX {
+            p.age.record(m.input_age_ns[0]);
+        }
+        p.misses = m.misses_total;
+        p.skipped = m.skipped_total;
+        if m.flags & timing_flags::SPIN_OVERRUN != 0 {
+            p.overruns += 1;
+        }
+        p.missed += u64::from(m.inputs_missed[0]) + u64::from(m.inputs_missed[1]);
+        p.repeated += u64::from(m.inputs_repeated[0]);
+    }
+
+    pub fn machine_stats(&mut self, m: &MachineStats) {
+        let p = self.processes.entry(m.role).or_default();
+        p.max_steal = p.max_steal.max(m.steal_share);
+        p.max_busy = p.max_busy.max(m.busy_share);
+        p.stats = Some(*m);
+    }
+
+    pub fn actuation(&mut self, m: &Actuation) {
+        if m.effect_step != u64::MAX {
+            self.latency.record(m.latency_ns);
+        }
+    }
+
+    pub fn run_event(&mut self, m: &RunEvent) {
+        let role = Role::from_u32(m.role).map_or("?", Role::name);
+        match m.kind {
+            event_kind::REALTIME_SETTINGS => {
+                self.settings.insert(role.to_string(), m.text().to_string());
+            }
+            _ if m.level >= 2 => self.warnings.push(format!("{role}: {}", m.text())),
+            _ => {}
+        }
+    }
+
+    pub fn finish(&self) -> TimingSummary {
+        let processes = self
+            .processes
+            .iter()
+            .filter(|(_, p)| p.cycles > 0 || p.stats.is_some())
+            .map(|(role, p)| {
+                let name = Role::from_u32(*role).map_or("?", Role::name);
+                let t = ProcessTiming {
+                    cycles: p.cycles,
+                    wake_latency: p.wake.percentiles(),
+                    wakes_over_1ms: p.wake.count_above(1_000_000),
+                    period_jitter: p.jitter.percentiles(),
+                    compute: p.compute.percentiles(),
+                    deadline_misses: p.misses,
+                    skipped: p.skipped,
+                    spin_overruns: p.overruns,
+                    input_age: p.age.percentiles(),
+                    inputs_missed: p.missed,
+                    inputs_repeated: p.repeated,
+                    involuntary_switches: p.stats.map_or(0, |s| s.involuntary_switches),
+                    cpu_time_s: p.stats.map_or(0.0, |s| s.cpu_time_ns as f64 * 1e-9),
+                    max_steal_share: p.max_steal,
+                    max_busy_share: p.max_busy,
+                };
+                (name.to_string(), t)
+            })
+            .collect();
+        let messages_lost: BTreeMap<String, u64> = self.gaps.iter().map(|(k, g)| (k.clone(), g.lost)).collect();
+        TimingSummary {
+            processes,
+            sensor_to_actuator: self.latency.percentiles(),
+            messages_lost_total: messages_lost.values().sum(),
+            messages_lost,
+            realtime_settings: self.settings.clone(),
+            warnings: self.warnings.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaps_are_counted() {
+        let mut g = GapCounter::default();
+        for s in [0, 1, 2, 5, 6, 9] {
+            g.see(s);
+        }
+        assert_eq!(g.lost, 4);
+    }
+
+    #[test]
+    fn percentiles_and_warnings() {
+        let mut h = NsHistogram::default();
+        for i in 1..=100u64 {
+            h.record(i * 1000);
+        }
+        let p = h.percentiles();
+        assert_eq!(p.count, 100);
+        assert!((p.p50_us - 50.0).abs() < 0.1 && (p.max_us - 100.0).abs() < 0.1, "{p:?}");
+        assert!(p.warning.unwrap().contains("only 100 samples"));
+        assert_eq!(h.count_above(90_000), 10);
+    }
+
+    #[test]
+    fn wake_latency_and_jitter_from_timing_records() {
+        let mut b = TimingBuilder::default();
+        b.set_period(Role::Attitude, 1_000_000);
+        for n in 0..2000u64 {
+            let release = n * 1_000_000;
+            let late = if n % 100 == 0 { 2_000_000 } else { 50_000 };
+            b.loop_timing(&LoopTiming {
+                role: Role::Attitude as u32,
+                release_ns: release,
+                wake_ns: release + late,
+                compute_ns: 10_000,
+                input_age_ns: [5_000, 0],
+                ..Default::default()
+            });
+        }
+        let t = b.finish();
+        let a = &t.processes["attitude-ctl"];
+        assert_eq!(a.cycles, 2000);
+        assert_eq!(a.wakes_over_1ms, 20);
+        assert!((a.wake_latency.p50_us - 50.0).abs() < 0.1);
+        assert!(a.period_jitter.max_us > 1900.0);
+    }
+}

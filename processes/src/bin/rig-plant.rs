@@ -1,0 +1,5 @@
+//! The plant process (see `rig_processes`).
+
+fn main() -> std::process::ExitCode {
+    rig_processes::standalone_main(rig_contract::msg::Role::Plant)
+}

@@ -1,0 +1,195 @@
+//! What every process does around its loop: load the scenario, join the run, place itself, say
+//! it is ready, wait for the start, publish its timing and stats, and stop cleanly.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Result, bail};
+use rig_contract::msg::*;
+use rig_contract::scenario::Scenario;
+use rig_contract::topic;
+use rig_runtime::bus::{Bus, Pub, Sub};
+use rig_runtime::clock::monotonic_ns;
+use rig_runtime::placement::{self, Placement};
+use rig_runtime::{rt, signal, stats};
+
+/// Arguments every process takes.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ProcessArgs {
+    /// The run to join (printed by `rig run`; a launcher must have started it).
+    #[arg(long)]
+    pub run_id: String,
+    /// The run's scenario file (the launcher writes it into the run folder).
+    #[arg(long)]
+    pub scenario: PathBuf,
+}
+
+/// A process's connection to its run.
+pub struct Ctx {
+    pub role: Role,
+    pub scenario: Scenario,
+    pub bus: Bus,
+    pub placement: Placement,
+    control: Sub<RunControl>,
+    events: Pub<RunEvent>,
+    timing: Pub<LoopTiming>,
+    stats: Pub<MachineStats>,
+    sampler: stats::Sampler,
+    event_seq: u64,
+    timing_seq: u64,
+    stats_seq: u64,
+    stop: bool,
+    pub start: RunControl,
+}
+
+impl Ctx {
+    /// Joins the run: fails with a clear message if no launcher started it.
+    pub fn join(role: Role, args: &ProcessArgs) -> Result<Self> {
+        signal::install();
+        let scenario = Scenario::load(&args.scenario)?;
+        let bus = Bus::new(&args.run_id, role)?;
+        let timeout = Duration::from_millis(scenario.rig.startup_timeout_ms);
+        let control = bus.join_control::<RunControl>(topic::CONTROL, timeout)?;
+        let events = bus.publisher::<RunEvent>(topic::EVENTS)?;
+        let timing = bus.publisher::<LoopTiming>(&topic::timing(role))?;
+        let stats = bus.publisher::<MachineStats>(&topic::stats(role))?;
+        let placement = placement::resolve(&scenario, role, placement::cores());
+        Ok(Self {
+            role,
+            scenario,
+            bus,
+            placement,
+            control,
+            events,
+            timing,
+            stats,
+            sampler: stats::Sampler::new(monotonic_ns()),
+            event_seq: 0,
+            timing_seq: 0,
+            stats_seq: 0,
+            stop: false,
+            start: RunControl::default(),
+        })
+    }
+
+    /// Applies the placement, says so on the event topic, announces readiness and waits for the
+    /// launcher's start. Call once the process's own ports are open.
+    pub fn ready_and_wait_start(&mut self) -> Result<RunControl> {
+        let report = rt::apply(&self.placement.rt);
+        for w in &report.warnings {
+            eprintln!("rig {}: warning: {w}", self.role.name());
+            self.event(event_kind::WARNING, 2, w);
+        }
+        let settings = format!(
+            "{}; wake {:?}; miss policy {:?}; requested {:?}",
+            report.in_effect.describe(),
+            self.placement.wake,
+            self.placement.miss,
+            self.placement.rt
+        );
+        self.event(event_kind::REALTIME_SETTINGS, 1, &settings);
+        let ready = self.bus.publisher::<Ready>(topic::READY)?;
+        let me = Ready {
+            role: self.role as u32,
+            layout_version: LAYOUT_VERSION,
+            pid: std::process::id() as u64,
+            ..Default::default()
+        };
+        let timeout = Duration::from_millis(self.scenario.rig.startup_timeout_ms.max(1000) * 4);
+        let until = monotonic_ns() + timeout.as_nanos() as u64;
+        loop {
+            ready.publish(&me)?;
+            self.control.wait(Duration::from_millis(50));
+            let mut start = None;
+            self.control.drain(|c| {
+                if c.command == control::START {
+                    start = Some(c);
+                }
+                if c.command == control::STOP {
+                    start = None;
+                }
+            })?;
+            if let Some(s) = start {
+                if s.layout_version != LAYOUT_VERSION {
+                    bail!(
+                        "the launcher speaks message layout {} and this process {LAYOUT_VERSION}: both must come from one build",
+                        s.layout_version
+                    );
+                }
+                self.start = s;
+                self.event(
+                    event_kind::STARTED,
+                    1,
+                    &format!("{} started (pid {})", self.role.name(), std::process::id()),
+                );
+                return Ok(s);
+            }
+            if signal::stop_requested() {
+                bail!("stopped before the run started");
+            }
+            if monotonic_ns() > until {
+                bail!("the launcher of run `{}` did not start it within {} s", self.bus.run_id(), timeout.as_secs());
+            }
+        }
+    }
+
+    /// Whether to stop: a signal, or the launcher's STOP.
+    pub fn should_stop(&mut self) -> bool {
+        if !self.stop {
+            let mut stop = signal::stop_requested();
+            let _ = self.control.drain(|c| stop |= c.command == control::STOP);
+            self.stop = stop;
+        }
+        self.stop
+    }
+
+    /// Publishes a run event (and counts nothing: events are rare).
+    pub fn event(&mut self, kind: u32, level: u32, text: &str) {
+        let header = Header { seq: self.event_seq, sim_time_ns: 0, mono_time_ns: monotonic_ns() };
+        self.event_seq += 1;
+        let _ = self.events.publish(&RunEvent::new(header, self.role, kind, level, text));
+    }
+
+    /// Publishes one cycle's timing (the header is filled here).
+    pub fn publish_timing(&mut self, mut t: LoopTiming, sim_time_ns: u64) {
+        t.header = Header { seq: self.timing_seq, sim_time_ns, mono_time_ns: monotonic_ns() };
+        t.role = self.role as u32;
+        self.timing_seq += 1;
+        let _ = self.timing.publish(&t);
+    }
+
+    /// Publishes the machine statistics once a second.
+    pub fn poll_stats(&mut self, now_ns: u64, sim_time_ns: u64) {
+        if let Some(r) = self.sampler.poll(now_ns) {
+            let msg = MachineStats {
+                header: Header { seq: self.stats_seq, sim_time_ns, mono_time_ns: now_ns },
+                role: self.role as u32,
+                involuntary_switches: r.involuntary_switches,
+                voluntary_switches: r.voluntary_switches,
+                cpu_time_ns: r.cpu_time_ns,
+                steal_share: r.steal_share,
+                busy_share: r.busy_share,
+                ..Default::default()
+            };
+            self.stats_seq += 1;
+            let _ = self.stats.publish(&msg);
+        }
+    }
+}
+
+/// Whether every float of a message is finite (a non-finite value never reaches the physics).
+pub fn finite(values: impl IntoIterator<Item = f64>) -> bool {
+    values.into_iter().all(f64::is_finite)
+}
+
+pub fn state_is_finite(s: &PlantState) -> bool {
+    finite(s.position_m.iter().chain(&s.velocity_m_s).chain(&s.euler_rad).chain(&s.body_rate_rad_s).copied())
+}
+
+pub fn setpoint_is_finite(s: &AttitudeSetpoint) -> bool {
+    finite(s.euler_ref_rad.iter().chain(&s.euler_rate_ref_rad_s).copied().chain([s.thrust_vertical_n]))
+}
+
+pub fn command_is_finite(c: &RotorCommand) -> bool {
+    finite(c.rotor_rpm.iter().chain(&c.wrench_demand).copied())
+}

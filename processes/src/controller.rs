@@ -1,0 +1,366 @@
+//! The attitude and position processes: a node of `rig_sim::nodes` on the bus and a clock.
+//!
+//! Realtime: each loop wakes on its own absolute release grid (or, for attitude, on each plant
+//! state that opens one of its periods), reads the newest inputs, checks them at the door, runs
+//! its node and publishes. Lockstep: each runs exactly where the schedule releases it.
+
+use std::time::Duration;
+
+use anyhow::Result;
+use rig_contract::msg::*;
+use rig_contract::scenario::{RunMode, Trigger};
+use rig_contract::topic;
+use rig_runtime::bus::{LATEST_BUFFER, Pub, Sub};
+use rig_runtime::clock::{Clock, Monotonic};
+use rig_runtime::periodic::{Cycle, Periodic};
+use rig_sim::nodes::{AttitudeNode, PositionNode};
+use rig_sim::schedule::{LoopId, PeriodicSchedule, Release, Schedule};
+
+use crate::common::{Ctx, ProcessArgs, command_is_finite, setpoint_is_finite, state_is_finite};
+use crate::plant::wait_for;
+
+/// Keeps the newest good sample of an input and counts what happened to the others.
+struct Input<T> {
+    last: Option<T>,
+    last_seq: u64,
+    rejected: u64,
+}
+
+impl<T: Copy> Input<T> {
+    fn new() -> Self {
+        Self { last: None, last_seq: NO_SEQ, rejected: 0 }
+    }
+
+    /// Drains `sub`: `(missed, repeated, newly rejected)`; keeps the newest finite sample.
+    fn take(&mut self, sub: &Sub<T>, ok: impl Fn(&T) -> bool, seq: impl Fn(&T) -> u64) -> Result<(u32, u32, u64)>
+    where
+        T: iceoryx2::prelude::ZeroCopySend + std::fmt::Debug + 'static,
+    {
+        let mut good = 0u32;
+        let mut bad = 0u64;
+        let mut newest = None;
+        sub.drain(|m| {
+            if ok(&m) {
+                good += 1;
+                newest = Some(m);
+            } else {
+                bad += 1;
+            }
+        })?;
+        self.rejected += bad;
+        if let Some(m) = newest {
+            self.last_seq = seq(&m);
+            self.last = Some(m);
+        }
+        Ok((good.saturating_sub(1), u32::from(good == 0), bad))
+    }
+}
+
+struct AttitudePorts {
+    states: Sub<PlantState>,
+    setpoints: Sub<AttitudeSetpoint>,
+    command: Pub<RotorCommand>,
+    internals: Pub<AttitudeInternals>,
+    direct_setpoint: Option<Pub<AttitudeSetpoint>>,
+    direct_reference: Option<Pub<Reference>>,
+}
+
+/// Runs the attitude loop to the end of the run.
+pub fn attitude_main(args: ProcessArgs) -> Result<()> {
+    let mut ctx = Ctx::join(Role::Attitude, &args)?;
+    let direct = ctx.scenario.timing().position_period_ns.is_none();
+    let ports = AttitudePorts {
+        states: ctx.bus.subscriber(topic::PLANT_STATE, LATEST_BUFFER)?,
+        setpoints: ctx.bus.subscriber(topic::ATTITUDE_SETPOINT, LATEST_BUFFER)?,
+        command: ctx.bus.publisher(topic::ROTOR_COMMAND)?,
+        internals: ctx.bus.publisher(topic::ATTITUDE_INTERNALS)?,
+        direct_setpoint: if direct { Some(ctx.bus.publisher(topic::ATTITUDE_SETPOINT)?) } else { None },
+        direct_reference: if direct { Some(ctx.bus.publisher(topic::REFERENCE)?) } else { None },
+    };
+    let start = ctx.ready_and_wait_start()?;
+    let mut node = AttitudeNode::new(&ctx.scenario);
+    match ctx.scenario.rig.mode {
+        RunMode::Realtime => attitude_realtime(&mut ctx, &ports, &mut node, start.t0_mono_ns),
+        RunMode::Lockstep => attitude_lockstep(&mut ctx, &ports, &mut node),
+    }
+}
+
+fn publish_attitude(ports: &AttitudePorts, out: &rig_sim::nodes::AttitudeOut) -> Result<()> {
+    if let (Some(sp), Some(p)) = (&out.direct_setpoint, &ports.direct_setpoint) {
+        p.publish(sp)?;
+    }
+    if let (Some(r), Some(p)) = (&out.direct_reference, &ports.direct_reference) {
+        p.publish(r)?;
+    }
+    // Internals first: whoever has the command has its internals too.
+    ports.internals.publish(&out.internals)?;
+    ports.command.publish(&out.command)?;
+    Ok(())
+}
+
+fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNode, t0: u64) -> Result<()> {
+    let t = ctx.scenario.timing();
+    let clock = Monotonic;
+    let deadline = ctx.placement.deadline_ns.unwrap_or(t.attitude_period_ns);
+    let mut periodic = Periodic::new(t0, t.attitude_period_ns, deadline, ctx.placement.wake, ctx.placement.miss);
+    let mut state_in = Input::new();
+    let mut sp_in = Input::new();
+    let data = ctx.scenario.rig.attitude_trigger == Trigger::Data;
+    let mut last_run_seq = NO_SEQ;
+    let mut warned_output = false;
+    while !ctx.should_stop() {
+        let cycle: Cycle = if data {
+            // Sleep until a state arrives; run on a state that opens one of this loop's periods.
+            if !ports.states.wait(Duration::from_millis(100)) {
+                continue;
+            }
+            let (_, _, bad) = state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?;
+            if bad > 0 {
+                ctx.event(
+                    event_kind::INPUT_REJECTED,
+                    2,
+                    "rejected a non-finite plant state; the last good one is held",
+                );
+            }
+            let Some(s) = state_in.last else { continue };
+            if s.header.seq == last_run_seq || s.header.sim_time_ns % t.attitude_period_ns != 0 {
+                continue;
+            }
+            periodic.begin_data(s.header.mono_time_ns, clock.now_ns())
+        } else {
+            match periodic.wait(&clock) {
+                Some(c) => c,
+                None => continue,
+            }
+        };
+        let (missed, repeated, bad) = if data {
+            (0, 0, 0)
+        } else {
+            state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?
+        };
+        if bad > 0 {
+            ctx.event(
+                event_kind::INPUT_REJECTED,
+                2,
+                &format!("rejected a non-finite plant state ({} so far); the last good one is held", state_in.rejected),
+            );
+        }
+        let (_, _, bad_sp) = sp_in.take(&ports.setpoints, setpoint_is_finite, |s: &AttitudeSetpoint| s.header.seq)?;
+        if bad_sp > 0 {
+            ctx.event(
+                event_kind::INPUT_REJECTED,
+                2,
+                &format!(
+                    "rejected a non-finite attitude setpoint ({} so far); the last good one is held",
+                    sp_in.rejected
+                ),
+            );
+        }
+        let Some(state) = state_in.last else {
+            // Nothing to fly with yet: the cycle produces no output.
+            let timing = periodic.finish(&cycle, clock.now_ns());
+            ctx.publish_timing(timing, 0);
+            continue;
+        };
+        if let Some(sp) = sp_in.last.take() {
+            node.offer_setpoint(sp, 0);
+        }
+        let mut end = clock.now_ns();
+        if !cycle.skip {
+            let out = node.run(&state, clock.now_ns());
+            if command_is_finite(&out.command) {
+                publish_attitude(ports, &out)?;
+            } else if !warned_output {
+                warned_output = true;
+                ctx.event(
+                    event_kind::WARNING,
+                    3,
+                    "the law produced a non-finite command: not published (the plant's watchdog will act)",
+                );
+            }
+            last_run_seq = state.header.seq;
+            end = clock.now_ns();
+        }
+        let mut timing = periodic.finish(&cycle, end);
+        timing.input_age_ns = [
+            cycle.wake_ns.saturating_sub(state.header.mono_time_ns),
+            node.setpoint()
+                .header
+                .mono_time_ns
+                .checked_sub(0)
+                .filter(|m| *m > 0)
+                .map_or(u64::MAX, |m| cycle.wake_ns.saturating_sub(m)),
+        ];
+        timing.inputs_missed[0] = missed;
+        timing.inputs_repeated[0] = repeated;
+        if timing.flags & timing_flags::DEADLINE_MISSED != 0 && timing.misses_total.is_power_of_two() {
+            ctx.event(
+                event_kind::DEADLINE_MISS,
+                2,
+                &format!(
+                    "attitude deadline missed ({} so far), slack {} us",
+                    timing.misses_total,
+                    timing.slack_ns / 1000
+                ),
+            );
+        }
+        ctx.publish_timing(timing, state.header.sim_time_ns);
+        ctx.poll_stats(end, state.header.sim_time_ns);
+    }
+    Ok(())
+}
+
+fn attitude_lockstep(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNode) -> Result<()> {
+    let s = ctx.scenario.clone();
+    let t = s.timing();
+    let mut schedule = PeriodicSchedule::new(&t, &s.schedule);
+    let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
+    let mut releases: Vec<Release> = Vec::new();
+    let steps = t.duration_ns / t.step_ns;
+    let publish_every = t.plant_period_ns / t.step_ns;
+    let mut k = 0;
+    while k < steps {
+        let Some(state) = wait_for(ctx, &ports.states, timeout, |st: &PlantState| st.step == k, "plant state")? else {
+            break;
+        };
+        releases.clear();
+        for j in k..k + publish_every {
+            schedule.releases(j, &mut releases);
+        }
+        let position_here = releases.iter().find(|r| r.loop_id == LoopId::Position && r.step == k);
+        if let Some(r) = position_here {
+            let Some(sp) = wait_for(
+                ctx,
+                &ports.setpoints,
+                timeout,
+                |sp: &AttitudeSetpoint| sp.source_state_seq == state.header.seq,
+                "attitude setpoint",
+            )?
+            else {
+                break;
+            };
+            if let Some(effect) = r.effect_step {
+                node.offer_setpoint(sp, effect);
+            }
+        }
+        if releases.iter().any(|r| r.loop_id == LoopId::Attitude && r.step == k) {
+            let out = node.run(&state, 0);
+            publish_attitude(ports, &out)?;
+        }
+        k += publish_every;
+    }
+    wait_for_stop(ctx);
+    Ok(())
+}
+
+/// Lockstep loops end with the schedule; they exit when the launcher stops the run, so an exit
+/// before that is always a failure.
+fn wait_for_stop(ctx: &mut Ctx) {
+    while !ctx.should_stop() {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+struct PositionPorts {
+    states: Sub<PlantState>,
+    setpoint: Pub<AttitudeSetpoint>,
+    internals: Pub<PositionInternals>,
+    reference: Pub<Reference>,
+}
+
+/// Runs the position loop to the end of the run.
+pub fn position_main(args: ProcessArgs) -> Result<()> {
+    let mut ctx = Ctx::join(Role::Position, &args)?;
+    let ports = PositionPorts {
+        states: ctx.bus.subscriber(topic::PLANT_STATE, LATEST_BUFFER)?,
+        setpoint: ctx.bus.publisher(topic::ATTITUDE_SETPOINT)?,
+        internals: ctx.bus.publisher(topic::POSITION_INTERNALS)?,
+        reference: ctx.bus.publisher(topic::REFERENCE)?,
+    };
+    let start = ctx.ready_and_wait_start()?;
+    let Some(mut node) = PositionNode::new(&ctx.scenario) else {
+        // A direct reference: the attitude loop owns it; nothing to do but wait for the stop.
+        while !ctx.should_stop() {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        return Ok(());
+    };
+    let publish = |out: &rig_sim::nodes::PositionOut| -> Result<()> {
+        ports.reference.publish(&out.reference)?;
+        ports.internals.publish(&out.internals)?;
+        ports.setpoint.publish(&out.setpoint)?;
+        Ok(())
+    };
+    let s = ctx.scenario.clone();
+    let t = s.timing();
+    match s.rig.mode {
+        RunMode::Realtime => {
+            let clock = Monotonic;
+            let period = t.position_period_ns.expect("a position loop");
+            let mut periodic = Periodic::new(
+                start.t0_mono_ns,
+                period,
+                ctx.placement.deadline_ns.unwrap_or(period),
+                ctx.placement.wake,
+                ctx.placement.miss,
+            );
+            let mut state_in = Input::new();
+            while !ctx.should_stop() {
+                let Some(cycle) = periodic.wait(&clock) else { continue };
+                let (missed, repeated, bad) =
+                    state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?;
+                if bad > 0 {
+                    ctx.event(
+                        event_kind::INPUT_REJECTED,
+                        2,
+                        &format!("rejected a non-finite plant state ({} so far)", state_in.rejected),
+                    );
+                }
+                let Some(state) = state_in.last else {
+                    let timing = periodic.finish(&cycle, clock.now_ns());
+                    ctx.publish_timing(timing, 0);
+                    continue;
+                };
+                if !cycle.skip {
+                    let out = node.run(&state, clock.now_ns());
+                    if setpoint_is_finite(&out.setpoint) {
+                        publish(&out)?;
+                    }
+                }
+                let end = clock.now_ns();
+                let mut timing = periodic.finish(&cycle, end);
+                timing.input_age_ns[0] = cycle.wake_ns.saturating_sub(state.header.mono_time_ns);
+                timing.inputs_missed[0] = missed;
+                timing.inputs_repeated[0] = repeated;
+                ctx.publish_timing(timing, state.header.sim_time_ns);
+                ctx.poll_stats(end, state.header.sim_time_ns);
+            }
+        }
+        RunMode::Lockstep => {
+            let mut schedule = PeriodicSchedule::new(&t, &s.schedule);
+            let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
+            let steps = t.duration_ns / t.step_ns;
+            let publish_every = t.plant_period_ns / t.step_ns;
+            let mut releases = Vec::new();
+            let mut k = 0;
+            while k < steps {
+                releases.clear();
+                for j in k..k + publish_every {
+                    schedule.releases(j, &mut releases);
+                }
+                if releases.iter().any(|r: &Release| r.loop_id == LoopId::Position && r.step == k) {
+                    let Some(state) =
+                        wait_for(&mut ctx, &ports.states, timeout, |st: &PlantState| st.step == k, "plant state")?
+                    else {
+                        break;
+                    };
+                    let out = node.run(&state, 0);
+                    publish(&out)?;
+                }
+                k += publish_every;
+            }
+            wait_for_stop(&mut ctx);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,247 @@
+//! `rig run`: starts the processes of a run in order, supervises them, stops them in order, and
+//! reports. How it finds the processes: by default it starts its own executable with the role as
+//! subcommand (`rig plant ...`), so `cargo run --release` builds everything a run needs; with
+//! `--process-bin DIR` it starts `DIR/rig-plant`, `DIR/rig-attitude-ctl`, ... instead (the
+//! standalone binaries of this crate, the same entry points).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context, Result, bail};
+use rig_contract::msg::*;
+use rig_contract::scenario::{RunMode, Scenario};
+use rig_contract::topic;
+use rig_metrics::Summary;
+use rig_runtime::bus::{self, Bus};
+use rig_runtime::clock::monotonic_ns;
+use rig_runtime::signal;
+use rig_runtime::supervise::{Supervisor, describe};
+
+/// What `rig run` was asked.
+#[derive(Debug, Clone)]
+pub struct RunRequest {
+    pub scenario: Scenario,
+    pub out_dir: PathBuf,
+    pub json: Option<PathBuf>,
+    pub run_id: Option<String>,
+    pub process_bin: Option<PathBuf>,
+    /// Print progress lines.
+    pub verbose: bool,
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub struct RunReport {
+    pub summary: Option<Summary>,
+    /// Processes that failed, with how they ended.
+    pub failures: Vec<String>,
+    pub interrupted: bool,
+    pub run_id: String,
+    pub out_dir: PathBuf,
+}
+
+impl RunReport {
+    /// 0 clean, 1 diverged, 3 a process failed, 130 interrupted.
+    pub fn exit_code(&self) -> u8 {
+        if self.interrupted {
+            130
+        } else if !self.failures.is_empty() {
+            3
+        } else if self.summary.as_ref().is_some_and(|s| s.divergence.is_some()) {
+            1
+        } else {
+            0
+        }
+    }
+}
+
+const START_ORDER: [Role; 3] = [Role::Plant, Role::Position, Role::Attitude];
+/// Producers first, then the recorder drains.
+const STOP_ORDER: [Role; 4] = [Role::Attitude, Role::Position, Role::Plant, Role::Recorder];
+
+fn command_for(req: &RunRequest, role: Role, scenario_path: &Path, run_id: &str) -> Result<Command> {
+    let mut cmd = match &req.process_bin {
+        Some(dir) => Command::new(dir.join(format!("rig-{}", role.name()))),
+        None => {
+            let mut c = Command::new(std::env::current_exe().context("cannot find the rig executable")?);
+            c.arg(role.name());
+            c
+        }
+    };
+    cmd.arg("--run-id").arg(run_id).arg("--scenario").arg(scenario_path);
+    if role == Role::Recorder {
+        cmd.arg("--out").arg(&req.out_dir);
+    }
+    Ok(cmd)
+}
+
+fn new_run_id() -> String {
+    let t = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    format!("{:08x}", (t ^ (u64::from(std::process::id()) << 32)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32)
+}
+
+/// Runs a whole rig.
+pub fn run(req: &RunRequest) -> Result<RunReport> {
+    signal::install();
+    let s = &req.scenario;
+    std::fs::create_dir_all(&req.out_dir)
+        .with_context(|| format!("cannot create the run folder {}", req.out_dir.display()))?;
+    let scenario_path = req.out_dir.join("scenario.toml");
+    std::fs::write(&scenario_path, s.to_toml()).with_context(|| format!("cannot write {}", scenario_path.display()))?;
+
+    let (cleaned, failed) = bus::cleanup_dead_nodes();
+    if cleaned + failed > 0 && req.verbose {
+        eprintln!(
+            "rig: cleaned the resources of {cleaned} dead rig process(es) of earlier runs{}",
+            if failed > 0 { format!(" ({failed} could not be cleaned)") } else { String::new() }
+        );
+    }
+    let run_id = req.run_id.clone().unwrap_or_else(new_run_id);
+    let bus = Bus::new(&run_id, Role::Launcher)?;
+    let control = bus.create_control::<RunControl>(topic::CONTROL)?;
+    let ready = bus.subscriber::<Ready>(topic::READY, 64)?;
+    let events = bus.publisher::<RunEvent>(topic::EVENTS)?;
+    let mut event_seq = 0;
+    let mut event = |kind: u32, level: u32, text: &str| {
+        let h = Header { seq: event_seq, sim_time_ns: 0, mono_time_ns: monotonic_ns() };
+        event_seq += 1;
+        let _ = events.publish(&RunEvent::new(h, Role::Launcher, kind, level, text));
+    };
+    if req.verbose {
+        eprintln!("rig: run {run_id} ({:?}) in {}", s.rig.mode, req.out_dir.display());
+    }
+
+    let mut sup = Supervisor::default();
+    let startup = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 2);
+    let mut report = RunReport {
+        summary: None,
+        failures: vec![],
+        interrupted: false,
+        run_id: run_id.clone(),
+        out_dir: req.out_dir.clone(),
+    };
+    let mut ready_roles = std::collections::BTreeSet::new();
+
+    // Recorder first: it must be subscribed to every topic before the plant's first sample.
+    let wait_ready =
+        |roles: &[Role], sup: &mut Supervisor, ready_roles: &mut std::collections::BTreeSet<u32>| -> Result<()> {
+            let until = Instant::now() + startup;
+            while roles.iter().any(|r| !ready_roles.contains(&(*r as u32))) {
+                ready.wait(Duration::from_millis(20));
+                ready.drain(|m| {
+                    ready_roles.insert(m.role);
+                })?;
+                for (role, status) in sup.poll() {
+                    bail!("{} exited before the run started: {}", role.name(), describe(status));
+                }
+                if signal::stop_requested() {
+                    bail!("interrupted while starting");
+                }
+                if Instant::now() > until {
+                    let missing: Vec<&str> =
+                        roles.iter().filter(|r| !ready_roles.contains(&(**r as u32))).map(|r| r.name()).collect();
+                    bail!("{} did not get ready within {} s", missing.join(", "), startup.as_secs());
+                }
+            }
+            Ok(())
+        };
+    let started = (|| -> Result<()> {
+        sup.spawn(Role::Recorder, command_for(req, Role::Recorder, &scenario_path, &run_id)?)
+            .context("cannot start the recorder")?;
+        wait_ready(&[Role::Recorder], &mut sup, &mut ready_roles)?;
+        for role in START_ORDER {
+            sup.spawn(role, command_for(req, role, &scenario_path, &run_id)?)
+                .with_context(|| format!("cannot start {}", role.name()))?;
+        }
+        wait_ready(&START_ORDER, &mut sup, &mut ready_roles)
+    })();
+    if let Err(e) = started {
+        sup.stop_all(&STOP_ORDER, Duration::from_millis(500));
+        return Err(e);
+    }
+
+    // One time origin for every loop, a little ahead so each is waiting when it comes.
+    let t0_mono_ns = monotonic_ns() + 50_000_000;
+    let t0_utc_ns = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64) + 50_000_000;
+    control.publish(&RunControl {
+        command: control::START,
+        layout_version: LAYOUT_VERSION,
+        t0_mono_ns,
+        t0_utc_ns,
+        ..Default::default()
+    })?;
+    event(event_kind::STARTED, 1, &format!("run {run_id} started, {:?} mode", s.rig.mode));
+
+    // Supervise until the plant ends the run, a process fails, or the user interrupts.
+    let grace = Duration::from_millis(s.rig.watchdog_ms + 500);
+    let dur_s = s.duration_s;
+    let budget = match s.rig.mode {
+        RunMode::Realtime => Duration::from_secs_f64(dur_s + 30.0),
+        RunMode::Lockstep => Duration::from_secs_f64(dur_s * 20.0 + 120.0),
+    };
+    let begin = Instant::now();
+    loop {
+        std::thread::sleep(Duration::from_millis(10));
+        if signal::stop_requested() {
+            report.interrupted = true;
+            eprintln!("rig: interrupted: stopping every process");
+            break;
+        }
+        let mut plant_done = false;
+        for (role, status) in sup.poll() {
+            if role == Role::Plant && status.success() {
+                plant_done = true;
+            } else {
+                let what = format!("{} exited: {}", role.name(), describe(status));
+                eprintln!("rig: {what}");
+                event(event_kind::PROCESS_EXIT, 3, &what);
+                report.failures.push(what);
+            }
+        }
+        if !report.failures.is_empty() {
+            // Let the plant's watchdog and failsafe act, and be recorded, before stopping.
+            let until = Instant::now() + grace;
+            while Instant::now() < until && sup.running(Role::Plant) {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            break;
+        }
+        if plant_done {
+            break;
+        }
+        if begin.elapsed() > budget {
+            report.failures.push(format!("the run did not end within {} s", budget.as_secs()));
+            break;
+        }
+    }
+    let _ =
+        control.publish(&RunControl { command: control::STOP, layout_version: LAYOUT_VERSION, ..Default::default() });
+    for role in [Role::Attitude, Role::Position, Role::Plant] {
+        if let Some(st) = sup.stop(role, Duration::from_secs(2)) {
+            if !st.success() && !report.failures.iter().any(|f| f.starts_with(role.name())) && !report.interrupted {
+                // Stopped by us with SIGTERM after the run: not a failure.
+                if st.code().is_some() {
+                    report.failures.push(format!("{} exited: {}", role.name(), describe(st)));
+                }
+            }
+        }
+    }
+    let rec = sup
+        .wait_for(Role::Recorder, Duration::from_secs(10))
+        .or_else(|| sup.stop(Role::Recorder, Duration::from_secs(2)));
+    if let Some(st) = rec {
+        if !st.success() {
+            report.failures.push(format!("recorder exited: {}", describe(st)));
+        }
+    }
+    let summary_path = req.out_dir.join("summary.json");
+    if let Ok(text) = std::fs::read_to_string(&summary_path) {
+        if let Some(json) = &req.json {
+            std::fs::write(json, &text).with_context(|| format!("cannot write {}", json.display()))?;
+        }
+        report.summary =
+            serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|_| rig_metrics::Summary::from_json(&text));
+    }
+    Ok(report)
+}

@@ -1,0 +1,52 @@
+//! The rig's processes. Each role wires one node of `rig_sim::nodes` (the same logic `rig sim`
+//! runs) to the bus and a clock: [`plant`], [`controller`] (attitude and position), [`recorder`];
+//! [`launcher`] starts, supervises and stops them.
+//!
+//! Every process is started by `rig <role> --run-id ID --scenario FILE` or by its standalone
+//! binary (`rig-plant`, `rig-attitude-ctl`, `rig-position-ctl`, `rig-recorder`).
+
+pub mod common;
+pub mod controller;
+pub mod doctor;
+pub mod launcher;
+pub mod plant;
+pub mod recorder;
+
+use std::process::ExitCode;
+
+use rig_contract::msg::Role;
+
+/// Runs one role's process with already-parsed arguments.
+pub fn run_role(role: Role, args: common::ProcessArgs, out: Option<std::path::PathBuf>) -> anyhow::Result<()> {
+    match role {
+        Role::Plant => plant::main(args),
+        Role::Attitude => controller::attitude_main(args),
+        Role::Position => controller::position_main(args),
+        Role::Recorder => {
+            recorder::main(recorder::RecorderArgs { process: args, out: out.unwrap_or_else(|| ".".into()) })
+        }
+        Role::Launcher => anyhow::bail!("the launcher is `rig run`"),
+    }
+}
+
+#[derive(clap::Parser)]
+struct StandaloneArgs {
+    #[command(flatten)]
+    process: common::ProcessArgs,
+    /// Recorder only: the run folder.
+    #[arg(long)]
+    out: Option<std::path::PathBuf>,
+}
+
+/// `main` of a standalone process binary.
+pub fn standalone_main(role: Role) -> ExitCode {
+    use clap::Parser;
+    let args = StandaloneArgs::parse();
+    match run_role(role, args.process, args.out) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("rig-{}: {e:#}", role.name());
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,252 @@
+//! The plant process: steps the model against CLOCK_MONOTONIC (realtime) or as each step's
+//! commands arrive (lockstep), applies the newest rotor command (zero-order hold), publishes the
+//! state every plant period, and records when each command took effect.
+
+use std::time::Duration;
+
+use anyhow::Result;
+use rig_contract::msg::*;
+use rig_contract::scenario::{Failsafe, PlantConfig, RunMode, Scenario};
+use rig_contract::topic;
+use rig_runtime::bus::{LATEST_BUFFER, Pub, Sub};
+use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
+use rig_runtime::periodic::Periodic;
+use rig_sim::monitor::DivergenceMonitor;
+use rig_sim::nodes::PlantNode;
+use rig_sim::schedule::{LoopId, PeriodicSchedule, Release, Schedule};
+
+use crate::common::{Ctx, ProcessArgs, command_is_finite};
+
+struct Ports {
+    state: Pub<PlantState>,
+    actuation: Pub<Actuation>,
+    commands: Sub<RotorCommand>,
+    references: Sub<Reference>,
+    acks: Sub<StepAck>,
+}
+
+/// Runs the plant process to the end of the run.
+pub fn main(args: ProcessArgs) -> Result<()> {
+    let mut ctx = Ctx::join(Role::Plant, &args)?;
+    let ports = Ports {
+        state: ctx.bus.publisher(topic::PLANT_STATE)?,
+        actuation: ctx.bus.publisher(topic::PLANT_ACTUATION)?,
+        commands: ctx.bus.subscriber(topic::ROTOR_COMMAND, LATEST_BUFFER)?,
+        references: ctx.bus.subscriber(topic::REFERENCE, LATEST_BUFFER)?,
+        acks: ctx.bus.subscriber(topic::STEP_ACK, LATEST_BUFFER)?,
+    };
+    let start = ctx.ready_and_wait_start()?;
+    match ctx.scenario.rig.mode {
+        RunMode::Realtime => realtime(&mut ctx, &ports, start.t0_mono_ns),
+        RunMode::Lockstep => lockstep(&mut ctx, &ports),
+    }
+}
+
+/// The command the failsafe applies.
+fn failsafe_command(s: &Scenario, mode: Failsafe) -> RotorCommand {
+    let n = s.nominal_or_thesis();
+    let hover = (n.mass_kg * n.gravity_m_s2 / (4.0 * n.thrust_coeff_n_per_rpm2)).sqrt().min(n.rotor_max_rpm);
+    let rpm = match mode {
+        Failsafe::Hold => hover,
+        Failsafe::Cut => 0.0,
+    };
+    RotorCommand {
+        header: Header { seq: NO_SEQ, ..Default::default() },
+        wrench_demand: [4.0 * n.thrust_coeff_n_per_rpm2 * rpm * rpm, 0.0, 0.0, 0.0],
+        rotor_rpm_unclamped: [rpm; 4],
+        rotor_rpm: [rpm; 4],
+        ..Default::default()
+    }
+}
+
+fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
+    let s = ctx.scenario.clone();
+    let t = s.timing();
+    let clock = Monotonic;
+    let mut node = PlantNode::new(&s);
+    let mut monitor = DivergenceMonitor::new(&s);
+    let steps_per_period = t.plant_period_ns / t.step_ns;
+    let periods = t.duration_ns / t.plant_period_ns;
+    let deadline = ctx.placement.deadline_ns.unwrap_or(t.plant_period_ns);
+    let mut periodic = Periodic::new(t0, t.plant_period_ns, deadline, ctx.placement.wake, ctx.placement.miss);
+    let watchdog_ns = s.rig.watchdog_ms * 1_000_000;
+    let failsafe = failsafe_command(&s, s.rig.failsafe);
+    let mut last_command_ns = t0;
+    let mut last_command: Option<RotorCommand> = None;
+    let mut in_failsafe = false;
+    let mut rejected = 0u64;
+    let mut n = 0u64;
+    while n <= periods {
+        let Some(cycle) = periodic.wait(&clock) else {
+            if ctx.should_stop() {
+                break;
+            }
+            continue;
+        };
+        if ctx.should_stop() {
+            break;
+        }
+        let k = n * steps_per_period;
+        // The newest command; older ones that arrived in the same period never act (counted).
+        let mut newest = None;
+        let mut received = 0u32;
+        ports.commands.drain(|c| {
+            received += 1;
+            if command_is_finite(&c) {
+                newest = Some(c);
+            } else {
+                rejected += 1;
+            }
+        })?;
+        if received > 0 && newest.is_none() {
+            ctx.event(
+                event_kind::INPUT_REJECTED,
+                2,
+                &format!("rejected a non-finite rotor command ({rejected} so far); the last good one is held"),
+            );
+        }
+        let now = clock.now_ns();
+        if let Some(c) = newest {
+            last_command_ns = now;
+            last_command = Some(c);
+            if in_failsafe {
+                in_failsafe = false;
+                ctx.event(event_kind::WATCHDOG, 1, "commands are back: the watchdog released the failsafe");
+            }
+            node.submit(c, c.source_state_sim_time_ns / t.step_ns, k);
+        }
+        if !in_failsafe && now.saturating_sub(last_command_ns) > watchdog_ns {
+            in_failsafe = true;
+            ctx.event(
+                event_kind::WATCHDOG,
+                3,
+                &format!("no rotor command for {} ms: applying the `{:?}` failsafe", s.rig.watchdog_ms, s.rig.failsafe),
+            );
+            ctx.event(event_kind::FAILSAFE, 3, &format!("failsafe `{:?}` in effect", s.rig.failsafe));
+        }
+        if in_failsafe {
+            let _ = node.plant.apply(&failsafe, k);
+        }
+        node.actuate(k, now, |a| {
+            let _ = ports.actuation.publish(a);
+        });
+        ports.references.drain(|r| monitor.reference(&r))?;
+        let mut state = node.publish_state(k, clock.now_ns());
+        if in_failsafe {
+            state.flags |= state_flags::FAILSAFE;
+        }
+        if let Some(reason) = monitor.check(&state) {
+            ctx.event(
+                event_kind::DIVERGED,
+                3,
+                &format!("diverged at {:.3} s: {reason}", k as f64 * t.step_ns as f64 * 1e-9),
+            );
+            break;
+        }
+        ports.state.publish(&state)?;
+        let published = clock.now_ns();
+        if n < periods {
+            for j in k..k + steps_per_period {
+                node.step(j);
+            }
+        }
+        let mut timing = periodic.finish(&cycle, published);
+        timing.input_age_ns[0] = last_command.map_or(u64::MAX, |c| cycle.wake_ns.saturating_sub(c.header.mono_time_ns));
+        timing.inputs_missed[0] = received.saturating_sub(1);
+        timing.inputs_repeated[0] = u32::from(received == 0);
+        ctx.publish_timing(timing, k * t.step_ns);
+        ctx.poll_stats(published, k * t.step_ns);
+        n += 1;
+    }
+    ctx.event(event_kind::STOPPING, 1, &format!("plant stopping after {n} periods"));
+    Ok(())
+}
+
+/// Lockstep: the explicit schedule of `rig sim`, with the loops in other processes.
+fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
+    let s = ctx.scenario.clone();
+    let t = s.timing();
+    let mut node = PlantNode::new(&s);
+    let mut monitor = DivergenceMonitor::new(&s);
+    let mut schedule = PeriodicSchedule::new(&t, &s.schedule);
+    let steps = t.duration_ns / t.step_ns;
+    let publish_every = t.plant_period_ns / t.step_ns;
+    let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
+    let mut releases: Vec<Release> = Vec::new();
+    let _ = matches!(s.plant, PlantConfig::Quadrotor(_));
+    let mut k = 0;
+    while k <= steps {
+        let now = monotonic_ns();
+        ports.references.drain(|r| monitor.reference(&r))?;
+        let state = node.publish_state(k, now);
+        if let Some(reason) = monitor.check(&state) {
+            ctx.event(
+                event_kind::DIVERGED,
+                3,
+                &format!("diverged at {:.3} s: {reason}", k as f64 * t.step_ns as f64 * 1e-9),
+            );
+            break;
+        }
+        ports.state.publish(&state)?;
+        if k == steps {
+            break;
+        }
+        releases.clear();
+        for j in k..k + publish_every {
+            schedule.releases(j, &mut releases);
+        }
+        // The attitude loop's command for this state, when one is due and not dropped.
+        let expect = releases.iter().find(|r| r.loop_id == LoopId::Attitude && r.step == k).copied();
+        if let Some(r) = expect {
+            let cmd =
+                wait_for(ctx, &ports.commands, timeout, |c| c.source_state_seq == state.header.seq, "rotor command")?;
+            if let (Some(cmd), Some(effect)) = (cmd, r.effect_step) {
+                node.submit(cmd, k, effect);
+            }
+        }
+        // The recorder has taken everything of this state.
+        if wait_for(ctx, &ports.acks, timeout, |a| a.state_seq == state.header.seq, "recorder's step acknowledgement")?
+            .is_none()
+        {
+            break;
+        }
+        for j in k..k + publish_every {
+            node.actuate(j, 0, |a| {
+                let _ = ports.actuation.publish(a);
+            });
+            node.step(j);
+        }
+        k += publish_every;
+    }
+    ctx.event(event_kind::STOPPING, 1, "plant stopping (lockstep)");
+    Ok(())
+}
+
+/// Waits until a message matching `want` arrives; `None` when asked to stop.
+pub fn wait_for<T: iceoryx2::prelude::ZeroCopySend + Copy + std::fmt::Debug + 'static>(
+    ctx: &mut Ctx,
+    sub: &Sub<T>,
+    timeout: Duration,
+    want: impl Fn(&T) -> bool,
+    what: &str,
+) -> Result<Option<T>> {
+    let until = monotonic_ns() + timeout.as_nanos() as u64;
+    loop {
+        let mut found = None;
+        sub.drain(|m| {
+            if found.is_none() && want(&m) {
+                found = Some(m);
+            }
+        })?;
+        if found.is_some() {
+            return Ok(found);
+        }
+        if ctx.should_stop() {
+            return Ok(None);
+        }
+        if monotonic_ns() > until {
+            anyhow::bail!("lockstep: no {what} within {} s: is a peer process stuck or gone?", timeout.as_secs());
+        }
+        sub.wait(Duration::from_millis(20));
+    }
+}

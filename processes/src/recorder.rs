@@ -1,0 +1,275 @@
+//! The recorder process: subscribes to every topic before the plant's first sample, writes one
+//! MCAP file per run, computes the run's summary, and counts every message lost. Nothing on the
+//! control path waits for it in realtime; in lockstep it acknowledges each step.
+
+use std::collections::{BTreeSet, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use rig_contract::msg::*;
+use rig_contract::scenario::RunMode;
+use rig_contract::sink::MessageSink;
+use rig_contract::topic;
+use rig_metrics::timing::TimingBuilder;
+use rig_metrics::{RunEnd, SummaryBuilder};
+use rig_recorder::{McapSink, TimeBase};
+use rig_runtime::bus::{MAX_BUFFER, Pub, Sub};
+use rig_runtime::clock::monotonic_ns;
+use rig_sim::schedule::{LoopId, PeriodicSchedule, Schedule};
+
+use crate::common::{Ctx, ProcessArgs};
+
+/// Recorder arguments.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RecorderArgs {
+    #[command(flatten)]
+    pub process: ProcessArgs,
+    /// The run folder: `run.mcap` and `summary.json` go there.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+struct Subs {
+    states: Sub<PlantState>,
+    actuations: Sub<Actuation>,
+    commands: Sub<RotorCommand>,
+    att_internals: Sub<AttitudeInternals>,
+    setpoints: Sub<AttitudeSetpoint>,
+    pos_internals: Sub<PositionInternals>,
+    references: Sub<Reference>,
+    timing: Vec<Sub<LoopTiming>>,
+    stats: Vec<Sub<MachineStats>>,
+    events: Sub<RunEvent>,
+}
+
+/// Everything the recorder feeds.
+struct Sinks {
+    mcap: McapSink<BufWriter<File>>,
+    summary: SummaryBuilder,
+    timing: TimingBuilder,
+    last_state: Option<PlantState>,
+    divergence: Option<String>,
+    event_gaps: HashMap<u32, rig_metrics::timing::GapCounter>,
+    // Lockstep bookkeeping: source-state sequences whose outputs have arrived.
+    commands_for: BTreeSet<u64>,
+    setpoints_for: BTreeSet<u64>,
+    states: Vec<PlantState>,
+}
+
+impl Sinks {
+    fn seq(&mut self, topic: &str, seq: u64) {
+        let lost = self.timing.sequence(topic, seq);
+        if lost > 0 {
+            eprintln!("rig recorder: {lost} message(s) lost on {topic} before #{seq}");
+        }
+    }
+}
+
+/// Drains every subscriber, in an order that keeps causes before effects.
+fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
+    let mut n = 0;
+    s.mcap.set_receive_time(monotonic_ns());
+    n += subs.references.drain(|m| {
+        s.seq(topic::REFERENCE, m.header.seq);
+        s.mcap.reference(&m);
+        s.summary.reference(&m);
+    })?;
+    n += subs.pos_internals.drain(|m| {
+        s.seq(topic::POSITION_INTERNALS, m.header.seq);
+        s.mcap.position_internals(&m);
+        s.summary.position_internals(&m);
+    })?;
+    n += subs.setpoints.drain(|m| {
+        s.seq(topic::ATTITUDE_SETPOINT, m.header.seq);
+        s.mcap.attitude_setpoint(&m);
+        s.setpoints_for.insert(m.source_state_seq);
+    })?;
+    n += subs.states.drain(|m| {
+        s.seq(topic::PLANT_STATE, m.header.seq);
+        s.mcap.plant_state(&m);
+        s.summary.plant_state(&m);
+        s.last_state = Some(m);
+        s.states.push(m);
+    })?;
+    n += subs.att_internals.drain(|m| {
+        s.seq(topic::ATTITUDE_INTERNALS, m.header.seq);
+        s.mcap.attitude_internals(&m);
+        s.summary.attitude_internals(&m);
+    })?;
+    n += subs.commands.drain(|m| {
+        s.seq(topic::ROTOR_COMMAND, m.header.seq);
+        s.mcap.rotor_command(&m);
+        s.summary.rotor_command(&m);
+        s.commands_for.insert(m.source_state_seq);
+    })?;
+    n += subs.actuations.drain(|m| {
+        s.seq(topic::PLANT_ACTUATION, m.header.seq);
+        s.mcap.actuation(&m);
+        s.summary.actuation(&m);
+        s.timing.actuation(&m);
+    })?;
+    for t in &subs.timing {
+        n += t.drain(|m| {
+            let topic = Role::from_u32(m.role).map_or_else(|| "timing/?".into(), topic::timing);
+            s.seq(&topic, m.header.seq);
+            s.mcap.loop_timing(&m);
+            s.timing.loop_timing(&m);
+        })?;
+    }
+    for t in &subs.stats {
+        n += t.drain(|m| {
+            let topic = Role::from_u32(m.role).map_or_else(|| "stats/?".into(), topic::stats);
+            s.seq(&topic, m.header.seq);
+            s.mcap.machine_stats(&m);
+            s.timing.machine_stats(&m);
+        })?;
+    }
+    n += subs.events.drain(|m| {
+        let lost = s.event_gaps.entry(m.role).or_default().see(m.header.seq);
+        if lost > 0 {
+            eprintln!("rig recorder: {lost} event(s) lost");
+        }
+        s.mcap.run_event(&m);
+        s.timing.run_event(&m);
+        if m.kind == event_kind::DIVERGED {
+            s.divergence = Some(m.text().to_string());
+        }
+        if m.level >= 2 {
+            let role = Role::from_u32(m.role).map_or("?", Role::name);
+            eprintln!("rig {role}: {}", m.text());
+        }
+    })?;
+    if let Some(e) = s.mcap.take_error() {
+        return Err(e).context("the recorder cannot write its log");
+    }
+    Ok(n)
+}
+
+/// What the oldest unacknowledged lockstep step waits for.
+#[derive(Clone, Copy)]
+enum Missing {
+    State,
+    Command,
+    Setpoint,
+}
+
+/// Runs the recorder to the end of the run.
+pub fn main(args: RecorderArgs) -> Result<()> {
+    let mut ctx = Ctx::join(Role::Recorder, &args.process)?;
+    let path = args.out.join("run.mcap");
+    let file = File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
+    let roles = [Role::Plant, Role::Attitude, Role::Position, Role::Recorder];
+    let subs = Subs {
+        states: ctx.bus.subscriber(topic::PLANT_STATE, MAX_BUFFER)?,
+        actuations: ctx.bus.subscriber(topic::PLANT_ACTUATION, MAX_BUFFER)?,
+        commands: ctx.bus.subscriber(topic::ROTOR_COMMAND, MAX_BUFFER)?,
+        att_internals: ctx.bus.subscriber(topic::ATTITUDE_INTERNALS, MAX_BUFFER)?,
+        setpoints: ctx.bus.subscriber(topic::ATTITUDE_SETPOINT, MAX_BUFFER)?,
+        pos_internals: ctx.bus.subscriber(topic::POSITION_INTERNALS, MAX_BUFFER)?,
+        references: ctx.bus.subscriber(topic::REFERENCE, MAX_BUFFER)?,
+        timing: roles.iter().map(|r| ctx.bus.subscriber(&topic::timing(*r), MAX_BUFFER)).collect::<Result<_, _>>()?,
+        stats: roles.iter().map(|r| ctx.bus.subscriber(&topic::stats(*r), MAX_BUFFER)).collect::<Result<_, _>>()?,
+        events: ctx.bus.subscriber(topic::EVENTS, MAX_BUFFER)?,
+    };
+    let acks: Pub<StepAck> = ctx.bus.publisher(topic::STEP_ACK)?;
+    let start = ctx.ready_and_wait_start()?;
+    let s = ctx.scenario.clone();
+    let t = s.timing();
+    let lockstep = s.rig.mode == RunMode::Lockstep;
+    let time = if lockstep {
+        TimeBase::Sim { start_utc_ns: start.t0_utc_ns }
+    } else {
+        TimeBase::Monotonic { t0_mono_ns: start.t0_mono_ns, t0_utc_ns: start.t0_utc_ns }
+    };
+    let mut sinks = Sinks {
+        mcap: McapSink::new(BufWriter::new(file), time)?,
+        summary: SummaryBuilder::new(&s),
+        timing: TimingBuilder::default(),
+        last_state: None,
+        divergence: None,
+        event_gaps: HashMap::new(),
+        commands_for: BTreeSet::new(),
+        setpoints_for: BTreeSet::new(),
+        states: Vec::new(),
+    };
+    let mut meta = std::collections::BTreeMap::new();
+    meta.insert("scenario".to_string(), s.to_toml());
+    meta.insert("mode".to_string(), format!("{:?}", s.rig.mode).to_lowercase());
+    meta.insert("run_id".to_string(), ctx.bus.run_id().to_string());
+    sinks.mcap.metadata("rig.run", meta)?;
+    sinks.timing.set_period(Role::Plant, t.plant_period_ns);
+    sinks.timing.set_period(Role::Attitude, t.attitude_period_ns);
+    if let Some(p) = t.position_period_ns {
+        sinks.timing.set_period(Role::Position, p);
+    }
+    let mut schedule = PeriodicSchedule::new(&t, &s.schedule);
+    let mut releases = Vec::new();
+    let mut acked = 0usize;
+    let mut last_flush = monotonic_ns();
+    let mut missing = Missing::State;
+    loop {
+        let stop = ctx.should_stop();
+        if lockstep {
+            // Sleep on what the oldest unacknowledged step still lacks.
+            match missing {
+                Missing::State => subs.states.wait(Duration::from_millis(20)),
+                Missing::Command => subs.commands.wait(Duration::from_millis(20)),
+                Missing::Setpoint => subs.setpoints.wait(Duration::from_millis(20)),
+            };
+        } else {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        drain(&subs, &mut sinks)?;
+        missing = Missing::State;
+        if lockstep {
+            // Acknowledge, in order, every state whose outputs have all arrived.
+            while let Some(st) = sinks.states.get(acked) {
+                releases.clear();
+                schedule.releases(st.step, &mut releases);
+                let need_cmd = releases.iter().any(|r| r.loop_id == LoopId::Attitude);
+                let need_sp = releases.iter().any(|r| r.loop_id == LoopId::Position);
+                let last = st.header.sim_time_ns >= t.duration_ns;
+                let have_cmd = !need_cmd || sinks.commands_for.contains(&st.header.seq);
+                let have_sp = !need_sp || sinks.setpoints_for.contains(&st.header.seq);
+                if !last && !(have_cmd && have_sp) {
+                    missing = if have_sp { Missing::Command } else { Missing::Setpoint };
+                    break;
+                }
+                acks.publish(&StepAck {
+                    header: Header { seq: acked as u64, sim_time_ns: st.header.sim_time_ns, mono_time_ns: 0 },
+                    state_seq: st.header.seq,
+                })?;
+                acked += 1;
+            }
+        }
+        let now = monotonic_ns();
+        if now > last_flush + 1_000_000_000 {
+            sinks.mcap.flush()?;
+            last_flush = now;
+        }
+        if stop {
+            // Producers were stopped first: take what is left, then finish.
+            std::thread::sleep(Duration::from_millis(20));
+            drain(&subs, &mut sinks)?;
+            break;
+        }
+    }
+    let end_ns = sinks.last_state.map_or(0, |st| st.header.sim_time_ns);
+    let end = RunEnd {
+        end_ns,
+        steps: end_ns / t.step_ns,
+        divergence: sinks.divergence.clone().map(|r| (end_ns, r)),
+        rejected_commands: 0,
+    };
+    let mut summary = sinks.summary.finish(&end);
+    summary.mode = if lockstep { "lockstep" } else { "realtime" }.to_string();
+    summary.timing = Some(sinks.timing.finish());
+    let json = serde_json::to_string_pretty(&summary)? + "\n";
+    std::fs::write(args.out.join("summary.json"), json).context("cannot write summary.json")?;
+    let written = sinks.mcap.finish()?;
+    eprintln!("rig recorder: {written} messages in {}", path.display());
+    Ok(())
+}

@@ -1,0 +1,183 @@
+//! Multi-process tests: whole rigs started with `rig run`. They run one at a time (a lock), and
+//! wall-clock assertions are only what holds on a loaded 2-core machine: the loops ran and their
+//! timing was recorded, never a latency bound.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::Mutex;
+
+use rig_contract::msg::*;
+use rig_contract::topic;
+use rig_metrics::Summary;
+
+use crate::common::*;
+
+static ONE_RIG_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn out_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rig-it-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn rig(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
+}
+
+fn summary(dir: &Path) -> Summary {
+    Summary::from_json(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).expect("a summary")
+}
+
+fn mcap(dir: &Path) -> Vec<u8> {
+    std::fs::read(dir.join("run.mcap")).expect("run.mcap")
+}
+
+fn write_scenario(dir: &Path, name: &str, extra: &str) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let src = std::fs::read_to_string(scenario_path(name)).unwrap();
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, format!("{src}\n{extra}")).unwrap();
+    path
+}
+
+fn bits<T: Copy>(xs: &[T]) -> Vec<u8> {
+    // SAFETY: plain repr(C) messages with explicit padding fields.
+    xs.iter()
+        .flat_map(|x| {
+            unsafe { std::slice::from_raw_parts(x as *const T as *const u8, std::mem::size_of::<T>()) }.to_vec()
+        })
+        .collect()
+}
+
+/// Messages of a sim run, with the stamps lockstep cannot share zeroed: none (lockstep stamps
+/// sim time only), so whole messages compare.
+fn strip_mono<T: Copy>(xs: &[T], f: impl Fn(&mut T)) -> Vec<T> {
+    xs.iter()
+        .map(|x| {
+            let mut x = *x;
+            f(&mut x);
+            x
+        })
+        .collect()
+}
+
+#[test]
+fn lockstep_equals_sim_bit_for_bit() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("lockstep");
+    let out = rig(&["run", "--mode", "lockstep", "--duration", "2", "--out", dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let log = mcap(&dir);
+    let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
+    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&log, topic::ROTOR_COMMAND).unwrap();
+    let setpoints: Vec<AttitudeSetpoint> = rig_recorder::read_topic(&log, topic::ATTITUDE_SETPOINT).unwrap();
+
+    let mut s = preset("default");
+    s.duration_s = 2.0;
+    let (rec, sim_summary, _) = fly(&s);
+    assert_eq!(states.len(), rec.states.len());
+    assert_eq!(commands.len(), rec.commands.len());
+    // Lockstep stamps CLOCK_MONOTONIC on the plant's states; everything else is the sim's.
+    let zero = |s: &mut PlantState| s.header.mono_time_ns = 0;
+    assert_eq!(bits(&strip_mono(&states, zero)), bits(&strip_mono(&rec.states, zero)), "states differ");
+    let zc = |c: &mut RotorCommand| c.source_state_mono_time_ns = 0;
+    assert_eq!(bits(&strip_mono(&commands, zc)), bits(&strip_mono(&rec.commands, zc)), "commands differ");
+    assert_eq!(bits(&setpoints), bits(&rec.setpoints), "setpoints differ");
+    // And the summaries agree on every tracking figure.
+    let rig_summary = summary(&dir);
+    assert_eq!(serde_json::to_string(&rig_summary.axes).unwrap(), serde_json::to_string(&sim_summary.axes).unwrap());
+    assert_eq!(rig_summary.timing.unwrap().messages_lost_total, 0);
+}
+
+#[test]
+fn realtime_run_tracks_its_reference_and_records_timing() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("realtime");
+    let out = rig(&["run", "--duration", "4", "--out", dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let s = summary(&dir);
+    assert_eq!(s.mode, "realtime");
+    assert!(s.divergence.is_none());
+    // Bounded tracking, not exact values: the 0.5 m step is made within 0.2 m.
+    let x = &s.axes["x"];
+    assert!((x.final_value - 0.5).abs() < 0.2, "x ends at {}", x.final_value);
+    let t = s.timing.expect("timing");
+    for role in ["plant", "attitude-ctl", "position-ctl"] {
+        let p = &t.processes[role];
+        assert!(p.cycles > 0 && p.wake_latency.count > 0 && p.compute.count > 0, "{role}: {p:?}");
+    }
+    assert!(t.processes["attitude-ctl"].cycles >= 3000, "a 1 kHz loop over 4 s");
+    assert!(t.sensor_to_actuator.count > 0);
+    assert!(t.realtime_settings.contains_key("attitude-ctl"));
+}
+
+#[test]
+fn killed_attitude_trips_the_watchdog_and_fails_the_run_naming_it() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("kill");
+    let scenario = write_scenario(&dir, "default", "[rig]\nwatchdog_ms = 100\n");
+    let child = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .args(["run", scenario.to_str().unwrap(), "--duration", "20", "--out", dir.join("run").to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Find the attitude process once the run is going, and kill -9 it.
+    let mut victim = None;
+    for _ in 0..200 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let ps = Command::new("pgrep")
+            .args([
+                "-f",
+                &format!("attitude-ctl --run-id .* --scenario {}", dir.join("run").join("scenario.toml").display()),
+            ])
+            .output()
+            .unwrap();
+        if let Some(pid) =
+            String::from_utf8_lossy(&ps.stdout).split_whitespace().next().and_then(|p| p.parse::<i32>().ok())
+        {
+            if dir.join("run").join("run.mcap").exists() {
+                std::thread::sleep(std::time::Duration::from_millis(700));
+                victim = Some(pid);
+                break;
+            }
+        }
+    }
+    let pid = victim.expect("the attitude process appeared");
+    // SAFETY: signalling a process this test's rig started.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("attitude-ctl exited: killed by SIGKILL"), "{stderr}");
+    // The watchdog fired and is in the log; states after it carry the failsafe flag.
+    let log = mcap(&dir.join("run"));
+    let events: Vec<serde_json::Value> = rig_recorder::read_topic(&log, topic::EVENTS).unwrap();
+    assert!(
+        events
+            .iter()
+            .any(|e| e["kind"] == event_kind::WATCHDOG && e["text"].as_str().unwrap().contains("no rotor command")),
+        "{events:?}"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|e| e["kind"] == event_kind::PROCESS_EXIT && e["text"].as_str().unwrap().contains("attitude-ctl"))
+    );
+    let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
+    assert!(states.iter().any(|s| s.flags & state_flags::FAILSAFE != 0));
+    // A run right after the killed one starts cleanly.
+    let again = out_dir("after-kill");
+    let out = rig(&["run", "--mode", "lockstep", "--duration", "0.5", "--out", again.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn a_process_with_an_unknown_run_id_fails_after_a_timeout() {
+    let dir = out_dir("norun");
+    let scenario = write_scenario(&dir, "default", "[rig]\nstartup_timeout_ms = 300\n");
+    let out = rig(&["attitude-ctl", "--run-id", "nobody-started-this", "--scenario", scenario.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("no launcher started run `nobody-started-this`"), "{stderr}");
+}
