@@ -135,12 +135,11 @@ fn killed_attitude_trips_the_watchdog_and_fails_the_run_naming_it() {
             .unwrap();
         if let Some(pid) =
             String::from_utf8_lossy(&ps.stdout).split_whitespace().next().and_then(|p| p.parse::<i32>().ok())
+            && dir.join("run").join("run.mcap").exists()
         {
-            if dir.join("run").join("run.mcap").exists() {
-                std::thread::sleep(std::time::Duration::from_millis(700));
-                victim = Some(pid);
-                break;
-            }
+            std::thread::sleep(std::time::Duration::from_millis(700));
+            victim = Some(pid);
+            break;
         }
     }
     let pid = victim.expect("the attitude process appeared");
@@ -180,4 +179,168 @@ fn a_process_with_an_unknown_run_id_fails_after_a_timeout() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("no launcher started run `nobody-started-this`"), "{stderr}");
+}
+
+#[test]
+fn two_concurrent_runs_exchange_no_data() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // Two lockstep runs of different scenarios at once: each must equal its own rig sim.
+    let names = ["default", "ch7-csmc-light"];
+    let dirs: Vec<PathBuf> = names.iter().map(|n| out_dir(&format!("concurrent-{n}"))).collect();
+    let children: Vec<_> = names
+        .iter()
+        .zip(&dirs)
+        .map(|(n, d)| {
+            Command::new(env!("CARGO_BIN_EXE_rig"))
+                .args([
+                    "run",
+                    scenario_path(n).to_str().unwrap(),
+                    "--mode",
+                    "lockstep",
+                    "--duration",
+                    "1.5",
+                    "--out",
+                    d.to_str().unwrap(),
+                ])
+                .output()
+        })
+        .collect();
+    for ((n, d), out) in names.iter().zip(&dirs).zip(children) {
+        let out = out.unwrap();
+        assert!(out.status.success(), "{n}: {}", String::from_utf8_lossy(&out.stderr));
+        let states: Vec<PlantState> = rig_recorder::read_topic(&mcap(d), topic::PLANT_STATE).unwrap();
+        let mut s = preset(n);
+        s.duration_s = 1.5;
+        let (rec, _, _) = fly(&s);
+        let zero = |s: &mut PlantState| s.header.mono_time_ns = 0;
+        assert_eq!(
+            bits(&strip_mono(&states, zero)),
+            bits(&strip_mono(&rec.states, zero)),
+            "{n}: another run's data got in"
+        );
+    }
+}
+
+#[test]
+fn a_nan_on_a_channel_never_reaches_the_plant_state() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("nan");
+    let run_id = format!("nan-{}", std::process::id());
+    let child = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .args(["run", "--duration", "3", "--run-id", &run_id, "--out", dir.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    while !dir.join("run.mcap").exists() {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    // A rogue publisher on the run's command and setpoint channels.
+    let bus = rig_runtime::bus::Bus::new(&run_id, Role::Launcher).unwrap();
+    let commands = bus.publisher::<RotorCommand>(topic::ROTOR_COMMAND).unwrap();
+    let setpoints = bus.publisher::<AttitudeSetpoint>(topic::ATTITUDE_SETPOINT).unwrap();
+    for i in 0..300u64 {
+        let mut c = RotorCommand { rotor_rpm: [5000.0; 4], ..Default::default() };
+        c.header.seq = 1_000_000 + i;
+        c.rotor_rpm[i as usize % 4] = f64::NAN;
+        commands.publish(&c).unwrap();
+        let sp = AttitudeSetpoint { euler_ref_rad: [f64::INFINITY, 0.0, 0.0], ..Default::default() };
+        setpoints.publish(&sp).unwrap();
+        std::thread::sleep(std::time::Duration::from_micros(700));
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let log = mcap(&dir);
+    let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
+    assert!(states.len() > 2000);
+    assert!(
+        states.iter().all(|s| s.position_m.iter().chain(&s.euler_rad).chain(&s.rotor_rpm).all(|v| v.is_finite())),
+        "a NaN reached the plant"
+    );
+    let events: Vec<serde_json::Value> = rig_recorder::read_topic(&log, topic::EVENTS).unwrap();
+    let rejected =
+        |role: Role| events.iter().any(|e| e["kind"] == event_kind::INPUT_REJECTED && e["role"] == role as u32);
+    assert!(rejected(Role::Plant), "the plant did not report the rejected commands");
+    assert!(rejected(Role::Attitude), "the attitude loop did not report the rejected setpoints");
+    assert!(summary(&dir).divergence.is_none());
+}
+
+#[test]
+fn refused_realtime_settings_warn_and_the_run_goes_on() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    if Command::new("setpriv").arg("--version").output().is_err() {
+        eprintln!("skipped: setpriv (util-linux) is not installed");
+        return;
+    }
+    let dir = out_dir("refused");
+    // As root, drop CAP_SYS_NICE from the bounding set: SCHED_FIFO is refused (RLIMIT_RTPRIO 0).
+    let out = Command::new("setpriv")
+        .args(["--bounding-set=-sys_nice", "--inh-caps=-sys_nice", "--"])
+        .arg(env!("CARGO_BIN_EXE_rig"))
+        .args(["run", "--duration", "1", "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let is_root = unsafe { libc::geteuid() } == 0;
+    if is_root {
+        assert!(stderr.contains("SCHED_FIFO priority 80 was refused") && stderr.contains("CAP_SYS_NICE"), "{stderr}");
+        let t = summary(&dir).timing.unwrap();
+        assert!(t.realtime_settings["attitude-ctl"].starts_with("SCHED_OTHER"), "{:?}", t.realtime_settings);
+        assert!(t.warnings.iter().any(|w| w.contains("refused")));
+    }
+}
+
+#[test]
+fn ctrl_c_stops_every_process_cleanly() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("sigint");
+    let run_id = format!("sigint-{}", std::process::id());
+    let child = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .args(["run", "--duration", "60", "--run-id", &run_id, "--out", dir.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    while !dir.join("run.mcap").exists() {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    // SAFETY: signalling the launcher this test started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
+    // The recorder finished its files, and nothing of the run is left running.
+    assert!(summary(&dir).duration_s > 0.5);
+    let left = Command::new("pgrep").args(["-f", &run_id]).output().unwrap();
+    assert!(
+        String::from_utf8_lossy(&left.stdout).trim().is_empty(),
+        "left running: {}",
+        String::from_utf8_lossy(&left.stdout)
+    );
+}
+
+#[test]
+fn a_4_khz_plant_is_decimated_for_a_data_triggered_attitude_loop() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("4khz");
+    let scenario = write_scenario(&dir, "default", "[rig]\nattitude_trigger = \"data\"\n");
+    let src = std::fs::read_to_string(&scenario)
+        .unwrap()
+        .replace("step_ns = 100_000\nrate_hz = 1000", "step_ns = 50_000\nrate_hz = 4000");
+    std::fs::write(&scenario, src).unwrap();
+    let out = rig(&["run", scenario.to_str().unwrap(), "--duration", "2", "--out", dir.join("run").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = summary(&dir.join("run"));
+    let t = s.timing.unwrap();
+    let plant = t.processes["plant"].cycles;
+    let att = t.processes["attitude-ctl"].cycles;
+    assert!(plant > 6000, "a 4 kHz plant over 2 s: {plant}");
+    // Released by states that open its 1 ms periods, never at 4 kHz.
+    assert!(att <= 2001 && att > 1000, "attitude cycles {att}");
+    let timing: Vec<LoopTiming> =
+        rig_recorder::read_topic(&mcap(&dir.join("run")), &topic::timing(Role::Attitude)).unwrap();
+    assert!(timing.iter().all(|t| t.flags & timing_flags::DATA_TRIGGERED != 0));
+    assert!(s.divergence.is_none());
 }

@@ -419,6 +419,63 @@ pub struct StepAck {
 /// Sentinel for "no such sequence number yet".
 pub const NO_SEQ: u64 = u64::MAX;
 
+/// Whether every float of a message is finite: receivers check this at the door, so a NaN never
+/// reaches the physics, a law, a summary or a log.
+pub trait AllFinite {
+    fn all_finite(&self) -> bool;
+}
+
+fn finite<'a>(xs: impl IntoIterator<Item = &'a f64>) -> bool {
+    xs.into_iter().all(|v| v.is_finite())
+}
+
+impl AllFinite for PlantState {
+    fn all_finite(&self) -> bool {
+        finite(
+            self.position_m
+                .iter()
+                .chain(&self.velocity_m_s)
+                .chain(&self.euler_rad)
+                .chain(&self.body_rate_rad_s)
+                .chain(&self.attitude_wxyz)
+                .chain(&self.rotor_rpm),
+        )
+    }
+}
+impl AllFinite for RotorCommand {
+    fn all_finite(&self) -> bool {
+        finite(self.wrench_demand.iter().chain(&self.rotor_rpm_unclamped).chain(&self.rotor_rpm))
+    }
+}
+impl AllFinite for AttitudeSetpoint {
+    fn all_finite(&self) -> bool {
+        finite(self.euler_ref_rad.iter().chain(&self.euler_rate_ref_rad_s).chain([&self.thrust_vertical_n]))
+    }
+}
+impl AllFinite for AxisInternals {
+    fn all_finite(&self) -> bool {
+        finite([&self.e, &self.e_dot, &self.s, &self.u, &self.u_applied])
+    }
+}
+impl AllFinite for AttitudeInternals {
+    fn all_finite(&self) -> bool {
+        self.roll.all_finite()
+            && self.pitch.all_finite()
+            && self.yaw.all_finite()
+            && finite([&self.thrust_n, &self.thrust_applied_n])
+    }
+}
+impl AllFinite for PositionInternals {
+    fn all_finite(&self) -> bool {
+        self.x.all_finite() && self.y.all_finite() && self.z.all_finite()
+    }
+}
+impl AllFinite for Reference {
+    fn all_finite(&self) -> bool {
+        finite(self.position_m.iter().chain(&self.velocity_m_s).chain(&self.euler_rad))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -167,6 +167,10 @@ pub struct ProcessConfig {
     pub deadline_us: Option<u64>,
     /// What a cycle that wakes past its deadline does (default `run_late`).
     pub miss: Option<MissConfig>,
+    /// Offset of a clock-triggered loop's releases from the plant's, us (default: half a plant
+    /// period for attitude, a quarter for position, so each reads the state of the current period
+    /// instead of racing the plant for it).
+    pub phase_us: Option<u64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -106,6 +106,9 @@ pub fn render(s: &Summary) -> String {
         }
         let _ = writeln!(o, "sensor-to-actuator latency {}", pct(&t.sensor_to_actuator));
         let _ = writeln!(o, "messages lost: {}", t.messages_lost_total);
+        for (topic, n) in &t.messages_rejected {
+            let _ = writeln!(o, "non-finite messages rejected on {topic}: {n}");
+        }
         for (role, setting) in &t.realtime_settings {
             let _ = writeln!(o, "in effect, {role}: {setting}");
         }

@@ -109,6 +109,9 @@ pub struct TimingSummary {
     /// Messages lost per topic (gaps in the producers' sequences seen by the recorder).
     pub messages_lost: BTreeMap<String, u64>,
     pub messages_lost_total: u64,
+    /// Messages the recorder refused because they held a non-finite value, per topic.
+    #[serde(default)]
+    pub messages_rejected: BTreeMap<String, u64>,
     /// Real-time settings in effect per process, as each reported them.
     pub realtime_settings: BTreeMap<String, String>,
     /// Warnings the processes raised (refused settings and the like).
@@ -258,6 +261,7 @@ impl TimingBuilder {
             sensor_to_actuator: self.latency.percentiles(),
             messages_lost_total: messages_lost.values().sum(),
             messages_lost,
+            messages_rejected: BTreeMap::new(),
             realtime_settings: self.settings.clone(),
             warnings: self.warnings.clone(),
         }

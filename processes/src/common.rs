@@ -177,19 +177,14 @@ impl Ctx {
     }
 }
 
-/// Whether every float of a message is finite (a non-finite value never reaches the physics).
-pub fn finite(values: impl IntoIterator<Item = f64>) -> bool {
-    values.into_iter().all(f64::is_finite)
-}
-
 pub fn state_is_finite(s: &PlantState) -> bool {
-    finite(s.position_m.iter().chain(&s.velocity_m_s).chain(&s.euler_rad).chain(&s.body_rate_rad_s).copied())
+    s.all_finite()
 }
 
 pub fn setpoint_is_finite(s: &AttitudeSetpoint) -> bool {
-    finite(s.euler_ref_rad.iter().chain(&s.euler_rate_ref_rad_s).copied().chain([s.thrust_vertical_n]))
+    s.all_finite()
 }
 
 pub fn command_is_finite(c: &RotorCommand) -> bool {
-    finite(c.rotor_rpm.iter().chain(&c.wrench_demand).copied())
+    c.all_finite()
 }

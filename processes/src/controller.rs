@@ -102,7 +102,13 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
     let t = ctx.scenario.timing();
     let clock = Monotonic;
     let deadline = ctx.placement.deadline_ns.unwrap_or(t.attitude_period_ns);
-    let mut periodic = Periodic::new(t0, t.attitude_period_ns, deadline, ctx.placement.wake, ctx.placement.miss);
+    let mut periodic = Periodic::new(
+        t0 + ctx.placement.phase_ns,
+        t.attitude_period_ns,
+        deadline,
+        ctx.placement.wake,
+        ctx.placement.miss,
+    );
     let mut state_in = Input::new();
     let mut sp_in = Input::new();
     let data = ctx.scenario.rig.attitude_trigger == Trigger::Data;
@@ -298,7 +304,7 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
             let clock = Monotonic;
             let period = t.position_period_ns.expect("a position loop");
             let mut periodic = Periodic::new(
-                start.t0_mono_ns,
+                start.t0_mono_ns + ctx.placement.phase_ns,
                 period,
                 ctx.placement.deadline_ns.unwrap_or(period),
                 ctx.placement.wake,

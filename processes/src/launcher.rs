@@ -132,7 +132,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
                 ready.drain(|m| {
                     ready_roles.insert(m.role);
                 })?;
-                for (role, status) in sup.poll() {
+                if let Some((role, status)) = sup.poll().into_iter().next() {
                     bail!("{} exited before the run started: {}", role.name(), describe(status));
                 }
                 if signal::stop_requested() {
@@ -218,22 +218,24 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     let _ =
         control.publish(&RunControl { command: control::STOP, layout_version: LAYOUT_VERSION, ..Default::default() });
     for role in [Role::Attitude, Role::Position, Role::Plant] {
-        if let Some(st) = sup.stop(role, Duration::from_secs(2)) {
-            if !st.success() && !report.failures.iter().any(|f| f.starts_with(role.name())) && !report.interrupted {
-                // Stopped by us with SIGTERM after the run: not a failure.
-                if st.code().is_some() {
-                    report.failures.push(format!("{} exited: {}", role.name(), describe(st)));
-                }
+        if let Some(st) = sup.stop(role, Duration::from_secs(2))
+            && !st.success()
+            && !report.failures.iter().any(|f| f.starts_with(role.name()))
+            && !report.interrupted
+        {
+            // Stopped by us with SIGTERM after the run: not a failure.
+            if st.code().is_some() {
+                report.failures.push(format!("{} exited: {}", role.name(), describe(st)));
             }
         }
     }
     let rec = sup
         .wait_for(Role::Recorder, Duration::from_secs(10))
         .or_else(|| sup.stop(Role::Recorder, Duration::from_secs(2)));
-    if let Some(st) = rec {
-        if !st.success() {
-            report.failures.push(format!("recorder exited: {}", describe(st)));
-        }
+    if let Some(st) = rec
+        && !st.success()
+    {
+        report.failures.push(format!("recorder exited: {}", describe(st)));
     }
     let summary_path = req.out_dir.join("summary.json");
     if let Ok(text) = std::fs::read_to_string(&summary_path) {

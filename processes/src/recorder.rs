@@ -57,9 +57,19 @@ struct Sinks {
     commands_for: BTreeSet<u64>,
     setpoints_for: BTreeSet<u64>,
     states: Vec<PlantState>,
+    rejected: std::collections::BTreeMap<String, u64>,
 }
 
 impl Sinks {
+    /// A message with a non-finite value: never logged or summarised; counted and reported.
+    fn rejected(&mut self, topic: &str) {
+        let n = self.rejected.entry(topic.to_string()).or_insert(0);
+        *n += 1;
+        if n.is_power_of_two() {
+            eprintln!("rig recorder: rejected {n} non-finite message(s) on {topic} (not logged)");
+        }
+    }
+
     fn seq(&mut self, topic: &str, seq: u64) {
         let lost = self.timing.sequence(topic, seq);
         if lost > 0 {
@@ -73,21 +83,37 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
     let mut n = 0;
     s.mcap.set_receive_time(monotonic_ns());
     n += subs.references.drain(|m| {
+        if !m.all_finite() {
+            s.rejected(topic::REFERENCE);
+            return;
+        }
         s.seq(topic::REFERENCE, m.header.seq);
         s.mcap.reference(&m);
         s.summary.reference(&m);
     })?;
     n += subs.pos_internals.drain(|m| {
+        if !m.all_finite() {
+            s.rejected(topic::POSITION_INTERNALS);
+            return;
+        }
         s.seq(topic::POSITION_INTERNALS, m.header.seq);
         s.mcap.position_internals(&m);
         s.summary.position_internals(&m);
     })?;
     n += subs.setpoints.drain(|m| {
+        if !m.all_finite() {
+            s.rejected(topic::ATTITUDE_SETPOINT);
+            return;
+        }
         s.seq(topic::ATTITUDE_SETPOINT, m.header.seq);
         s.mcap.attitude_setpoint(&m);
         s.setpoints_for.insert(m.source_state_seq);
     })?;
     n += subs.states.drain(|m| {
+        if !m.all_finite() {
+            s.rejected(topic::PLANT_STATE);
+            return;
+        }
         s.seq(topic::PLANT_STATE, m.header.seq);
         s.mcap.plant_state(&m);
         s.summary.plant_state(&m);
@@ -95,11 +121,19 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
         s.states.push(m);
     })?;
     n += subs.att_internals.drain(|m| {
+        if !m.all_finite() {
+            s.rejected(topic::ATTITUDE_INTERNALS);
+            return;
+        }
         s.seq(topic::ATTITUDE_INTERNALS, m.header.seq);
         s.mcap.attitude_internals(&m);
         s.summary.attitude_internals(&m);
     })?;
     n += subs.commands.drain(|m| {
+        if !m.all_finite() {
+            s.rejected(topic::ROTOR_COMMAND);
+            return;
+        }
         s.seq(topic::ROTOR_COMMAND, m.header.seq);
         s.mcap.rotor_command(&m);
         s.summary.rotor_command(&m);
@@ -194,6 +228,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         commands_for: BTreeSet::new(),
         setpoints_for: BTreeSet::new(),
         states: Vec::new(),
+        rejected: Default::default(),
     };
     let mut meta = std::collections::BTreeMap::new();
     meta.insert("scenario".to_string(), s.to_toml());
@@ -234,7 +269,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
                 let last = st.header.sim_time_ns >= t.duration_ns;
                 let have_cmd = !need_cmd || sinks.commands_for.contains(&st.header.seq);
                 let have_sp = !need_sp || sinks.setpoints_for.contains(&st.header.seq);
-                if !last && !(have_cmd && have_sp) {
+                if !(last || have_cmd && have_sp) {
                     missing = if have_sp { Missing::Command } else { Missing::Setpoint };
                     break;
                 }
@@ -266,7 +301,9 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     };
     let mut summary = sinks.summary.finish(&end);
     summary.mode = if lockstep { "lockstep" } else { "realtime" }.to_string();
-    summary.timing = Some(sinks.timing.finish());
+    let mut timing = sinks.timing.finish();
+    timing.messages_rejected = sinks.rejected.clone();
+    summary.timing = Some(timing);
     let json = serde_json::to_string_pretty(&summary)? + "\n";
     std::fs::write(args.out.join("summary.json"), json).context("cannot write summary.json")?;
     let written = sinks.mcap.finish()?;

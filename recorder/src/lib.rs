@@ -130,10 +130,10 @@ impl<W: Write> McapSink<W> {
     }
 
     fn sink<T: Serialize>(&mut self, topic: &str, header: &Header, msg: &T) {
-        if self.error.is_none() {
-            if let Err(e) = self.write(topic, header, msg) {
-                self.error = Some(e);
-            }
+        if self.error.is_none()
+            && let Err(e) = self.write(topic, header, msg)
+        {
+            self.error = Some(e);
         }
     }
 }

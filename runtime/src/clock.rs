@@ -32,16 +32,11 @@ impl Clock for Monotonic {
             tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
             tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
         };
-        loop {
-            // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
-            let rc =
-                unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
-            match rc {
-                0 => return true,
-                libc::EINTR => return false,
-                _ => return true,
-            }
-        }
+        // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        let rc =
+            unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+        // EINTR: a signal; the caller checks whether to stop and waits again (the release is absolute).
+        rc != libc::EINTR
     }
 }
 

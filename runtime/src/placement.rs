@@ -20,6 +20,8 @@ pub struct Placement {
     /// Relative deadline; `None`: the period.
     pub deadline_ns: Option<u64>,
     pub miss: MissPolicy,
+    /// Offset of the release grid from the run's t0.
+    pub phase_ns: u64,
 }
 
 /// The settings of `role` in scenario `s`, on a machine with `cores` cores.
@@ -55,6 +57,14 @@ pub fn resolve(s: &Scenario, role: Role, cores: usize) -> Placement {
             Some(MissConfig::Skip) => MissPolicy::Skip,
             _ => MissPolicy::RunLate,
         },
+        phase_ns: cfg.phase_us.map(|p| p * 1000).unwrap_or_else(|| {
+            let plant = s.timing().plant_period_ns;
+            match role {
+                Role::Attitude => plant / 2,
+                Role::Position => plant / 4,
+                _ => 0,
+            }
+        }),
     }
 }
 

@@ -84,11 +84,11 @@ impl Supervisor {
     pub fn poll(&mut self) -> Vec<(Role, ExitStatus)> {
         let mut ended = vec![];
         for c in &mut self.children {
-            if c.status.is_none() {
-                if let Ok(Some(s)) = c.child.try_wait() {
-                    c.status = Some(s);
-                    ended.push((c.role, s));
-                }
+            if c.status.is_none()
+                && let Ok(Some(s)) = c.child.try_wait()
+            {
+                c.status = Some(s);
+                ended.push((c.role, s));
             }
         }
         ended
