@@ -20,6 +20,23 @@ fn out_dir(tag: &str) -> PathBuf {
     d
 }
 
+/// Pids of processes whose command line contains every one of `needles` (a /proc scan; no pgrep).
+fn pids_with(needles: &[&str]) -> Vec<i32> {
+    let mut out = vec![];
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else { continue };
+        if pid == std::process::id() as i32 {
+            continue;
+        }
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else { continue };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        if needles.iter().all(|n| cmd.contains(n)) {
+            out.push(pid);
+        }
+    }
+    out
+}
+
 fn rig(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
 }
@@ -126,15 +143,8 @@ fn killed_attitude_trips_the_watchdog_and_fails_the_run_naming_it() {
     let mut victim = None;
     for _ in 0..200 {
         std::thread::sleep(std::time::Duration::from_millis(50));
-        let ps = Command::new("pgrep")
-            .args([
-                "-f",
-                &format!("attitude-ctl --run-id .* --scenario {}", dir.join("run").join("scenario.toml").display()),
-            ])
-            .output()
-            .unwrap();
-        if let Some(pid) =
-            String::from_utf8_lossy(&ps.stdout).split_whitespace().next().and_then(|p| p.parse::<i32>().ok())
+        let scenario_arg = dir.join("run").join("scenario.toml").display().to_string();
+        if let Some(pid) = pids_with(&["attitude-ctl", "--run-id", &scenario_arg]).first().copied()
             && dir.join("run").join("run.mcap").exists()
         {
             std::thread::sleep(std::time::Duration::from_millis(700));
@@ -313,12 +323,8 @@ fn ctrl_c_stops_every_process_cleanly() {
     assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
     // The recorder finished its files, and nothing of the run is left running.
     assert!(summary(&dir).duration_s > 0.5);
-    let left = Command::new("pgrep").args(["-f", &run_id]).output().unwrap();
-    assert!(
-        String::from_utf8_lossy(&left.stdout).trim().is_empty(),
-        "left running: {}",
-        String::from_utf8_lossy(&left.stdout)
-    );
+    let left = pids_with(&["--run-id", &run_id]);
+    assert!(left.is_empty(), "left running: {left:?}");
 }
 
 #[test]
