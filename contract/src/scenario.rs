@@ -92,6 +92,10 @@ pub struct RigConfig {
     /// How long a process waits for its peers (and for the launcher's run) before giving up, ms.
     #[serde(default = "default_startup_timeout_ms")]
     pub startup_timeout_ms: u64,
+    /// Hold this PM QoS CPU latency (us) through /dev/cpu_dma_latency for the run, as cyclictest
+    /// does (with 0) unless given `--laptop`. Absent: leave power management alone.
+    #[serde(default)]
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 impl Default for RigConfig {
@@ -106,6 +110,7 @@ impl Default for RigConfig {
             watchdog_ms: default_watchdog_ms(),
             failsafe: Failsafe::default(),
             startup_timeout_ms: default_startup_timeout_ms(),
+            cpu_dma_latency_us: None,
         }
     }
 }

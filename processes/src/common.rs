@@ -50,9 +50,9 @@ impl Ctx {
         let bus = Bus::new(&args.run_id, role)?;
         let timeout = Duration::from_millis(scenario.rig.startup_timeout_ms);
         let control = bus.join_control::<RunControl>(topic::CONTROL, timeout)?;
-        let events = bus.publisher::<RunEvent>(topic::EVENTS)?;
-        let timing = bus.publisher::<LoopTiming>(&topic::timing(role))?;
-        let stats = bus.publisher::<MachineStats>(&topic::stats(role))?;
+        let events = bus.publisher::<RunEvent>(topic::EVENTS)?.without_wakeup();
+        let timing = bus.publisher::<LoopTiming>(&topic::timing(role))?.without_wakeup();
+        let stats = bus.publisher::<MachineStats>(&topic::stats(role))?.without_wakeup();
         let placement = placement::resolve(&scenario, role, placement::cores());
         Ok(Self {
             role,
@@ -99,7 +99,7 @@ impl Ctx {
         let until = monotonic_ns() + timeout.as_nanos() as u64;
         loop {
             ready.publish(&me)?;
-            self.control.wait(Duration::from_millis(50));
+            self.control.wait(Duration::from_millis(10));
             let mut start = None;
             self.control.drain(|c| {
                 if c.command == control::START {

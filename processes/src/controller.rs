@@ -73,7 +73,7 @@ pub fn attitude_main(args: ProcessArgs) -> Result<()> {
         states: ctx.bus.subscriber(topic::PLANT_STATE, LATEST_BUFFER)?,
         setpoints: ctx.bus.subscriber(topic::ATTITUDE_SETPOINT, LATEST_BUFFER)?,
         command: ctx.bus.publisher(topic::ROTOR_COMMAND)?,
-        internals: ctx.bus.publisher(topic::ATTITUDE_INTERNALS)?,
+        internals: ctx.bus.publisher(topic::ATTITUDE_INTERNALS)?.without_wakeup(),
         direct_setpoint: if direct { Some(ctx.bus.publisher(topic::ATTITUDE_SETPOINT)?) } else { None },
         direct_reference: if direct { Some(ctx.bus.publisher(topic::REFERENCE)?) } else { None },
     };
@@ -280,8 +280,8 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
     let ports = PositionPorts {
         states: ctx.bus.subscriber(topic::PLANT_STATE, LATEST_BUFFER)?,
         setpoint: ctx.bus.publisher(topic::ATTITUDE_SETPOINT)?,
-        internals: ctx.bus.publisher(topic::POSITION_INTERNALS)?,
-        reference: ctx.bus.publisher(topic::REFERENCE)?,
+        internals: ctx.bus.publisher(topic::POSITION_INTERNALS)?.without_wakeup(),
+        reference: ctx.bus.publisher(topic::REFERENCE)?.without_wakeup(),
     };
     let start = ctx.ready_and_wait_start()?;
     let Some(mut node) = PositionNode::new(&ctx.scenario) else {

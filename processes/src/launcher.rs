@@ -81,6 +81,14 @@ fn new_run_id() -> String {
     format!("{:08x}", (t ^ (u64::from(std::process::id()) << 32)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32)
 }
 
+/// Writes a PM QoS CPU latency request; it holds while the returned file is open.
+fn hold_cpu_dma_latency(us: u32) -> std::io::Result<std::fs::File> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency")?;
+    f.write_all(&(us as i32).to_ne_bytes())?;
+    Ok(f)
+}
+
 /// Runs a whole rig.
 pub fn run(req: &RunRequest) -> Result<RunReport> {
     signal::install();
@@ -112,6 +120,24 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         eprintln!("rig: run {run_id} ({:?}) in {}", s.rig.mode, req.out_dir.display());
     }
 
+    // PM QoS: the request holds while the file stays open (the kernel drops it when we exit).
+    let _pm_qos = match s.rig.cpu_dma_latency_us {
+        Some(us) => match hold_cpu_dma_latency(us) {
+            Ok(f) => {
+                event(event_kind::REALTIME_SETTINGS, 1, &format!("holding /dev/cpu_dma_latency at {us} us"));
+                Some(f)
+            }
+            Err(e) => {
+                let w = format!(
+                    "cannot hold /dev/cpu_dma_latency at {us} us ({e}); deep idle states stay allowed (needs root)"
+                );
+                eprintln!("rig: warning: {w}");
+                event(event_kind::WARNING, 2, &w);
+                None
+            }
+        },
+        None => None,
+    };
     let mut sup = Supervisor::default();
     let startup = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 2);
     let mut report = RunReport {
@@ -181,6 +207,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         RunMode::Lockstep => Duration::from_secs_f64(dur_s * 20.0 + 120.0),
     };
     let begin = Instant::now();
+    let mut loop_s = None;
     loop {
         std::thread::sleep(Duration::from_millis(10));
         if signal::stop_requested() {
@@ -208,6 +235,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
             break;
         }
         if plant_done {
+            loop_s = Some(begin.elapsed().as_secs_f64() - 0.05);
             break;
         }
         if begin.elapsed() > budget {
@@ -239,11 +267,17 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     }
     let summary_path = req.out_dir.join("summary.json");
     if let Ok(text) = std::fs::read_to_string(&summary_path) {
-        if let Some(json) = &req.json {
-            std::fs::write(json, &text).with_context(|| format!("cannot write {}", json.display()))?;
+        report.summary = rig_metrics::Summary::from_json(&text);
+        // The wall time of the flight itself (start to the plant's end), not the process startup.
+        if let (Some(summary), Some(wall)) = (&mut report.summary, loop_s) {
+            summary.wall =
+                Some(rig_metrics::Wall { elapsed_s: wall, real_time_factor: summary.duration_s / wall.max(1e-9) });
+            let text = serde_json::to_string_pretty(summary)? + "\n";
+            std::fs::write(&summary_path, text).with_context(|| format!("cannot write {}", summary_path.display()))?;
         }
-        report.summary =
-            serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|_| rig_metrics::Summary::from_json(&text));
+    }
+    if let (Some(json), Ok(text)) = (&req.json, std::fs::read_to_string(&summary_path)) {
+        std::fs::write(json, text).with_context(|| format!("cannot write {}", json.display()))?;
     }
     Ok(report)
 }

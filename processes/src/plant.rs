@@ -30,7 +30,7 @@ pub fn main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Plant, &args)?;
     let ports = Ports {
         state: ctx.bus.publisher(topic::PLANT_STATE)?,
-        actuation: ctx.bus.publisher(topic::PLANT_ACTUATION)?,
+        actuation: ctx.bus.publisher(topic::PLANT_ACTUATION)?.without_wakeup(),
         commands: ctx.bus.subscriber(topic::ROTOR_COMMAND, LATEST_BUFFER)?,
         references: ctx.bus.subscriber(topic::REFERENCE, LATEST_BUFFER)?,
         acks: ctx.bus.subscriber(topic::STEP_ACK, LATEST_BUFFER)?,

@@ -97,6 +97,7 @@ impl Bus {
             publisher: ps.publisher_builder().create().map_err(|e| err(format!("{e:?}")))?,
             notifier: ev.notifier_builder().create().map_err(|e| err(format!("{e:?}")))?,
             service,
+            notify: true,
         })
     }
 
@@ -131,6 +132,7 @@ impl Bus {
                     publisher: ps.publisher_builder().create().map_err(|e| err(format!("{e:?}")))?,
                     notifier: ev.notifier_builder().create().map_err(|e| err(format!("{e:?}")))?,
                     service,
+                    notify: true,
                 })
             }
             Err(BusError::ChannelOpen { detail, .. }) if detail.contains("AlreadyExists") => {
@@ -245,18 +247,25 @@ pub struct Pub<T: ZeroCopySend + std::fmt::Debug + 'static> {
     publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
     service: String,
+    notify: bool,
 }
 
 impl<T: ZeroCopySend + Copy + std::fmt::Debug + 'static> Pub<T> {
     /// Copies `msg` into shared memory and notifies. Never blocks on a slow subscriber.
     pub fn publish(&self, msg: &T) -> Result<(), BusError> {
-        self.publisher
-            .send_copy(*msg)
-            .map_err(|e| BusError::Send { service: self.service.clone(), detail: format!("{e:?}") })?;
-        self.notifier
-            .notify()
-            .map_err(|e| BusError::Send { service: self.service.clone(), detail: format!("{e:?}") })?;
+        let err = |e: String| BusError::Send { service: self.service.clone(), detail: e };
+        self.publisher.send_copy(*msg).map_err(|e| err(format!("{e:?}")))?;
+        if self.notify {
+            self.notifier.notify().map_err(|e| err(format!("{e:?}")))?;
+        }
         Ok(())
+    }
+
+    /// A publisher that never wakes anyone: for topics only drained by a process that is awake
+    /// anyway (the recorder). A notification costs about 8 us here; lockstep pays it every step.
+    pub fn without_wakeup(mut self) -> Self {
+        self.notify = false;
+        self
     }
 
     pub fn service(&self) -> &str {

@@ -49,15 +49,14 @@ pub struct RtReport {
 pub fn apply(req: &RtRequest) -> RtReport {
     let mut warnings = Vec::new();
     if let Some(core) = req.core {
-        let ids = core_affinity::get_core_ids().unwrap_or_default();
-        match ids.into_iter().find(|c| c.id == core) {
-            Some(id) if core_affinity::set_for_current(id) => {}
-            Some(_) => {
-                warnings.push(format!("pinning to core {core} was refused by the kernel; the process runs on any core"))
-            }
-            None => warnings.push(format!(
-                "core {core} does not exist on this machine (see `nproc`); the process runs on any core"
-            )),
+        // Check against the online CPUs, not the caller's affinity: a child of a pinned parent
+        // inherits a one-core mask, and may still move to any core.
+        // SAFETY: plain query.
+        let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
+        if core >= online {
+            warnings.push(format!("core {core} does not exist on this machine ({online} online, see `nproc`); the process runs where it was"));
+        } else if !core_affinity::set_for_current(core_affinity::CoreId { id: core }) {
+            warnings.push(format!("pinning to core {core} was refused by the kernel; the process runs where it was"));
         }
     }
     if let Some(prio) = req.fifo_priority {
