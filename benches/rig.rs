@@ -74,10 +74,8 @@ fn cyclictest_block(pm_qos: bool) -> Option<(f64, u64, u64)> {
             overflow = rest.split_whitespace().next()?.parse().ok()?;
         } else if !line.starts_with('#') {
             let mut it = line.split_whitespace();
-            if let (Some(us), Some(n)) = (it.next(), it.next()) {
-                if let (Ok(us), Ok(n)) = (us.parse::<u64>(), n.parse::<u64>()) {
-                    buckets.push((us, n));
-                }
+            if let (Some(Ok(us)), Some(Ok(n))) = (it.next().map(str::parse::<u64>), it.next().map(str::parse::<u64>)) {
+                buckets.push((us, n));
             }
         }
     }
@@ -161,8 +159,8 @@ fn condition(name: &str, stress: bool, pm_qos: bool) {
 
 fn lockstep_rtf() {
     let dir = tmp("lockstep");
-    let mut rtf = vec![];
-    for i in 0..3 {
+    let (mut whole, mut flight) = (vec![], vec![]);
+    for i in 0..5 {
         let out = dir.join(format!("run{i}"));
         let t = Instant::now();
         let ok = Command::new(env!("CARGO_BIN_EXE_rig"))
@@ -173,14 +171,24 @@ fn lockstep_rtf() {
             .is_ok_and(|s| s.success());
         let wall = t.elapsed().as_secs_f64();
         if ok {
-            rtf.push(10.0 / wall);
+            whole.push(10.0 / wall);
+            if let Some(w) = std::fs::read_to_string(out.join("summary.json"))
+                .ok()
+                .and_then(|t| Summary::from_json(&t))
+                .and_then(|s| s.wall)
+            {
+                flight.push(w.real_time_factor);
+            }
         }
     }
+    let fmt = |v: &[f64]| v.iter().map(|r| format!("{r:.1}")).collect::<Vec<_>>().join(", ");
     println!(
-        "lockstep: `rig run --mode lockstep` on the default scenario (10 s, recorder included, whole command): median {:.1}x real time over {} runs {:?}",
-        median(rtf.clone()),
-        rtf.len(),
-        rtf.iter().map(|r| format!("{r:.1}")).collect::<Vec<_>>()
+        "lockstep, default scenario (10 s, recorder included), {} runs: flight (start to the plant's end) median {:.1}x real time [{}]; whole command with process start and stop median {:.1}x [{}] (target >= 20x)",
+        whole.len(),
+        median(flight.clone()),
+        fmt(&flight),
+        median(whole.clone()),
+        fmt(&whole)
     );
 }
 

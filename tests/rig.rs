@@ -350,3 +350,22 @@ fn a_4_khz_plant_is_decimated_for_a_data_triggered_attitude_loop() {
     assert!(timing.iter().all(|t| t.flags & timing_flags::DATA_TRIGGERED != 0));
     assert!(s.divergence.is_none());
 }
+
+#[test]
+fn doctor_reports_what_the_machine_allows() {
+    let out = rig(&["doctor"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    for line in [
+        "cores:",
+        "preemption:",
+        "SCHED_FIFO 80:",
+        "RT throttling:",
+        "mlock limit:",
+        "/dev/shm free:",
+        "cpuidle driver:",
+        "rig processes on this machine:",
+    ] {
+        assert!(text.contains(line), "missing `{line}` in:\n{text}");
+    }
+}

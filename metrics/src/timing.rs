@@ -80,8 +80,13 @@ pub struct ProcessTiming {
     pub cycles: u64,
     /// Wake latency: actual wake minus programmed release.
     pub wake_latency: Percentiles,
-    /// Cycles woken more than 1 ms late (on a VM that tail is the host's).
+    /// Cycles woken more than 1 ms late (on a VM that tail is the host's). A loop that runs late
+    /// catches up on its grid, so one 6 ms stall makes six such cycles.
     pub wakes_over_1ms: u64,
+    /// Stalls: runs of consecutive cycles woken more than 1 ms late, counted once each (what
+    /// cyclictest, which skips missed periods, counts).
+    #[serde(default)]
+    pub stalls_over_1ms: u64,
     /// `|interval between wakes - period|`.
     pub period_jitter: Percentiles,
     pub compute: Percentiles,
@@ -127,6 +132,8 @@ struct PerProcess {
     age: NsHistogram,
     last_wake: Option<u64>,
     period_ns: Option<u64>,
+    in_stall: bool,
+    stalls: u64,
     misses: u64,
     skipped: u64,
     overruns: u64,
@@ -184,7 +191,12 @@ impl TimingBuilder {
     pub fn loop_timing(&mut self, m: &LoopTiming) {
         let p = self.processes.entry(m.role).or_default();
         p.cycles += 1;
-        p.wake.record(m.wake_ns.saturating_sub(m.release_ns));
+        let late = m.wake_ns.saturating_sub(m.release_ns);
+        p.wake.record(late);
+        if late > 1_000_000 && !p.in_stall {
+            p.stalls += 1;
+        }
+        p.in_stall = late > 1_000_000;
         if let (Some(last), Some(period)) = (p.last_wake, p.period_ns) {
             p.jitter.record(m.wake_ns.saturating_sub(last).abs_diff(period));
         }
@@ -239,6 +251,7 @@ impl TimingBuilder {
                     cycles: p.cycles,
                     wake_latency: p.wake.percentiles(),
                     wakes_over_1ms: p.wake.count_above(1_000_000),
+                    stalls_over_1ms: p.stalls,
                     period_jitter: p.jitter.percentiles(),
                     compute: p.compute.percentiles(),
                     deadline_misses: p.misses,
@@ -314,6 +327,7 @@ mod tests {
         let a = &t.processes["attitude-ctl"];
         assert_eq!(a.cycles, 2000);
         assert_eq!(a.wakes_over_1ms, 20);
+        assert_eq!(a.stalls_over_1ms, 20);
         assert!((a.wake_latency.p50_us - 50.0).abs() < 0.1);
         assert!(a.period_jitter.max_us > 1900.0);
     }

@@ -149,6 +149,7 @@ impl Bus {
         timeout: Duration,
     ) -> Result<Sub<T>, BusError> {
         let start = Instant::now();
+        let mut announced = false;
         loop {
             match self.open::<T>(topic, Open::Existing) {
                 Ok((ps, ev, service)) => {
@@ -164,6 +165,14 @@ impl Bus {
                     });
                 }
                 Err(BusError::ChannelOpen { detail, .. }) if detail.contains("DoesNotExist") => {
+                    if !announced {
+                        announced = true;
+                        eprintln!(
+                            "rig: waiting up to {} ms for the launcher of run `{}` (start runs with `rig run`)",
+                            timeout.as_millis(),
+                            self.run_id
+                        );
+                    }
                     if start.elapsed() >= timeout {
                         return Err(BusError::NoSuchRun {
                             run_id: self.run_id.clone(),
