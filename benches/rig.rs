@@ -16,7 +16,7 @@ use std::time::Instant;
 
 use rig_metrics::Summary;
 
-const BLOCKS: usize = 4;
+const BLOCKS: usize = 5;
 const BLOCK_S: u64 = 5;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -31,7 +31,7 @@ fn tmp(tag: &str) -> PathBuf {
     d
 }
 
-/// `(p99 us, cycles over 1 ms late, samples, overrun share)` of the attitude loop in one rig run.
+/// `(p99 us of wakes that slept, stalls over 1 ms, samples, overrun share)` of the attitude loop in one rig run.
 fn rig_block(extra: &str, dir: &Path) -> Option<(f64, u64, u64, f64)> {
     let scenario = dir.join("s.toml");
     let src = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/default.toml")).unwrap();
@@ -51,7 +51,7 @@ fn rig_block(extra: &str, dir: &Path) -> Option<(f64, u64, u64, f64)> {
     let a = s.timing?.processes.get("attitude-ctl")?.clone();
     Some((
         a.wake_latency.p99_us,
-        a.wakes_over_1ms,
+        a.stalls_over_1ms,
         a.wake_latency.count,
         a.spin_overruns as f64 / a.cycles.max(1) as f64,
     ))
@@ -153,7 +153,7 @@ fn condition(name: &str, stress: bool, pm_qos: bool) {
         100.0 * median(hyb_over)
     );
     println!(
-        "{name}: cycles over 1 ms late: rig {rig_late} of {rig_n}, cyclictest {cyc_late} of {cyc_n}, hybrid {hyb_late}"
+        "{name}: stalls over 1 ms (each counted once, as cyclictest counts them): rig {rig_late} in {rig_n} cycles, cyclictest {cyc_late} in {cyc_n}, hybrid {hyb_late}"
     );
 }
 

@@ -248,6 +248,9 @@ pub mod timing_flags {
     pub const SPIN_OVERRUN: u32 = 1 << 2;
     /// The loop was released by new data rather than by its clock.
     pub const DATA_TRIGGERED: u32 = 1 << 3;
+    /// The release had passed before the loop went to wait (it is catching up after a stall): no
+    /// sleep, so its lateness is the loop's backlog, not a wake-up latency.
+    pub const CATCH_UP: u32 = 1 << 4;
 }
 
 /// One cycle of a periodic process, published every cycle.

@@ -79,8 +79,8 @@ pub fn render(s: &Summary) -> String {
             }
             let _ = writeln!(
                 o,
-                "{name}: {} cycles, {} deadline misses, {} skipped, {} wakes over 1 ms late in {} stalls",
-                p.cycles, p.deadline_misses, p.skipped, p.wakes_over_1ms, p.stalls_over_1ms
+                "{name}: {} cycles, {} deadline misses, {} skipped, {} cycles over 1 ms late in {} stalls ({} catch-up cycles)",
+                p.cycles, p.deadline_misses, p.skipped, p.wakes_over_1ms, p.stalls_over_1ms, p.catch_up_cycles
             );
             let _ = writeln!(o, "  wake latency   {}", pct(&p.wake_latency));
             let _ = writeln!(o, "  period jitter  {}", pct(&p.period_jitter));

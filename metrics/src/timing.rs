@@ -48,6 +48,9 @@ impl NsHistogram {
     }
     /// Samples above `ns`.
     pub fn count_above(&self, ns: u64) -> u64 {
+        if self.0.is_empty() {
+            return 0;
+        }
         self.0.len() - self.0.count_between(1, ns)
     }
     pub fn percentiles(&self) -> Percentiles {
@@ -80,13 +83,17 @@ pub struct ProcessTiming {
     pub cycles: u64,
     /// Wake latency: actual wake minus programmed release.
     pub wake_latency: Percentiles,
-    /// Cycles woken more than 1 ms late (on a VM that tail is the host's). A loop that runs late
-    /// catches up on its grid, so one 6 ms stall makes six such cycles.
+    /// Cycles more than 1 ms late, catch-up cycles included (on a VM that tail is the host's). A
+    /// loop that runs late catches up on its grid, so one 6 ms stall makes six such cycles.
     pub wakes_over_1ms: u64,
     /// Stalls: runs of consecutive cycles woken more than 1 ms late, counted once each (what
     /// cyclictest, which skips missed periods, counts).
     #[serde(default)]
     pub stalls_over_1ms: u64,
+    /// Cycles released while the loop was still behind (after a stall): they did not sleep, so
+    /// `wake_latency` leaves them out; `wakes_over_1ms` counts them.
+    #[serde(default)]
+    pub catch_up_cycles: u64,
     /// `|interval between wakes - period|`.
     pub period_jitter: Percentiles,
     pub compute: Percentiles,
@@ -134,6 +141,8 @@ struct PerProcess {
     period_ns: Option<u64>,
     in_stall: bool,
     stalls: u64,
+    catch_up: u64,
+    late_1ms: u64,
     misses: u64,
     skipped: u64,
     overruns: u64,
@@ -192,7 +201,15 @@ impl TimingBuilder {
         let p = self.processes.entry(m.role).or_default();
         p.cycles += 1;
         let late = m.wake_ns.saturating_sub(m.release_ns);
-        p.wake.record(late);
+        // Wake latency in cyclictest's sense: only cycles that actually slept.
+        if m.flags & timing_flags::CATCH_UP == 0 {
+            p.wake.record(late);
+        } else {
+            p.catch_up += 1;
+        }
+        if late > 1_000_000 {
+            p.late_1ms += 1;
+        }
         if late > 1_000_000 && !p.in_stall {
             p.stalls += 1;
         }
@@ -250,8 +267,9 @@ impl TimingBuilder {
                 let t = ProcessTiming {
                     cycles: p.cycles,
                     wake_latency: p.wake.percentiles(),
-                    wakes_over_1ms: p.wake.count_above(1_000_000),
+                    wakes_over_1ms: p.late_1ms,
                     stalls_over_1ms: p.stalls,
+                    catch_up_cycles: p.catch_up,
                     period_jitter: p.jitter.percentiles(),
                     compute: p.compute.percentiles(),
                     deadline_misses: p.misses,

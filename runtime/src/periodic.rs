@@ -66,6 +66,9 @@ impl Periodic {
     pub fn wait(&mut self, clock: &impl Clock) -> Option<Cycle> {
         let release = self.next_release_ns();
         let mut flags = 0;
+        if clock.now_ns() > release {
+            flags |= timing_flags::CATCH_UP;
+        }
         match self.wake {
             WakeMode::Sleep => {
                 if !clock.sleep_until(release) {
