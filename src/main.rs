@@ -9,9 +9,12 @@ use clap::{Parser, Subcommand};
 use rig_contract::msg::Role;
 use rig_contract::scenario::RunMode;
 use rig_contract::scenario::Scenario;
+use rig_contract::sink::MessageSink;
 use rig_metrics::{SummaryBuilder, Wall};
 use rig_processes::common::ProcessArgs;
 use rig_processes::launcher::{self, RunRequest};
+use rig_processes::report;
+use rig_recorder::{McapSink, TimeBase};
 use rig_sim::Simulation;
 
 /// The scenario `rig sim` runs when given none (the same file as `scenarios/default.toml`).
@@ -36,6 +39,28 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::AttitudeCtl(a) => role(Role::Attitude, a, None),
         Command::PositionCtl(a) => role(Role::Position, a, None),
         Command::Recorder { process, out } => role(Role::Recorder, process, Some(out)),
+        Command::Report { log, json } => {
+            let r = report::report(&log)?;
+            print!("{}", rig_metrics::render::render(&r.summary));
+            if !r.finished {
+                println!(
+                    "this log was not finished (was the recorder killed?){}: everything up to its last whole chunk is summarised; `rig recover {}` writes it complete",
+                    r.cut_short.map_or(String::new(), |c| format!(", reading stopped at: {c}")),
+                    log.display()
+                );
+            }
+            if let Some(json) = json {
+                std::fs::write(&json, serde_json::to_string_pretty(&r.summary)? + "\n")
+                    .with_context(|| format!("cannot write {}", json.display()))?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Recover { input, output } => {
+            let output = output.unwrap_or_else(|| input.with_extension("recovered.mcap"));
+            let n = report::recover(&input, &output)?;
+            println!("{n} messages recovered into {}", output.display());
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Doctor => {
             print!("{}", rig_processes::doctor::report());
             Ok(ExitCode::SUCCESS)
@@ -94,14 +119,45 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
 }
 
 fn sim(args: SimArgs) -> Result<ExitCode> {
-    let scenario = load(args.scenario.as_deref())?;
+    let mut scenario = load(args.scenario.as_deref())?;
+    if let Some(d) = args.duration {
+        scenario.duration_s = d;
+        let origin =
+            args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
+        scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with --duration {d})"))?;
+    }
     let out_dir = args.out.clone().unwrap_or_else(|| default_run_dir(&scenario.name));
     std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create the run folder {}", out_dir.display()))?;
     let json_path = args.json.clone().unwrap_or_else(|| out_dir.join("summary.json"));
 
     let started = Instant::now();
     let mut builder = SummaryBuilder::new(&scenario);
-    let outcome = Simulation::new(&scenario).run(&mut builder);
+    let (outcome, log_path) = if args.no_log {
+        (Simulation::new(&scenario).run(&mut builder), None)
+    } else {
+        // The same channels and schemas as a rig run, on sim time from now.
+        let path = out_dir.join("run.mcap");
+        let file = std::fs::File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
+        let start_utc_ns =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+        let mut log = McapSink::new(std::io::BufWriter::new(file), TimeBase::Sim { start_utc_ns })
+            .with_context(|| format!("cannot write the log {}", path.display()))?;
+        log.metadata(report::RUN_METADATA, report::run_metadata(&scenario, "sim", "sim"))?;
+        let outcome = Simulation::new(&scenario).run(&mut rig_contract::sink::Tee(&mut builder, &mut log));
+        if let Some(d) = &outcome.divergence {
+            let h = rig_contract::msg::Header { seq: 0, sim_time_ns: d.at_ns, mono_time_ns: 0 };
+            log.run_event(&rig_contract::msg::RunEvent::new(
+                h,
+                Role::Plant,
+                rig_contract::msg::event_kind::DIVERGED,
+                3,
+                &d.reason,
+            ));
+        }
+        log.metadata(report::END_METADATA, report::end_metadata(&outcome.clone().into()))?;
+        log.finish().with_context(|| format!("cannot finish the log {}", path.display()))?;
+        (outcome, Some(path))
+    };
     let elapsed = started.elapsed().as_secs_f64();
     let mut summary = builder.finish(&outcome.into());
     summary.wall = Some(Wall { elapsed_s: elapsed, real_time_factor: summary.duration_s / elapsed.max(1e-12) });
@@ -110,6 +166,9 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     std::fs::write(&json_path, json + "\n")
         .with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
     print!("{}", rig_metrics::render::render(&summary));
+    if let Some(p) = log_path {
+        println!("log: {}", p.display());
+    }
     println!("summary: {}", json_path.display());
     Ok(if summary.divergence.is_some() { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }
@@ -157,6 +216,22 @@ enum Command {
     Sim(SimArgs),
     /// What this machine allows for real-time runs, and what to change.
     Doctor,
+    /// A run's summary from its log alone (the estimators the run used live).
+    Report {
+        /// The run's run.mcap.
+        log: PathBuf,
+        /// Also write the summary as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Rewrite a log whose recorder was killed as a complete, indexed file.
+    Recover {
+        /// The unfinished run.mcap.
+        input: PathBuf,
+        /// Where to write it (default: <input>.recovered.mcap).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
     /// The plant process (started by `rig run`; can be started by hand with a run's id).
     Plant(ProcessArgs),
     /// The attitude-loop process.
@@ -222,4 +297,10 @@ struct SimArgs {
     /// Write the JSON summary here instead of <run folder>/summary.json.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Do not write run.mcap (the summary only).
+    #[arg(long)]
+    no_log: bool,
+    /// Simulated duration, s; overrides the scenario's.
+    #[arg(long)]
+    duration: Option<f64>,
 }

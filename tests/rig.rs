@@ -12,7 +12,7 @@ use rig_metrics::Summary;
 
 use crate::common::*;
 
-static ONE_RIG_AT_A_TIME: Mutex<()> = Mutex::new(());
+pub static ONE_RIG_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn out_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("rig-it-{tag}-{}", std::process::id()));
@@ -21,7 +21,7 @@ fn out_dir(tag: &str) -> PathBuf {
 }
 
 /// Pids of processes whose command line contains every one of `needles` (a /proc scan; no pgrep).
-fn pids_with(needles: &[&str]) -> Vec<i32> {
+pub fn pids_with(needles: &[&str]) -> Vec<i32> {
     let mut out = vec![];
     for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
         let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else { continue };

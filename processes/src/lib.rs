@@ -11,6 +11,7 @@ pub mod doctor;
 pub mod launcher;
 pub mod plant;
 pub mod recorder;
+pub mod report;
 
 use std::process::ExitCode;
 

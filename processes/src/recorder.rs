@@ -66,14 +66,18 @@ impl Sinks {
         let n = self.rejected.entry(topic.to_string()).or_insert(0);
         *n += 1;
         if n.is_power_of_two() {
-            eprintln!("rig recorder: rejected {n} non-finite message(s) on {topic} (not logged)");
+            let text = format!("rejected {n} non-finite message(s) on {topic} (not logged)");
+            eprintln!("rig recorder: {text}");
+            let _ = self.mcap.log(3, &text);
         }
     }
 
     fn seq(&mut self, topic: &str, seq: u64) {
         let lost = self.timing.sequence(topic, seq);
         if lost > 0 {
-            eprintln!("rig recorder: {lost} message(s) lost on {topic} before #{seq}");
+            let text = format!("{lost} message(s) lost on {topic} before #{seq}");
+            eprintln!("rig recorder: {text}");
+            let _ = self.mcap.log(3, &text);
         }
     }
 }
@@ -230,11 +234,8 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         states: Vec::new(),
         rejected: Default::default(),
     };
-    let mut meta = std::collections::BTreeMap::new();
-    meta.insert("scenario".to_string(), s.to_toml());
-    meta.insert("mode".to_string(), format!("{:?}", s.rig.mode).to_lowercase());
-    meta.insert("run_id".to_string(), ctx.bus.run_id().to_string());
-    sinks.mcap.metadata("rig.run", meta)?;
+    let meta = crate::report::run_metadata(&s, if lockstep { "lockstep" } else { "realtime" }, ctx.bus.run_id());
+    sinks.mcap.metadata(crate::report::RUN_METADATA, meta)?;
     sinks.timing.set_period(Role::Plant, t.plant_period_ns);
     sinks.timing.set_period(Role::Attitude, t.attitude_period_ns);
     if let Some(p) = t.position_period_ns {
@@ -306,6 +307,10 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     summary.timing = Some(timing);
     let json = serde_json::to_string_pretty(&summary)? + "\n";
     std::fs::write(args.out.join("summary.json"), json).context("cannot write summary.json")?;
+    sinks.mcap.metadata(crate::report::END_METADATA, crate::report::end_metadata(&end))?;
+    let settings =
+        summary.timing.as_ref().map(|t| t.realtime_settings.clone().into_iter().collect()).unwrap_or_default();
+    sinks.mcap.metadata("rig.realtime", settings)?;
     let written = sinks.mcap.finish()?;
     eprintln!("rig recorder: {written} messages in {}", path.display());
     Ok(())

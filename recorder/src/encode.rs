@@ -10,9 +10,9 @@
 //!   (world to `base_link`, the 3D panel), `foxglove.PoseInFrame`, `foxglove.Log` (run events).
 
 use serde::Serialize;
-use serde_json::{json, Map, Value};
+use serde_json::{Map, Value, json};
 
-use rig_contract::msg::{Header, PlantState, RunEvent, LAYOUT_VERSION};
+use rig_contract::msg::{Header, LAYOUT_VERSION, PlantState, RunEvent};
 
 /// Version of the JSON encoding (channels, field names, derived Foxglove channels).
 pub const ENCODING_VERSION: u32 = 1;
@@ -70,7 +70,10 @@ pub fn rig_schema<T: Serialize>(sample: &T, title: &str) -> Value {
     let mut s = infer_schema(&rig_json(sample, &Header::default()));
     let obj = s.as_object_mut().expect("an object");
     obj.insert("title".into(), Value::String(title.into()));
-    obj.insert("description".into(), Value::String(format!("rig message layout {LAYOUT_VERSION}, encoding {ENCODING_VERSION}")));
+    obj.insert(
+        "description".into(),
+        Value::String(format!("rig message layout {LAYOUT_VERSION}, encoding {ENCODING_VERSION}")),
+    );
     s
 }
 
@@ -182,10 +185,10 @@ pub fn conforms(v: &Value, schema: &Value) -> Result<(), String> {
             Ok(())
         }
         (Some("array"), Value::Array(a)) => {
-            if let Some(n) = schema.get("minItems").and_then(Value::as_u64) {
-                if (a.len() as u64) < n {
-                    return Err(format!("{} items, expected {n}", a.len()));
-                }
+            if let Some(n) = schema.get("minItems").and_then(Value::as_u64)
+                && (a.len() as u64) < n
+            {
+                return Err(format!("{} items, expected {n}", a.len()));
             }
             if let Some(items) = schema.get("items") {
                 for (i, x) in a.iter().enumerate() {
@@ -218,7 +221,11 @@ mod tests {
 
     #[test]
     fn schemas_are_flat_and_messages_conform() {
-        let s = PlantState { header: Header { seq: 3, sim_time_ns: 1_500_000_000, mono_time_ns: 7 }, position_m: [1.0, 2.0, 3.0], ..Default::default() };
+        let s = PlantState {
+            header: Header { seq: 3, sim_time_ns: 1_500_000_000, mono_time_ns: 7 },
+            position_m: [1.0, 2.0, 3.0],
+            ..Default::default()
+        };
         let schema = rig_schema(&PlantState::default(), "rig.PlantState");
         assert!(is_flat(&schema));
         let v = rig_json(&s, &s.header);

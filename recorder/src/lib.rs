@@ -9,6 +9,9 @@
 //! both CLOCK_MONOTONIC mapped to UTC at run start; in `rig sim` and lockstep both are run start
 //! plus sim time. The MCAP sequence is the producer's (low 32 bits; the payload keeps all 64).
 
+pub mod encode;
+pub mod read;
+
 use std::collections::BTreeMap;
 use std::io::Write;
 
@@ -54,6 +57,7 @@ impl TimeBase {
 pub struct McapSink<W: Write> {
     writer: mcap::Writer<NoSeek<W>>,
     channels: BTreeMap<String, u16>,
+    log_seq: u32,
     time: TimeBase,
     receive_mono_ns: u64,
     error: Option<RecordError>,
@@ -70,7 +74,11 @@ impl<W: Write> McapSink<W> {
             .disable_seeking(true)
             .chunk_size(Some(1 << 20))
             .create(NoSeek::new(w))?;
-        Ok(Self { writer, channels: BTreeMap::new(), time, receive_mono_ns: 0, error: None, written: 0 })
+        let mut sink =
+            Self { writer, channels: BTreeMap::new(), log_seq: 0, time, receive_mono_ns: 0, error: None, written: 0 };
+        // Write the header out now: a full disk or an unwritable sink fails here, before the run.
+        sink.writer.flush()?;
+        Ok(sink)
     }
 
     /// The receive time of the messages that follow (realtime).
@@ -78,25 +86,98 @@ impl<W: Write> McapSink<W> {
         self.receive_mono_ns = mono_ns;
     }
 
-    /// Writes one message on `topic`.
-    pub fn write<T: Serialize>(&mut self, topic: &str, header: &Header, msg: &T) -> Result<(), RecordError> {
-        let id = match self.channels.get(topic) {
-            Some(id) => *id,
-            None => {
-                let id = self.writer.add_channel(0, topic, "json", &BTreeMap::new())?;
-                self.channels.insert(topic.to_string(), id);
-                id
-            }
-        };
+    /// The channel of `topic`, created with `schema` (named `schema_name`) on first use.
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema: impl FnOnce() -> serde_json::Value,
+    ) -> Result<u16, RecordError> {
+        if let Some(id) = self.channels.get(topic) {
+            return Ok(*id);
+        }
+        let schema =
+            serde_json::to_vec(&schema()).map_err(|source| RecordError::Encode { topic: topic.to_string(), source })?;
+        let schema_id = self.writer.add_schema(schema_name, "jsonschema", &schema)?;
+        let id = self.writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?;
+        self.channels.insert(topic.to_string(), id);
+        Ok(id)
+    }
+
+    fn put(
+        &mut self,
+        id: u16,
+        sequence: u32,
+        log_time: u64,
+        publish_time: u64,
+        value: &serde_json::Value,
+        topic: &str,
+    ) -> Result<(), RecordError> {
         let data =
-            serde_json::to_vec(msg).map_err(|source| RecordError::Encode { topic: topic.to_string(), source })?;
-        let (log_time, publish_time) = self.time.map(header, self.receive_mono_ns);
-        self.writer.write_to_known_channel(
-            &MessageHeader { channel_id: id, sequence: header.seq as u32, log_time, publish_time },
-            &data,
-        )?;
+            serde_json::to_vec(value).map_err(|source| RecordError::Encode { topic: topic.to_string(), source })?;
+        self.writer
+            .write_to_known_channel(&MessageHeader { channel_id: id, sequence, log_time, publish_time }, &data)?;
         self.written += 1;
         Ok(())
+    }
+
+    /// Writes one rig message on `topic`, of schema `schema_name` (e.g. `rig.PlantState`).
+    pub fn write<T: Serialize>(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        header: &Header,
+        msg: &T,
+    ) -> Result<(), RecordError> {
+        let value = encode::rig_json(msg, header);
+        // Foxglove's message paths expect topics that start with a slash.
+        let topic = &format!("/{topic}");
+        let id = self.channel(topic, schema_name, || {
+            let mut s = encode::infer_schema(&value);
+            s["title"] = serde_json::Value::String(schema_name.to_string());
+            s
+        })?;
+        let (log_time, publish_time) = self.time.map(header, self.receive_mono_ns);
+        self.put(id, header.seq as u32, log_time, publish_time, &value, topic)
+    }
+
+    /// A line in the run's Foxglove log from the recorder itself (gaps, rejected messages).
+    pub fn log(&mut self, foxglove_level: u32, text: &str) -> Result<(), RecordError> {
+        let t = self.time.map(&Header::default(), self.receive_mono_ns).0;
+        let id = self.channel(encode::LOG_TOPIC, "foxglove.Log", encode::log_schema)?;
+        let seq = self.log_seq;
+        self.log_seq += 1;
+        self.put(id, seq, t, t, &encode::log_line("recorder", foxglove_level, text, t), encode::LOG_TOPIC)
+    }
+
+    fn plant_state_derived(&mut self, m: &PlantState) -> Result<(), RecordError> {
+        let (log_time, publish_time) = self.time.map(&m.header, self.receive_mono_ns);
+        let tf = self.channel(encode::TF_TOPIC, "foxglove.FrameTransform", encode::frame_transform_schema)?;
+        self.put(
+            tf,
+            m.header.seq as u32,
+            log_time,
+            publish_time,
+            &encode::frame_transform(m, publish_time),
+            encode::TF_TOPIC,
+        )?;
+        let pose = self.channel(encode::POSE_TOPIC, "foxglove.PoseInFrame", encode::pose_in_frame_schema)?;
+        self.put(
+            pose,
+            m.header.seq as u32,
+            log_time,
+            publish_time,
+            &encode::pose_in_frame(m, publish_time),
+            encode::POSE_TOPIC,
+        )
+    }
+
+    fn run_event_derived(&mut self, m: &RunEvent) -> Result<(), RecordError> {
+        let (log_time, publish_time) = self.time.map(&m.header, self.receive_mono_ns);
+        let id = self.channel(encode::LOG_TOPIC, "foxglove.Log", encode::log_schema)?;
+        let seq = self.log_seq;
+        self.log_seq += 1;
+        self.put(id, seq, log_time, publish_time, &encode::log_entry(m, publish_time), encode::LOG_TOPIC)
     }
 
     /// Writes file-level metadata (the scenario, the revision, the settings in effect).
@@ -129,10 +210,8 @@ impl<W: Write> McapSink<W> {
         self.written
     }
 
-    fn sink<T: Serialize>(&mut self, topic: &str, header: &Header, msg: &T) {
-        if self.error.is_none()
-            && let Err(e) = self.write(topic, header, msg)
-        {
+    fn keep(&mut self, r: Result<(), RecordError>) {
+        if let (None, Err(e)) = (&self.error, r) {
             self.error = Some(e);
         }
     }
@@ -140,36 +219,47 @@ impl<W: Write> McapSink<W> {
 
 impl<W: Write> MessageSink for McapSink<W> {
     fn plant_state(&mut self, m: &PlantState) {
-        self.sink(topic::PLANT_STATE, &m.header, m);
+        let r =
+            self.write(topic::PLANT_STATE, "rig.PlantState", &m.header, m).and_then(|_| self.plant_state_derived(m));
+        self.keep(r);
     }
     fn actuation(&mut self, m: &Actuation) {
-        self.sink(topic::PLANT_ACTUATION, &m.header, m);
+        let r = self.write(topic::PLANT_ACTUATION, "rig.Actuation", &m.header, m);
+        self.keep(r);
     }
     fn rotor_command(&mut self, m: &RotorCommand) {
-        self.sink(topic::ROTOR_COMMAND, &m.header, m);
+        let r = self.write(topic::ROTOR_COMMAND, "rig.RotorCommand", &m.header, m);
+        self.keep(r);
     }
     fn attitude_internals(&mut self, m: &AttitudeInternals) {
-        self.sink(topic::ATTITUDE_INTERNALS, &m.header, m);
+        let r = self.write(topic::ATTITUDE_INTERNALS, "rig.AttitudeInternals", &m.header, m);
+        self.keep(r);
     }
     fn attitude_setpoint(&mut self, m: &AttitudeSetpoint) {
-        self.sink(topic::ATTITUDE_SETPOINT, &m.header, m);
+        let r = self.write(topic::ATTITUDE_SETPOINT, "rig.AttitudeSetpoint", &m.header, m);
+        self.keep(r);
     }
     fn position_internals(&mut self, m: &PositionInternals) {
-        self.sink(topic::POSITION_INTERNALS, &m.header, m);
+        let r = self.write(topic::POSITION_INTERNALS, "rig.PositionInternals", &m.header, m);
+        self.keep(r);
     }
     fn reference(&mut self, m: &Reference) {
-        self.sink(topic::REFERENCE, &m.header, m);
+        let r = self.write(topic::REFERENCE, "rig.Reference", &m.header, m);
+        self.keep(r);
     }
     fn loop_timing(&mut self, m: &LoopTiming) {
         let t = Role::from_u32(m.role).map_or_else(|| "timing/unknown".to_string(), topic::timing);
-        self.sink(&t, &m.header, m);
+        let r = self.write(&t, "rig.LoopTiming", &m.header, m);
+        self.keep(r);
     }
     fn machine_stats(&mut self, m: &MachineStats) {
         let t = Role::from_u32(m.role).map_or_else(|| "stats/unknown".to_string(), topic::stats);
-        self.sink(&t, &m.header, m);
+        let r = self.write(&t, "rig.MachineStats", &m.header, m);
+        self.keep(r);
     }
     fn run_event(&mut self, m: &RunEvent) {
-        self.sink(topic::EVENTS, &m.header, m);
+        let r = self.write(topic::EVENTS, "rig.RunEvent", &m.header, m).and_then(|_| self.run_event_derived(m));
+        self.keep(r);
     }
 }
 
@@ -178,7 +268,7 @@ pub fn read_topic<T: serde::de::DeserializeOwned>(mcap_bytes: &[u8], topic: &str
     let mut out = vec![];
     for m in mcap::MessageStream::new(mcap_bytes).map_err(|e| e.to_string())? {
         let m = m.map_err(|e| e.to_string())?;
-        if m.channel.topic == topic {
+        if read::same_topic(&m.channel.topic, topic) {
             out.push(serde_json::from_slice(&m.data).map_err(|e| e.to_string())?);
         }
     }

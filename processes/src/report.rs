@@ -1,0 +1,233 @@
+//! `rig report` and `rig recover`: a run's summary from its log alone, with the estimators the run
+//! used live; and a killed recorder's file rewritten complete and indexed.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use rig_contract::msg::*;
+use rig_contract::scenario::Scenario;
+use rig_contract::sink::MessageSink;
+use rig_contract::topic;
+use rig_metrics::timing::TimingBuilder;
+use rig_metrics::{RunEnd, Summary, SummaryBuilder};
+use rig_recorder::read::{Log, Logged, read};
+
+/// Metadata record naming the run (scenario, mode, run id, versions, host, revision).
+pub const RUN_METADATA: &str = "rig.run";
+/// Metadata record written when a run ends: how far it got and why it stopped.
+pub const END_METADATA: &str = "rig.end";
+
+/// A report on one log.
+#[derive(Debug)]
+pub struct Report {
+    pub summary: Summary,
+    /// The file has its footer; `false`: the recorder did not finish it (killed?).
+    pub finished: bool,
+    pub cut_short: Option<String>,
+}
+
+/// The metadata every log carries, besides the scenario: so a log explains itself.
+pub fn run_metadata(s: &Scenario, mode: &str, run_id: &str) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    m.insert("scenario".into(), s.to_toml());
+    m.insert("mode".into(), mode.into());
+    m.insert("run_id".into(), run_id.into());
+    m.insert("rig_version".into(), env!("CARGO_PKG_VERSION").into());
+    m.insert("git_revision".into(), option_env!("RIG_GIT_REVISION").unwrap_or("unknown").into());
+    m.insert(
+        "host".into(),
+        std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .map_or_else(|_| "unknown".into(), |h| h.trim().to_string()),
+    );
+    m.insert(
+        "kernel".into(),
+        std::fs::read_to_string("/proc/sys/kernel/osrelease")
+            .map_or_else(|_| "unknown".into(), |h| h.trim().to_string()),
+    );
+    m.insert("layout_version".into(), LAYOUT_VERSION.to_string());
+    m.insert("encoding_version".into(), rig_recorder::encode::ENCODING_VERSION.to_string());
+    m.insert("summary_schema".into(), rig_metrics::SUMMARY_SCHEMA.into());
+    m
+}
+
+/// The end-of-run record.
+pub fn end_metadata(end: &RunEnd) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    m.insert("end_ns".into(), end.end_ns.to_string());
+    m.insert("steps".into(), end.steps.to_string());
+    m.insert("rejected_commands".into(), end.rejected_commands.to_string());
+    if let Some((at, reason)) = &end.divergence {
+        m.insert("divergence_at_ns".into(), at.to_string());
+        m.insert("divergence".into(), reason.clone());
+    }
+    m
+}
+
+fn feed(
+    log: &Log,
+    summary: &mut SummaryBuilder,
+    timing: &mut TimingBuilder,
+) -> Result<(Option<PlantState>, Option<String>)> {
+    let mut last_state = None;
+    let mut divergence = None;
+    fn de<T: serde::de::DeserializeOwned>(m: &Logged) -> Result<T> {
+        serde_json::from_slice(&m.data).with_context(|| format!("a `{}` message does not decode", m.topic))
+    }
+    for m in &log.messages {
+        match m.topic.trim_start_matches('/') {
+            topic::PLANT_STATE => {
+                let s: PlantState = de(m)?;
+                timing.sequence(topic::PLANT_STATE, s.header.seq);
+                summary.plant_state(&s);
+                last_state = Some(s);
+            }
+            topic::PLANT_ACTUATION => {
+                let a: Actuation = de(m)?;
+                timing.sequence(topic::PLANT_ACTUATION, a.header.seq);
+                summary.actuation(&a);
+                timing.actuation(&a);
+            }
+            topic::ROTOR_COMMAND => {
+                let c: RotorCommand = de(m)?;
+                timing.sequence(topic::ROTOR_COMMAND, c.header.seq);
+                summary.rotor_command(&c);
+            }
+            topic::ATTITUDE_INTERNALS => {
+                let i: AttitudeInternals = de(m)?;
+                timing.sequence(topic::ATTITUDE_INTERNALS, i.header.seq);
+                summary.attitude_internals(&i);
+            }
+            topic::POSITION_INTERNALS => {
+                let i: PositionInternals = de(m)?;
+                timing.sequence(topic::POSITION_INTERNALS, i.header.seq);
+                summary.position_internals(&i);
+            }
+            topic::REFERENCE => {
+                let r: Reference = de(m)?;
+                timing.sequence(topic::REFERENCE, r.header.seq);
+                summary.reference(&r);
+            }
+            topic::ATTITUDE_SETPOINT => {
+                let s: AttitudeSetpoint = de(m)?;
+                timing.sequence(topic::ATTITUDE_SETPOINT, s.header.seq);
+            }
+            topic::EVENTS => {
+                let v: serde_json::Value = de(m)?;
+                let text = v["text"].as_str().unwrap_or_default();
+                let role = v["role"].as_u64().and_then(|r| Role::from_u32(r as u32)).unwrap_or(Role::Launcher);
+                let ev = RunEvent::new(
+                    Header::default(),
+                    role,
+                    v["kind"].as_u64().unwrap_or(0) as u32,
+                    v["level"].as_u64().unwrap_or(1) as u32,
+                    text,
+                );
+                timing.run_event(&ev);
+                if ev.kind == event_kind::DIVERGED {
+                    divergence = Some(text.to_string());
+                }
+            }
+            t if t.starts_with("timing/") => {
+                let lt: LoopTiming = de(m)?;
+                timing.sequence(t, lt.header.seq);
+                timing.loop_timing(&lt);
+            }
+            t if t.starts_with("stats/") => {
+                let st: MachineStats = de(m)?;
+                timing.sequence(t, st.header.seq);
+                timing.machine_stats(&st);
+            }
+            _ => {}
+        }
+    }
+    Ok((last_state, divergence))
+}
+
+/// The summary of a log.
+pub fn report(path: &Path) -> Result<Report> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let Some(run) = log.metadata.get(RUN_METADATA) else {
+        bail!("{}: no `{RUN_METADATA}` metadata: not a rig log, or cut before its first chunk", path.display());
+    };
+    let scenario = Scenario::from_toml(
+        run.get("scenario").map(String::as_str).unwrap_or_default(),
+        &format!("{} (its scenario)", path.display()),
+    )?;
+    let mode = run.get("mode").cloned().unwrap_or_else(|| "sim".into());
+    let t = scenario.timing();
+    let mut summary = SummaryBuilder::new(&scenario);
+    let mut timing = TimingBuilder::default();
+    timing.set_period(Role::Plant, t.plant_period_ns);
+    timing.set_period(Role::Attitude, t.attitude_period_ns);
+    if let Some(p) = t.position_period_ns {
+        timing.set_period(Role::Position, p);
+    }
+    let (last_state, divergence_event) = feed(&log, &mut summary, &mut timing)?;
+    let end = match log.metadata.get(END_METADATA) {
+        Some(e) => RunEnd {
+            end_ns: e.get("end_ns").and_then(|v| v.parse().ok()).unwrap_or(0),
+            steps: e.get("steps").and_then(|v| v.parse().ok()).unwrap_or(0),
+            divergence: e
+                .get("divergence")
+                .map(|r| (e.get("divergence_at_ns").and_then(|v| v.parse().ok()).unwrap_or(0), r.clone())),
+            rejected_commands: e.get("rejected_commands").and_then(|v| v.parse().ok()).unwrap_or(0),
+        },
+        None => {
+            let end_ns = last_state.map_or(0, |s| s.header.sim_time_ns);
+            RunEnd {
+                end_ns,
+                steps: end_ns / t.step_ns,
+                divergence: divergence_event.map(|r| (end_ns, r)),
+                rejected_commands: 0,
+            }
+        }
+    };
+    let mut s = summary.finish(&end);
+    s.mode = mode.clone();
+    if mode != "sim" {
+        s.timing = Some(timing.finish());
+    }
+    Ok(Report { summary: s, finished: log.finished, cut_short: log.cut_short })
+}
+
+/// Rewrites the readable part of a (killed recorder's) log as a complete, indexed file.
+/// Returns the number of messages written.
+pub fn recover(input: &Path, output: &Path) -> Result<usize> {
+    let bytes = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
+    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    let file = std::fs::File::create(output).with_context(|| format!("cannot create {}", output.display()))?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .library(concat!("rig ", env!("CARGO_PKG_VERSION"), " (recovered)"))
+        .create(std::io::BufWriter::new(file))
+        .with_context(|| format!("cannot write {}", output.display()))?;
+    let mut ids = BTreeMap::new();
+    for c in &log.channels {
+        let schema =
+            if c.schema_name.is_empty() { 0 } else { w.add_schema(&c.schema_name, &c.schema_encoding, &c.schema)? };
+        ids.insert(c.topic.clone(), w.add_channel(schema, &c.topic, &c.message_encoding, &BTreeMap::new())?);
+    }
+    for m in &log.messages {
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ids[&m.topic],
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+            },
+            &m.data,
+        )?;
+    }
+    for (name, meta) in &log.metadata {
+        w.write_metadata(&mcap::records::Metadata { name: name.clone(), metadata: meta.clone() })?;
+    }
+    let mut note = BTreeMap::new();
+    note.insert("from".into(), input.display().to_string());
+    note.insert("was_finished".into(), log.finished.to_string());
+    note.insert("cut_short".into(), log.cut_short.clone().unwrap_or_default());
+    w.write_metadata(&mcap::records::Metadata { name: "rig.recovered".into(), metadata: note })?;
+    w.finish().with_context(|| format!("cannot finish {}", output.display()))?;
+    Ok(log.messages.len())
+}

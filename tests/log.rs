@@ -1,0 +1,141 @@
+//! The log: every message to MCAP, readable by Foxglove's rules, summarised again by `rig report`,
+//! recoverable after a crash, and refused with a clear error when it cannot be written.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use rig_recorder::encode;
+use rig_recorder::read::read;
+
+fn out_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rig-log-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn rig(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
+}
+
+fn without_wall(path: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    v.as_object_mut().unwrap().remove("wall");
+    v
+}
+
+#[test]
+fn sim_log_matches_its_schemas_and_the_report_equals_the_live_summary() {
+    let dir = out_dir("sim");
+    let out = rig(&["sim", "--out", dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
+    let log = read(&bytes).unwrap();
+    assert!(log.finished && log.cut_short.is_none());
+    // Every channel has a flat jsonschema and every message conforms to it.
+    for c in &log.channels {
+        assert_eq!((c.message_encoding.as_str(), c.schema_encoding.as_str()), ("json", "jsonschema"), "{}", c.topic);
+        let schema: serde_json::Value = serde_json::from_slice(&c.schema).unwrap();
+        assert!(encode::is_flat(&schema), "{}", c.topic);
+        for m in log.messages.iter().filter(|m| m.topic == c.topic) {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            encode::conforms(&v, &schema).unwrap_or_else(|e| panic!("{}: {e}", c.topic));
+        }
+    }
+    let names: Vec<&str> = log.channels.iter().map(|c| c.schema_name.as_str()).collect();
+    assert!(names.contains(&"foxglove.FrameTransform") && names.contains(&"foxglove.PoseInFrame"), "{names:?}");
+    assert!(log.metadata["rig.run"]["scenario"].contains("[plant.quadrotor]"));
+    assert!(!log.metadata["rig.run"]["git_revision"].is_empty());
+    // rig report on the log alone gives the summary the run printed.
+    let json = dir.join("report.json");
+    let rep = rig(&["report", dir.join("run.mcap").to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    assert!(rep.status.success(), "{}", String::from_utf8_lossy(&rep.stderr));
+    assert_eq!(without_wall(&json), without_wall(&dir.join("summary.json")));
+}
+
+#[test]
+fn lockstep_report_equals_the_live_summary() {
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("lockstep");
+    let out = rig(&["run", "--mode", "lockstep", "--duration", "2", "--out", dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json = dir.join("report.json");
+    let rep = rig(&["report", dir.join("run.mcap").to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    assert!(rep.status.success(), "{}", String::from_utf8_lossy(&rep.stderr));
+    let (mut a, mut b) = (without_wall(&json), without_wall(&dir.join("summary.json")));
+    // Identical apart from the timing section's per-process machine stats, which the live recorder
+    // and the report see alike, and the settings: compare the control figures exactly.
+    for v in [&mut a, &mut b] {
+        v.as_object_mut().unwrap().remove("timing");
+    }
+    assert_eq!(a, b);
+}
+
+#[test]
+fn a_killed_recorder_leaves_a_readable_log_that_recovers() {
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("killed");
+    let run_id = format!("killrec-{}", std::process::id());
+    let child = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .args(["run", "--duration", "20", "--run-id", &run_id, "--out", dir.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    while !dir.join("run.mcap").exists() {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // Past two flushes (at least one a second).
+    std::thread::sleep(std::time::Duration::from_millis(2600));
+    let recorder = crate::rig::pids_with(&["recorder", "--run-id", &run_id]);
+    assert_eq!(recorder.len(), 1, "{recorder:?}");
+    // SAFETY: killing a process this test's rig started.
+    unsafe { libc::kill(recorder[0], libc::SIGKILL) };
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("recorder exited: killed by SIGKILL"));
+    let log_path = dir.join("run.mcap");
+    let log = read(&std::fs::read(&log_path).unwrap()).unwrap();
+    assert!(!log.finished);
+    let states = log
+        .messages
+        .iter()
+        .filter(|m| rig_recorder::read::same_topic(&m.topic, rig_contract::topic::PLANT_STATE))
+        .count();
+    assert!(states >= 1000, "only {states} states survived");
+    let rep = rig(&["report", log_path.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&rep.stdout);
+    assert!(rep.status.success() && text.contains("was not finished"), "{text}");
+    let fixed = dir.join("fixed.mcap");
+    let rec = rig(&["recover", log_path.to_str().unwrap(), "-o", fixed.to_str().unwrap()]);
+    assert!(rec.status.success(), "{}", String::from_utf8_lossy(&rec.stderr));
+    let again = read(&std::fs::read(&fixed).unwrap()).unwrap();
+    assert!(again.finished);
+    assert_eq!(again.messages.len(), log.messages.len());
+    assert_eq!(again.metadata["rig.recovered"]["was_finished"], "false");
+}
+
+#[test]
+fn unwritable_and_full_outputs_fail_clearly_before_the_run() {
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    for cmd in ["sim", "run"] {
+        let out = rig(&[cmd, "--out", "/dev/null/run", "--duration", "1"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{cmd}: {err}");
+        assert!(
+            err.contains("cannot create the run folder /dev/null/run") && !err.contains("panicked"),
+            "{cmd}: {err}"
+        );
+    }
+    // A full disk: the log is /dev/full.
+    for cmd in ["sim", "run"] {
+        let dir = out_dir(&format!("full-{cmd}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::os::unix::fs::symlink("/dev/full", dir.join("run.mcap")).unwrap();
+        let started = std::time::Instant::now();
+        let out = rig(&[cmd, "--out", dir.to_str().unwrap(), "--duration", "5"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_ne!(out.status.code(), Some(0), "{cmd}: {err}");
+        assert!(err.contains("No space left on device") && !err.contains("panicked"), "{cmd}: {err}");
+        assert!(started.elapsed().as_secs_f64() < 4.0, "{cmd}: should fail before the 5 s run");
+    }
+}
