@@ -139,3 +139,32 @@ fn unwritable_and_full_outputs_fail_clearly_before_the_run() {
         assert!(started.elapsed().as_secs_f64() < 4.0, "{cmd}: should fail before the 5 s run");
     }
 }
+
+#[test]
+fn a_realtime_run_beside_a_cpu_hog_on_both_cores_loses_no_message() {
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let hogs: Vec<_> = (0..2)
+        .map(|core| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let _ = rig_runtime::rt::apply(&rig_runtime::rt::RtRequest { core: Some(core), ..Default::default() });
+                let mut x = 0u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                }
+            })
+        })
+        .collect();
+    let dir = out_dir("hog");
+    let out = rig(&["run", "--duration", "3", "--out", dir.to_str().unwrap()]);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for h in hogs {
+        h.join().unwrap();
+    }
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = rig_metrics::Summary::from_json(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let t = s.timing.unwrap();
+    assert_eq!(t.messages_lost_total, 0, "{:?}", t.messages_lost);
+    assert!(t.processes["attitude-ctl"].cycles > 2500);
+}

@@ -126,6 +126,56 @@ fn realtime_run_tracks_its_reference_and_records_timing() {
     assert!(t.processes["attitude-ctl"].cycles >= 3000, "a 1 kHz loop over 4 s");
     assert!(t.sensor_to_actuator.count > 0);
     assert!(t.realtime_settings.contains_key("attitude-ctl"));
+    // Every topic and message path of the shipped Foxglove layout exists in this log.
+    layout_paths_resolve(&dir.join("run.mcap"));
+}
+
+/// Checks `layouts/rig.json` against a recorded log: each path's topic is a channel and the
+/// field path resolves in its first message.
+fn layout_paths_resolve(log_path: &Path) {
+    let layout: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("layouts/rig.json")).unwrap(),
+    )
+    .unwrap();
+    let log = rig_recorder::read::read(&std::fs::read(log_path).unwrap()).unwrap();
+    let mut paths = vec![];
+    for (_, cfg) in layout["configById"].as_object().unwrap() {
+        for p in cfg["paths"].as_array().into_iter().flatten() {
+            paths.push(p["value"].as_str().unwrap().to_string());
+        }
+        if let Some(x) = cfg["xAxisPath"]["value"].as_str() {
+            paths.push(x.to_string());
+        }
+        if let Some(t) = cfg["topicToRender"].as_str() {
+            paths.push(t.to_string());
+        }
+        for t in cfg["topics"].as_object().into_iter().flatten().map(|(k, _)| k) {
+            paths.push(t.clone());
+        }
+    }
+    assert!(paths.len() >= 30, "{paths:?}");
+    for p in &paths {
+        let (topic, field) = p.split_once('.').unwrap_or((p.as_str(), ""));
+        let msg = log
+            .messages
+            .iter()
+            .find(|m| m.topic == topic)
+            .unwrap_or_else(|| panic!("layout topic {topic} is not in the log"));
+        let mut v: serde_json::Value = serde_json::from_slice(&msg.data).unwrap();
+        for part in field.split('.').filter(|s| !s.is_empty()) {
+            let (name, index) = match part.split_once('[') {
+                Some((n, i)) => (n, Some(i.trim_end_matches(']').parse::<usize>().unwrap())),
+                None => (part, None),
+            };
+            v = v.get(name).unwrap_or_else(|| panic!("{p}: no `{name}`")).clone();
+            if let Some(i) = index {
+                v = v.get(i).unwrap_or_else(|| panic!("{p}: no index {i}")).clone();
+            }
+        }
+        if !field.is_empty() {
+            assert!(v.is_number(), "{p} is not a number: {v}");
+        }
+    }
 }
 
 #[test]

@@ -13,7 +13,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever any layout below changes; processes refuse peers with another version.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Common header of every message.
 #[repr(C)]
@@ -272,6 +272,8 @@ pub struct LoopTiming {
     pub release_ns: u64,
     /// When the process actually woke.
     pub wake_ns: u64,
+    /// `wake_ns - release_ns`, spelled out for plots that cannot subtract.
+    pub wake_latency_ns: u64,
     /// Time from wake to the output being published.
     pub compute_ns: u64,
     /// Absolute deadline of this cycle.
@@ -518,7 +520,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<PlantState>(), 24 + 8 + 8 * (3 * 4 + 4 + 4) + 16 + 8);
         assert_eq!(std::mem::size_of::<AxisInternals>(), 40);
         assert_eq!(std::mem::size_of::<RotorCommand>(), 24 + 32 + 8 * 12 + 8);
-        assert_eq!(std::mem::size_of::<LoopTiming>(), 24 + 8 + 8 * 6 + 16 + 16 + 16);
+        assert_eq!(std::mem::size_of::<LoopTiming>(), 24 + 8 + 8 * 7 + 16 + 16 + 16);
     }
 
     #[test]

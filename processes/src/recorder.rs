@@ -282,6 +282,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
             }
         }
         let now = monotonic_ns();
+        ctx.poll_stats(now, sinks.last_state.map_or(0, |st| st.header.sim_time_ns));
         if now > last_flush + 1_000_000_000 {
             sinks.mcap.flush()?;
             last_flush = now;

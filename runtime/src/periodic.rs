@@ -123,6 +123,7 @@ impl Periodic {
             cycle: c.cycle,
             release_ns: c.release_ns,
             wake_ns: c.wake_ns,
+            wake_latency_ns: c.wake_ns.saturating_sub(c.release_ns),
             compute_ns: end_ns.saturating_sub(c.wake_ns),
             deadline_ns: c.deadline_ns,
             slack_ns: c.deadline_ns as i64 - end_ns as i64,

@@ -1,0 +1,63 @@
+//! `cargo bench --bench recorder`: the recorder's encoding and file sink, figures only.
+//! Throughput in messages per second (target >= 200k msg/s, 30x the rig's default traffic of
+//! about 7k msg/s) and MCAP bytes per minute of flight on the default scenario.
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use rig_contract::msg::*;
+use rig_contract::scenario::Scenario;
+use rig_contract::sink::MessageSink;
+use rig_recorder::{McapSink, TimeBase};
+
+fn main() {
+    if std::env::args().any(|a| a == "--list") {
+        return;
+    }
+    // Throughput: the rig's three busiest message kinds, interleaved.
+    let n = 200_000u64;
+    let mut rates = vec![];
+    for _ in 0..5 {
+        let mut sink =
+            McapSink::new(Vec::with_capacity(64 << 20), TimeBase::Sim { start_utc_ns: 1_700_000_000_000_000_000 })
+                .unwrap();
+        let t = Instant::now();
+        for i in 0..n / 3 {
+            let h = Header { seq: i, sim_time_ns: i * 1_000_000, mono_time_ns: 0 };
+            sink.plant_state(&PlantState {
+                header: h,
+                position_m: [i as f64 * 1e-3, 0.1, 10.0],
+                attitude_wxyz: [1.0, 0.0, 0.0, 0.0],
+                ..Default::default()
+            });
+            sink.rotor_command(&RotorCommand {
+                header: h,
+                rotor_rpm: [6000.0 + i as f64 * 1e-3; 4],
+                ..Default::default()
+            });
+            sink.attitude_internals(&AttitudeInternals { header: h, ..Default::default() });
+        }
+        let written = sink.messages_written();
+        black_box(sink.finish().unwrap());
+        rates.push(written as f64 / t.elapsed().as_secs_f64());
+    }
+    rates.sort_by(f64::total_cmp);
+    println!(
+        "recorder encode + MCAP write: median {:.0} msg/s (min {:.0}, max {:.0}; 5 runs of {n} messages, the state's /tf and /pose included) (target >= 200k)",
+        rates[2], rates[0], rates[4]
+    );
+
+    // Bytes per minute of flight: the default scenario for 60 s in rig sim.
+    let mut s = Scenario::from_toml(include_str!("../scenarios/default.toml"), "default").unwrap();
+    s.duration_s = 60.0;
+    let mut buf = Vec::new();
+    {
+        let mut sink = McapSink::new(&mut buf, TimeBase::Sim { start_utc_ns: 0 }).unwrap();
+        rig_sim::Simulation::new(&s).run(&mut sink);
+        sink.finish().unwrap();
+    }
+    println!(
+        "MCAP size: {:.1} MiB per minute of flight (default scenario, rig sim channels, zstd)",
+        buf.len() as f64 / (1u64 << 20) as f64
+    );
+}
