@@ -53,6 +53,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 std::fs::write(&json, serde_json::to_string_pretty(&r.summary)? + "\n")
                     .with_context(|| format!("cannot write {}", json.display()))?;
             }
+            print_plots(&log);
             Ok(ExitCode::SUCCESS)
         }
         Command::Recover { input, output } => {
@@ -80,6 +81,19 @@ fn load(path: Option<&Path>) -> Result<Scenario> {
         Some(p) => Scenario::load(p)?,
         None => Scenario::from_toml(DEFAULT_SCENARIO, "<built-in default scenario>")?,
     })
+}
+
+/// Draws the report's plots next to a log and says where they are (a failure is a warning: the
+/// run and its log are already safe).
+fn print_plots(log: &std::path::Path) {
+    match report::plots(log) {
+        Ok(files) => {
+            let names: Vec<String> =
+                files.iter().filter_map(|f| f.file_name()).map(|f| f.to_string_lossy().into_owned()).collect();
+            println!("plots: {}", names.join(", "));
+        }
+        Err(e) => eprintln!("rig: warning: {e:#}"),
+    }
 }
 
 fn role(role: Role, args: ProcessArgs, out: Option<PathBuf>) -> Result<ExitCode> {
@@ -113,6 +127,10 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
     }
     for f in &report.failures {
         eprintln!("rig: {f}");
+    }
+    let log = report.out_dir.join("run.mcap");
+    if log.exists() {
+        print_plots(&log);
     }
     println!("run folder: {}", report.out_dir.display());
     Ok(ExitCode::from(report.exit_code()))
@@ -168,6 +186,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     print!("{}", rig_metrics::render::render(&summary));
     if let Some(p) = log_path {
         println!("log: {}", p.display());
+        print_plots(&p);
     }
     println!("summary: {}", json_path.display());
     Ok(if summary.divergence.is_some() { ExitCode::from(1) } else { ExitCode::SUCCESS })

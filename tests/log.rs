@@ -50,6 +50,11 @@ fn sim_log_matches_its_schemas_and_the_report_equals_the_live_summary() {
     let rep = rig(&["report", dir.join("run.mcap").to_str().unwrap(), "--json", json.to_str().unwrap()]);
     assert!(rep.status.success(), "{}", String::from_utf8_lossy(&rep.stderr));
     assert_eq!(without_wall(&json), without_wall(&dir.join("summary.json")));
+    // And its plots, with the bundled font (no system font stack).
+    for png in ["position.png", "attitude.png", "rotors.png", "phase_pitch.png"] {
+        let bytes = std::fs::read(dir.join(png)).unwrap_or_else(|_| panic!("{png} missing"));
+        assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 20_000, "{png}: {} bytes", bytes.len());
+    }
 }
 
 #[test]

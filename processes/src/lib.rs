@@ -10,6 +10,7 @@ pub mod controller;
 pub mod doctor;
 pub mod launcher;
 pub mod plant;
+pub mod plots;
 pub mod recorder;
 pub mod report;
 

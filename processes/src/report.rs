@@ -192,6 +192,36 @@ pub fn report(path: &Path) -> Result<Report> {
     Ok(Report { summary: s, finished: log.finished, cut_short: log.cut_short })
 }
 
+/// The pitch surface slope `a` of the scenario's inner law (for the phase portrait's sliding line).
+pub fn pitch_slope(s: &Scenario) -> Option<f64> {
+    use rig_contract::scenario::AttitudeLawConfig as L;
+    match &s.attitude.law {
+        L::SignExact(g) => g.pitch.as_ref().map(|g| g.a),
+        L::SignRobust(g) => g.pitch.as_ref().map(|g| g.a),
+        L::Sat(g) => g.pitch.as_ref().map(|g| g.a),
+        L::SatRobust(g) => g.pitch.as_ref().map(|g| g.a),
+        L::Approx(g) => g.pitch.as_ref().map(|g| g.a),
+        L::Mixed(g) => g.pitch.as_ref().map(|g| g.a),
+        L::Ch7(g) => g.pitch.as_ref().map(|g| g.a),
+        _ => None,
+    }
+}
+
+/// Draws the report's plots next to the log; returns the files.
+pub fn plots(path: &Path) -> Result<Vec<std::path::PathBuf>> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let slope = log
+        .metadata
+        .get(RUN_METADATA)
+        .and_then(|m| m.get("scenario"))
+        .and_then(|t| Scenario::from_toml(t, "log").ok())
+        .as_ref()
+        .and_then(pitch_slope);
+    let dir = path.parent().unwrap_or(Path::new("."));
+    crate::plots::draw(&log, dir, slope).with_context(|| format!("cannot draw the plots into {}", dir.display()))
+}
+
 /// Rewrites the readable part of a (killed recorder's) log as a complete, indexed file.
 /// Returns the number of messages written.
 pub fn recover(input: &Path, output: &Path) -> Result<usize> {

@@ -1,0 +1,289 @@
+//! The report's PNG plots, drawn from a run's log. Fonts: DejaVu Sans is bundled (`fonts/`), so
+//! the plots render on a machine without font packages.
+
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use anyhow::{Result, anyhow};
+use plotters::prelude::*;
+use rig_contract::msg::*;
+use rig_contract::topic;
+use rig_recorder::read::Log;
+
+static FONT: &[u8] = include_bytes!("../fonts/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+fn fonts() {
+    REGISTER.call_once(|| {
+        // Registration only fails for a broken font file, which this is not.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+const COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+
+/// A line to draw: label, points, dashed (a reference).
+struct Line {
+    label: String,
+    points: Vec<(f64, f64)>,
+    color: RGBColor,
+    reference: bool,
+}
+
+fn bounds(lines: &[Line]) -> ((f64, f64), (f64, f64)) {
+    let pts = lines.iter().flat_map(|l| l.points.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (x, y) in pts {
+        x0 = x0.min(*x);
+        x1 = x1.max(*x);
+        y0 = y0.min(*y);
+        y1 = y1.max(*y);
+    }
+    if x0 > x1 {
+        return ((0.0, 1.0), (0.0, 1.0));
+    }
+    let pad = ((y1 - y0) * 0.05).max(1e-9);
+    ((x0, x1.max(x0 + 1e-9)), (y0 - pad, y1 + pad))
+}
+
+fn line_chart(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    lines: &[Line],
+    shade: &[(f64, f64)],
+    hlines: &[f64],
+) -> Result<()> {
+    fonts();
+    let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let ((x0, x1), (mut y0, mut y1)) = bounds(lines);
+    for h in hlines {
+        y0 = y0.min(*h);
+        y1 = y1.max(*h);
+    }
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    for (a, b) in shade {
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(*a, y0), (*b, y1)],
+                RGBColor(255, 200, 200).mix(0.5).filled(),
+            )))
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    for h in hlines {
+        chart.draw_series(LineSeries::new([(x0, *h), (x1, *h)], BLACK.stroke_width(1))).map_err(|e| anyhow!("{e}"))?;
+    }
+    for l in lines {
+        let style = if l.reference { l.color.mix(0.6).stroke_width(1) } else { l.color.stroke_width(2) };
+        let c = l.color;
+        chart
+            .draw_series(LineSeries::new(l.points.iter().copied(), style))
+            .map_err(|e| anyhow!("{e}"))?
+            .label(l.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    root.present().map_err(|e| anyhow!("{e}"))?;
+    Ok(())
+}
+
+fn t(h: &Header) -> f64 {
+    h.sim_time_ns as f64 * 1e-9
+}
+
+/// Draws every plot the log allows into `dir`; returns the files written.
+pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathBuf>> {
+    let states: Vec<PlantState> = log.decode(topic::PLANT_STATE).map_err(|e| anyhow!(e))?;
+    let refs: Vec<Reference> = log.decode(topic::REFERENCE).map_err(|e| anyhow!(e))?;
+    let cmds: Vec<RotorCommand> = log.decode(topic::ROTOR_COMMAND).map_err(|e| anyhow!(e))?;
+    let att: Vec<AttitudeInternals> = log.decode(topic::ATTITUDE_INTERNALS).map_err(|e| anyhow!(e))?;
+    let sps: Vec<AttitudeSetpoint> = log.decode(topic::ATTITUDE_SETPOINT).map_err(|e| anyhow!(e))?;
+    let mut files = vec![];
+    let mut out = |name: &str| {
+        let p = dir.join(name);
+        files.push(p.clone());
+        p
+    };
+    let axis = ["x", "y", "z"];
+    let mut lines = vec![];
+    for i in 0..3 {
+        lines.push(Line {
+            label: axis[i].into(),
+            points: states.iter().map(|s| (t(&s.header), s.position_m[i])).collect(),
+            color: COLORS[i],
+            reference: false,
+        });
+        lines.push(Line {
+            label: format!("{} ref", axis[i]),
+            points: refs.iter().map(|r| (t(&r.header), r.position_m[i])).collect(),
+            color: COLORS[i],
+            reference: true,
+        });
+    }
+    line_chart(&out("position.png"), "Position vs reference", "t (s)", "m", &lines, &[], &[])?;
+    let names = ["roll", "pitch", "yaw"];
+    let mut lines = vec![];
+    for i in 0..3 {
+        lines.push(Line {
+            label: names[i].into(),
+            points: states.iter().map(|s| (t(&s.header), s.euler_rad[i])).collect(),
+            color: COLORS[i],
+            reference: false,
+        });
+        lines.push(Line {
+            label: format!("{} ref", names[i]),
+            points: sps.iter().map(|s| (t(&s.header), s.euler_ref_rad[i])).collect(),
+            color: COLORS[i],
+            reference: true,
+        });
+    }
+    line_chart(&out("attitude.png"), "Euler angles vs references", "t (s)", "rad", &lines, &[], &[])?;
+    if cmds.iter().any(|c| c.rotor_rpm.iter().any(|r| *r != 0.0)) {
+        let lines: Vec<Line> = (0..4)
+            .map(|i| Line {
+                label: format!("rotor {}", i + 1),
+                points: cmds.iter().map(|c| (t(&c.header), c.rotor_rpm[i])).collect(),
+                color: COLORS[i],
+                reference: false,
+            })
+            .collect();
+        // Shade the stretches where any rotor sat at a bound.
+        let mut shade = vec![];
+        let mut start: Option<f64> = None;
+        for c in &cmds {
+            match (c.saturated_mask != 0, start) {
+                (true, None) => start = Some(t(&c.header)),
+                (false, Some(s)) => {
+                    shade.push((s, t(&c.header)));
+                    start = None;
+                }
+                _ => {}
+            }
+        }
+        if let (Some(s), Some(last)) = (start, cmds.last()) {
+            shade.push((s, t(&last.header)));
+        }
+        line_chart(
+            &out("rotors.png"),
+            "Rotor speeds (saturation shaded; bounds 0 and 7000 RPM)",
+            "t (s)",
+            "RPM",
+            &lines,
+            &shade,
+            &[0.0, 7000.0],
+        )?;
+    }
+    if !att.is_empty() {
+        let portrait = Line {
+            label: "pitch (e, e_dot)".into(),
+            points: att.iter().map(|a| (a.pitch.e, a.pitch.e_dot)).collect(),
+            color: COLORS[0],
+            reference: false,
+        };
+        let mut lines = vec![portrait];
+        if let Some(a) = pitch_slope {
+            let ((e0, e1), _) = bounds(&lines);
+            lines.push(Line {
+                label: format!("sliding line s = 0 (e_dot = -{a} e)"),
+                points: vec![(e0, -a * e0), (e1, -a * e1)],
+                color: COLORS[1],
+                reference: true,
+            });
+        }
+        line_chart(&out("phase_pitch.png"), "Phase portrait, pitch", "e (rad)", "e_dot (rad/s)", &lines, &[], &[])?;
+    }
+    // Rig runs: timing.
+    let roles = [Role::Attitude, Role::Plant, Role::Position];
+    let timings: Vec<(Role, Vec<LoopTiming>)> = roles
+        .iter()
+        .map(|r| (*r, log.decode(&topic::timing(*r)).unwrap_or_default()))
+        .filter(|(_, v)| !v.is_empty())
+        .collect();
+    if !timings.is_empty() {
+        fonts();
+        let path = out("wake_latency.png");
+        let root = BitMapBackend::new(&path, (1200, 600)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        // Histogram on log-spaced bins, 1 us to 100 ms, counts on a log axis.
+        let bins: Vec<f64> = (0..=50).map(|i| 10f64.powf(i as f64 / 10.0)).collect();
+        let mut chart = ChartBuilder::on(&root)
+            .caption("Wake latency per process (log scales)", ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d((1f64..100_000f64).log_scale(), (0.5f64..1e6f64).log_scale())
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("wake latency (us)")
+            .y_desc("cycles")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        for (k, (role, ts)) in timings.iter().enumerate() {
+            let mut counts = vec![0u64; bins.len()];
+            for tm in ts.iter().filter(|tm| tm.flags & timing_flags::CATCH_UP == 0) {
+                let us = (tm.wake_latency_ns as f64 / 1000.0).max(1.0);
+                let i = bins.iter().position(|b| *b >= us).unwrap_or(bins.len() - 1);
+                counts[i] += 1;
+            }
+            let c = COLORS[k];
+            let pts: Vec<(f64, f64)> =
+                bins.iter().zip(&counts).filter(|(_, n)| **n > 0).map(|(b, n)| (*b, *n as f64)).collect();
+            chart
+                .draw_series(LineSeries::new(pts, c.stroke_width(2)))
+                .map_err(|e| anyhow!("{e}"))?
+                .label(role.name())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        root.present().map_err(|e| anyhow!("{e}"))?;
+        let acts: Vec<Actuation> = log.decode(topic::PLANT_ACTUATION).map_err(|e| anyhow!(e))?;
+        let lines = vec![Line {
+            label: "sensor to actuator".into(),
+            points: acts
+                .iter()
+                .filter(|a| a.effect_step != u64::MAX)
+                .map(|a| (t(&a.header), a.latency_ns as f64 / 1000.0))
+                .collect(),
+            color: COLORS[0],
+            reference: false,
+        }];
+        line_chart(&out("sensor_to_actuator.png"), "Sensor-to-actuator latency", "t (s)", "us", &lines, &[], &[])?;
+    }
+    Ok(files)
+}
