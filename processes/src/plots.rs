@@ -228,50 +228,28 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         .filter(|(_, v)| !v.is_empty())
         .collect();
     if !timings.is_empty() {
-        fonts();
-        let path = out("wake_latency.png");
-        let root = BitMapBackend::new(&path, (1200, 600)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-        // Histogram on log-spaced bins, 1 us to 100 ms, counts on a log axis.
-        let bins: Vec<f64> = (0..=50).map(|i| 10f64.powf(i as f64 / 10.0)).collect();
-        let mut chart = ChartBuilder::on(&root)
-            .caption("Wake latency per process (log scales)", ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d((1f64..100_000f64).log_scale(), (0.5f64..1e6f64).log_scale())
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .configure_mesh()
-            .x_desc("wake latency (us)")
-            .y_desc("cycles")
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(|e| anyhow!("{e}"))?;
-        for (k, (role, ts)) in timings.iter().enumerate() {
-            let mut counts = vec![0u64; bins.len()];
-            for tm in ts.iter().filter(|tm| tm.flags & timing_flags::CATCH_UP == 0) {
-                let us = (tm.wake_latency_ns as f64 / 1000.0).max(1.0);
-                let i = bins.iter().position(|b| *b >= us).unwrap_or(bins.len() - 1);
-                counts[i] += 1;
-            }
-            let c = COLORS[k];
-            let pts: Vec<(f64, f64)> =
-                bins.iter().zip(&counts).filter(|(_, n)| **n > 0).map(|(b, n)| (*b, *n as f64)).collect();
-            chart
-                .draw_series(LineSeries::new(pts, c.stroke_width(2)))
-                .map_err(|e| anyhow!("{e}"))?
-                .label(role.name())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        }
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| anyhow!("{e}"))?;
-        root.present().map_err(|e| anyhow!("{e}"))?;
+        let wake: Vec<(&str, Vec<u64>)> = timings
+            .iter()
+            .map(|(r, ts)| {
+                (
+                    r.name(),
+                    ts.iter().filter(|t| t.flags & timing_flags::CATCH_UP == 0).map(|t| t.wake_latency_ns).collect(),
+                )
+            })
+            .collect();
+        log_histogram(&out("wake_latency.png"), "Wake latency per process (log scales)", "wake latency (us)", &wake)?;
+        let compute: Vec<(&str, Vec<u64>)> = timings
+            .iter()
+            .map(|(r, ts)| {
+                (r.name(), ts.iter().filter(|t| t.flags & timing_flags::SKIPPED == 0).map(|t| t.compute_ns).collect())
+            })
+            .collect();
+        log_histogram(
+            &out("compute_time.png"),
+            "Compute time per process (log scales)",
+            "compute time (us)",
+            &compute,
+        )?;
         let acts: Vec<Actuation> = log.decode(topic::PLANT_ACTUATION).map_err(|e| anyhow!(e))?;
         let lines = vec![Line {
             label: "sensor to actuator".into(),
@@ -285,5 +263,109 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         }];
         line_chart(&out("sensor_to_actuator.png"), "Sensor-to-actuator latency", "t (s)", "us", &lines, &[], &[])?;
     }
+    // Spectra: rotor 1's command and the pitch sliding surface, at the attitude rate.
+    if att.len() >= 256 {
+        let rate = if att.len() > 1 {
+            1e9 / ((att[1].header.sim_time_ns.saturating_sub(att[0].header.sim_time_ns)).max(1) as f64)
+        } else {
+            1000.0
+        };
+        let series: Vec<(String, Vec<f64>)> = vec![
+            ("rotor 1 command (RPM)".into(), cmds.iter().map(|c| c.rotor_rpm[0]).collect()),
+            ("pitch command u".into(), att.iter().map(|a| a.pitch.u).collect()),
+            ("pitch sliding surface s".into(), att.iter().map(|a| a.pitch.s).collect()),
+        ];
+        // A constant series has no spectrum (the reduced plants have no rotors).
+        let series: Vec<(String, Vec<f64>)> =
+            series.into_iter().filter(|(_, v)| v.iter().any(|x| *x != v[0])).collect();
+        let lines: Vec<Line> = series
+            .iter()
+            .enumerate()
+            .filter(|(_, (_, v))| v.len() >= 256)
+            .map(|(i, (name, v))| Line {
+                label: name.clone(),
+                points: spectrum(v, rate),
+                color: COLORS[i],
+                reference: false,
+            })
+            .collect();
+        if !lines.is_empty() {
+            line_chart(
+                &out("spectrum.png"),
+                &format!("Amplitude spectra (normalised; Nyquist {:.0} Hz: chattering shows at the right)", rate / 2.0),
+                "frequency (Hz)",
+                "log10 amplitude / peak",
+                &lines,
+                &[],
+                &[],
+            )?;
+        }
+    }
     Ok(files)
+}
+
+/// The amplitude spectrum of `x` sampled at `rate_hz` (mean removed, Hann window), as
+/// `(Hz, log10(amplitude / peak))`.
+fn spectrum(x: &[f64], rate_hz: f64) -> Vec<(f64, f64)> {
+    use rustfft::{FftPlanner, num_complex::Complex};
+    let n = x.len().min(1 << 16).next_power_of_two() / 2 * 2;
+    let n = if n > x.len() { n / 2 } else { n };
+    let tail = &x[x.len() - n..];
+    let mean = tail.iter().sum::<f64>() / n as f64;
+    let mut buf: Vec<Complex<f64>> = tail
+        .iter()
+        .enumerate()
+        .map(|(i, v)| Complex::new((v - mean) * (0.5 - 0.5 * (std::f64::consts::TAU * i as f64 / n as f64).cos()), 0.0))
+        .collect();
+    FftPlanner::new().plan_fft_forward(n).process(&mut buf);
+    let amp: Vec<f64> = buf[1..n / 2].iter().map(|c| c.norm()).collect();
+    let peak = amp.iter().cloned().fold(1e-300, f64::max);
+    amp.iter().enumerate().map(|(k, a)| ((k + 1) as f64 * rate_hz / n as f64, (a / peak).max(1e-12).log10())).collect()
+}
+
+/// A histogram per series on log-spaced bins from 1 us to 100 ms, counts on a log axis.
+fn log_histogram(path: &Path, title: &str, x_desc: &str, series: &[(&str, Vec<u64>)]) -> Result<()> {
+    fonts();
+    let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let bins: Vec<f64> = (0..=50).map(|i| 10f64.powf(i as f64 / 10.0)).collect();
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d((1f64..100_000f64).log_scale(), (0.5f64..1e6f64).log_scale())
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc("cycles")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    for (k, (name, values)) in series.iter().enumerate() {
+        let mut counts = vec![0u64; bins.len()];
+        for v in values {
+            let us = (*v as f64 / 1000.0).max(1.0);
+            let i = bins.iter().position(|b| *b >= us).unwrap_or(bins.len() - 1);
+            counts[i] += 1;
+        }
+        let c = COLORS[k % COLORS.len()];
+        let pts: Vec<(f64, f64)> =
+            bins.iter().zip(&counts).filter(|(_, n)| **n > 0).map(|(b, n)| (*b, *n as f64)).collect();
+        chart
+            .draw_series(LineSeries::new(pts, c.stroke_width(2)))
+            .map_err(|e| anyhow!("{e}"))?
+            .label(name.to_string())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    root.present().map_err(|e| anyhow!("{e}"))?;
+    Ok(())
 }
