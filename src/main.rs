@@ -39,7 +39,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::AttitudeCtl(a) => role(Role::Attitude, a, None),
         Command::PositionCtl(a) => role(Role::Position, a, None),
         Command::Recorder { process, out } => role(Role::Recorder, process, Some(out)),
-        Command::Report { log, json } => {
+        Command::Report { log, json, compare, out } => {
+            if !compare.is_empty() {
+                let out = out.unwrap_or_else(|| PathBuf::from("."));
+                print!("{}", report::compare(&compare, &out)?);
+                println!("table and plots (compare.md, compare_x.png, compare_pitch_error.png) in {}", out.display());
+                return Ok(ExitCode::SUCCESS);
+            }
+            let log = log.expect("clap requires a log without --compare");
             let r = report::report(&log)?;
             print!("{}", rig_metrics::render::render(&r.summary));
             if !r.finished {
@@ -129,7 +136,7 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         eprintln!("rig: {f}");
     }
     let log = report.out_dir.join("run.mcap");
-    if log.exists() {
+    if log.is_file() && report.summary.is_some() {
         print_plots(&log);
     }
     println!("run folder: {}", report.out_dir.display());
@@ -238,10 +245,17 @@ enum Command {
     /// A run's summary from its log alone (the estimators the run used live).
     Report {
         /// The run's run.mcap.
-        log: PathBuf,
+        #[arg(required_unless_present = "compare")]
+        log: Option<PathBuf>,
         /// Also write the summary as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Put runs side by side instead: a table and overlaid plots.
+        #[arg(long, num_args = 2.., value_name = "RUN.mcap")]
+        compare: Vec<PathBuf>,
+        /// With --compare: where the table and plots go (default: the current folder).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Rewrite a log whose recorder was killed as a complete, indexed file.
     Recover {

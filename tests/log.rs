@@ -173,3 +173,27 @@ fn a_realtime_run_beside_a_cpu_hog_on_both_cores_loses_no_message() {
     assert_eq!(t.messages_lost_total, 0, "{:?}", t.messages_lost);
     assert!(t.processes["attitude-ctl"].cycles > 2500);
 }
+
+#[test]
+fn report_compare_puts_runs_side_by_side() {
+    let base = out_dir("compare");
+    let mut logs = vec![];
+    for name in ["ch7-csmc-worst", "pid-table-7.3-worst"] {
+        let dir = base.join(name);
+        let scenario = crate::common::scenario_path(name);
+        let out = rig(&["sim", scenario.to_str().unwrap(), "--duration", "2", "--out", dir.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        logs.push(dir.join("run.mcap").display().to_string());
+    }
+    let cmp = base.join("cmp");
+    let out = rig(&["report", "--compare", &logs[0], &logs[1], "--out", cmp.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = std::fs::read_to_string(cmp.join("compare.md")).unwrap();
+    assert!(
+        table.contains("ch7-csmc-worst") && table.contains("pid-table-7.3-worst") && table.contains("| x rms error |"),
+        "{table}"
+    );
+    for png in ["compare_x.png", "compare_pitch_error.png"] {
+        assert!(std::fs::read(cmp.join(png)).unwrap().starts_with(b"\x89PNG"));
+    }
+}

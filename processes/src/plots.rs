@@ -369,3 +369,29 @@ fn log_histogram(path: &Path, title: &str, x_desc: &str, series: &[(&str, Vec<u6
     root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
+
+/// Overlaid plots of several runs: x position and pitch error against time.
+pub fn compare(runs: &[(String, Vec<PlantState>, Vec<AttitudeInternals>)], dir: &Path) -> Result<()> {
+    let pos: Vec<Line> = runs
+        .iter()
+        .enumerate()
+        .map(|(i, (n, s, _))| Line {
+            label: n.clone(),
+            points: s.iter().map(|s| (t(&s.header), s.position_m[0])).collect(),
+            color: COLORS[i % COLORS.len()],
+            reference: false,
+        })
+        .collect();
+    line_chart(&dir.join("compare_x.png"), "x position, runs overlaid", "t (s)", "m", &pos, &[], &[])?;
+    let err: Vec<Line> = runs
+        .iter()
+        .enumerate()
+        .map(|(i, (n, _, a))| Line {
+            label: n.clone(),
+            points: a.iter().map(|a| (t(&a.header), a.pitch.e)).collect(),
+            color: COLORS[i % COLORS.len()],
+            reference: false,
+        })
+        .collect();
+    line_chart(&dir.join("compare_pitch_error.png"), "Pitch error e, runs overlaid", "t (s)", "rad", &err, &[], &[])
+}

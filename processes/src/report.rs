@@ -144,9 +144,18 @@ fn feed(
     Ok((last_state, divergence))
 }
 
+/// A log's bytes; refuses what is not a regular file (a device such as /dev/full reads forever).
+fn read_log_file(path: &Path) -> Result<Vec<u8>> {
+    let meta = std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if !meta.is_file() {
+        bail!("{} is not a regular file (a log is a run's run.mcap)", path.display());
+    }
+    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
 /// The summary of a log.
 pub fn report(path: &Path) -> Result<Report> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = read_log_file(path)?;
     let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let Some(run) = log.metadata.get(RUN_METADATA) else {
         bail!("{}: no `{RUN_METADATA}` metadata: not a rig log, or cut before its first chunk", path.display());
@@ -209,7 +218,7 @@ pub fn pitch_slope(s: &Scenario) -> Option<f64> {
 
 /// Draws the report's plots next to the log; returns the files.
 pub fn plots(path: &Path) -> Result<Vec<std::path::PathBuf>> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = read_log_file(path)?;
     let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let slope = log
         .metadata
@@ -225,7 +234,7 @@ pub fn plots(path: &Path) -> Result<Vec<std::path::PathBuf>> {
 /// Rewrites the readable part of a (killed recorder's) log as a complete, indexed file.
 /// Returns the number of messages written.
 pub fn recover(input: &Path, output: &Path) -> Result<usize> {
-    let bytes = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
+    let bytes = read_log_file(input)?;
     let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
     let file = std::fs::File::create(output).with_context(|| format!("cannot create {}", output.display()))?;
     let mut w = mcap::WriteOptions::new()
@@ -260,4 +269,75 @@ pub fn recover(input: &Path, output: &Path) -> Result<usize> {
     w.write_metadata(&mcap::records::Metadata { name: "rig.recovered".into(), metadata: note })?;
     w.finish().with_context(|| format!("cannot finish {}", output.display()))?;
     Ok(log.messages.len())
+}
+
+/// `rig report --compare`: runs side by side in one table (Markdown) and overlaid plots, written
+/// into `out`. Returns the table.
+pub fn compare(logs: &[std::path::PathBuf], out: &Path) -> Result<String> {
+    use std::fmt::Write as _;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut reports = vec![];
+    let mut names = vec![];
+    for l in logs {
+        let r = report(l)?;
+        names.push(format!(
+            "{} ({})",
+            r.summary.scenario,
+            l.parent()
+                .and_then(|p| p.file_name())
+                .map_or_else(|| l.display().to_string(), |f| f.to_string_lossy().into_owned())
+        ));
+        reports.push(r);
+    }
+    let mut t = String::new();
+    let _ = writeln!(t, "| figure | {} |", names.join(" | "));
+    let _ = writeln!(t, "|---|{}", "---|".repeat(names.len()));
+    let row = |t: &mut String, label: &str, f: &dyn Fn(&Summary) -> String| {
+        let _ = writeln!(t, "| {label} | {} |", reports.iter().map(|r| f(&r.summary)).collect::<Vec<_>>().join(" | "));
+    };
+    row(&mut t, "mode", &|s| s.mode.clone());
+    row(&mut t, "laws", &|s| format!("{} / {}", s.attitude_law, s.position_law.as_deref().unwrap_or("-")));
+    let axes: std::collections::BTreeSet<String> =
+        reports.iter().flat_map(|r| r.summary.axes.keys().cloned()).collect();
+    for a in &axes {
+        row(&mut t, &format!("{a} rms error"), &|s| {
+            s.axes.get(a).map_or("-".into(), |m| format!("{:.5}", m.rms_error))
+        });
+        row(&mut t, &format!("{a} steady-state error"), &|s| {
+            s.axes.get(a).map_or("-".into(), |m| format!("{:.5}", m.steady_state_error))
+        });
+        row(&mut t, &format!("{a} settling time (s)"), &|s| {
+            s.axes.get(a).and_then(|m| m.settling_time_s).map_or("-".into(), |v| format!("{v:.3}"))
+        });
+    }
+    row(&mut t, "rotor saturation (% of run)", &|s| format!("{:.2}", 100.0 * s.saturation.share));
+    row(&mut t, "rotor 1 command diff RMS (RPM)", &|s| {
+        s.chattering.rotor_cmd_diff_rms_rpm.first().map_or("-".into(), |v| format!("{v:.1}"))
+    });
+    row(&mut t, "pitch surface zero crossings /s", &|s| {
+        s.chattering.surface_zero_crossings_per_s.get("pitch").map_or("-".into(), |v| format!("{v:.1}"))
+    });
+    row(&mut t, "attitude wake p99 (us)", &|s| {
+        s.timing
+            .as_ref()
+            .and_then(|t| t.processes.get("attitude-ctl"))
+            .map_or("-".into(), |p| format!("{:.1}", p.wake_latency.p99_us))
+    });
+    row(&mut t, "sensor-to-actuator p99 (us)", &|s| {
+        s.timing.as_ref().map_or("-".into(), |t| format!("{:.1}", t.sensor_to_actuator.p99_us))
+    });
+    row(&mut t, "diverged", &|s| s.divergence.as_ref().map_or("no".into(), |d| format!("at {:.2} s", d.at_s)));
+    std::fs::write(out.join("compare.md"), &t)
+        .with_context(|| format!("cannot write {}", out.join("compare.md").display()))?;
+    // Overlaid plots: x position and the pitch error of every run.
+    let mut series = vec![];
+    for (l, name) in logs.iter().zip(&names) {
+        let bytes = read_log_file(l)?;
+        let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", l.display()))?;
+        let states: Vec<PlantState> = log.decode(topic::PLANT_STATE).map_err(|e| anyhow::anyhow!(e))?;
+        let att: Vec<AttitudeInternals> = log.decode(topic::ATTITUDE_INTERNALS).map_err(|e| anyhow::anyhow!(e))?;
+        series.push((name.clone(), states, att));
+    }
+    crate::plots::compare(&series, out)?;
+    Ok(t)
 }
