@@ -7,6 +7,8 @@
 //!    (cyclictest `--laptop`), so both always see the same power-management setting. The hybrid wake (sleep, then
 //!    spin the last 100 us) is run as a third side, with its overrun share.
 //! 2. The real-time factor of `rig run --mode lockstep` on the default scenario, recorder included.
+//! 3. The attitude loop's wake-latency p99 with the recorder logging vs not, alternating
+//!    (`cargo bench --bench rig -- recorder` runs only this).
 //!
 //! Needs `scripts/setup.sh` (rt-tests, stress-ng); says so and skips what it cannot run.
 
@@ -192,8 +194,42 @@ fn lockstep_rtf() {
     );
 }
 
+/// The attitude loop's wake-latency p99 with the recorder logging vs not (`[rig] log = false`:
+/// it still takes and summarises every message), in alternating runs, PM QoS 0.
+fn recorder_on_off() {
+    let dir = tmp("recorder");
+    let (mut on, mut off) = (vec![], vec![]);
+    for b in 0..BLOCKS {
+        let a = rig_block("[rig]\ncpu_dma_latency_us = 0\n", &dir);
+        let n = rig_block("[rig]\ncpu_dma_latency_us = 0\nlog = false\n", &dir);
+        println!(
+            "  recorder block {b}: logging p99 {}, not logging p99 {}",
+            a.map_or("-".into(), |a| format!("{:.0} us", a.0)),
+            n.map_or("-".into(), |n| format!("{:.0} us", n.0))
+        );
+        on.extend(a.map(|a| a.0));
+        off.extend(n.map(|n| n.0));
+    }
+    let range = |v: &[f64]| (v.iter().cloned().fold(f64::MAX, f64::min), v.iter().cloned().fold(0.0, f64::max));
+    let (a, b) = (range(&on), range(&off));
+    println!(
+        "recorder: attitude wake p99 median with logging {:.0} us (range {:.0}-{:.0}), without {:.0} us (range {:.0}-{:.0}), ratio {:.2}",
+        median(on.clone()),
+        a.0,
+        a.1,
+        median(off.clone()),
+        b.0,
+        b.1,
+        median(on) / median(off)
+    );
+}
+
 fn main() {
     if std::env::args().any(|a| a == "--list") {
+        return;
+    }
+    if std::env::args().any(|a| a == "recorder") {
+        recorder_on_off();
         return;
     }
     lockstep_rtf();
@@ -203,4 +239,5 @@ fn main() {
     condition("stress-ng --cpu 2, PM QoS 0", true, true);
     condition("idle, PM QoS untouched", false, false);
     condition("stress-ng --cpu 2, PM QoS untouched", true, false);
+    recorder_on_off();
 }

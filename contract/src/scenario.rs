@@ -96,6 +96,10 @@ pub struct RigConfig {
     /// does (with 0) unless given `--laptop`. Absent: leave power management alone.
     #[serde(default)]
     pub cpu_dma_latency_us: Option<u32>,
+    /// Write `run.mcap` (default true). `false`: the recorder still takes every message and
+    /// computes the summary, but encodes and writes nothing (to measure what logging costs).
+    #[serde(default = "yes")]
+    pub log: bool,
 }
 
 impl Default for RigConfig {
@@ -111,6 +115,7 @@ impl Default for RigConfig {
             failsafe: Failsafe::default(),
             startup_timeout_ms: default_startup_timeout_ms(),
             cpu_dma_latency_us: None,
+            log: true,
         }
     }
 }

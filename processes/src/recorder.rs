@@ -47,7 +47,8 @@ struct Subs {
 
 /// Everything the recorder feeds.
 struct Sinks {
-    mcap: McapSink<BufWriter<File>>,
+    mcap: McapSink<BufWriter<Box<dyn std::io::Write>>>,
+    logging: bool,
     summary: SummaryBuilder,
     timing: TimingBuilder,
     last_state: Option<PlantState>,
@@ -92,7 +93,9 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
             return;
         }
         s.seq(topic::REFERENCE, m.header.seq);
-        s.mcap.reference(&m);
+        if s.logging {
+            s.mcap.reference(&m);
+        }
         s.summary.reference(&m);
     })?;
     n += subs.pos_internals.drain(|m| {
@@ -101,7 +104,9 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
             return;
         }
         s.seq(topic::POSITION_INTERNALS, m.header.seq);
-        s.mcap.position_internals(&m);
+        if s.logging {
+            s.mcap.position_internals(&m);
+        }
         s.summary.position_internals(&m);
     })?;
     n += subs.setpoints.drain(|m| {
@@ -110,7 +115,9 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
             return;
         }
         s.seq(topic::ATTITUDE_SETPOINT, m.header.seq);
-        s.mcap.attitude_setpoint(&m);
+        if s.logging {
+            s.mcap.attitude_setpoint(&m);
+        }
         s.setpoints_for.insert(m.source_state_seq);
     })?;
     n += subs.states.drain(|m| {
@@ -119,7 +126,9 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
             return;
         }
         s.seq(topic::PLANT_STATE, m.header.seq);
-        s.mcap.plant_state(&m);
+        if s.logging {
+            s.mcap.plant_state(&m);
+        }
         s.summary.plant_state(&m);
         s.last_state = Some(m);
         s.states.push(m);
@@ -130,7 +139,9 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
             return;
         }
         s.seq(topic::ATTITUDE_INTERNALS, m.header.seq);
-        s.mcap.attitude_internals(&m);
+        if s.logging {
+            s.mcap.attitude_internals(&m);
+        }
         s.summary.attitude_internals(&m);
     })?;
     n += subs.commands.drain(|m| {
@@ -139,13 +150,17 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
             return;
         }
         s.seq(topic::ROTOR_COMMAND, m.header.seq);
-        s.mcap.rotor_command(&m);
+        if s.logging {
+            s.mcap.rotor_command(&m);
+        }
         s.summary.rotor_command(&m);
         s.commands_for.insert(m.source_state_seq);
     })?;
     n += subs.actuations.drain(|m| {
         s.seq(topic::PLANT_ACTUATION, m.header.seq);
-        s.mcap.actuation(&m);
+        if s.logging {
+            s.mcap.actuation(&m);
+        }
         s.summary.actuation(&m);
         s.timing.actuation(&m);
     })?;
@@ -153,7 +168,9 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
         n += t.drain(|m| {
             let topic = Role::from_u32(m.role).map_or_else(|| "timing/?".into(), topic::timing);
             s.seq(&topic, m.header.seq);
-            s.mcap.loop_timing(&m);
+            if s.logging {
+                s.mcap.loop_timing(&m);
+            }
             s.timing.loop_timing(&m);
         })?;
     }
@@ -161,7 +178,9 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
         n += t.drain(|m| {
             let topic = Role::from_u32(m.role).map_or_else(|| "stats/?".into(), topic::stats);
             s.seq(&topic, m.header.seq);
-            s.mcap.machine_stats(&m);
+            if s.logging {
+                s.mcap.machine_stats(&m);
+            }
             s.timing.machine_stats(&m);
         })?;
     }
@@ -170,7 +189,9 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
         if lost > 0 {
             eprintln!("rig recorder: {lost} event(s) lost");
         }
-        s.mcap.run_event(&m);
+        if s.logging {
+            s.mcap.run_event(&m);
+        }
         s.timing.run_event(&m);
         if m.kind == event_kind::DIVERGED {
             s.divergence = Some(m.text().to_string());
@@ -198,7 +219,13 @@ enum Missing {
 pub fn main(args: RecorderArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Recorder, &args.process)?;
     let path = args.out.join("run.mcap");
-    let file = File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
+    // `[rig] log = false`: every message is still taken and summarised; nothing is encoded.
+    let logging = ctx.scenario.rig.log;
+    let file: Box<dyn std::io::Write> = if logging {
+        Box::new(File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?)
+    } else {
+        Box::new(std::io::sink())
+    };
     let roles = [Role::Plant, Role::Attitude, Role::Position, Role::Recorder];
     let subs = Subs {
         states: ctx.bus.subscriber(topic::PLANT_STATE, MAX_BUFFER)?,
@@ -224,6 +251,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     };
     let mut sinks = Sinks {
         mcap: McapSink::new(BufWriter::new(file), time)?,
+        logging,
         summary: SummaryBuilder::new(&s),
         timing: TimingBuilder::default(),
         last_state: None,
@@ -313,6 +341,8 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         summary.timing.as_ref().map(|t| t.realtime_settings.clone().into_iter().collect()).unwrap_or_default();
     sinks.mcap.metadata("rig.realtime", settings)?;
     let written = sinks.mcap.finish()?;
-    eprintln!("rig recorder: {written} messages in {}", path.display());
+    if logging {
+        eprintln!("rig recorder: {written} messages in {}", path.display());
+    }
     Ok(())
 }
