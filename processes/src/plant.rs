@@ -135,12 +135,7 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
         if in_failsafe {
             state.flags |= state_flags::FAILSAFE;
         }
-        if let Some(reason) = monitor.check(&state) {
-            ctx.event(
-                event_kind::DIVERGED,
-                3,
-                &format!("diverged at {:.3} s: {reason}", k as f64 * t.step_ns as f64 * 1e-9),
-            );
+        if diverged(ctx, &monitor, &state) {
             break;
         }
         ports.state.publish(&state)?;
@@ -179,12 +174,7 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
         let now = monotonic_ns();
         ports.references.drain(|r| monitor.reference(&r))?;
         let state = node.publish_state(k, now);
-        if let Some(reason) = monitor.check(&state) {
-            ctx.event(
-                event_kind::DIVERGED,
-                3,
-                &format!("diverged at {:.3} s: {reason}", k as f64 * t.step_ns as f64 * 1e-9),
-            );
+        if diverged(ctx, &monitor, &state) {
             break;
         }
         ports.state.publish(&state)?;
@@ -220,6 +210,17 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
     }
     ctx.event(event_kind::STOPPING, 1, "plant stopping (lockstep)");
     Ok(())
+}
+
+/// Whether `state` is past a divergence bound; if so, says so on the event topic (which ends the run).
+fn diverged(ctx: &mut Ctx, monitor: &DivergenceMonitor, state: &PlantState) -> bool {
+    let Some(reason) = monitor.check(state) else { return false };
+    ctx.event(
+        event_kind::DIVERGED,
+        3,
+        &format!("diverged at {:.3} s: {reason}", state.header.sim_time_ns as f64 * 1e-9),
+    );
+    true
 }
 
 /// Waits until a message matching `want` arrives; `None` when asked to stop.

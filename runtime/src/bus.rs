@@ -92,13 +92,7 @@ impl Bus {
         topic: &str,
     ) -> Result<Pub<T>, BusError> {
         let (ps, ev, service) = self.open::<T>(topic, Open::OrCreate)?;
-        let err = |e: String| BusError::ChannelOpen { service: service.clone(), detail: e };
-        Ok(Pub {
-            publisher: ps.publisher_builder().create().map_err(|e| err(format!("{e:?}")))?,
-            notifier: ev.notifier_builder().create().map_err(|e| err(format!("{e:?}")))?,
-            service,
-            notify: true,
-        })
+        make_pub(&ps, &ev, service)
     }
 
     /// A subscriber on `topic` holding up to `buffer` samples (created if need be).
@@ -108,16 +102,7 @@ impl Bus {
         buffer: usize,
     ) -> Result<Sub<T>, BusError> {
         let (ps, ev, service) = self.open::<T>(topic, Open::OrCreate)?;
-        let err = |e: String| BusError::ChannelOpen { service: service.clone(), detail: e };
-        Ok(Sub {
-            subscriber: ps
-                .subscriber_builder()
-                .buffer_size(buffer.min(MAX_BUFFER))
-                .create()
-                .map_err(|e| err(format!("{e:?}")))?,
-            listener: ev.listener_builder().create().map_err(|e| err(format!("{e:?}")))?,
-            service,
-        })
+        make_sub(&ps, &ev, service, buffer)
     }
 
     /// The launcher's side of the run's control channel: creating it claims the run id.
@@ -126,15 +111,7 @@ impl Bus {
         topic: &str,
     ) -> Result<Pub<T>, BusError> {
         match self.open::<T>(topic, Open::Create) {
-            Ok((ps, ev, service)) => {
-                let err = |e: String| BusError::ChannelOpen { service: service.clone(), detail: e };
-                Ok(Pub {
-                    publisher: ps.publisher_builder().create().map_err(|e| err(format!("{e:?}")))?,
-                    notifier: ev.notifier_builder().create().map_err(|e| err(format!("{e:?}")))?,
-                    service,
-                    notify: true,
-                })
-            }
+            Ok((ps, ev, service)) => make_pub(&ps, &ev, service),
             Err(BusError::ChannelOpen { detail, .. }) if detail.contains("AlreadyExists") => {
                 Err(BusError::RunExists { run_id: self.run_id.clone() })
             }
@@ -152,18 +129,7 @@ impl Bus {
         let mut announced = false;
         loop {
             match self.open::<T>(topic, Open::Existing) {
-                Ok((ps, ev, service)) => {
-                    let err = |e: String| BusError::ChannelOpen { service: service.clone(), detail: e };
-                    return Ok(Sub {
-                        subscriber: ps
-                            .subscriber_builder()
-                            .buffer_size(LATEST_BUFFER)
-                            .create()
-                            .map_err(|e| err(format!("{e:?}")))?,
-                        listener: ev.listener_builder().create().map_err(|e| err(format!("{e:?}")))?,
-                        service,
-                    });
-                }
+                Ok((ps, ev, service)) => return make_sub(&ps, &ev, service, LATEST_BUFFER),
                 Err(BusError::ChannelOpen { detail, .. }) if detail.contains("DoesNotExist") => {
                     if !announced {
                         announced = true;
@@ -242,6 +208,41 @@ impl Bus {
             .map_err(|e| err(format!("{e:?}")))?;
         Ok((ps, ev, service))
     }
+}
+
+type PsFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+fn make_pub<T: ZeroCopySend + Copy + std::fmt::Debug + 'static>(
+    ps: &PsFactory<T>,
+    ev: &EventFactory,
+    service: String,
+) -> Result<Pub<T>, BusError> {
+    let err = |e: String| BusError::ChannelOpen { service: service.clone(), detail: e };
+    Ok(Pub {
+        publisher: ps.publisher_builder().create().map_err(|e| err(format!("{e:?}")))?,
+        notifier: ev.notifier_builder().create().map_err(|e| err(format!("{e:?}")))?,
+        service,
+        notify: true,
+    })
+}
+
+fn make_sub<T: ZeroCopySend + Copy + std::fmt::Debug + 'static>(
+    ps: &PsFactory<T>,
+    ev: &EventFactory,
+    service: String,
+    buffer: usize,
+) -> Result<Sub<T>, BusError> {
+    let err = |e: String| BusError::ChannelOpen { service: service.clone(), detail: e };
+    Ok(Sub {
+        subscriber: ps
+            .subscriber_builder()
+            .buffer_size(buffer.min(MAX_BUFFER))
+            .create()
+            .map_err(|e| err(format!("{e:?}")))?,
+        listener: ev.listener_builder().create().map_err(|e| err(format!("{e:?}")))?,
+        service,
+    })
 }
 
 #[derive(Clone, Copy)]
