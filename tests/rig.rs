@@ -322,6 +322,7 @@ fn a_nan_on_a_channel_never_reaches_the_plant_state() {
     let rejected =
         |role: Role| events.iter().any(|e| e["kind"] == event_kind::INPUT_REJECTED && e["role"] == role as u32);
     assert!(rejected(Role::Plant), "the plant did not report the rejected commands");
+    assert!(states.iter().any(|s| s.flags & state_flags::INPUT_REJECTED != 0), "no state flags the rejection");
     assert!(rejected(Role::Attitude), "the attitude loop did not report the rejected setpoints");
     assert!(summary(&dir).divergence.is_none());
 }

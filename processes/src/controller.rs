@@ -19,6 +19,12 @@ use rig_sim::schedule::{LoopId, PeriodicSchedule, Release, Schedule};
 use crate::common::{Ctx, ProcessArgs, command_is_finite, setpoint_is_finite, state_is_finite};
 use crate::plant::wait_for;
 
+/// Whether a count that just grew by `added` to `total` passed a power of two: rejection events are
+/// rate-limited that way (1, 2, 4, 8, ... refusals), every refusal still counted.
+fn crossed_power_of_two(total: u64, added: u64) -> bool {
+    added > 0 && (total + 1 - added..=total).any(u64::is_power_of_two)
+}
+
 /// Keeps the newest good sample of an input and counts what happened to the others.
 struct Input<T> {
     last: Option<T>,
@@ -121,7 +127,7 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
                 continue;
             }
             let (_, _, bad) = state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?;
-            if bad > 0 {
+            if crossed_power_of_two(state_in.rejected, bad) {
                 ctx.event(
                     event_kind::INPUT_REJECTED,
                     2,
@@ -144,7 +150,7 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
         } else {
             state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?
         };
-        if bad > 0 {
+        if crossed_power_of_two(state_in.rejected, bad) {
             ctx.event(
                 event_kind::INPUT_REJECTED,
                 2,
@@ -152,7 +158,7 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
             );
         }
         let (_, _, bad_sp) = sp_in.take(&ports.setpoints, setpoint_is_finite, |s: &AttitudeSetpoint| s.header.seq)?;
-        if bad_sp > 0 {
+        if crossed_power_of_two(sp_in.rejected, bad_sp) {
             ctx.event(
                 event_kind::INPUT_REJECTED,
                 2,
@@ -315,7 +321,7 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
                 let Some(cycle) = periodic.wait(&clock) else { continue };
                 let (missed, repeated, bad) =
                     state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?;
-                if bad > 0 {
+                if crossed_power_of_two(state_in.rejected, bad) {
                     ctx.event(
                         event_kind::INPUT_REJECTED,
                         2,

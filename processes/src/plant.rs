@@ -75,6 +75,7 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
     let mut last_command: Option<RotorCommand> = None;
     let mut in_failsafe = false;
     let mut rejected = 0u64;
+    let mut rejected_before = 0u64;
     let mut n = 0u64;
     while n <= periods {
         let Some(cycle) = periodic.wait(&clock) else {
@@ -98,13 +99,16 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
                 rejected += 1;
             }
         })?;
-        if received > 0 && newest.is_none() {
+        // Every refusal is counted and flags this period's state; the event is rate-limited.
+        let rejected_now = rejected > rejected_before;
+        if rejected_now && (rejected - rejected_before..=rejected).any(|n| n.is_power_of_two()) {
             ctx.event(
                 event_kind::INPUT_REJECTED,
                 2,
-                &format!("rejected a non-finite rotor command ({rejected} so far); the last good one is held"),
+                &format!("rejected a non-finite rotor command ({rejected} so far); the newest good one is applied"),
             );
         }
+        rejected_before = rejected;
         let now = clock.now_ns();
         if let Some(c) = newest {
             last_command_ns = now;
@@ -134,6 +138,9 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
         let mut state = node.publish_state(k, clock.now_ns());
         if in_failsafe {
             state.flags |= state_flags::FAILSAFE;
+        }
+        if rejected_now {
+            state.flags |= state_flags::INPUT_REJECTED;
         }
         if diverged(ctx, &monitor, &state) {
             break;
