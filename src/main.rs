@@ -144,7 +144,14 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
 }
 
 fn sim(args: SimArgs) -> Result<ExitCode> {
-    let mut scenario = load(args.scenario.as_deref())?;
+    let replay = match &args.schedule_from {
+        Some(p) => Some(report::recorded_schedule(p)?),
+        None => None,
+    };
+    let mut scenario = match &replay {
+        Some((s, _)) if args.scenario.is_none() => s.clone(),
+        _ => load(args.scenario.as_deref())?,
+    };
     if let Some(d) = args.duration {
         scenario.duration_s = d;
         let origin =
@@ -158,7 +165,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     let started = Instant::now();
     let mut builder = SummaryBuilder::new(&scenario);
     let (outcome, log_path) = if args.no_log {
-        (Simulation::new(&scenario).run(&mut builder), None)
+        (fly(&scenario, replay.as_ref().map(|r| r.1.clone()), &mut builder), None)
     } else {
         // The same channels and schemas as a rig run, on sim time from now.
         let path = out_dir.join("run.mcap");
@@ -168,7 +175,8 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         let mut log = McapSink::new(std::io::BufWriter::new(file), TimeBase::Sim { start_utc_ns })
             .with_context(|| format!("cannot write the log {}", path.display()))?;
         log.metadata(report::RUN_METADATA, report::run_metadata(&scenario, "sim", "sim"))?;
-        let outcome = Simulation::new(&scenario).run(&mut rig_contract::sink::Tee(&mut builder, &mut log));
+        let outcome =
+            fly(&scenario, replay.as_ref().map(|r| r.1.clone()), &mut rig_contract::sink::Tee(&mut builder, &mut log));
         if let Some(d) = &outcome.divergence {
             let h = rig_contract::msg::Header { seq: 0, sim_time_ns: d.at_ns, mono_time_ns: 0 };
             log.run_event(&rig_contract::msg::RunEvent::new(
@@ -197,6 +205,18 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     }
     println!("summary: {}", json_path.display());
     Ok(if summary.divergence.is_some() { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}
+
+/// Flies on the scenario's periodic schedule, or on a recorded one.
+fn fly(
+    s: &Scenario,
+    schedule: Option<rig_sim::schedule::RecordedSchedule>,
+    sink: &mut dyn rig_contract::sink::MessageSink,
+) -> rig_sim::Outcome {
+    match schedule {
+        Some(r) => Simulation::with_schedule(s, r).run(sink),
+        None => Simulation::new(s).run(sink),
+    }
 }
 
 /// `runs/<UTC time>-<scenario>`: one folder per run.
@@ -336,4 +356,8 @@ struct SimArgs {
     /// Simulated duration, s; overrides the scenario's.
     #[arg(long)]
     duration: Option<f64>,
+    /// Timing replay: fly the schedule a recorded run had (when each command was computed and
+    /// took effect), with that run's scenario, to reproduce its trajectory deterministically.
+    #[arg(long, value_name = "RUN.mcap")]
+    schedule_from: Option<PathBuf>,
 }

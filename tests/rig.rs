@@ -420,3 +420,25 @@ fn doctor_reports_what_the_machine_allows() {
         assert!(text.contains(line), "missing `{line}` in:\n{text}");
     }
 }
+
+#[test]
+fn schedule_replay_reproduces_a_realtime_run() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // A realtime run's states, then rig sim flying the schedule that run had.
+    let dir = out_dir("replay");
+    let out = rig(&["run", "--duration", "3", "--out", dir.join("rt").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let log = dir.join("rt").join("run.mcap");
+    let out = rig(&["sim", "--schedule-from", log.to_str().unwrap(), "--out", dir.join("replay").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let recorded: Vec<PlantState> = rig_recorder::read_topic(&mcap(&dir.join("rt")), topic::PLANT_STATE).unwrap();
+    let replayed: Vec<PlantState> = rig_recorder::read_topic(&mcap(&dir.join("replay")), topic::PLANT_STATE).unwrap();
+    assert!(recorded.len() > 2500);
+    assert_eq!(recorded.len(), replayed.len());
+    // The realtime plant stepped on the same grid: states equal bit for bit but for the
+    // CLOCK_MONOTONIC stamp.
+    let zero = |s: &mut PlantState| s.header.mono_time_ns = 0;
+    for (i, (a, b)) in strip_mono(&recorded, zero).iter().zip(strip_mono(&replayed, zero)).enumerate() {
+        assert_eq!(bits(std::slice::from_ref(a)), bits(std::slice::from_ref(&b)), "state {i} differs:\n{a:?}\n{b:?}");
+    }
+}

@@ -128,12 +128,6 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
             );
             ctx.event(event_kind::FAILSAFE, 3, &format!("failsafe `{:?}` in effect", s.rig.failsafe));
         }
-        if in_failsafe {
-            let _ = node.plant.apply(&failsafe, k);
-        }
-        node.actuate(k, now, |a| {
-            let _ = ports.actuation.publish(a);
-        });
         ports.references.drain(|r| monitor.reference(&r))?;
         let mut state = node.publish_state(k, clock.now_ns());
         if in_failsafe {
@@ -147,6 +141,13 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
         }
         ports.state.publish(&state)?;
         let published = clock.now_ns();
+        // As on the explicit schedule: the state of step k first, then what takes effect at k.
+        if in_failsafe {
+            let _ = node.plant.apply(&failsafe, k);
+        }
+        node.actuate(k, published, |a| {
+            let _ = ports.actuation.publish(a);
+        });
         if n < periods {
             for j in k..k + steps_per_period {
                 node.step(j);

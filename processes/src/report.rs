@@ -341,3 +341,51 @@ pub fn compare(logs: &[std::path::PathBuf], out: &Path) -> Result<String> {
     crate::plots::compare(&series, out)?;
     Ok(t)
 }
+
+/// Timing replay: the schedule a recorded run actually had. Every command becomes an attitude
+/// release at the step of the state it was computed from, taking effect at the step the plant
+/// recorded (or never, for one the plant never applied); every setpoint becomes a position
+/// release at its state's step, visible from the first attitude release that used it. Position
+/// releases come first within a step, as in the periodic schedule.
+pub fn recorded_schedule(path: &Path) -> Result<(Scenario, rig_sim::schedule::RecordedSchedule)> {
+    use rig_sim::schedule::{LoopId, RecordedSchedule, Release};
+    let bytes = read_log_file(path)?;
+    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let run = log.metadata.get(RUN_METADATA).ok_or_else(|| anyhow::anyhow!("{}: not a rig log", path.display()))?;
+    let scenario = Scenario::from_toml(
+        run.get("scenario").map(String::as_str).unwrap_or_default(),
+        &format!("{} (its scenario)", path.display()),
+    )?;
+    let step_ns = scenario.timing().step_ns;
+    let err = |e: String| anyhow::anyhow!("{}: {e}", path.display());
+    let states: Vec<PlantState> = log.decode(topic::PLANT_STATE).map_err(err)?;
+    let commands: Vec<RotorCommand> = log.decode(topic::ROTOR_COMMAND).map_err(err)?;
+    let actuations: Vec<Actuation> = log.decode(topic::PLANT_ACTUATION).map_err(err)?;
+    let setpoints: Vec<AttitudeSetpoint> = log.decode(topic::ATTITUDE_SETPOINT).map_err(err)?;
+    if commands.is_empty() {
+        bail!("{}: no rotor commands to replay", path.display());
+    }
+    let state_step: BTreeMap<u64, u64> = states.iter().map(|s| (s.header.seq, s.step)).collect();
+    let effect: BTreeMap<u64, u64> =
+        actuations.iter().filter(|a| a.effect_step != u64::MAX).map(|a| (a.cmd_seq, a.effect_step)).collect();
+    let mut releases = vec![];
+    for sp in &setpoints {
+        let Some(step) = state_step.get(&sp.source_state_seq) else { continue };
+        // Visible from the first command that used it (or a later setpoint's).
+        let visible = commands
+            .iter()
+            .find(|c| c.setpoint_seq != NO_SEQ && c.setpoint_seq >= sp.header.seq)
+            .map(|c| c.source_state_sim_time_ns / step_ns);
+        releases.push(Release { loop_id: LoopId::Position, step: *step, effect_step: visible });
+    }
+    for c in &commands {
+        releases.push(Release {
+            loop_id: LoopId::Attitude,
+            step: c.source_state_sim_time_ns / step_ns,
+            effect_step: effect.get(&c.header.seq).copied(),
+        });
+    }
+    // Stable: within a step, position releases (pushed first) stay ahead of attitude ones.
+    releases.sort_by_key(|r| (r.step, r.loop_id == LoopId::Attitude));
+    Ok((scenario, RecordedSchedule::new(releases)))
+}
