@@ -119,6 +119,38 @@ fn t(h: &Header) -> f64 {
     h.sim_time_ns as f64 * 1e-9
 }
 
+/// Three measured axes and their references, one colour per axis (the reference fainter).
+fn tracking<R>(
+    names: &[&str; 3],
+    states: &[PlantState],
+    value: impl Fn(&PlantState) -> [f64; 3],
+    refs: &[R],
+    reference: impl Fn(&R) -> (f64, [f64; 3]),
+) -> Vec<Line> {
+    let mut lines = vec![];
+    for i in 0..3 {
+        lines.push(Line {
+            label: names[i].into(),
+            points: states.iter().map(|s| (t(&s.header), value(s)[i])).collect(),
+            color: COLORS[i],
+            reference: false,
+        });
+        lines.push(Line {
+            label: format!("{} ref", names[i]),
+            points: refs
+                .iter()
+                .map(|r| {
+                    let (x, v) = reference(r);
+                    (x, v[i])
+                })
+                .collect(),
+            color: COLORS[i],
+            reference: true,
+        });
+    }
+    lines
+}
+
 /// Draws every plot the log allows into `dir`; returns the files written.
 pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathBuf>> {
     let states: Vec<PlantState> = log.decode(topic::PLANT_STATE).map_err(|e| anyhow!(e))?;
@@ -132,40 +164,11 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         files.push(p.clone());
         p
     };
-    let axis = ["x", "y", "z"];
-    let mut lines = vec![];
-    for i in 0..3 {
-        lines.push(Line {
-            label: axis[i].into(),
-            points: states.iter().map(|s| (t(&s.header), s.position_m[i])).collect(),
-            color: COLORS[i],
-            reference: false,
-        });
-        lines.push(Line {
-            label: format!("{} ref", axis[i]),
-            points: refs.iter().map(|r| (t(&r.header), r.position_m[i])).collect(),
-            color: COLORS[i],
-            reference: true,
-        });
-    }
-    line_chart(&out("position.png"), "Position vs reference", "t (s)", "m", &lines, &[], &[])?;
-    let names = ["roll", "pitch", "yaw"];
-    let mut lines = vec![];
-    for i in 0..3 {
-        lines.push(Line {
-            label: names[i].into(),
-            points: states.iter().map(|s| (t(&s.header), s.euler_rad[i])).collect(),
-            color: COLORS[i],
-            reference: false,
-        });
-        lines.push(Line {
-            label: format!("{} ref", names[i]),
-            points: sps.iter().map(|s| (t(&s.header), s.euler_ref_rad[i])).collect(),
-            color: COLORS[i],
-            reference: true,
-        });
-    }
-    line_chart(&out("attitude.png"), "Euler angles vs references", "t (s)", "rad", &lines, &[], &[])?;
+    let position = tracking(&["x", "y", "z"], &states, |s| s.position_m, &refs, |r| (t(&r.header), r.position_m));
+    line_chart(&out("position.png"), "Position vs reference", "t (s)", "m", &position, &[], &[])?;
+    let attitude =
+        tracking(&["roll", "pitch", "yaw"], &states, |s| s.euler_rad, &sps, |s| (t(&s.header), s.euler_ref_rad));
+    line_chart(&out("attitude.png"), "Euler angles vs references", "t (s)", "rad", &attitude, &[], &[])?;
     if cmds.iter().any(|c| c.rotor_rpm.iter().any(|r| *r != 0.0)) {
         let lines: Vec<Line> = (0..4)
             .map(|i| Line {
