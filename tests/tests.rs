@@ -2,6 +2,7 @@
 
 mod common;
 mod determinism;
+mod faults;
 mod log;
 mod rig;
 mod scenario_errors;

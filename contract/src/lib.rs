@@ -16,6 +16,7 @@
 //! ```
 
 pub mod msg;
+pub mod noise;
 pub mod rng;
 pub mod scenario;
 pub mod sink;

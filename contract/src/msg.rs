@@ -13,7 +13,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever any layout below changes; processes refuse peers with another version.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// Common header of every message.
 #[repr(C)]
@@ -251,6 +251,12 @@ pub mod timing_flags {
     /// The release had passed before the loop went to wait (it is catching up after a stall): no
     /// sleep, so its lateness is the loop's backlog, not a wake-up latency.
     pub const CATCH_UP: u32 = 1 << 4;
+    /// `[noise]` dropped this cycle: the loop did not run.
+    pub const FAULT_DROPPED: u32 = 1 << 5;
+    /// `[noise]` made the loop read an old sample (`stale_cycles` cycles old).
+    pub const FAULT_STALE: u32 = 1 << 6;
+    /// `[noise]` added compute or publication delay (`injected_*_ns`).
+    pub const FAULT_DELAYED: u32 = 1 << 7;
 }
 
 /// One cycle of a periodic process, published every cycle.
@@ -290,6 +296,13 @@ pub struct LoopTiming {
     /// Deadline misses and skipped cycles since the process started.
     pub misses_total: u64,
     pub skipped_total: u64,
+    /// Injected compute delay of this cycle (`[noise]`), ns: part of `compute_ns`.
+    pub injected_compute_ns: u64,
+    /// Injected publication delay of this cycle, ns: part of `compute_ns`.
+    pub injected_publication_ns: u64,
+    /// Age of the sample read, in cycles of this loop, when `[noise]` made it stale.
+    pub stale_cycles: u32,
+    pub _reserved: u32,
 }
 
 /// What the machine did to a process, published once a second.

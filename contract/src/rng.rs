@@ -11,6 +11,10 @@ use rand_core::{RngCore, SeedableRng};
 pub mod stream {
     /// Band-limited disturbance noise: `DISTURBANCE + channel index`.
     pub const DISTURBANCE: u64 = 0x100;
+    /// Injected timing faults: `FAULTS + 64 * loop + 8 * kind + purpose` (see `rig_sim::faults`).
+    pub const FAULTS: u64 = 0x200;
+    /// CPU noise burst timing: `CPU_NOISE + 2 * burner index + purpose`.
+    pub const CPU_NOISE: u64 = 0x400;
 }
 
 /// One uniform sample in `[0, 1)` of stream `stream` at position `index`.
@@ -20,6 +24,13 @@ pub fn uniform(seed: u64, stream: u64, index: u64) -> f64 {
     rng.set_word_pos(index as u128 * 2);
     // 53 random bits: every f64 in [0, 1) with spacing 2^-53.
     (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// One standard normal sample (Box-Muller on two keyed uniforms of `stream` at `2 index`, `2 index + 1`).
+pub fn normal(seed: u64, stream: u64, index: u64) -> f64 {
+    let u1 = uniform(seed, stream, 2 * index);
+    let u2 = uniform(seed, stream, 2 * index + 1);
+    (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 /// One uniform sample in `[-1, 1)`.

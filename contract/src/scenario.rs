@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+use crate::noise::*;
 use crate::time::{period_ns, s_to_ns};
 
 /// The schema version this build reads.
@@ -59,6 +60,9 @@ pub struct Scenario {
     pub schedule: ScheduleConfig,
     #[serde(default)]
     pub limits: Limits,
+    /// Injected timing faults and CPU noise (see [`crate::noise`]), seeded by `seed`.
+    #[serde(default)]
+    pub noise: NoiseConfig,
     /// How `rig run` places and times the processes (ignored by `rig sim`).
     #[serde(default)]
     pub rig: RigConfig,
@@ -1280,6 +1284,8 @@ impl Scenario {
         v.positive(l.max_angle_error_rad, "limits.max_angle_error_rad");
         v.positive(l.max_scalar_error, "limits.max_scalar_error");
 
+        check_noise(&mut v, &self.noise, self.timing().position_period_ns.is_some());
+
         if v.errors.is_empty() { Ok(()) } else { Err(v.errors) }
     }
 
@@ -1437,6 +1443,96 @@ fn check_position_law(v: &mut Validator, law: &PositionLawConfig, base: &str, ho
                 v.non_negative(g.ki, &format!("{p}.ki"));
                 v.positive(g.integral_limit, &format!("{p}.integral_limit"));
             }
+        }
+    }
+}
+
+fn check_noise(v: &mut Validator, n: &NoiseConfig, has_position: bool) {
+    for (name, f) in [("attitude", &n.attitude), ("position", &n.position)] {
+        let base = format!("noise.{name}");
+        if name == "position" && !has_position {
+            v.check(f.is_empty(), &base, || "this scenario has no position loop to inject faults into".into());
+        }
+        for (kind, d) in [("compute_delay", &f.compute_delay), ("publication_delay", &f.publication_delay)] {
+            let Some(d) = d else { continue };
+            let p = format!("{base}.{kind}");
+            match &d.delay {
+                Distribution::Fixed { us } => v.non_negative(*us, &format!("{p}.delay.fixed.us")),
+                Distribution::Uniform { min_us, max_us } => {
+                    v.non_negative(*min_us, &format!("{p}.delay.uniform.min_us"));
+                    v.check(max_us.is_finite() && max_us >= min_us, &format!("{p}.delay.uniform.max_us"), || {
+                        format!("must be >= min_us (got {max_us})")
+                    });
+                }
+                Distribution::Exponential { mean_us } => {
+                    v.positive(*mean_us, &format!("{p}.delay.exponential.mean_us"))
+                }
+                Distribution::Pareto { min_us, shape } => {
+                    v.positive(*min_us, &format!("{p}.delay.pareto.min_us"));
+                    v.positive(*shape, &format!("{p}.delay.pareto.shape"));
+                }
+                Distribution::LogNormal { median_us, sigma } => {
+                    v.positive(*median_us, &format!("{p}.delay.log_normal.median_us"));
+                    v.non_negative(*sigma, &format!("{p}.delay.log_normal.sigma"));
+                }
+            }
+            v.positive(d.max_us, &format!("{p}.max_us"));
+            check_activation(v, &d.pattern, d.from_s, d.until_s, &p);
+        }
+        if let Some(d) = &f.drop {
+            check_activation(v, &d.pattern, d.from_s, d.until_s, &format!("{base}.drop"));
+        }
+        if let Some(st) = &f.stale_input {
+            let p = format!("{base}.stale_input");
+            v.check((1..=1000).contains(&st.cycles), &format!("{p}.cycles"), || {
+                format!("must be within 1..=1000 (got {})", st.cycles)
+            });
+            check_activation(v, &st.pattern, st.from_s, st.until_s, &p);
+        }
+    }
+    for (i, c) in n.cpu.iter().enumerate() {
+        let p = format!("noise.cpu.{i}");
+        v.check(c.duty.is_finite() && c.duty > 0.0 && c.duty <= 1.0, &format!("{p}.duty"), || {
+            format!("must be within (0, 1] (got {})", c.duty)
+        });
+        v.positive(c.burst_ms, &format!("{p}.burst_ms"));
+        match c.policy {
+            NoisePolicy::Fifo => v.check((1..=99).contains(&c.priority), &format!("{p}.priority"), || {
+                format!("a SCHED_FIFO burner needs a priority within 1..=99 (got {})", c.priority)
+            }),
+            NoisePolicy::Other => v.check(c.priority == 0, &format!("{p}.priority"), || {
+                "SCHED_OTHER has no priority: leave it out or use policy = \"fifo\"".into()
+            }),
+        }
+        v.check(c.memory_kib <= 4 << 20, &format!("{p}.memory_kib"), || {
+            format!("at most 4 GiB (got {} KiB)", c.memory_kib)
+        });
+    }
+}
+
+fn check_activation(v: &mut Validator, pattern: &Pattern, from_s: f64, until_s: Option<f64>, p: &str) {
+    v.non_negative(from_s, &format!("{p}.from_s"));
+    if let Some(u) = until_s {
+        v.check(u.is_finite() && u > from_s, &format!("{p}.until_s"), || format!("must be > from_s (got {u})"));
+    }
+    match pattern {
+        Pattern::Always => {}
+        Pattern::Probability(prob) => {
+            v.check(prob.is_finite() && (0.0..=1.0).contains(prob), &format!("{p}.pattern.probability"), || {
+                format!("must be within [0, 1] (got {prob})")
+            })
+        }
+        Pattern::Periodic { every_ms, length_ms } => {
+            v.positive(*every_ms, &format!("{p}.pattern.periodic.every_ms"));
+            v.check(
+                length_ms.is_finite() && *length_ms > 0.0 && length_ms <= every_ms,
+                &format!("{p}.pattern.periodic.length_ms"),
+                || format!("must be within (0, every_ms] (got {length_ms})"),
+            );
+        }
+        Pattern::Bursts { mean_gap_ms, mean_length_ms } => {
+            v.positive(*mean_gap_ms, &format!("{p}.pattern.bursts.mean_gap_ms"));
+            v.positive(*mean_length_ms, &format!("{p}.pattern.bursts.mean_length_ms"));
         }
     }
 }

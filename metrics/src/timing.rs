@@ -110,6 +110,25 @@ pub struct ProcessTiming {
     pub cpu_time_s: f64,
     pub max_steal_share: f64,
     pub max_busy_share: f64,
+    /// What `[noise]` injected into this loop.
+    #[serde(default)]
+    pub injected: InjectedFaults,
+}
+
+/// Faults injected into a loop's cycles, as its timing records say.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct InjectedFaults {
+    pub dropped_cycles: u64,
+    pub stale_cycles: u64,
+    pub delayed_cycles: u64,
+    /// Compute plus publication delay of the delayed cycles.
+    pub delay: Percentiles,
+}
+
+impl InjectedFaults {
+    pub fn any(&self) -> bool {
+        self.dropped_cycles + self.stale_cycles + self.delayed_cycles > 0
+    }
 }
 
 /// Timing of a whole run.
@@ -151,6 +170,10 @@ struct PerProcess {
     stats: Option<MachineStats>,
     max_steal: f64,
     max_busy: f64,
+    dropped: u64,
+    stale: u64,
+    delayed: u64,
+    injected: NsHistogram,
 }
 
 /// Counts gaps in one producer's sequence.
@@ -231,6 +254,12 @@ impl TimingBuilder {
         }
         p.missed += u64::from(m.inputs_missed[0]) + u64::from(m.inputs_missed[1]);
         p.repeated += u64::from(m.inputs_repeated[0]);
+        p.dropped += u64::from(m.flags & timing_flags::FAULT_DROPPED != 0);
+        p.stale += u64::from(m.flags & timing_flags::FAULT_STALE != 0);
+        if m.flags & timing_flags::FAULT_DELAYED != 0 {
+            p.delayed += 1;
+            p.injected.record(m.injected_compute_ns + m.injected_publication_ns);
+        }
     }
 
     pub fn machine_stats(&mut self, m: &MachineStats) {
@@ -282,6 +311,12 @@ impl TimingBuilder {
                     cpu_time_s: p.stats.map_or(0.0, |s| s.cpu_time_ns as f64 * 1e-9),
                     max_steal_share: p.max_steal,
                     max_busy_share: p.max_busy,
+                    injected: InjectedFaults {
+                        dropped_cycles: p.dropped,
+                        stale_cycles: p.stale,
+                        delayed_cycles: p.delayed,
+                        delay: p.injected.percentiles(),
+                    },
                 };
                 (name.to_string(), t)
             })

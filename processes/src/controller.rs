@@ -4,20 +4,22 @@
 //! state that opens one of its periods), reads the newest inputs, checks them at the door, runs
 //! its node and publishes. Lockstep: each runs exactly where the schedule releases it.
 
+use std::collections::VecDeque;
 use std::time::Duration;
 
 use anyhow::Result;
 use rig_contract::msg::*;
 use rig_contract::scenario::{RunMode, Trigger};
 use rig_contract::topic;
-use rig_runtime::bus::{LATEST_BUFFER, Pub, Sub};
-use rig_runtime::clock::{Clock, Monotonic};
+use rig_runtime::bus::{LATEST_BUFFER, MAX_BUFFER, Pub, Sub};
+use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
 use rig_runtime::periodic::{Cycle, Periodic};
 use rig_sim::nodes::{AttitudeNode, PositionNode};
-use rig_sim::schedule::{LoopId, PeriodicSchedule, Release, Schedule};
+use rig_sim::schedule::{FaultSchedule, LoopId, Release, Schedule};
 
 use crate::common::{Ctx, ProcessArgs, command_is_finite, setpoint_is_finite, state_is_finite};
-use crate::plant::wait_for;
+use crate::inject::Injector;
+use crate::plant::Inbox;
 
 /// Whether a count that just grew by `added` to `total` passed a power of two: rejection events are
 /// rate-limited that way (1, 2, 4, 8, ... refusals), every refusal still counted.
@@ -62,6 +64,12 @@ impl<T: Copy> Input<T> {
     }
 }
 
+/// Realtime loops want the newest state; a lockstep loop keeps every state between its releases
+/// (a stale input may read one of them).
+fn state_buffer(ctx: &Ctx) -> usize {
+    if ctx.scenario.rig.mode == RunMode::Lockstep { MAX_BUFFER } else { LATEST_BUFFER }
+}
+
 struct AttitudePorts {
     states: Sub<PlantState>,
     setpoints: Sub<AttitudeSetpoint>,
@@ -76,7 +84,7 @@ pub fn attitude_main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Attitude, &args)?;
     let direct = ctx.scenario.timing().position_period_ns.is_none();
     let ports = AttitudePorts {
-        states: ctx.bus.subscriber(topic::PLANT_STATE, LATEST_BUFFER)?,
+        states: ctx.bus.subscriber(topic::PLANT_STATE, state_buffer(&ctx))?,
         setpoints: ctx.bus.subscriber(topic::ATTITUDE_SETPOINT, LATEST_BUFFER)?,
         command: ctx.bus.publisher(topic::ROTOR_COMMAND)?,
         internals: ctx.bus.publisher(topic::ATTITUDE_INTERNALS)?.without_wakeup(),
@@ -120,6 +128,7 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
     let data = ctx.scenario.rig.attitude_trigger == Trigger::Data;
     let mut last_run_seq = NO_SEQ;
     let mut warned_output = false;
+    let mut injector = Injector::new(&ctx.scenario, LoopId::Attitude, t.attitude_period_ns);
     while !ctx.should_stop() {
         let cycle: Cycle = if data {
             // Sleep until a state arrives; run on a state that opens one of this loop's periods.
@@ -177,9 +186,13 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
         if let Some(sp) = sp_in.last.take() {
             node.offer_setpoint(sp, 0);
         }
+        let n = if data { state.header.sim_time_ns / t.attitude_period_ns } else { cycle.cycle };
+        let faults = injector.cycle(n);
+        let state = injector.input(state, faults.stale_cycles);
         let mut end = clock.now_ns();
-        if !cycle.skip {
+        if !cycle.skip && !faults.dropped {
             let out = node.run(&state, clock.now_ns());
+            Injector::hold(&faults, &clock);
             if command_is_finite(&out.command) {
                 publish_attitude(ports, &out)?;
             } else if !warned_output {
@@ -194,6 +207,7 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
             end = clock.now_ns();
         }
         let mut timing = periodic.finish(&cycle, end);
+        Injector::stamp(&faults, &mut timing);
         timing.input_age_ns = [
             cycle.wake_ns.saturating_sub(state.header.mono_time_ns),
             node.setpoint()
@@ -225,44 +239,94 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
 fn attitude_lockstep(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNode) -> Result<()> {
     let s = ctx.scenario.clone();
     let t = s.timing();
-    let mut schedule = PeriodicSchedule::new(&t, &s.schedule);
+    let mut schedule = FaultSchedule::new(&s);
     let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
     let mut releases: Vec<Release> = Vec::new();
     let steps = t.duration_ns / t.step_ns;
     let publish_every = t.plant_period_ns / t.step_ns;
+    let mut states = StateHistory::new(&schedule, publish_every);
+    let mut setpoints = Inbox::new(&ports.setpoints);
+    let mut next_setpoint = 0;
     let mut k = 0;
     while k < steps {
-        let Some(state) = wait_for(ctx, &ports.states, timeout, |st: &PlantState| st.step == k, "plant state")? else {
-            break;
-        };
         releases.clear();
         for j in k..k + publish_every {
             schedule.releases(j, &mut releases);
         }
-        let position_here = releases.iter().find(|r| r.loop_id == LoopId::Position && r.step == k);
-        if let Some(r) = position_here {
-            let Some(sp) = wait_for(
-                ctx,
-                &ports.setpoints,
-                timeout,
-                |sp: &AttitudeSetpoint| sp.source_state_seq == state.header.seq,
-                "attitude setpoint",
-            )?
-            else {
-                break;
-            };
-            if let Some(effect) = r.effect_step {
-                node.offer_setpoint(sp, effect);
-            }
+        if releases.is_empty() {
+            k += publish_every;
+            continue;
         }
-        if releases.iter().any(|r| r.loop_id == LoopId::Attitude && r.step == k) {
-            let out = node.run(&state, 0);
-            publish_attitude(ports, &out)?;
+        if !states.wait_until(ctx, &ports.states, k, timeout)? {
+            break;
+        }
+        for r in &releases {
+            match r.loop_id {
+                LoopId::Position => {
+                    let want = next_setpoint;
+                    let Some(sp) = setpoints.wait_for(ctx, timeout, |sp| sp.header.seq == want, "attitude setpoint")?
+                    else {
+                        break;
+                    };
+                    next_setpoint += 1;
+                    if let Some(effect) = r.effect_step {
+                        node.offer_setpoint(sp, effect);
+                    }
+                }
+                LoopId::Attitude => {
+                    let out = node.run_at(states.at(r.input_step), r.step, 0);
+                    publish_attitude(ports, &out)?;
+                }
+            }
         }
         k += publish_every;
     }
     wait_for_stop(ctx);
     Ok(())
+}
+
+/// A lockstep loop's copy of the plant states it may still read (stale inputs reach back).
+struct StateHistory {
+    states: VecDeque<PlantState>,
+    keep: usize,
+}
+
+impl StateHistory {
+    fn new(schedule: &impl Schedule, publish_every: u64) -> Self {
+        let keep = (schedule.history_steps() / publish_every + 2) as usize;
+        Self { states: VecDeque::with_capacity(keep), keep }
+    }
+
+    /// Takes every state that arrived until the one of step `k` is in; `false` when asked to stop.
+    fn wait_until(&mut self, ctx: &mut Ctx, sub: &Sub<PlantState>, k: u64, timeout: Duration) -> Result<bool> {
+        let until = monotonic_ns() + timeout.as_nanos() as u64;
+        while self.states.back().is_none_or(|s| s.step < k) {
+            sub.drain(|st| {
+                if self.states.len() == self.keep {
+                    self.states.pop_front();
+                }
+                self.states.push_back(st);
+            })?;
+            if self.states.back().is_some_and(|s| s.step >= k) {
+                break;
+            }
+            if ctx.should_stop() {
+                return Ok(false);
+            }
+            if monotonic_ns() > until {
+                anyhow::bail!(
+                    "lockstep: no plant state of step {k} within {} s: is the plant stuck or gone?",
+                    timeout.as_secs()
+                );
+            }
+            sub.wait(Duration::from_millis(20));
+        }
+        Ok(true)
+    }
+
+    fn at(&self, step: u64) -> &PlantState {
+        rig_sim::state_at(&self.states, step)
+    }
 }
 
 /// Lockstep loops end with the schedule; they exit when the launcher stops the run, so an exit
@@ -284,7 +348,7 @@ struct PositionPorts {
 pub fn position_main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Position, &args)?;
     let ports = PositionPorts {
-        states: ctx.bus.subscriber(topic::PLANT_STATE, LATEST_BUFFER)?,
+        states: ctx.bus.subscriber(topic::PLANT_STATE, state_buffer(&ctx))?,
         setpoint: ctx.bus.publisher(topic::ATTITUDE_SETPOINT)?,
         internals: ctx.bus.publisher(topic::POSITION_INTERNALS)?.without_wakeup(),
         reference: ctx.bus.publisher(topic::REFERENCE)?.without_wakeup(),
@@ -317,6 +381,7 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
                 ctx.placement.miss,
             );
             let mut state_in = Input::new();
+            let mut injector = Injector::new(&s, LoopId::Position, period);
             while !ctx.should_stop() {
                 let Some(cycle) = periodic.wait(&clock) else { continue };
                 let (missed, repeated, bad) =
@@ -333,14 +398,18 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
                     ctx.publish_timing(timing, 0);
                     continue;
                 };
-                if !cycle.skip {
+                let faults = injector.cycle(cycle.cycle);
+                let state = injector.input(state, faults.stale_cycles);
+                if !cycle.skip && !faults.dropped {
                     let out = node.run(&state, clock.now_ns());
+                    Injector::hold(&faults, &clock);
                     if setpoint_is_finite(&out.setpoint) {
                         publish(&out)?;
                     }
                 }
                 let end = clock.now_ns();
                 let mut timing = periodic.finish(&cycle, end);
+                Injector::stamp(&faults, &mut timing);
                 timing.input_age_ns[0] = cycle.wake_ns.saturating_sub(state.header.mono_time_ns);
                 timing.inputs_missed[0] = missed;
                 timing.inputs_repeated[0] = repeated;
@@ -349,10 +418,11 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
             }
         }
         RunMode::Lockstep => {
-            let mut schedule = PeriodicSchedule::new(&t, &s.schedule);
+            let mut schedule = FaultSchedule::new(&s);
             let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
             let steps = t.duration_ns / t.step_ns;
             let publish_every = t.plant_period_ns / t.step_ns;
+            let mut states = StateHistory::new(&schedule, publish_every);
             let mut releases = Vec::new();
             let mut k = 0;
             while k < steps {
@@ -360,14 +430,23 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
                 for j in k..k + publish_every {
                     schedule.releases(j, &mut releases);
                 }
-                if releases.iter().any(|r: &Release| r.loop_id == LoopId::Position && r.step == k) {
-                    let Some(state) =
-                        wait_for(&mut ctx, &ports.states, timeout, |st: &PlantState| st.step == k, "plant state")?
-                    else {
+                let mine: Vec<Release> = releases.iter().filter(|r| r.loop_id == LoopId::Position).copied().collect();
+                if !mine.is_empty() {
+                    if !states.wait_until(&mut ctx, &ports.states, k, timeout)? {
                         break;
-                    };
-                    let out = node.run(&state, 0);
-                    publish(&out)?;
+                    }
+                    for r in mine {
+                        let out = node.run(states.at(r.input_step), 0);
+                        publish(&out)?;
+                    }
+                } else {
+                    // Keep the states a later stale input may read.
+                    ports.states.drain(|st| {
+                        if states.states.len() == states.keep {
+                            states.states.pop_front();
+                        }
+                        states.states.push_back(st);
+                    })?;
                 }
                 k += publish_every;
             }

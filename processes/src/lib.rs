@@ -8,6 +8,7 @@
 pub mod common;
 pub mod controller;
 pub mod doctor;
+pub mod inject;
 pub mod launcher;
 pub mod plant;
 pub mod plots;

@@ -13,7 +13,7 @@ use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
 use rig_runtime::periodic::Periodic;
 use rig_sim::monitor::DivergenceMonitor;
 use rig_sim::nodes::PlantNode;
-use rig_sim::schedule::{LoopId, PeriodicSchedule, Release, Schedule};
+use rig_sim::schedule::{FaultSchedule, LoopId, Release, Schedule};
 
 use crate::common::{Ctx, ProcessArgs, command_is_finite};
 
@@ -171,12 +171,14 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
     let t = s.timing();
     let mut node = PlantNode::new(&s);
     let mut monitor = DivergenceMonitor::new(&s);
-    let mut schedule = PeriodicSchedule::new(&t, &s.schedule);
+    let mut schedule = FaultSchedule::new(&s);
     let steps = t.duration_ns / t.step_ns;
     let publish_every = t.plant_period_ns / t.step_ns;
     let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
     let mut releases: Vec<Release> = Vec::new();
     let _ = matches!(s.plant, PlantConfig::Quadrotor(_));
+    let mut next_command = 0;
+    let mut commands = Inbox::new(&ports.commands);
     let mut k = 0;
     while k <= steps {
         let now = monotonic_ns();
@@ -193,13 +195,16 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
         for j in k..k + publish_every {
             schedule.releases(j, &mut releases);
         }
-        // The attitude loop's command for this state, when one is due and not dropped.
-        let expect = releases.iter().find(|r| r.loop_id == LoopId::Attitude && r.step == k).copied();
-        if let Some(r) = expect {
-            let cmd =
-                wait_for(ctx, &ports.commands, timeout, |c| c.source_state_seq == state.header.seq, "rotor command")?;
-            if let (Some(cmd), Some(effect)) = (cmd, r.effect_step) {
-                node.submit(cmd, k, effect);
+        // The attitude loop's commands of this plant period, in release order (commands are
+        // numbered from 0, one per release: faults may drop releases or move them in the period).
+        for r in releases.iter().filter(|r| r.loop_id == LoopId::Attitude) {
+            let want = next_command;
+            let Some(cmd) = commands.wait_for(ctx, timeout, |c| c.header.seq == want, "rotor command")? else {
+                break;
+            };
+            next_command += 1;
+            if let Some(effect) = r.effect_step {
+                node.submit(cmd, cmd.source_state_sim_time_ns / t.step_ns, effect);
             }
         }
         // The recorder has taken everything of this state.
@@ -229,6 +234,51 @@ fn diverged(ctx: &mut Ctx, monitor: &DivergenceMonitor, state: &PlantState) -> b
         &format!("diverged at {:.3} s: {reason}", state.header.sim_time_ns as f64 * 1e-9),
     );
     true
+}
+
+/// A lockstep subscription that keeps what arrived before it was wanted: a plant period can hold
+/// several messages of one topic (two rotor commands of a late and an on-time release), and a
+/// drain must not lose the second while looking for the first.
+pub struct Inbox<'a, T: iceoryx2::prelude::ZeroCopySend + std::fmt::Debug + 'static> {
+    pub sub: &'a Sub<T>,
+    held: std::collections::VecDeque<T>,
+}
+
+impl<'a, T: iceoryx2::prelude::ZeroCopySend + Copy + std::fmt::Debug + 'static> Inbox<'a, T> {
+    pub fn new(sub: &'a Sub<T>) -> Self {
+        Self { sub, held: Default::default() }
+    }
+
+    /// Waits for the first message matching `want`; everything before it is dropped, everything
+    /// after it kept. `None` when asked to stop.
+    pub fn wait_for(
+        &mut self,
+        ctx: &mut Ctx,
+        timeout: Duration,
+        want: impl Fn(&T) -> bool,
+        what: &str,
+    ) -> Result<Option<T>> {
+        let until = monotonic_ns() + timeout.as_nanos() as u64;
+        loop {
+            if let Some(i) = self.held.iter().position(&want) {
+                let m = self.held[i];
+                self.held.drain(..=i);
+                return Ok(Some(m));
+            }
+            self.held.clear();
+            self.sub.drain(|m| self.held.push_back(m))?;
+            if !self.held.is_empty() {
+                continue;
+            }
+            if ctx.should_stop() {
+                return Ok(None);
+            }
+            if monotonic_ns() > until {
+                anyhow::bail!("lockstep: no {what} within {} s: is a peer process stuck or gone?", timeout.as_secs());
+            }
+            self.sub.wait(Duration::from_millis(20));
+        }
+    }
 }
 
 /// Waits until a message matching `want` arrives; `None` when asked to stop.

@@ -2,7 +2,7 @@
 //! MCAP file per run, computes the run's summary, and counts every message lost. Nothing on the
 //! control path waits for it in realtime; in lockstep it acknowledges each step.
 
-use std::collections::{BTreeSet, HashMap};
+use std::collections::HashMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
@@ -18,7 +18,7 @@ use rig_metrics::{RunEnd, SummaryBuilder};
 use rig_recorder::{McapSink, TimeBase};
 use rig_runtime::bus::{MAX_BUFFER, Pub, Sub};
 use rig_runtime::clock::monotonic_ns;
-use rig_sim::schedule::{LoopId, PeriodicSchedule, Schedule};
+use rig_sim::schedule::{FaultSchedule, LoopId, Schedule};
 
 use crate::common::{Ctx, ProcessArgs};
 
@@ -55,8 +55,9 @@ struct Sinks {
     divergence: Option<String>,
     event_gaps: HashMap<u32, rig_metrics::timing::GapCounter>,
     // Lockstep bookkeeping: source-state sequences whose outputs have arrived.
-    commands_for: BTreeSet<u64>,
-    setpoints_for: BTreeSet<u64>,
+    /// Lockstep: commands and setpoints taken (their seqs count from 0, one per release).
+    commands_through: u64,
+    setpoints_through: u64,
     states: Vec<PlantState>,
     rejected: std::collections::BTreeMap<String, u64>,
 }
@@ -118,7 +119,7 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
         if s.logging {
             s.mcap.attitude_setpoint(&m);
         }
-        s.setpoints_for.insert(m.source_state_seq);
+        s.setpoints_through = s.setpoints_through.max(m.header.seq + 1);
     })?;
     n += subs.states.drain(|m| {
         if !m.all_finite() {
@@ -154,7 +155,7 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
             s.mcap.rotor_command(&m);
         }
         s.summary.rotor_command(&m);
-        s.commands_for.insert(m.source_state_seq);
+        s.commands_through = s.commands_through.max(m.header.seq + 1);
     })?;
     n += subs.actuations.drain(|m| {
         s.seq(topic::PLANT_ACTUATION, m.header.seq);
@@ -257,19 +258,23 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         last_state: None,
         divergence: None,
         event_gaps: HashMap::new(),
-        commands_for: BTreeSet::new(),
-        setpoints_for: BTreeSet::new(),
+        commands_through: 0,
+        setpoints_through: 0,
         states: Vec::new(),
         rejected: Default::default(),
     };
     let meta = crate::report::run_metadata(&s, if lockstep { "lockstep" } else { "realtime" }, ctx.bus.run_id());
     sinks.mcap.metadata(crate::report::RUN_METADATA, meta)?;
+    sinks.mcap.metadata(crate::report::NOISE_METADATA, crate::report::noise_metadata(&s))?;
     sinks.timing.set_period(Role::Plant, t.plant_period_ns);
     sinks.timing.set_period(Role::Attitude, t.attitude_period_ns);
     if let Some(p) = t.position_period_ns {
         sinks.timing.set_period(Role::Position, p);
     }
-    let mut schedule = PeriodicSchedule::new(&t, &s.schedule);
+    let mut schedule = FaultSchedule::new(&s);
+    let publish_every = t.plant_period_ns / t.step_ns;
+    let (mut want_commands, mut want_setpoints) = (0, 0);
+    let mut window_of = None;
     let mut releases = Vec::new();
     let mut acked = 0usize;
     let mut last_flush = monotonic_ns();
@@ -291,13 +296,19 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         if lockstep {
             // Acknowledge, in order, every state whose outputs have all arrived.
             while let Some(st) = sinks.states.get(acked) {
-                releases.clear();
-                schedule.releases(st.step, &mut releases);
-                let need_cmd = releases.iter().any(|r| r.loop_id == LoopId::Attitude);
-                let need_sp = releases.iter().any(|r| r.loop_id == LoopId::Position);
+                // The releases of this state's plant period, counted once per state.
+                if window_of != Some(st.step) {
+                    window_of = Some(st.step);
+                    releases.clear();
+                    for j in st.step..st.step + publish_every {
+                        schedule.releases(j, &mut releases);
+                    }
+                    want_commands += releases.iter().filter(|r| r.loop_id == LoopId::Attitude).count() as u64;
+                    want_setpoints += releases.iter().filter(|r| r.loop_id == LoopId::Position).count() as u64;
+                }
                 let last = st.header.sim_time_ns >= t.duration_ns;
-                let have_cmd = !need_cmd || sinks.commands_for.contains(&st.header.seq);
-                let have_sp = !need_sp || sinks.setpoints_for.contains(&st.header.seq);
+                let have_cmd = sinks.commands_through >= want_commands;
+                let have_sp = sinks.setpoints_through >= want_setpoints;
                 if !(last || have_cmd && have_sp) {
                     missing = if have_sp { Missing::Command } else { Missing::Setpoint };
                     break;

@@ -51,6 +51,19 @@ pub fn run_metadata(s: &Scenario, mode: &str, run_id: &str) -> BTreeMap<String, 
     m
 }
 
+/// The `rig.noise` record: the run's seed and its `[noise]` section as JSON (empty: no noise), so
+/// a log says what abuse it was made under without parsing its scenario.
+pub fn noise_metadata(s: &Scenario) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    m.insert("seed".into(), s.seed.to_string());
+    m.insert("noise".into(), serde_json::to_string(&s.noise).unwrap_or_default());
+    m.insert("quiet".into(), s.noise.is_quiet().to_string());
+    m
+}
+
+/// The name of the `rig.noise` metadata record.
+pub const NOISE_METADATA: &str = "rig.noise";
+
 /// The end-of-run record.
 pub fn end_metadata(end: &RunEnd) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
@@ -368,23 +381,42 @@ pub fn recorded_schedule(path: &Path) -> Result<(Scenario, rig_sim::schedule::Re
     let state_step: BTreeMap<u64, u64> = states.iter().map(|s| (s.header.seq, s.step)).collect();
     let effect: BTreeMap<u64, u64> =
         actuations.iter().filter(|a| a.effect_step != u64::MAX).map(|a| (a.cmd_seq, a.effect_step)).collect();
+    // Commands run in their order, each at a step after the one before (a stale input reads an
+    // older state than its predecessor did, but the loop ran after it) and no later than it took
+    // effect; that run step is what decides which setpoint a command saw.
+    // A command also ran after the position release of the setpoint it used (which may have
+    // read a newer state than a stale attitude input).
+    let setpoint_step: BTreeMap<u64, u64> =
+        setpoints.iter().filter_map(|sp| Some((sp.header.seq, *state_step.get(&sp.source_state_seq)?))).collect();
+    let mut attitude = Vec::with_capacity(commands.len());
+    let mut last_run: Option<u64> = None;
+    for c in &commands {
+        let input_step = c.source_state_sim_time_ns / step_ns;
+        let effect_step = effect.get(&c.header.seq).copied();
+        let mut run = last_run.map_or(input_step, |l| input_step.max(l + 1));
+        if let Some(sp) = setpoint_step.get(&c.setpoint_seq) {
+            run = run.max(*sp);
+        }
+        if let Some(e) = effect_step {
+            run = run.min(e);
+        }
+        last_run = Some(run);
+        attitude.push(Release { loop_id: LoopId::Attitude, step: run, input_step, effect_step });
+    }
     let mut releases = vec![];
+    let mut last_run = 0;
     for sp in &setpoints {
-        let Some(step) = state_step.get(&sp.source_state_seq) else { continue };
-        // Visible from the first command that used it (or a later setpoint's).
+        let Some(&input_step) = state_step.get(&sp.source_state_seq) else { continue };
+        last_run = input_step.max(last_run);
+        // Visible from the run of the first command that used it (or a later setpoint).
         let visible = commands
             .iter()
-            .find(|c| c.setpoint_seq != NO_SEQ && c.setpoint_seq >= sp.header.seq)
-            .map(|c| c.source_state_sim_time_ns / step_ns);
-        releases.push(Release { loop_id: LoopId::Position, step: *step, effect_step: visible });
+            .zip(&attitude)
+            .find(|(c, _)| c.setpoint_seq != NO_SEQ && c.setpoint_seq >= sp.header.seq)
+            .map(|(_, r)| r.step);
+        releases.push(Release { loop_id: LoopId::Position, step: last_run, input_step, effect_step: visible });
     }
-    for c in &commands {
-        releases.push(Release {
-            loop_id: LoopId::Attitude,
-            step: c.source_state_sim_time_ns / step_ns,
-            effect_step: effect.get(&c.header.seq).copied(),
-        });
-    }
+    releases.extend(attitude);
     // Stable: within a step, position releases (pushed first) stay ahead of attitude ones.
     releases.sort_by_key(|r| (r.step, r.loop_id == LoopId::Attitude));
     Ok((scenario, RecordedSchedule::new(releases)))

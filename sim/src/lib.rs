@@ -16,6 +16,7 @@
 //! assert_eq!(outcome.steps, 1000);
 //! ```
 
+pub mod faults;
 pub mod monitor;
 pub mod nodes;
 pub mod schedule;
@@ -25,7 +26,8 @@ use nodes::{AttitudeNode, PlantNode, PositionNode};
 use rig_contract::msg::*;
 use rig_contract::scenario::{RunTiming, Scenario};
 use rig_contract::sink::MessageSink;
-use schedule::{LoopId, PeriodicSchedule, Schedule};
+use schedule::{FaultSchedule, LoopId, Schedule};
+use std::collections::VecDeque;
 
 /// Why a run stopped early.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,7 +51,7 @@ pub struct Outcome {
 }
 
 /// A run in progress: the three nodes on one schedule.
-pub struct Simulation<S: Schedule = PeriodicSchedule> {
+pub struct Simulation<S: Schedule = FaultSchedule> {
     timing: RunTiming,
     plant: PlantNode,
     position: Option<PositionNode>,
@@ -58,11 +60,11 @@ pub struct Simulation<S: Schedule = PeriodicSchedule> {
     schedule: S,
 }
 
-impl Simulation<PeriodicSchedule> {
-    /// A run of a validated scenario on its periodic schedule.
+impl Simulation<FaultSchedule> {
+    /// A run of a validated scenario on its own schedule: the periodic one, with its `[noise]`
+    /// faults.
     pub fn new(scenario: &Scenario) -> Self {
-        let schedule = PeriodicSchedule::new(&scenario.timing(), &scenario.schedule);
-        Self::with_schedule(scenario, schedule)
+        Self::with_schedule(scenario, FaultSchedule::new(scenario))
     }
 }
 
@@ -90,14 +92,20 @@ impl<S: Schedule> Simulation<S> {
         let steps = t.duration_ns / t.step_ns;
         let publish_every = t.plant_period_ns / t.step_ns;
         let mut releases = Vec::with_capacity(2);
-        let mut state = PlantState::default();
+        // Published states, newest last, as far back as a stale input can reach.
+        let keep = (self.schedule.history_steps() / publish_every + 2) as usize;
+        let mut states: VecDeque<PlantState> = VecDeque::with_capacity(keep);
         for k in 0..=steps {
             if k % publish_every == 0 {
-                state = self.plant.publish_state(k, 0);
+                let state = self.plant.publish_state(k, 0);
                 if let Some(reason) = self.monitor.check(&state) {
                     return self.outcome(k, Some(Divergence { at_ns: k * t.step_ns, reason }));
                 }
                 sink.plant_state(&state);
+                if states.len() == keep {
+                    states.pop_front();
+                }
+                states.push_back(state);
             }
             if k == steps {
                 break;
@@ -105,6 +113,7 @@ impl<S: Schedule> Simulation<S> {
             releases.clear();
             self.schedule.releases(k, &mut releases);
             for r in &releases {
+                let state = *state_at(&states, r.input_step);
                 match r.loop_id {
                     LoopId::Position => {
                         let Some(pos) = &mut self.position else { continue };
@@ -118,7 +127,7 @@ impl<S: Schedule> Simulation<S> {
                         }
                     }
                     LoopId::Attitude => {
-                        let out = self.attitude.run(&state, 0);
+                        let out = self.attitude.run_at(&state, r.step, 0);
                         if let Some(sp) = &out.direct_setpoint {
                             sink.attitude_setpoint(sp);
                         }
@@ -140,6 +149,11 @@ impl<S: Schedule> Simulation<S> {
         self.outcome(steps, None)
     }
 
+    /// The schedule flown (e.g. to read what it injected).
+    pub fn schedule(&self) -> &S {
+        &self.schedule
+    }
+
     fn outcome(&self, steps: u64, divergence: Option<Divergence>) -> Outcome {
         Outcome {
             steps,
@@ -148,4 +162,10 @@ impl<S: Schedule> Simulation<S> {
             rejected_commands: self.plant.plant.rejected_commands(),
         }
     }
+}
+
+/// The newest of `states` (oldest first, never empty once the run started) published at or
+/// before `step`; the oldest kept when `step` is older than all.
+pub fn state_at(states: &VecDeque<PlantState>, step: u64) -> &PlantState {
+    states.iter().rev().find(|s| s.step <= step).unwrap_or_else(|| states.front().expect("a published state"))
 }

@@ -209,9 +209,15 @@ impl AttitudeNode {
         &self.setpoint
     }
 
-    /// One sample on `state` (its `step` decides which offered setpoints are visible).
+    /// One sample on `state`, run at the state's own step.
     pub fn run(&mut self, state: &PlantState, mono_time_ns: u64) -> AttitudeOut {
-        while self.pending.front().is_some_and(|(e, _)| *e <= state.step) {
+        self.run_at(state, state.step, mono_time_ns)
+    }
+
+    /// One sample on `state` (perhaps an old one) run at plant step `now_step`, which decides
+    /// which offered setpoints are visible.
+    pub fn run_at(&mut self, state: &PlantState, now_step: u64, mono_time_ns: u64) -> AttitudeOut {
+        while self.pending.front().is_some_and(|(e, _)| *e <= now_step) {
             self.setpoint = self.pending.pop_front().expect("checked").1;
         }
         let t_ns = state.header.sim_time_ns;

@@ -1,0 +1,220 @@
+//! `[noise]`: the timing abuse of a run. Injected faults act on a loop's cycles (in `rig run` by
+//! the process's cycle runtime, in `rig sim` and lockstep through the explicit schedule); CPU
+//! noise is real interference from burner threads beside the loops (`rig run` realtime only).
+//!
+//! Every random draw is keyed by the scenario's `seed`, the loop and the cycle index, so a run's
+//! faults are the same in every mode and every replay. The vocabulary follows PX4's failure
+//! injection: a *slow* loop (`compute_delay`), a *delayed* output (`publication_delay`), an
+//! *intermittent* loop (`drop`), a *stuck* input (`stale_input`); each can come in bursts.
+//!
+//! ```toml
+//! [noise.attitude.compute_delay]
+//! delay = { exponential = { mean_us = 300 } }
+//! pattern = { bursts = { mean_gap_ms = 400, mean_length_ms = 40 } }
+//!
+//! [noise.attitude.stale_input]
+//! cycles = 3
+//! pattern = { probability = 0.05 }
+//!
+//! [[noise.cpu]]
+//! core = 1
+//! policy = "fifo"
+//! priority = 90
+//! duty = 0.2
+//! burst_ms = 2
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+/// The `[noise]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseConfig {
+    /// Faults of the attitude loop's cycles.
+    #[serde(default)]
+    pub attitude: LoopFaults,
+    /// Faults of the position loop's cycles.
+    #[serde(default)]
+    pub position: LoopFaults,
+    /// CPU burners started beside the loops (realtime runs only; `rig sim` and lockstep ignore them).
+    #[serde(default)]
+    pub cpu: Vec<CpuNoise>,
+}
+
+impl NoiseConfig {
+    /// Whether the section asks for anything at all.
+    pub fn is_quiet(&self) -> bool {
+        self.attitude.is_empty() && self.position.is_empty() && self.cpu.is_empty()
+    }
+}
+
+/// The faults of one loop. Each kind at most once; they combine (a cycle can be slow and stale).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct LoopFaults {
+    /// *Slow*: extra computation after the law ran, busy on the loop's CPU (it occupies the loop
+    /// and can make it miss its deadline).
+    #[serde(default)]
+    pub compute_delay: Option<DelayFault>,
+    /// *Delayed*: the output is held back before it is published (the loop sleeps: transport or IO
+    /// latency, no CPU burnt). Also occupies the loop.
+    #[serde(default)]
+    pub publication_delay: Option<DelayFault>,
+    /// *Intermittent*: the cycle does not run at all (no output, the law's state does not advance).
+    #[serde(default)]
+    pub drop: Option<DropFault>,
+    /// *Stuck*: the loop reads the plant state it read `cycles` cycles ago instead of the newest.
+    #[serde(default)]
+    pub stale_input: Option<StaleFault>,
+}
+
+impl LoopFaults {
+    pub fn is_empty(&self) -> bool {
+        self.compute_delay.is_none()
+            && self.publication_delay.is_none()
+            && self.drop.is_none()
+            && self.stale_input.is_none()
+    }
+}
+
+/// An extra delay drawn per affected cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DelayFault {
+    pub delay: Distribution,
+    /// Draws are clamped to this, us (heavy tails would otherwise stall a run). Default 1 s.
+    #[serde(default = "default_max_us")]
+    pub max_us: f64,
+    #[serde(default)]
+    pub pattern: Pattern,
+    /// Active from this sim time, s (default 0).
+    #[serde(default)]
+    pub from_s: f64,
+    /// Active until this sim time, s (default: the end).
+    #[serde(default)]
+    pub until_s: Option<f64>,
+}
+
+fn default_max_us() -> f64 {
+    1e6
+}
+
+/// A dropped cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct DropFault {
+    #[serde(default)]
+    pub pattern: Pattern,
+    #[serde(default)]
+    pub from_s: f64,
+    #[serde(default)]
+    pub until_s: Option<f64>,
+}
+
+/// A stale input: the sample of `cycles` cycles ago.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StaleFault {
+    /// How many of the loop's cycles old the sample is (1..=1000).
+    pub cycles: u32,
+    #[serde(default)]
+    pub pattern: Pattern,
+    #[serde(default)]
+    pub from_s: f64,
+    #[serde(default)]
+    pub until_s: Option<f64>,
+}
+
+/// Distribution of an injected delay, us.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Distribution {
+    Fixed {
+        us: f64,
+    },
+    Uniform {
+        min_us: f64,
+        max_us: f64,
+    },
+    Exponential {
+        mean_us: f64,
+    },
+    /// Heavy-tailed: Pareto with scale `min_us` and tail index `shape` (mean infinite for
+    /// shape <= 1; `max_us` of the fault bounds it).
+    Pareto {
+        min_us: f64,
+        shape: f64,
+    },
+    /// Heavy-tailed, all moments finite: `median_us * exp(sigma N(0, 1))`.
+    LogNormal {
+        median_us: f64,
+        sigma: f64,
+    },
+}
+
+/// Which cycles a fault affects (within its `from_s..until_s` window).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Pattern {
+    /// Every cycle.
+    #[default]
+    Always,
+    /// Each cycle independently with this probability.
+    Probability(f64),
+    /// On for `length_ms` at the start of every `every_ms`.
+    Periodic { every_ms: f64, length_ms: f64 },
+    /// Random bursts: a two-state chain with mean off time `mean_gap_ms` and mean on time
+    /// `mean_length_ms` (exponential, drawn per cycle).
+    Bursts { mean_gap_ms: f64, mean_length_ms: f64 },
+}
+
+/// One CPU burner thread.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CpuNoise {
+    /// The core it is pinned to.
+    pub core: usize,
+    #[serde(default)]
+    pub policy: NoisePolicy,
+    /// SCHED_FIFO priority (1-99) for `policy = "fifo"`; compare with the loops' (plant 85,
+    /// attitude 80, position 70 by default). Must be 0 (the default) for `other`.
+    #[serde(default)]
+    pub priority: u8,
+    /// Share of the time spent burning, (0, 1].
+    pub duty: f64,
+    /// Length of one burst, ms (mean length for `random`).
+    pub burst_ms: f64,
+    #[serde(default)]
+    pub timing: BurstTiming,
+    /// 0: burn the ALU only. Otherwise stride through a buffer of this size while burning, to
+    /// evict the loops' cache lines and load the memory bus (use more than the last-level cache).
+    #[serde(default)]
+    pub memory_kib: u64,
+}
+
+/// Scheduling policy of a burner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum NoisePolicy {
+    #[default]
+    Other,
+    Fifo,
+}
+
+/// How bursts follow each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum BurstTiming {
+    /// Burst, gap, burst, ... with fixed lengths.
+    #[default]
+    Periodic,
+    /// Exponential burst and gap lengths with the same means (seeded).
+    Random,
+}
+
+impl CpuNoise {
+    /// Mean gap between bursts, ms.
+    pub fn gap_ms(&self) -> f64 {
+        self.burst_ms * (1.0 - self.duty) / self.duty
+    }
+}
