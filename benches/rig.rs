@@ -59,43 +59,12 @@ fn rig_block(extra: &str, dir: &Path) -> Option<(f64, u64, u64, f64)> {
     ))
 }
 
-/// `(p99 us, cycles over 1 ms, samples)` of one cyclictest block.
+/// `(p99 us, stalls over 1 ms, samples)` of one cyclictest block at the attitude loop's core,
+/// priority and period (`rig_processes::baseline::cyclictest`, which `rig baseline` runs too).
 fn cyclictest_block(pm_qos: bool) -> Option<(f64, u64, u64)> {
-    let out = Command::new("cyclictest")
-        .args(["-m", "-p", "80", "-i", "1000", "-a", "1", "-t", "1", "-q", "-h", "2000"])
-        .args(if pm_qos { &[][..] } else { &["--laptop"][..] })
-        .arg("-D")
-        .arg(format!("{BLOCK_S}s"))
-        .output()
-        .ok()?;
-    let text = String::from_utf8_lossy(&out.stdout);
-    let mut buckets = vec![];
-    let mut overflow = 0u64;
-    for line in text.lines() {
-        if let Some(rest) = line.strip_prefix("# Histogram Overflows:") {
-            overflow = rest.split_whitespace().next()?.parse().ok()?;
-        } else if !line.starts_with('#') {
-            let mut it = line.split_whitespace();
-            if let (Some(Ok(us)), Some(Ok(n))) = (it.next().map(str::parse::<u64>), it.next().map(str::parse::<u64>)) {
-                buckets.push((us, n));
-            }
-        }
-    }
-    let total: u64 = buckets.iter().map(|b| b.1).sum::<u64>() + overflow;
-    if total == 0 {
-        return None;
-    }
-    let mut seen = 0;
-    let mut p99 = 2000.0;
-    for (us, n) in &buckets {
-        seen += n;
-        if seen as f64 >= 0.99 * total as f64 {
-            p99 = *us as f64;
-            break;
-        }
-    }
-    let over_1ms = overflow + buckets.iter().filter(|b| b.0 > 1000).map(|b| b.1).sum::<u64>();
-    Some((p99, over_1ms, total))
+    let run =
+        rig_processes::baseline::cyclictest("attitude-ctl", 1, Some(80), 1000, BLOCK_S as f64, pm_qos.then_some(0));
+    run.latency.map(|p| (p.p99_us, run.stalls_over_1ms, p.count))
 }
 
 fn condition(name: &str, stress: bool, pm_qos: bool) {

@@ -9,8 +9,8 @@
 use std::process::Command;
 use std::time::Duration;
 
-use iceoryx2::prelude::*;
 use rig_contract::msg::{Header, PlantState, Role};
+use rig_processes::baseline::BareChannel;
 use rig_runtime::bus::Bus;
 use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
 use rig_runtime::rt::{RtRequest, apply};
@@ -35,19 +35,6 @@ fn place(core: usize) {
     }
 }
 
-fn bare_service(
-    node: &Node<ipc::Service>,
-    name: &str,
-) -> (
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, PlantState, ()>,
-    iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-) {
-    let n = ServiceName::new(name).unwrap();
-    let ps = node.service_builder(&n).publish_subscribe::<PlantState>().open_or_create().unwrap();
-    let ev = node.service_builder(&n).event().open_or_create().unwrap();
-    (ps, ev)
-}
-
 /// The subscriber side: prints the latencies of one block, one per line of `ns`.
 fn subscriber(kind: &str, id: &str) {
     place(1);
@@ -66,20 +53,12 @@ fn subscriber(kind: &str, id: &str) {
             }
         }
         _ => {
-            set_log_level(LogLevel::Error);
-            let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-            let (ps, ev) = bare_service(&node, id);
-            let sub = ps.subscriber_builder().create().unwrap();
-            let listener = ev.listener_builder().create().unwrap();
+            let channel = BareChannel::open(id).unwrap();
+            let sub = channel.subscriber().unwrap();
             println!("ready");
             while (lat.len() as u64) < MESSAGES {
-                if listener.timed_wait(|_| {}, Duration::from_secs(5)).unwrap_or(0) == 0 {
-                    break;
-                }
-                let now = monotonic_ns();
-                while let Ok(Some(s)) = sub.receive() {
-                    lat.push(now.saturating_sub(s.payload().header.mono_time_ns));
-                }
+                let Some(now) = sub.wait(Duration::from_secs(5)) else { break };
+                sub.drain(|m| lat.push(now.saturating_sub(m.header.mono_time_ns)));
             }
         }
     }
@@ -106,15 +85,11 @@ fn block(kind: &str, n: usize) -> Vec<u64> {
             Box::new(move |m: &PlantState| p.publish(m).unwrap())
         }
         _ => {
-            let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-            let (ps, ev) = bare_service(&node, &id);
-            let p = ps.publisher_builder().create().unwrap();
-            let notifier = ev.notifier_builder().create().unwrap();
-            let keep = node;
+            let channel = BareChannel::open(&id).unwrap();
+            let p = channel.publisher().unwrap();
             Box::new(move |m: &PlantState| {
-                let _ = &keep;
-                p.send_copy(*m).unwrap();
-                notifier.notify().unwrap();
+                let _ = &channel;
+                p.send(m).unwrap();
             })
         }
     };

@@ -16,6 +16,7 @@ use rig_processes::launcher::{self, RunRequest};
 use rig_processes::report;
 use rig_recorder::{McapSink, TimeBase};
 use rig_sim::Simulation;
+use rig_sim::schedule::LoopId;
 
 /// The scenario `rig sim` runs when given none (the same file as `scenarios/default.toml`).
 const DEFAULT_SCENARIO: &str = include_str!("../scenarios/default.toml");
@@ -67,6 +68,22 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let output = output.unwrap_or_else(|| input.with_extension("recovered.mcap"));
             let n = report::recover(&input, &output)?;
             println!("{n} messages recovered into {}", output.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Noise(a) => {
+            rig_processes::noise::main(&load(a.scenario.as_deref())?, &a)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Baseline(a) => {
+            let scenario = load(a.scenario.as_deref())?;
+            let about = rig_processes::baseline::estimated_seconds(&scenario, a.seconds);
+            eprintln!("rig baseline: {} s per part, about {about:.0} s in all", a.seconds);
+            let b = rig_processes::baseline::measure(&scenario, a.seconds)?.baseline;
+            print!("{}", rig_processes::baseline::render(&b));
+            if let Some(json) = a.json {
+                std::fs::write(&json, serde_json::to_string_pretty(&b)? + "\n")
+                    .with_context(|| format!("cannot write {}", json.display()))?;
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Doctor => {
@@ -127,6 +144,7 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         run_id: args.run_id.clone(),
         process_bin: args.process_bin.clone(),
         verbose: true,
+        baseline_seconds: args.baseline.then_some(args.baseline_seconds),
     };
     let report = launcher::run(&req)?;
     if let Some(summary) = &report.summary {
@@ -158,6 +176,9 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
             args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
         scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with --duration {d})"))?;
     }
+    if let Some(note) = rig_processes::noise::ignored_note(&scenario, "rig sim") {
+        eprintln!("rig: note: {note}");
+    }
     let out_dir = args.out.clone().unwrap_or_else(|| default_run_dir(&scenario.name));
     std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create the run folder {}", out_dir.display()))?;
     let json_path = args.json.clone().unwrap_or_else(|| out_dir.join("summary.json"));
@@ -175,6 +196,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         let mut log = McapSink::new(std::io::BufWriter::new(file), TimeBase::Sim { start_utc_ns })
             .with_context(|| format!("cannot write the log {}", path.display()))?;
         log.metadata(report::RUN_METADATA, report::run_metadata(&scenario, "sim", "sim"))?;
+        log.metadata(report::NOISE_METADATA, report::noise_metadata(&scenario))?;
         let outcome =
             fly(&scenario, replay.as_ref().map(|r| r.1.clone()), &mut rig_contract::sink::Tee(&mut builder, &mut log));
         if let Some(d) = &outcome.divergence {
@@ -215,7 +237,19 @@ fn fly(
 ) -> rig_sim::Outcome {
     match schedule {
         Some(r) => Simulation::with_schedule(s, r).run(sink),
-        None => Simulation::new(s).run(sink),
+        None => {
+            let mut sim = Simulation::new(s);
+            let outcome = sim.run(sink);
+            for (name, id) in [("position", LoopId::Position), ("attitude", LoopId::Attitude)] {
+                if let Some(st) = sim.schedule().stats(id) {
+                    eprintln!(
+                        "injected into the {name} loop: {} of {} cycles dropped, {} skipped, {} stale, {} delayed; {} deadline misses",
+                        st.dropped, st.cycles, st.skipped, st.stale, st.delayed, st.deadline_misses
+                    );
+                }
+            }
+            outcome
+        }
     }
 }
 
@@ -262,6 +296,11 @@ enum Command {
     Sim(SimArgs),
     /// What this machine allows for real-time runs, and what to change.
     Doctor,
+    /// The machine's floor in the rig's conditions: wake latency on each loop's core at its
+    /// priority and period (and cyclictest's), event round trips, the bare iceoryx2 channel.
+    Baseline(BaselineArgs),
+    /// Burn CPU as the scenario's [[noise.cpu]] entries say (`rig run` starts it in realtime mode).
+    Noise(rig_processes::noise::NoiseArgs),
     /// A run's summary from its log alone (the estimators the run used live).
     Report {
         /// The run's run.mcap.
@@ -330,6 +369,26 @@ struct RunArgs {
     /// executable's subcommands.
     #[arg(long)]
     process_bin: Option<PathBuf>,
+    /// Measure the machine's floor (as `rig baseline`) in a block before the flight and one
+    /// after; the log and the summary get it and each loop's wake latency as a ratio to it.
+    #[arg(long)]
+    baseline: bool,
+    /// With --baseline: seconds per part of each block.
+    #[arg(long, default_value_t = 3.0, requires = "baseline")]
+    baseline_seconds: f64,
+}
+
+#[derive(clap::Args)]
+struct BaselineArgs {
+    /// Scenario file (TOML) whose placement, periods and PM QoS setting to measure. Default: the
+    /// built-in default scenario.
+    scenario: Option<PathBuf>,
+    /// Seconds per part (each round of wake probes, of cyclictest, each round trip, the channel).
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+    /// Also write the result as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 fn parse_mode(s: &str) -> Result<RunMode, String> {

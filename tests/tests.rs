@@ -1,9 +1,11 @@
 //! Integration tests of the rig, grouped by topic (one target, so they build once).
 
+mod baseline;
 mod common;
 mod determinism;
 mod faults;
 mod log;
+mod noise;
 mod rig;
 mod scenario_errors;
 mod schedule;

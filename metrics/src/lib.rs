@@ -15,6 +15,7 @@
 //! assert!(summary.saturation.share >= 0.0);
 //! ```
 
+pub mod baseline;
 pub mod render;
 pub mod timing;
 
@@ -86,6 +87,10 @@ pub struct Summary {
     pub timing: Option<timing::TimingSummary>,
     /// Wall-clock figures: the only fields that differ between identical runs.
     pub wall: Option<Wall>,
+    /// `rig run --baseline`: each loop's wake latency against the machine's floor, measured in
+    /// blocks before and after the flight (`null` otherwise; absent in older summaries).
+    #[serde(default)]
+    pub baseline: Option<baseline::BaselineComparison>,
 }
 
 /// Tracking of one axis against its reference.
@@ -337,6 +342,7 @@ impl SummaryBuilder {
             mode: "sim".to_string(),
             timing: None,
             wall: None,
+            baseline: None,
         }
     }
 

@@ -95,6 +95,16 @@ pub fn render(s: &Summary) -> String {
                 100.0 * p.max_steal_share,
                 100.0 * p.max_busy_share
             );
+            if p.injected.any() {
+                let _ = writeln!(
+                    o,
+                    "  injected: {} dropped, {} stale, {} delayed cycles; delay {}",
+                    p.injected.dropped_cycles,
+                    p.injected.stale_cycles,
+                    p.injected.delayed_cycles,
+                    pct(&p.injected.delay)
+                );
+            }
             if p.spin_overruns > 0 {
                 let _ = writeln!(
                     o,
@@ -114,6 +124,34 @@ pub fn render(s: &Summary) -> String {
         }
         for w in &t.warnings {
             let _ = writeln!(o, "warning: {w}");
+        }
+    }
+    if let Some(b) = &s.baseline {
+        let _ = writeln!(
+            o,
+            "wake latency against the machine's floor ({} blocks of {} s per part, before and after the flight):",
+            b.blocks, b.seconds_per_part
+        );
+        if b.loops.is_empty() {
+            let _ = writeln!(o, "  no loop of this run recorded wake latencies to compare");
+        }
+        for (name, l) in &b.loops {
+            let x = |r: Option<f64>| r.map_or_else(|| "-".into(), |r| format!("{r:.2}x"));
+            let prio = l.floor.priority.map_or_else(|| "SCHED_OTHER".into(), |p| format!("FIFO {p}"));
+            let _ = writeln!(
+                o,
+                "  {name:<13} p50 {:.1} us = {} floor {:.1}; p99 {:.1} us = {} floor {:.1}  ({}, core {}, {prio}, n={}, {} stalls > 1 ms)",
+                l.loop_p50_us,
+                x(l.p50_ratio),
+                l.floor.latency.p50_us,
+                l.loop_p99_us,
+                x(l.p99_ratio),
+                l.floor.latency.p99_us,
+                l.floor.source,
+                l.floor.core,
+                l.floor.latency.count,
+                l.floor.stalls_over_1ms
+            );
         }
     }
     match &s.divergence {

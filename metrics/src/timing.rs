@@ -40,6 +40,15 @@ impl NsHistogram {
     pub fn record(&mut self, ns: u64) {
         self.0.saturating_record(ns.max(1));
     }
+    /// Records `count` samples of `ns` (a histogram bucket of another tool).
+    pub fn record_n(&mut self, ns: u64, count: u64) {
+        self.0.saturating_record_n(ns.max(1), count);
+    }
+    /// Adds every sample of `other` (pooling blocks).
+    pub fn add(&mut self, other: &NsHistogram) {
+        // Same bounds and precision on both sides: the addition cannot fail.
+        let _ = self.0.add(&other.0);
+    }
     pub fn len(&self) -> u64 {
         self.0.len()
     }
@@ -358,6 +367,17 @@ mod tests {
         assert!((p.p50_us - 50.0).abs() < 0.1 && (p.max_us - 100.0).abs() < 0.1, "{p:?}");
         assert!(p.warning.unwrap().contains("only 100 samples"));
         assert_eq!(h.count_above(90_000), 10);
+    }
+
+    #[test]
+    fn buckets_and_pooled_histograms_count_every_sample() {
+        let (mut a, mut b) = (NsHistogram::default(), NsHistogram::default());
+        a.record_n(10_000, 90);
+        b.record_n(2_000_000, 10);
+        a.add(&b);
+        let p = a.percentiles();
+        assert_eq!((p.count, a.count_above(1_000_000)), (100, 10));
+        assert!((p.p50_us - 10.0).abs() < 0.1 && (p.max_us - 2000.0).abs() < 2.0, "{p:?}");
     }
 
     #[test]

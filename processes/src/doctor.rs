@@ -112,13 +112,37 @@ pub fn report() -> String {
             format!(" ({}): the next `rig run` cleans their resources", dead.join(", "))
         }
     );
-    let stress = std::process::Command::new("stress-ng").arg("--version").output().is_ok();
+    let stress = std::process::Command::new("stress-ng").arg("--version").output().ok();
     let cyclictest = std::process::Command::new("cyclictest").arg("--help").output().is_ok();
     let _ = writeln!(
         o,
         "stress-ng: {}; cyclictest: {}",
-        if stress { "installed" } else { "not installed (scripts/setup.sh)" },
+        match stress {
+            Some(out) => format!(
+                "installed{}",
+                stress_ng_version(&String::from_utf8_lossy(&out.stdout))
+                    .map_or(String::new(), |v| format!(" (version {v})"))
+            ),
+            None => "not installed (scripts/setup.sh)".into(),
+        },
         if cyclictest { "installed" } else { "not installed (scripts/setup.sh)" }
     );
     o
+}
+
+/// The version in `stress-ng --version`'s line (`stress-ng, version 0.15.06 (gcc ...)`).
+fn stress_ng_version(out: &str) -> Option<&str> {
+    let mut words = out.split_whitespace();
+    words.find(|w| *w == "version")?;
+    words.next()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn reads_the_stress_ng_version() {
+        let line = "stress-ng, version 0.15.06 (gcc 12.2.0, x86_64 Linux 6.1.0) \u{1f4bb}\n";
+        assert_eq!(super::stress_ng_version(line), Some("0.15.06"));
+        assert_eq!(super::stress_ng_version("stress-ng"), None);
+    }
 }

@@ -18,6 +18,8 @@ use rig_runtime::clock::monotonic_ns;
 use rig_runtime::signal;
 use rig_runtime::supervise::{Supervisor, describe};
 
+use crate::noise::{self, NoiseProcess};
+
 /// What `rig run` was asked.
 #[derive(Debug, Clone)]
 pub struct RunRequest {
@@ -28,6 +30,9 @@ pub struct RunRequest {
     pub process_bin: Option<PathBuf>,
     /// Print progress lines.
     pub verbose: bool,
+    /// `--baseline`: measure the machine's floor in a block of this many seconds per part before
+    /// the flight and another after it (see [`crate::baseline`]).
+    pub baseline_seconds: Option<f64>,
 }
 
 /// How a run ended.
@@ -76,23 +81,44 @@ fn command_for(req: &RunRequest, role: Role, scenario_path: &Path, run_id: &str)
     Ok(cmd)
 }
 
+/// `rig noise SCENARIO` (or `DIR/rig-noise SCENARIO` with `--process-bin DIR`).
+fn noise_command(req: &RunRequest, scenario_path: &Path) -> Result<Command> {
+    let mut cmd = match &req.process_bin {
+        Some(dir) => Command::new(dir.join("rig-noise")),
+        None => {
+            let mut c = Command::new(std::env::current_exe().context("cannot find the rig executable")?);
+            c.arg(noise::NAME);
+            c
+        }
+    };
+    cmd.arg(scenario_path);
+    Ok(cmd)
+}
+
 fn new_run_id() -> String {
     let t = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
     format!("{:08x}", (t ^ (u64::from(std::process::id()) << 32)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32)
-}
-
-/// Writes a PM QoS CPU latency request; it holds while the returned file is open.
-fn hold_cpu_dma_latency(us: u32) -> std::io::Result<std::fs::File> {
-    use std::io::Write;
-    let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency")?;
-    f.write_all(&(us as i32).to_ne_bytes())?;
-    Ok(f)
 }
 
 /// Runs a whole rig.
 pub fn run(req: &RunRequest) -> Result<RunReport> {
     signal::install();
     let s = &req.scenario;
+    // CPU noise: realtime runs only; every burner's core must exist before anything starts.
+    let with_noise = s.rig.mode == RunMode::Realtime && !s.noise.cpu.is_empty();
+    let noise_warnings = if with_noise {
+        noise::check_cores(&s.noise.cpu, noise::online_cores())
+            .map_err(|e| anyhow::anyhow!("scenario `{}`: {e}", s.name))?;
+        noise::warnings_for(s)
+    } else {
+        if let Some(note) = noise::ignored_note(s, "lockstep runs") {
+            eprintln!("rig: note: {note}");
+        }
+        vec![]
+    };
+    for w in &noise_warnings {
+        eprintln!("rig: warning: {w}");
+    }
     std::fs::create_dir_all(&req.out_dir)
         .with_context(|| format!("cannot create the run folder {}", req.out_dir.display()))?;
     let scenario_path = req.out_dir.join("scenario.toml");
@@ -122,7 +148,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
 
     // PM QoS: the request holds while the file stays open (the kernel drops it when we exit).
     let _pm_qos = match s.rig.cpu_dma_latency_us {
-        Some(us) => match hold_cpu_dma_latency(us) {
+        Some(us) => match rig_runtime::rt::hold_cpu_dma_latency(us) {
             Ok(f) => {
                 event(event_kind::REALTIME_SETTINGS, 1, &format!("holding /dev/cpu_dma_latency at {us} us"));
                 Some(f)
@@ -136,6 +162,11 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
                 None
             }
         },
+        None => None,
+    };
+    // `--baseline`: the floor before the flight, before any process of the run is started.
+    let baseline_before = match req.baseline_seconds {
+        Some(seconds) => Some(crate::baseline::before_flight(s, seconds, req.verbose)?),
         None => None,
     };
     let mut sup = Supervisor::default();
@@ -187,9 +218,44 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         return Err(e);
     }
 
+    // CPU noise once the rig is ready: its burners placed, then burning from the run's t0.
+    let mut noise_proc = None;
+    if with_noise {
+        for w in &noise_warnings {
+            event(event_kind::WARNING, 2, w);
+        }
+        let ready = noise_command(req, &scenario_path)
+            .and_then(|cmd| NoiseProcess::spawn(cmd).with_context(|| format!("cannot start {}", noise::NAME)))
+            .and_then(|mut p| p.wait_ready(startup).map(|said| (p, said)));
+        match ready {
+            Ok((p, said)) => {
+                for line in &said {
+                    let (level, text) = noise::classify(line);
+                    if level >= 2 {
+                        eprintln!("rig: warning: {text}");
+                    } else if req.verbose {
+                        eprintln!("rig: {text}");
+                    }
+                    event(if level >= 2 { event_kind::WARNING } else { event_kind::STARTED }, level, text);
+                }
+                noise_proc = Some(p);
+            }
+            Err(e) => {
+                sup.stop_all(&STOP_ORDER, Duration::from_millis(500));
+                return Err(e);
+            }
+        }
+    }
+
     // One time origin for every loop, a little ahead so each is waiting when it comes.
     let t0_mono_ns = monotonic_ns() + 50_000_000;
     let t0_utc_ns = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64) + 50_000_000;
+    if let Some(p) = &mut noise_proc
+        && let Err(e) = p.start(t0_mono_ns)
+    {
+        sup.stop_all(&STOP_ORDER, Duration::from_millis(500));
+        return Err(e);
+    }
     control.publish(&RunControl {
         command: control::START,
         layout_version: LAYOUT_VERSION,
@@ -226,6 +292,12 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
                 report.failures.push(what);
             }
         }
+        if let Some(status) = noise_proc.as_mut().and_then(NoiseProcess::poll) {
+            let what = format!("{} exited: {}", noise::NAME, describe(status));
+            eprintln!("rig: {what}");
+            event(event_kind::PROCESS_EXIT, 3, &what);
+            report.failures.push(what);
+        }
         if !report.failures.is_empty() {
             // Let the plant's watchdog and failsafe act, and be recorded, before stopping.
             let until = Instant::now() + grace;
@@ -241,6 +313,22 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         if begin.elapsed() > budget {
             report.failures.push(format!("the run did not end within {} s", budget.as_secs()));
             break;
+        }
+    }
+    // The noise first, so the loops stop and the recorder drains without it.
+    if let Some(p) = &mut noise_proc {
+        let (status, said) = p.stop(Duration::from_secs(2));
+        for line in &said {
+            if req.verbose {
+                eprintln!("rig: {line}");
+            }
+            event(event_kind::STOPPING, 1, line);
+        }
+        if let Some(st) = status
+            && !st.success()
+            && !report.failures.iter().any(|f| f.starts_with(noise::NAME))
+        {
+            report.failures.push(format!("{} did not stop cleanly: {}", noise::NAME, describe(st)));
         }
     }
     let _ =
@@ -264,6 +352,12 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         && !st.success()
     {
         report.failures.push(format!("recorder exited: {}", describe(st)));
+    }
+    // `--baseline`: the floor after the flight, with every process stopped; into the log and summary.
+    if let Some(before) = &baseline_before
+        && !report.interrupted
+    {
+        crate::baseline::after_flight(s, before, &req.out_dir, req.verbose);
     }
     let summary_path = req.out_dir.join("summary.json");
     if let Ok(text) = std::fs::read_to_string(&summary_path) {

@@ -1,15 +1,17 @@
 //! The rig's processes. Each role wires one node of `rig_sim::nodes` (the same logic `rig sim`
 //! runs) to the bus and a clock: [`plant`], [`controller`] (attitude and position), [`recorder`];
-//! [`launcher`] starts, supervises and stops them.
+//! [`launcher`] starts, supervises and stops them; [`noise`] burns CPU beside them.
 //!
 //! Every process is started by `rig <role> --run-id ID --scenario FILE` or by its standalone
 //! binary (`rig-plant`, `rig-attitude-ctl`, `rig-position-ctl`, `rig-recorder`).
 
+pub mod baseline;
 pub mod common;
 pub mod controller;
 pub mod doctor;
 pub mod inject;
 pub mod launcher;
+pub mod noise;
 pub mod plant;
 pub mod plots;
 pub mod recorder;

@@ -211,6 +211,13 @@ pub fn report(path: &Path) -> Result<Report> {
     if mode != "sim" {
         s.timing = Some(timing.finish());
     }
+    // `rig run --baseline`: each loop against the floor the log carries.
+    if let Some(meta) = log.metadata.get(crate::baseline::BASELINE_METADATA)
+        && let Some(floors) = crate::baseline::floors_from_metadata(meta)
+            .with_context(|| format!("{}: `{}`", path.display(), crate::baseline::BASELINE_METADATA))?
+    {
+        s.baseline = s.timing.as_ref().map(|t| rig_metrics::baseline::compare(&floors, t));
+    }
     Ok(Report { summary: s, finished: log.finished, cut_short: log.cut_short })
 }
 
@@ -249,10 +256,41 @@ pub fn plots(path: &Path) -> Result<Vec<std::path::PathBuf>> {
 pub fn recover(input: &Path, output: &Path) -> Result<usize> {
     let bytes = read_log_file(input)?;
     let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    let mut note = BTreeMap::new();
+    note.insert("from".into(), input.display().to_string());
+    note.insert("was_finished".into(), log.finished.to_string());
+    note.insert("cut_short".into(), log.cut_short.clone().unwrap_or_default());
+    write_log(&log, output, concat!("rig ", env!("CARGO_PKG_VERSION"), " (recovered)"), &[("rig.recovered", note)])?;
+    Ok(log.messages.len())
+}
+
+/// Adds the metadata record `name` to a finished log (replacing one of that name): the log is
+/// rewritten whole into a file beside it, which then replaces it, so no reader sees half a file.
+/// An unfinished log (a killed recorder's) is left as it is: `rig recover` it first.
+pub fn add_metadata(path: &Path, name: &str, entries: BTreeMap<String, String>) -> Result<()> {
+    let bytes = read_log_file(path)?;
+    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    if !log.finished || log.cut_short.is_some() {
+        bail!(
+            "{} was not finished (was the recorder killed?): left as it is, without `{name}` (`rig recover` writes it complete)",
+            path.display()
+        );
+    }
+    let part = path.with_extension("mcap.part");
+    if let Err(e) = write_log(&log, &part, concat!("rig ", env!("CARGO_PKG_VERSION")), &[(name, entries)]) {
+        let _ = std::fs::remove_file(&part);
+        return Err(e);
+    }
+    std::fs::rename(&part, path).with_context(|| format!("cannot replace {}", path.display()))
+}
+
+/// Writes `log` whole to `output`: its channels, messages and metadata, then the `extra` records
+/// (which replace the log's records of the same name).
+fn write_log(log: &Log, output: &Path, library: &str, extra: &[(&str, BTreeMap<String, String>)]) -> Result<()> {
     let file = std::fs::File::create(output).with_context(|| format!("cannot create {}", output.display()))?;
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
-        .library(concat!("rig ", env!("CARGO_PKG_VERSION"), " (recovered)"))
+        .library(library)
         .create(std::io::BufWriter::new(file))
         .with_context(|| format!("cannot write {}", output.display()))?;
     let mut ids = BTreeMap::new();
@@ -273,15 +311,15 @@ pub fn recover(input: &Path, output: &Path) -> Result<usize> {
         )?;
     }
     for (name, meta) in &log.metadata {
-        w.write_metadata(&mcap::records::Metadata { name: name.clone(), metadata: meta.clone() })?;
+        if !extra.iter().any(|(n, _)| n == name) {
+            w.write_metadata(&mcap::records::Metadata { name: name.clone(), metadata: meta.clone() })?;
+        }
     }
-    let mut note = BTreeMap::new();
-    note.insert("from".into(), input.display().to_string());
-    note.insert("was_finished".into(), log.finished.to_string());
-    note.insert("cut_short".into(), log.cut_short.clone().unwrap_or_default());
-    w.write_metadata(&mcap::records::Metadata { name: "rig.recovered".into(), metadata: note })?;
+    for (name, meta) in extra {
+        w.write_metadata(&mcap::records::Metadata { name: name.to_string(), metadata: meta.clone() })?;
+    }
     w.finish().with_context(|| format!("cannot finish {}", output.display()))?;
-    Ok(log.messages.len())
+    Ok(())
 }
 
 /// `rig report --compare`: runs side by side in one table (Markdown) and overlaid plots, written

@@ -154,6 +154,16 @@ fn prefault_stack(kib: usize) {
     touch(kib * 1024);
 }
 
+/// Writes a PM QoS CPU latency request to `/dev/cpu_dma_latency` (what cyclictest does with 0
+/// unless `--laptop`); it holds while the returned file stays open, and the kernel drops it when
+/// the file closes (or the process exits). Needs root.
+pub fn hold_cpu_dma_latency(us: u32) -> std::io::Result<std::fs::File> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency")?;
+    f.write_all(&(us as i32).to_ne_bytes())?;
+    Ok(f)
+}
+
 /// A human summary of the machine's real-time limits (used by `rig doctor`).
 pub fn limits_report() -> String {
     let mut s = String::new();

@@ -54,26 +54,33 @@ pub fn describe(status: ExitStatus) -> String {
     }
 }
 
+/// Makes the process `cmd` starts a child of the rig: in its own process group (a terminal's
+/// Ctrl-C reaches only the launcher) and sent SIGTERM when the calling process dies. For children
+/// that are not one of the run's roles (the [`Supervisor`] does it for those).
+pub fn tie_to_parent(cmd: &mut Command) {
+    let parent = std::process::id() as libc::pid_t;
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::setpgid(0, 0) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The parent may have died between fork and prctl.
+            if libc::getppid() != parent {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+}
+
 impl Supervisor {
     /// Starts `cmd` as `role`.
     pub fn spawn(&mut self, role: Role, mut cmd: Command) -> std::io::Result<u32> {
-        let parent = std::process::id() as libc::pid_t;
-        // SAFETY: only async-signal-safe calls between fork and exec.
-        unsafe {
-            cmd.pre_exec(move || {
-                if libc::setpgid(0, 0) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                // The parent may have died between fork and prctl.
-                if libc::getppid() != parent {
-                    libc::_exit(1);
-                }
-                Ok(())
-            });
-        }
+        tie_to_parent(&mut cmd);
         let child = cmd.spawn()?;
         let pid = child.id();
         self.children.push(Supervised { role, child, status: None });
