@@ -86,6 +86,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::Sweep(a) => sweep(a),
         Command::Doctor => {
             print!("{}", rig_processes::doctor::report());
             Ok(ExitCode::SUCCESS)
@@ -338,6 +339,9 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Fly a matrix of runs (controllers x noise levels x uncertainty cases x seeds) and write its
+    /// table and plots.
+    Sweep(SweepArgs),
     /// Check scenario files without running them.
     Check {
         /// Scenario files.
@@ -397,6 +401,67 @@ fn parse_mode(s: &str) -> Result<RunMode, String> {
         "lockstep" => Ok(RunMode::Lockstep),
         other => Err(format!("`{other}` is not a mode: use realtime or lockstep")),
     }
+}
+
+#[derive(clap::Args)]
+struct SweepArgs {
+    /// The sweep file (TOML): see `sweeps/` and README#sweeps.
+    sweep: PathBuf,
+    /// Output folder (default: runs/<UTC time>-sweep-<name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Runs in flight at once (default: the file's `jobs`, 0 = one per core; realtime: always 1).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// `sim`, `lockstep` or `realtime`; overrides the file's.
+    #[arg(long, value_parser = parse_sweep_mode)]
+    mode: Option<rig_sweep::SweepMode>,
+    /// Simulated duration of every run, s; overrides the file's.
+    #[arg(long)]
+    duration: Option<f64>,
+}
+
+fn parse_sweep_mode(s: &str) -> Result<rig_sweep::SweepMode, String> {
+    match s {
+        "sim" => Ok(rig_sweep::SweepMode::Sim),
+        "lockstep" => Ok(rig_sweep::SweepMode::Lockstep),
+        "realtime" => Ok(rig_sweep::SweepMode::Realtime),
+        other => Err(format!("`{other}` is not a sweep mode: use sim, lockstep or realtime")),
+    }
+}
+
+fn sweep(a: SweepArgs) -> Result<ExitCode> {
+    let name = rig_sweep::SweepFile::load(&a.sweep)?.name;
+    let out_dir = a.out.unwrap_or_else(|| default_run_dir(&format!("sweep-{name}")));
+    let opts = rig_sweep::SweepOptions { out_dir: out_dir.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
+    let stop = rig_runtime_stop();
+    let o = rig_sweep::sweep(&a.sweep, &opts, &|| stop.load(std::sync::atomic::Ordering::Relaxed))?;
+    print!("{}", o.table_md);
+    println!(
+        "\n{} runs in {:.1} s ({:.2} runs/s, {} at a time): {} diverged, {} failed{}",
+        o.runs,
+        o.elapsed_s,
+        o.throughput,
+        o.jobs,
+        o.diverged,
+        o.failed,
+        if o.interrupted { "; interrupted: the table has the runs made so far" } else { "" }
+    );
+    for f in &o.files {
+        println!("wrote {}", f.display());
+    }
+    Ok(if o.interrupted {
+        ExitCode::from(130)
+    } else if o.failed > 0 {
+        ExitCode::from(3)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// Ctrl-C ends a sweep after the runs in flight (rig runs in flight stop too).
+fn rig_runtime_stop() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    rig_runtime::signal::install()
 }
 
 #[derive(clap::Args, Default)]

@@ -9,4 +9,5 @@ mod noise;
 mod rig;
 mod scenario_errors;
 mod schedule;
+mod sweep;
 mod thesis;

@@ -13,7 +13,8 @@ use rig_recorder::read::Log;
 static FONT: &[u8] = include_bytes!("../fonts/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
 
-fn fonts() {
+/// Registers the bundled font as `sans-serif` (once); call before drawing text.
+pub fn fonts() {
     REGISTER.call_once(|| {
         // Registration only fails for a broken font file, which this is not.
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);

@@ -1,0 +1,289 @@
+//! The sweep file: a base scenario and the axes of a matrix of runs.
+//!
+//! ```toml
+//! name = "pid-vs-csmc"
+//! base = "../scenarios/default.toml"     # relative to this file
+//! mode = "sim"                           # sim | lockstep | realtime
+//! duration_s = 10.0                      # optional: overrides the base's
+//! seeds = 3                              # seeds 1..=3, or a list: [1, 7, 42]
+//! jobs = 0                               # parallel runs; 0: one per core (realtime: always 1)
+//!
+//! [uncertainty]                          # the notes' corners, or Monte Carlo in Table 7.1's box
+//! corners = ["nominal", "worst"]         # or: monte_carlo = { draws = 16, seed = 7 }
+//!
+//! [plot]
+//! x = "noise"                            # the axis whose `level` is on the x axis
+//! series = "controller"                  # one curve per value of this axis
+//!
+//! [[axis]]
+//! name = "controller"
+//! [[axis.values]]
+//! name = "PID"
+//! from = "../scenarios/pid-table-7.3-worst.toml"   # copy these parts of another scenario
+//! take = ["attitude", "position"]
+//! [[axis.values]]
+//! name = "CSMC"                          # the base as it is
+//!
+//! [[axis]]
+//! name = "noise"
+//! [[axis.values]]
+//! name = "none"
+//! level = 0
+//! [[axis.values]]
+//! name = "slow"
+//! level = 1
+//! [axis.values.set]                      # dotted path = value, replacing what is there
+//! "noise.attitude.compute_delay" = { delay = { exponential = { mean_us = 300 } } }
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// A whole sweep file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepFile {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// The scenario every cell starts from, relative to the sweep file.
+    pub base: PathBuf,
+    #[serde(default)]
+    pub mode: SweepMode,
+    /// Overrides the base's duration, s.
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+    #[serde(default)]
+    pub seeds: Seeds,
+    /// Runs in flight at once; 0: one per core. Realtime runs always go one at a time.
+    #[serde(default)]
+    pub jobs: usize,
+    #[serde(default)]
+    pub uncertainty: UncertaintySpec,
+    /// The axes of the matrix, in order.
+    #[serde(default)]
+    pub axis: Vec<Axis>,
+    #[serde(default)]
+    pub plot: PlotSpec,
+    /// The plant axis whose tracking the table reports (`x`, `y`, `z`, `roll`, `pitch`, `yaw`).
+    #[serde(default = "default_track")]
+    pub track: String,
+}
+
+fn default_track() -> String {
+    "x".into()
+}
+
+/// How each cell is flown.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SweepMode {
+    /// `rig sim`: in-process, as fast as the CPU allows, in parallel.
+    #[default]
+    Sim,
+    /// `rig run --mode lockstep`: the processes, bit for bit `rig sim`; in parallel.
+    Lockstep,
+    /// `rig run`: the processes on the wall clock, one run at a time.
+    Realtime,
+}
+
+impl SweepMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sim => "sim",
+            Self::Lockstep => "lockstep",
+            Self::Realtime => "realtime",
+        }
+    }
+}
+
+/// The seeds of every cell.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Seeds {
+    /// Seeds `1..=n`.
+    Count(u64),
+    List(Vec<u64>),
+}
+
+impl Default for Seeds {
+    fn default() -> Self {
+        Self::Count(1)
+    }
+}
+
+impl Seeds {
+    pub fn list(&self) -> Vec<u64> {
+        match self {
+            Self::Count(n) => (1..=*n).collect(),
+            Self::List(v) => v.clone(),
+        }
+    }
+}
+
+/// The uncertainty cases of every cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct UncertaintySpec {
+    /// Fixed cases (notes, "Uncertainty and disturbance"); `base` keeps the base scenario's values.
+    #[serde(default)]
+    pub corners: Vec<Corner>,
+    /// Seeded uniform draws inside Table 7.1's box.
+    #[serde(default)]
+    pub monte_carlo: Option<MonteCarlo>,
+}
+
+/// A fixed uncertainty case.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Corner {
+    /// The base scenario's own plant and disturbances.
+    Base,
+    /// Nominal parameters, no disturbance.
+    Nominal,
+    /// Nominal parameters, `d1 = 0.2`, `d2 = 1`.
+    NominalDisturbance,
+    /// `m = 0.5, l = 0.3, Jx = Jy = 0.02, d1 = -0.3, d2 = +0.5`.
+    Light,
+    /// `m = 1.5, l = 0.2, Jx = Jy = 0.08, d1 = +0.7, d2 = +1.5`.
+    Worst,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MonteCarlo {
+    pub draws: u32,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// One axis of the matrix.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Axis {
+    pub name: String,
+    pub values: Vec<AxisValue>,
+}
+
+/// One value of an axis: what it changes in the base scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisValue {
+    pub name: String,
+    /// Where the value sits on the plots' x axis (default: its index).
+    #[serde(default)]
+    pub level: Option<f64>,
+    /// Another scenario file (relative to the sweep file) to copy the `take` parts from.
+    #[serde(default)]
+    pub from: Option<PathBuf>,
+    /// Dotted paths copied from `from` (replacing, or removing when `from` has none).
+    #[serde(default)]
+    pub take: Vec<String>,
+    /// Dotted path to value, each replacing what the scenario has there (applied after `take`).
+    #[serde(default)]
+    pub set: toml::Table,
+}
+
+/// Which axes the plots use.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct PlotSpec {
+    /// Default: the last axis.
+    #[serde(default)]
+    pub x: Option<String>,
+    /// Default: the first axis other than `x`.
+    #[serde(default)]
+    pub series: Option<String>,
+}
+
+/// A sweep file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: {message}")]
+pub struct SweepError {
+    pub file: String,
+    pub message: String,
+}
+
+impl SweepFile {
+    /// Reads and checks a sweep file.
+    pub fn load(path: &Path) -> Result<Self, SweepError> {
+        let file = path.display().to_string();
+        let err = |message: String| SweepError { file: file.clone(), message };
+        let src = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read it: {e}")))?;
+        let s: Self = toml::from_str(&src).map_err(|e| {
+            let line = e.span().map(|sp| src[..sp.start.min(src.len())].matches('\n').count() + 1);
+            let message = e.message().to_string();
+            match line {
+                Some(l) => SweepError { file: format!("{file}:{l}"), message },
+                None => err(message),
+            }
+        })?;
+        s.check().map_err(err)?;
+        Ok(s)
+    }
+
+    fn check(&self) -> Result<(), String> {
+        if self.name.trim().is_empty() {
+            return Err("name: must not be empty".into());
+        }
+        if self.seeds.list().is_empty() {
+            return Err("seeds: at least one".into());
+        }
+        if let Some(d) = self.duration_s
+            && !(d.is_finite() && d > 0.0)
+        {
+            return Err(format!("duration_s: must be > 0 (got {d})"));
+        }
+        if let Some(mc) = &self.uncertainty.monte_carlo
+            && mc.draws == 0
+        {
+            return Err("uncertainty.monte_carlo.draws: at least one".into());
+        }
+        let mut names = std::collections::BTreeSet::new();
+        for (i, a) in self.axis.iter().enumerate() {
+            if !names.insert(a.name.as_str()) {
+                return Err(format!("axis.{i}.name: `{}` is used twice", a.name));
+            }
+            if matches!(a.name.as_str(), "uncertainty" | "seed") {
+                return Err(format!("axis.{i}.name: `{}` is a built-in column; choose another name", a.name));
+            }
+            if a.values.is_empty() {
+                return Err(format!("axis.{i}.values: `{}` has no values", a.name));
+            }
+            for (j, v) in a.values.iter().enumerate() {
+                if v.from.is_none() && !v.take.is_empty() {
+                    return Err(format!("axis.{i}.values.{j}.take: needs `from`, the file to take from"));
+                }
+                if v.from.is_some() && v.take.is_empty() {
+                    return Err(format!("axis.{i}.values.{j}.take: say which parts of `from` to take"));
+                }
+                if let Some(l) = v.level
+                    && !l.is_finite()
+                {
+                    return Err(format!("axis.{i}.values.{j}.level: must be finite"));
+                }
+            }
+        }
+        for (what, name) in [("plot.x", &self.plot.x), ("plot.series", &self.plot.series)] {
+            if let Some(n) = name
+                && !names.contains(n.as_str())
+            {
+                return Err(format!("{what}: no axis is called `{n}`"));
+            }
+        }
+        if !["x", "y", "z", "roll", "pitch", "yaw"].contains(&self.track.as_str()) {
+            return Err(format!("track: `{}` is not a plant axis (x, y, z, roll, pitch, yaw)", self.track));
+        }
+        Ok(())
+    }
+
+    /// The axis on the plots' x axis, and the one drawn as curves.
+    pub fn plot_axes(&self) -> (Option<usize>, Option<usize>) {
+        let find = |n: &str| self.axis.iter().position(|a| a.name == n);
+        let x = self.plot.x.as_deref().and_then(find).or(self.axis.len().checked_sub(1));
+        let series =
+            self.plot.series.as_deref().and_then(find).or_else(|| (0..self.axis.len()).find(|i| Some(*i) != x));
+        (x, series)
+    }
+}

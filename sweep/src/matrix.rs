@@ -1,0 +1,261 @@
+//! The matrix: every combination of axis values, uncertainty cases and seeds, each a scenario.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow, bail};
+use rig_contract::rng;
+use rig_contract::scenario::{PlantConfig, RunMode, Scenario};
+
+use crate::config::{Corner, SweepFile, SweepMode};
+
+/// Stream of the Monte Carlo draws (keyed by the draw's index).
+const UNCERTAINTY_STREAM: u64 = 0x600;
+
+/// One run of the matrix.
+#[derive(Debug, Clone)]
+pub struct Cell {
+    /// Position in the matrix (0-based), stable for a given sweep file.
+    pub index: usize,
+    /// The value chosen on each axis (index into the axis's values).
+    pub values: Vec<usize>,
+    pub uncertainty: usize,
+    pub seed: u64,
+    pub scenario: Scenario,
+}
+
+/// An uncertainty case: what the true plant is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Case {
+    pub name: String,
+    /// `None`: the base scenario's own values.
+    pub plant: Option<TruePlant>,
+}
+
+/// Table 7.1's uncertain quantities.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruePlant {
+    pub mass_kg: f64,
+    pub arm_m: f64,
+    /// `Jx = Jy`.
+    pub inertia_xy_kg_m2: f64,
+    /// Outer disturbance on x and y, m/s^2.
+    pub d1: [f64; 2],
+    /// Inner disturbance on roll and pitch, rad/s^2.
+    pub d2: [f64; 2],
+}
+
+impl TruePlant {
+    pub fn corner(c: Corner) -> Option<Self> {
+        let p = |mass_kg, arm_m, j, d1, d2| Self { mass_kg, arm_m, inertia_xy_kg_m2: j, d1: [d1; 2], d2: [d2; 2] };
+        match c {
+            Corner::Base => None,
+            Corner::Nominal => Some(p(1.0, 0.25, 0.05, 0.0, 0.0)),
+            Corner::NominalDisturbance => Some(p(1.0, 0.25, 0.05, 0.2, 1.0)),
+            Corner::Light => Some(p(0.5, 0.3, 0.02, -0.3, 0.5)),
+            Corner::Worst => Some(p(1.5, 0.2, 0.08, 0.7, 1.5)),
+        }
+    }
+
+    /// Draw `i` of seed `seed`: each quantity uniform in Table 7.1's box (`m 1 +- 0.5`,
+    /// `l 0.25 +- 0.05`, `Jx = Jy 0.05 +- 0.03`, `d1 0.2 +- 0.5` and `d2 1 +- 0.5` per axis).
+    pub fn draw(seed: u64, i: u64) -> Self {
+        let u = |k: u64| rng::symmetric(seed, UNCERTAINTY_STREAM, i * 8 + k);
+        Self {
+            mass_kg: 1.0 + 0.5 * u(0),
+            arm_m: 0.25 + 0.05 * u(1),
+            inertia_xy_kg_m2: 0.05 + 0.03 * u(2),
+            d1: [0.2 + 0.5 * u(3), 0.2 + 0.5 * u(4)],
+            d2: [1.0 + 0.5 * u(5), 1.0 + 0.5 * u(6)],
+        }
+    }
+
+    /// Makes this the true plant of `s` (a quadrotor): parameters and constant disturbances.
+    pub fn apply(&self, s: &mut Scenario) -> Result<()> {
+        let PlantConfig::Quadrotor(q) = &mut s.plant else {
+            bail!("uncertainty cases change a quadrotor's parameters; this base has a {} plant", s.plant.kind());
+        };
+        q.mass_kg = self.mass_kg;
+        q.arm_m = self.arm_m;
+        q.inertia_kg_m2[0] = self.inertia_xy_kg_m2;
+        q.inertia_kg_m2[1] = self.inertia_xy_kg_m2;
+        let d = &mut s.disturbance;
+        d.outer.x.bias = self.d1[0];
+        d.outer.y.bias = self.d1[1];
+        d.inner.roll.bias = self.d2[0];
+        d.inner.pitch.bias = self.d2[1];
+        Ok(())
+    }
+}
+
+/// The uncertainty cases of a sweep, in order.
+pub fn cases(f: &SweepFile) -> Vec<Case> {
+    let mut out: Vec<Case> = f
+        .uncertainty
+        .corners
+        .iter()
+        .map(|c| Case {
+            name: serde_json::to_value(c).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default(),
+            plant: TruePlant::corner(*c),
+        })
+        .collect();
+    if let Some(mc) = &f.uncertainty.monte_carlo {
+        out.extend(
+            (0..mc.draws).map(|i| Case { name: format!("mc{i}"), plant: Some(TruePlant::draw(mc.seed, u64::from(i))) }),
+        );
+    }
+    if out.is_empty() {
+        out.push(Case { name: "base".into(), plant: None });
+    }
+    out
+}
+
+/// Replaces (or, with `None`, removes) the value at a dotted path of a TOML table.
+pub fn set_path(t: &mut toml::Table, path: &str, value: Option<toml::Value>) -> Result<()> {
+    let segs: Vec<&str> = path.split('.').collect();
+    if segs.iter().any(|s| s.is_empty()) {
+        bail!("`{path}` is not a dotted path");
+    }
+    let mut cur = t;
+    for (i, seg) in segs[..segs.len() - 1].iter().enumerate() {
+        let entry = cur.entry(seg.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = entry
+            .as_table_mut()
+            .ok_or_else(|| anyhow!("`{}` is not a table, so `{path}` cannot be set", segs[..=i].join(".")))?;
+    }
+    let last = segs[segs.len() - 1].to_string();
+    match value {
+        Some(v) => {
+            cur.insert(last, v);
+        }
+        None => {
+            cur.remove(&last);
+        }
+    }
+    Ok(())
+}
+
+/// The value at a dotted path.
+pub fn get_path<'a>(t: &'a toml::Table, path: &str) -> Option<&'a toml::Value> {
+    let mut segs = path.split('.');
+    let mut v = t.get(segs.next()?)?;
+    for s in segs {
+        v = v.as_table()?.get(s)?;
+    }
+    Some(v)
+}
+
+fn read_table(path: &Path) -> Result<toml::Table> {
+    let src = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    toml::from_str(&src).map_err(|e| anyhow!("{}: {}", path.display(), e.message()))
+}
+
+/// Every cell of the sweep in `file` (whose relative paths resolve against `dir`).
+pub fn expand(f: &SweepFile, file: &Path) -> Result<Vec<Cell>> {
+    let dir: PathBuf = file.parent().map(Path::to_path_buf).unwrap_or_default();
+    let base_path = dir.join(&f.base);
+    let base = read_table(&base_path).with_context(|| format!("{}: base", file.display()))?;
+    // Each axis value's edits, read once.
+    let mut froms = vec![];
+    for a in &f.axis {
+        let mut per = vec![];
+        for v in &a.values {
+            per.push(match &v.from {
+                Some(p) => {
+                    Some(read_table(&dir.join(p)).with_context(|| format!("{}: axis `{}`", file.display(), a.name))?)
+                }
+                None => None,
+            });
+        }
+        froms.push(per);
+    }
+    let cases = cases(f);
+    let seeds = f.seeds.list();
+    let sizes: Vec<usize> = f.axis.iter().map(|a| a.values.len()).collect();
+    let combos: usize = sizes.iter().product();
+    let mut cells = Vec::with_capacity(combos * cases.len() * seeds.len());
+    for combo in 0..combos {
+        // Mixed radix, the first axis slowest.
+        let mut values = vec![0; sizes.len()];
+        let mut rest = combo;
+        for (i, n) in sizes.iter().enumerate().rev() {
+            values[i] = rest % n;
+            rest /= n;
+        }
+        let mut t = base.clone();
+        let mut label = vec![];
+        for (ai, vi) in values.iter().enumerate() {
+            let (axis, v) = (&f.axis[ai], &f.axis[ai].values[*vi]);
+            label.push(format!("{}={}", axis.name, v.name));
+            let ctx = || format!("{}: axis `{}` value `{}`", file.display(), axis.name, v.name);
+            if let Some(src) = &froms[ai][*vi] {
+                for p in &v.take {
+                    set_path(&mut t, p, get_path(src, p).cloned()).with_context(ctx)?;
+                }
+            }
+            for (p, val) in &v.set {
+                set_path(&mut t, p, Some(val.clone())).with_context(ctx)?;
+            }
+        }
+        if let Some(d) = f.duration_s {
+            t.insert("duration_s".into(), toml::Value::Float(d));
+        }
+        let origin =
+            format!("{} ({})", file.display(), if label.is_empty() { "base".into() } else { label.join(", ") });
+        let src = toml::to_string(&t).context("cannot write a cell's scenario")?;
+        // A line would be one of the generated file's, not the sweep's: the cell and field say where.
+        let scenario = Scenario::from_toml(&src, &origin).map_err(|mut e| {
+            e.line = None;
+            e
+        })?;
+        for (ui, case) in cases.iter().enumerate() {
+            for &seed in &seeds {
+                let mut s = scenario.clone();
+                s.seed = seed;
+                match f.mode {
+                    SweepMode::Realtime => s.rig.mode = RunMode::Realtime,
+                    SweepMode::Lockstep => s.rig.mode = RunMode::Lockstep,
+                    SweepMode::Sim => {}
+                }
+                if let Some(p) = &case.plant {
+                    p.apply(&mut s).with_context(|| format!("{origin}, uncertainty `{}`", case.name))?;
+                }
+                s.name = format!("{}-{:04}", f.name, cells.len());
+                s.validate().map_err(|errs| {
+                    let list: Vec<String> = errs.iter().map(|e| format!("{}: {}", e.path, e.message)).collect();
+                    anyhow!("{origin}, uncertainty `{}`: {}", case.name, list.join("; "))
+                })?;
+                cells.push(Cell { index: cells.len(), values: values.clone(), uncertainty: ui, seed, scenario: s });
+            }
+        }
+    }
+    Ok(cells)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_and_get_dotted_paths() {
+        let mut t: toml::Table = toml::from_str("[a.b]\nc = 1\n").unwrap();
+        set_path(&mut t, "a.b.c", Some(toml::Value::Integer(2))).unwrap();
+        set_path(&mut t, "x.y", Some(toml::Value::Boolean(true))).unwrap();
+        assert_eq!(get_path(&t, "a.b.c"), Some(&toml::Value::Integer(2)));
+        assert_eq!(get_path(&t, "x.y"), Some(&toml::Value::Boolean(true)));
+        set_path(&mut t, "a.b", None).unwrap();
+        assert!(get_path(&t, "a.b").is_none());
+        assert!(set_path(&mut t, "x.y.z", Some(toml::Value::Integer(1))).is_err());
+    }
+
+    #[test]
+    fn draws_stay_in_the_box_and_repeat() {
+        for i in 0..500 {
+            let p = TruePlant::draw(3, i);
+            assert!((0.5..=1.5).contains(&p.mass_kg) && (0.2..=0.3).contains(&p.arm_m));
+            assert!((0.02..=0.08).contains(&p.inertia_xy_kg_m2));
+            assert!(p.d1.iter().all(|d| (-0.3..=0.7).contains(d)) && p.d2.iter().all(|d| (0.5..=1.5).contains(d)));
+            assert_eq!(p, TruePlant::draw(3, i));
+        }
+        assert_ne!(TruePlant::draw(3, 0), TruePlant::draw(4, 0));
+    }
+}

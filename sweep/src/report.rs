@@ -1,0 +1,407 @@
+//! The sweep's outputs: one CSV row per run, a table per group of runs (CSV and Markdown) with the
+//! level at which each series first diverges, and plots of each figure against the x axis.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use plotters::prelude::*;
+
+use crate::config::SweepFile;
+use crate::matrix::{Case, Cell};
+use crate::run::{CellResult, Status};
+
+/// Mean and worst of one figure over the runs of a group that did not fail or diverge.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Stat {
+    pub mean: f64,
+    pub max: f64,
+    pub n: usize,
+}
+
+fn stat(xs: impl Iterator<Item = f64>) -> Stat {
+    let v: Vec<f64> = xs.filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return Stat { mean: f64::NAN, max: f64::NAN, n: 0 };
+    }
+    Stat { mean: v.iter().sum::<f64>() / v.len() as f64, max: v.iter().copied().fold(f64::MIN, f64::max), n: v.len() }
+}
+
+/// The runs of one combination of axis values, over uncertainty cases and seeds.
+#[derive(Debug, Clone)]
+pub struct Group {
+    pub values: Vec<usize>,
+    pub runs: usize,
+    pub diverged: usize,
+    pub failed: usize,
+    pub rms: Stat,
+    pub ss: Stat,
+    pub chattering: Stat,
+    pub saturation: Stat,
+    pub miss_share: Stat,
+}
+
+impl Group {
+    pub fn diverged_share(&self) -> f64 {
+        self.diverged as f64 / self.runs.max(1) as f64
+    }
+}
+
+/// The figures plotted, with their axis labels.
+pub const FIGURES: [(&str, &str); 6] = [
+    ("rms", "tracking RMS error"),
+    ("ss", "|steady-state error|"),
+    ("chattering", "chattering, RPM/sample"),
+    ("saturation", "rotor saturation share"),
+    ("misses", "deadline-miss share"),
+    ("diverged", "share of runs diverged"),
+];
+
+fn figure(g: &Group, name: &str) -> f64 {
+    match name {
+        "rms" => g.rms.mean,
+        "ss" => g.ss.mean,
+        "chattering" => g.chattering.mean,
+        "saturation" => g.saturation.mean,
+        "misses" => g.miss_share.mean,
+        _ => g.diverged_share(),
+    }
+}
+
+/// Groups results by axis values (cell order kept).
+pub fn groups(cells: &[Cell], results: &[CellResult]) -> Vec<Group> {
+    let mut by: BTreeMap<Vec<usize>, Vec<&CellResult>> = BTreeMap::new();
+    for (c, r) in cells.iter().zip(results) {
+        by.entry(c.values.clone()).or_default().push(r);
+    }
+    by.into_iter()
+        .map(|(values, rs)| {
+            // Tracking figures of a run that diverged only say how it blew up: left out.
+            let ok = || rs.iter().filter(|r| r.status == Status::Ok);
+            Group {
+                values,
+                runs: rs.len(),
+                diverged: rs.iter().filter(|r| r.status == Status::Diverged).count(),
+                failed: rs.iter().filter(|r| r.status == Status::Failed).count(),
+                rms: stat(ok().map(|r| r.rms_error)),
+                ss: stat(ok().map(|r| r.steady_state_error)),
+                chattering: stat(ok().map(|r| r.chattering_rpm)),
+                saturation: stat(ok().map(|r| r.saturation_share)),
+                miss_share: stat(rs.iter().filter(|r| r.status != Status::Failed).map(|r| r.deadline_miss_share)),
+            }
+        })
+        .collect()
+}
+
+fn level(f: &SweepFile, axis: usize, value: usize) -> f64 {
+    f.axis[axis].values[value].level.unwrap_or(value as f64)
+}
+
+fn csv_err(e: csv::Error) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
+}
+
+/// `runs.csv`: every run, one row.
+pub fn write_runs_csv(
+    f: &SweepFile,
+    cells: &[Cell],
+    cases: &[Case],
+    results: &[CellResult],
+    path: &Path,
+) -> Result<()> {
+    let mut w = csv::Writer::from_path(path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut head: Vec<String> = vec!["run".into()];
+    for a in &f.axis {
+        head.push(a.name.clone());
+        head.push(format!("{}_level", a.name));
+    }
+    head.extend(
+        [
+            "uncertainty",
+            "seed",
+            "status",
+            "diverged_at_s",
+            "rms_error",
+            "steady_state_error",
+            "chattering_rpm",
+            "saturation_share",
+            "deadline_misses",
+            "deadline_miss_share",
+            "dropped_cycles",
+            "wall_s",
+            "error",
+        ]
+        .map(String::from),
+    );
+    w.write_record(&head).map_err(csv_err)?;
+    for (c, r) in cells.iter().zip(results) {
+        let mut row = vec![c.index.to_string()];
+        for (ai, vi) in c.values.iter().enumerate() {
+            row.push(f.axis[ai].values[*vi].name.clone());
+            row.push(level(f, ai, *vi).to_string());
+        }
+        let status = serde_json::to_value(r.status).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
+        row.extend([
+            cases[c.uncertainty].name.clone(),
+            c.seed.to_string(),
+            status,
+            r.diverged_at_s.map(|t| t.to_string()).unwrap_or_default(),
+            r.rms_error.to_string(),
+            r.steady_state_error.to_string(),
+            r.chattering_rpm.to_string(),
+            r.saturation_share.to_string(),
+            r.deadline_misses.to_string(),
+            r.deadline_miss_share.to_string(),
+            r.dropped_cycles.to_string(),
+            format!("{:.4}", r.wall_s),
+            r.error.clone().unwrap_or_default(),
+        ]);
+        w.write_record(&row).map_err(csv_err)?;
+    }
+    w.flush().with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn g3(x: f64) -> String {
+    if x.is_nan() {
+        "-".into()
+    } else if x == 0.0 {
+        "0".into()
+    } else if x.abs() >= 1000.0 || x.abs() < 0.001 {
+        format!("{x:.2e}")
+    } else {
+        format!("{x:.4}")
+    }
+}
+
+fn percent(x: f64) -> String {
+    if x.is_nan() { "-".into() } else { format!("{:.2} %", 100.0 * x) }
+}
+
+/// `table.csv` and the Markdown table (returned, and written to `table.md`).
+pub fn write_tables(f: &SweepFile, groups: &[Group], runs_per_group: usize, dir: &Path) -> Result<String> {
+    let mut w = csv::Writer::from_path(dir.join("table.csv")).map_err(csv_err)?;
+    let mut head: Vec<String> = f.axis.iter().map(|a| a.name.clone()).collect();
+    let cols = [
+        "runs",
+        "diverged",
+        "failed",
+        "rms_mean",
+        "rms_max",
+        "ss_mean",
+        "ss_max",
+        "chattering_mean",
+        "saturation_mean",
+        "deadline_miss_share_mean",
+    ];
+    head.extend(cols.map(String::from));
+    w.write_record(&head).map_err(csv_err)?;
+    let mut md = String::new();
+    let _ = writeln!(md, "# Sweep `{}`\n", f.name);
+    if !f.description.is_empty() {
+        let _ = writeln!(md, "{}\n", f.description);
+    }
+    let _ = writeln!(
+        md,
+        "Mode `{}`; {runs_per_group} runs per row (uncertainty cases x seeds). Tracking figures are means \
+         (and worst) over the runs that did not diverge; `{}` is the tracked axis.\n",
+        f.mode.name(),
+        f.track
+    );
+    let names: Vec<&str> = f.axis.iter().map(|a| a.name.as_str()).collect();
+    let _ = writeln!(
+        md,
+        "| {} | diverged | RMS error (worst) | \\|ss error\\| (worst) | chattering RPM | saturation | deadline misses |",
+        names.join(" | ")
+    );
+    let _ = writeln!(md, "|{}", "---|".repeat(names.len() + 6));
+    for g in groups {
+        let labels: Vec<String> = g.values.iter().enumerate().map(|(a, v)| f.axis[a].values[*v].name.clone()).collect();
+        let mut row = labels.clone();
+        row.extend([
+            g.runs.to_string(),
+            g.diverged.to_string(),
+            g.failed.to_string(),
+            g.rms.mean.to_string(),
+            g.rms.max.to_string(),
+            g.ss.mean.to_string(),
+            g.ss.max.to_string(),
+            g.chattering.mean.to_string(),
+            g.saturation.mean.to_string(),
+            g.miss_share.mean.to_string(),
+        ]);
+        w.write_record(&row).map_err(csv_err)?;
+        let failed = if g.failed > 0 { format!(" ({} failed)", g.failed) } else { String::new() };
+        let _ = writeln!(
+            md,
+            "| {} | {}/{}{failed} | {} ({}) | {} ({}) | {} | {} | {} |",
+            labels.join(" | "),
+            g.diverged,
+            g.runs,
+            g3(g.rms.mean),
+            g3(g.rms.max),
+            g3(g.ss.mean),
+            g3(g.ss.max),
+            g3(g.chattering.mean),
+            percent(g.saturation.mean),
+            percent(g.miss_share.mean)
+        );
+    }
+    w.flush()?;
+    md.push_str(&first_divergence(f, groups));
+    std::fs::write(dir.join("table.md"), &md)
+        .with_context(|| format!("cannot write {}", dir.join("table.md").display()))?;
+    Ok(md)
+}
+
+/// The facets of the plots: every combination of the axes that are neither x nor series.
+fn facet_of(f: &SweepFile, g: &Group) -> Vec<usize> {
+    let (x, series) = f.plot_axes();
+    g.values.iter().enumerate().filter(|(a, _)| Some(*a) != x && Some(*a) != series).map(|(_, v)| *v).collect()
+}
+
+fn facet_name(f: &SweepFile, g: &Group) -> String {
+    let (x, series) = f.plot_axes();
+    let parts: Vec<String> = g
+        .values
+        .iter()
+        .enumerate()
+        .filter(|(a, _)| Some(*a) != x && Some(*a) != series)
+        .map(|(a, v)| format!("{}={}", f.axis[a].name, f.axis[a].values[*v].name))
+        .collect();
+    parts.join(", ")
+}
+
+/// For each series (and facet): the lowest x level at which a run diverged.
+fn first_divergence(f: &SweepFile, groups: &[Group]) -> String {
+    let (Some(x), Some(series)) = f.plot_axes() else { return String::new() };
+    let mut md = format!(
+        "\n## Where each {} first diverges (lowest `{}` level with a diverged run)\n\n",
+        f.axis[series].name, f.axis[x].name
+    );
+    // (facet, series value) -> the lowest diverged x level and its name.
+    type Key = (Vec<usize>, usize);
+    let mut rows: BTreeMap<Key, Option<(f64, String)>> = BTreeMap::new();
+    for g in groups {
+        let key = (facet_of(f, g), g.values[series]);
+        let entry = rows.entry(key).or_insert(None);
+        if g.diverged > 0 {
+            let l = level(f, x, g.values[x]);
+            if entry.as_ref().is_none_or(|(e, _)| l < *e) {
+                *entry = Some((l, f.axis[x].values[g.values[x]].name.clone()));
+            }
+        }
+    }
+    let facets = f.axis.len() > 2;
+    // The map: diverged runs over runs, series down, x across, one grid per facet.
+    let mut by_facet: BTreeMap<Vec<usize>, Vec<&Group>> = BTreeMap::new();
+    for g in groups {
+        by_facet.entry(facet_of(f, g)).or_default().push(g);
+    }
+    for gs in by_facet.values() {
+        if facets {
+            let _ = writeln!(md, "{}:\n", facet_name(f, gs[0]));
+        }
+        let xs = &f.axis[x].values;
+        let head: Vec<&str> = xs.iter().map(|v| v.name.as_str()).collect();
+        let _ = writeln!(md, "| {} \\ {} | {} |", f.axis[series].name, f.axis[x].name, head.join(" | "));
+        let _ = writeln!(md, "|---|{}", "---|".repeat(xs.len()));
+        for (si, sv) in f.axis[series].values.iter().enumerate() {
+            let cells: Vec<String> = (0..xs.len())
+                .map(|xi| {
+                    gs.iter().find(|g| g.values[series] == si && g.values[x] == xi).map_or("".into(), |g| {
+                        if g.diverged == 0 { "ok".into() } else { format!("**{}/{}**", g.diverged, g.runs) }
+                    })
+                })
+                .collect();
+            let _ = writeln!(md, "| {} | {} |", sv.name, cells.join(" | "));
+        }
+        md.push('\n');
+    }
+    let _ = writeln!(md, "| {}{} | first diverges at |", if facets { "facet | " } else { "" }, f.axis[series].name);
+    let _ = writeln!(md, "|{}---|", if facets { "---|---|" } else { "---|" });
+    for ((facet, s), first) in rows {
+        let g = groups.iter().find(|g| facet_of(f, g) == facet && g.values[series] == s).expect("a group");
+        let at = first.map_or("never (within the sweep)".to_string(), |(l, n)| format!("{n} (level {l})"));
+        let fc = if facets { format!("{} | ", facet_name(f, g)) } else { String::new() };
+        let _ = writeln!(md, "| {fc}{} | {at} |", f.axis[series].values[s].name);
+    }
+    md
+}
+
+/// One PNG per facet: each figure against the x axis's level, one curve per series value.
+pub fn write_plots(f: &SweepFile, groups: &[Group], dir: &Path) -> Result<Vec<std::path::PathBuf>> {
+    let (Some(x), series) = f.plot_axes() else { return Ok(vec![]) };
+    rig_processes::plots::fonts();
+    let mut facets: BTreeMap<Vec<usize>, Vec<&Group>> = BTreeMap::new();
+    for g in groups {
+        facets.entry(facet_of(f, g)).or_default().push(g);
+    }
+    let mut written = vec![];
+    for (i, (_, gs)) in facets.iter().enumerate() {
+        let title = facet_name(f, gs[0]);
+        let file = dir.join(if facets.len() == 1 { "sweep.png".to_string() } else { format!("sweep-{i}.png") });
+        draw(f, x, series, gs, &title, &file).with_context(|| format!("cannot draw {}", file.display()))?;
+        written.push(file);
+    }
+    Ok(written)
+}
+
+fn draw(f: &SweepFile, x: usize, series: Option<usize>, gs: &[&Group], title: &str, file: &Path) -> Result<()> {
+    let root = BitMapBackend::new(file, (1500, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let heading = format!("{}{}{}", f.name, if title.is_empty() { "" } else { ": " }, title);
+    let root = root.titled(&heading, ("sans-serif", 22))?;
+    let panels = root.split_evenly((2, 3));
+    let levels: Vec<f64> = (0..f.axis[x].values.len()).map(|v| level(f, x, v)).collect();
+    let (x0, x1) = levels.iter().fold((f64::MAX, f64::MIN), |(a, b), l| (a.min(*l), b.max(*l)));
+    let pad = ((x1 - x0) * 0.05).max(0.05);
+    let n_series = series.map_or(1, |s| f.axis[s].values.len());
+    for (panel, (name, label)) in panels.iter().zip(FIGURES) {
+        let curves: Vec<(String, Vec<(f64, f64)>)> = (0..n_series)
+            .map(|s| {
+                let mut pts: Vec<(f64, f64)> = gs
+                    .iter()
+                    .filter(|g| series.is_none_or(|sa| g.values[sa] == s))
+                    .map(|g| (level(f, x, g.values[x]), figure(g, name)))
+                    .filter(|(_, y)| y.is_finite())
+                    .collect();
+                pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+                (series.map_or(String::new(), |sa| f.axis[sa].values[s].name.clone()), pts)
+            })
+            .collect();
+        let ys = curves.iter().flat_map(|(_, p)| p.iter().map(|(_, y)| *y));
+        let (y0, y1) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
+        let (y0, y1) = if y0 > y1 { (0.0, 1.0) } else { (y0.min(0.0), if y1 > y0 { y1 * 1.08 } else { y0 + 1.0 }) };
+        let mut chart = ChartBuilder::on(panel)
+            .caption(label, ("sans-serif", 17))
+            .margin(8)
+            .x_label_area_size(38)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x0 - pad..x1 + pad, y0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{} level", f.axis[x].name))
+            .x_labels(levels.len().min(10))
+            .label_style(("sans-serif", 13))
+            .draw()?;
+        for (i, (name, pts)) in curves.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            chart
+                .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))?
+                .label(name.as_str())
+                .legend(move |(lx, ly)| PathElement::new(vec![(lx, ly), (lx + 18, ly)], color.stroke_width(2)));
+            chart.draw_series(pts.iter().map(|p| Circle::new(*p, 3, color.filled())))?;
+        }
+        if series.is_some() {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 13))
+                .draw()?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}
