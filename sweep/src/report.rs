@@ -203,7 +203,7 @@ pub fn write_tables(f: &SweepFile, groups: &[Group], runs_per_group: usize, dir:
     }
     let _ = writeln!(
         md,
-        "Mode `{}`; {runs_per_group} runs per row (uncertainty cases x seeds). Tracking figures are means \
+        "Mode `{}`; runs per row: {runs_per_group} (uncertainty cases x seeds). Tracking figures are means \
          (and worst) over the runs that did not diverge; `{}` is the tracked axis.\n",
         f.mode.name(),
         f.track
