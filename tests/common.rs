@@ -77,3 +77,13 @@ pub fn tail_max_abs<T>(xs: &[T], time_ns: impl Fn(&T) -> u64, window_s: f64, f: 
     let from = end.saturating_sub((window_s * 1e9) as u64);
     xs.iter().filter(|x| time_ns(x) >= from).map(|x| f(x).abs()).fold(0.0, f64::max)
 }
+
+/// The bytes of plain `repr(C)` messages, to compare runs bit for bit.
+pub fn bits<T: Copy>(xs: &[T]) -> Vec<u8> {
+    // SAFETY: plain repr(C) messages with explicit padding fields, no pointers.
+    xs.iter()
+        .flat_map(|x| {
+            unsafe { std::slice::from_raw_parts(x as *const T as *const u8, std::mem::size_of::<T>()) }.to_vec()
+        })
+        .collect()
+}

@@ -4,15 +4,6 @@
 use crate::common::*;
 use rig_contract::scenario::{Scenario, Varying};
 
-fn bits<T: Copy>(xs: &[T]) -> Vec<u8> {
-    // SAFETY: the messages are plain repr(C) data with explicit padding fields.
-    xs.iter()
-        .flat_map(|x| {
-            unsafe { std::slice::from_raw_parts(x as *const T as *const u8, std::mem::size_of::<T>()) }.to_vec()
-        })
-        .collect()
-}
-
 fn noisy() -> Scenario {
     let mut s = preset("default");
     s.duration_s = 3.0;

@@ -20,15 +20,6 @@ fn with_noise(noise: &str, duration_s: f64) -> Scenario {
     s
 }
 
-fn bits<T: Copy>(xs: &[T]) -> Vec<u8> {
-    // SAFETY: plain repr(C) messages with explicit padding fields.
-    xs.iter()
-        .flat_map(|x| {
-            unsafe { std::slice::from_raw_parts(x as *const T as *const u8, std::mem::size_of::<T>()) }.to_vec()
-        })
-        .collect()
-}
-
 const MIXED: &str = r#"
 [noise.attitude.compute_delay]
 delay = { exponential = { mean_us = 600 } }

@@ -57,15 +57,6 @@ fn write_scenario(dir: &Path, name: &str, extra: &str) -> PathBuf {
     path
 }
 
-fn bits<T: Copy>(xs: &[T]) -> Vec<u8> {
-    // SAFETY: plain repr(C) messages with explicit padding fields.
-    xs.iter()
-        .flat_map(|x| {
-            unsafe { std::slice::from_raw_parts(x as *const T as *const u8, std::mem::size_of::<T>()) }.to_vec()
-        })
-        .collect()
-}
-
 /// Messages of a sim run, with the stamps lockstep cannot share zeroed: none (lockstep stamps
 /// sim time only), so whole messages compare.
 fn strip_mono<T: Copy>(xs: &[T], f: impl Fn(&mut T)) -> Vec<T> {

@@ -533,7 +533,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<PlantState>(), 24 + 8 + 8 * (3 * 4 + 4 + 4) + 16 + 8);
         assert_eq!(std::mem::size_of::<AxisInternals>(), 40);
         assert_eq!(std::mem::size_of::<RotorCommand>(), 24 + 32 + 8 * 12 + 8);
-        assert_eq!(std::mem::size_of::<LoopTiming>(), 24 + 8 + 8 * 7 + 16 + 16 + 16);
+        assert_eq!(std::mem::size_of::<LoopTiming>(), 24 + 8 + 8 * 7 + 16 + 16 + 16 + 8 * 2 + 8);
     }
 
     #[test]

@@ -281,7 +281,8 @@ impl<'a, T: iceoryx2::prelude::ZeroCopySend + Copy + std::fmt::Debug + 'static> 
     }
 }
 
-/// Waits until a message matching `want` arrives; `None` when asked to stop.
+/// Waits until a message matching `want` arrives (whatever else arrived is dropped); `None` when
+/// asked to stop.
 pub fn wait_for<T: iceoryx2::prelude::ZeroCopySend + Copy + std::fmt::Debug + 'static>(
     ctx: &mut Ctx,
     sub: &Sub<T>,
@@ -289,23 +290,5 @@ pub fn wait_for<T: iceoryx2::prelude::ZeroCopySend + Copy + std::fmt::Debug + 's
     want: impl Fn(&T) -> bool,
     what: &str,
 ) -> Result<Option<T>> {
-    let until = monotonic_ns() + timeout.as_nanos() as u64;
-    loop {
-        let mut found = None;
-        sub.drain(|m| {
-            if found.is_none() && want(&m) {
-                found = Some(m);
-            }
-        })?;
-        if found.is_some() {
-            return Ok(found);
-        }
-        if ctx.should_stop() {
-            return Ok(None);
-        }
-        if monotonic_ns() > until {
-            anyhow::bail!("lockstep: no {what} within {} s: is a peer process stuck or gone?", timeout.as_secs());
-        }
-        sub.wait(Duration::from_millis(20));
-    }
+    Inbox::new(sub).wait_for(ctx, timeout, want, what)
 }
