@@ -148,8 +148,10 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         baseline_seconds: args.baseline.then_some(args.baseline_seconds),
     };
     let report = launcher::run(&req)?;
+    let mut verdicts_failed = false;
     if let Some(summary) = &report.summary {
         print!("{}", rig_metrics::render::render(summary));
+        verdicts_failed = judge(&req.scenario, summary, &args.verdicts)?;
     }
     for f in &report.failures {
         eprintln!("rig: {f}");
@@ -159,7 +161,46 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         print_plots(&log);
     }
     println!("run folder: {}", report.out_dir.display());
-    Ok(ExitCode::from(report.exit_code()))
+    let code = report.exit_code();
+    Ok(ExitCode::from(if verdicts_failed && matches!(code, 0 | 1) { VERDICT_FAILED } else { code }))
+}
+
+/// Exit status of a run whose verdicts did not all hold.
+const VERDICT_FAILED: u8 = 4;
+
+/// `--golden` and `--junit`, shared by `rig run` and `rig sim`.
+#[derive(clap::Args, Default, Clone)]
+struct VerdictArgs {
+    /// Compare with this golden summary.json within the scenario's `[golden]` tolerances.
+    #[arg(long, value_name = "SUMMARY.json")]
+    golden: Option<PathBuf>,
+    /// Write the verdicts as JUnit XML here.
+    #[arg(long, value_name = "FILE.xml")]
+    junit: Option<PathBuf>,
+}
+
+/// Evaluates the scenario's verdicts (and the golden comparison), prints them, writes JUnit XML
+/// when asked; `true` when one failed.
+fn judge(s: &Scenario, summary: &rig_metrics::Summary, a: &VerdictArgs) -> Result<bool> {
+    use rig_metrics::verdict;
+    let mut checks = verdict::evaluate(summary, &s.verdicts);
+    if let Some(g) = &a.golden {
+        let text =
+            std::fs::read_to_string(g).with_context(|| format!("cannot read the golden summary {}", g.display()))?;
+        let golden = rig_metrics::Summary::from_json(&text)
+            .ok_or_else(|| anyhow::anyhow!("{}: not a rig summary.json", g.display()))?;
+        if s.golden.tolerance.is_empty() {
+            eprintln!("rig: warning: --golden given, but the scenario's [golden] names no tolerance: nothing compared");
+        }
+        checks.extend(verdict::compare_golden(summary, &golden, &s.golden));
+    }
+    print!("{}", verdict::render(&checks));
+    if let Some(path) = &a.junit {
+        std::fs::write(path, verdict::junit("rig", &[(s.name.clone(), checks.clone())]))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("junit: {}", path.display());
+    }
+    Ok(verdict::failed(&checks))
 }
 
 fn sim(args: SimArgs) -> Result<ExitCode> {
@@ -222,12 +263,19 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     std::fs::write(&json_path, json + "\n")
         .with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
     print!("{}", rig_metrics::render::render(&summary));
+    let verdicts_failed = judge(&scenario, &summary, &args.verdicts)?;
     if let Some(p) = log_path {
         println!("log: {}", p.display());
         print_plots(&p);
     }
     println!("summary: {}", json_path.display());
-    Ok(if summary.divergence.is_some() { ExitCode::from(1) } else { ExitCode::SUCCESS })
+    Ok(if verdicts_failed {
+        ExitCode::from(VERDICT_FAILED)
+    } else if summary.divergence.is_some() {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 /// Flies on the scenario's periodic schedule, or on a recorded one.
@@ -373,6 +421,8 @@ struct RunArgs {
     /// executable's subcommands.
     #[arg(long)]
     process_bin: Option<PathBuf>,
+    #[command(flatten)]
+    verdicts: VerdictArgs,
     /// Measure the machine's floor (as `rig baseline`) in a block before the flight and one
     /// after; the log and the summary get it and each loop's wake latency as a ratio to it.
     #[arg(long)]
@@ -419,6 +469,9 @@ struct SweepArgs {
     /// Simulated duration of every run, s; overrides the file's.
     #[arg(long)]
     duration: Option<f64>,
+    /// Write every run's verdicts as JUnit XML here (a test suite per run).
+    #[arg(long, value_name = "FILE.xml")]
+    junit: Option<PathBuf>,
 }
 
 fn parse_sweep_mode(s: &str) -> Result<rig_sweep::SweepMode, String> {
@@ -450,10 +503,20 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
     for f in &o.files {
         println!("wrote {}", f.display());
     }
+    if !o.checks.is_empty() {
+        println!("verdicts: {} of {} runs failed one (column verdicts_failed of runs.csv)", o.verdicts_failed, o.runs);
+    }
+    if let Some(path) = &a.junit {
+        std::fs::write(path, rig_metrics::verdict::junit(&format!("rig sweep {name}"), &o.checks))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("junit: {}", path.display());
+    }
     Ok(if o.interrupted {
         ExitCode::from(130)
     } else if o.failed > 0 {
         ExitCode::from(3)
+    } else if o.verdicts_failed > 0 {
+        ExitCode::from(VERDICT_FAILED)
     } else {
         ExitCode::SUCCESS
     })
@@ -484,4 +547,6 @@ struct SimArgs {
     /// took effect), with that run's scenario, to reproduce its trajectory deterministically.
     #[arg(long, value_name = "RUN.mcap")]
     schedule_from: Option<PathBuf>,
+    #[command(flatten)]
+    verdicts: VerdictArgs,
 }

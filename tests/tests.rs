@@ -11,3 +11,4 @@ mod scenario_errors;
 mod schedule;
 mod sweep;
 mod thesis;
+mod verdicts;

@@ -22,6 +22,7 @@ pub mod scenario;
 pub mod sink;
 pub mod time;
 pub mod topic;
+pub mod verdict;
 
 pub use msg::*;
 pub use sink::MessageSink;

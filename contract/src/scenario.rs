@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 
 use crate::noise::*;
 use crate::time::{period_ns, s_to_ns};
+use crate::verdict::{GoldenConfig, Verdict};
 
 /// The schema version this build reads.
 pub const SCHEMA_VERSION: u32 = 1;
@@ -63,6 +64,12 @@ pub struct Scenario {
     /// Injected timing faults and CPU noise (see [`crate::noise`]), seeded by `seed`.
     #[serde(default)]
     pub noise: NoiseConfig,
+    /// What the run must show to pass (see [`crate::verdict`]).
+    #[serde(default)]
+    pub verdicts: Vec<Verdict>,
+    /// Tolerances for a comparison with a golden summary (`--golden FILE`).
+    #[serde(default)]
+    pub golden: GoldenConfig,
     /// How `rig run` places and times the processes (ignored by `rig sim`).
     #[serde(default)]
     pub rig: RigConfig,
@@ -1285,6 +1292,24 @@ impl Scenario {
         v.positive(l.max_scalar_error, "limits.max_scalar_error");
 
         check_noise(&mut v, &self.noise, self.timing().position_period_ns.is_some());
+        for (i, vd) in self.verdicts.iter().enumerate() {
+            let p = format!("verdicts.{i}");
+            v.check(!vd.metric.trim().is_empty(), &format!("{p}.metric"), || "must name a summary figure".into());
+            v.check(vd.min.is_some() || vd.max.is_some() || vd.abs_max.is_some(), &p, || {
+                "give at least one bound: min, max or abs_max".into()
+            });
+            for (name, b) in [("min", vd.min), ("max", vd.max), ("abs_max", vd.abs_max)] {
+                if let Some(b) = b {
+                    v.finite(b, &format!("{p}.{name}"));
+                }
+            }
+            if let (Some(lo), Some(hi)) = (vd.min, vd.max) {
+                v.check(lo <= hi, &format!("{p}.max"), || format!("must be >= min ({lo})"));
+            }
+        }
+        for (path, tol) in &self.golden.tolerance {
+            v.non_negative(*tol, &format!("golden.tolerance.{path}"));
+        }
 
         if v.errors.is_empty() { Ok(()) } else { Err(v.errors) }
     }

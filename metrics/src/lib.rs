@@ -18,6 +18,7 @@
 pub mod baseline;
 pub mod render;
 pub mod timing;
+pub mod verdict;
 
 use std::collections::{BTreeMap, VecDeque};
 

@@ -43,6 +43,10 @@ pub struct SweepOutcome {
     pub jobs: usize,
     pub table_md: String,
     pub files: Vec<PathBuf>,
+    /// Runs with a verdict that did not hold.
+    pub verdicts_failed: usize,
+    /// Every run's verdicts, a suite per run (for JUnit XML).
+    pub checks: Vec<(String, Vec<rig_metrics::verdict::Check>)>,
 }
 
 /// Runs the sweep in `file`.
@@ -98,7 +102,15 @@ pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync))
     let per_group = cases.len() * f.seeds.list().len();
     let table_md = report::write_tables(&f, &groups, per_group, &opts.out_dir)?;
     files.extend(report::write_plots(&f, &groups, &opts.out_dir)?);
+    let checks: Vec<(String, Vec<rig_metrics::verdict::Check>)> = cells
+        .iter()
+        .zip(&results)
+        .filter(|(_, r)| !r.checks.is_empty())
+        .map(|(c, r)| (format!("{} run {:04} ({})", f.name, c.index, label(&f, c, &cases)), r.checks.clone()))
+        .collect();
     Ok(SweepOutcome {
+        verdicts_failed: results.iter().filter(|r| !r.failed_verdicts().is_empty()).count(),
+        checks,
         runs: results.len(),
         failed: results.iter().filter(|r| r.status == run::Status::Failed).count(),
         diverged: results.iter().filter(|r| r.status == run::Status::Diverged).count(),
@@ -109,4 +121,13 @@ pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync))
         table_md,
         files,
     })
+}
+
+/// A run's axis values, uncertainty case and seed, as people read them.
+fn label(f: &SweepFile, c: &matrix::Cell, cases: &[matrix::Case]) -> String {
+    let mut parts: Vec<String> =
+        c.values.iter().enumerate().map(|(a, v)| format!("{}={}", f.axis[a].name, f.axis[a].values[*v].name)).collect();
+    parts.push(format!("uncertainty={}", cases[c.uncertainty].name));
+    parts.push(format!("seed={}", c.seed));
+    parts.join(", ")
 }

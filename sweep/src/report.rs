@@ -130,6 +130,7 @@ pub fn write_runs_csv(
             "deadline_miss_share",
             "dropped_cycles",
             "wall_s",
+            "verdicts_failed",
             "error",
         ]
         .map(String::from),
@@ -155,6 +156,7 @@ pub fn write_runs_csv(
             r.deadline_miss_share.to_string(),
             r.dropped_cycles.to_string(),
             format!("{:.4}", r.wall_s),
+            r.failed_verdicts().join("; "),
             r.error.clone().unwrap_or_default(),
         ]);
         w.write_record(&row).map_err(csv_err)?;

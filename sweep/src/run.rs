@@ -49,9 +49,23 @@ pub struct CellResult {
     pub dropped_cycles: u64,
     pub wall_s: f64,
     pub error: Option<String>,
+    /// The scenario's verdicts on this run.
+    pub checks: Vec<rig_metrics::verdict::Check>,
 }
 
-fn from_summary(index: usize, s: &Summary, track: &str, misses: (u64, u64, u64), wall_s: f64) -> CellResult {
+impl CellResult {
+    /// Names of the verdicts that did not hold.
+    pub fn failed_verdicts(&self) -> Vec<&str> {
+        self.checks
+            .iter()
+            .filter(|c| c.outcome == rig_metrics::verdict::Outcome::Failed)
+            .map(|c| c.name.as_str())
+            .collect()
+    }
+}
+
+fn from_summary(cell: &Cell, s: &Summary, track: &str, misses: (u64, u64, u64), wall_s: f64) -> CellResult {
+    let index = cell.index;
     let axis = s.axes.get(track);
     let chat = &s.chattering.rotor_cmd_diff_rms_rpm;
     let (missed, cycles, dropped) = misses;
@@ -68,6 +82,7 @@ fn from_summary(index: usize, s: &Summary, track: &str, misses: (u64, u64, u64),
         dropped_cycles: dropped,
         wall_s,
         error: None,
+        checks: rig_metrics::verdict::evaluate(s, &cell.scenario.verdicts),
     }
 }
 
@@ -85,6 +100,7 @@ fn failed(index: usize, error: String, wall_s: f64) -> CellResult {
         dropped_cycles: 0,
         wall_s,
         error: Some(error),
+        checks: vec![],
     }
 }
 
@@ -113,7 +129,7 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
             let outcome = sim.run(&mut summary);
             let s = summary.finish(&outcome.into());
             from_summary(
-                cell.index,
+                cell,
                 &s,
                 track,
                 schedule_misses(sim.schedule(), &cell.scenario),
@@ -159,7 +175,7 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
                                 }
                             }
                         }
-                        from_summary(cell.index, &s, track, (missed, cycles, dropped), wall())
+                        from_summary(cell, &s, track, (missed, cycles, dropped), wall())
                     }
                 },
             }

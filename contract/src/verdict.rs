@@ -1,0 +1,81 @@
+//! `[[verdicts]]` and `[golden]`: what a run must show to pass.
+//!
+//! A verdict bounds one figure of the run's summary, named by its dotted path in `summary.json`
+//! (`axes.x.steady_state_error`, `saturation.share`, `timing.processes.attitude-ctl.deadline_misses`)
+//! or one of the derived figures: `diverged` (0 or 1), `timing.processes.<process>.deadline_miss_share`
+//! (misses over cycles). `[golden]` names tolerances for a comparison with a stored golden summary
+//! (`--golden FILE` on `rig run`, `rig sim`).
+//!
+//! ```toml
+//! [[verdicts]]
+//! name = "x settles within 1 cm"
+//! metric = "axes.x.steady_state_error"
+//! abs_max = 0.01
+//!
+//! [[verdicts]]
+//! metric = "diverged"
+//! max = 0
+//!
+//! [golden]
+//! tolerance = { "axes.x.rms_error" = 0.002, "saturation.share" = 0.01 }
+//! ```
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+/// One bound on one figure.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Verdict {
+    /// What the check says, for people (default: the metric and its bounds).
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Dotted path into the summary, or a derived figure.
+    pub metric: String,
+    #[serde(default)]
+    pub min: Option<f64>,
+    #[serde(default)]
+    pub max: Option<f64>,
+    /// Bound on the magnitude (errors of either sign).
+    #[serde(default)]
+    pub abs_max: Option<f64>,
+}
+
+impl Verdict {
+    /// The bounds, as people read them.
+    pub fn bounds(&self) -> String {
+        let mut b = vec![];
+        if let Some(m) = self.min {
+            b.push(format!(">= {m}"));
+        }
+        if let Some(m) = self.max {
+            b.push(format!("<= {m}"));
+        }
+        if let Some(m) = self.abs_max {
+            b.push(format!("|x| <= {m}"));
+        }
+        b.join(" and ")
+    }
+
+    pub fn title(&self) -> String {
+        self.name.clone().unwrap_or_else(|| format!("{} {}", self.metric, self.bounds()))
+    }
+
+    /// Whether `x` is within every bound.
+    pub fn holds(&self, x: f64) -> bool {
+        x.is_finite()
+            && self.min.is_none_or(|m| x >= m)
+            && self.max.is_none_or(|m| x <= m)
+            && self.abs_max.is_none_or(|m| x.abs() <= m)
+    }
+}
+
+/// Tolerances of a golden-run comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct GoldenConfig {
+    /// Dotted summary path to the largest allowed `|run - golden|`.
+    #[serde(default)]
+    pub tolerance: BTreeMap<String, f64>,
+}
