@@ -17,6 +17,7 @@
 pub mod example;
 pub mod law;
 pub mod mixer;
+pub mod plugin;
 
 use law::{AxisInput, AxisLaw, AxisModel, Pid, Smc};
 use mixer::Mixer;
@@ -50,16 +51,36 @@ pub struct AttitudeOutput {
 }
 
 /// The inner loop.
-#[derive(Debug, Clone, PartialEq)]
 pub struct AttitudeController {
     laws: [Option<AxisLaw>; 3],
+    /// A law from another crate (`[attitude.law.plugin]`), for all three axes at once.
+    plugin: Option<Box<dyn plugin::AttitudeLaw>>,
     error_rate: ErrorRate,
     target: Target,
 }
 
+impl std::fmt::Debug for AttitudeController {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AttitudeController")
+            .field("laws", &self.laws)
+            .field("plugin", &self.plugin.is_some())
+            .field("target", &self.target)
+            .finish()
+    }
+}
+
 impl AttitudeController {
-    /// Builds the laws of a validated scenario.
+    /// Builds the laws of a validated scenario whose plugin law (if any) passed
+    /// [`plugin::check`]; see [`AttitudeController::try_new`].
     pub fn new(s: &Scenario) -> Self {
+        // Every entry point checks plugins when it loads a scenario: this cannot fail there.
+        Self::try_new(s).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// Builds the laws of a validated scenario; fails only for a plugin law that is not
+    /// registered or refuses its parameters.
+    pub fn try_new(s: &Scenario) -> Result<Self, String> {
+        let plugin = plugin::build(s)?;
         let nominal = s.nominal_or_thesis();
         let model = |axis: Axis| AxisModel {
             inertia_kg_m2: nominal.inertia_kg_m2[axis.index()],
@@ -76,7 +97,9 @@ impl AttitudeController {
                 AttitudeLawConfig::Approx(g) => AxisLaw::Smc(Smc::approx(g.get(axis)?)),
                 AttitudeLawConfig::Mixed(g) => AxisLaw::Smc(Smc::mixed(g.get(axis)?)),
                 AttitudeLawConfig::Ch7(g) => AxisLaw::Smc(Smc::ch7(g.get(axis)?)),
-                AttitudeLawConfig::ExampleSign(_) | AttitudeLawConfig::ExamplePid(_) => return None,
+                AttitudeLawConfig::ExampleSign(_) | AttitudeLawConfig::ExamplePid(_) | AttitudeLawConfig::Plugin(_) => {
+                    return None;
+                }
             })
         };
         let target = match &s.plant {
@@ -95,7 +118,7 @@ impl AttitudeController {
             Target::SingleAxis(axis) => std::array::from_fn(|i| (i == axis.index()).then(|| build(*axis)).flatten()),
             Target::Example(_) => [None, None, None],
         };
-        Self { laws, error_rate: s.attitude.error_rate, target }
+        Ok(Self { laws, plugin, error_rate: s.attitude.error_rate, target })
     }
 
     /// One sample: the state it flies with, the setpoint in effect, the sample time in seconds.
@@ -111,6 +134,11 @@ impl AttitudeController {
             return out;
         }
         let mut u = [0.0; 3];
+        if let Some(p) = &mut self.plugin {
+            let o = p.update(state, sp, dt_s);
+            u = o.torque_nm;
+            out.internals = o.internals;
+        }
         for (i, law) in self.laws.iter_mut().enumerate() {
             let Some(law) = law else { continue };
             let x = AxisInput {
@@ -139,13 +167,17 @@ impl AttitudeController {
                 out.saturated_mask = m.saturated_mask;
                 out.thrust_n = thrust;
                 out.thrust_applied_n = m.wrench_applied[0];
+                let mut dirs = [0i8; 3];
                 for i in 0..3 {
                     let applied = m.wrench_applied[i + 1];
                     out.internals[i].u_applied = applied;
-                    let dir = if m.saturated_mask == 0 { 0 } else { (u[i] - applied).signum() as i8 };
+                    dirs[i] = if m.saturated_mask == 0 { 0 } else { (u[i] - applied).signum() as i8 };
                     if let Some(law) = &mut self.laws[i] {
-                        law.set_saturation(dir);
+                        law.set_saturation(dirs[i]);
                     }
+                }
+                if let Some(p) = &mut self.plugin {
+                    p.saturation(dirs);
                 }
             }
             Target::SingleAxis(axis) => out.wrench_demand[axis.index() + 1] = u[axis.index()],
@@ -161,6 +193,9 @@ impl AttitudeController {
         }
         if let Target::Example(l) = &mut self.target {
             l.reset();
+        }
+        if let Some(p) = &mut self.plugin {
+            p.reset();
         }
     }
 }

@@ -567,6 +567,19 @@ pub enum AttitudeLawConfig {
     ExampleSign(ExampleSignGains),
     /// PID of the chapter 4.2 example plant, Tables 4.1/4.2 (example plant only).
     ExamplePid(ExamplePidGains),
+    /// A law from another crate, registered under `name` (see `attitude_ctl::plugin`).
+    Plugin(PluginLaw),
+}
+
+/// `[attitude.law.plugin]`: a registered law chosen by name, with its own parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PluginLaw {
+    /// The name the law was registered under.
+    pub name: String,
+    /// Handed to the law's constructor as they are (it checks them and names what is wrong).
+    #[serde(default)]
+    pub params: toml::Table,
 }
 
 impl AttitudeLawConfig {
@@ -583,13 +596,22 @@ impl AttitudeLawConfig {
             Self::Ch7(_) => "ch7",
             Self::ExampleSign(_) => "example_sign",
             Self::ExamplePid(_) => "example_pid",
+            Self::Plugin(_) => "plugin",
+        }
+    }
+
+    /// The name a summary shows: a plugin's registered name.
+    pub fn display_name(&self) -> String {
+        match self {
+            Self::Plugin(p) => p.name.clone(),
+            other => other.name().to_string(),
         }
     }
     fn is_example(&self) -> bool {
         matches!(self, Self::ExampleSign(_) | Self::ExamplePid(_))
     }
     fn needs_model(&self) -> bool {
-        !matches!(self, Self::Pid(_) | Self::ExampleSign(_) | Self::ExamplePid(_))
+        !matches!(self, Self::Pid(_) | Self::ExampleSign(_) | Self::ExamplePid(_) | Self::Plugin(_))
     }
 }
 
@@ -1316,6 +1338,11 @@ impl Scenario {
 
     fn check_axis_gains(&self, v: &mut Validator, axes: &[Axis]) {
         let law = &self.attitude.law;
+        if let AttitudeLawConfig::Plugin(p) = law {
+            // Its parameters are the plugin's to check when it is built.
+            v.check(!p.name.trim().is_empty(), "attitude.law.plugin.name", || "must name a registered law".into());
+            return;
+        }
         let base = format!("attitude.law.{}", law.name());
         for &axis in axes {
             let path = format!("{base}.{}", axis.name());
@@ -1380,7 +1407,9 @@ impl Scenario {
                         v.positive(g.eps, &format!("{path}.eps"));
                     })
                     .is_some(),
-                AttitudeLawConfig::ExampleSign(_) | AttitudeLawConfig::ExamplePid(_) => true,
+                AttitudeLawConfig::ExampleSign(_) | AttitudeLawConfig::ExamplePid(_) | AttitudeLawConfig::Plugin(_) => {
+                    true
+                }
             };
             if !present {
                 v.fail(&base, format!("gains for `{}` are missing: this plant has that axis", axis.name()));

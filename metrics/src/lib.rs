@@ -201,7 +201,7 @@ impl Episode {
 pub struct SummaryBuilder {
     scenario: String,
     plant: &'static str,
-    attitude_law: &'static str,
+    attitude_law: String,
     position_law: Option<&'static str>,
     altitude_law: Option<&'static str>,
     axes: Vec<(&'static str, Source)>,
@@ -250,7 +250,7 @@ impl SummaryBuilder {
         Self {
             scenario: s.name.clone(),
             plant: s.plant.kind(),
-            attitude_law: s.attitude.law.name(),
+            attitude_law: s.attitude.law.display_name(),
             position_law: position.map(|p| p.law.name()),
             altitude_law: position.map(|p| p.altitude.name()),
             axes,
@@ -327,7 +327,7 @@ impl SummaryBuilder {
             schema: SUMMARY_SCHEMA.to_string(),
             scenario: self.scenario,
             plant: self.plant.to_string(),
-            attitude_law: self.attitude_law.to_string(),
+            attitude_law: self.attitude_law.clone(),
             position_law: self.position_law.map(str::to_string),
             altitude_law: self.altitude_law.map(str::to_string),
             duration_s,

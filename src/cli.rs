@@ -1,0 +1,563 @@
+//! `rig`: the command users run. A thin shell over the libraries: parse, load, run, report.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use rig_contract::msg::Role;
+use rig_contract::scenario::RunMode;
+use rig_contract::scenario::Scenario;
+use rig_contract::sink::MessageSink;
+use rig_metrics::{SummaryBuilder, Wall};
+use rig_processes::common::ProcessArgs;
+use rig_processes::launcher::{self, RunRequest};
+use rig_processes::report;
+use rig_recorder::{McapSink, TimeBase};
+use rig_sim::Simulation;
+use rig_sim::schedule::LoopId;
+
+/// The scenario `rig sim` runs when given none (the same file as `scenarios/default.toml`).
+const DEFAULT_SCENARIO: &str = include_str!("../scenarios/default.toml");
+
+/// `rig`'s `main`: parses the command line and runs it. A crate that brings its own laws
+/// registers them ([`attitude_ctl::plugin::register`]) and then calls this from its own `main`, so
+/// that its binary is a whole rig (the launcher starts each process from the running executable).
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("rig: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command.unwrap_or(Command::Run(RunArgs::default())) {
+        Command::Sim(args) => sim(args),
+        Command::Run(args) => run_rig(args),
+        Command::Plant(a) => role(Role::Plant, a, None),
+        Command::AttitudeCtl(a) => role(Role::Attitude, a, None),
+        Command::PositionCtl(a) => role(Role::Position, a, None),
+        Command::Recorder { process, out } => role(Role::Recorder, process, Some(out)),
+        Command::Report { log, json, compare, out } => {
+            if !compare.is_empty() {
+                let out = out.unwrap_or_else(|| PathBuf::from("."));
+                print!("{}", report::compare(&compare, &out)?);
+                println!("table and plots (compare.md, compare_x.png, compare_pitch_error.png) in {}", out.display());
+                return Ok(ExitCode::SUCCESS);
+            }
+            let log = log.expect("clap requires a log without --compare");
+            let r = report::report(&log)?;
+            print!("{}", rig_metrics::render::render(&r.summary));
+            if !r.finished {
+                println!(
+                    "this log was not finished (was the recorder killed?){}: everything up to its last whole chunk is summarised; `rig recover {}` writes it complete",
+                    r.cut_short.map_or(String::new(), |c| format!(", reading stopped at: {c}")),
+                    log.display()
+                );
+            }
+            if let Some(json) = json {
+                std::fs::write(&json, serde_json::to_string_pretty(&r.summary)? + "\n")
+                    .with_context(|| format!("cannot write {}", json.display()))?;
+            }
+            print_plots(&log);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Recover { input, output } => {
+            let output = output.unwrap_or_else(|| input.with_extension("recovered.mcap"));
+            let n = report::recover(&input, &output)?;
+            println!("{n} messages recovered into {}", output.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Noise(a) => {
+            rig_processes::noise::main(&load(a.scenario.as_deref())?, &a)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Baseline(a) => {
+            let scenario = load(a.scenario.as_deref())?;
+            let about = rig_processes::baseline::estimated_seconds(&scenario, a.seconds);
+            eprintln!("rig baseline: {} s per part, about {about:.0} s in all", a.seconds);
+            let b = rig_processes::baseline::measure(&scenario, a.seconds)?.baseline;
+            print!("{}", rig_processes::baseline::render(&b));
+            if let Some(json) = a.json {
+                std::fs::write(&json, serde_json::to_string_pretty(&b)? + "\n")
+                    .with_context(|| format!("cannot write {}", json.display()))?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Sweep(a) => sweep(a),
+        Command::Doctor => {
+            print!("{}", rig_processes::doctor::report());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Check { scenarios } => {
+            for path in &scenarios {
+                load(Some(path))?;
+                println!("{}: ok", path.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn load(path: Option<&Path>) -> Result<Scenario> {
+    let s = match path {
+        Some(p) => Scenario::load(p)?,
+        None => Scenario::from_toml(DEFAULT_SCENARIO, "<built-in default scenario>")?,
+    };
+    check_plugins(&s, &path.map_or("<built-in default scenario>".to_string(), |p| p.display().to_string()))?;
+    Ok(s)
+}
+
+/// A plugin law must be registered in this binary and accept its parameters.
+fn check_plugins(s: &Scenario, origin: &str) -> Result<()> {
+    attitude_ctl::plugin::check(s).map_err(|e| anyhow::anyhow!("{origin}: {e}"))
+}
+
+/// Draws the report's plots next to a log and says where they are (a failure is a warning: the
+/// run and its log are already safe).
+fn print_plots(log: &std::path::Path) {
+    match report::plots(log) {
+        Ok(files) => {
+            let names: Vec<String> =
+                files.iter().filter_map(|f| f.file_name()).map(|f| f.to_string_lossy().into_owned()).collect();
+            println!("plots: {}", names.join(", "));
+        }
+        Err(e) => eprintln!("rig: warning: {e:#}"),
+    }
+}
+
+fn role(role: Role, args: ProcessArgs, out: Option<PathBuf>) -> Result<ExitCode> {
+    rig_processes::run_role(role, args, out).map_err(|e| e.context(format!("{} process", role.name())))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_rig(args: RunArgs) -> Result<ExitCode> {
+    let mut scenario = load(args.scenario.as_deref())?;
+    if let Some(mode) = args.mode {
+        scenario.rig.mode = mode;
+    }
+    if let Some(d) = args.duration {
+        scenario.duration_s = d;
+    }
+    // Overrides are validated like the file.
+    let origin = args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
+    let scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with command-line overrides)"))?;
+    let out_dir = args.out.clone().unwrap_or_else(|| default_run_dir(&scenario.name));
+    let req = RunRequest {
+        scenario,
+        out_dir,
+        json: args.json.clone(),
+        run_id: args.run_id.clone(),
+        process_bin: args.process_bin.clone(),
+        verbose: true,
+        baseline_seconds: args.baseline.then_some(args.baseline_seconds),
+    };
+    let report = launcher::run(&req)?;
+    let mut verdicts_failed = false;
+    if let Some(summary) = &report.summary {
+        print!("{}", rig_metrics::render::render(summary));
+        verdicts_failed = judge(&req.scenario, summary, &args.verdicts)?;
+    }
+    for f in &report.failures {
+        eprintln!("rig: {f}");
+    }
+    let log = report.out_dir.join("run.mcap");
+    if log.is_file() && report.summary.is_some() {
+        print_plots(&log);
+    }
+    println!("run folder: {}", report.out_dir.display());
+    let code = report.exit_code();
+    Ok(ExitCode::from(if verdicts_failed && matches!(code, 0 | 1) { VERDICT_FAILED } else { code }))
+}
+
+/// Exit status of a run whose verdicts did not all hold.
+const VERDICT_FAILED: u8 = 4;
+
+/// `--golden` and `--junit`, shared by `rig run` and `rig sim`.
+#[derive(clap::Args, Default, Clone)]
+struct VerdictArgs {
+    /// Compare with this golden summary.json within the scenario's `[golden]` tolerances.
+    #[arg(long, value_name = "SUMMARY.json")]
+    golden: Option<PathBuf>,
+    /// Write the verdicts as JUnit XML here.
+    #[arg(long, value_name = "FILE.xml")]
+    junit: Option<PathBuf>,
+}
+
+/// Evaluates the scenario's verdicts (and the golden comparison), prints them, writes JUnit XML
+/// when asked; `true` when one failed.
+fn judge(s: &Scenario, summary: &rig_metrics::Summary, a: &VerdictArgs) -> Result<bool> {
+    use rig_metrics::verdict;
+    let mut checks = verdict::evaluate(summary, &s.verdicts);
+    if let Some(g) = &a.golden {
+        let text =
+            std::fs::read_to_string(g).with_context(|| format!("cannot read the golden summary {}", g.display()))?;
+        let golden = rig_metrics::Summary::from_json(&text)
+            .ok_or_else(|| anyhow::anyhow!("{}: not a rig summary.json", g.display()))?;
+        if s.golden.tolerance.is_empty() {
+            eprintln!("rig: warning: --golden given, but the scenario's [golden] names no tolerance: nothing compared");
+        }
+        checks.extend(verdict::compare_golden(summary, &golden, &s.golden));
+    }
+    print!("{}", verdict::render(&checks));
+    if let Some(path) = &a.junit {
+        std::fs::write(path, verdict::junit("rig", &[(s.name.clone(), checks.clone())]))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("junit: {}", path.display());
+    }
+    Ok(verdict::failed(&checks))
+}
+
+fn sim(args: SimArgs) -> Result<ExitCode> {
+    let replay = match &args.schedule_from {
+        Some(p) => Some(report::recorded_schedule(p)?),
+        None => None,
+    };
+    let mut scenario = match &replay {
+        Some((s, _)) if args.scenario.is_none() => s.clone(),
+        _ => load(args.scenario.as_deref())?,
+    };
+    if let Some(d) = args.duration {
+        scenario.duration_s = d;
+        let origin =
+            args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
+        scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with --duration {d})"))?;
+    }
+    if let Some(note) = rig_processes::noise::ignored_note(&scenario, "rig sim") {
+        eprintln!("rig: note: {note}");
+    }
+    check_plugins(&scenario, &scenario.name.clone())?;
+    let out_dir = args.out.clone().unwrap_or_else(|| default_run_dir(&scenario.name));
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create the run folder {}", out_dir.display()))?;
+    let json_path = args.json.clone().unwrap_or_else(|| out_dir.join("summary.json"));
+
+    let started = Instant::now();
+    let mut builder = SummaryBuilder::new(&scenario);
+    let (outcome, log_path) = if args.no_log {
+        (fly(&scenario, replay.as_ref().map(|r| r.1.clone()), &mut builder), None)
+    } else {
+        // The same channels and schemas as a rig run, on sim time from now.
+        let path = out_dir.join("run.mcap");
+        let file = std::fs::File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
+        let start_utc_ns =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+        let mut log = McapSink::new(std::io::BufWriter::new(file), TimeBase::Sim { start_utc_ns })
+            .with_context(|| format!("cannot write the log {}", path.display()))?;
+        log.metadata(report::RUN_METADATA, report::run_metadata(&scenario, "sim", "sim"))?;
+        log.metadata(report::NOISE_METADATA, report::noise_metadata(&scenario))?;
+        let outcome =
+            fly(&scenario, replay.as_ref().map(|r| r.1.clone()), &mut rig_contract::sink::Tee(&mut builder, &mut log));
+        if let Some(d) = &outcome.divergence {
+            let h = rig_contract::msg::Header { seq: 0, sim_time_ns: d.at_ns, mono_time_ns: 0 };
+            log.run_event(&rig_contract::msg::RunEvent::new(
+                h,
+                Role::Plant,
+                rig_contract::msg::event_kind::DIVERGED,
+                3,
+                &d.reason,
+            ));
+        }
+        log.metadata(report::END_METADATA, report::end_metadata(&outcome.clone().into()))?;
+        log.finish().with_context(|| format!("cannot finish the log {}", path.display()))?;
+        (outcome, Some(path))
+    };
+    let elapsed = started.elapsed().as_secs_f64();
+    let mut summary = builder.finish(&outcome.into());
+    summary.wall = Some(Wall { elapsed_s: elapsed, real_time_factor: summary.duration_s / elapsed.max(1e-12) });
+
+    let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")?;
+    std::fs::write(&json_path, json + "\n")
+        .with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
+    print!("{}", rig_metrics::render::render(&summary));
+    let verdicts_failed = judge(&scenario, &summary, &args.verdicts)?;
+    if let Some(p) = log_path {
+        println!("log: {}", p.display());
+        print_plots(&p);
+    }
+    println!("summary: {}", json_path.display());
+    Ok(if verdicts_failed {
+        ExitCode::from(VERDICT_FAILED)
+    } else if summary.divergence.is_some() {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// Flies on the scenario's periodic schedule, or on a recorded one.
+fn fly(
+    s: &Scenario,
+    schedule: Option<rig_sim::schedule::RecordedSchedule>,
+    sink: &mut dyn rig_contract::sink::MessageSink,
+) -> rig_sim::Outcome {
+    match schedule {
+        Some(r) => Simulation::with_schedule(s, r).run(sink),
+        None => {
+            let mut sim = Simulation::new(s);
+            let outcome = sim.run(sink);
+            for (name, id) in [("position", LoopId::Position), ("attitude", LoopId::Attitude)] {
+                if let Some(st) = sim.schedule().stats(id) {
+                    eprintln!(
+                        "injected into the {name} loop: {} of {} cycles dropped, {} skipped, {} stale, {} delayed; {} deadline misses",
+                        st.dropped, st.cycles, st.skipped, st.stale, st.delayed, st.deadline_misses
+                    );
+                }
+            }
+            outcome
+        }
+    }
+}
+
+/// `runs/<UTC time>-<scenario>`: one folder per run.
+fn default_run_dir(name: &str) -> PathBuf {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let (d, s) = (secs / 86_400, secs % 86_400);
+    let (y, m, day) = civil_from_days(d as i64);
+    let safe: String =
+        name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
+    PathBuf::from("runs").join(format!("{y:04}{m:02}{day:02}T{:02}{:02}{:02}Z-{safe}", s / 3600, s / 60 % 60, s % 60))
+}
+
+/// Days since 1970-01-01 to a civil date (Howard Hinnant's algorithm).
+fn civil_from_days(z: i64) -> (i64, u32, u32) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    (yoe + era * 400 + i64::from(m <= 2), m, d)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Argument parsing.
+
+/// Real-time hardware-in-the-loop style test rig for quadrotor flight controllers.
+#[derive(Parser)]
+#[command(version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Fly a scenario on the rig: plant, attitude and position loops and the recorder as separate
+    /// processes over shared memory (the default command).
+    Run(RunArgs),
+    /// Fly a scenario in one process on its explicit schedule, as fast as the CPU allows.
+    Sim(SimArgs),
+    /// What this machine allows for real-time runs, and what to change.
+    Doctor,
+    /// The machine's floor in the rig's conditions: wake latency on each loop's core at its
+    /// priority and period (and cyclictest's), event round trips, the bare iceoryx2 channel.
+    Baseline(BaselineArgs),
+    /// Burn CPU as the scenario's [[noise.cpu]] entries say (`rig run` starts it in realtime mode).
+    Noise(rig_processes::noise::NoiseArgs),
+    /// A run's summary from its log alone (the estimators the run used live).
+    Report {
+        /// The run's run.mcap.
+        #[arg(required_unless_present = "compare")]
+        log: Option<PathBuf>,
+        /// Also write the summary as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Put runs side by side instead: a table and overlaid plots.
+        #[arg(long, num_args = 2.., value_name = "RUN.mcap")]
+        compare: Vec<PathBuf>,
+        /// With --compare: where the table and plots go (default: the current folder).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Rewrite a log whose recorder was killed as a complete, indexed file.
+    Recover {
+        /// The unfinished run.mcap.
+        input: PathBuf,
+        /// Where to write it (default: <input>.recovered.mcap).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
+    /// The plant process (started by `rig run`; can be started by hand with a run's id).
+    Plant(ProcessArgs),
+    /// The attitude-loop process.
+    AttitudeCtl(ProcessArgs),
+    /// The position-loop process.
+    PositionCtl(ProcessArgs),
+    /// The recorder process.
+    Recorder {
+        #[command(flatten)]
+        process: ProcessArgs,
+        /// The run folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Fly a matrix of runs (controllers x noise levels x uncertainty cases x seeds) and write its
+    /// table and plots.
+    Sweep(SweepArgs),
+    /// Check scenario files without running them.
+    Check {
+        /// Scenario files.
+        #[arg(required = true)]
+        scenarios: Vec<PathBuf>,
+    },
+}
+
+#[derive(clap::Args, Default)]
+struct RunArgs {
+    /// Scenario file (TOML). Default: the built-in default scenario (scenarios/default.toml).
+    scenario: Option<PathBuf>,
+    /// `realtime` (wall clock) or `lockstep` (bit for bit `rig sim`); overrides the scenario's.
+    #[arg(long, value_parser = parse_mode)]
+    mode: Option<RunMode>,
+    /// Simulated duration, s; overrides the scenario's.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Run folder (default: runs/<UTC time>-<scenario name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also write the JSON summary here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Run id (default: a fresh one).
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Start the processes from this folder's rig-plant, rig-attitude-ctl, ... instead of this
+    /// executable's subcommands.
+    #[arg(long)]
+    process_bin: Option<PathBuf>,
+    #[command(flatten)]
+    verdicts: VerdictArgs,
+    /// Measure the machine's floor (as `rig baseline`) in a block before the flight and one
+    /// after; the log and the summary get it and each loop's wake latency as a ratio to it.
+    #[arg(long)]
+    baseline: bool,
+    /// With --baseline: seconds per part of each block.
+    #[arg(long, default_value_t = 3.0, requires = "baseline")]
+    baseline_seconds: f64,
+}
+
+#[derive(clap::Args)]
+struct BaselineArgs {
+    /// Scenario file (TOML) whose placement, periods and PM QoS setting to measure. Default: the
+    /// built-in default scenario.
+    scenario: Option<PathBuf>,
+    /// Seconds per part (each round of wake probes, of cyclictest, each round trip, the channel).
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+    /// Also write the result as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn parse_mode(s: &str) -> Result<RunMode, String> {
+    match s {
+        "realtime" => Ok(RunMode::Realtime),
+        "lockstep" => Ok(RunMode::Lockstep),
+        other => Err(format!("`{other}` is not a mode: use realtime or lockstep")),
+    }
+}
+
+#[derive(clap::Args)]
+struct SweepArgs {
+    /// The sweep file (TOML): see `sweeps/` and README#sweeps.
+    sweep: PathBuf,
+    /// Output folder (default: runs/<UTC time>-sweep-<name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Runs in flight at once (default: the file's `jobs`, 0 = one per core; realtime: always 1).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// `sim`, `lockstep` or `realtime`; overrides the file's.
+    #[arg(long, value_parser = parse_sweep_mode)]
+    mode: Option<rig_sweep::SweepMode>,
+    /// Simulated duration of every run, s; overrides the file's.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Write every run's verdicts as JUnit XML here (a test suite per run).
+    #[arg(long, value_name = "FILE.xml")]
+    junit: Option<PathBuf>,
+}
+
+fn parse_sweep_mode(s: &str) -> Result<rig_sweep::SweepMode, String> {
+    match s {
+        "sim" => Ok(rig_sweep::SweepMode::Sim),
+        "lockstep" => Ok(rig_sweep::SweepMode::Lockstep),
+        "realtime" => Ok(rig_sweep::SweepMode::Realtime),
+        other => Err(format!("`{other}` is not a sweep mode: use sim, lockstep or realtime")),
+    }
+}
+
+fn sweep(a: SweepArgs) -> Result<ExitCode> {
+    let name = rig_sweep::SweepFile::load(&a.sweep)?.name;
+    let out_dir = a.out.unwrap_or_else(|| default_run_dir(&format!("sweep-{name}")));
+    let opts = rig_sweep::SweepOptions { out_dir: out_dir.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
+    let stop = rig_runtime_stop();
+    let o = rig_sweep::sweep(&a.sweep, &opts, &|| stop.load(std::sync::atomic::Ordering::Relaxed))?;
+    print!("{}", o.table_md);
+    println!(
+        "\n{} runs in {:.1} s ({:.2} runs/s, {} at a time): {} diverged, {} failed{}",
+        o.runs,
+        o.elapsed_s,
+        o.throughput,
+        o.jobs,
+        o.diverged,
+        o.failed,
+        if o.interrupted { "; interrupted: the table has the runs made so far" } else { "" }
+    );
+    for f in &o.files {
+        println!("wrote {}", f.display());
+    }
+    if !o.checks.is_empty() {
+        println!("verdicts: {} of {} runs failed one (column verdicts_failed of runs.csv)", o.verdicts_failed, o.runs);
+    }
+    if let Some(path) = &a.junit {
+        std::fs::write(path, rig_metrics::verdict::junit(&format!("rig sweep {name}"), &o.checks))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("junit: {}", path.display());
+    }
+    Ok(if o.interrupted {
+        ExitCode::from(130)
+    } else if o.failed > 0 {
+        ExitCode::from(3)
+    } else if o.verdicts_failed > 0 {
+        ExitCode::from(VERDICT_FAILED)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// Ctrl-C ends a sweep after the runs in flight (rig runs in flight stop too).
+fn rig_runtime_stop() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    rig_runtime::signal::install()
+}
+
+#[derive(clap::Args, Default)]
+struct SimArgs {
+    /// Scenario file (TOML). Default: the built-in default scenario (scenarios/default.toml).
+    scenario: Option<PathBuf>,
+    /// Run folder for the summary (default: runs/<UTC time>-<scenario name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write the JSON summary here instead of <run folder>/summary.json.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Do not write run.mcap (the summary only).
+    #[arg(long)]
+    no_log: bool,
+    /// Simulated duration, s; overrides the scenario's.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Timing replay: fly the schedule a recorded run had (when each command was computed and
+    /// took effect), with that run's scenario, to reproduce its trajectory deterministically.
+    #[arg(long, value_name = "RUN.mcap")]
+    schedule_from: Option<PathBuf>,
+    #[command(flatten)]
+    verdicts: VerdictArgs,
+}
