@@ -156,6 +156,8 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         process_bin: args.process_bin.clone(),
         verbose: true,
         baseline_seconds: args.baseline.then_some(args.baseline_seconds),
+        external: args.external.clone(),
+        external_timeout: std::time::Duration::from_secs_f64(args.external_timeout),
     };
     let report = launcher::run(&req)?;
     let mut verdicts_failed = false;
@@ -434,6 +436,13 @@ struct RunArgs {
     process_bin: Option<PathBuf>,
     #[command(flatten)]
     verdicts: VerdictArgs,
+    /// Leave this loop (`attitude` or `position`) to a process you start yourself with the run's
+    /// id and scenario (docs/contract.md); repeatable.
+    #[arg(long, value_parser = parse_external, value_name = "LOOP")]
+    external: Vec<Role>,
+    /// How long to wait for the external processes to join, s.
+    #[arg(long, default_value_t = 120.0, value_name = "S")]
+    external_timeout: f64,
     /// Measure the machine's floor (as `rig baseline`) in a block before the flight and one
     /// after; the log and the summary get it and each loop's wake latency as a ratio to it.
     #[arg(long)]
@@ -454,6 +463,14 @@ struct BaselineArgs {
     /// Also write the result as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
+}
+
+fn parse_external(s: &str) -> Result<Role, String> {
+    match s {
+        "attitude" | "attitude-ctl" => Ok(Role::Attitude),
+        "position" | "position-ctl" => Ok(Role::Position),
+        other => Err(format!("`{other}` cannot be external: use attitude or position")),
+    }
 }
 
 fn parse_mode(s: &str) -> Result<RunMode, String> {

@@ -433,3 +433,51 @@ fn schedule_replay_reproduces_a_realtime_run() {
         assert_eq!(bits(std::slice::from_ref(a)), bits(std::slice::from_ref(&b)), "state {i} differs:\n{a:?}\n{b:?}");
     }
 }
+
+#[test]
+fn an_external_attitude_process_written_against_the_contract_flies_the_run() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // examples/external-attitude, built with the workspace into the same folder as rig.
+    let ext = PathBuf::from(env!("CARGO_BIN_EXE_rig")).with_file_name("external-attitude");
+    if !ext.exists() {
+        eprintln!("SKIPPED: {} is not built (cargo test --workspace builds it)", ext.display());
+        return;
+    }
+    use std::io::BufRead;
+    let dir = out_dir("external");
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .args(["run", "--external", "attitude", "--external-timeout", "30", "--duration", "3", "--out"])
+        .arg(&dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The launcher says what to start: the run id and the scenario.
+    let mut err = std::io::BufReader::new(launcher.stderr.take().unwrap());
+    let mut line = String::new();
+    let (run_id, scenario) = loop {
+        line.clear();
+        assert!(err.read_line(&mut line).unwrap() > 0, "the launcher ended without asking for the external process");
+        if let Some(rest) = line.split("--run-id ").nth(1) {
+            let mut it = rest.split(" --scenario ");
+            break (it.next().unwrap().trim().to_string(), it.next().unwrap().trim().to_string());
+        }
+    };
+    let ext_out = Command::new(&ext).args(["--run-id", &run_id, "--scenario", &scenario]).output().unwrap();
+    assert!(ext_out.status.success(), "{}", String::from_utf8_lossy(&ext_out.stderr));
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut err, &mut rest).unwrap();
+    let status = launcher.wait().unwrap();
+    assert!(status.success(), "{rest}");
+    // It flew: the step made within 0.2 m, its commands recorded and applied on the plant's grid.
+    let s = summary(&dir);
+    assert!(s.divergence.is_none());
+    assert!((s.axes["x"].final_value - 0.5).abs() < 0.2, "x ends at {}", s.axes["x"].final_value);
+    let t = s.timing.unwrap();
+    assert!(t.sensor_to_actuator.count > 2000, "{:?}", t.sensor_to_actuator);
+    assert_eq!(t.messages_lost_total, 0);
+    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&mcap(&dir), topic::ROTOR_COMMAND).unwrap();
+    assert!(commands.len() > 2500);
+    // Nothing of the run is left.
+    assert!(pids_with(&[&run_id]).is_empty());
+}

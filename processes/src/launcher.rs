@@ -33,6 +33,10 @@ pub struct RunRequest {
     /// `--baseline`: measure the machine's floor in a block of this many seconds per part before
     /// the flight and another after it (see [`crate::baseline`]).
     pub baseline_seconds: Option<f64>,
+    /// Roles left to processes the user starts (`--external attitude`): the launcher starts
+    /// everything else and waits up to `external_timeout` for them to join (docs/contract.md).
+    pub external: Vec<Role>,
+    pub external_timeout: Duration,
 }
 
 /// How a run ended.
@@ -181,37 +185,64 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     let mut ready_roles = std::collections::BTreeSet::new();
 
     // Recorder first: it must be subscribed to every topic before the plant's first sample.
-    let wait_ready =
-        |roles: &[Role], sup: &mut Supervisor, ready_roles: &mut std::collections::BTreeSet<u32>| -> Result<()> {
-            let until = Instant::now() + startup;
-            while roles.iter().any(|r| !ready_roles.contains(&(*r as u32))) {
-                ready.wait(Duration::from_millis(20));
-                ready.drain(|m| {
-                    ready_roles.insert(m.role);
-                })?;
-                if let Some((role, status)) = sup.poll().into_iter().next() {
-                    bail!("{} exited before the run started: {}", role.name(), describe(status));
-                }
-                if signal::stop_requested() {
-                    bail!("interrupted while starting");
-                }
-                if Instant::now() > until {
-                    let missing: Vec<&str> =
-                        roles.iter().filter(|r| !ready_roles.contains(&(**r as u32))).map(|r| r.name()).collect();
-                    bail!("{} did not get ready within {} s", missing.join(", "), startup.as_secs());
-                }
+    let wait_ready = |roles: &[Role],
+                      sup: &mut Supervisor,
+                      ready_roles: &mut std::collections::BTreeSet<u32>,
+                      startup: Duration|
+     -> Result<()> {
+        let until = Instant::now() + startup;
+        while roles.iter().any(|r| !ready_roles.contains(&(*r as u32))) {
+            ready.wait(Duration::from_millis(20));
+            ready.drain(|m| {
+                ready_roles.insert(m.role);
+            })?;
+            if let Some((role, status)) = sup.poll().into_iter().next() {
+                bail!("{} exited before the run started: {}", role.name(), describe(status));
             }
-            Ok(())
-        };
+            if signal::stop_requested() {
+                bail!("interrupted while starting");
+            }
+            if Instant::now() > until {
+                let missing: Vec<&str> =
+                    roles.iter().filter(|r| !ready_roles.contains(&(**r as u32))).map(|r| r.name()).collect();
+                bail!(
+                    "{} did not get ready within {} s{}",
+                    missing.join(", "),
+                    startup.as_secs(),
+                    if req.external.is_empty() {
+                        ""
+                    } else {
+                        " (an external process must join the run: docs/contract.md)"
+                    }
+                );
+            }
+        }
+        Ok(())
+    };
     let started = (|| -> Result<()> {
         sup.spawn(Role::Recorder, command_for(req, Role::Recorder, &scenario_path, &run_id)?)
             .context("cannot start the recorder")?;
-        wait_ready(&[Role::Recorder], &mut sup, &mut ready_roles)?;
-        for role in START_ORDER {
+        wait_ready(&[Role::Recorder], &mut sup, &mut ready_roles, startup)?;
+        for role in START_ORDER.into_iter().filter(|r| !req.external.contains(r)) {
             sup.spawn(role, command_for(req, role, &scenario_path, &run_id)?)
                 .with_context(|| format!("cannot start {}", role.name()))?;
         }
-        wait_ready(&START_ORDER, &mut sup, &mut ready_roles)
+        let ours: Vec<Role> = START_ORDER.into_iter().filter(|r| !req.external.contains(r)).collect();
+        wait_ready(&ours, &mut sup, &mut ready_roles, startup)?;
+        if !req.external.is_empty() {
+            for role in &req.external {
+                // Printed whether verbose or not: the user has to act on it.
+                eprintln!(
+                    "rig: waiting up to {} s for the external {} process: start it with --run-id {run_id} --scenario {}",
+                    req.external_timeout.as_secs(),
+                    role.name(),
+                    scenario_path.display()
+                );
+                event(event_kind::STARTED, 1, &format!("{} is external: waiting for it to join", role.name()));
+            }
+            wait_ready(&req.external, &mut sup, &mut ready_roles, req.external_timeout)?;
+        }
+        Ok(())
     })();
     if let Err(e) = started {
         sup.stop_all(&STOP_ORDER, Duration::from_millis(500));

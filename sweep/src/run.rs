@@ -145,6 +145,8 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
                 process_bin: None,
                 verbose: false,
                 baseline_seconds: None,
+                external: vec![],
+                external_timeout: std::time::Duration::ZERO,
             };
             let wall = || started.elapsed().as_secs_f64();
             match launcher::run(&req) {
