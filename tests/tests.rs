@@ -3,6 +3,7 @@
 mod baseline;
 mod common;
 mod determinism;
+mod events;
 mod faults;
 mod log;
 mod noise;

@@ -336,6 +336,8 @@ pub mod event_kind {
     pub const WARNING: u32 = 8;
     pub const STOPPING: u32 = 9;
     pub const DIVERGED: u32 = 10;
+    /// A scenario `[[events]]` entry started (rotor efficiency, gust, turbulence).
+    pub const SCENARIO_EVENT: u32 = 11;
 }
 
 /// Room for an event's text.

@@ -15,6 +15,8 @@ pub mod stream {
     pub const FAULTS: u64 = 0x200;
     /// CPU noise burst timing: `CPU_NOISE + 2 * burner index + purpose`.
     pub const CPU_NOISE: u64 = 0x400;
+    /// Turbulence events: `TURBULENCE + 3 * event index + axis`.
+    pub const TURBULENCE: u64 = 0x500;
 }
 
 /// One uniform sample in `[0, 1)` of stream `stream` at position `index`.

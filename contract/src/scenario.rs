@@ -64,6 +64,9 @@ pub struct Scenario {
     /// Injected timing faults and CPU noise (see [`crate::noise`]), seeded by `seed`.
     #[serde(default)]
     pub noise: NoiseConfig,
+    /// What happens to the vehicle when (see [`crate::events`]).
+    #[serde(default)]
+    pub events: Vec<crate::events::Event>,
     /// What the run must show to pass (see [`crate::verdict`]).
     #[serde(default)]
     pub verdicts: Vec<Verdict>,
@@ -1314,6 +1317,34 @@ impl Scenario {
         v.positive(l.max_scalar_error, "limits.max_scalar_error");
 
         check_noise(&mut v, &self.noise, self.timing().position_period_ns.is_some());
+        let quad = matches!(self.plant, PlantConfig::Quadrotor(_));
+        for (i, e) in self.events.iter().enumerate() {
+            let p = format!("events.{i}");
+            v.non_negative(e.at_s, &format!("{p}.at_s"));
+            v.check(e.kinds() == 1, &p, || "name exactly one of rotor, gust, turbulence".into());
+            v.check(quad || e.kinds() == 0, &p, || "events act on the quadrotor plant only".into());
+            if let Some(r) = &e.rotor {
+                v.check(r.index < 4, &format!("{p}.rotor.index"), || format!("must be 0..=3 (got {})", r.index));
+                v.check(
+                    r.efficiency.is_finite() && (0.0..=1.0).contains(&r.efficiency),
+                    &format!("{p}.rotor.efficiency"),
+                    || format!("must be within [0, 1] (got {})", r.efficiency),
+                );
+            }
+            if let Some(g) = &e.gust {
+                v.finite_all(&g.peak_m_s2, &format!("{p}.gust.peak_m_s2"));
+                v.positive(g.duration_s, &format!("{p}.gust.duration_s"));
+            }
+            if let Some(t) = &e.turbulence {
+                v.non_negative(t.intensity_m_s2, &format!("{p}.turbulence.intensity_m_s2"));
+                v.positive(t.time_constant_s, &format!("{p}.turbulence.time_constant_s"));
+                if let Some(u) = t.until_s {
+                    v.check(u.is_finite() && u > e.at_s, &format!("{p}.turbulence.until_s"), || {
+                        format!("must be > at_s (got {u})")
+                    });
+                }
+            }
+        }
         for (i, vd) in self.verdicts.iter().enumerate() {
             let p = format!("verdicts.{i}");
             v.check(!vd.metric.trim().is_empty(), &format!("{p}.metric"), || "must name a summary figure".into());

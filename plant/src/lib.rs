@@ -13,6 +13,7 @@
 //! ```
 
 pub mod disturbance;
+pub mod events;
 pub mod quadrotor;
 pub mod reduced;
 pub mod rk4;
@@ -60,6 +61,8 @@ pub struct Plant {
     rotor_cmd_rpm: [f64; 4],
     rejected_since_state: bool,
     rejected_total: u64,
+    /// `[[events]]`: rotor efficiency, gusts, turbulence.
+    pub timeline: events::Timeline,
 }
 
 impl Plant {
@@ -101,6 +104,7 @@ impl Plant {
             rotor_cmd_rpm,
             rejected_since_state: false,
             rejected_total: 0,
+            timeline: events::Timeline::new(&s.events, s.seed),
         }
     }
 
@@ -138,10 +142,13 @@ impl Plant {
         let wrench = self.command.map_or([0.0; 4], |c| c.wrench_demand);
         match &mut self.model {
             Model::Quadrotor(q) => {
+                let (rotor_efficiency, extra) =
+                    if self.timeline.is_empty() { ([1.0; 4], [0.0; 3]) } else { self.timeline.at(t_ns, step, h_s) };
                 let inputs = QuadInputs {
                     rotor_cmd_rpm: self.rotor_cmd_rpm,
-                    d1_m_s2: [d[0], d[1], d[2]],
+                    d1_m_s2: [d[0] + extra[0], d[1] + extra[1], d[2] + extra[2]],
                     d2_rad_s2: [d[3], d[4], d[5]],
+                    rotor_efficiency,
                 };
                 q.step(&inputs, h_s);
             }

@@ -86,7 +86,7 @@ pub fn rotor_wrench(w: [f64; 4], kt: f64, kq: f64, ground_factor: f64) -> [f64; 
 }
 
 /// Inputs held over one integration step.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QuadInputs {
     /// Clamped rotor speed commands, RPM.
     pub rotor_cmd_rpm: [f64; 4],
@@ -94,6 +94,15 @@ pub struct QuadInputs {
     pub d1_m_s2: [f64; 3],
     /// `d2`, rad/s^2, on `[p, q, r]`.
     pub d2_rad_s2: [f64; 3],
+    /// Share of each rotor's thrust and torque it gives (1 healthy, 0 failed).
+    pub rotor_efficiency: [f64; 4],
+}
+
+impl Default for QuadInputs {
+    /// Hover-free inputs: no command, no disturbance, healthy rotors.
+    fn default() -> Self {
+        Self { rotor_cmd_rpm: [0.0; 4], d1_m_s2: [0.0; 3], d2_rad_s2: [0.0; 3], rotor_efficiency: [1.0; 4] }
+    }
 }
 
 /// The 6-DOF plant.
@@ -200,7 +209,10 @@ fn derivative(p: &QuadParams, u: &QuadInputs, x: &StateVec) -> StateVec {
         Some(_) => [x[ROTOR], x[ROTOR + 1], x[ROTOR + 2], x[ROTOR + 3]],
         None => u.rotor_cmd_rpm,
     };
-    let w = rotor.map(|o| o * o);
+    let mut w = rotor.map(|o| o * o);
+    for i in 0..4 {
+        w[i] *= u.rotor_efficiency[i];
+    }
     let [u1, u2, u3, u4] = rotor_wrench(w, p.thrust_coeff, p.torque_coeff, p.ground_factor(x[POS + 2]));
 
     let (qw, qx, qy, qz) = (x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3]);

@@ -146,7 +146,12 @@ impl Ctx {
 
     /// Publishes a run event (and counts nothing: events are rare).
     pub fn event(&mut self, kind: u32, level: u32, text: &str) {
-        let header = Header { seq: self.event_seq, sim_time_ns: 0, mono_time_ns: monotonic_ns() };
+        self.event_at(kind, level, text, 0);
+    }
+
+    /// A run event that belongs to sim time `sim_time_ns` (a scenario event).
+    pub fn event_at(&mut self, kind: u32, level: u32, text: &str, sim_time_ns: u64) {
+        let header = Header { seq: self.event_seq, sim_time_ns, mono_time_ns: monotonic_ns() };
         self.event_seq += 1;
         let _ = self.events.publish(&RunEvent::new(header, self.role, kind, level, text));
     }

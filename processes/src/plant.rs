@@ -152,6 +152,7 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
             for j in k..k + steps_per_period {
                 node.step(j);
             }
+            log_scenario_events(ctx, &mut node);
         }
         let mut timing = periodic.finish(&cycle, published);
         timing.input_age_ns[0] = last_command.map_or(u64::MAX, |c| cycle.wake_ns.saturating_sub(c.header.mono_time_ns));
@@ -219,10 +220,18 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
             });
             node.step(j);
         }
+        log_scenario_events(ctx, &mut node);
         k += publish_every;
     }
     ctx.event(event_kind::STOPPING, 1, "plant stopping (lockstep)");
     Ok(())
+}
+
+/// Says on the event topic which `[[events]]` entries started in the steps just integrated.
+fn log_scenario_events(ctx: &mut Ctx, node: &mut PlantNode) {
+    for (at_ns, text) in node.plant.timeline.take_started() {
+        ctx.event_at(event_kind::SCENARIO_EVENT, 1, &format!("{:.3} s: {text}", at_ns as f64 * 1e-9), at_ns);
+    }
 }
 
 /// Whether `state` is past a divergence bound; if so, says so on the event topic (which ends the run).

@@ -63,6 +63,21 @@ fn line_chart(
     shade: &[(f64, f64)],
     hlines: &[f64],
 ) -> Result<()> {
+    line_chart_marked(path, title, x_desc, y_desc, lines, shade, hlines, &[])
+}
+
+/// A line chart with the times of scenario events (`marks`, s) drawn as grey vertical lines.
+#[allow(clippy::too_many_arguments)]
+fn line_chart_marked(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    lines: &[Line],
+    shade: &[(f64, f64)],
+    hlines: &[f64],
+    marks: &[f64],
+) -> Result<()> {
     fonts();
     let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
@@ -95,6 +110,11 @@ fn line_chart(
     }
     for h in hlines {
         chart.draw_series(LineSeries::new([(x0, *h), (x1, *h)], BLACK.stroke_width(1))).map_err(|e| anyhow!("{e}"))?;
+    }
+    for m in marks.iter().filter(|m| (x0..=x1).contains(*m)) {
+        chart
+            .draw_series(LineSeries::new([(*m, y0), (*m, y1)], RGBColor(90, 90, 90).stroke_width(2)))
+            .map_err(|e| anyhow!("{e}"))?;
     }
     for l in lines {
         let style = if l.reference { l.color.mix(0.6).stroke_width(1) } else { l.color.stroke_width(2) };
@@ -165,11 +185,23 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         files.push(p.clone());
         p
     };
+    // Scenario events ([[events]]) as vertical lines on the time plots.
+    let marks: Vec<f64> = log
+        .decode::<serde_json::Value>(topic::EVENTS)
+        .unwrap_or_default()
+        .iter()
+        .filter(|v| v["kind"].as_u64() == Some(u64::from(event_kind::SCENARIO_EVENT)))
+        .filter_map(|v| v["header"]["sim_time_ns"].as_u64())
+        .map(|ns| ns as f64 * 1e-9)
+        .collect();
+    let ev = if marks.is_empty() { "" } else { " (grey: scenario events)" };
     let position = tracking(&["x", "y", "z"], &states, |s| s.position_m, &refs, |r| (t(&r.header), r.position_m));
-    line_chart(&out("position.png"), "Position vs reference", "t (s)", "m", &position, &[], &[])?;
+    let title = format!("Position vs reference{ev}");
+    line_chart_marked(&out("position.png"), &title, "t (s)", "m", &position, &[], &[], &marks)?;
     let attitude =
         tracking(&["roll", "pitch", "yaw"], &states, |s| s.euler_rad, &sps, |s| (t(&s.header), s.euler_ref_rad));
-    line_chart(&out("attitude.png"), "Euler angles vs references", "t (s)", "rad", &attitude, &[], &[])?;
+    let title = format!("Euler angles vs references{ev}");
+    line_chart_marked(&out("attitude.png"), &title, "t (s)", "rad", &attitude, &[], &[], &marks)?;
     if cmds.iter().any(|c| c.rotor_rpm.iter().any(|r| *r != 0.0)) {
         let lines: Vec<Line> = (0..4)
             .map(|i| Line {
@@ -195,14 +227,15 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         if let (Some(s), Some(last)) = (start, cmds.last()) {
             shade.push((s, t(&last.header)));
         }
-        line_chart(
+        line_chart_marked(
             &out("rotors.png"),
-            "Rotor speeds (saturation shaded; bounds 0 and 7000 RPM)",
+            &format!("Rotor speeds (saturation shaded; bounds 0 and 7000 RPM){ev}"),
             "t (s)",
             "RPM",
             &lines,
             &shade,
             &[0.0, 7000.0],
+            &marks,
         )?;
     }
     if !att.is_empty() {

@@ -95,6 +95,7 @@ impl<S: Schedule> Simulation<S> {
         // Published states, newest last, as far back as a stale input can reach.
         let keep = (self.schedule.history_steps() / publish_every + 2) as usize;
         let mut states: VecDeque<PlantState> = VecDeque::with_capacity(keep);
+        let mut event_seq = 0;
         for k in 0..=steps {
             if k % publish_every == 0 {
                 let state = self.plant.publish_state(k, 0);
@@ -145,6 +146,12 @@ impl<S: Schedule> Simulation<S> {
             }
             self.plant.actuate(k, 0, |a| sink.actuation(a));
             self.plant.step(k);
+            for (at_ns, text) in self.plant.plant.timeline.take_started() {
+                let h = Header { seq: event_seq, sim_time_ns: at_ns, mono_time_ns: 0 };
+                event_seq += 1;
+                let text = format!("{:.3} s: {text}", at_ns as f64 * 1e-9);
+                sink.run_event(&RunEvent::new(h, Role::Plant, event_kind::SCENARIO_EVENT, 1, &text));
+            }
         }
         self.outcome(steps, None)
     }
