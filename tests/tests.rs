@@ -7,6 +7,7 @@ mod events;
 mod faults;
 mod log;
 mod noise;
+mod plugins;
 mod rig;
 mod scenario_errors;
 mod schedule;

@@ -750,7 +750,9 @@ pub struct PositionConfig {
     #[serde(default)]
     pub tilt_limit_deg: Option<f64>,
     pub law: PositionLawConfig,
-    pub altitude: PositionLawConfig,
+    /// The altitude law; required, except with a plugin `law`, which flies all three axes.
+    #[serde(default)]
+    pub altitude: Option<PositionLawConfig>,
 }
 
 fn default_position_rate() -> u32 {
@@ -781,6 +783,9 @@ pub enum PositionLawConfig {
     Agile(AxesOrOne<AgileGains>),
     /// CSMC plus integral action: removes the sag under mass error (the rig's altitude default).
     CsmcIntegral(AxesOrOne<CsmcIntegralGains>),
+    /// A whole outer loop from another crate (x, y and altitude), registered under `name` (see
+    /// `position_ctl::plugin`). Only as `position.law`, without `position.altitude`.
+    Plugin(PluginLaw),
 }
 
 impl PositionLawConfig {
@@ -791,6 +796,15 @@ impl PositionLawConfig {
             Self::Csmc(_) => "csmc",
             Self::Agile(_) => "agile",
             Self::CsmcIntegral(_) => "csmc_integral",
+            Self::Plugin(_) => "plugin",
+        }
+    }
+
+    /// The name a summary shows: a plugin's registered name.
+    pub fn display_name(&self) -> String {
+        match self {
+            Self::Plugin(p) => p.name.clone(),
+            other => other.name().to_string(),
         }
     }
 }
@@ -1229,8 +1243,34 @@ impl Scenario {
             if let Some(t) = p.tilt_limit_deg {
                 v.check(t > 0.0 && t < 90.0, "position.tilt_limit_deg", || format!("must be within (0, 90) (got {t})"));
             }
-            check_position_law(&mut v, &p.law, "position.law", true);
-            check_position_law(&mut v, &p.altitude, "position.altitude", false);
+            match (&p.law, &p.altitude) {
+                (PositionLawConfig::Plugin(pl), alt) => {
+                    v.check(!pl.name.trim().is_empty(), "position.law.plugin.name", || {
+                        "must name a registered law".into()
+                    });
+                    v.check(alt.is_none(), "position.altitude", || {
+                        "a plugin position law flies altitude too: remove [position.altitude]".into()
+                    });
+                }
+                (law, Some(alt)) => {
+                    check_position_law(&mut v, law, "position.law", true);
+                    if matches!(alt, PositionLawConfig::Plugin(_)) {
+                        v.fail(
+                            "position.altitude.plugin",
+                            "a plugin flies the whole outer loop: make it position.law".into(),
+                        );
+                    } else {
+                        check_position_law(&mut v, alt, "position.altitude", false);
+                    }
+                }
+                (law, None) => {
+                    check_position_law(&mut v, law, "position.law", true);
+                    v.fail(
+                        "position.altitude",
+                        "required: the altitude law (e.g. [position.altitude.csmc_integral])".into(),
+                    );
+                }
+            }
         }
 
         // Reference.
@@ -1473,6 +1513,10 @@ fn check_pid(v: &mut Validator, g: &PidGains, path: &str) {
 }
 
 fn check_position_law(v: &mut Validator, law: &PositionLawConfig, base: &str, horizontal: bool) {
+    if matches!(law, PositionLawConfig::Plugin(_)) {
+        // Checked by the caller; its parameters are the plugin's to check.
+        return;
+    }
     let base = format!("{base}.{}", law.name());
     fn each<'a, G>(g: &'a AxesOrOne<G>, horizontal: bool, base: &str, v: &mut Validator) -> Vec<(String, &'a G)> {
         match (g, horizontal) {
@@ -1529,6 +1573,7 @@ fn check_position_law(v: &mut Validator, law: &PositionLawConfig, base: &str, ho
                 v.positive(g.integral_limit, &format!("{p}.integral_limit"));
             }
         }
+        PositionLawConfig::Plugin(_) => {}
     }
 }
 

@@ -16,6 +16,7 @@
 //! ```
 
 pub mod law;
+pub mod plugin;
 pub mod reference;
 
 use law::{AxisModel, OuterLaw};
@@ -32,9 +33,11 @@ pub struct PositionOutput {
 }
 
 /// The outer loop.
-#[derive(Debug, Clone, PartialEq)]
 pub struct PositionController {
-    laws: [OuterLaw; 3],
+    /// x, y, z (the thesis's laws); `None` with a plugin law.
+    laws: Option<[OuterLaw; 3]>,
+    /// A whole outer loop from another crate (`[position.law.plugin]`).
+    plugin: Option<Box<dyn plugin::PositionLaw>>,
     models: [AxisModel; 3],
     gravity_m_s2: f64,
     mass_kg: f64,
@@ -42,59 +45,87 @@ pub struct PositionController {
     prev_ref: Option<[f64; 3]>,
 }
 
+impl std::fmt::Debug for PositionController {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PositionController").field("laws", &self.laws).field("plugin", &self.plugin.is_some()).finish()
+    }
+}
+
 impl PositionController {
-    /// The loop of a validated scenario; `None` when the scenario has no position loop.
+    /// The outer loop of a validated scenario whose plugin (if any) passed [`plugin::check`];
+    /// `None` when the scenario has no position loop.
     pub fn new(s: &Scenario) -> Option<Self> {
-        let p = s.position.as_ref().filter(|_| s.reference.is_position())?;
+        // Every entry point checks plugins when it loads a scenario: this cannot fail there.
+        Self::try_new(s).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// As [`PositionController::new`]; fails only for a plugin law that is not registered or
+    /// refuses its parameters.
+    pub fn try_new(s: &Scenario) -> Result<Option<Self>, String> {
+        let Some(p) = s.position.as_ref().filter(|_| s.reference.is_position()) else { return Ok(None) };
         let n = s.nominal_or_thesis();
         let thrust = n.mass_kg * n.gravity_m_s2;
         let models =
             std::array::from_fn(|i| AxisModel { mass_kg: n.mass_kg, thrust_n: thrust, drag_n_s_m: n.drag_n_s_m[i] });
-        let x = horizontal(&p.law, 0)?;
-        let y = horizontal(&p.law, 1)?;
-        let z = single(&p.altitude)?;
-        Some(Self {
-            laws: [x, y, z],
+        let plugin = plugin::build(s)?;
+        let laws = match &plugin {
+            Some(_) => None,
+            None => (|| Some([horizontal(&p.law, 0)?, horizontal(&p.law, 1)?, single(p.altitude.as_ref()?)?]))(),
+        };
+        if plugin.is_none() && laws.is_none() {
+            return Ok(None);
+        }
+        Ok(Some(Self {
+            laws,
+            plugin,
             models,
             gravity_m_s2: n.gravity_m_s2,
             mass_kg: n.mass_kg,
             tilt_limit_rad: p.tilt_limit_deg.map(f64::to_radians),
             prev_ref: None,
-        })
+        }))
     }
 
-    /// One sample: state, reference, sample time in seconds.
+    /// One sample on `state` against the reference sample `r`, `dt_s` the loop's period.
     pub fn update(&mut self, state: &PlantState, r: &RefSample, dt_s: f64) -> PositionOutput {
         let mut out = PositionOutput::default();
         let mut w = [0.0; 3];
-        for i in 0..3 {
-            let e = r.position_m[i] - state.position_m[i];
-            let e_dot = r.velocity_m_s[i] - state.velocity_m_s[i];
-            let step = self.laws[i].update(e, e_dot, state.velocity_m_s[i], &self.models[i], dt_s);
-            w[i] = step.w;
-            out.internals[i] = AxisInternals { e: step.e, e_dot: step.e_dot, s: step.s, u: step.w, u_applied: step.w };
-        }
-        // Earth-frame demand to attitude: at yaw psi, pitch = wx cos psi + wy sin psi,
-        // roll = wx sin psi - wy cos psi (at psi = 0: pitch = wx, roll = -wy; notes, ch. 6).
-        let (sp, cp) = state.euler_rad[2].sin_cos();
-        let mut pitch = w[0] * cp + w[1] * sp;
-        let mut roll = w[0] * sp - w[1] * cp;
+        let (mut roll, mut pitch, thrust) = if let Some(p) = &mut self.plugin {
+            let o = p.update(state, r, dt_s);
+            out.internals = o.internals;
+            (o.roll_ref_rad, o.pitch_ref_rad, o.thrust_vertical_n)
+        } else {
+            let laws = self.laws.as_mut().expect("thesis laws without a plugin");
+            for i in 0..3 {
+                let e = r.position_m[i] - state.position_m[i];
+                let e_dot = r.velocity_m_s[i] - state.velocity_m_s[i];
+                let step = laws[i].update(e, e_dot, state.velocity_m_s[i], &self.models[i], dt_s);
+                w[i] = step.w;
+                out.internals[i] =
+                    AxisInternals { e: step.e, e_dot: step.e_dot, s: step.s, u: step.w, u_applied: step.w };
+            }
+            // The outer outputs are earth-frame tilts; the attitude references are body-frame.
+            let (sp, cp) = state.euler_rad[2].sin_cos();
+            (w[0] * sp - w[1] * cp, w[0] * cp + w[1] * sp, self.mass_kg * self.gravity_m_s2 * (1.0 + w[2]))
+        };
         if let Some(limit) = self.tilt_limit_rad {
             let tilt = roll.hypot(pitch);
-            if tilt > limit {
+            let limited = tilt > limit;
+            if limited {
                 let k = limit / tilt;
                 roll *= k;
                 pitch *= k;
                 out.setpoint.flags |= setpoint_flags::TILT_LIMITED;
-                // What was applied, in the earth frame.
+            }
+            if let Some(p) = &mut self.plugin {
+                p.tilt_limited(limited);
+            } else if let Some(laws) = &mut self.laws {
+                let k = if limited { limit / tilt } else { 1.0 };
                 for i in 0..2 {
                     out.internals[i].u_applied = w[i] * k;
-                    let dir = (w[i] - out.internals[i].u_applied).signum() as i8;
-                    self.laws[i].set_saturation(dir);
+                    let dir = if limited { (w[i] - out.internals[i].u_applied).signum() as i8 } else { 0 };
+                    laws[i].set_saturation(dir);
                 }
-            } else {
-                self.laws[0].set_saturation(0);
-                self.laws[1].set_saturation(0);
             }
         }
         let euler_ref = [roll, pitch, r.euler_rad[2]];
@@ -105,14 +136,17 @@ impl PositionController {
         self.prev_ref = Some(euler_ref);
         out.setpoint.euler_ref_rad = euler_ref;
         out.setpoint.euler_rate_ref_rad_s = rate;
-        out.setpoint.thrust_vertical_n = self.mass_kg * self.gravity_m_s2 * (1.0 + w[2]);
+        out.setpoint.thrust_vertical_n = thrust;
         out
     }
 
-    /// Clears integrals and the reference history.
+    /// Clears every law's state.
     pub fn reset(&mut self) {
-        for l in &mut self.laws {
+        for l in self.laws.iter_mut().flatten() {
             l.reset();
+        }
+        if let Some(p) = &mut self.plugin {
+            p.reset();
         }
         self.prev_ref = None;
     }
@@ -131,6 +165,7 @@ fn horizontal(cfg: &PositionLawConfig, axis: usize) -> Option<OuterLaw> {
         PositionLawConfig::Csmc(g) => OuterLaw::csmc(pick(g, axis)?),
         PositionLawConfig::Agile(g) => OuterLaw::agile(pick(g, axis)?),
         PositionLawConfig::CsmcIntegral(g) => OuterLaw::csmc_integral(pick(g, axis)?),
+        PositionLawConfig::Plugin(_) => return None,
     })
 }
 
@@ -147,5 +182,6 @@ fn single(cfg: &PositionLawConfig) -> Option<OuterLaw> {
         PositionLawConfig::Csmc(g) => OuterLaw::csmc(one(g)?),
         PositionLawConfig::Agile(g) => OuterLaw::agile(one(g)?),
         PositionLawConfig::CsmcIntegral(g) => OuterLaw::csmc_integral(one(g)?),
+        PositionLawConfig::Plugin(_) => return None,
     })
 }
