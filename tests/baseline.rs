@@ -2,7 +2,7 @@
 //! 2-core machine is asserted (every part measured, counts add up, percentiles ordered, the log
 //! and the summary agree), never a latency bound.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 use rig_contract::msg::Role;
@@ -11,18 +11,11 @@ use rig_metrics::baseline::Floors;
 use rig_metrics::timing::Percentiles;
 use rig_processes::baseline::{BASELINE_METADATA, BASELINE_SCHEMA, Baseline};
 
-use crate::common::preset;
+use crate::common::{fresh_dir, preset, rig};
 use crate::rig::ONE_RIG_AT_A_TIME;
 
-fn out_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rig-baseline-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn rig(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
+fn out_dir(tag: &str) -> std::path::PathBuf {
+    fresh_dir(&format!("baseline-{tag}"))
 }
 
 fn ok(out: &Output) -> String {

@@ -87,3 +87,16 @@ pub fn bits<T: Copy>(xs: &[T]) -> Vec<u8> {
         })
         .collect()
 }
+
+/// Runs the `rig` binary to completion.
+pub fn rig(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
+}
+
+/// An empty folder of this test process under the temp dir (`rig-it-<tag>-<pid>`).
+pub fn fresh_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rig-it-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}

@@ -2,7 +2,6 @@
 //! lockstep, by the cycle runtime in realtime, and reproduced offline by timing replay.
 
 use std::path::Path;
-use std::process::Command;
 
 use rig_contract::msg::*;
 use rig_contract::scenario::Scenario;
@@ -77,15 +76,8 @@ fn a_stale_input_reads_the_state_of_n_cycles_ago() {
     assert_eq!(sources[50], 50);
 }
 
-fn rig(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
-}
-
 fn out_dir(tag: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("rig-it-faults-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    fresh_dir(&format!("faults-{tag}"))
 }
 
 fn write(dir: &Path, s: &Scenario) -> std::path::PathBuf {

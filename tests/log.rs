@@ -7,14 +7,12 @@ use std::process::Command;
 use rig_recorder::encode;
 use rig_recorder::read::read;
 
+use crate::common::rig;
+
 fn out_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("rig-log-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d
-}
-
-fn rig(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
 }
 
 fn without_wall(path: &Path) -> serde_json::Value {

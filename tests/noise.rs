@@ -12,14 +12,11 @@ use rig_contract::msg::event_kind;
 use rig_contract::topic;
 use rig_metrics::Summary;
 
-use crate::common::scenario_path;
+use crate::common::{fresh_dir, rig, scenario_path};
 use crate::rig::{ONE_RIG_AT_A_TIME, pids_with};
 
-fn out_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rig-it-noise-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn out_dir(tag: &str) -> std::path::PathBuf {
+    fresh_dir(&format!("noise-{tag}"))
 }
 
 /// The default scenario plus `extra`, written into `dir`.
@@ -28,10 +25,6 @@ fn with_default(dir: &Path, name: &str, extra: &str) -> PathBuf {
     let path = dir.join(format!("{name}.toml"));
     std::fs::write(&path, format!("{src}\n{extra}\n")).unwrap();
     path
-}
-
-fn rig(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
 }
 
 fn text(out: &Output) -> String {

@@ -3,7 +3,7 @@
 //! timing was recorded, never a latency bound.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::sync::Mutex;
 
 use rig_contract::msg::*;
@@ -35,10 +35,6 @@ pub fn pids_with(needles: &[&str]) -> Vec<i32> {
         }
     }
     out
-}
-
-fn rig(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
 }
 
 fn summary(dir: &Path) -> Summary {

@@ -1,16 +1,12 @@
 //! `rig sweep`: a small matrix end to end, its table, and its errors.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-use crate::common::scenario_path;
+use crate::common::{fresh_dir, rig, scenario_path};
 use crate::rig::ONE_RIG_AT_A_TIME;
 
-fn dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rig-it-sweep-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn dir(tag: &str) -> std::path::PathBuf {
+    fresh_dir(&format!("sweep-{tag}"))
 }
 
 /// 2 controllers x 2 noise levels x 2 uncertainty cases x 2 seeds, 1 s each.
@@ -49,10 +45,6 @@ delay = {{ exponential = {{ mean_us = 1500 }} }}
     let p = d.join("small.toml");
     std::fs::write(&p, src).unwrap();
     p
-}
-
-fn rig(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
 }
 
 fn csv_rows(p: &Path) -> Vec<Vec<String>> {

@@ -2,20 +2,12 @@
 //! failing when they should, with JUnit XML.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-use crate::common::scenario_path;
+use crate::common::{fresh_dir, rig, scenario_path};
 use crate::rig::ONE_RIG_AT_A_TIME;
 
-fn dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rig-it-verdicts-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn rig(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rig")).args(args).output().expect("rig runs")
+fn dir(tag: &str) -> std::path::PathBuf {
+    fresh_dir(&format!("verdicts-{tag}"))
 }
 
 fn scenario(d: &Path, extra: &str) -> PathBuf {
