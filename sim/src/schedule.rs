@@ -103,6 +103,8 @@ pub struct FaultSchedule {
     /// whether late releases are skipped, and the step from which the loop is free.
     loops: [Option<LoopState>; 2],
     pending: VecDeque<Release>,
+    /// The base schedule's releases of the current step (kept: no allocation per step).
+    nominal: Vec<Release>,
     faults: Vec<(LoopId, u64, CycleFaults)>,
     record: bool,
 }
@@ -157,6 +159,7 @@ impl FaultSchedule {
             step_ns: t.step_ns,
             loops: [position, attitude],
             pending: VecDeque::new(),
+            nominal: Vec::with_capacity(2),
             faults: vec![],
             record: false,
         }
@@ -218,11 +221,13 @@ impl Schedule for FaultSchedule {
     }
 
     fn releases(&mut self, step: u64, out: &mut Vec<Release>) {
-        let mut nominal = Vec::with_capacity(2);
+        let mut nominal = std::mem::take(&mut self.nominal);
+        nominal.clear();
         self.base.releases(step, &mut nominal);
-        for r in nominal {
-            self.place(r);
+        for r in &nominal {
+            self.place(*r);
         }
+        self.nominal = nominal;
         // Everything due now; position first within a step, as in the periodic schedule.
         let first = out.len();
         self.pending.retain(|r| {
