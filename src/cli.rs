@@ -115,9 +115,7 @@ fn load(path: Option<&Path>) -> Result<Scenario> {
 
 /// A plugin law must be registered in this binary and accept its parameters.
 fn check_plugins(s: &Scenario, origin: &str) -> Result<()> {
-    attitude_ctl::plugin::check(s)
-        .and_then(|()| position_ctl::plugin::check(s))
-        .map_err(|e| anyhow::anyhow!("{origin}: {e}"))
+    rig_sim::check_plugins(s).map_err(|e| anyhow::anyhow!("{origin}: {e}"))
 }
 
 /// Draws the report's plots next to a log and says where they are (a failure is a warning: the

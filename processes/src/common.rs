@@ -47,9 +47,7 @@ impl Ctx {
     pub fn join(role: Role, args: &ProcessArgs) -> Result<Self> {
         signal::install();
         let scenario = Scenario::load(&args.scenario)?;
-        attitude_ctl::plugin::check(&scenario)
-            .and_then(|()| position_ctl::plugin::check(&scenario))
-            .map_err(|e| anyhow::anyhow!("{}: {e}", args.scenario.display()))?;
+        rig_sim::check_plugins(&scenario).map_err(|e| anyhow::anyhow!("{}: {e}", args.scenario.display()))?;
         let bus = Bus::new(&args.run_id, role)?;
         let timeout = Duration::from_millis(scenario.rig.startup_timeout_ms);
         let control = bus.join_control::<RunControl>(topic::CONTROL, timeout)?;

@@ -29,6 +29,14 @@ use rig_contract::sink::MessageSink;
 use schedule::{FaultSchedule, LoopId, Schedule};
 use std::collections::VecDeque;
 
+/// Builds a scenario's plug-in laws once (attitude and position) to check them: call wherever a
+/// scenario is loaded, so an unregistered name or a refused parameter is an error naming the field
+/// before anything flies (building the controllers later cannot fail then).
+pub fn check_plugins(s: &Scenario) -> Result<(), String> {
+    attitude_ctl::plugin::check(s)?;
+    position_ctl::plugin::check(s)
+}
+
 /// Why a run stopped early.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Divergence {

@@ -207,9 +207,7 @@ pub fn expand(f: &SweepFile, file: &Path) -> Result<Vec<Cell>> {
             e.line = None;
             e
         })?;
-        attitude_ctl::plugin::check(&scenario)
-            .and_then(|()| position_ctl::plugin::check(&scenario))
-            .map_err(|e| anyhow!("{origin}: {e}"))?;
+        rig_sim::check_plugins(&scenario).map_err(|e| anyhow!("{origin}: {e}"))?;
         for (ui, case) in cases.iter().enumerate() {
             for &seed in &seeds {
                 let mut s = scenario.clone();
