@@ -46,7 +46,7 @@ use std::collections::BTreeMap;
 use std::sync::RwLock;
 
 use rig_contract::msg::{AttitudeSetpoint, AxisInternals, PlantState};
-use rig_contract::scenario::{AttitudeLawConfig, NominalParams, Scenario};
+use rig_contract::scenario::{AttitudeLawConfig, NominalParams, PluginLaw, Scenario};
 
 /// What a law returns each sample.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -72,8 +72,8 @@ pub trait AttitudeLaw: Send {
 /// What a law's constructor is given.
 #[derive(Debug, Clone, Copy)]
 pub struct LawContext<'a> {
-    /// The scenario's `params` table, as written.
-    pub params: &'a toml::Table,
+    /// The scenario's `[attitude.law.plugin]` (its `params` as written).
+    pub law: &'a PluginLaw,
     /// The model the controllers assume (the thesis's when the scenario has none).
     pub nominal: &'a NominalParams,
     /// The attitude loop's sample time, s.
@@ -83,25 +83,17 @@ pub struct LawContext<'a> {
 impl LawContext<'_> {
     /// A required number parameter (an integer is taken as a float).
     pub fn param(&self, name: &str) -> Result<f64, String> {
-        self.param_or(name, None)
+        self.law.number(name, None)
     }
 
     /// A number parameter with a default.
     pub fn param_or(&self, name: &str, default: Option<f64>) -> Result<f64, String> {
-        match self.params.get(name) {
-            Some(toml::Value::Float(x)) if x.is_finite() => Ok(*x),
-            Some(toml::Value::Integer(i)) => Ok(*i as f64),
-            Some(other) => Err(format!("params.{name}: must be a finite number (got {other})")),
-            None => default.ok_or_else(|| format!("params.{name}: required")),
-        }
+        self.law.number(name, default)
     }
 
     /// Parameters the law does not know: a typo should not silently leave a default in place.
     pub fn reject_unknown(&self, known: &[&str]) -> Result<(), String> {
-        match self.params.keys().find(|k| !known.contains(&k.as_str())) {
-            Some(k) => Err(format!("params.{k}: unknown parameter (this law takes {})", known.join(", "))),
-            None => Ok(()),
-        }
+        self.law.reject_unknown(known)
     }
 }
 
@@ -135,8 +127,7 @@ pub fn build(s: &Scenario) -> Result<Option<Box<dyn AttitudeLaw>>, String> {
         ));
     };
     let nominal = s.nominal_or_thesis();
-    let ctx =
-        LawContext { params: &p.params, nominal: &nominal, period_s: s.timing().attitude_period_ns as f64 * 1e-9 };
+    let ctx = LawContext { law: p, nominal: &nominal, period_s: s.timing().attitude_period_ns as f64 * 1e-9 };
     factory(&ctx).map(Some).map_err(|e| format!("attitude.law.plugin ({}): {e}", p.name))
 }
 

@@ -585,6 +585,26 @@ pub struct PluginLaw {
     pub params: toml::Table,
 }
 
+impl PluginLaw {
+    /// The number parameter `name` (an integer is taken as a float), or `default` when absent.
+    pub fn number(&self, name: &str, default: Option<f64>) -> Result<f64, String> {
+        match self.params.get(name) {
+            Some(toml::Value::Float(x)) if x.is_finite() => Ok(*x),
+            Some(toml::Value::Integer(i)) => Ok(*i as f64),
+            Some(other) => Err(format!("params.{name}: must be a finite number (got {other})")),
+            None => default.ok_or_else(|| format!("params.{name}: required")),
+        }
+    }
+
+    /// Refuses parameters the law does not know: a typo must not leave a default in place.
+    pub fn reject_unknown(&self, known: &[&str]) -> Result<(), String> {
+        match self.params.keys().find(|k| !known.contains(&k.as_str())) {
+            Some(k) => Err(format!("params.{k}: unknown parameter (this law takes {})", known.join(", "))),
+            None => Ok(()),
+        }
+    }
+}
+
 impl AttitudeLawConfig {
     /// The name used in the scenario file.
     pub fn name(&self) -> &'static str {

@@ -18,7 +18,7 @@ use std::collections::BTreeMap;
 use std::sync::RwLock;
 
 use rig_contract::msg::{AxisInternals, PlantState};
-use rig_contract::scenario::{NominalParams, PositionLawConfig, Scenario};
+use rig_contract::scenario::{NominalParams, PluginLaw, PositionLawConfig, Scenario};
 
 use crate::reference::RefSample;
 
@@ -45,7 +45,8 @@ pub trait PositionLaw: Send {
 /// What a law's constructor is given.
 #[derive(Debug, Clone, Copy)]
 pub struct LawContext<'a> {
-    pub params: &'a toml::Table,
+    /// The scenario's `[position.law.plugin]` (its `params` as written).
+    pub law: &'a PluginLaw,
     pub nominal: &'a NominalParams,
     /// The position loop's sample time, s.
     pub period_s: f64,
@@ -54,12 +55,17 @@ pub struct LawContext<'a> {
 impl LawContext<'_> {
     /// A required number parameter.
     pub fn param(&self, name: &str) -> Result<f64, String> {
-        match self.params.get(name) {
-            Some(toml::Value::Float(x)) if x.is_finite() => Ok(*x),
-            Some(toml::Value::Integer(i)) => Ok(*i as f64),
-            Some(other) => Err(format!("params.{name}: must be a finite number (got {other})")),
-            None => Err(format!("params.{name}: required")),
-        }
+        self.law.number(name, None)
+    }
+
+    /// A number parameter with a default.
+    pub fn param_or(&self, name: &str, default: Option<f64>) -> Result<f64, String> {
+        self.law.number(name, default)
+    }
+
+    /// Refuses parameters the law does not know.
+    pub fn reject_unknown(&self, known: &[&str]) -> Result<(), String> {
+        self.law.reject_unknown(known)
     }
 }
 
@@ -91,7 +97,7 @@ pub fn build(s: &Scenario) -> Result<Option<Box<dyn PositionLaw>>, String> {
     };
     let nominal = s.nominal_or_thesis();
     let period_s = s.timing().position_period_ns.unwrap_or(0) as f64 * 1e-9;
-    let ctx = LawContext { params: &p.params, nominal: &nominal, period_s };
+    let ctx = LawContext { law: p, nominal: &nominal, period_s };
     factory(&ctx).map(Some).map_err(|e| format!("position.law.plugin ({}): {e}", p.name))
 }
 
