@@ -16,12 +16,32 @@
 //! [[events]]
 //! at_s = 5.0
 //! turbulence = { intensity_m_s2 = 0.4, time_constant_s = 0.5, until_s = 8.0 }  # Dryden-type
+//!
+//! [[events]]
+//! at_s = 2.0
+//! sensor = { name = "gyro", fault = "stuck", duration_s = 0.5 }   # or "dropout"; imu, accel, position
+//!
+//! [[events]]
+//! at_s = 5.0
+//! controller = { set = { "attitude.law.ch7.roll.k1" = 14.0 } }      # a gain change
+//!
+//! [[events]]
+//! at_s = 7.0
+//! controller = { set = { "attitude.law" = { pid = { roll = { kp = 6.0, ki = 1.0, kd = 2.0 } } } }, blend_s = 0.3 }
 //! ```
+//!
+//! A `controller` event edits the scenario's `attitude.*` and `position.*` by dotted paths (as a
+//! sweep's axes do; later events build on earlier ones): a gain change or a switch of law. The
+//! incoming controller runs in shadow for `warmup_s` before `at_s` on the same inputs (its integrals
+//! and filters are warm), then the output crossfades from the outgoing one over `blend_s` with a
+//! raised cosine: no step in the command (`blend_s = 0`: an abrupt switch).
 //!
 //! Gusts and turbulence act as accelerations on the earth axes (the thesis's `d1`, m/s^2): a
 //! `1-cosine` pulse `a(t) = peak (1 - cos(2 pi (t - at) / duration)) / 2`, and first-order
 //! Gauss-Markov turbulence (the Dryden form's longitudinal filter, time constant `L/V`) with standard
 //! deviation `intensity`, seeded by the scenario's seed, sampled once per plant step.
+
+use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
@@ -37,12 +57,20 @@ pub struct Event {
     pub gust: Option<GustEvent>,
     #[serde(default)]
     pub turbulence: Option<TurbulenceEvent>,
+    #[serde(default)]
+    pub sensor: Option<SensorEvent>,
+    #[serde(default)]
+    pub controller: Option<ControllerEvent>,
 }
 
 impl Event {
     /// How many kinds the entry names (valid entries name exactly one).
     pub fn kinds(&self) -> usize {
-        usize::from(self.rotor.is_some()) + usize::from(self.gust.is_some()) + usize::from(self.turbulence.is_some())
+        usize::from(self.rotor.is_some())
+            + usize::from(self.gust.is_some())
+            + usize::from(self.turbulence.is_some())
+            + usize::from(self.sensor.is_some())
+            + usize::from(self.controller.is_some())
     }
 
     /// What it is, for the log.
@@ -62,6 +90,19 @@ impl Event {
                 t.time_constant_s,
                 t.until_s.map_or(String::new(), |u| format!(", until {u} s"))
             )
+        } else if let Some(e) = &self.sensor {
+            let what = match e.fault {
+                SensorFault::Stuck => "sticks",
+                SensorFault::Dropout => "drops out",
+            };
+            format!("{} {what}{}", e.name.name(), e.duration_s.map_or(String::new(), |d| format!(" for {d} s")))
+        } else if let Some(c) = &self.controller {
+            let set: Vec<String> = c.set.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+            let mut text = format!("controller: {}", set.join(", "));
+            if c.blend_s > 0.0 {
+                text += &format!(" (blend {} s)", c.blend_s);
+            }
+            text
         } else {
             "nothing".into()
         }
@@ -98,4 +139,80 @@ pub struct TurbulenceEvent {
     /// Ends then (default: the end of the run).
     #[serde(default)]
     pub until_s: Option<f64>,
+}
+
+/// A sensor fault.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorEvent {
+    pub name: SensorName,
+    pub fault: SensorFault,
+    /// How long, s (default: to the end of the run).
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+}
+
+/// Which sensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SensorName {
+    /// Gyro and accelerometer.
+    Imu,
+    Gyro,
+    Accel,
+    Position,
+}
+
+impl SensorName {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Imu => "imu",
+            Self::Gyro => "gyro",
+            Self::Accel => "accel",
+            Self::Position => "position sensor",
+        }
+    }
+}
+
+/// What goes wrong.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SensorFault {
+    /// Keeps delivering its last sample before the fault (flagged as stuck).
+    Stuck,
+    /// Delivers nothing: the estimator coasts on what it has.
+    Dropout,
+}
+
+/// A gain change or a switch of law, bumpless unless `blend_s = 0`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerEvent {
+    /// Dotted paths under `attitude.` or `position.` and their new values.
+    pub set: BTreeMap<String, toml::Value>,
+    /// Crossfade from the outgoing to the incoming controller, s (default 0.2).
+    #[serde(default = "default_blend")]
+    pub blend_s: f64,
+    /// The incoming controller runs in shadow this long before `at_s`, s (default 1).
+    #[serde(default = "default_warmup")]
+    pub warmup_s: f64,
+}
+
+fn default_blend() -> f64 {
+    0.2
+}
+fn default_warmup() -> f64 {
+    1.0
+}
+
+/// The crossfade weight of the *outgoing* controller, `blend_s` after a switch: a raised cosine
+/// from 1 to 0, so the command has no step and no kink at either end.
+pub fn outgoing_weight(since_s: f64, blend_s: f64) -> f64 {
+    if blend_s <= 0.0 || since_s >= blend_s {
+        0.0
+    } else if since_s <= 0.0 {
+        1.0
+    } else {
+        0.5 * (1.0 + (std::f64::consts::PI * since_s / blend_s).cos())
+    }
 }

@@ -15,11 +15,13 @@
 //! assert!(err.to_string().starts_with("x.toml:"));
 //! ```
 
+pub mod edit;
 pub mod events;
 pub mod msg;
 pub mod noise;
 pub mod rng;
 pub mod scenario;
+pub mod sensors;
 pub mod sink;
 pub mod time;
 pub mod topic;

@@ -13,7 +13,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever any layout below changes; processes refuse peers with another version.
-pub const LAYOUT_VERSION: u32 = 3;
+pub const LAYOUT_VERSION: u32 = 4;
 
 /// Common header of every message.
 #[repr(C)]
@@ -38,6 +38,8 @@ pub mod state_flags {
     pub const INPUT_REJECTED: u32 = 1 << 2;
     /// At least one rotor is at its speed bound in the command in effect.
     pub const ROTOR_SATURATED: u32 = 1 << 3;
+    /// The state is the estimator's (`estimator/state`), not the truth.
+    pub const ESTIMATED: u32 = 1 << 4;
 }
 
 /// Plant state, published by the plant every plant period.
@@ -205,6 +207,52 @@ pub struct Actuation {
     /// Sensor-to-actuator latency: effect time minus source-state time (sim time in `rig sim`,
     /// CLOCK_MONOTONIC on the rig).
     pub latency_ns: u64,
+}
+
+/// Bits of [`ImuSample::flags`] and [`PositionFix::flags`].
+pub mod sensor_flags {
+    /// The gyro repeats its last sample (a `sensor` event).
+    pub const GYRO_STUCK: u32 = 1 << 0;
+    /// The accelerometer repeats its last sample.
+    pub const ACCEL_STUCK: u32 = 1 << 1;
+    /// The position sensor repeats its last fix.
+    pub const POSITION_STUCK: u32 = 1 << 2;
+    /// The fix carries a heading (`yaw_rad` is valid): motion capture does, GPS does not.
+    pub const HAS_HEADING: u32 = 1 << 3;
+}
+
+/// One inertial sample (gyro and accelerometer), as the sensor delivers it.
+///
+/// `header.sim_time_ns` is when it was delivered (measured plus the sensor's latency);
+/// `measured_step` the plant step whose true state it measured.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("rig::ImuSample")]
+pub struct ImuSample {
+    pub header: Header,
+    pub measured_step: u64,
+    /// Body rates `[p, q, r]` with noise and bias.
+    pub gyro_rad_s: [f64; 3],
+    /// Specific force in the body frame (what an accelerometer reads: `+g` up at hover).
+    pub accel_m_s2: [f64; 3],
+    /// [`sensor_flags`] bits.
+    pub flags: u32,
+    pub _reserved: u32,
+}
+
+/// One position fix (motion capture or GPS), as the sensor delivers it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("rig::PositionFix")]
+pub struct PositionFix {
+    pub header: Header,
+    pub measured_step: u64,
+    /// Position in the earth frame, z up.
+    pub position_m: [f64; 3],
+    /// Heading, when [`sensor_flags::HAS_HEADING`] is set.
+    pub yaw_rad: f64,
+    pub flags: u32,
+    pub _reserved: u32,
 }
 
 /// A process of the rig (the `role` of timing, stats and event messages).
@@ -490,6 +538,16 @@ impl AllFinite for PositionInternals {
         self.x.all_finite() && self.y.all_finite() && self.z.all_finite()
     }
 }
+impl AllFinite for ImuSample {
+    fn all_finite(&self) -> bool {
+        finite(self.gyro_rad_s.iter().chain(&self.accel_m_s2))
+    }
+}
+impl AllFinite for PositionFix {
+    fn all_finite(&self) -> bool {
+        finite(self.position_m.iter().chain([&self.yaw_rad]))
+    }
+}
 impl AllFinite for Reference {
     fn all_finite(&self) -> bool {
         finite(self.position_m.iter().chain(&self.velocity_m_s).chain(&self.euler_rad))
@@ -518,6 +576,8 @@ mod tests {
             type_name::<LoopTiming>(),
             type_name::<MachineStats>(),
             type_name::<RunEvent>(),
+            type_name::<ImuSample>(),
+            type_name::<PositionFix>(),
         ];
         for (i, a) in names.iter().enumerate() {
             assert!(a.starts_with("rig::"), "{a}");
@@ -534,6 +594,8 @@ mod tests {
         assert_eq!(std::mem::size_of::<Header>(), 24);
         assert_eq!(std::mem::size_of::<PlantState>(), 24 + 8 + 8 * (3 * 4 + 4 + 4) + 16 + 8);
         assert_eq!(std::mem::size_of::<AxisInternals>(), 40);
+        assert_eq!(std::mem::size_of::<ImuSample>(), 24 + 8 + 48 + 8);
+        assert_eq!(std::mem::size_of::<PositionFix>(), 24 + 8 + 32 + 8);
         assert_eq!(std::mem::size_of::<RotorCommand>(), 24 + 32 + 8 * 12 + 8);
         assert_eq!(std::mem::size_of::<LoopTiming>(), 24 + 8 + 8 * 7 + 16 + 16 + 16 + 8 * 2 + 8);
     }

@@ -17,6 +17,8 @@ pub mod stream {
     pub const CPU_NOISE: u64 = 0x400;
     /// Turbulence events: `TURBULENCE + 3 * event index + axis`.
     pub const TURBULENCE: u64 = 0x500;
+    /// Sensor noise and bias walks: `SENSORS + purpose + axis` (see `rig_sensors::models`).
+    pub const SENSORS: u64 = 0x600;
 }
 
 /// One uniform sample in `[0, 1)` of stream `stream` at position `index`.

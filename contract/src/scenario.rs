@@ -64,6 +64,9 @@ pub struct Scenario {
     /// Injected timing faults and CPU noise (see [`crate::noise`]), seeded by `seed`.
     #[serde(default)]
     pub noise: NoiseConfig,
+    /// What the loops measure (see [`crate::sensors`]); absent: they read the true state.
+    #[serde(default)]
+    pub sensors: Option<crate::sensors::SensorsConfig>,
     /// What happens to the vehicle when (see [`crate::events`]).
     #[serde(default)]
     pub events: Vec<crate::events::Event>,
@@ -1078,6 +1081,55 @@ impl Scenario {
         }
     }
 
+    /// The controllers after each `controller` event, in time order: each stage is this scenario
+    /// with the event's (and every earlier one's) `set` applied, without events. Errors name the
+    /// event's index.
+    pub fn controller_stages(&self) -> Result<Vec<ControllerStage>, (usize, String)> {
+        let mut order: Vec<(usize, &crate::events::Event)> =
+            self.events.iter().enumerate().filter(|(_, e)| e.controller.is_some()).collect();
+        order.sort_by(|a, b| a.1.at_s.total_cmp(&b.1.at_s));
+        let mut base = self.clone();
+        base.events.clear();
+        base.verdicts.clear();
+        let mut table = toml::Table::try_from(&base).map_err(|e| (0, e.to_string()))?;
+        let mut stages = vec![];
+        let mut prev_at = f64::NEG_INFINITY;
+        for (i, e) in order {
+            let c = e.controller.as_ref().expect("filtered");
+            if e.at_s - c.warmup_s < prev_at {
+                return Err((
+                    i,
+                    format!("its warm-up ({} s before at_s) overlaps the previous controller event", c.warmup_s),
+                ));
+            }
+            prev_at = e.at_s + c.blend_s;
+            for (path, value) in &c.set {
+                if !(path.starts_with("attitude.") || path.starts_with("position.")) {
+                    return Err((i, format!("`{path}`: a controller event sets attitude.* or position.* only")));
+                }
+                crate::edit::set_path(&mut table, path, Some(value.clone())).map_err(|m| (i, m))?;
+            }
+            let next: Scenario =
+                table.clone().try_into().map_err(|e: toml::de::Error| (i, e.message().trim().to_string()))?;
+            if let Err(errors) = next.validate() {
+                let text: Vec<String> = errors.iter().map(|e| format!("{}: {}", e.path, e.message)).collect();
+                return Err((i, format!("the controller it makes is invalid: {}", text.join("; "))));
+            }
+            let ns = |s: f64| (s.max(0.0) * 1e9).round() as u64;
+            let last = stages.last().map_or(&base, |st: &ControllerStage| &st.scenario);
+            stages.push(ControllerStage {
+                event: i,
+                at_ns: ns(e.at_s),
+                warmup_from_ns: ns(e.at_s - c.warmup_s),
+                blend_ns: ns(c.blend_s),
+                attitude_changed: next.attitude != last.attitude,
+                position_changed: next.position != last.position,
+                scenario: next,
+            });
+        }
+        Ok(stages)
+    }
+
     /// The nominal model, or the thesis's when the scenario gives none.
     pub fn nominal_or_thesis(&self) -> NominalParams {
         self.nominal.clone().unwrap_or_else(NominalParams::thesis)
@@ -1381,7 +1433,7 @@ impl Scenario {
         for (i, e) in self.events.iter().enumerate() {
             let p = format!("events.{i}");
             v.non_negative(e.at_s, &format!("{p}.at_s"));
-            v.check(e.kinds() == 1, &p, || "name exactly one of rotor, gust, turbulence".into());
+            v.check(e.kinds() == 1, &p, || "name exactly one of rotor, gust, turbulence, sensor, controller".into());
             v.check(quad || e.kinds() == 0, &p, || "events act on the quadrotor plant only".into());
             if let Some(r) = &e.rotor {
                 v.check(r.index < 4, &format!("{p}.rotor.index"), || format!("must be 0..=3 (got {})", r.index));
@@ -1404,6 +1456,40 @@ impl Scenario {
                     });
                 }
             }
+        }
+        if let Some(c) = &self.sensors {
+            v.check(quad, "sensors", || "sensors are modelled on the quadrotor plant only".into());
+            check_sensors(&mut v, c, t.step_ns);
+        }
+        for (i, e) in self.events.iter().enumerate() {
+            let p = format!("events.{i}");
+            if let Some(se) = &e.sensor {
+                if let Some(d) = se.duration_s {
+                    v.positive(d, &format!("{p}.sensor.duration_s"));
+                }
+                use crate::events::SensorName;
+                let has = |imu: bool| {
+                    self.sensors.as_ref().is_some_and(|c| if imu { c.imu.is_some() } else { c.position.is_some() })
+                };
+                let needs_imu = se.name != SensorName::Position;
+                v.check(has(needs_imu), &format!("{p}.sensor.name"), || {
+                    format!(
+                        "the scenario has no {} to fault: add [sensors.{}]",
+                        se.name.name(),
+                        if needs_imu { "imu" } else { "position" }
+                    )
+                });
+            }
+            if let Some(c) = &e.controller {
+                v.non_negative(c.blend_s, &format!("{p}.controller.blend_s"));
+                v.non_negative(c.warmup_s, &format!("{p}.controller.warmup_s"));
+                v.check(!c.set.is_empty(), &format!("{p}.controller.set"), || "give at least one path to set".into());
+            }
+        }
+        if v.errors.is_empty()
+            && let Err((i, message)) = self.controller_stages()
+        {
+            v.fail(&format!("events.{i}.controller.set"), message);
         }
         for (i, vd) in self.verdicts.iter().enumerate() {
             let p = format!("verdicts.{i}");
@@ -1594,6 +1680,73 @@ fn check_position_law(v: &mut Validator, law: &PositionLawConfig, base: &str, ho
             }
         }
         PositionLawConfig::Plugin(_) => {}
+    }
+}
+
+/// The controllers from one `controller` event on (see [`Scenario::controller_stages`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerStage {
+    /// Index of the event in `[[events]]`.
+    pub event: usize,
+    /// The switch: the first loop sample whose state is at or after it flies the new controller.
+    pub at_ns: u64,
+    /// The new controller starts running in shadow here.
+    pub warmup_from_ns: u64,
+    pub blend_ns: u64,
+    pub attitude_changed: bool,
+    pub position_changed: bool,
+    /// The scenario the new controllers are built from.
+    pub scenario: Scenario,
+}
+
+fn check_sensors(v: &mut Validator, c: &crate::sensors::SensorsConfig, step_ns: u64) {
+    let whole_steps = |v: &mut Validator, seconds: f64, path: &str| {
+        v.non_negative(seconds, path);
+        let ns = seconds * 1e9;
+        if step_ns > 0
+            && seconds.is_finite()
+            && seconds >= 0.0
+            && (ns / step_ns as f64 - (ns / step_ns as f64).round()).abs() > 1e-6
+        {
+            v.fail(path, format!("must be a whole number of plant steps ({step_ns} ns)"));
+        }
+    };
+    let rate = |v: &mut Validator, hz: u32, path: &str| match period_ns(hz) {
+        Some(p) if step_ns > 0 && p % step_ns == 0 => {}
+        _ => v.fail(path, format!("{hz} Hz: the sample period must be a whole number of plant steps ({step_ns} ns)")),
+    };
+    if let Some(imu) = &c.imu {
+        rate(v, imu.rate_hz, "sensors.imu.rate_hz");
+        whole_steps(v, imu.latency_s, "sensors.imu.latency_s");
+        let g = &imu.gyro;
+        v.non_negative(g.noise_std_rad_s, "sensors.imu.gyro.noise_std_rad_s");
+        v.finite_all(&g.bias_rad_s, "sensors.imu.gyro.bias_rad_s");
+        v.non_negative(g.bias_walk_rad_s_per_sqrt_s, "sensors.imu.gyro.bias_walk_rad_s_per_sqrt_s");
+        let a = &imu.accel;
+        v.non_negative(a.noise_std_m_s2, "sensors.imu.accel.noise_std_m_s2");
+        v.finite_all(&a.bias_m_s2, "sensors.imu.accel.bias_m_s2");
+        v.non_negative(a.bias_walk_m_s2_per_sqrt_s, "sensors.imu.accel.bias_walk_m_s2_per_sqrt_s");
+    }
+    if let Some(p) = &c.position {
+        let r = p.resolved();
+        rate(v, r.rate_hz, "sensors.position.rate_hz");
+        whole_steps(v, r.latency_s, "sensors.position.latency_s");
+        v.non_negative_all(&r.noise_std_m, "sensors.position.noise_std_m");
+        v.non_negative(r.bias_walk_m_per_sqrt_s, "sensors.position.bias_walk_m_per_sqrt_s");
+        if let Some(h) = r.heading_noise_std_rad {
+            v.non_negative(h, "sensors.position.heading_noise_std_rad");
+        }
+    }
+    let e = &c.estimator;
+    v.positive(e.attitude_time_constant_s, "sensors.estimator.attitude_time_constant_s");
+    if let Some(b) = e.gyro_bias_time_constant_s {
+        v.non_negative(b, "sensors.estimator.gyro_bias_time_constant_s");
+    }
+    v.positive(e.accel_gate_m_s2, "sensors.estimator.accel_gate_m_s2");
+    v.positive(e.heading_time_constant_s, "sensors.estimator.heading_time_constant_s");
+    v.positive(e.position_time_constant_s, "sensors.estimator.position_time_constant_s");
+    if let Some(f) = e.gyro_lowpass_hz {
+        v.positive(f, "sensors.estimator.gyro_lowpass_hz");
     }
 }
 

@@ -18,6 +18,10 @@ pub trait MessageSink {
     fn loop_timing(&mut self, msg: &LoopTiming) {}
     fn machine_stats(&mut self, msg: &MachineStats) {}
     fn run_event(&mut self, msg: &RunEvent) {}
+    /// The estimator's state (`[sensors]`), with the true state's header.
+    fn estimated_state(&mut self, msg: &PlantState) {}
+    fn imu_sample(&mut self, msg: &ImuSample) {}
+    fn position_fix(&mut self, msg: &PositionFix) {}
 }
 
 /// Forwards to two sinks, for a run that both summarises and records.
@@ -33,7 +37,8 @@ macro_rules! tee {
 tee!(plant_state: PlantState, actuation: Actuation, rotor_command: RotorCommand,
      attitude_internals: AttitudeInternals, attitude_setpoint: AttitudeSetpoint,
      position_internals: PositionInternals, reference: Reference, loop_timing: LoopTiming,
-     machine_stats: MachineStats, run_event: RunEvent);
+     machine_stats: MachineStats, run_event: RunEvent, estimated_state: PlantState,
+     imu_sample: ImuSample, position_fix: PositionFix);
 
 /// The sink that drops everything (benchmarks, quick checks).
 impl MessageSink for () {}

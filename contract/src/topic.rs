@@ -17,9 +17,33 @@ pub const POSITION_INTERNALS: &str = "position/internals";
 /// [`crate::msg::Reference`], from the loop that owns the reference.
 pub const REFERENCE: &str = "position/reference";
 
+/// [`crate::msg::ImuSample`], from the plant's sensors (`[sensors.imu]`), at the IMU's rate.
+pub const IMU: &str = "sensors/imu";
+/// [`crate::msg::PositionFix`], from the plant's sensors (`[sensors.position]`), at its rate.
+pub const POSITION_FIX: &str = "sensors/position";
+/// [`crate::msg::PlantState`] as the estimator sees it (`[sensors]`), every plant period, with the
+/// true state's header: what the loops read when the scenario has sensors.
+pub const ESTIMATED_STATE: &str = "estimator/state";
+
 /// Every topic, in a fixed order (what the recorder subscribes to).
-pub const ALL: [&str; 7] =
-    [PLANT_STATE, PLANT_ACTUATION, ROTOR_COMMAND, ATTITUDE_INTERNALS, ATTITUDE_SETPOINT, POSITION_INTERNALS, REFERENCE];
+pub const ALL: [&str; 10] = [
+    PLANT_STATE,
+    PLANT_ACTUATION,
+    ROTOR_COMMAND,
+    ATTITUDE_INTERNALS,
+    ATTITUDE_SETPOINT,
+    POSITION_INTERNALS,
+    REFERENCE,
+    IMU,
+    POSITION_FIX,
+    ESTIMATED_STATE,
+];
+
+/// The state topic the loops read: the estimate when the scenario's sensors feed them, the true
+/// state otherwise.
+pub fn loop_state(s: &crate::scenario::Scenario) -> &'static str {
+    if s.sensors.as_ref().is_some_and(|c| c.feed_loops) { ESTIMATED_STATE } else { PLANT_STATE }
+}
 
 /// [`crate::msg::LoopTiming`] of one process: `timing/<role>`.
 pub fn timing(role: crate::msg::Role) -> String {

@@ -16,6 +16,7 @@
 //! ```
 
 pub mod baseline;
+pub mod estimation;
 pub mod render;
 pub mod timing;
 pub mod verdict;
@@ -92,6 +93,9 @@ pub struct Summary {
     /// blocks before and after the flight (`null` otherwise; absent in older summaries).
     #[serde(default)]
     pub baseline: Option<baseline::BaselineComparison>,
+    /// `[sensors]` runs: the estimator's error against the truth (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimation: Option<estimation::Estimation>,
 }
 
 /// Tracking of one axis against its reference.
@@ -221,6 +225,7 @@ pub struct SummaryBuilder {
     surfaces: [ZeroCrossings; 6],
     surface_names: [&'static str; 6],
     has_rotors: bool,
+    estimation: Option<estimation::EstimationBuilder>,
 }
 
 #[derive(Clone, Copy)]
@@ -272,6 +277,7 @@ impl SummaryBuilder {
                 SURFACES
             },
             has_rotors: matches!(s.plant, PlantConfig::Quadrotor(_)),
+            estimation: s.sensors.as_ref().map(|_| estimation::EstimationBuilder::default()),
         }
     }
 
@@ -344,6 +350,7 @@ impl SummaryBuilder {
             timing: None,
             wall: None,
             baseline: None,
+            estimation: self.estimation.as_ref().map(|e| e.finish()),
         }
     }
 
@@ -425,6 +432,24 @@ impl SummaryBuilder {
 impl MessageSink for SummaryBuilder {
     fn plant_state(&mut self, m: &PlantState) {
         self.states.push((m.header.sim_time_ns, m.position_m, m.euler_rad));
+        if let Some(e) = &mut self.estimation {
+            e.truth(m);
+        }
+    }
+    fn estimated_state(&mut self, m: &PlantState) {
+        if let Some(e) = &mut self.estimation {
+            e.estimate(m);
+        }
+    }
+    fn imu_sample(&mut self, m: &ImuSample) {
+        if let Some(e) = &mut self.estimation {
+            e.imu(m);
+        }
+    }
+    fn position_fix(&mut self, m: &PositionFix) {
+        if let Some(e) = &mut self.estimation {
+            e.fix(m);
+        }
     }
     fn reference(&mut self, m: &Reference) {
         self.references.push((m.header.sim_time_ns, m.position_m, m.euler_rad));

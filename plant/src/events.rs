@@ -83,7 +83,7 @@ mod tests {
     use rig_contract::events::{GustEvent, RotorEvent, TurbulenceEvent};
 
     fn ev(at_s: f64) -> Event {
-        Event { at_s, rotor: None, gust: None, turbulence: None }
+        Event { at_s, rotor: None, gust: None, turbulence: None, sensor: None, controller: None }
     }
 
     #[test]

@@ -111,6 +111,8 @@ pub struct Quadrotor {
     pub params: QuadParams,
     x: StateVec,
     on_ground: bool,
+    /// The inputs of the last step: what an accelerometer feels now.
+    last_inputs: QuadInputs,
 }
 
 impl Quadrotor {
@@ -126,7 +128,9 @@ impl Quadrotor {
         x.fixed_rows_mut::<4>(QUAT).copy_from_slice(&[q.w, q.i, q.j, q.k]);
         x.fixed_rows_mut::<3>(RATE).copy_from_slice(&i.body_rate_rad_s);
         x.fixed_rows_mut::<4>(ROTOR).copy_from_slice(&rotors);
-        Self { params, x, on_ground: i.position_m[2] <= 0.0 }
+        // Before the first step the rotors turn at their initial speeds.
+        let last_inputs = QuadInputs { rotor_cmd_rpm: rotors, ..Default::default() };
+        Self { params, x, on_ground: i.position_m[2] <= 0.0, last_inputs }
     }
 
     /// The raw state vector.
@@ -145,6 +149,7 @@ impl Quadrotor {
     pub fn step(&mut self, inputs: &QuadInputs, h_s: f64) {
         let p = &self.params;
         let x = rk4(&self.x, h_s, |x| derivative(p, inputs, x));
+        self.last_inputs = *inputs;
         self.x = x;
         // Renormalise: RK4 does not preserve the quaternion's unit length.
         let n = self.x.fixed_rows::<4>(QUAT).norm();
@@ -163,6 +168,23 @@ impl Quadrotor {
             self.x[VEL + 1] = 0.0;
             self.x.fixed_rows_mut::<3>(RATE).fill(0.0);
         }
+    }
+
+    /// What an ideal accelerometer reads now, body frame, m/s^2: the specific force
+    /// `R^T (a + g e_z)` of the current state under the last step's inputs (on the ground the
+    /// ground carries the weight: `R^T g e_z`). Disturbances `d1` are forces, so they are felt.
+    pub fn specific_force_body(&self) -> [f64; 3] {
+        let g = self.params.gravity_m_s2;
+        let acc = if self.on_ground {
+            Vector3::zeros()
+        } else {
+            let d = derivative(&self.params, &self.last_inputs, &self.x);
+            Vector3::new(d[VEL], d[VEL + 1], d[VEL + 2])
+        };
+        let [w, qx, qy, qz] = self.attitude_wxyz();
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, qx, qy, qz));
+        let f = q.inverse_transform_vector(&(acc + Vector3::new(0.0, 0.0, g)));
+        [f.x, f.y, f.z]
     }
 
     pub fn on_ground(&self) -> bool {

@@ -261,6 +261,18 @@ impl<W: Write> MessageSink for McapSink<W> {
         let r = self.write(topic::EVENTS, "rig.RunEvent", &m.header, m).and_then(|_| self.run_event_derived(m));
         self.keep(r);
     }
+    fn estimated_state(&mut self, m: &PlantState) {
+        let r = self.write(topic::ESTIMATED_STATE, "rig.PlantState", &m.header, m);
+        self.keep(r);
+    }
+    fn imu_sample(&mut self, m: &ImuSample) {
+        let r = self.write(topic::IMU, "rig.ImuSample", &m.header, m);
+        self.keep(r);
+    }
+    fn position_fix(&mut self, m: &PositionFix) {
+        let r = self.write(topic::POSITION_FIX, "rig.PositionFix", &m.header, m);
+        self.keep(r);
+    }
 }
 
 /// Reads back the messages of one topic from an MCAP file's bytes, decoded.

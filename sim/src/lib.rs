@@ -110,11 +110,16 @@ impl<S: Schedule> Simulation<S> {
                 if let Some(reason) = self.monitor.check(&state) {
                     return self.outcome(k, Some(Divergence { at_ns: k * t.step_ns, reason }));
                 }
+                self.plant.take_sensor_messages(|m| sensor_message(sink, m));
                 sink.plant_state(&state);
+                let estimate = self.plant.estimate_of(&state);
+                if let Some(e) = &estimate {
+                    sink.estimated_state(e);
+                }
                 if states.len() == keep {
                     states.pop_front();
                 }
-                states.push_back(state);
+                states.push_back(self.plant.loop_view(&state, estimate.as_ref()));
             }
             if k == steps {
                 break;
@@ -154,6 +159,7 @@ impl<S: Schedule> Simulation<S> {
             }
             self.plant.actuate(k, 0, |a| sink.actuation(a));
             self.plant.step(k);
+            self.plant.take_sensor_messages(|m| sensor_message(sink, m));
             for (at_ns, text) in self.plant.plant.timeline.take_started() {
                 let h = Header { seq: event_seq, sim_time_ns: at_ns, mono_time_ns: 0 };
                 event_seq += 1;
@@ -176,6 +182,14 @@ impl<S: Schedule> Simulation<S> {
             divergence,
             rejected_commands: self.plant.plant.rejected_commands(),
         }
+    }
+}
+
+/// A delivered sensor message to its sink method.
+pub fn sensor_message(sink: &mut dyn MessageSink, m: &rig_sensors::SensorMessage) {
+    match m {
+        rig_sensors::SensorMessage::Imu(s) => sink.imu_sample(s),
+        rig_sensors::SensorMessage::Fix(f) => sink.position_fix(f),
     }
 }
 

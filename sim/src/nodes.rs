@@ -13,6 +13,7 @@ use rig_contract::msg::*;
 use rig_contract::scenario::{PlantConfig, Scenario};
 use rig_contract::time::ns_to_s;
 use rig_plant::Plant;
+use rig_sensors::{SensorMessage, SensorSuite, models::TrueSample};
 
 fn next(seq: &mut u64) -> u64 {
     let s = *seq;
@@ -28,30 +29,81 @@ struct Pending<T> {
     msg: T,
 }
 
-/// The plant: publishes states, holds commands until their effect step, integrates.
+/// The plant: publishes states, holds commands until their effect step, integrates; and, with
+/// `[sensors]`, samples the sensors on every step and runs the estimator.
 pub struct PlantNode {
     pub plant: Plant,
     step_ns: u64,
+    publish_every: u64,
     state_seq: u64,
     actuation_seq: u64,
     pending: VecDeque<Pending<RotorCommand>>,
+    pub sensors: Option<SensorSuite>,
+    /// Whether the loops fly on the estimate (`[sensors] feed_loops`).
+    feed_loops: bool,
+    /// Sensor messages delivered since the last [`PlantNode::take_sensor_messages`].
+    sensor_out: Vec<SensorMessage>,
+    sensor_mono_ns: u64,
 }
 
 impl PlantNode {
     pub fn new(s: &Scenario) -> Self {
+        let t = s.timing();
         Self {
             plant: Plant::new(s),
-            step_ns: s.plant.timing().step_ns,
+            step_ns: t.step_ns,
+            publish_every: t.plant_period_ns / t.step_ns,
             state_seq: 0,
             actuation_seq: 0,
             pending: VecDeque::new(),
+            sensors: SensorSuite::new(s),
+            feed_loops: s.sensors.as_ref().is_some_and(|c| c.feed_loops),
+            sensor_out: Vec::new(),
+            sensor_mono_ns: 0,
         }
     }
 
-    /// The state at plant step `k`, as the next message of the state topic.
+    /// The state at plant step `k`, as the next message of the state topic (the true state).
+    /// The sensors sample step `k` first, so the estimate of this step has what they delivered at `k`.
     pub fn publish_state(&mut self, k: u64, mono_time_ns: u64) -> PlantState {
+        self.sensor_mono_ns = mono_time_ns;
+        self.sense(k);
         let header = Header { seq: next(&mut self.state_seq), sim_time_ns: k * self.step_ns, mono_time_ns };
         self.plant.state_msg(k, header)
+    }
+
+    /// The estimate that goes with `truth` (the state just published, with any flags the caller
+    /// added), when the scenario has sensors.
+    pub fn estimate_of(&self, truth: &PlantState) -> Option<PlantState> {
+        self.sensors.as_ref().map(|s| s.estimate(truth))
+    }
+
+    /// What the loops read at this state: the estimate when the sensors feed them, else `truth`.
+    pub fn loop_view(&self, truth: &PlantState, estimate: Option<&PlantState>) -> PlantState {
+        match estimate {
+            Some(e) if self.feed_loops => *e,
+            _ => *truth,
+        }
+    }
+
+    /// The sensor messages delivered since the last call, in delivery order.
+    pub fn take_sensor_messages(&mut self, mut out: impl FnMut(&SensorMessage)) {
+        for m in self.sensor_out.drain(..) {
+            out(&m);
+        }
+    }
+
+    fn sense(&mut self, k: u64) {
+        let Some(suite) = &mut self.sensors else { return };
+        let rig_plant::Model::Quadrotor(q) = &self.plant.model else { return };
+        let truth = TrueSample {
+            body_rate_rad_s: q.body_rate_rad_s(),
+            specific_force_body_m_s2: q.specific_force_body(),
+            position_m: q.position_m(),
+            yaw_rad: q.euler_rad()[2],
+        };
+        let out = &mut self.sensor_out;
+        suite.sense(k, &truth, self.sensor_mono_ns, |m| out.push(m));
     }
 
     /// Queues a command computed from the state of `source_state_step`, to take effect at
@@ -85,9 +137,18 @@ impl PlantNode {
         }
     }
 
-    /// Integrates plant step `k`.
+    /// Integrates plant step `k` (the sensors sample it first, unless it is a publication step,
+    /// where [`PlantNode::publish_state`] did). `mono_time_ns` stamps sensor messages.
     pub fn step(&mut self, k: u64) {
+        if self.sensors.is_some() && !k.is_multiple_of(self.publish_every) {
+            self.sense(k);
+        }
         self.plant.step(k);
+    }
+
+    /// Stamps the sensor messages delivered from now on (realtime; 0 in `rig sim`).
+    pub fn set_sensor_clock(&mut self, mono_time_ns: u64) {
+        self.sensor_mono_ns = mono_time_ns;
     }
 
     pub fn step_ns(&self) -> u64 {

@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
+use rig_contract::edit::{get_path, set_path};
 use rig_contract::rng;
 use rig_contract::scenario::{PlantConfig, RunMode, Scenario};
 
@@ -109,41 +110,6 @@ pub fn cases(f: &SweepFile) -> Vec<Case> {
     out
 }
 
-/// Replaces (or, with `None`, removes) the value at a dotted path of a TOML table.
-pub fn set_path(t: &mut toml::Table, path: &str, value: Option<toml::Value>) -> Result<()> {
-    let segs: Vec<&str> = path.split('.').collect();
-    if segs.iter().any(|s| s.is_empty()) {
-        bail!("`{path}` is not a dotted path");
-    }
-    let mut cur = t;
-    for (i, seg) in segs[..segs.len() - 1].iter().enumerate() {
-        let entry = cur.entry(seg.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        cur = entry
-            .as_table_mut()
-            .ok_or_else(|| anyhow!("`{}` is not a table, so `{path}` cannot be set", segs[..=i].join(".")))?;
-    }
-    let last = segs[segs.len() - 1].to_string();
-    match value {
-        Some(v) => {
-            cur.insert(last, v);
-        }
-        None => {
-            cur.remove(&last);
-        }
-    }
-    Ok(())
-}
-
-/// The value at a dotted path.
-pub fn get_path<'a>(t: &'a toml::Table, path: &str) -> Option<&'a toml::Value> {
-    let mut segs = path.split('.');
-    let mut v = t.get(segs.next()?)?;
-    for s in segs {
-        v = v.as_table()?.get(s)?;
-    }
-    Some(v)
-}
-
 fn read_table(path: &Path) -> Result<toml::Table> {
     let src = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     toml::from_str(&src).map_err(|e| anyhow!("{}: {}", path.display(), e.message()))
@@ -189,11 +155,11 @@ pub fn expand(f: &SweepFile, file: &Path) -> Result<Vec<Cell>> {
             let ctx = || format!("{}: axis `{}` value `{}`", file.display(), axis.name, v.name);
             if let Some(src) = &froms[ai][*vi] {
                 for p in &v.take {
-                    set_path(&mut t, p, get_path(src, p).cloned()).with_context(ctx)?;
+                    set_path(&mut t, p, get_path(src, p).cloned()).map_err(|e| anyhow!(e)).with_context(ctx)?;
                 }
             }
             for (p, val) in &v.set {
-                set_path(&mut t, p, Some(val.clone())).with_context(ctx)?;
+                set_path(&mut t, p, Some(val.clone())).map_err(|e| anyhow!(e)).with_context(ctx)?;
             }
         }
         if let Some(d) = f.duration_s {
@@ -235,18 +201,6 @@ pub fn expand(f: &SweepFile, file: &Path) -> Result<Vec<Cell>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn set_and_get_dotted_paths() {
-        let mut t: toml::Table = toml::from_str("[a.b]\nc = 1\n").unwrap();
-        set_path(&mut t, "a.b.c", Some(toml::Value::Integer(2))).unwrap();
-        set_path(&mut t, "x.y", Some(toml::Value::Boolean(true))).unwrap();
-        assert_eq!(get_path(&t, "a.b.c"), Some(&toml::Value::Integer(2)));
-        assert_eq!(get_path(&t, "x.y"), Some(&toml::Value::Boolean(true)));
-        set_path(&mut t, "a.b", None).unwrap();
-        assert!(get_path(&t, "a.b").is_none());
-        assert!(set_path(&mut t, "x.y.z", Some(toml::Value::Integer(1))).is_err());
-    }
 
     #[test]
     fn draws_stay_in_the_box_and_repeat() {

@@ -1,0 +1,225 @@
+//! The sensors: what each reads of the true state, with its noise, bias and clock.
+
+use rig_contract::msg::{ImuSample, PositionFix, sensor_flags};
+use rig_contract::rng;
+use rig_contract::sensors::{ImuConfig, PositionSensor};
+
+use crate::ActiveFaults;
+
+/// What the sensors can see of the true state at one plant step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TrueSample {
+    pub body_rate_rad_s: [f64; 3],
+    /// Specific force, body frame (see `rig_plant::quadrotor::Quadrotor::specific_force_body`).
+    pub specific_force_body_m_s2: [f64; 3],
+    pub position_m: [f64; 3],
+    pub yaw_rad: f64,
+}
+
+/// Random streams of the sensors (`rng::stream::SENSORS + offset + axis`).
+mod stream {
+    pub const GYRO_NOISE: u64 = 0;
+    pub const GYRO_WALK: u64 = 3;
+    pub const ACCEL_NOISE: u64 = 6;
+    pub const ACCEL_WALK: u64 = 9;
+    pub const POSITION_NOISE: u64 = 12;
+    pub const POSITION_WALK: u64 = 15;
+    pub const HEADING_NOISE: u64 = 18;
+}
+
+fn normal(seed: u64, offset: u64, n: u64) -> f64 {
+    rng::normal(seed, rng::stream::SENSORS + offset, n)
+}
+
+/// Three axes of white noise plus a random-walk bias.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Channel3 {
+    noise_std: f64,
+    walk_per_sample: f64,
+    bias: [f64; 3],
+    noise_stream: u64,
+    walk_stream: u64,
+}
+
+impl Channel3 {
+    /// The next reading of `truth`, sample `n`.
+    fn read(&mut self, seed: u64, n: u64, truth: [f64; 3]) -> [f64; 3] {
+        let mut out = truth;
+        for a in 0..3 {
+            if self.walk_per_sample > 0.0 {
+                self.bias[a] += self.walk_per_sample * normal(seed, self.walk_stream + a as u64, n);
+            }
+            let noise =
+                if self.noise_std > 0.0 { self.noise_std * normal(seed, self.noise_stream + a as u64, n) } else { 0.0 };
+            out[a] += self.bias[a] + noise;
+        }
+        out
+    }
+}
+
+fn steps_of(seconds: f64, step_ns: u64) -> u64 {
+    (seconds * 1e9 / step_ns as f64).round() as u64
+}
+
+/// Gyro and accelerometer on one sample clock.
+#[derive(Debug, Clone)]
+pub struct ImuModel {
+    seed: u64,
+    period_steps: u64,
+    latency_steps: u64,
+    step_ns: u64,
+    gyro: Channel3,
+    accel: Channel3,
+    last: Option<ImuSample>,
+}
+
+impl ImuModel {
+    pub fn new(c: &ImuConfig, seed: u64, step_ns: u64) -> Self {
+        let period_ns = 1_000_000_000 / u64::from(c.rate_hz);
+        let dt_s = period_ns as f64 * 1e-9;
+        Self {
+            seed,
+            period_steps: period_ns / step_ns,
+            latency_steps: steps_of(c.latency_s, step_ns),
+            step_ns,
+            gyro: Channel3 {
+                noise_std: c.gyro.noise_std_rad_s,
+                walk_per_sample: c.gyro.bias_walk_rad_s_per_sqrt_s * dt_s.sqrt(),
+                bias: c.gyro.bias_rad_s,
+                noise_stream: stream::GYRO_NOISE,
+                walk_stream: stream::GYRO_WALK,
+            },
+            accel: Channel3 {
+                noise_std: c.accel.noise_std_m_s2,
+                walk_per_sample: c.accel.bias_walk_m_s2_per_sqrt_s * dt_s.sqrt(),
+                bias: c.accel.bias_m_s2,
+                noise_stream: stream::ACCEL_NOISE,
+                walk_stream: stream::ACCEL_WALK,
+            },
+            last: None,
+        }
+    }
+
+    pub fn period_s(&self) -> f64 {
+        (self.period_steps * self.step_ns) as f64 * 1e-9
+    }
+
+    pub fn latency_steps(&self) -> u64 {
+        self.latency_steps
+    }
+
+    /// The true gyro and accelerometer biases now.
+    pub fn bias(&self) -> ([f64; 3], [f64; 3]) {
+        (self.gyro.bias, self.accel.bias)
+    }
+
+    /// The sample measured at plant step `k`, if the clock ticks there and the IMU delivers.
+    /// The biases walk on every tick, dropped or stuck, as a real sensor's do.
+    pub fn sample(&mut self, k: u64, truth: &TrueSample, faults: &ActiveFaults) -> Option<ImuSample> {
+        if !k.is_multiple_of(self.period_steps) {
+            return None;
+        }
+        let n = k / self.period_steps;
+        let mut s = ImuSample {
+            measured_step: k,
+            gyro_rad_s: self.gyro.read(self.seed, n, truth.body_rate_rad_s),
+            accel_m_s2: self.accel.read(self.seed, n, truth.specific_force_body_m_s2),
+            ..Default::default()
+        };
+        if let Some(last) = &self.last {
+            if faults.gyro_stuck {
+                s.gyro_rad_s = last.gyro_rad_s;
+                s.flags |= sensor_flags::GYRO_STUCK;
+            }
+            if faults.accel_stuck {
+                s.accel_m_s2 = last.accel_m_s2;
+                s.flags |= sensor_flags::ACCEL_STUCK;
+            }
+        }
+        if faults.imu_dropout {
+            return None;
+        }
+        self.last = Some(s);
+        Some(s)
+    }
+}
+
+/// Motion capture or GPS.
+#[derive(Debug, Clone)]
+pub struct PositionModel {
+    seed: u64,
+    period_steps: u64,
+    latency_steps: u64,
+    step_ns: u64,
+    noise_std_m: [f64; 3],
+    walk_per_sample: f64,
+    bias_m: [f64; 3],
+    heading_noise_std_rad: Option<f64>,
+    last: Option<PositionFix>,
+}
+
+impl PositionModel {
+    pub fn new(c: &PositionSensor, seed: u64, step_ns: u64) -> Self {
+        let period_ns = 1_000_000_000 / u64::from(c.rate_hz);
+        let dt_s = period_ns as f64 * 1e-9;
+        Self {
+            seed,
+            period_steps: period_ns / step_ns,
+            latency_steps: steps_of(c.latency_s, step_ns),
+            step_ns,
+            noise_std_m: c.noise_std_m,
+            walk_per_sample: c.bias_walk_m_per_sqrt_s * dt_s.sqrt(),
+            bias_m: [0.0; 3],
+            heading_noise_std_rad: c.heading_noise_std_rad,
+            last: None,
+        }
+    }
+
+    pub fn period_s(&self) -> f64 {
+        (self.period_steps * self.step_ns) as f64 * 1e-9
+    }
+
+    pub fn latency_steps(&self) -> u64 {
+        self.latency_steps
+    }
+
+    /// The fix measured at plant step `k`, if the clock ticks there and the sensor delivers.
+    pub fn sample(&mut self, k: u64, truth: &TrueSample, faults: &ActiveFaults) -> Option<PositionFix> {
+        if !k.is_multiple_of(self.period_steps) {
+            return None;
+        }
+        let n = k / self.period_steps;
+        let mut position_m = truth.position_m;
+        for a in 0..3 {
+            if self.walk_per_sample > 0.0 {
+                self.bias_m[a] += self.walk_per_sample * normal(self.seed, stream::POSITION_WALK + a as u64, n);
+            }
+            let std = self.noise_std_m[a];
+            let noise = if std > 0.0 { std * normal(self.seed, stream::POSITION_NOISE + a as u64, n) } else { 0.0 };
+            position_m[a] += self.bias_m[a] + noise;
+        }
+        let mut f = PositionFix { measured_step: k, position_m, ..Default::default() };
+        if let Some(std) = self.heading_noise_std_rad {
+            let noise = if std > 0.0 { std * normal(self.seed, stream::HEADING_NOISE, n) } else { 0.0 };
+            f.yaw_rad = wrap(truth.yaw_rad + noise);
+            f.flags |= sensor_flags::HAS_HEADING;
+        }
+        if faults.position_stuck
+            && let Some(last) = &self.last
+        {
+            f = PositionFix { measured_step: k, flags: last.flags | sensor_flags::POSITION_STUCK, ..*last };
+        }
+        if faults.position_dropout {
+            return None;
+        }
+        self.last = Some(f);
+        Some(f)
+    }
+}
+
+/// An angle in `(-pi, pi]`.
+pub fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let w = a - t * (a / t).round();
+    if w <= -std::f64::consts::PI { w + t } else { w }
+}
