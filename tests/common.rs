@@ -28,6 +28,10 @@ pub struct Recording {
     pub setpoints: Vec<AttitudeSetpoint>,
     pub references: Vec<Reference>,
     pub actuations: Vec<Actuation>,
+    pub estimates: Vec<PlantState>,
+    pub imu: Vec<ImuSample>,
+    pub fixes: Vec<PositionFix>,
+    pub events: Vec<RunEvent>,
 }
 
 impl MessageSink for Recording {
@@ -51,6 +55,18 @@ impl MessageSink for Recording {
     }
     fn actuation(&mut self, m: &Actuation) {
         self.actuations.push(*m);
+    }
+    fn estimated_state(&mut self, m: &PlantState) {
+        self.estimates.push(*m);
+    }
+    fn imu_sample(&mut self, m: &ImuSample) {
+        self.imu.push(*m);
+    }
+    fn position_fix(&mut self, m: &PositionFix) {
+        self.fixes.push(*m);
+    }
+    fn run_event(&mut self, m: &RunEvent) {
+        self.events.push(*m);
     }
 }
 

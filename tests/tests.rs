@@ -11,6 +11,7 @@ mod plugins;
 mod rig;
 mod scenario_errors;
 mod schedule;
+mod sensors;
 mod sweep;
 mod thesis;
 mod verdicts;

@@ -186,6 +186,21 @@ impl AttitudeController {
         out
     }
 
+    /// Recomputes the rotor speeds (and what they apply) of `out` from its `wrench_demand`, as
+    /// [`AttitudeController::update`] does: for an output made by blending two controllers'.
+    pub fn remix(&self, out: &mut AttitudeOutput) {
+        let Target::Quadrotor { mixer } = &self.target else { return };
+        let m = mixer.mix(out.wrench_demand);
+        out.rotor_rpm_unclamped = m.rotor_rpm_unclamped;
+        out.rotor_rpm = m.rotor_rpm;
+        out.saturated_mask = m.saturated_mask;
+        out.thrust_n = out.wrench_demand[0];
+        out.thrust_applied_n = m.wrench_applied[0];
+        for i in 0..3 {
+            out.internals[i].u_applied = m.wrench_applied[i + 1];
+        }
+    }
+
     /// Clears every law's state (integrals).
     pub fn reset(&mut self) {
         for law in self.laws.iter_mut().flatten() {

@@ -1115,6 +1115,12 @@ impl Scenario {
                 let text: Vec<String> = errors.iter().map(|e| format!("{}: {}", e.path, e.message)).collect();
                 return Err((i, format!("the controller it makes is invalid: {}", text.join("; "))));
             }
+            let same_rates = next.attitude.rate_hz == base.attitude.rate_hz
+                && next.position.as_ref().map(|p| p.rate_hz) == base.position.as_ref().map(|p| p.rate_hz)
+                && next.position.is_some() == base.position.is_some();
+            if !same_rates {
+                return Err((i, "a controller event cannot change a loop's rate or remove a loop".into()));
+            }
             let ns = |s: f64| (s.max(0.0) * 1e9).round() as u64;
             let last = stages.last().map_or(&base, |st: &ControllerStage| &st.scenario);
             stages.push(ControllerStage {

@@ -27,6 +27,7 @@ pub struct Estimation {
 #[derive(Debug, Clone, Default)]
 pub struct EstimationBuilder {
     truths: VecDeque<PlantState>,
+    estimates: VecDeque<PlantState>,
     n: u64,
     pos_sq: [f64; 3],
     vel_sq: [f64; 3],
@@ -38,21 +39,40 @@ pub struct EstimationBuilder {
     stuck: u64,
 }
 
+fn push_bounded(q: &mut VecDeque<PlantState>, m: PlantState) {
+    if q.len() == 256 {
+        q.pop_front();
+    }
+    q.push_back(m);
+}
+
 fn wrap(a: f64) -> f64 {
     let t = std::f64::consts::TAU;
     a - t * (a / t).round()
 }
 
 impl EstimationBuilder {
+    /// A true state; paired with its estimate whichever of the two arrives first (a recorder
+    /// drains the two topics one after the other).
     pub fn truth(&mut self, m: &PlantState) {
-        if self.truths.len() == 64 {
-            self.truths.pop_front();
+        if let Some(i) = self.estimates.iter().position(|e| e.header.seq == m.header.seq) {
+            let e = self.estimates.remove(i).expect("found");
+            self.pair(m, &e);
+            return;
         }
-        self.truths.push_back(*m);
+        push_bounded(&mut self.truths, *m);
     }
 
     pub fn estimate(&mut self, e: &PlantState) {
-        let Some(t) = self.truths.iter().rev().find(|t| t.header.seq == e.header.seq) else { return };
+        if let Some(i) = self.truths.iter().position(|t| t.header.seq == e.header.seq) {
+            let t = self.truths.remove(i).expect("found");
+            self.pair(&t, e);
+            return;
+        }
+        push_bounded(&mut self.estimates, *e);
+    }
+
+    fn pair(&mut self, t: &PlantState, e: &PlantState) {
         self.n += 1;
         for a in 0..3 {
             self.pos_sq[a] += (e.position_m[a] - t.position_m[a]).powi(2);

@@ -84,7 +84,7 @@ pub fn attitude_main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Attitude, &args)?;
     let direct = ctx.scenario.timing().position_period_ns.is_none();
     let ports = AttitudePorts {
-        states: ctx.bus.subscriber(topic::PLANT_STATE, state_buffer(&ctx))?,
+        states: ctx.bus.subscriber(topic::loop_state(&ctx.scenario), state_buffer(&ctx))?,
         setpoints: ctx.bus.subscriber(topic::ATTITUDE_SETPOINT, LATEST_BUFFER)?,
         command: ctx.bus.publisher(topic::ROTOR_COMMAND)?,
         internals: ctx.bus.publisher(topic::ATTITUDE_INTERNALS)?.without_wakeup(),
@@ -348,7 +348,7 @@ struct PositionPorts {
 pub fn position_main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Position, &args)?;
     let ports = PositionPorts {
-        states: ctx.bus.subscriber(topic::PLANT_STATE, state_buffer(&ctx))?,
+        states: ctx.bus.subscriber(topic::loop_state(&ctx.scenario), state_buffer(&ctx))?,
         setpoint: ctx.bus.publisher(topic::ATTITUDE_SETPOINT)?,
         internals: ctx.bus.publisher(topic::POSITION_INTERNALS)?.without_wakeup(),
         reference: ctx.bus.publisher(topic::REFERENCE)?.without_wakeup(),

@@ -11,6 +11,7 @@ use rig_contract::topic;
 use rig_runtime::bus::{LATEST_BUFFER, Pub, Sub};
 use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
 use rig_runtime::periodic::Periodic;
+use rig_sensors::SensorMessage;
 use rig_sim::monitor::DivergenceMonitor;
 use rig_sim::nodes::PlantNode;
 use rig_sim::schedule::{FaultSchedule, LoopId, Release, Schedule};
@@ -19,10 +20,45 @@ use crate::common::{Ctx, ProcessArgs, command_is_finite};
 
 struct Ports {
     state: Pub<PlantState>,
+    /// `[sensors]`: the estimate, and what the sensors delivered.
+    sensors: Option<SensorPorts>,
     actuation: Pub<Actuation>,
     commands: Sub<RotorCommand>,
     references: Sub<Reference>,
     acks: Sub<StepAck>,
+}
+
+struct SensorPorts {
+    estimate: Pub<PlantState>,
+    imu: Pub<ImuSample>,
+    fix: Pub<PositionFix>,
+}
+
+impl Ports {
+    /// The sensor messages delivered since the last call.
+    fn publish_sensors(&self, node: &mut PlantNode) -> Result<()> {
+        let Some(p) = &self.sensors else { return Ok(()) };
+        let mut result = Ok(());
+        node.take_sensor_messages(|m| {
+            let r = match m {
+                SensorMessage::Imu(s) => p.imu.publish(s),
+                SensorMessage::Fix(f) => p.fix.publish(f),
+            };
+            if result.is_ok() {
+                result = r;
+            }
+        });
+        Ok(result?)
+    }
+
+    /// The true state, then (with sensors) its estimate: the loops read one of the two.
+    fn publish_state(&self, node: &PlantNode, state: &PlantState) -> Result<()> {
+        self.state.publish(state)?;
+        if let (Some(p), Some(e)) = (&self.sensors, node.estimate_of(state)) {
+            p.estimate.publish(&e)?;
+        }
+        Ok(())
+    }
 }
 
 /// Runs the plant process to the end of the run.
@@ -30,6 +66,14 @@ pub fn main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Plant, &args)?;
     let ports = Ports {
         state: ctx.bus.publisher(topic::PLANT_STATE)?,
+        sensors: match &ctx.scenario.sensors {
+            Some(_) => Some(SensorPorts {
+                estimate: ctx.bus.publisher(topic::ESTIMATED_STATE)?,
+                imu: ctx.bus.publisher(topic::IMU)?.without_wakeup(),
+                fix: ctx.bus.publisher(topic::POSITION_FIX)?.without_wakeup(),
+            }),
+            None => None,
+        },
         actuation: ctx.bus.publisher(topic::PLANT_ACTUATION)?.without_wakeup(),
         commands: ctx.bus.subscriber(topic::ROTOR_COMMAND, LATEST_BUFFER)?,
         references: ctx.bus.subscriber(topic::REFERENCE, LATEST_BUFFER)?,
@@ -139,7 +183,8 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
         if diverged(ctx, &monitor, &state) {
             break;
         }
-        ports.state.publish(&state)?;
+        ports.publish_sensors(&mut node)?;
+        ports.publish_state(&node, &state)?;
         let published = clock.now_ns();
         // As on the explicit schedule: the state of step k first, then what takes effect at k.
         if in_failsafe {
@@ -149,9 +194,11 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
             let _ = ports.actuation.publish(a);
         });
         if n < periods {
+            node.set_sensor_clock(published);
             for j in k..k + steps_per_period {
                 node.step(j);
             }
+            ports.publish_sensors(&mut node)?;
             log_scenario_events(ctx, &mut node);
         }
         let mut timing = periodic.finish(&cycle, published);
@@ -188,7 +235,8 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
         if diverged(ctx, &monitor, &state) {
             break;
         }
-        ports.state.publish(&state)?;
+        ports.publish_sensors(&mut node)?;
+        ports.publish_state(&node, &state)?;
         if k == steps {
             break;
         }
@@ -220,6 +268,7 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
             });
             node.step(j);
         }
+        ports.publish_sensors(&mut node)?;
         log_scenario_events(ctx, &mut node);
         k += publish_every;
     }

@@ -43,6 +43,9 @@ struct Subs {
     timing: Vec<Sub<LoopTiming>>,
     stats: Vec<Sub<MachineStats>>,
     events: Sub<RunEvent>,
+    estimates: Sub<PlantState>,
+    imu: Sub<ImuSample>,
+    fixes: Sub<PositionFix>,
 }
 
 /// Everything the recorder feeds.
@@ -133,6 +136,39 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
         s.summary.plant_state(&m);
         s.last_state = Some(m);
         s.states.push(m);
+    })?;
+    n += subs.estimates.drain(|m| {
+        if !m.all_finite() {
+            s.rejected(topic::ESTIMATED_STATE);
+            return;
+        }
+        s.seq(topic::ESTIMATED_STATE, m.header.seq);
+        if s.logging {
+            s.mcap.estimated_state(&m);
+        }
+        s.summary.estimated_state(&m);
+    })?;
+    n += subs.imu.drain(|m| {
+        if !m.all_finite() {
+            s.rejected(topic::IMU);
+            return;
+        }
+        s.seq(topic::IMU, m.header.seq);
+        if s.logging {
+            s.mcap.imu_sample(&m);
+        }
+        s.summary.imu_sample(&m);
+    })?;
+    n += subs.fixes.drain(|m| {
+        if !m.all_finite() {
+            s.rejected(topic::POSITION_FIX);
+            return;
+        }
+        s.seq(topic::POSITION_FIX, m.header.seq);
+        if s.logging {
+            s.mcap.position_fix(&m);
+        }
+        s.summary.position_fix(&m);
     })?;
     n += subs.att_internals.drain(|m| {
         if !m.all_finite() {
@@ -239,6 +275,9 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         timing: roles.iter().map(|r| ctx.bus.subscriber(&topic::timing(*r), MAX_BUFFER)).collect::<Result<_, _>>()?,
         stats: roles.iter().map(|r| ctx.bus.subscriber(&topic::stats(*r), MAX_BUFFER)).collect::<Result<_, _>>()?,
         events: ctx.bus.subscriber(topic::EVENTS, MAX_BUFFER)?,
+        estimates: ctx.bus.subscriber(topic::ESTIMATED_STATE, MAX_BUFFER)?,
+        imu: ctx.bus.subscriber(topic::IMU, MAX_BUFFER)?,
+        fixes: ctx.bus.subscriber(topic::POSITION_FIX, MAX_BUFFER)?,
     };
     let acks: Pub<StepAck> = ctx.bus.publisher(topic::STEP_ACK)?;
     let start = ctx.ready_and_wait_start()?;

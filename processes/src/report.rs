@@ -121,6 +121,21 @@ fn feed(
                 timing.sequence(topic::REFERENCE, r.header.seq);
                 summary.reference(&r);
             }
+            topic::ESTIMATED_STATE => {
+                let s: PlantState = de(m)?;
+                timing.sequence(topic::ESTIMATED_STATE, s.header.seq);
+                summary.estimated_state(&s);
+            }
+            topic::IMU => {
+                let s: ImuSample = de(m)?;
+                timing.sequence(topic::IMU, s.header.seq);
+                summary.imu_sample(&s);
+            }
+            topic::POSITION_FIX => {
+                let f: PositionFix = de(m)?;
+                timing.sequence(topic::POSITION_FIX, f.header.seq);
+                summary.position_fix(&f);
+            }
             topic::ATTITUDE_SETPOINT => {
                 let s: AttitudeSetpoint = de(m)?;
                 timing.sequence(topic::ATTITUDE_SETPOINT, s.header.seq);

@@ -215,3 +215,56 @@ impl Estimator {
         self.gyro_bias.into()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const G: f64 = 9.81;
+
+    fn level(c: &EstimatorConfig, fix: Option<f64>) -> Estimator {
+        Estimator::new(c, [0.0; 3], [0.0; 3], [0.0; 3], G, Some(1e-3), fix)
+    }
+
+    #[test]
+    fn a_gyro_bias_is_learned_at_rest_and_the_attitude_stays_level() {
+        let mut e = level(&EstimatorConfig::default(), None);
+        let bias = [0.02, -0.015, 0.0];
+        for n in 0..60_000u64 {
+            let s =
+                ImuSample { measured_step: 10 * n, gyro_rad_s: bias, accel_m_s2: [0.0, 0.0, G], ..Default::default() };
+            e.imu(&s);
+        }
+        let b = e.gyro_bias_rad_s();
+        assert!((b[0] - bias[0]).abs() < 0.002 && (b[1] - bias[1]).abs() < 0.002, "bias {b:?}");
+        let [roll, pitch, _] = e.euler_rad();
+        assert!(roll.abs() < 0.002 && pitch.abs() < 0.002, "{roll} {pitch}");
+        // Without the accelerometer's correction the same bias would have tilted it by 1.2 rad.
+        assert!(e.body_rate_rad_s()[0].abs() < 0.002);
+    }
+
+    #[test]
+    fn late_fixes_of_a_steady_climb_leave_no_lag_error() {
+        // Climbing at 1 m/s, level: the accelerometer reads g; fixes 100 Hz, each 50 ms late.
+        let mut e = level(&EstimatorConfig::default(), Some(0.01));
+        e.v = Vector3::new(0.0, 0.0, 0.5); // a wrong start, for the filter to correct
+        let step_s = 1e-4;
+        for n in 0..50_000u64 {
+            let k = 10 * n;
+            e.imu(&ImuSample { measured_step: k, accel_m_s2: [0.0, 0.0, G], ..Default::default() });
+            let latency = 500;
+            if k % 100 == 0 && k >= latency {
+                let measured = k - latency;
+                let f = PositionFix {
+                    measured_step: measured,
+                    position_m: [0.0, 0.0, measured as f64 * step_s],
+                    ..Default::default()
+                };
+                e.fix(&f);
+            }
+        }
+        let t = 49_999.0 * 10.0 * step_s;
+        assert!((e.position_m()[2] - t).abs() < 1e-3, "z {} vs {t}", e.position_m()[2]);
+        assert!((e.velocity_m_s()[2] - 1.0).abs() < 1e-3, "vz {}", e.velocity_m_s()[2]);
+    }
+}

@@ -223,3 +223,36 @@ pub fn wrap(a: f64) -> f64 {
     let w = a - t * (a / t).round();
     if w <= -std::f64::consts::PI { w + t } else { w }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bias_walk_spreads_as_the_square_root_of_time() {
+        // 200 seeds x 10 s of a 0.01 rad/s/sqrt(s) walk: the spread after t is 0.01 sqrt(t).
+        let c = ImuConfig {
+            rate_hz: 1000,
+            latency_s: 0.0,
+            gyro: rig_contract::sensors::GyroConfig { bias_walk_rad_s_per_sqrt_s: 0.01, ..Default::default() },
+            accel: Default::default(),
+        };
+        let mut finals = vec![];
+        for seed in 0..200 {
+            let mut m = ImuModel::new(&c, seed, 100_000);
+            for n in 0..10_000u64 {
+                m.sample(n * 10, &TrueSample::default(), &ActiveFaults::default());
+            }
+            finals.push(m.bias().0[0]);
+        }
+        let std = (finals.iter().map(|b| b * b).sum::<f64>() / finals.len() as f64).sqrt();
+        assert!((std - 0.01 * 10f64.sqrt()).abs() < 0.006, "spread {std}");
+    }
+
+    #[test]
+    fn wrap_keeps_angles_in_the_half_open_circle() {
+        assert!((wrap(3.5) - (3.5 - std::f64::consts::TAU)).abs() < 1e-12);
+        assert_eq!(wrap(std::f64::consts::PI), std::f64::consts::PI);
+        assert_eq!(wrap(-std::f64::consts::PI), std::f64::consts::PI);
+    }
+}

@@ -34,7 +34,14 @@ use std::collections::VecDeque;
 /// before anything flies (building the controllers later cannot fail then).
 pub fn check_plugins(s: &Scenario) -> Result<(), String> {
     attitude_ctl::plugin::check(s)?;
-    position_ctl::plugin::check(s)
+    position_ctl::plugin::check(s)?;
+    // The controllers `controller` events switch to, too.
+    for stage in s.controller_stages().map_err(|(i, e)| format!("events.{i}.controller.set: {e}"))? {
+        let at = |e: String| format!("events.{}.controller: {e}", stage.event);
+        attitude_ctl::plugin::check(&stage.scenario).map_err(at)?;
+        position_ctl::plugin::check(&stage.scenario).map_err(at)?;
+    }
+    Ok(())
 }
 
 /// Why a run stopped early.

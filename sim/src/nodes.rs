@@ -9,8 +9,9 @@ use std::collections::VecDeque;
 
 use attitude_ctl::AttitudeController;
 use position_ctl::{PositionController, reference::Trajectory};
+use rig_contract::events::outgoing_weight;
 use rig_contract::msg::*;
-use rig_contract::scenario::{PlantConfig, Scenario};
+use rig_contract::scenario::{ControllerStage, PlantConfig, Scenario};
 use rig_contract::time::ns_to_s;
 use rig_plant::Plant;
 use rig_sensors::{SensorMessage, SensorSuite, models::TrueSample};
@@ -156,6 +157,62 @@ impl PlantNode {
     }
 }
 
+/// A loop's controller changes on the timeline (`controller` events): the incoming controller
+/// runs in shadow from its warm-up on, takes over at the switch, and the outgoing one keeps running
+/// while the output crossfades (see `rig_contract::events`).
+struct Stages<C> {
+    upcoming: VecDeque<ControllerStage>,
+    shadow: Option<C>,
+    outgoing: Option<(C, u64, u64)>,
+}
+
+impl<C> Stages<C> {
+    /// The stages of `s` that change the attitude loop (`attitude`) or the position loop.
+    fn new(s: &Scenario, attitude: bool) -> Self {
+        let upcoming = s
+            .controller_stages()
+            .unwrap_or_default()
+            .into_iter()
+            .filter(|st| if attitude { st.attitude_changed } else { st.position_changed })
+            .collect();
+        Self { upcoming, shadow: None, outgoing: None }
+    }
+
+    /// Before a sample on a state of sim time `t_ns`: starts the shadow, makes the switch.
+    fn advance(&mut self, t_ns: u64, active: &mut C, build: impl Fn(&Scenario) -> C) {
+        let Some(next) = self.upcoming.front() else { return };
+        if self.shadow.is_none() && t_ns >= next.warmup_from_ns {
+            self.shadow = Some(build(&next.scenario));
+        }
+        if t_ns >= next.at_ns {
+            let incoming = self.shadow.take().unwrap_or_else(|| build(&next.scenario));
+            let outgoing = std::mem::replace(active, incoming);
+            self.outgoing = (next.blend_ns > 0).then_some((outgoing, next.at_ns, next.blend_ns));
+            self.upcoming.pop_front();
+        }
+    }
+
+    /// The outgoing controller and its weight at `t_ns`, while the crossfade lasts.
+    fn outgoing_at(&mut self, t_ns: u64) -> Option<(&mut C, f64)> {
+        let (_, at, blend) = self.outgoing.as_ref()?;
+        let w = outgoing_weight(ns_to_s(t_ns.saturating_sub(*at)), ns_to_s(*blend));
+        if w <= 0.0 {
+            self.outgoing = None;
+            return None;
+        }
+        self.outgoing.as_mut().map(|(c, _, _)| (c, w))
+    }
+}
+
+fn blend(old: f64, new: f64, w_old: f64) -> f64 {
+    w_old * old + (1.0 - w_old) * new
+}
+
+fn blend_axis(old: &AxisInternals, new: &mut AxisInternals, w_old: f64) {
+    new.u = blend(old.u, new.u, w_old);
+    new.u_applied = blend(old.u_applied, new.u_applied, w_old);
+}
+
 /// What one position-loop sample produces.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PositionOut {
@@ -167,6 +224,9 @@ pub struct PositionOut {
 /// The position loop: reference, law, setpoint.
 pub struct PositionNode {
     ctl: PositionController,
+    stages: Stages<PositionController>,
+    /// The attitude reference of the last sample, while a crossfade makes its rate.
+    prev_euler_ref: Option<[f64; 3]>,
     trajectory: Trajectory,
     dt_s: f64,
     setpoint_seq: u64,
@@ -179,6 +239,8 @@ impl PositionNode {
         let t = s.timing();
         Some(Self {
             ctl: PositionController::new(s)?,
+            stages: Stages::new(s, false),
+            prev_euler_ref: None,
             trajectory: Trajectory::new(&s.reference),
             dt_s: ns_to_s(t.position_period_ns?),
             setpoint_seq: 0,
@@ -190,7 +252,29 @@ impl PositionNode {
     pub fn run(&mut self, state: &PlantState, mono_time_ns: u64) -> PositionOut {
         let t_ns = state.header.sim_time_ns;
         let sample = self.trajectory.sample(ns_to_s(t_ns));
-        let out = self.ctl.update(state, &sample, self.dt_s);
+        self.stages
+            .advance(t_ns, &mut self.ctl, |s| PositionController::new(s).expect("a stage keeps the position loop"));
+        let mut out = self.ctl.update(state, &sample, self.dt_s);
+        if let Some(shadow) = &mut self.stages.shadow {
+            shadow.update(state, &sample, self.dt_s);
+        }
+        if let Some((old, w)) = self.stages.outgoing_at(t_ns) {
+            let o = old.update(state, &sample, self.dt_s);
+            let sp = &mut out.setpoint;
+            for i in 0..2 {
+                sp.euler_ref_rad[i] = blend(o.setpoint.euler_ref_rad[i], sp.euler_ref_rad[i], w);
+            }
+            sp.thrust_vertical_n = blend(o.setpoint.thrust_vertical_n, sp.thrust_vertical_n, w);
+            sp.flags |= o.setpoint.flags;
+            // The blended reference's own backward difference, as each controller makes its own.
+            if let Some(prev) = self.prev_euler_ref {
+                sp.euler_rate_ref_rad_s = std::array::from_fn(|i| (sp.euler_ref_rad[i] - prev[i]) / self.dt_s);
+            }
+            for i in 0..3 {
+                blend_axis(&o.internals[i], &mut out.internals[i], w);
+            }
+        }
+        self.prev_euler_ref = Some(out.setpoint.euler_ref_rad);
         let reference = Reference {
             header: Header { seq: next(&mut self.reference_seq), sim_time_ns: t_ns, mono_time_ns },
             position_m: sample.position_m,
@@ -224,6 +308,7 @@ pub struct AttitudeOut {
 /// The attitude loop: the setpoint in effect, the law, the mixer.
 pub struct AttitudeNode {
     ctl: AttitudeController,
+    stages: Stages<AttitudeController>,
     /// `Some` when there is no position loop.
     direct: Option<Trajectory>,
     hover_thrust_n: f64,
@@ -243,6 +328,7 @@ impl AttitudeNode {
         let t = s.timing();
         Self {
             ctl: AttitudeController::new(s),
+            stages: Stages::new(s, true),
             direct: t.position_period_ns.is_none().then(|| Trajectory::new(&s.reference)),
             hover_thrust_n: n.mass_kg * n.gravity_m_s2,
             quadrotor: matches!(s.plant, PlantConfig::Quadrotor(_)),
@@ -303,7 +389,19 @@ impl AttitudeNode {
                 euler_rad: sample.euler_rad,
             });
         }
-        let out = self.ctl.update(state, &self.setpoint, self.dt_s);
+        self.stages.advance(t_ns, &mut self.ctl, AttitudeController::new);
+        let mut out = self.ctl.update(state, &self.setpoint, self.dt_s);
+        if let Some(shadow) = &mut self.stages.shadow {
+            shadow.update(state, &self.setpoint, self.dt_s);
+        }
+        if let Some((old, w)) = self.stages.outgoing_at(t_ns) {
+            let o = old.update(state, &self.setpoint, self.dt_s);
+            out.wrench_demand = std::array::from_fn(|i| blend(o.wrench_demand[i], out.wrench_demand[i], w));
+            for i in 0..3 {
+                blend_axis(&o.internals[i], &mut out.internals[i], w);
+            }
+            self.ctl.remix(&mut out);
+        }
         let header = Header { seq: next(&mut self.command_seq), sim_time_ns: t_ns, mono_time_ns };
         let command = RotorCommand {
             header,
