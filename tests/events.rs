@@ -54,6 +54,18 @@ fn a_weak_rotor_makes_the_others_saturate() {
 }
 
 #[test]
+fn a_failed_rotor_saturates_the_others_and_the_vehicle_is_lost() {
+    let (rec, summary, _) = fly(&with("[[events]]\nat_s = 5.0\nrotor = { index = 1, efficiency = 0.0 }\n", 8.0));
+    let late: Vec<&RotorCommand> = rec.commands.iter().filter(|c| c.header.sim_time_ns >= 5_000_000_000).collect();
+    // The loop asks the three healthy rotors for what the failed one no longer gives: they hit bounds.
+    let others_at_bound = late.iter().filter(|c| c.saturated_mask & !(1 << 1) != 0).count();
+    assert!(others_at_bound as f64 > 0.5 * late.len() as f64, "{others_at_bound} of {} commands", late.len());
+    // Without a fourth rotor there is no yaw authority (yaw torque is rotor drag): it is lost.
+    let d = summary.divergence.expect("a quadrotor with three rotors cannot hold attitude");
+    assert!(d.at_s > 5.0 && d.at_s < 7.0, "{d:?}");
+}
+
+#[test]
 fn turbulence_is_reproducible_from_the_seed_and_shakes_the_vehicle() {
     let ev = "[[events]]\nat_s = 2.0\nturbulence = { intensity_m_s2 = 0.5, time_constant_s = 0.3 }\n";
     let s = with(ev, 5.0);
