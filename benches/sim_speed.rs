@@ -17,6 +17,7 @@ use rig_plant::Plant;
 use rig_sim::Simulation;
 
 const DEFAULT: &str = include_str!("../scenarios/default.toml");
+const SENSORS: &str = include_str!("../scenarios/sensors-mocap.toml");
 
 fn median(mut xs: Vec<f64>) -> f64 {
     xs.sort_by(f64::total_cmp);
@@ -57,6 +58,26 @@ fn main() {
         rtf.iter().cloned().fold(0.0, f64::max)
     );
     println!("  whole loop per plant step: {:.0} ns", median(walls.clone()) * 1e9 / steps as f64);
+
+    // The same flight on sensors (IMU 1 kHz, motion capture 100 Hz, the complementary filter),
+    // alternating with the truth-fed run so both see the same machine: the ratio is the figure.
+    let sensors = Scenario::from_toml(SENSORS, "sensors-mocap").unwrap();
+    let (mut plain, mut sensed) = (vec![], vec![]);
+    for _ in 0..5 {
+        for (s, out) in [(&scenario, &mut plain), (&sensors, &mut sensed)] {
+            let t = Instant::now();
+            black_box(Simulation::new(s).run(&mut ()));
+            out.push(t.elapsed().as_secs_f64());
+        }
+    }
+    let (p, q) = (median(plain), median(sensed));
+    println!(
+        "  with [sensors] (sensors-mocap): {:.0} ns per plant step, {:.2}x the truth-fed run ({:.0} ns), {:.0}x real time",
+        q * 1e9 / steps as f64,
+        q / p,
+        p * 1e9 / steps as f64,
+        sim_s / q
+    );
 
     // One plant step alone (the RK4 of the 6-DOF model with its disturbances).
     let mut plant = Plant::new(&scenario);

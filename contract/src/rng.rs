@@ -37,6 +37,20 @@ pub fn normal(seed: u64, stream: u64, index: u64) -> f64 {
     (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
+/// `N` standard normal samples at once: Box-Muller on `2N` consecutive words of `stream`, from
+/// word `2N index` on. One generator for all of them (a sensor's axes of one sample), where
+/// [`normal`] builds one per uniform.
+pub fn normals<const N: usize>(seed: u64, stream: u64, index: u64) -> [f64; N] {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    rng.set_word_pos(index as u128 * 2 * N as u128 * 2);
+    let mut u = || (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+    std::array::from_fn(|_| {
+        let (u1, u2) = (u(), u());
+        (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    })
+}
+
 /// One uniform sample in `[-1, 1)`.
 pub fn symmetric(seed: u64, stream: u64, index: u64) -> f64 {
     2.0 * uniform(seed, stream, index) - 1.0
@@ -54,6 +68,16 @@ mod tests {
         assert_ne!(a, uniform(7, 2, 1000));
         assert_ne!(a, uniform(8, 1, 1000));
         assert_ne!(a, uniform(7, 1, 1001));
+    }
+
+    #[test]
+    fn batched_normals_are_keyed_and_standard() {
+        assert_eq!(normals::<3>(5, 9, 17), normals::<3>(5, 9, 17));
+        assert_ne!(normals::<3>(5, 9, 17), normals::<3>(5, 9, 18));
+        let xs: Vec<f64> = (0..20_000).flat_map(|i| normals::<3>(1, 2, i)).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64;
+        assert!(mean.abs() < 0.02 && (var - 1.0).abs() < 0.03, "{mean} {var}");
     }
 
     #[test]

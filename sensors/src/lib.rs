@@ -142,17 +142,29 @@ impl SensorSuite {
     /// Plant step `k`: samples `truth` (the true state at `k`) for every sensor whose clock ticks,
     /// then delivers every sample due at `k` to the estimator and to `out`. `mono_time_ns` stamps
     /// the delivered messages (0 in `rig sim`).
-    pub fn sense(&mut self, k: u64, truth: &TrueSample, mono_time_ns: u64, mut out: impl FnMut(SensorMessage)) {
-        let faults = if self.faults.is_empty() { ActiveFaults::default() } else { self.faults_at(k) };
-        if let Some(m) = &mut self.imu
-            && let Some(sample) = m.sample(k, truth, &faults)
-        {
-            self.imu_queue.push_back((k + m.latency_steps(), sample));
-        }
-        if let Some(m) = &mut self.position
-            && let Some(fix) = m.sample(k, truth, &faults)
-        {
-            self.fix_queue.push_back((k + m.latency_steps(), fix));
+    ///
+    /// `truth` is asked for only when a sensor's clock ticks at `k` (it costs a model evaluation).
+    pub fn sense(
+        &mut self,
+        k: u64,
+        truth: impl FnOnce() -> TrueSample,
+        mono_time_ns: u64,
+        mut out: impl FnMut(SensorMessage),
+    ) {
+        let ticks = self.imu.as_ref().is_some_and(|m| m.ticks(k)) || self.position.as_ref().is_some_and(|m| m.ticks(k));
+        if ticks {
+            let truth = truth();
+            let faults = if self.faults.is_empty() { ActiveFaults::default() } else { self.faults_at(k) };
+            if let Some(m) = &mut self.imu
+                && let Some(sample) = m.sample(k, &truth, &faults)
+            {
+                self.imu_queue.push_back((k + m.latency_steps(), sample));
+            }
+            if let Some(m) = &mut self.position
+                && let Some(fix) = m.sample(k, &truth, &faults)
+            {
+                self.fix_queue.push_back((k + m.latency_steps(), fix));
+            }
         }
         if self.imu.is_none() {
             self.estimator.coast(k, ns_to_s(self.step_ns));

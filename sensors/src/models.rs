@@ -16,7 +16,8 @@ pub struct TrueSample {
     pub yaw_rad: f64,
 }
 
-/// Random streams of the sensors (`rng::stream::SENSORS + offset + axis`).
+/// Random streams of the sensors (`rng::stream::SENSORS + offset`; the axes of a sample are
+/// consecutive draws of one stream).
 mod stream {
     pub const GYRO_NOISE: u64 = 0;
     pub const GYRO_WALK: u64 = 3;
@@ -29,6 +30,11 @@ mod stream {
 
 fn normal(seed: u64, offset: u64, n: u64) -> f64 {
     rng::normal(seed, rng::stream::SENSORS + offset, n)
+}
+
+/// The three axes of one sample from one generator (the sensors' hot path).
+fn normal3(seed: u64, offset: u64, n: u64) -> [f64; 3] {
+    rng::normals::<3>(seed, rng::stream::SENSORS + offset, n)
 }
 
 /// Three axes of white noise plus a random-walk bias.
@@ -44,14 +50,12 @@ struct Channel3 {
 impl Channel3 {
     /// The next reading of `truth`, sample `n`.
     fn read(&mut self, seed: u64, n: u64, truth: [f64; 3]) -> [f64; 3] {
+        let walk = if self.walk_per_sample > 0.0 { normal3(seed, self.walk_stream, n) } else { [0.0; 3] };
+        let noise = if self.noise_std > 0.0 { normal3(seed, self.noise_stream, n) } else { [0.0; 3] };
         let mut out = truth;
         for a in 0..3 {
-            if self.walk_per_sample > 0.0 {
-                self.bias[a] += self.walk_per_sample * normal(seed, self.walk_stream + a as u64, n);
-            }
-            let noise =
-                if self.noise_std > 0.0 { self.noise_std * normal(seed, self.noise_stream + a as u64, n) } else { 0.0 };
-            out[a] += self.bias[a] + noise;
+            self.bias[a] += self.walk_per_sample * walk[a];
+            out[a] += self.bias[a] + self.noise_std * noise[a];
         }
         out
     }
@@ -108,6 +112,11 @@ impl ImuModel {
         self.latency_steps
     }
 
+    /// Whether the sample clock ticks at plant step `k`.
+    pub fn ticks(&self, k: u64) -> bool {
+        k.is_multiple_of(self.period_steps)
+    }
+
     /// The true gyro and accelerometer biases now.
     pub fn bias(&self) -> ([f64; 3], [f64; 3]) {
         (self.gyro.bias, self.accel.bias)
@@ -116,7 +125,7 @@ impl ImuModel {
     /// The sample measured at plant step `k`, if the clock ticks there and the IMU delivers.
     /// The biases walk on every tick, dropped or stuck, as a real sensor's do.
     pub fn sample(&mut self, k: u64, truth: &TrueSample, faults: &ActiveFaults) -> Option<ImuSample> {
-        if !k.is_multiple_of(self.period_steps) {
+        if !self.ticks(k) {
             return None;
         }
         let n = k / self.period_steps;
@@ -183,20 +192,23 @@ impl PositionModel {
         self.latency_steps
     }
 
+    /// Whether the sample clock ticks at plant step `k`.
+    pub fn ticks(&self, k: u64) -> bool {
+        k.is_multiple_of(self.period_steps)
+    }
+
     /// The fix measured at plant step `k`, if the clock ticks there and the sensor delivers.
     pub fn sample(&mut self, k: u64, truth: &TrueSample, faults: &ActiveFaults) -> Option<PositionFix> {
-        if !k.is_multiple_of(self.period_steps) {
+        if !self.ticks(k) {
             return None;
         }
         let n = k / self.period_steps;
+        let walk = if self.walk_per_sample > 0.0 { normal3(self.seed, stream::POSITION_WALK, n) } else { [0.0; 3] };
+        let noise = normal3(self.seed, stream::POSITION_NOISE, n);
         let mut position_m = truth.position_m;
         for a in 0..3 {
-            if self.walk_per_sample > 0.0 {
-                self.bias_m[a] += self.walk_per_sample * normal(self.seed, stream::POSITION_WALK + a as u64, n);
-            }
-            let std = self.noise_std_m[a];
-            let noise = if std > 0.0 { std * normal(self.seed, stream::POSITION_NOISE + a as u64, n) } else { 0.0 };
-            position_m[a] += self.bias_m[a] + noise;
+            self.bias_m[a] += self.walk_per_sample * walk[a];
+            position_m[a] += self.bias_m[a] + self.noise_std_m[a] * noise[a];
         }
         let mut f = PositionFix { measured_step: k, position_m, ..Default::default() };
         if let Some(std) = self.heading_noise_std_rad {

@@ -97,14 +97,14 @@ impl PlantNode {
     fn sense(&mut self, k: u64) {
         let Some(suite) = &mut self.sensors else { return };
         let rig_plant::Model::Quadrotor(q) = &self.plant.model else { return };
-        let truth = TrueSample {
+        let truth = || TrueSample {
             body_rate_rad_s: q.body_rate_rad_s(),
             specific_force_body_m_s2: q.specific_force_body(),
             position_m: q.position_m(),
             yaw_rad: q.euler_rad()[2],
         };
         let out = &mut self.sensor_out;
-        suite.sense(k, &truth, self.sensor_mono_ns, |m| out.push(m));
+        suite.sense(k, truth, self.sensor_mono_ns, |m| out.push(m));
     }
 
     /// Queues a command computed from the state of `source_state_step`, to take effect at
