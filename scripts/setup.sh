@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs what the rig's benchmarks and `rig doctor` use beyond the Rust toolchain:
-# rt-tests (cyclictest), stress-ng, util-linux (setpriv) and procps. Debian/Ubuntu; needs root
+# rt-tests (cyclictest), stress-ng, util-linux (setpriv), procps and iproute2 (`ip netns`). Debian/Ubuntu; needs root
 # (or sudo). The rig itself and its tests need none of these.
 set -euo pipefail
 need=()
@@ -8,6 +8,8 @@ command -v cyclictest >/dev/null || need+=(rt-tests)
 command -v stress-ng >/dev/null || need+=(stress-ng)
 command -v setpriv >/dev/null || need+=(util-linux)
 command -v pgrep >/dev/null || need+=(procps)
+# The remote-host tests make network namespaces joined by a veth pair.
+command -v ip >/dev/null || need+=(iproute2)
 if [ ${#need[@]} -eq 0 ]; then
     echo "setup: everything is installed"
     exit 0

@@ -43,6 +43,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::AttitudeCtl(a) => role(Role::Attitude, a, None),
         Command::PositionCtl(a) => role(Role::Position, a, None),
         Command::Recorder { process, out } => role(Role::Recorder, process, Some(out)),
+        Command::Bridge(a) => {
+            rig_processes::bridge::main(a).map_err(|e| e.context("bridge process"))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Join(a) => Ok(ExitCode::from(rig_processes::bridge::join(a, None)?)),
         Command::Report { log, json, compare, out } => {
             if !compare.is_empty() {
                 let out = out.unwrap_or_else(|| PathBuf::from("."));
@@ -158,6 +163,7 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         baseline_seconds: args.baseline.then_some(args.baseline_seconds),
         external: args.external.clone(),
         external_timeout: std::time::Duration::from_secs_f64(args.external_timeout),
+        remote: args.remote,
     };
     let report = launcher::run(&req)?;
     let mut verdicts_failed = false;
@@ -400,6 +406,11 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The bridge to a remote role (started by `rig run --remote`).
+    Bridge(rig_processes::bridge::BridgeArgs),
+    /// Run a role of a run on this host: connect to the simulator host's bridge, check the run,
+    /// start the role here and bridge its topics (`rig run --remote attitude` prints the command).
+    Join(rig_processes::bridge::JoinArgs),
     /// Fly a matrix of runs (controllers x noise levels x uncertainty cases x seeds) and write its
     /// table and plots.
     Sweep(SweepArgs),
@@ -443,6 +454,10 @@ struct RunArgs {
     /// How long to wait for the external processes to join, s.
     #[arg(long, default_value_t = 120.0, value_name = "S")]
     external_timeout: f64,
+    /// Leave this loop (`attitude`) to another host, which joins with `rig join`: the run starts
+    /// everything else plus a bridge on the scenario's `[remote] listen` endpoint and waits.
+    #[arg(long, value_parser = parse_remote, value_name = "LOOP")]
+    remote: Option<Role>,
     /// Measure the machine's floor (as `rig baseline`) in a block before the flight and one
     /// after; the log and the summary get it and each loop's wake latency as a ratio to it.
     #[arg(long)]
@@ -470,6 +485,13 @@ fn parse_external(s: &str) -> Result<Role, String> {
         "attitude" | "attitude-ctl" => Ok(Role::Attitude),
         "position" | "position-ctl" => Ok(Role::Position),
         other => Err(format!("`{other}` cannot be external: use attitude or position")),
+    }
+}
+
+fn parse_remote(s: &str) -> Result<Role, String> {
+    match s {
+        "attitude" | "attitude-ctl" => Ok(Role::Attitude),
+        other => Err(format!("`{other}` cannot run on another host: only attitude can, for now")),
     }
 }
 

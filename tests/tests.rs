@@ -8,6 +8,7 @@ mod faults;
 mod log;
 mod noise;
 mod plugins;
+mod remote;
 mod rig;
 mod scenario_errors;
 mod schedule;

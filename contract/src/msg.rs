@@ -264,11 +264,14 @@ pub enum Role {
     Attitude = 2,
     Position = 3,
     Recorder = 4,
+    /// The bridge to a remote host's role (`rig run --remote`).
+    Bridge = 5,
 }
 
 impl Role {
     /// Every role, in start order after the launcher.
-    pub const ALL: [Role; 5] = [Role::Launcher, Role::Recorder, Role::Plant, Role::Position, Role::Attitude];
+    pub const ALL: [Role; 6] =
+        [Role::Launcher, Role::Recorder, Role::Plant, Role::Position, Role::Attitude, Role::Bridge];
 
     /// The process name users see (and the `rig` subcommand that runs it).
     pub fn name(self) -> &'static str {
@@ -278,6 +281,7 @@ impl Role {
             Role::Attitude => "attitude-ctl",
             Role::Position => "position-ctl",
             Role::Recorder => "recorder",
+            Role::Bridge => "bridge",
         }
     }
 
@@ -386,6 +390,8 @@ pub mod event_kind {
     pub const DIVERGED: u32 = 10;
     /// A scenario `[[events]]` entry started (rotor efficiency, gust, turbulence).
     pub const SCENARIO_EVENT: u32 = 11;
+    /// The link to a remote host was lost, or came back (`rig run --remote`).
+    pub const LINK: u32 = 12;
 }
 
 /// Room for an event's text.

@@ -64,6 +64,9 @@ pub struct Scenario {
     /// Injected timing faults and CPU noise (see [`crate::noise`]), seeded by `seed`.
     #[serde(default)]
     pub noise: NoiseConfig,
+    /// A role on another host (`rig run --remote attitude`): the bridge's endpoint and peers.
+    #[serde(default)]
+    pub remote: Option<RemoteConfig>,
     /// What the loops measure (see [`crate::sensors`]); absent: they read the true state.
     #[serde(default)]
     pub sensors: Option<crate::sensors::SensorsConfig>,
@@ -1463,6 +1466,22 @@ impl Scenario {
                 }
             }
         }
+        if let Some(r) = &self.remote {
+            let wildcard =
+                r.listen.split_once('/').is_some_and(|(_, a)| a.starts_with("0.0.0.0") || a.starts_with("[::]"));
+            v.check(!wildcard || r.listen_on_all_interfaces, "remote.listen", || {
+                format!(
+                    "`{}` listens on every interface: set remote.listen_on_all_interfaces = true to mean it",
+                    r.listen
+                )
+            });
+            v.check(r.listen.starts_with("tcp/"), "remote.listen", || {
+                format!("`{}`: the bridge speaks TCP (`tcp/<address>:<port>`)", r.listen)
+            });
+            v.check(r.link_timeout_ms >= 20, "remote.link_timeout_ms", || {
+                "must be >= 20 (the heartbeat is 20 ms)".into()
+            });
+        }
         if let Some(c) = &self.sensors {
             v.check(quad, "sensors", || "sensors are modelled on the quadrotor plant only".into());
             check_sensors(&mut v, c, t.step_ns);
@@ -1687,6 +1706,65 @@ fn check_position_law(v: &mut Validator, law: &PositionLawConfig, base: &str, ho
         }
         PositionLawConfig::Plugin(_) => {}
     }
+}
+
+/// `[remote]`: how the simulator host's bridge meets a remote role (see the `rig-bridge` crate).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RemoteConfig {
+    /// The Zenoh endpoint the bridge listens on (default `tcp/127.0.0.1:7447`: this host only).
+    #[serde(default = "default_remote_listen")]
+    pub listen: String,
+    /// Required to listen on every interface (`0.0.0.0`, `[::]`): nothing does unless asked.
+    #[serde(default)]
+    pub listen_on_all_interfaces: bool,
+    /// Zenoh's user/password dictionary of the peers allowed to join, `user:password` per line.
+    /// Absent: any peer that reaches the endpoint may join (a warning says so).
+    #[serde(default)]
+    pub peers_file: Option<std::path::PathBuf>,
+    /// What a lost link does to the run once it comes back: go on (default) or end the run.
+    #[serde(default)]
+    pub on_link_loss: LinkLoss,
+    /// No heartbeat for this long is a lost link, ms (default 200).
+    #[serde(default = "default_link_timeout")]
+    pub link_timeout_ms: u64,
+    /// How long `rig run` waits for the remote role to join, s (default 120).
+    #[serde(default = "default_join_timeout")]
+    pub join_timeout_s: u64,
+}
+
+fn default_remote_listen() -> String {
+    "tcp/127.0.0.1:7447".into()
+}
+fn default_link_timeout() -> u64 {
+    200
+}
+fn default_join_timeout() -> u64 {
+    120
+}
+
+impl Default for RemoteConfig {
+    fn default() -> Self {
+        Self {
+            listen: default_remote_listen(),
+            listen_on_all_interfaces: false,
+            peers_file: None,
+            on_link_loss: LinkLoss::default(),
+            link_timeout_ms: default_link_timeout(),
+            join_timeout_s: default_join_timeout(),
+        }
+    }
+}
+
+/// What a lost link to a remote role does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkLoss {
+    /// The plant's watchdog holds the failsafe; when commands are back, the run goes on.
+    #[default]
+    Resume,
+    /// The run ends (what was recorded is kept).
+    End,
 }
 
 /// The controllers from one `controller` event on (see [`Scenario::controller_stages`]).

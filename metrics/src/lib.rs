@@ -17,6 +17,7 @@
 
 pub mod baseline;
 pub mod estimation;
+pub mod link;
 pub mod render;
 pub mod timing;
 pub mod verdict;
@@ -96,6 +97,9 @@ pub struct Summary {
     /// `[sensors]` runs: the estimator's error against the truth (absent otherwise).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub estimation: Option<estimation::Estimation>,
+    /// `rig run --remote`: round trips, drops, late commands and outages of the link (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remote: Option<link::LinkReport>,
 }
 
 /// Tracking of one axis against its reference.
@@ -351,6 +355,7 @@ impl SummaryBuilder {
             wall: None,
             baseline: None,
             estimation: self.estimation.as_ref().map(|e| e.finish()),
+            remote: None,
         }
     }
 

@@ -37,6 +37,8 @@ pub struct RunRequest {
     /// everything else and waits up to `external_timeout` for them to join (docs/contract.md).
     pub external: Vec<Role>,
     pub external_timeout: Duration,
+    /// `--remote attitude`: a role another host runs (`rig join`), through a bridge this run starts.
+    pub remote: Option<Role>,
 }
 
 /// How a run ended.
@@ -67,7 +69,7 @@ impl RunReport {
 
 const START_ORDER: [Role; 3] = [Role::Plant, Role::Position, Role::Attitude];
 /// Producers first, then the recorder drains.
-const STOP_ORDER: [Role; 4] = [Role::Attitude, Role::Position, Role::Plant, Role::Recorder];
+const STOP_ORDER: [Role; 5] = [Role::Attitude, Role::Position, Role::Plant, Role::Bridge, Role::Recorder];
 
 fn command_for(req: &RunRequest, role: Role, scenario_path: &Path, run_id: &str) -> Result<Command> {
     let mut cmd = match &req.process_bin {
@@ -78,8 +80,13 @@ fn command_for(req: &RunRequest, role: Role, scenario_path: &Path, run_id: &str)
             c
         }
     };
+    if role == Role::Bridge {
+        // No standalone binary: always this executable's subcommand.
+        cmd = Command::new(std::env::current_exe().context("cannot find the rig executable")?);
+        cmd.arg("bridge");
+    }
     cmd.arg("--run-id").arg(run_id).arg("--scenario").arg(scenario_path);
-    if role == Role::Recorder {
+    if role == Role::Recorder || role == Role::Bridge {
         cmd.arg("--out").arg(&req.out_dir);
     }
     Ok(cmd)
@@ -125,6 +132,26 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     }
     std::fs::create_dir_all(&req.out_dir)
         .with_context(|| format!("cannot create the run folder {}", req.out_dir.display()))?;
+    let mut written = s.clone();
+    let mut external = req.external.clone();
+    if let Some(role) = req.remote {
+        if s.rig.mode != RunMode::Realtime {
+            bail!("--remote runs in realtime only: a lockstep run cannot wait on another host's link");
+        }
+        let remote = written.remote.get_or_insert_with(Default::default);
+        // The bridge reads the run folder's copy: make the peers file's path absolute now.
+        if let Some(p) = &remote.peers_file {
+            remote.peers_file = Some(std::fs::canonicalize(p).with_context(|| {
+                format!("remote.peers_file `{}`: cannot read it (a path is relative to where rig runs)", p.display())
+            })?);
+        } else {
+            eprintln!("rig: warning: no [remote] peers_file: any peer that reaches {} may join the run", remote.listen);
+        }
+        if !external.contains(&role) {
+            external.push(role);
+        }
+    }
+    let s = &written;
     let scenario_path = req.out_dir.join("scenario.toml");
     std::fs::write(&scenario_path, s.to_toml()).with_context(|| format!("cannot write {}", scenario_path.display()))?;
 
@@ -209,11 +236,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
                     "{} did not get ready within {} s{}",
                     missing.join(", "),
                     startup.as_secs(),
-                    if req.external.is_empty() {
-                        ""
-                    } else {
-                        " (an external process must join the run: docs/contract.md)"
-                    }
+                    if external.is_empty() { "" } else { " (an external process must join the run: docs/contract.md)" }
                 );
             }
         }
@@ -223,14 +246,36 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         sup.spawn(Role::Recorder, command_for(req, Role::Recorder, &scenario_path, &run_id)?)
             .context("cannot start the recorder")?;
         wait_ready(&[Role::Recorder], &mut sup, &mut ready_roles, startup)?;
-        for role in START_ORDER.into_iter().filter(|r| !req.external.contains(r)) {
+        for role in START_ORDER.into_iter().filter(|r| !external.contains(r)) {
             sup.spawn(role, command_for(req, role, &scenario_path, &run_id)?)
                 .with_context(|| format!("cannot start {}", role.name()))?;
         }
-        let ours: Vec<Role> = START_ORDER.into_iter().filter(|r| !req.external.contains(r)).collect();
+        let mut ours: Vec<Role> = START_ORDER.into_iter().filter(|r| !external.contains(r)).collect();
+        if let Some(role) = req.remote {
+            sup.spawn(Role::Bridge, command_for(req, Role::Bridge, &scenario_path, &run_id)?)
+                .context("cannot start the bridge")?;
+            ours.push(Role::Bridge);
+            wait_ready(&ours, &mut sup, &mut ready_roles, startup)?;
+            let r = s.remote.clone().unwrap_or_default();
+            // Printed whether verbose or not: the user has to act on it.
+            eprintln!(
+                "rig: waiting up to {} s for the remote {}: on that host run\n  rig join --run-id {run_id} --connect {}{}",
+                r.join_timeout_s,
+                role.name(),
+                r.listen,
+                if r.peers_file.is_some() { " --user <name> --password-file <file>" } else { "" }
+            );
+            event(
+                event_kind::STARTED,
+                1,
+                &format!("{} is remote: waiting for it to join at {}", role.name(), r.listen),
+            );
+            wait_ready(&[role], &mut sup, &mut ready_roles, Duration::from_secs(r.join_timeout_s))?;
+            return Ok(());
+        }
         wait_ready(&ours, &mut sup, &mut ready_roles, startup)?;
-        if !req.external.is_empty() {
-            for role in &req.external {
+        if !external.is_empty() {
+            for role in &external {
                 // Printed whether verbose or not: the user has to act on it.
                 eprintln!(
                     "rig: waiting up to {} s for the external {} process: start it with --run-id {run_id} --scenario {}",
@@ -240,7 +285,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
                 );
                 event(event_kind::STARTED, 1, &format!("{} is external: waiting for it to join", role.name()));
             }
-            wait_ready(&req.external, &mut sup, &mut ready_roles, req.external_timeout)?;
+            wait_ready(&external, &mut sup, &mut ready_roles, req.external_timeout)?;
         }
         Ok(())
     })();
@@ -364,7 +409,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     }
     let _ =
         control.publish(&RunControl { command: control::STOP, layout_version: LAYOUT_VERSION, ..Default::default() });
-    for role in [Role::Attitude, Role::Position, Role::Plant] {
+    for role in [Role::Attitude, Role::Position, Role::Plant, Role::Bridge] {
         if let Some(st) = sup.stop(role, Duration::from_secs(2))
             && !st.success()
             && !report.failures.iter().any(|f| f.starts_with(role.name()))
@@ -393,6 +438,13 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     let summary_path = req.out_dir.join("summary.json");
     if let Ok(text) = std::fs::read_to_string(&summary_path) {
         report.summary = rig_metrics::Summary::from_json(&text);
+        // The bridge's view of the link, in the summary.
+        if let (Some(summary), Ok(link)) = (&mut report.summary, std::fs::read_to_string(req.out_dir.join("link.json")))
+        {
+            summary.remote = serde_json::from_str(&link).ok();
+            let text = serde_json::to_string_pretty(summary)? + "\n";
+            std::fs::write(&summary_path, text).with_context(|| format!("cannot write {}", summary_path.display()))?;
+        }
         // The wall time of the flight itself (start to the plant's end), not the process startup.
         if let (Some(summary), Some(wall)) = (&mut report.summary, loop_s) {
             summary.wall =

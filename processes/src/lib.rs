@@ -6,6 +6,7 @@
 //! binary (`rig-plant`, `rig-attitude-ctl`, `rig-position-ctl`, `rig-recorder`).
 
 pub mod baseline;
+pub mod bridge;
 pub mod common;
 pub mod controller;
 pub mod doctor;
@@ -31,6 +32,7 @@ pub fn run_role(role: Role, args: common::ProcessArgs, out: Option<std::path::Pa
             recorder::main(recorder::RecorderArgs { process: args, out: out.unwrap_or_else(|| ".".into()) })
         }
         Role::Launcher => anyhow::bail!("the launcher is `rig run`"),
+        Role::Bridge => anyhow::bail!("the bridge is `rig bridge`"),
     }
 }
 

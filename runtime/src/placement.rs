@@ -30,7 +30,8 @@ pub fn resolve(s: &Scenario, role: Role, cores: usize) -> Placement {
         Role::Plant => &s.rig.plant,
         Role::Attitude => &s.rig.attitude,
         Role::Position => &s.rig.position,
-        Role::Recorder | Role::Launcher => &s.rig.recorder,
+        // The bridge shares the recorder's place: off the attitude loop's core, SCHED_OTHER.
+        Role::Recorder | Role::Launcher | Role::Bridge => &s.rig.recorder,
     };
     let last = cores.saturating_sub(1);
     let (core, prio, lock) = match (s.rig.mode, role) {

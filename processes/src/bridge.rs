@@ -1,0 +1,627 @@
+//! The bridge processes of a run with a remote role: `rig bridge` on the simulator host (started
+//! by `rig run --remote attitude`) and `rig join` on the remote host, which connects to it, checks
+//! the layouts, starts the role there and forwards its topics.
+//!
+//! Every bridged topic has one thread per direction, asleep on its source (an iceoryx2 listener,
+//! or a Zenoh subscriber's ring buffer): a message crosses as soon as it is published, and a slow
+//! side loses the oldest messages (counted by sequence number) instead of blocking anything. The
+//! simulator host's bridge sends a heartbeat every 20 ms that the remote bridge echoes: round trips
+//! on one clock, and a lost link when no echo came for `[remote] link_timeout_ms`.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::prelude::ZeroCopySend;
+use rig_bridge::wire::{self, Wire};
+use rig_bridge::{Auth, Direction, Hello, LinkReport, Ping};
+use rig_contract::msg::*;
+use rig_contract::scenario::{LinkLoss, Scenario, Trigger};
+use rig_contract::topic;
+use rig_runtime::bus::{Bus, MAX_BUFFER, Pub};
+use rig_runtime::clock::monotonic_ns;
+use zenoh::Wait;
+use zenoh::qos::{CongestionControl, Priority};
+
+use crate::common::{Ctx, ProcessArgs};
+
+/// `rig bridge` arguments (the launcher passes them).
+#[derive(clap::Args, Debug, Clone)]
+pub struct BridgeArgs {
+    #[command(flatten)]
+    pub process: ProcessArgs,
+    /// The remote role.
+    #[arg(long, default_value = "attitude")]
+    pub role: String,
+    /// The run folder (`link.json` goes there).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// `rig join` arguments.
+#[derive(clap::Args, Debug, Clone)]
+pub struct JoinArgs {
+    /// The run to join (`rig run --remote` prints it).
+    #[arg(long)]
+    pub run_id: String,
+    /// The simulator host's bridge endpoint, e.g. `tcp/10.0.0.1:7447`.
+    #[arg(long)]
+    pub connect: String,
+    /// The user name this host joins as (one of the simulator host's `[remote] peers_file`).
+    #[arg(long)]
+    pub user: Option<String>,
+    /// A file whose first line is the password.
+    #[arg(long)]
+    pub password_file: Option<PathBuf>,
+    /// Where this host keeps the run's scenario (default: a folder under the system's temp dir).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// How long to keep trying to reach the simulator host, s.
+    #[arg(long, default_value_t = 30)]
+    pub timeout_s: u64,
+}
+
+/// What the forwarding threads share.
+#[derive(Default)]
+struct Shared {
+    stop: AtomicBool,
+    /// Remote host: when the newest heartbeat arrived (CLOCK_MONOTONIC ns).
+    last_ping_ns: AtomicU64,
+    /// Simulator host: the newest state sequence sent to the remote loop.
+    newest_state_seq: AtomicU64,
+    /// Remote host: this clock minus the simulator host's, ns (heartbeat estimate).
+    clock_offset_ns: Mutex<Vec<i64>>,
+    report: Mutex<LinkReport>,
+    error: Mutex<Option<String>>,
+}
+
+impl Shared {
+    fn fail(&self, what: String) {
+        self.error.lock().expect("not poisoned").get_or_insert(what);
+        self.stop.store(true, Ordering::SeqCst);
+    }
+
+    fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    fn count(&self, topic: &str, dropped: u64) {
+        let mut r = self.report.lock().expect("not poisoned");
+        *r.forwarded.entry(topic.to_string()).or_insert(0) += 1;
+        if dropped > 0 {
+            *r.dropped.entry(topic.to_string()).or_insert(0) += dropped;
+        }
+    }
+
+    fn offset_ns(&self) -> i64 {
+        let mut v = self.clock_offset_ns.lock().expect("not poisoned").clone();
+        if v.is_empty() {
+            return 0;
+        }
+        v.sort_unstable();
+        v[v.len() / 2]
+    }
+}
+
+/// Which end of the link this bridge is.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Side {
+    Simulator,
+    Remote,
+}
+
+fn header_seq<T: Wire>(m: &T) -> Option<u64> {
+    // Every bridged message starts with its `Header`: its first eight bytes are the sequence number.
+    let b = wire::to_bytes(m);
+    Some(u64::from_ne_bytes(b[..8].try_into().expect("8 bytes")))
+}
+
+/// iceoryx2 topic `topic` of local run `run_id` to Zenoh key `key`.
+fn forward_out<T: Wire + ZeroCopySend>(
+    run_id: String,
+    topic: String,
+    key: String,
+    session: zenoh::Session,
+    shared: Arc<Shared>,
+) -> JoinHandle<()> {
+    std::thread::spawn(move || {
+        let r = (|| -> Result<()> {
+            let bus = Bus::new(&run_id, Role::Bridge)?;
+            let sub = if topic == topic::CONTROL {
+                bus.join_control::<T>(&topic, Duration::from_secs(10))?
+            } else {
+                bus.subscriber::<T>(&topic, MAX_BUFFER)?
+            };
+            let publisher = session
+                .declare_publisher(key)
+                .congestion_control(CongestionControl::Drop)
+                .priority(Priority::RealTime)
+                .express(true)
+                .wait()
+                .map_err(|e| anyhow!("cannot declare the Zenoh publisher of {topic}: {e}"))?;
+            let is_state = topic == topic::PLANT_STATE || topic == topic::ESTIMATED_STATE;
+            while !shared.stopping() {
+                sub.wait(Duration::from_millis(100));
+                sub.drain(|m| {
+                    // A full link drops (congestion control `Drop`): never blocks this side.
+                    let _ = publisher.put(wire::to_bytes(&m).to_vec()).wait();
+                    if is_state && let Some(seq) = header_seq(&m) {
+                        shared.newest_state_seq.store(seq, Ordering::Relaxed);
+                    }
+                    shared.count(&topic, 0);
+                })?;
+            }
+            Ok(())
+        })();
+        if let Err(e) = r {
+            shared.fail(format!("{e:#}"));
+        }
+    })
+}
+
+/// Zenoh key `key` to iceoryx2 topic `topic` of local run `run_id`.
+fn forward_in<T: Wire + ZeroCopySend>(
+    run_id: String,
+    topic: String,
+    key: String,
+    session: zenoh::Session,
+    shared: Arc<Shared>,
+    side: Side,
+) -> JoinHandle<()> {
+    std::thread::spawn(move || {
+        let r = (|| -> Result<()> {
+            let bus = Bus::new(&run_id, Role::Bridge)?;
+            // On the remote host the bridge stands in for the launcher: it owns the run's control.
+            let publisher: Pub<T> = if topic == topic::CONTROL && side == Side::Remote {
+                bus.create_control::<T>(&topic)?
+            } else {
+                bus.publisher::<T>(&topic)?
+            };
+            let sub = session
+                .declare_subscriber(key)
+                .with(zenoh::handlers::RingChannel::new(256))
+                .wait()
+                .map_err(|e| anyhow!("cannot declare the Zenoh subscriber of {topic}: {e}"))?;
+            let mut next_seq: std::collections::HashMap<u32, u64> = Default::default();
+            while !shared.stopping() {
+                let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(100)) else { continue };
+                let bytes = sample.payload().to_bytes();
+                let Some(mut m) = wire::from_bytes::<T>(&bytes) else {
+                    shared.fail(format!(
+                        "a {} message on {topic} has {} bytes: the hosts run different builds",
+                        T::NAME,
+                        bytes.len()
+                    ));
+                    break;
+                };
+                // Sequence gaps per producer (events and ready come from several roles).
+                let mut dropped = 0;
+                if let Some(seq) = header_seq(&m) {
+                    let producer = producer_of(&m);
+                    if let Some(want) = next_seq.get(&producer)
+                        && seq > *want
+                    {
+                        dropped = seq - want;
+                    }
+                    next_seq.insert(producer, seq + 1);
+                }
+                rewrite::<T>(&mut m, side, &topic, &shared);
+                publisher.publish(&m)?;
+                shared.count(&topic, dropped);
+            }
+            Ok(())
+        })();
+        if let Err(e) = r {
+            shared.fail(format!("{e:#}"));
+        }
+    })
+}
+
+/// The role of a message that carries one (events, timing, stats, ready), else 0.
+fn producer_of<T: Wire>(m: &T) -> u32 {
+    let b = wire::to_bytes(m);
+    match T::NAME {
+        "RunEvent" | "LoopTiming" | "MachineStats" | "Ready" => {
+            u32::from_ne_bytes(b[24..28].try_into().expect("4 bytes"))
+        }
+        _ => 0,
+    }
+}
+
+/// The two things a bridge changes in a message, both because monotonic clocks are per host:
+/// a remote host's start time is moved onto its own clock; and, on the simulator host, a rotor
+/// command computed from a state two or more states old is counted late.
+fn rewrite<T: Wire>(m: &mut T, side: Side, topic: &str, shared: &Shared) {
+    if side == Side::Remote && topic == topic::CONTROL {
+        // SAFETY of the cast: T is RunControl on this topic (checked by name).
+        if T::NAME == "RunControl" {
+            let b = wire::to_bytes(m).to_vec();
+            let mut c: RunControl = wire::from_bytes(&b).expect("same type");
+            if c.t0_mono_ns > 0 {
+                c.t0_mono_ns = (c.t0_mono_ns as i64 + shared.offset_ns()).max(0) as u64;
+            }
+            *m = wire::from_bytes(wire::to_bytes(&c)).expect("same type");
+        }
+    }
+    if side == Side::Simulator && topic == topic::ROTOR_COMMAND && T::NAME == "RotorCommand" {
+        let c: RotorCommand = wire::from_bytes(wire::to_bytes(m)).expect("same type");
+        if shared.newest_state_seq.load(Ordering::Relaxed) >= c.source_state_seq.saturating_add(2) {
+            shared.report.lock().expect("not poisoned").late_commands += 1;
+        }
+    }
+}
+
+/// Starts the forwarder of `topic` in `dir` (as seen from `side`), with its message type.
+fn forward(
+    topic: &str,
+    dir: Direction,
+    side: Side,
+    local_run: &str,
+    remote_run: &str,
+    session: &zenoh::Session,
+    shared: &Arc<Shared>,
+) -> Result<JoinHandle<()>> {
+    let key = rig_bridge::key(remote_run, topic);
+    let outbound = (dir == Direction::ToRemote) == (side == Side::Simulator);
+    let (run, t, s, sh) = (local_run.to_string(), topic.to_string(), session.clone(), shared.clone());
+    macro_rules! go {
+        ($ty:ty) => {
+            if outbound { forward_out::<$ty>(run, t, key, s, sh) } else { forward_in::<$ty>(run, t, key, s, sh, side) }
+        };
+    }
+    Ok(match topic {
+        topic::PLANT_STATE | topic::ESTIMATED_STATE => go!(PlantState),
+        topic::ATTITUDE_SETPOINT => go!(AttitudeSetpoint),
+        topic::CONTROL => go!(RunControl),
+        topic::ROTOR_COMMAND => go!(RotorCommand),
+        topic::ATTITUDE_INTERNALS => go!(AttitudeInternals),
+        topic::READY => go!(Ready),
+        topic::EVENTS => go!(RunEvent),
+        t if t.starts_with("timing/") => go!(LoopTiming),
+        t if t.starts_with("stats/") => go!(MachineStats),
+        other => bail!("the bridge does not carry `{other}`"),
+    })
+}
+
+fn open_session(listen: &[String], connect: &[String], auth: &Auth) -> Result<zenoh::Session> {
+    let cfg = rig_bridge::zenoh_config(listen, connect, auth).map_err(|e| anyhow!(e))?;
+    zenoh::open(cfg).wait().map_err(|e| {
+        anyhow!(
+            "cannot open the Zenoh session (listen {listen:?}, connect {connect:?}): {e}; is the address this host's and the port free?"
+        )
+    })
+}
+
+fn role_of(name: &str) -> Result<Role> {
+    match name {
+        "attitude" => Ok(Role::Attitude),
+        other => bail!("`{other}` cannot run on another host (only `attitude` can, for now)"),
+    }
+}
+
+/// The simulator host's bridge (`rig bridge`): started by the launcher.
+pub fn main(args: BridgeArgs) -> Result<()> {
+    let mut ctx = Ctx::join(Role::Bridge, &args.process)?;
+    let role = role_of(&args.role)?;
+    let s = ctx.scenario.clone();
+    let remote = s.remote.clone().unwrap_or_default();
+    let auth = match &remote.peers_file {
+        Some(p) => Auth::Dictionary(p.display().to_string()),
+        None => Auth::None,
+    };
+    let session = open_session(std::slice::from_ref(&remote.listen), &[], &auth)?;
+    let run_id = ctx.bus.run_id().to_string();
+    let shared = Arc::new(Shared::default());
+    // The run, for a joining peer: layouts to check and the scenario to fly.
+    let hello = Hello {
+        run_id: run_id.clone(),
+        role: args.role.clone(),
+        layout_version: LAYOUT_VERSION,
+        layouts: wire::layouts(),
+        scenario: std::fs::read_to_string(&args.process.scenario)
+            .with_context(|| format!("cannot read {}", args.process.scenario.display()))?,
+    };
+    let hello_json = serde_json::to_string(&hello)?;
+    let _hello = session
+        .declare_queryable(rig_bridge::key(&run_id, "bridge/hello"))
+        .callback(move |q| {
+            let _ = q.reply(q.key_expr().clone(), hello_json.clone()).wait();
+        })
+        .wait()
+        .map_err(|e| anyhow!("cannot declare the run's hello: {e}"))?;
+    let topics =
+        rig_bridge::topics_for(role, topic::loop_state(&s)).ok_or_else(|| anyhow!("no topics for {role:?}"))?;
+    let mut threads = vec![];
+    for (t, dir) in &topics {
+        threads.push(forward(t, *dir, Side::Simulator, &run_id, &run_id, &session, &shared)?);
+    }
+    // Heartbeat: pings out, echoes back; round trips on this clock.
+    let rtt =
+        Arc::new(Mutex::new(hdrhistogram::Histogram::<u64>::new_with_max(60_000_000_000, 3).expect("valid bounds")));
+    let last_pong = Arc::new(AtomicU64::new(0));
+    let last_rtt = Arc::new(AtomicU64::new(0));
+    let _pongs = {
+        let (rtt, last_pong, last_rtt, shared) = (rtt.clone(), last_pong.clone(), last_rtt.clone(), shared.clone());
+        session
+            .declare_subscriber(rig_bridge::key(&run_id, "bridge/pong"))
+            .callback(move |sample| {
+                let Some(p) = wire::from_bytes::<Ping>(&sample.payload().to_bytes()) else { return };
+                let now = monotonic_ns();
+                let d = now.saturating_sub(p.sent_ns);
+                let _ = rtt.lock().expect("not poisoned").record(d.max(1));
+                last_rtt.store(d, Ordering::Relaxed);
+                last_pong.store(now, Ordering::Relaxed);
+                shared.report.lock().expect("not poisoned").pongs_received += 1;
+            })
+            .wait()
+            .map_err(|e| anyhow!("cannot declare the heartbeat subscriber: {e}"))?
+    };
+    let pinger = session
+        .declare_publisher(rig_bridge::key(&run_id, "bridge/ping"))
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow!("cannot declare the heartbeat publisher: {e}"))?;
+    let peers = match &remote.peers_file {
+        Some(p) => format!("peers of {}", p.display()),
+        None => "any peer (no [remote] peers_file)".into(),
+    };
+    ctx.event(
+        event_kind::STARTED,
+        1,
+        &format!("bridge listening on {} for the remote {} ({peers})", remote.listen, role.name()),
+    );
+    // Heartbeats from now on: the joining host estimates its clock offset before the start.
+    let pings = {
+        let (shared, last_rtt) = (shared.clone(), last_rtt.clone());
+        std::thread::spawn(move || {
+            let mut seq = 0u64;
+            while !shared.stopping() {
+                let ping = Ping { seq, sent_ns: monotonic_ns(), last_rtt_ns: last_rtt.load(Ordering::Relaxed) };
+                let _ = pinger.put(wire::to_bytes(&ping).to_vec()).wait();
+                seq += 1;
+                shared.report.lock().expect("not poisoned").pings_sent = seq;
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+    threads.push(pings);
+    ctx.ready_and_wait_start()?;
+    let timeout_ns = remote.link_timeout_ms * 1_000_000;
+    let mut lost_since: Option<u64> = None;
+    let start = monotonic_ns();
+    let t0 = ctx.start.t0_mono_ns;
+    let mut ended = None;
+    while !ctx.should_stop() && !shared.stopping() {
+        let now = monotonic_ns();
+        let heard = last_pong.load(Ordering::Relaxed).max(start);
+        let silent = now.saturating_sub(heard);
+        match lost_since {
+            None if silent > timeout_ns => {
+                lost_since = Some(heard);
+                let text = format!(
+                    "link to the remote {} lost: no heartbeat for {} ms{}",
+                    role.name(),
+                    silent / 1_000_000,
+                    if remote.on_link_loss == LinkLoss::End {
+                        "; ending the run ([remote] on_link_loss = \"end\")"
+                    } else {
+                        ""
+                    }
+                );
+                // The recorder prints events of level 2 and up.
+                ctx.event_at(event_kind::LINK, 3, &text, now.saturating_sub(t0));
+                if remote.on_link_loss == LinkLoss::End {
+                    ended = Some(text);
+                    break;
+                }
+            }
+            Some(since) if heard > since => {
+                let out_s = (heard - since) as f64 * 1e-9;
+                let text = format!("link to the remote {} back after {out_s:.3} s", role.name());
+                eprintln!("rig bridge: {text}");
+                ctx.event_at(event_kind::LINK, 1, &text, now.saturating_sub(t0));
+                shared
+                    .report
+                    .lock()
+                    .expect("not poisoned")
+                    .outages
+                    .push(((since.saturating_sub(t0)) as f64 * 1e-9, out_s));
+                lost_since = None;
+            }
+            _ => {}
+        }
+        ctx.poll_stats(now, 0);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    if let Some(since) = lost_since {
+        let out_s = (monotonic_ns() - since) as f64 * 1e-9;
+        shared.report.lock().expect("not poisoned").outages.push(((since.saturating_sub(t0)) as f64 * 1e-9, out_s));
+    }
+    shared.stop.store(true, Ordering::SeqCst);
+    for t in threads {
+        let _ = t.join();
+    }
+    let mut report = shared.report.lock().expect("not poisoned").clone();
+    let h = rtt.lock().expect("not poisoned");
+    if !h.is_empty() {
+        report.rtt_p50_us = h.value_at_quantile(0.5) as f64 / 1e3;
+        report.rtt_p99_us = h.value_at_quantile(0.99) as f64 / 1e3;
+        report.rtt_max_us = h.max() as f64 / 1e3;
+        report.one_way_estimate_us = report.rtt_p50_us / 2.0;
+    }
+    let path = args.out.join("link.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    let _ = session.close().wait();
+    if let Some(e) = shared.error.lock().expect("not poisoned").take() {
+        bail!("{e}");
+    }
+    if let Some(text) = ended {
+        bail!("{text}");
+    }
+    Ok(())
+}
+
+/// The remote host (`rig join`): connects, checks the run, starts the role here and bridges it.
+pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
+    rig_runtime::signal::install();
+    let auth = match (&args.user, &args.password_file) {
+        (Some(user), Some(file)) => {
+            let text = std::fs::read_to_string(file)
+                .with_context(|| format!("cannot read the password file {}", file.display()))?;
+            Auth::User { user: user.clone(), password: text.lines().next().unwrap_or_default().trim().to_string() }
+        }
+        (None, None) => Auth::None,
+        _ => bail!("give both --user and --password-file, or neither"),
+    };
+    // Nothing listens on this host: it only connects.
+    let session = open_session(&[], std::slice::from_ref(&args.connect), &auth)?;
+    let until = Instant::now() + Duration::from_secs(args.timeout_s);
+    let hello: Hello = loop {
+        let replies = session
+            .get(rig_bridge::key(&args.run_id, "bridge/hello"))
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(|e| anyhow!("cannot ask for run {}: {e}", args.run_id))?;
+        if let Ok(reply) = replies.recv()
+            && let Ok(sample) = reply.result()
+        {
+            let text = sample.payload().try_to_string().map_err(|e| anyhow!("the run's hello is not text: {e}"))?;
+            break serde_json::from_str(&text).context("the run's hello does not decode")?;
+        }
+        if Instant::now() > until {
+            bail!(
+                "no run {} answered at {} within {} s: is `rig run --remote` running there, is the address reachable, and are --user/--password-file among its [remote] peers_file?",
+                args.run_id,
+                args.connect,
+                args.timeout_s
+            );
+        }
+        if rig_runtime::signal::stop_requested() {
+            bail!("interrupted");
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    if hello.layout_version != LAYOUT_VERSION || hello.layouts != wire::layouts() {
+        bail!(
+            "run {} speaks message layout {} ({:?}) and this rig {} ({:?}): both hosts need the same rig build",
+            hello.run_id,
+            hello.layout_version,
+            hello.layouts,
+            LAYOUT_VERSION,
+            wire::layouts()
+        );
+    }
+    let role = role_of(&hello.role)?;
+    let mut scenario = Scenario::from_toml(&hello.scenario, &format!("run {}'s scenario", hello.run_id))?;
+    // The remote loop runs on each state that arrives: its releases follow the plant's clock,
+    // whatever this host's clock says.
+    scenario.rig.attitude_trigger = Trigger::Data;
+    let dir = args.out.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("rig-join-{}", hello.run_id)));
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let scenario_path = dir.join("scenario.toml");
+    std::fs::write(&scenario_path, scenario.to_toml())
+        .with_context(|| format!("cannot write {}", scenario_path.display()))?;
+    // This host's services carry their own run id: another run on this machine never mixes in.
+    let local_run = format!("{}-{}", hello.run_id, role.name());
+    let shared = Arc::new(Shared::default());
+    let topics =
+        rig_bridge::topics_for(role, topic::loop_state(&scenario)).ok_or_else(|| anyhow!("no topics for {role:?}"))?;
+    // The control channel first (this bridge owns it here), then everything else.
+    let mut threads = vec![];
+    for (t, dir) in
+        topics.iter().filter(|(t, _)| t == topic::CONTROL).chain(topics.iter().filter(|(t, _)| t != topic::CONTROL))
+    {
+        threads.push(forward(t, *dir, Side::Remote, &local_run, &hello.run_id, &session, &shared)?);
+    }
+    // Echo the heartbeat; estimate this clock's offset from the simulator host's.
+    let ponger = session
+        .declare_publisher(rig_bridge::key(&hello.run_id, "bridge/pong"))
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow!("cannot declare the heartbeat echo: {e}"))?;
+    let _pings = {
+        let shared = shared.clone();
+        session
+            .declare_subscriber(rig_bridge::key(&hello.run_id, "bridge/ping"))
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                let _ = ponger.put(bytes.to_vec()).wait();
+                shared.last_ping_ns.store(monotonic_ns(), Ordering::Relaxed);
+                if let Some(p) = wire::from_bytes::<Ping>(&bytes)
+                    && p.last_rtt_ns > 0
+                {
+                    let offset = monotonic_ns() as i64 - p.sent_ns as i64 - (p.last_rtt_ns / 2) as i64;
+                    let mut v = shared.clock_offset_ns.lock().expect("not poisoned");
+                    if v.len() == 64 {
+                        v.remove(0);
+                    }
+                    v.push(offset);
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow!("cannot declare the heartbeat subscriber: {e}"))?
+    };
+    std::thread::sleep(Duration::from_millis(200));
+    eprintln!("rig join: joined run {} at {}; starting the {} here", hello.run_id, args.connect, role.name());
+    let mut cmd = match &process_bin {
+        Some(d) => std::process::Command::new(d.join(format!("rig-{}", role.name()))),
+        None => {
+            let mut c = std::process::Command::new(std::env::current_exe().context("cannot find the rig executable")?);
+            c.arg(role.name());
+            c
+        }
+    };
+    cmd.args(["--run-id", &local_run, "--scenario"]).arg(&scenario_path);
+    // The role dies with this process: a killed `rig join` leaves nothing behind.
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))?;
+    // The simulator host is gone when its heartbeat has been silent this long: stop the role.
+    let gone_ns = scenario.remote.as_ref().map_or(200, |r| r.link_timeout_ms).max(500) * 10 * 1_000_000;
+    let status = loop {
+        if let Some(st) = child.try_wait()? {
+            break Some(st);
+        }
+        let silent = monotonic_ns().saturating_sub(shared.last_ping_ns.load(Ordering::Relaxed));
+        let gone = shared.last_ping_ns.load(Ordering::Relaxed) > 0 && silent > gone_ns;
+        if gone {
+            eprintln!(
+                "rig join: no heartbeat from run {} for {} s: stopping the {}",
+                hello.run_id,
+                silent / 1_000_000_000,
+                role.name()
+            );
+        }
+        if rig_runtime::signal::stop_requested() || shared.stopping() || gone {
+            let _ = child.kill();
+            break child.wait().ok();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    // Let the last messages cross, then stop.
+    std::thread::sleep(Duration::from_millis(200));
+    shared.stop.store(true, Ordering::SeqCst);
+    for t in threads {
+        let _ = t.join();
+    }
+    let _ = session.close().wait();
+    if let Some(e) = shared.error.lock().expect("not poisoned").take() {
+        bail!("{e}");
+    }
+    let code = status.and_then(|s| s.code()).unwrap_or(1);
+    eprintln!("rig join: the {} exited with {code}", role.name());
+    Ok(code as u8)
+}

@@ -1,0 +1,261 @@
+//! `rig run --remote attitude` and `rig join`: the attitude loop on a second "host", a network
+//! namespace joined to the simulator's by a veth pair, made by the test itself (root). Where
+//! namespaces cannot be made, each test says why and is skipped.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rig_contract::msg::*;
+use rig_contract::topic;
+
+use crate::common::*;
+use crate::rig::ONE_RIG_AT_A_TIME;
+
+/// Two namespaces, `sim` (10.77.N.1) and `fc` (10.77.N.2), joined by a veth pair; removed on drop.
+struct Hosts {
+    sim: String,
+    fc: String,
+    sim_if: String,
+    subnet: u32,
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("cannot run `ip`: {e} (install iproute2: scripts/setup.sh)"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("`ip {}` failed: {}", args.join(" "), String::from_utf8_lossy(&out.stderr).trim()))
+    }
+}
+
+impl Hosts {
+    fn make(tag: &str) -> Result<Self, String> {
+        let n = std::process::id() % 200 + u32::from(tag.len() as u8);
+        let h = Hosts {
+            sim: format!("rig-sim-{tag}-{n}"),
+            fc: format!("rig-fc-{tag}-{n}"),
+            sim_if: format!("rv{n}{tag}a"),
+            subnet: n,
+        };
+        let fc_if = format!("rv{n}{tag}b");
+        let _ = ip(&["netns", "del", &h.sim]);
+        let _ = ip(&["netns", "del", &h.fc]);
+        ip(&["netns", "add", &h.sim])?;
+        ip(&["netns", "add", &h.fc])?;
+        ip(&["link", "add", &h.sim_if, "netns", &h.sim, "type", "veth", "peer", "name", &fc_if, "netns", &h.fc])?;
+        for (ns, dev, addr) in [(&h.sim, &h.sim_if, h.sim_ip()), (&h.fc, &fc_if, h.fc_ip())] {
+            ip(&["-n", ns, "addr", "add", &format!("{addr}/24"), "dev", dev])?;
+            ip(&["-n", ns, "link", "set", dev, "up"])?;
+            ip(&["-n", ns, "link", "set", "lo", "up"])?;
+        }
+        Ok(h)
+    }
+
+    fn sim_ip(&self) -> String {
+        format!("10.77.{}.1", self.subnet)
+    }
+
+    fn fc_ip(&self) -> String {
+        format!("10.77.{}.2", self.subnet)
+    }
+
+    fn exec(&self, ns: &str, args: &[&str]) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", ns, env!("CARGO_BIN_EXE_rig")]).args(args);
+        c
+    }
+
+    /// Cuts (or restores) the simulator's end of the link.
+    fn link(&self, up: bool) {
+        ip(&["-n", &self.sim, "link", "set", &self.sim_if, if up { "up" } else { "down" }]).expect("link set");
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        let _ = ip(&["netns", "del", &self.sim]);
+        let _ = ip(&["netns", "del", &self.fc]);
+    }
+}
+
+/// The hosts, or why not (printed; the test then returns).
+fn hosts(tag: &str) -> Option<Hosts> {
+    match Hosts::make(tag) {
+        Ok(h) => Some(h),
+        Err(e) => {
+            println!("SKIPPED: cannot make network namespaces here ({e}); needs root and iproute2");
+            None
+        }
+    }
+}
+
+/// `name` (a shipped scenario whose duration is 10 or 20 s) with a `[remote]` section.
+fn scenario(dir: &Path, h: &Hosts, name: &str, duration_s: f64, on_link_loss: &str) -> std::path::PathBuf {
+    std::fs::write(dir.join("peers.txt"), "fc:wind-in-the-rotors\n").unwrap();
+    std::fs::write(dir.join("password"), "wind-in-the-rotors\n").unwrap();
+    std::fs::write(dir.join("wrong"), "guess\n").unwrap();
+    let src = std::fs::read_to_string(scenario_path(name))
+        .unwrap()
+        .replace("duration_s = 10.0", &format!("duration_s = {duration_s}"))
+        .replace("duration_s = 20.0", &format!("duration_s = {duration_s}"));
+    let file = dir.join("scenario.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "{src}\n[rig]\nwatchdog_ms = 200\n[remote]\nlisten = \"tcp/{}:7447\"\npeers_file = \"{}\"\non_link_loss = \"{on_link_loss}\"\njoin_timeout_s = 30\n",
+            h.sim_ip(),
+            dir.join("peers.txt").display()
+        ),
+    )
+    .unwrap();
+    file
+}
+
+fn start_run(h: &Hosts, file: &Path, dir: &Path, run_id: &str) -> Child {
+    h.exec(
+        &h.sim,
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--remote",
+            "attitude",
+            "--run-id",
+            run_id,
+            "--out",
+            dir.join("run").to_str().unwrap(),
+        ],
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap()
+}
+
+fn join(h: &Hosts, run_id: &str, password: &Path, timeout_s: &str) -> Command {
+    let mut c = h.exec(
+        &h.fc,
+        &[
+            "join",
+            "--run-id",
+            run_id,
+            "--connect",
+            &format!("tcp/{}:7447", h.sim_ip()),
+            "--user",
+            "fc",
+            "--password-file",
+            password.to_str().unwrap(),
+            "--timeout-s",
+            timeout_s,
+        ],
+    );
+    c.stdout(Stdio::piped()).stderr(Stdio::piped());
+    c
+}
+
+fn events(dir: &Path) -> Vec<(u32, u32, String)> {
+    let log = std::fs::read(dir.join("run").join("run.mcap")).unwrap();
+    let ev: Vec<serde_json::Value> = rig_recorder::read_topic(&log, topic::EVENTS).unwrap();
+    ev.iter()
+        .map(|e| {
+            (
+                e["kind"].as_u64().unwrap() as u32,
+                e["level"].as_u64().unwrap() as u32,
+                e["text"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect()
+}
+
+fn wait_with_timeout(mut c: Child, limit: Duration) -> std::process::Output {
+    let until = Instant::now() + limit;
+    while c.try_wait().unwrap().is_none() {
+        if Instant::now() > until {
+            let _ = c.kill();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    c.wait_with_output().unwrap()
+}
+
+#[test]
+fn the_attitude_loop_on_another_host_flies_and_a_cut_link_trips_the_watchdog() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(h) = hosts("a") else { return };
+    let dir = fresh_dir("remote-a");
+    // The nominal plant: the `hold` failsafe keeps it level while the link is down (in the default
+    // scenario's worst corner, 1.5 rad/s^2 on roll and pitch tumbles it within a second).
+    let file = scenario(&dir, &h, "ch7-csmc-nominal", 14.0, "resume");
+    let run = start_run(&h, &file, &dir, "remote-a");
+    // A peer with the wrong password is refused: it never gets the run.
+    let refused = join(&h, "remote-a", &dir.join("wrong"), "3").output().unwrap();
+    let said = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && said.contains("no run remote-a answered"), "{said}");
+    // The allowed peer joins and flies; once the step has settled (~7 s into the flight) the link
+    // goes down for 1.2 s. (Cut while the vehicle manoeuvres, the command held until the 200 ms
+    // watchdog spins it up, and it tumbles; that is the failsafe's limit, not the link's.)
+    let fc = join(&h, "remote-a", &dir.join("password"), "20").spawn().unwrap();
+    std::thread::sleep(Duration::from_secs(8));
+    h.link(false);
+    std::thread::sleep(Duration::from_millis(1200));
+    h.link(true);
+    let out = wait_with_timeout(run, Duration::from_secs(60));
+    let fc = wait_with_timeout(fc, Duration::from_secs(20));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the run: {err}\nthe remote: {}", String::from_utf8_lossy(&fc.stderr));
+    assert!(fc.status.success(), "{}", String::from_utf8_lossy(&fc.stderr));
+    let summary: rig_metrics::Summary =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run").join("summary.json")).unwrap()).unwrap();
+    assert!(summary.divergence.is_none());
+    // It tracks: the step is flown and held once the link is back.
+    let x = &summary.axes["x"];
+    assert!((x.final_value - 0.5).abs() < 0.15, "x ends at {}", x.final_value);
+    let link = summary.remote.as_ref().expect("the link's figures");
+    println!(
+        "remote attitude: x rms {:.3} m, rtt p50 {:.0} us p99 {:.0} us, one way ~{:.0} us, late {}, dropped {:?}, outages {:?}",
+        x.rms_error,
+        link.rtt_p50_us,
+        link.rtt_p99_us,
+        link.one_way_estimate_us,
+        link.late_commands,
+        link.dropped,
+        link.outages
+    );
+    assert!(link.rtt_p50_us > 0.0 && link.pongs_received > 100);
+    assert_eq!(link.outages.len(), 1, "{:?}", link.outages);
+    assert!((0.8..3.5).contains(&link.outages[0].1), "{:?}", link.outages);
+    let ev = events(&dir);
+    let has =
+        |kind: u32, level: u32, text: &str| ev.iter().any(|(k, l, t)| *k == kind && *l == level && t.contains(text));
+    assert!(has(event_kind::LINK, 3, "link to the remote attitude-ctl lost"), "{ev:?}");
+    assert!(has(event_kind::WATCHDOG, 3, "no rotor command for 200 ms"), "{ev:?}");
+    assert!(has(event_kind::LINK, 1, "back after"), "{ev:?}");
+    assert!(has(event_kind::WATCHDOG, 1, "commands are back"), "{ev:?}");
+}
+
+#[test]
+fn a_lost_link_ends_the_run_when_the_scenario_says_so_and_keeps_the_log() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(h) = hosts("b") else { return };
+    let dir = fresh_dir("remote-b");
+    let file = scenario(&dir, &h, "default", 8.0, "end");
+    let run = start_run(&h, &file, &dir, "remote-b");
+    let fc = join(&h, "remote-b", &dir.join("password"), "20").spawn().unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    h.link(false);
+    let out = wait_with_timeout(run, Duration::from_secs(40));
+    h.link(true);
+    let _ = wait_with_timeout(fc, Duration::from_secs(20));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "a configured end is reported as the bridge's failure: {err}");
+    assert!(err.contains("on_link_loss = \"end\""), "{err}");
+    // Everything recorded before the loss is in a complete log and summary.
+    let summary: rig_metrics::Summary =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run").join("summary.json")).unwrap()).unwrap();
+    assert!(summary.duration_s > 1.0 && summary.duration_s < 7.9, "flew {} s", summary.duration_s);
+    let ev = events(&dir);
+    assert!(ev.iter().any(|(k, l, t)| *k == event_kind::LINK && *l == 3 && t.contains("ending the run")), "{ev:?}");
+}
