@@ -10,6 +10,7 @@
 //! plus sim time. The MCAP sequence is the producer's (low 32 bits; the payload keeps all 64).
 
 pub mod encode;
+pub mod live;
 pub mod read;
 
 use std::collections::BTreeMap;
@@ -62,6 +63,8 @@ pub struct McapSink<W: Write> {
     receive_mono_ns: u64,
     error: Option<RecordError>,
     written: u64,
+    /// A live view that sees every channel and message the file gets.
+    live: Option<Box<dyn live::LiveTap>>,
 }
 
 impl<W: Write> McapSink<W> {
@@ -74,11 +77,26 @@ impl<W: Write> McapSink<W> {
             .disable_seeking(true)
             .chunk_size(Some(1 << 20))
             .create(NoSeek::new(w))?;
-        let mut sink =
-            Self { writer, channels: BTreeMap::new(), log_seq: 0, time, receive_mono_ns: 0, error: None, written: 0 };
+        let mut sink = Self {
+            writer,
+            channels: BTreeMap::new(),
+            log_seq: 0,
+            time,
+            receive_mono_ns: 0,
+            error: None,
+            written: 0,
+            live: None,
+        };
         // Write the header out now: a full disk or an unwritable sink fails here, before the run.
         sink.writer.flush()?;
         Ok(sink)
+    }
+
+    /// Also hands every channel and message to `tap` (a live view). Set before the first message:
+    /// the tap learns channels as they are created.
+    pub fn with_live(mut self, tap: Box<dyn live::LiveTap>) -> Self {
+        self.live = Some(tap);
+        self
     }
 
     /// The receive time of the messages that follow (realtime).
@@ -101,6 +119,9 @@ impl<W: Write> McapSink<W> {
         let schema_id = self.writer.add_schema(schema_name, "jsonschema", &schema)?;
         let id = self.writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?;
         self.channels.insert(topic.to_string(), id);
+        if let Some(tap) = &mut self.live {
+            tap.channel(id, topic, schema_name, &schema);
+        }
         Ok(id)
     }
 
@@ -118,6 +139,9 @@ impl<W: Write> McapSink<W> {
         self.writer
             .write_to_known_channel(&MessageHeader { channel_id: id, sequence, log_time, publish_time }, &data)?;
         self.written += 1;
+        if let Some(tap) = &mut self.live {
+            tap.offer(id, log_time, &data);
+        }
         Ok(())
     }
 
