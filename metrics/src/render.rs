@@ -119,6 +119,13 @@ pub fn render(s: &Summary) -> String {
         for (topic, n) in &t.messages_rejected {
             let _ = writeln!(o, "non-finite messages rejected on {topic}: {n}");
         }
+        if let Some(l) = &t.live {
+            let _ = writeln!(
+                o,
+                "live view ws://{}: {} client(s) seen; of {} messages offered, {} sent, {} dropped (queue of {} full), {} unwatched (no client subscribed); {}",
+                l.address, l.clients_seen, l.offered, l.sent, l.dropped, l.queue_capacity, l.unwatched, l.threads
+            );
+        }
         for (role, setting) in &t.realtime_settings {
             let _ = writeln!(o, "in effect, {role}: {setting}");
         }

@@ -156,6 +156,30 @@ pub struct TimingSummary {
     pub realtime_settings: BTreeMap<String, String>,
     /// Warnings the processes raised (refused settings and the like).
     pub warnings: Vec<String>,
+    /// `rig run --live`: the live view's figures (`null` otherwise; absent in older summaries).
+    #[serde(default)]
+    pub live: Option<LiveSummary>,
+}
+
+/// What the live view (`rig run --live`) did. `offered = unwatched + dropped + sent`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct LiveSummary {
+    /// The address it listened on (`127.0.0.1:8765`).
+    pub address: String,
+    /// Messages its queue holds.
+    pub queue_capacity: u64,
+    /// Clients that connected.
+    pub clients_seen: u64,
+    /// Messages the recorder offered it (every message it logged).
+    pub offered: u64,
+    /// Left because no client was subscribed to their topic.
+    pub unwatched: u64,
+    /// Dropped because the queue was full.
+    pub dropped: u64,
+    /// Handed to the server for the subscribed clients.
+    pub sent: u64,
+    /// Where its threads ran, as the kernel reported them (`2 threads, cores [0], SCHED_OTHER`).
+    pub threads: String,
 }
 
 #[derive(Default)]
@@ -339,6 +363,7 @@ impl TimingBuilder {
             messages_rejected: BTreeMap::new(),
             realtime_settings: self.settings.clone(),
             warnings: self.warnings.clone(),
+            live: None,
         }
     }
 }
