@@ -42,7 +42,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Plant(a) => role(Role::Plant, a, None),
         Command::AttitudeCtl(a) => role(Role::Attitude, a, None),
         Command::PositionCtl(a) => role(Role::Position, a, None),
-        Command::Recorder { process, out } => role(Role::Recorder, process, Some(out)),
+        Command::Recorder(a) => {
+            rig_processes::recorder::main(a).map_err(|e| e.context("recorder process"))?;
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Report { log, json, compare, out } => {
             if !compare.is_empty() {
                 let out = out.unwrap_or_else(|| PathBuf::from("."));
@@ -158,6 +161,7 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         baseline_seconds: args.baseline.then_some(args.baseline_seconds),
         external: args.external.clone(),
         external_timeout: std::time::Duration::from_secs_f64(args.external_timeout),
+        live: args.live,
     };
     let report = launcher::run(&req)?;
     let mut verdicts_failed = false;
@@ -393,13 +397,7 @@ enum Command {
     /// The position-loop process.
     PositionCtl(ProcessArgs),
     /// The recorder process.
-    Recorder {
-        #[command(flatten)]
-        process: ProcessArgs,
-        /// The run folder.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Recorder(rig_processes::recorder::RecorderArgs),
     /// Fly a matrix of runs (controllers x noise levels x uncertainty cases x seeds) and write its
     /// table and plots.
     Sweep(SweepArgs),
@@ -450,6 +448,13 @@ struct RunArgs {
     /// With --baseline: seconds per part of each block.
     #[arg(long, default_value_t = 3.0, requires = "baseline")]
     baseline_seconds: f64,
+    /// Serve the run live to Foxglove (its WebSocket protocol) on ADDR, 127.0.0.1:8765 if none
+    /// is given (this machine only: pass 0.0.0.0:PORT to serve other machines); port 0 lets the
+    /// kernel choose. The same topics as run.mcap; the server drops messages rather than slow
+    /// the loops. Put it after the scenario (`rig run SCENARIO --live`) or write `--live=ADDR`.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, value_parser = parse_live,
+          default_missing_value = rig_processes::live_view::DEFAULT_ADDR)]
+    live: Option<std::net::SocketAddr>,
 }
 
 #[derive(clap::Args)]
@@ -471,6 +476,20 @@ fn parse_external(s: &str) -> Result<Role, String> {
         "position" | "position-ctl" => Ok(Role::Position),
         other => Err(format!("`{other}` cannot be external: use attitude or position")),
     }
+}
+
+/// An address; a scenario file that follows a bare `--live` gets a hint instead.
+fn parse_live(s: &str) -> Result<std::net::SocketAddr, String> {
+    s.parse().map_err(|_| {
+        if s.ends_with(".toml") || Path::new(s).is_file() {
+            format!(
+                "`{s}` is not an address: --live takes an optional ADDR (default {}), so put the scenario first (`rig run {s} --live`)",
+                rig_processes::live_view::DEFAULT_ADDR
+            )
+        } else {
+            format!("`{s}` is not an address: use HOST:PORT with a numeric host, e.g. 127.0.0.1:8765 or [::1]:8765")
+        }
+    })
 }
 
 fn parse_mode(s: &str) -> Result<RunMode, String> {

@@ -37,6 +37,8 @@ pub struct RunRequest {
     /// everything else and waits up to `external_timeout` for them to join (docs/contract.md).
     pub external: Vec<Role>,
     pub external_timeout: Duration,
+    /// `--live ADDR`: the recorder serves the live view (Foxglove WebSocket) there.
+    pub live: Option<std::net::SocketAddr>,
 }
 
 /// How a run ended.
@@ -81,6 +83,9 @@ fn command_for(req: &RunRequest, role: Role, scenario_path: &Path, run_id: &str)
     cmd.arg("--run-id").arg(run_id).arg("--scenario").arg(scenario_path);
     if role == Role::Recorder {
         cmd.arg("--out").arg(&req.out_dir);
+        if let Some(addr) = req.live {
+            cmd.arg("--live").arg(addr.to_string());
+        }
     }
     Ok(cmd)
 }
@@ -108,6 +113,10 @@ fn new_run_id() -> String {
 pub fn run(req: &RunRequest) -> Result<RunReport> {
     signal::install();
     let s = &req.scenario;
+    // A taken live-view address stops the run here, before anything starts.
+    if let Some(addr) = req.live {
+        crate::live_view::check_free(addr)?;
+    }
     // CPU noise: realtime runs only; every burner's core must exist before anything starts.
     let with_noise = s.rig.mode == RunMode::Realtime && !s.noise.cpu.is_empty();
     let noise_warnings = if with_noise {

@@ -11,6 +11,7 @@ pub mod controller;
 pub mod doctor;
 pub mod inject;
 pub mod launcher;
+pub mod live_view;
 pub mod noise;
 pub mod plant;
 pub mod plots;
@@ -28,7 +29,7 @@ pub fn run_role(role: Role, args: common::ProcessArgs, out: Option<std::path::Pa
         Role::Attitude => controller::attitude_main(args),
         Role::Position => controller::position_main(args),
         Role::Recorder => {
-            recorder::main(recorder::RecorderArgs { process: args, out: out.unwrap_or_else(|| ".".into()) })
+            recorder::main(recorder::RecorderArgs { process: args, out: out.unwrap_or_else(|| ".".into()), live: None })
         }
         Role::Launcher => anyhow::bail!("the launcher is `rig run`"),
     }

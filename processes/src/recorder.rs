@@ -5,6 +5,7 @@
 use std::collections::HashMap;
 use std::fs::File;
 use std::io::BufWriter;
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -30,6 +31,9 @@ pub struct RecorderArgs {
     /// The run folder: `run.mcap` and `summary.json` go there.
     #[arg(long)]
     pub out: PathBuf,
+    /// Serve the live view (Foxglove WebSocket) on this address during the run.
+    #[arg(long, value_name = "ADDR")]
+    pub live: Option<SocketAddr>,
 }
 
 struct Subs {
@@ -220,7 +224,18 @@ enum Missing {
 pub fn main(args: RecorderArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Recorder, &args.process)?;
     let path = args.out.join("run.mcap");
-    // `[rig] log = false`: every message is still taken and summarised; nothing is encoded.
+    // Before saying Ready: a taken address stops the run before it starts. Its threads go on
+    // the recorder's core now, before this thread is placed there.
+    let live = match args.live {
+        Some(addr) => {
+            let view = crate::live_view::LiveView::start(addr, ctx.placement.rt.core)?;
+            eprintln!("rig recorder: live view: {} (Foxglove: Open connection -> Foxglove WebSocket)", view.url());
+            Some(view)
+        }
+        None => None,
+    };
+    // `[rig] log = false`: every message is still taken and summarised; nothing is encoded,
+    // unless the live view needs it (then it is encoded for the view, and no file is written).
     let logging = ctx.scenario.rig.log;
     let file: Box<dyn std::io::Write> = if logging {
         Box::new(File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?)
@@ -250,9 +265,13 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     } else {
         TimeBase::Monotonic { t0_mono_ns: start.t0_mono_ns, t0_utc_ns: start.t0_utc_ns }
     };
+    let mut mcap = McapSink::new(BufWriter::new(file), time)?;
+    if let Some(view) = &live {
+        mcap = mcap.with_live(view.tap());
+    }
     let mut sinks = Sinks {
-        mcap: McapSink::new(BufWriter::new(file), time)?,
-        logging,
+        mcap,
+        logging: logging || live.is_some(),
         summary: SummaryBuilder::new(&s),
         timing: TimingBuilder::default(),
         last_state: None,
@@ -344,6 +363,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     summary.mode = if lockstep { "lockstep" } else { "realtime" }.to_string();
     let mut timing = sinks.timing.finish();
     timing.messages_rejected = sinks.rejected.clone();
+    timing.live = live.map(crate::live_view::LiveView::finish);
     summary.timing = Some(timing);
     let json = serde_json::to_string_pretty(&summary)? + "\n";
     std::fs::write(args.out.join("summary.json"), json).context("cannot write summary.json")?;
@@ -356,4 +376,20 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         eprintln!("rig recorder: {written} messages in {}", path.display());
     }
     Ok(())
+}
+
+/// `main` of the standalone `rig-recorder` binary (it takes `--live` too).
+pub fn standalone_main() -> std::process::ExitCode {
+    #[derive(clap::Parser)]
+    struct Args {
+        #[command(flatten)]
+        recorder: RecorderArgs,
+    }
+    match main(<Args as clap::Parser>::parse().recorder) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("rig-recorder: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
 }

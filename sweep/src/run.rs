@@ -147,6 +147,7 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
                 baseline_seconds: None,
                 external: vec![],
                 external_timeout: std::time::Duration::ZERO,
+                live: None,
             };
             let wall = || started.elapsed().as_secs_f64();
             match launcher::run(&req) {

@@ -1,5 +1,5 @@
 //! The recorder process (see `rig_processes`).
 
 fn main() -> std::process::ExitCode {
-    rig_processes::standalone_main(rig_contract::msg::Role::Recorder)
+    rig_processes::recorder::standalone_main()
 }

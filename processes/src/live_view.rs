@@ -1,0 +1,144 @@
+//! The recorder's live view (`rig run --live ADDR`): `rig-live`'s server, on the recorder's core
+//! at SCHED_OTHER, fed by the recorder's [`McapSink`](rig_recorder::McapSink) with every channel
+//! and message the log gets (docs/decisions/0012-live-view.md).
+
+use std::net::SocketAddr;
+
+use anyhow::Result;
+use rig_live::{LiveChannel, LiveOptions, LiveServer, LiveStartError};
+use rig_metrics::timing::LiveSummary;
+
+/// The address `rig run --live` serves on when given none: this machine only.
+pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
+
+/// Messages between the recorder and the server: half a second of the rig's traffic (about
+/// 8,500 messages/s at the default rates).
+pub const QUEUE_CAPACITY: usize = 4096;
+
+/// A running live view.
+pub struct LiveView {
+    server: LiveServer,
+}
+
+impl LiveView {
+    /// Starts the server on `addr`, every thread of it pinned to `core` (the recorder's).
+    pub fn start(addr: SocketAddr, core: Option<usize>) -> Result<Self> {
+        let opts = LiveOptions::default().with_queue_capacity(QUEUE_CAPACITY).with_core(core);
+        let server = LiveServer::start(addr, &opts).map_err(|e| anyhow::anyhow!(explain(&e)))?;
+        Ok(Self { server })
+    }
+
+    /// The URL a client opens.
+    pub fn url(&self) -> String {
+        self.server.url()
+    }
+
+    /// The recorder's side, for [`McapSink::with_live`](rig_recorder::McapSink::with_live).
+    pub fn tap(&self) -> Box<dyn rig_recorder::live::LiveTap> {
+        Box::new(Feed { tap: self.server.tap(), channels: Vec::new() })
+    }
+
+    /// Stops the server (what is queued goes out first) and says what it did.
+    pub fn finish(self) -> LiveSummary {
+        let threads = describe_threads(&self.server.threads());
+        let address = self.server.addr().to_string();
+        let s = self.server.stop();
+        LiveSummary {
+            address,
+            queue_capacity: QUEUE_CAPACITY as u64,
+            clients_seen: s.clients_seen,
+            offered: s.offered,
+            unwatched: s.unwatched,
+            dropped: s.dropped,
+            sent: s.sent,
+            threads,
+        }
+    }
+}
+
+/// Fails when `addr` cannot be listened on now, saying why and what to do: the launcher asks
+/// before it starts any process (the recorder's own bind can still lose a race, and says the same).
+pub fn check_free(addr: SocketAddr) -> Result<()> {
+    match std::net::TcpListener::bind(addr) {
+        Ok(_) => Ok(()),
+        Err(source) => anyhow::bail!(explain(&LiveStartError::Bind { addr, source })),
+    }
+}
+
+/// The error with what to do about it.
+fn explain(e: &LiveStartError) -> String {
+    let hint = match e {
+        LiveStartError::Bind { source, .. } => match source.kind() {
+            std::io::ErrorKind::AddrInUse => {
+                "another program holds it (another `rig run --live`, a Foxglove bridge?): stop it, or choose another port with `--live 127.0.0.1:PORT`"
+            }
+            std::io::ErrorKind::AddrNotAvailable => {
+                "it is not an address of this machine: use 127.0.0.1 (this machine only) or one of its own addresses"
+            }
+            std::io::ErrorKind::PermissionDenied => "ports below 1024 need root: choose a port above 1024",
+            _ => "choose another address with `--live HOST:PORT`",
+        },
+        _ => "the run needs no live view: run it without --live",
+    };
+    format!("{e}; {hint}")
+}
+
+/// `2 threads on cores [0], SCHED_OTHER`, or each thread when they differ.
+fn describe_threads(threads: &[rig_live::ThreadInEffect]) -> String {
+    let mut kinds: Vec<(Vec<usize>, &str)> = threads.iter().map(|t| (t.cores.clone(), t.policy.as_str())).collect();
+    kinds.sort();
+    kinds.dedup();
+    match kinds.as_slice() {
+        [] => "no thread found".to_string(),
+        [(cores, policy)] => format!("{} thread(s) on cores {cores:?}, {policy}", threads.len()),
+        _ => {
+            let each: Vec<String> =
+                threads.iter().map(|t| format!("thread {} on cores {:?}, {}", t.tid, t.cores, t.policy)).collect();
+            each.join("; ")
+        }
+    }
+}
+
+/// The recorder's channels (the MCAP's ids) mapped onto the server's.
+struct Feed {
+    tap: rig_live::LiveTap,
+    channels: Vec<Option<LiveChannel>>,
+}
+
+impl rig_recorder::live::LiveTap for Feed {
+    fn channel(&mut self, id: u16, topic: &str, schema_name: &str, schema: &[u8]) {
+        let i = usize::from(id);
+        if self.channels.len() <= i {
+            self.channels.resize(i + 1, None);
+        }
+        self.channels[i] = Some(self.tap.channel(topic, schema_name, schema));
+    }
+
+    fn offer(&mut self, id: u16, log_time_ns: u64, payload: &[u8]) {
+        if let Some(Some(ch)) = self.channels.get(usize::from(id)) {
+            self.tap.offer(ch, log_time_ns, payload);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_taken_address_is_named_with_what_to_do() {
+        let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = held.local_addr().unwrap();
+        let text = check_free(addr).unwrap_err().to_string();
+        assert!(text.contains(&addr.to_string()) && text.contains("choose another port"), "{text}");
+        let text = LiveView::start(addr, None).err().expect("taken").to_string();
+        assert!(text.contains(&addr.to_string()) && text.contains("choose another port"), "{text}");
+    }
+
+    #[test]
+    fn threads_are_described_once_when_alike() {
+        let t = |tid, core| rig_live::ThreadInEffect { tid, cores: vec![core], policy: "SCHED_OTHER".into() };
+        assert_eq!(describe_threads(&[t(1, 0), t(2, 0)]), "2 thread(s) on cores [0], SCHED_OTHER");
+        assert!(describe_threads(&[t(1, 0), t(2, 1)]).contains("thread 2 on cores [1]"));
+    }
+}
