@@ -219,8 +219,8 @@ fn lockstep_without_a_log_file_still_serves_the_live_view() {
     let scenario = dir.join("nolog.toml");
     std::fs::write(&scenario, format!("{src}\n[rig]\nmode = \"lockstep\"\nlog = false\n")).unwrap();
     let out_dir = dir.join("run");
-    // WHEN a client watches
-    let w = run_watched(&["run", scenario.to_str().unwrap(), "--duration", "2", "--out", out_dir.to_str().unwrap()]);
+    // WHEN a client watches (5 s of sim time: over a second of wall time, ample to subscribe)
+    let w = run_watched(&["run", scenario.to_str().unwrap(), "--duration", "5", "--out", out_dir.to_str().unwrap()]);
     assert!(w.success, "{}", w.stderr);
     // THEN it got states and commands of sim time, though no file was written
     assert!(!out_dir.join("run.mcap").exists());
