@@ -354,7 +354,9 @@ fn ctrl_c_stops_every_process_cleanly() {
     while !dir.join("run.mcap").exists() {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    std::thread::sleep(std::time::Duration::from_millis(1000));
+    // The recorder creates its log before the other processes start: the flight begins 0.4 to
+    // 0.8 s later on a loaded 2-core VM, so 2 s leaves over a second of flight to interrupt.
+    std::thread::sleep(std::time::Duration::from_millis(2000));
     // SAFETY: signalling the launcher this test started.
     unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
     let out = child.wait_with_output().unwrap();
