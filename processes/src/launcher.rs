@@ -39,6 +39,8 @@ pub struct RunRequest {
     pub external_timeout: Duration,
     /// `--remote attitude`: a role another host runs (`rig join`), through a bridge this run starts.
     pub remote: Option<Role>,
+    /// `--live ADDR`: the recorder serves the live view (Foxglove WebSocket) there.
+    pub live: Option<std::net::SocketAddr>,
 }
 
 /// How a run ended.
@@ -88,6 +90,9 @@ fn command_for(req: &RunRequest, role: Role, scenario_path: &Path, run_id: &str)
     cmd.arg("--run-id").arg(run_id).arg("--scenario").arg(scenario_path);
     if role == Role::Recorder || role == Role::Bridge {
         cmd.arg("--out").arg(&req.out_dir);
+        if let Some(addr) = req.live {
+            cmd.arg("--live").arg(addr.to_string());
+        }
     }
     Ok(cmd)
 }
@@ -115,6 +120,10 @@ fn new_run_id() -> String {
 pub fn run(req: &RunRequest) -> Result<RunReport> {
     signal::install();
     let s = &req.scenario;
+    // A taken live-view address stops the run here, before anything starts.
+    if let Some(addr) = req.live {
+        crate::live_view::check_free(addr)?;
+    }
     // CPU noise: realtime runs only; every burner's core must exist before anything starts.
     let with_noise = s.rig.mode == RunMode::Realtime && !s.noise.cpu.is_empty();
     let noise_warnings = if with_noise {

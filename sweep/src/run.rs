@@ -148,6 +148,7 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
                 external: vec![],
                 external_timeout: std::time::Duration::ZERO,
                 remote: None,
+                live: None,
             };
             let wall = || started.elapsed().as_secs_f64();
             match launcher::run(&req) {
