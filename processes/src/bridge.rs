@@ -107,8 +107,8 @@ impl Shared {
 }
 
 /// Which end of the link this bridge is.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Side {
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Side {
     Simulator,
     Remote,
 }
@@ -286,7 +286,45 @@ fn forward(
     })
 }
 
-fn open_session(listen: &[String], connect: &[String], auth: &Auth) -> Result<zenoh::Session> {
+/// The forwarding threads of one side of a link, for tools built on the bridge (the benchmark).
+pub struct Forwarding {
+    shared: Arc<Shared>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Forwarding {
+    /// Forwards `topics` (each with its direction) between this host's run `local_run` and the
+    /// Zenoh keys of run `remote_run`.
+    pub fn start(
+        side: Side,
+        topics: &[(String, Direction)],
+        local_run: &str,
+        remote_run: &str,
+        session: &zenoh::Session,
+    ) -> Result<Self> {
+        let shared = Arc::new(Shared::default());
+        let threads = topics
+            .iter()
+            .map(|(t, d)| forward(t, *d, side, local_run, remote_run, session, &shared))
+            .collect::<Result<_>>()?;
+        Ok(Self { shared, threads })
+    }
+
+    /// Stops every thread; what crossed.
+    pub fn stop(self) -> Result<LinkReport> {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        for t in self.threads {
+            let _ = t.join();
+        }
+        if let Some(e) = self.shared.error.lock().expect("not poisoned").take() {
+            bail!("{e}");
+        }
+        Ok(self.shared.report.lock().expect("not poisoned").clone())
+    }
+}
+
+/// A Zenoh session with the bridge's settings (no scouting, 1 s lease, TCP).
+pub fn open_session(listen: &[String], connect: &[String], auth: &Auth) -> Result<zenoh::Session> {
     let cfg = rig_bridge::zenoh_config(listen, connect, auth).map_err(|e| anyhow!(e))?;
     zenoh::open(cfg).wait().map_err(|e| {
         anyhow!(

@@ -13,6 +13,7 @@ pub mod doctor;
 pub mod inject;
 pub mod launcher;
 pub mod live_view;
+pub mod netns;
 pub mod noise;
 pub mod plant;
 pub mod plots;
