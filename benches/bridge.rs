@@ -98,10 +98,13 @@ fn topics() -> Vec<(String, Direction)> {
     ]
 }
 
-fn bridged_echo(addr: &str) {
-    let s = open_session(&[], &[addr.to_string()], &Auth::None).unwrap();
-    let link = Forwarding::start(Side::Remote, &topics(), "bench-fc", "bench", &s).unwrap();
-    let bus = Bus::new("bench-fc", Role::Attitude).unwrap();
+/// The echo of a rig channel: through the bridges (`addr` given), or iceoryx2 alone on one host.
+fn bridged_echo(addr: Option<&str>) {
+    let link = addr.map(|a| {
+        let s = open_session(&[], &[a.to_string()], &Auth::None).unwrap();
+        (Forwarding::start(Side::Remote, &topics(), "bench-fc", "bench", &s).unwrap(), s)
+    });
+    let bus = Bus::new(if addr.is_some() { "bench-fc" } else { "bench-ipc" }, Role::Attitude).unwrap();
     let states = bus.subscriber::<PlantState>(topic::PLANT_STATE, MAX_BUFFER).unwrap();
     let commands = bus.publisher::<RotorCommand>(topic::ROTOR_COMMAND).unwrap();
     let until = Instant::now() + Duration::from_secs(30);
@@ -119,13 +122,17 @@ fn bridged_echo(addr: &str) {
             })
             .unwrap();
     }
-    let _ = link.stop();
+    if let Some((l, _)) = link {
+        let _ = l.stop();
+    }
 }
 
-fn bridged_ping(addr: &str) {
-    let s = open_session(&[addr.to_string()], &[], &Auth::None).unwrap();
-    let link = Forwarding::start(Side::Simulator, &topics(), "bench-sim", "bench", &s).unwrap();
-    let bus = Bus::new("bench-sim", Role::Plant).unwrap();
+fn bridged_ping(addr: Option<&str>) {
+    let link = addr.map(|a| {
+        let s = open_session(&[a.to_string()], &[], &Auth::None).unwrap();
+        (Forwarding::start(Side::Simulator, &topics(), "bench-sim", "bench", &s).unwrap(), s)
+    });
+    let bus = Bus::new(if addr.is_some() { "bench-sim" } else { "bench-ipc" }, Role::Plant).unwrap();
     let states = bus.publisher::<PlantState>(topic::PLANT_STATE).unwrap();
     let commands = bus.subscriber::<RotorCommand>(topic::ROTOR_COMMAND, MAX_BUFFER).unwrap();
     std::thread::sleep(Duration::from_secs(2));
@@ -151,14 +158,18 @@ fn bridged_ping(addr: &str) {
         }
         std::thread::sleep(GAP);
     }
-    let _ = link.stop();
+    if let Some((l, _)) = link {
+        let _ = l.stop();
+    }
     report(&rtt, &one);
 }
 
 /// One ping/echo pair, the echo in `fc`, the ping in `sim`: `(rtt, one way)` in us.
 fn pair(h: &Hosts, kind: &str, port: u16) -> (Vec<f64>, Vec<f64>) {
     let addr = format!("tcp/{}:{port}", h.sim_ip());
-    let mut echo = h.exec(&h.fc, &["--role", &format!("{kind}-echo"), &addr]).stdout(Stdio::null()).spawn().unwrap();
+    // The iceoryx2-only echo runs on the simulator host beside its ping.
+    let echo_ns = if kind == "ipc" { &h.sim } else { &h.fc };
+    let mut echo = h.exec(echo_ns, &["--role", &format!("{kind}-echo"), &addr]).stdout(Stdio::null()).spawn().unwrap();
     std::thread::sleep(Duration::from_millis(300));
     let out = h.exec(&h.sim, &["--role", &format!("{kind}-ping"), &addr]).output().unwrap();
     let _ = echo.kill();
@@ -225,8 +236,10 @@ fn main() {
         match args[i + 1].as_str() {
             "bare-echo" => bare_echo(addr),
             "bare-ping" => bare_ping(addr),
-            "bridged-echo" => bridged_echo(addr),
-            "bridged-ping" => bridged_ping(addr),
+            "bridged-echo" => bridged_echo(Some(addr)),
+            "bridged-ping" => bridged_ping(Some(addr)),
+            "ipc-echo" => bridged_echo(None),
+            "ipc-ping" => bridged_ping(None),
             other => panic!("no role {other}"),
         }
         return;
@@ -248,16 +261,19 @@ fn main() {
         std::mem::size_of::<PlantState>(),
         GAP.as_millis()
     );
-    let (mut bare, mut bridged) = ((vec![], vec![]), (vec![], vec![]));
+    let (mut bare, mut bridged, mut ipc) = ((vec![], vec![]), (vec![], vec![]), (vec![], vec![]));
     for round in 0..3u16 {
-        let (r, o) = pair(&h, "bare", 7450 + round);
-        bare.0.extend(r);
-        bare.1.extend(o);
-        let (r, o) = pair(&h, "bridged", 7453 + round);
-        bridged.0.extend(r);
-        bridged.1.extend(o);
+        for (kind, out, port) in [("bare", &mut bare, 7450), ("bridged", &mut bridged, 7453), ("ipc", &mut ipc, 7456)] {
+            let (r, o) = pair(&h, kind, port + round);
+            out.0.extend(r);
+            out.1.extend(o);
+        }
     }
-    for (name, (rtt, one)) in [("bare Zenoh put/subscribe", &mut bare), ("through two rig bridges", &mut bridged)] {
+    for (name, (rtt, one)) in [
+        ("bare Zenoh put/subscribe", &mut bare),
+        ("through two rig bridges", &mut bridged),
+        ("iceoryx2 alone, one host (2 hand-offs)", &mut ipc),
+    ] {
         if rtt.is_empty() {
             println!("  {name}: no samples");
             continue;
@@ -276,6 +292,15 @@ fn main() {
             "  ratio bridged / bare: round trip p50 {:.2}, one way p50 {:.2} (target <= 1.2)",
             percentile(&mut bridged.0, 0.5) / percentile(&mut bare.0, 0.5),
             percentile(&mut bridged.1, 0.5) / percentile(&mut bare.1, 0.5)
+        );
+    }
+    if !ipc.0.is_empty() && !bare.0.is_empty() && !bridged.0.is_empty() {
+        // The bridged path is the bare one plus the iceoryx2 hand-offs at both ends (process to
+        // bridge, bridge to process: two per direction, the iceoryx2-alone round trip's worth).
+        let extra = percentile(&mut bridged.0, 0.5) - percentile(&mut bare.0, 0.5);
+        println!(
+            "  bridged - bare round trip p50: {extra:.1} us; the iceoryx2 hand-offs at both ends account for {:.1} us (2 x the one-host round trip)",
+            2.0 * percentile(&mut ipc.0, 0.5)
         );
     }
     let dir = std::env::temp_dir().join(format!("rig-bench-bridge-{}", std::process::id()));

@@ -21,7 +21,7 @@ use rig_bridge::{Auth, Direction, Hello, LinkReport, Ping};
 use rig_contract::msg::*;
 use rig_contract::scenario::{LinkLoss, Scenario, Trigger};
 use rig_contract::topic;
-use rig_runtime::bus::{Bus, MAX_BUFFER, Pub};
+use rig_runtime::bus::{Bus, MAX_BUFFER, Pub, SharedPub};
 use rig_runtime::clock::monotonic_ns;
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
@@ -162,8 +162,11 @@ fn forward_out<T: Wire + ZeroCopySend>(
     })
 }
 
-/// Zenoh key `key` to iceoryx2 topic `topic` of local run `run_id`.
-fn forward_in<T: Wire + ZeroCopySend>(
+/// Zenoh key `key` to iceoryx2 topic `topic` of local run `run_id`. The message is published from
+/// Zenoh's own callback (a thread-safe iceoryx2 publisher), so crossing costs no extra thread
+/// wake-up; only the remote host's control channel, which this bridge must create, goes through a
+/// thread of its own.
+fn forward_in<T: Wire + ZeroCopySend + Send + Sync>(
     run_id: String,
     topic: String,
     key: String,
@@ -173,44 +176,69 @@ fn forward_in<T: Wire + ZeroCopySend>(
 ) -> JoinHandle<()> {
     std::thread::spawn(move || {
         let r = (|| -> Result<()> {
-            let bus = Bus::new(&run_id, Role::Bridge)?;
-            // On the remote host the bridge stands in for the launcher: it owns the run's control.
-            let publisher: Pub<T> = if topic == topic::CONTROL && side == Side::Remote {
-                bus.create_control::<T>(&topic)?
-            } else {
-                bus.publisher::<T>(&topic)?
+            let owns_control = topic == topic::CONTROL && side == Side::Remote;
+            let publisher: Option<SharedPub<T>> =
+                if owns_control { None } else { Some(SharedPub::<T>::open(&run_id, Role::Bridge, &topic)?) };
+            // Sequence gaps per producer (events and ready come from several roles).
+            let next_seq: Mutex<std::collections::HashMap<u32, u64>> = Default::default();
+            let take = {
+                let (shared, topic) = (shared.clone(), topic.clone());
+                move |bytes: &[u8]| -> Option<T> {
+                    let Some(mut m) = wire::from_bytes::<T>(bytes) else {
+                        shared.fail(format!(
+                            "a {} message on {topic} has {} bytes: the hosts run different builds",
+                            T::NAME,
+                            bytes.len()
+                        ));
+                        return None;
+                    };
+                    let mut dropped = 0;
+                    if let Some(seq) = header_seq(&m) {
+                        let mut next = next_seq.lock().expect("not poisoned");
+                        let producer = producer_of(&m);
+                        if let Some(want) = next.get(&producer)
+                            && seq > *want
+                        {
+                            dropped = seq - want;
+                        }
+                        next.insert(producer, seq + 1);
+                    }
+                    rewrite::<T>(&mut m, side, &topic, &shared);
+                    shared.count(&topic, dropped);
+                    Some(m)
+                }
             };
+            if let Some(publisher) = publisher {
+                let failed = shared.clone();
+                let _sub = session
+                    .declare_subscriber(key)
+                    .callback(move |sample| {
+                        if let Some(m) = take(&sample.payload().to_bytes())
+                            && let Err(e) = publisher.publish(&m)
+                        {
+                            failed.fail(e.to_string());
+                        }
+                    })
+                    .wait()
+                    .map_err(|e| anyhow!("cannot declare the Zenoh subscriber of {topic}: {e}"))?;
+                while !shared.stopping() {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                return Ok(());
+            }
+            // On the remote host the bridge stands in for the launcher: it owns the run's control.
+            let bus = Bus::new(&run_id, Role::Bridge)?;
+            let control: Pub<T> = bus.create_control::<T>(&topic)?;
             let sub = session
                 .declare_subscriber(key)
                 .with(zenoh::handlers::RingChannel::new(256))
                 .wait()
                 .map_err(|e| anyhow!("cannot declare the Zenoh subscriber of {topic}: {e}"))?;
-            let mut next_seq: std::collections::HashMap<u32, u64> = Default::default();
             while !shared.stopping() {
                 let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(100)) else { continue };
-                let bytes = sample.payload().to_bytes();
-                let Some(mut m) = wire::from_bytes::<T>(&bytes) else {
-                    shared.fail(format!(
-                        "a {} message on {topic} has {} bytes: the hosts run different builds",
-                        T::NAME,
-                        bytes.len()
-                    ));
-                    break;
-                };
-                // Sequence gaps per producer (events and ready come from several roles).
-                let mut dropped = 0;
-                if let Some(seq) = header_seq(&m) {
-                    let producer = producer_of(&m);
-                    if let Some(want) = next_seq.get(&producer)
-                        && seq > *want
-                    {
-                        dropped = seq - want;
-                    }
-                    next_seq.insert(producer, seq + 1);
+                if let Some(m) = take(&sample.payload().to_bytes()) {
+                    control.publish(&m)?;
                 }
-                rewrite::<T>(&mut m, side, &topic, &shared);
-                publisher.publish(&m)?;
-                shared.count(&topic, dropped);
             }
             Ok(())
         })();

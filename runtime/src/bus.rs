@@ -366,6 +366,68 @@ pub fn cleanup_dead_nodes() -> (usize, usize) {
     (ok, failed)
 }
 
+/// A publisher that can be used from any thread (iceoryx2's thread-safe IPC variant, the same
+/// shared memory and settings as [`Pub`], so ordinary subscribers receive it): for a callback that
+/// runs on a thread it does not own, such as a Zenoh subscriber's.
+pub struct SharedPub<T: ZeroCopySend + std::fmt::Debug + 'static> {
+    // Ports borrow nothing from their node, but the node must outlive them.
+    publisher: Publisher<ipc_threadsafe::Service, T, ()>,
+    notifier: Notifier<ipc_threadsafe::Service>,
+    _node: Node<ipc_threadsafe::Service>,
+    service: String,
+}
+
+impl<T: ZeroCopySend + Copy + std::fmt::Debug + Send + Sync + 'static> SharedPub<T> {
+    /// A publisher on `topic` of run `run_id` (created if need be), in a node of its own.
+    pub fn open(run_id: &str, role: Role, topic: &str) -> Result<Self, BusError> {
+        set_log_level(LogLevel::Error);
+        let name = format!("{}-{run_id}", role.name());
+        let node_name =
+            NodeName::new(&name).map_err(|e| BusError::NodeCreate { name: name.clone(), detail: format!("{e:?}") })?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config())
+            .create::<ipc_threadsafe::Service>()
+            .map_err(|e| BusError::NodeCreate { name: name.clone(), detail: format!("{e:?}") })?;
+        let service = service_name(run_id, topic);
+        let err = |detail: String| BusError::ChannelOpen { service: service.clone(), detail };
+        let sname = ServiceName::new(&service).map_err(|e| err(format!("{e:?}")))?;
+        let ps = node
+            .service_builder(&sname)
+            .publish_subscribe::<T>()
+            .max_publishers(8)
+            .max_subscribers(10)
+            .max_nodes(12)
+            .subscriber_max_buffer_size(MAX_BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| err(format!("{e:?}")))?;
+        let ev = node
+            .service_builder(&sname)
+            .event()
+            .max_notifiers(12)
+            .max_listeners(12)
+            .max_nodes(12)
+            .open_or_create()
+            .map_err(|e| err(format!("{e:?}")))?;
+        Ok(Self {
+            publisher: ps.publisher_builder().create().map_err(|e| err(format!("{e:?}")))?,
+            notifier: ev.notifier_builder().create().map_err(|e| err(format!("{e:?}")))?,
+            _node: node,
+            service,
+        })
+    }
+
+    /// Copies `msg` into shared memory and notifies; never blocks on a slow subscriber.
+    pub fn publish(&self, msg: &T) -> Result<(), BusError> {
+        let err = |e: String| BusError::Send { service: self.service.clone(), detail: e };
+        self.publisher.send_copy(*msg).map_err(|e| err(format!("{e:?}")))?;
+        self.notifier.notify().map_err(|e| err(format!("{e:?}")))?;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
