@@ -7,7 +7,8 @@
 //!   One way is exact here: both namespaces read the same CLOCK_MONOTONIC.
 //! - The default scenario with the attitude loop local, then remote (`rig run --remote`).
 //!
-//! The roles run as this binary under `ip netns exec` (`--role NAME ADDR`).
+//! The roles run as this binary under `ip netns exec` (`--role NAME ADDR`), the simulator host's
+//! on core 0 and the other host's on core 1, as two computers would each have their own CPU.
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -167,11 +168,42 @@ fn bridged_ping(addr: Option<&str>) {
 /// One ping/echo pair, the echo in `fc`, the ping in `sim`: `(rtt, one way)` in us.
 fn pair(h: &Hosts, kind: &str, port: u16) -> (Vec<f64>, Vec<f64>) {
     let addr = format!("tcp/{}:{port}", h.sim_ip());
-    // The iceoryx2-only echo runs on the simulator host beside its ping.
-    let echo_ns = if kind == "ipc" { &h.sim } else { &h.fc };
-    let mut echo = h.exec(echo_ns, &["--role", &format!("{kind}-echo"), &addr]).stdout(Stdio::null()).spawn().unwrap();
+    // Each "host" on its own core, as two computers would be; the iceoryx2-only echo runs on the
+    // simulator host's core beside its ping (the hand-offs a bridged channel has at each end).
+    let (echo_ns, echo_core) = if kind == "ipc" { (&h.sim, "0") } else { (&h.fc, "1") };
+    let exe = std::env::current_exe().unwrap();
+    let mut echo = Command::new("ip")
+        .args([
+            "netns",
+            "exec",
+            echo_ns,
+            "taskset",
+            "-c",
+            echo_core,
+            exe.to_str().unwrap(),
+            "--role",
+            &format!("{kind}-echo"),
+            &addr,
+        ])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let out = h.exec(&h.sim, &["--role", &format!("{kind}-ping"), &addr]).output().unwrap();
+    let out = Command::new("ip")
+        .args([
+            "netns",
+            "exec",
+            &h.sim,
+            "taskset",
+            "-c",
+            "0",
+            exe.to_str().unwrap(),
+            "--role",
+            &format!("{kind}-ping"),
+            &addr,
+        ])
+        .output()
+        .unwrap();
     let _ = echo.kill();
     let _ = echo.wait();
     let text = String::from_utf8_lossy(&out.stdout);

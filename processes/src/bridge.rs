@@ -361,6 +361,14 @@ pub fn open_session(listen: &[String], connect: &[String], auth: &Auth) -> Resul
     })
 }
 
+/// Pins the calling thread (and every thread it starts from now on) to `core`.
+fn pin(core: Option<usize>) {
+    let report = rig_runtime::rt::apply(&rig_runtime::rt::RtRequest { core, ..Default::default() });
+    for w in report.warnings {
+        eprintln!("rig bridge: warning: {w}");
+    }
+}
+
 fn role_of(name: &str) -> Result<Role> {
     match name {
         "attitude" => Ok(Role::Attitude),
@@ -378,6 +386,9 @@ pub fn main(args: BridgeArgs) -> Result<()> {
         Some(p) => Auth::Dictionary(p.display().to_string()),
         None => Auth::None,
     };
+    // Pin before Zenoh starts its threads: they inherit the mask, so the whole bridge stays off
+    // the loops' cores (placement gives it the recorder's core).
+    pin(ctx.placement.rt.core);
     let session = open_session(std::slice::from_ref(&remote.listen), &[], &auth)?;
     let run_id = ctx.bus.run_id().to_string();
     let shared = Arc::new(Shared::default());
@@ -545,6 +556,9 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
         (None, None) => Auth::None,
         _ => bail!("give both --user and --password-file, or neither"),
     };
+    // Zenoh's threads inherit this mask: keep them off the attitude loop's core (the last one by
+    // default; the loop pins itself there when it starts).
+    pin(Some(0));
     // Nothing listens on this host: it only connects.
     let session = open_session(&[], std::slice::from_ref(&args.connect), &auth)?;
     let until = Instant::now() + Duration::from_secs(args.timeout_s);
