@@ -213,6 +213,10 @@ fn lockstep_with_sensors_and_switches_equals_sim_and_records_the_sensor_topics()
         })
         .collect();
     assert_eq!(bits(&est), bits(&rec.estimates));
+    // The report draws the estimator's error.
+    for png in ["estimation_attitude.png", "estimation_position.png"] {
+        assert!(dir.join("run").join(png).is_file(), "{png}");
+    }
     let commands: Vec<RotorCommand> = rig_recorder::read_topic(&log, topic::ROTOR_COMMAND).unwrap();
     let commands: Vec<RotorCommand> = commands
         .into_iter()

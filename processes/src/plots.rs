@@ -202,6 +202,30 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         tracking(&["roll", "pitch", "yaw"], &states, |s| s.euler_rad, &sps, |s| (t(&s.header), s.euler_ref_rad));
     let title = format!("Euler angles vs references{ev}");
     line_chart_marked(&out("attitude.png"), &title, "t (s)", "rad", &attitude, &[], &[], &marks)?;
+    // `[sensors]`: the estimator's error against the truth, paired by the state's sequence number.
+    let estimates: Vec<PlantState> = log.decode(topic::ESTIMATED_STATE).unwrap_or_default();
+    if !estimates.is_empty() {
+        let truth: std::collections::HashMap<u64, &PlantState> = states.iter().map(|s| (s.header.seq, s)).collect();
+        let pairs: Vec<(&PlantState, &PlantState)> =
+            estimates.iter().filter_map(|e| Some((e, *truth.get(&e.header.seq)?))).collect();
+        let wrap = |a: f64| a - std::f64::consts::TAU * (a / std::f64::consts::TAU).round();
+        let error = |names: [&str; 3], f: &dyn Fn(&PlantState, &PlantState, usize) -> f64| -> Vec<Line> {
+            (0..3)
+                .map(|i| Line {
+                    label: names[i].into(),
+                    points: pairs.iter().map(|(e, s)| (t(&e.header), f(e, s, i))).collect(),
+                    color: COLORS[i],
+                    reference: false,
+                })
+                .collect()
+        };
+        let att = error(["roll", "pitch", "yaw"], &|e, s, i| 1e3 * wrap(e.euler_rad[i] - s.euler_rad[i]));
+        let title = format!("Attitude estimate minus truth{ev}");
+        line_chart_marked(&out("estimation_attitude.png"), &title, "t (s)", "mrad", &att, &[], &[], &marks)?;
+        let pos = error(["x", "y", "z"], &|e, s, i| 1e3 * (e.position_m[i] - s.position_m[i]));
+        let title = format!("Position estimate minus truth{ev}");
+        line_chart_marked(&out("estimation_position.png"), &title, "t (s)", "mm", &pos, &[], &[], &marks)?;
+    }
     if cmds.iter().any(|c| c.rotor_rpm.iter().any(|r| *r != 0.0)) {
         let lines: Vec<Line> = (0..4)
             .map(|i| Line {
