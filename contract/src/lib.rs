@@ -15,6 +15,7 @@
 //! assert!(err.to_string().starts_with("x.toml:"));
 //! ```
 
+pub mod angle;
 pub mod edit;
 pub mod events;
 pub mod msg;

@@ -2,6 +2,7 @@
 
 use std::collections::VecDeque;
 
+use rig_contract::angle::wrap;
 use rig_contract::msg::{ImuSample, PlantState, PositionFix, sensor_flags};
 use serde::{Deserialize, Serialize};
 
@@ -44,11 +45,6 @@ fn push_bounded(q: &mut VecDeque<PlantState>, m: PlantState) {
         q.pop_front();
     }
     q.push_back(m);
-}
-
-fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    a - t * (a / t).round()
 }
 
 impl EstimationBuilder {

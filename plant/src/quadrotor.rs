@@ -208,11 +208,7 @@ impl Quadrotor {
     }
     /// ZYX Euler angles `[roll, pitch, yaw]` of `R = Rz(yaw) Ry(pitch) Rx(roll)` (eq 2.4).
     pub fn euler_rad(&self) -> [f64; 3] {
-        let [w, x, y, z] = self.attitude_wxyz();
-        let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
-        let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
-        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-        [roll, pitch, yaw]
+        rig_contract::angle::euler_zyx(self.attitude_wxyz())
     }
     /// Angle between body z and earth z, rad.
     pub fn tilt_rad(&self) -> f64 {

@@ -208,7 +208,6 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         let truth: std::collections::HashMap<u64, &PlantState> = states.iter().map(|s| (s.header.seq, s)).collect();
         let pairs: Vec<(&PlantState, &PlantState)> =
             estimates.iter().filter_map(|e| Some((e, *truth.get(&e.header.seq)?))).collect();
-        let wrap = |a: f64| a - std::f64::consts::TAU * (a / std::f64::consts::TAU).round();
         let error = |names: [&str; 3], f: &dyn Fn(&PlantState, &PlantState, usize) -> f64| -> Vec<Line> {
             (0..3)
                 .map(|i| Line {
@@ -219,7 +218,9 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
                 })
                 .collect()
         };
-        let att = error(["roll", "pitch", "yaw"], &|e, s, i| 1e3 * wrap(e.euler_rad[i] - s.euler_rad[i]));
+        let att = error(["roll", "pitch", "yaw"], &|e, s, i| {
+            1e3 * rig_contract::angle::wrap(e.euler_rad[i] - s.euler_rad[i])
+        });
         let title = format!("Attitude estimate minus truth{ev}");
         line_chart_marked(&out("estimation_attitude.png"), &title, "t (s)", "mrad", &att, &[], &[], &marks)?;
         let pos = error(["x", "y", "z"], &|e, s, i| 1e3 * (e.position_m[i] - s.position_m[i]));

@@ -29,7 +29,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use rig_contract::msg::{ImuSample, PositionFix, sensor_flags};
 use rig_contract::sensors::EstimatorConfig;
 
-use crate::models::wrap;
+use rig_contract::angle::wrap;
 
 /// How many past predictions are kept for late fixes (8 s at 1 kHz).
 const HISTORY: usize = 8192;
@@ -192,11 +192,7 @@ impl Estimator {
 
     /// ZYX `[roll, pitch, yaw]`, as the plant computes them.
     pub fn euler_rad(&self) -> [f64; 3] {
-        let [w, x, y, z] = self.attitude_wxyz();
-        let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
-        let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
-        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-        [roll, pitch, yaw]
+        rig_contract::angle::euler_zyx(self.attitude_wxyz())
     }
 
     pub fn body_rate_rad_s(&self) -> [f64; 3] {

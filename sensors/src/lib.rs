@@ -96,8 +96,8 @@ impl SensorSuite {
             i.velocity_m_s,
             i.euler_rad,
             q.gravity_m_s2,
-            imu.as_ref().map(|m| m.period_s()),
-            position.as_ref().map(|m| m.period_s()),
+            imu.as_ref().map(|m| m.clock.period_s()),
+            position.as_ref().map(|m| m.clock.period_s()),
         );
         Some(Self {
             step_ns,
@@ -151,19 +151,20 @@ impl SensorSuite {
         mono_time_ns: u64,
         mut out: impl FnMut(SensorMessage),
     ) {
-        let ticks = self.imu.as_ref().is_some_and(|m| m.ticks(k)) || self.position.as_ref().is_some_and(|m| m.ticks(k));
+        let ticks = self.imu.as_ref().is_some_and(|m| m.clock.ticks(k))
+            || self.position.as_ref().is_some_and(|m| m.clock.ticks(k));
         if ticks {
             let truth = truth();
             let faults = if self.faults.is_empty() { ActiveFaults::default() } else { self.faults_at(k) };
             if let Some(m) = &mut self.imu
                 && let Some(sample) = m.sample(k, &truth, &faults)
             {
-                self.imu_queue.push_back((k + m.latency_steps(), sample));
+                self.imu_queue.push_back((k + m.clock.latency_steps, sample));
             }
             if let Some(m) = &mut self.position
                 && let Some(fix) = m.sample(k, &truth, &faults)
             {
-                self.fix_queue.push_back((k + m.latency_steps(), fix));
+                self.fix_queue.push_back((k + m.clock.latency_steps, fix));
             }
         }
         if self.imu.is_none() {

@@ -1,5 +1,6 @@
 //! The sensors: what each reads of the true state, with its noise, bias and clock.
 
+use rig_contract::angle::wrap;
 use rig_contract::msg::{ImuSample, PositionFix, sensor_flags};
 use rig_contract::rng;
 use rig_contract::sensors::{ImuConfig, PositionSensor};
@@ -61,17 +62,45 @@ impl Channel3 {
     }
 }
 
-fn steps_of(seconds: f64, step_ns: u64) -> u64 {
-    (seconds * 1e9 / step_ns as f64).round() as u64
+/// A sensor's sample clock on the plant's steps: it ticks every `period_steps` and delivers each
+/// sample `latency_steps` after it measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleClock {
+    pub period_steps: u64,
+    pub latency_steps: u64,
+    step_ns: u64,
+}
+
+impl SampleClock {
+    fn new(rate_hz: u32, latency_s: f64, step_ns: u64) -> Self {
+        let period_ns = 1_000_000_000 / u64::from(rate_hz);
+        Self {
+            period_steps: period_ns / step_ns,
+            latency_steps: (latency_s * 1e9 / step_ns as f64).round() as u64,
+            step_ns,
+        }
+    }
+
+    pub fn period_s(&self) -> f64 {
+        (self.period_steps * self.step_ns) as f64 * 1e-9
+    }
+
+    /// Whether the clock ticks at plant step `k`.
+    pub fn ticks(&self, k: u64) -> bool {
+        k.is_multiple_of(self.period_steps)
+    }
+
+    /// The index of the sample measured at a ticking step `k`.
+    fn sample_index(&self, k: u64) -> u64 {
+        k / self.period_steps
+    }
 }
 
 /// Gyro and accelerometer on one sample clock.
 #[derive(Debug, Clone)]
 pub struct ImuModel {
     seed: u64,
-    period_steps: u64,
-    latency_steps: u64,
-    step_ns: u64,
+    pub clock: SampleClock,
     gyro: Channel3,
     accel: Channel3,
     last: Option<ImuSample>,
@@ -79,13 +108,11 @@ pub struct ImuModel {
 
 impl ImuModel {
     pub fn new(c: &ImuConfig, seed: u64, step_ns: u64) -> Self {
-        let period_ns = 1_000_000_000 / u64::from(c.rate_hz);
-        let dt_s = period_ns as f64 * 1e-9;
+        let clock = SampleClock::new(c.rate_hz, c.latency_s, step_ns);
+        let dt_s = clock.period_s();
         Self {
             seed,
-            period_steps: period_ns / step_ns,
-            latency_steps: steps_of(c.latency_s, step_ns),
-            step_ns,
+            clock,
             gyro: Channel3 {
                 noise_std: c.gyro.noise_std_rad_s,
                 walk_per_sample: c.gyro.bias_walk_rad_s_per_sqrt_s * dt_s.sqrt(),
@@ -104,19 +131,6 @@ impl ImuModel {
         }
     }
 
-    pub fn period_s(&self) -> f64 {
-        (self.period_steps * self.step_ns) as f64 * 1e-9
-    }
-
-    pub fn latency_steps(&self) -> u64 {
-        self.latency_steps
-    }
-
-    /// Whether the sample clock ticks at plant step `k`.
-    pub fn ticks(&self, k: u64) -> bool {
-        k.is_multiple_of(self.period_steps)
-    }
-
     /// The true gyro and accelerometer biases now.
     pub fn bias(&self) -> ([f64; 3], [f64; 3]) {
         (self.gyro.bias, self.accel.bias)
@@ -125,10 +139,10 @@ impl ImuModel {
     /// The sample measured at plant step `k`, if the clock ticks there and the IMU delivers.
     /// The biases walk on every tick, dropped or stuck, as a real sensor's do.
     pub fn sample(&mut self, k: u64, truth: &TrueSample, faults: &ActiveFaults) -> Option<ImuSample> {
-        if !self.ticks(k) {
+        if !self.clock.ticks(k) {
             return None;
         }
-        let n = k / self.period_steps;
+        let n = self.clock.sample_index(k);
         let mut s = ImuSample {
             measured_step: k,
             gyro_rad_s: self.gyro.read(self.seed, n, truth.body_rate_rad_s),
@@ -157,9 +171,7 @@ impl ImuModel {
 #[derive(Debug, Clone)]
 pub struct PositionModel {
     seed: u64,
-    period_steps: u64,
-    latency_steps: u64,
-    step_ns: u64,
+    pub clock: SampleClock,
     noise_std_m: [f64; 3],
     walk_per_sample: f64,
     bias_m: [f64; 3],
@@ -169,13 +181,11 @@ pub struct PositionModel {
 
 impl PositionModel {
     pub fn new(c: &PositionSensor, seed: u64, step_ns: u64) -> Self {
-        let period_ns = 1_000_000_000 / u64::from(c.rate_hz);
-        let dt_s = period_ns as f64 * 1e-9;
+        let clock = SampleClock::new(c.rate_hz, c.latency_s, step_ns);
+        let dt_s = clock.period_s();
         Self {
             seed,
-            period_steps: period_ns / step_ns,
-            latency_steps: steps_of(c.latency_s, step_ns),
-            step_ns,
+            clock,
             noise_std_m: c.noise_std_m,
             walk_per_sample: c.bias_walk_m_per_sqrt_s * dt_s.sqrt(),
             bias_m: [0.0; 3],
@@ -184,25 +194,12 @@ impl PositionModel {
         }
     }
 
-    pub fn period_s(&self) -> f64 {
-        (self.period_steps * self.step_ns) as f64 * 1e-9
-    }
-
-    pub fn latency_steps(&self) -> u64 {
-        self.latency_steps
-    }
-
-    /// Whether the sample clock ticks at plant step `k`.
-    pub fn ticks(&self, k: u64) -> bool {
-        k.is_multiple_of(self.period_steps)
-    }
-
     /// The fix measured at plant step `k`, if the clock ticks there and the sensor delivers.
     pub fn sample(&mut self, k: u64, truth: &TrueSample, faults: &ActiveFaults) -> Option<PositionFix> {
-        if !self.ticks(k) {
+        if !self.clock.ticks(k) {
             return None;
         }
-        let n = k / self.period_steps;
+        let n = self.clock.sample_index(k);
         let walk = if self.walk_per_sample > 0.0 { normal3(self.seed, stream::POSITION_WALK, n) } else { [0.0; 3] };
         let noise = normal3(self.seed, stream::POSITION_NOISE, n);
         let mut position_m = truth.position_m;
@@ -229,13 +226,6 @@ impl PositionModel {
     }
 }
 
-/// An angle in `(-pi, pi]`.
-pub fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let w = a - t * (a / t).round();
-    if w <= -std::f64::consts::PI { w + t } else { w }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -259,12 +249,5 @@ mod tests {
         }
         let std = (finals.iter().map(|b| b * b).sum::<f64>() / finals.len() as f64).sqrt();
         assert!((std - 0.01 * 10f64.sqrt()).abs() < 0.006, "spread {std}");
-    }
-
-    #[test]
-    fn wrap_keeps_angles_in_the_half_open_circle() {
-        assert!((wrap(3.5) - (3.5 - std::f64::consts::TAU)).abs() < 1e-12);
-        assert_eq!(wrap(std::f64::consts::PI), std::f64::consts::PI);
-        assert_eq!(wrap(-std::f64::consts::PI), std::f64::consts::PI);
     }
 }
