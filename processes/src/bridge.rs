@@ -89,10 +89,19 @@ impl Shared {
     }
 
     fn count(&self, topic: &str, dropped: u64) {
+        fn add(m: &mut std::collections::BTreeMap<String, u64>, topic: &str, n: u64) {
+            // The topic's name is allocated once, not for every message.
+            match m.get_mut(topic) {
+                Some(v) => *v += n,
+                None => {
+                    m.insert(topic.to_string(), n);
+                }
+            }
+        }
         let mut r = self.report.lock().expect("not poisoned");
-        *r.forwarded.entry(topic.to_string()).or_insert(0) += 1;
+        add(&mut r.forwarded, topic, 1);
         if dropped > 0 {
-            *r.dropped.entry(topic.to_string()).or_insert(0) += dropped;
+            add(&mut r.dropped, topic, dropped);
         }
     }
 
