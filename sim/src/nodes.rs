@@ -161,35 +161,44 @@ impl PlantNode {
 /// runs in shadow from its warm-up on, takes over at the switch, and the outgoing one keeps running
 /// while the output crossfades (see `rig_contract::events`).
 struct Stages<C> {
-    upcoming: VecDeque<ControllerStage>,
-    shadow: Option<C>,
+    /// Each coming controller, built when the loop is (never inside the loop), with its times.
+    upcoming: VecDeque<(ControllerStage, C)>,
+    /// Whether the front of `upcoming` has started its warm-up.
+    warming: bool,
     outgoing: Option<(C, u64, u64)>,
 }
 
 impl<C> Stages<C> {
     /// The stages of `s` that change the attitude loop (`attitude`) or the position loop.
-    fn new(s: &Scenario, attitude: bool) -> Self {
+    fn new(s: &Scenario, attitude: bool, build: impl Fn(&Scenario) -> C) -> Self {
         let upcoming = s
             .controller_stages()
             .unwrap_or_default()
             .into_iter()
             .filter(|st| if attitude { st.attitude_changed } else { st.position_changed })
+            .map(|st| {
+                let c = build(&st.scenario);
+                (st, c)
+            })
             .collect();
-        Self { upcoming, shadow: None, outgoing: None }
+        Self { upcoming, warming: false, outgoing: None }
     }
 
     /// Before a sample on a state of sim time `t_ns`: starts the shadow, makes the switch.
-    fn advance(&mut self, t_ns: u64, active: &mut C, build: impl Fn(&Scenario) -> C) {
-        let Some(next) = self.upcoming.front() else { return };
-        if self.shadow.is_none() && t_ns >= next.warmup_from_ns {
-            self.shadow = Some(build(&next.scenario));
-        }
+    fn advance(&mut self, t_ns: u64, active: &mut C) {
+        let Some((next, _)) = self.upcoming.front() else { return };
+        self.warming = t_ns >= next.warmup_from_ns;
         if t_ns >= next.at_ns {
-            let incoming = self.shadow.take().unwrap_or_else(|| build(&next.scenario));
+            let (next, incoming) = self.upcoming.pop_front().expect("checked");
             let outgoing = std::mem::replace(active, incoming);
             self.outgoing = (next.blend_ns > 0).then_some((outgoing, next.at_ns, next.blend_ns));
-            self.upcoming.pop_front();
+            self.warming = self.upcoming.front().is_some_and(|(n, _)| t_ns >= n.warmup_from_ns);
         }
+    }
+
+    /// The incoming controller while it runs in shadow.
+    fn shadow(&mut self) -> Option<&mut C> {
+        if self.warming { self.upcoming.front_mut().map(|(_, c)| c) } else { None }
     }
 
     /// The outgoing controller and its weight at `t_ns`, while the crossfade lasts.
@@ -239,7 +248,7 @@ impl PositionNode {
         let t = s.timing();
         Some(Self {
             ctl: PositionController::new(s)?,
-            stages: Stages::new(s, false),
+            stages: Stages::new(s, false, |st| PositionController::new(st).expect("a stage keeps the position loop")),
             prev_euler_ref: None,
             trajectory: Trajectory::new(&s.reference),
             dt_s: ns_to_s(t.position_period_ns?),
@@ -252,10 +261,9 @@ impl PositionNode {
     pub fn run(&mut self, state: &PlantState, mono_time_ns: u64) -> PositionOut {
         let t_ns = state.header.sim_time_ns;
         let sample = self.trajectory.sample(ns_to_s(t_ns));
-        self.stages
-            .advance(t_ns, &mut self.ctl, |s| PositionController::new(s).expect("a stage keeps the position loop"));
+        self.stages.advance(t_ns, &mut self.ctl);
         let mut out = self.ctl.update(state, &sample, self.dt_s);
-        if let Some(shadow) = &mut self.stages.shadow {
+        if let Some(shadow) = self.stages.shadow() {
             shadow.update(state, &sample, self.dt_s);
         }
         if let Some((old, w)) = self.stages.outgoing_at(t_ns) {
@@ -328,7 +336,7 @@ impl AttitudeNode {
         let t = s.timing();
         Self {
             ctl: AttitudeController::new(s),
-            stages: Stages::new(s, true),
+            stages: Stages::new(s, true, AttitudeController::new),
             direct: t.position_period_ns.is_none().then(|| Trajectory::new(&s.reference)),
             hover_thrust_n: n.mass_kg * n.gravity_m_s2,
             quadrotor: matches!(s.plant, PlantConfig::Quadrotor(_)),
@@ -389,9 +397,9 @@ impl AttitudeNode {
                 euler_rad: sample.euler_rad,
             });
         }
-        self.stages.advance(t_ns, &mut self.ctl, AttitudeController::new);
+        self.stages.advance(t_ns, &mut self.ctl);
         let mut out = self.ctl.update(state, &self.setpoint, self.dt_s);
-        if let Some(shadow) = &mut self.stages.shadow {
+        if let Some(shadow) = self.stages.shadow() {
             shadow.update(state, &self.setpoint, self.dt_s);
         }
         if let Some((old, w)) = self.stages.outgoing_at(t_ns) {
