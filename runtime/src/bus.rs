@@ -168,16 +168,8 @@ impl Bus {
         let service = service_name(&self.run_id, topic);
         let err = |detail: String| BusError::ChannelOpen { service: service.clone(), detail };
         let name = ServiceName::new(&service).map_err(|e| err(format!("{e:?}")))?;
-        let builder = self
-            .node
-            .service_builder(&name)
-            .publish_subscribe::<T>()
-            .max_publishers(8)
-            .max_subscribers(10)
-            .max_nodes(12)
-            .subscriber_max_buffer_size(MAX_BUFFER)
-            .history_size(0)
-            .enable_safe_overflow(true);
+        let builder = self.node.service_builder(&name).publish_subscribe::<T>();
+        let builder = rig_channel(builder);
         let type_name = std::any::type_name::<T>().to_string();
         let mismatch = |e: &PublishSubscribeOpenError| matches!(e, PublishSubscribeOpenError::IncompatibleTypes);
         let ps = match how {
@@ -197,17 +189,30 @@ impl Bus {
                 }
             })?,
         };
-        let ev = self
-            .node
-            .service_builder(&name)
-            .event()
-            .max_notifiers(12)
-            .max_listeners(12)
-            .max_nodes(12)
-            .open_or_create()
-            .map_err(|e| err(format!("{e:?}")))?;
+        let ev = self.node.service_builder(&name).event();
+        let ev = rig_wakeup(ev).open_or_create().map_err(|e| err(format!("{e:?}")))?;
         Ok((ps, ev, service))
     }
+}
+
+/// The settings of every rig publish-subscribe service (docs/contract.md states them): a service
+/// opened with other limits is refused, so they are set in one place.
+fn rig_channel<T: ZeroCopySend + std::fmt::Debug + 'static, S: iceoryx2::service::Service>(
+    b: iceoryx2::service::builder::publish_subscribe::Builder<T, (), S>,
+) -> iceoryx2::service::builder::publish_subscribe::Builder<T, (), S> {
+    b.max_publishers(8)
+        .max_subscribers(10)
+        .max_nodes(12)
+        .subscriber_max_buffer_size(MAX_BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(true)
+}
+
+/// The settings of every rig event service (the wake-up paired with a channel).
+fn rig_wakeup<S: iceoryx2::service::Service>(
+    b: iceoryx2::service::builder::event::Builder<S>,
+) -> iceoryx2::service::builder::event::Builder<S> {
+    b.max_notifiers(12).max_listeners(12).max_nodes(12)
 }
 
 type PsFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
@@ -392,25 +397,10 @@ impl<T: ZeroCopySend + Copy + std::fmt::Debug + Send + Sync + 'static> SharedPub
         let service = service_name(run_id, topic);
         let err = |detail: String| BusError::ChannelOpen { service: service.clone(), detail };
         let sname = ServiceName::new(&service).map_err(|e| err(format!("{e:?}")))?;
-        let ps = node
-            .service_builder(&sname)
-            .publish_subscribe::<T>()
-            .max_publishers(8)
-            .max_subscribers(10)
-            .max_nodes(12)
-            .subscriber_max_buffer_size(MAX_BUFFER)
-            .history_size(0)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| err(format!("{e:?}")))?;
-        let ev = node
-            .service_builder(&sname)
-            .event()
-            .max_notifiers(12)
-            .max_listeners(12)
-            .max_nodes(12)
-            .open_or_create()
-            .map_err(|e| err(format!("{e:?}")))?;
+        let ps = node.service_builder(&sname).publish_subscribe::<T>();
+        let ps = rig_channel(ps).open_or_create().map_err(|e| err(format!("{e:?}")))?;
+        let ev = node.service_builder(&sname).event();
+        let ev = rig_wakeup(ev).open_or_create().map_err(|e| err(format!("{e:?}")))?;
         Ok(Self {
             publisher: ps.publisher_builder().create().map_err(|e| err(format!("{e:?}")))?,
             notifier: ev.notifier_builder().create().map_err(|e| err(format!("{e:?}")))?,
