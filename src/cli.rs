@@ -51,36 +51,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Join(a) => Ok(ExitCode::from(rig_processes::bridge::join(a, None)?)),
-        Command::Report { log, json, compare, out } => {
-            if !compare.is_empty() {
-                let out = out.unwrap_or_else(|| PathBuf::from("."));
-                print!("{}", report::compare(&compare, &out)?);
-                println!("table and plots (compare.md, compare_x.png, compare_pitch_error.png) in {}", out.display());
-                return Ok(ExitCode::SUCCESS);
-            }
-            let log = log.expect("clap requires a log without --compare");
-            let r = report::report(&log)?;
-            print!("{}", rig_metrics::render::render(&r.summary));
-            if !r.finished {
-                println!(
-                    "this log was not finished (was the recorder killed?){}: everything up to its last whole chunk is summarised; `rig recover {}` writes it complete",
-                    r.cut_short.map_or(String::new(), |c| format!(", reading stopped at: {c}")),
-                    log.display()
-                );
-            }
-            if let Some(json) = json {
-                std::fs::write(&json, serde_json::to_string_pretty(&r.summary)? + "\n")
-                    .with_context(|| format!("cannot write {}", json.display()))?;
-            }
-            print_plots(&log);
-            Ok(ExitCode::SUCCESS)
+        Command::Report { log, json, compare, out, allow_partial } => {
+            report_log(log, json.as_deref(), &compare, out, allow_partial)
         }
-        Command::Recover { input, output } => {
-            let output = output.unwrap_or_else(|| input.with_extension("recovered.mcap"));
-            let n = report::recover(&input, &output)?;
-            println!("{n} messages recovered into {}", output.display());
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Recover { input, output } => recover_log(&input, output),
         Command::Noise(a) => {
             rig_processes::noise::main(&load(a.scenario.as_deref())?, &a)?;
             Ok(ExitCode::SUCCESS)
@@ -124,6 +98,89 @@ fn load(path: Option<&Path>) -> Result<Scenario> {
 /// A plugin law must be registered in this binary and accept its parameters.
 fn check_plugins(s: &Scenario, origin: &str) -> Result<()> {
     rig_sim::check_plugins(s).map_err(|e| anyhow::anyhow!("{origin}: {e}"))
+}
+
+/// `rig report` and `rig recover` exit with this when a log is damaged (see the README).
+const EXIT_DAMAGED: u8 = 5;
+
+/// A damaged log's error becomes its exit code; any other error stays one.
+fn damaged_or(e: anyhow::Error) -> Result<ExitCode> {
+    match e.downcast_ref::<report::DamagedLog>() {
+        Some(d) => {
+            eprintln!("rig: {d}");
+            eprintln!(
+                "rig: `--allow-partial` reports what could be read (marked partial); `rig recover` rewrites it without the damage"
+            );
+            Ok(ExitCode::from(EXIT_DAMAGED))
+        }
+        None => Err(e),
+    }
+}
+
+/// `rig report`: one log's summary, or runs side by side. A damaged log gives no figures (they
+/// would be wrong) unless `allow_partial`, and then they are marked partial.
+fn report_log(
+    log: Option<PathBuf>,
+    json: Option<&Path>,
+    compare: &[PathBuf],
+    out: Option<PathBuf>,
+    allow_partial: bool,
+) -> Result<ExitCode> {
+    if !compare.is_empty() {
+        let out = out.unwrap_or_else(|| PathBuf::from("."));
+        let table = match report::compare(compare, &out, allow_partial) {
+            Ok(t) => t,
+            Err(e) => return damaged_or(e),
+        };
+        print!("{table}");
+        println!("table and plots (compare.md, compare_x.png, compare_pitch_error.png) in {}", out.display());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let log = log.expect("clap requires a log without --compare");
+    let r = match report::report(&log) {
+        Ok(r) => r,
+        Err(e) => return damaged_or(e),
+    };
+    if r.partial() && !allow_partial {
+        return damaged_or(report::DamagedLog::new(&log, &r.read).into());
+    }
+    print!("{}", rig_metrics::render::render(&r.summary));
+    if r.partial() {
+        println!(
+            "PARTIAL: {}\nthe figures above are from what could be read only",
+            report::DamagedLog::new(&log, &r.read)
+        );
+    } else if !r.finished {
+        println!(
+            "this log was not finished (was the recorder killed?): everything up to its last whole chunk is summarised; `rig recover {}` writes it complete",
+            log.display()
+        );
+    }
+    if let Some(json) = json {
+        std::fs::write(json, serde_json::to_string_pretty(&r.to_json()?)? + "\n")
+            .with_context(|| format!("cannot write {}", json.display()))?;
+    }
+    print_plots(&log);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `rig recover`: the readable part of a log, complete and indexed; exits 5 when it had to drop
+/// something (each region named).
+fn recover_log(input: &Path, output: Option<PathBuf>) -> Result<ExitCode> {
+    let output = output.unwrap_or_else(|| input.with_extension("recovered.mcap"));
+    let r = report::recover(input, &output)?;
+    println!("{} messages recovered into {}", r.messages, output.display());
+    if r.read.state == rig_recorder::read::LogState::Damaged {
+        let damaged = report::DamagedLog::new(input, &r.read);
+        if r.dropped() {
+            eprintln!("rig: {damaged}");
+            eprintln!("rig: recover skipped those regions; everything else is in {}", output.display());
+            return Ok(ExitCode::from(EXIT_DAMAGED));
+        }
+        eprintln!("rig: warning: {damaged}");
+        eprintln!("rig: no message or metadata was lost: {} has them all, indexed anew", output.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Draws the report's plots next to a log and says where they are (a failure is a warning: the
@@ -387,10 +444,14 @@ enum Command {
         /// With --compare: where the table and plots go (default: the current folder).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Report a damaged log anyway, from what could be read (marked partial; exit 0).
+        #[arg(long)]
+        allow_partial: bool,
     },
-    /// Rewrite a log whose recorder was killed as a complete, indexed file.
+    /// Rewrite a log whose recorder was killed, or a damaged one without its damaged chunks, as
+    /// a complete, indexed file (exit 5 when something had to be dropped).
     Recover {
-        /// The unfinished run.mcap.
+        /// The unfinished or damaged run.mcap.
         input: PathBuf,
         /// Where to write it (default: <input>.recovered.mcap).
         #[arg(short, long)]

@@ -134,7 +134,7 @@ fn run_with_baseline_records_the_floor_in_the_log_and_the_report_reproduces_the_
     // The log, rewritten finished, carries both blocks and the pooled floor.
     let bytes = std::fs::read(run.join("run.mcap")).unwrap();
     let log = rig_recorder::read::read(&bytes).unwrap();
-    assert!(log.finished && log.cut_short.is_none());
+    assert_eq!(log.outcome.state, rig_recorder::read::LogState::Finished, "{}", log.outcome.describe());
     assert!(log.metadata.contains_key("rig.run") && log.metadata.contains_key("rig.end"));
     assert!(log.messages.iter().filter(|m| m.topic == "/plant/state").count() > 500);
     let meta = &log.metadata[BASELINE_METADATA];

@@ -28,7 +28,7 @@ fn sim_log_matches_its_schemas_and_the_report_equals_the_live_summary() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
     let log = read(&bytes).unwrap();
-    assert!(log.finished && log.cut_short.is_none());
+    assert_eq!(log.outcome.state, rig_recorder::read::LogState::Finished, "{}", log.outcome.describe());
     // Every channel has a flat jsonschema and every message conforms to it.
     for c in &log.channels {
         assert_eq!((c.message_encoding.as_str(), c.schema_encoding.as_str()), ("json", "jsonschema"), "{}", c.topic);
@@ -98,7 +98,7 @@ fn a_killed_recorder_leaves_a_readable_log_that_recovers() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("recorder exited: killed by SIGKILL"));
     let log_path = dir.join("run.mcap");
     let log = read(&std::fs::read(&log_path).unwrap()).unwrap();
-    assert!(!log.finished);
+    assert_eq!(log.outcome.state, rig_recorder::read::LogState::Unfinished, "{}", log.outcome.describe());
     let states = log
         .messages
         .iter()

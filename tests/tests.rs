@@ -2,6 +2,7 @@
 
 mod baseline;
 mod common;
+mod damaged_logs;
 mod determinism;
 mod events;
 mod faults;

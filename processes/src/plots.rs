@@ -8,7 +8,7 @@ use anyhow::{Result, anyhow};
 use plotters::prelude::*;
 use rig_contract::msg::*;
 use rig_contract::topic;
-use rig_recorder::read::Log;
+use rig_recorder::read::Logged;
 
 static FONT: &[u8] = include_bytes!("../fonts/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
@@ -172,13 +172,64 @@ fn tracking<R>(
     lines
 }
 
-/// Draws every plot the log allows into `dir`; returns the files written.
-pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathBuf>> {
-    let states: Vec<PlantState> = log.decode(topic::PLANT_STATE).map_err(|e| anyhow!(e))?;
-    let refs: Vec<Reference> = log.decode(topic::REFERENCE).map_err(|e| anyhow!(e))?;
-    let cmds: Vec<RotorCommand> = log.decode(topic::ROTOR_COMMAND).map_err(|e| anyhow!(e))?;
-    let att: Vec<AttitudeInternals> = log.decode(topic::ATTITUDE_INTERNALS).map_err(|e| anyhow!(e))?;
-    let sps: Vec<AttitudeSetpoint> = log.decode(topic::ATTITUDE_SETPOINT).map_err(|e| anyhow!(e))?;
+/// The series the plots draw, decoded from a log in one pass (the raw messages are not kept).
+#[derive(Default)]
+pub struct PlotData {
+    states: Vec<PlantState>,
+    refs: Vec<Reference>,
+    cmds: Vec<RotorCommand>,
+    att: Vec<AttitudeInternals>,
+    sps: Vec<AttitudeSetpoint>,
+    /// Sim times (s) of scenario events.
+    marks: Vec<f64>,
+    estimates: Vec<PlantState>,
+    timings: Vec<(Role, Vec<LoopTiming>)>,
+    acts: Vec<Actuation>,
+}
+
+impl PlotData {
+    /// Takes what the plots need from `messages`. A message of a plotted topic that does not
+    /// decode is an error; optional ones (events, estimates, timing) that do not are left out.
+    pub fn from_messages(messages: impl Iterator<Item = Logged>) -> Result<Self> {
+        fn de<T: serde::de::DeserializeOwned>(m: &Logged) -> Result<T> {
+            serde_json::from_slice(&m.data).map_err(|e| anyhow!("a `{}` message does not decode: {e}", m.topic))
+        }
+        let mut d = PlotData::default();
+        let roles = [Role::Attitude, Role::Plant, Role::Position];
+        let timing_topics: Vec<String> = roles.iter().map(|r| topic::timing(*r)).collect();
+        let mut timings: Vec<Vec<LoopTiming>> = vec![vec![]; roles.len()];
+        for m in messages {
+            match m.topic.trim_start_matches('/') {
+                topic::PLANT_STATE => d.states.push(de(&m)?),
+                topic::REFERENCE => d.refs.push(de(&m)?),
+                topic::ROTOR_COMMAND => d.cmds.push(de(&m)?),
+                topic::ATTITUDE_INTERNALS => d.att.push(de(&m)?),
+                topic::ATTITUDE_SETPOINT => d.sps.push(de(&m)?),
+                topic::PLANT_ACTUATION => d.acts.push(de(&m)?),
+                topic::ESTIMATED_STATE => d.estimates.extend(de::<PlantState>(&m).ok()),
+                topic::EVENTS => {
+                    let v: serde_json::Value = de(&m).unwrap_or_default();
+                    if v["kind"].as_u64() == Some(u64::from(event_kind::SCENARIO_EVENT))
+                        && let Some(ns) = v["header"]["sim_time_ns"].as_u64()
+                    {
+                        d.marks.push(ns as f64 * 1e-9);
+                    }
+                }
+                t => {
+                    if let Some(i) = timing_topics.iter().position(|x| x == t) {
+                        timings[i].extend(de::<LoopTiming>(&m).ok());
+                    }
+                }
+            }
+        }
+        d.timings = roles.into_iter().zip(timings).filter(|(_, v)| !v.is_empty()).collect();
+        Ok(d)
+    }
+}
+
+/// Draws every plot the log's data allows into `dir`; returns the files written.
+pub fn draw(data: &PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathBuf>> {
+    let PlotData { states, refs, cmds, att, sps, marks, estimates, timings, acts } = data;
     let mut files = vec![];
     let mut out = |name: &str| {
         let p = dir.join(name);
@@ -186,14 +237,6 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         p
     };
     // Scenario events ([[events]]) as vertical lines on the time plots.
-    let marks: Vec<f64> = log
-        .decode::<serde_json::Value>(topic::EVENTS)
-        .unwrap_or_default()
-        .iter()
-        .filter(|v| v["kind"].as_u64() == Some(u64::from(event_kind::SCENARIO_EVENT)))
-        .filter_map(|v| v["header"]["sim_time_ns"].as_u64())
-        .map(|ns| ns as f64 * 1e-9)
-        .collect();
     let ev = if marks.is_empty() { "" } else { " (grey: scenario events)" };
     let position = tracking(&["x", "y", "z"], &states, |s| s.position_m, &refs, |r| (t(&r.header), r.position_m));
     let title = format!("Position vs reference{ev}");
@@ -203,7 +246,6 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
     let title = format!("Euler angles vs references{ev}");
     line_chart_marked(&out("attitude.png"), &title, "t (s)", "rad", &attitude, &[], &[], &marks)?;
     // `[sensors]`: the estimator's error against the truth, paired by the state's sequence number.
-    let estimates: Vec<PlantState> = log.decode(topic::ESTIMATED_STATE).unwrap_or_default();
     if !estimates.is_empty() {
         let truth: std::collections::HashMap<u64, &PlantState> = states.iter().map(|s| (s.header.seq, s)).collect();
         let pairs: Vec<(&PlantState, &PlantState)> =
@@ -239,7 +281,7 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         // Shade the stretches where any rotor sat at a bound.
         let mut shade = vec![];
         let mut start: Option<f64> = None;
-        for c in &cmds {
+        for c in cmds.iter() {
             match (c.saturated_mask != 0, start) {
                 (true, None) => start = Some(t(&c.header)),
                 (false, Some(s)) => {
@@ -283,12 +325,6 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
         line_chart(&out("phase_pitch.png"), "Phase portrait, pitch", "e (rad)", "e_dot (rad/s)", &lines, &[], &[])?;
     }
     // Rig runs: timing.
-    let roles = [Role::Attitude, Role::Plant, Role::Position];
-    let timings: Vec<(Role, Vec<LoopTiming>)> = roles
-        .iter()
-        .map(|r| (*r, log.decode(&topic::timing(*r)).unwrap_or_default()))
-        .filter(|(_, v)| !v.is_empty())
-        .collect();
     if !timings.is_empty() {
         let wake: Vec<(&str, Vec<u64>)> = timings
             .iter()
@@ -312,7 +348,6 @@ pub fn draw(log: &Log, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathB
             "compute time (us)",
             &compute,
         )?;
-        let acts: Vec<Actuation> = log.decode(topic::PLANT_ACTUATION).map_err(|e| anyhow!(e))?;
         let lines = vec![Line {
             label: "sensor to actuator".into(),
             points: acts

@@ -11,7 +11,7 @@ use rig_contract::sink::MessageSink;
 use rig_contract::topic;
 use rig_metrics::timing::TimingBuilder;
 use rig_metrics::{RunEnd, Summary, SummaryBuilder};
-use rig_recorder::read::{Log, Logged, read};
+use rig_recorder::read::{FileSource, LogReader, LogState, Logged, ReadOutcome};
 
 /// Metadata record naming the run (scenario, mode, run id, versions, host, revision).
 pub const RUN_METADATA: &str = "rig.run";
@@ -24,7 +24,116 @@ pub struct Report {
     pub summary: Summary,
     /// The file has its footer; `false`: the recorder did not finish it (killed?).
     pub finished: bool,
-    pub cut_short: Option<String>,
+    /// Finished, unfinished or damaged, and what could not be read.
+    pub read: ReadOutcome,
+}
+
+impl Report {
+    /// Some of the log could not be read: the figures may be incomplete or wrong.
+    pub fn partial(&self) -> bool {
+        self.read.state == LogState::Damaged
+    }
+
+    /// The summary as JSON; a partial report also says `partial: true` and lists the damage.
+    pub fn to_json(&self) -> Result<serde_json::Value> {
+        let mut v = serde_json::to_value(&self.summary)?;
+        if self.partial()
+            && let Some(o) = v.as_object_mut()
+        {
+            o.insert("partial".into(), true.into());
+            o.insert("damage".into(), damage_json(&self.read));
+        }
+        Ok(v)
+    }
+}
+
+/// The damage of a read as JSON: each region with its times also as seconds into the log.
+pub fn damage_json(read: &ReadOutcome) -> serde_json::Value {
+    let secs = |t: Option<u64>| match (t, read.start_ns) {
+        (Some(t), Some(t0)) => serde_json::json!(t.saturating_sub(t0) as f64 * 1e-9),
+        _ => serde_json::Value::Null,
+    };
+    read.damage
+        .iter()
+        .map(|d| {
+            let mut v = serde_json::to_value(d).unwrap_or_default();
+            if let Some(o) = v.as_object_mut() {
+                o.insert("start_s".into(), secs(d.start_ns));
+                o.insert("end_s".into(), secs(d.end_ns));
+            }
+            v
+        })
+        .collect()
+}
+
+/// A log that is damaged, refused by a command that needs it whole (`rig` exits 5 on it).
+#[derive(Debug)]
+pub struct DamagedLog {
+    pub path: std::path::PathBuf,
+    /// The damage, one region a line.
+    pub damage: String,
+    /// Messages known lost, and whether an unknown number more were.
+    pub lost: (u64, bool),
+}
+
+impl std::fmt::Display for DamagedLog {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (n, more) = self.lost;
+        let lost = match (n, more) {
+            (0, false) => "no message is known lost, but the file is not what was written".to_string(),
+            (n, false) => format!("{n} messages could not be read"),
+            (0, true) => "an unknown number of messages could not be read".to_string(),
+            (n, true) => format!("at least {n} messages (and an unknown number more) could not be read"),
+        };
+        write!(f, "{} is damaged: {lost}:\n{}", self.path.display(), self.damage.trim_end())
+    }
+}
+
+impl std::error::Error for DamagedLog {}
+
+impl DamagedLog {
+    pub fn new(path: &Path, read: &ReadOutcome) -> Self {
+        Self { path: path.to_path_buf(), damage: read.describe(), lost: read.lost() }
+    }
+}
+
+/// Opens a log (an error for what is not an MCAP file).
+pub fn open_log(path: &Path) -> Result<LogReader<FileSource>> {
+    Ok(LogReader::open(path)?)
+}
+
+/// The scenario a rig log was made with; a clear error for an MCAP file that is no rig log.
+pub fn logged_scenario(log: &LogReader<FileSource>, path: &Path) -> Result<Scenario> {
+    let Some(run) = log.metadata().get(RUN_METADATA) else {
+        // A damaged log may have lost it: say so rather than call it foreign.
+        let read = log.messages().finish()?;
+        if read.state == LogState::Damaged {
+            return Err(DamagedLog::new(path, &read).into());
+        }
+        let topics: Vec<String> = log
+            .outline()
+            .summary
+            .as_ref()
+            .map(|s| s.channels.iter().map(|c| c.topic.clone()).collect())
+            .unwrap_or_default();
+        let has = if topics.is_empty() { String::new() } else { format!(" (its channels: {})", topics.join(", ")) };
+        bail!(
+            "{}: an MCAP file but not a rig log: no `{RUN_METADATA}` metadata{has}; or a rig log cut before its first chunk",
+            path.display()
+        );
+    };
+    Scenario::from_toml(
+        run.get("scenario").map(String::as_str).unwrap_or_default(),
+        &format!("{} (its scenario)", path.display()),
+    )
+    .or_else(|e| {
+        // Damaged metadata reads as a bad scenario: name the damage, the cause.
+        let read = log.messages().finish()?;
+        if read.state == LogState::Damaged {
+            return Err(DamagedLog::new(path, &read).into());
+        }
+        Err(e.into())
+    })
 }
 
 /// The metadata every log carries, besides the scenario: so a log explains itself.
@@ -78,7 +187,7 @@ pub fn end_metadata(end: &RunEnd) -> BTreeMap<String, String> {
 }
 
 fn feed(
-    log: &Log,
+    messages: impl Iterator<Item = Logged>,
     summary: &mut SummaryBuilder,
     timing: &mut TimingBuilder,
 ) -> Result<(Option<PlantState>, Option<String>)> {
@@ -87,7 +196,8 @@ fn feed(
     fn de<T: serde::de::DeserializeOwned>(m: &Logged) -> Result<T> {
         serde_json::from_slice(&m.data).with_context(|| format!("a `{}` message does not decode", m.topic))
     }
-    for m in &log.messages {
+    for m in messages {
+        let m = &m;
         match m.topic.trim_start_matches('/') {
             topic::PLANT_STATE => {
                 let s: PlantState = de(m)?;
@@ -172,26 +282,11 @@ fn feed(
     Ok((last_state, divergence))
 }
 
-/// A log's bytes; refuses what is not a regular file (a device such as /dev/full reads forever).
-fn read_log_file(path: &Path) -> Result<Vec<u8>> {
-    let meta = std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
-    if !meta.is_file() {
-        bail!("{} is not a regular file (a log is a run's run.mcap)", path.display());
-    }
-    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
-}
-
-/// The summary of a log.
+/// The summary of a log, from what could be read of it (see [`Report::partial`]).
 pub fn report(path: &Path) -> Result<Report> {
-    let bytes = read_log_file(path)?;
-    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let Some(run) = log.metadata.get(RUN_METADATA) else {
-        bail!("{}: no `{RUN_METADATA}` metadata: not a rig log, or cut before its first chunk", path.display());
-    };
-    let scenario = Scenario::from_toml(
-        run.get("scenario").map(String::as_str).unwrap_or_default(),
-        &format!("{} (its scenario)", path.display()),
-    )?;
+    let log = open_log(path)?;
+    let scenario = logged_scenario(&log, path)?;
+    let run = &log.metadata()[RUN_METADATA];
     let mode = run.get("mode").cloned().unwrap_or_else(|| "sim".into());
     let t = scenario.timing();
     let mut summary = SummaryBuilder::new(&scenario);
@@ -201,8 +296,10 @@ pub fn report(path: &Path) -> Result<Report> {
     if let Some(p) = t.position_period_ns {
         timing.set_period(Role::Position, p);
     }
-    let (last_state, divergence_event) = feed(&log, &mut summary, &mut timing)?;
-    let end = match log.metadata.get(END_METADATA) {
+    let mut messages = log.messages();
+    let (last_state, divergence_event) = feed(&mut messages, &mut summary, &mut timing)?;
+    let read = messages.finish()?;
+    let end = match log.metadata().get(END_METADATA) {
         Some(e) => RunEnd {
             end_ns: e.get("end_ns").and_then(|v| v.parse().ok()).unwrap_or(0),
             steps: e.get("steps").and_then(|v| v.parse().ok()).unwrap_or(0),
@@ -227,13 +324,13 @@ pub fn report(path: &Path) -> Result<Report> {
         s.timing = Some(timing.finish());
     }
     // `rig run --baseline`: each loop against the floor the log carries.
-    if let Some(meta) = log.metadata.get(crate::baseline::BASELINE_METADATA)
+    if let Some(meta) = log.metadata().get(crate::baseline::BASELINE_METADATA)
         && let Some(floors) = crate::baseline::floors_from_metadata(meta)
             .with_context(|| format!("{}: `{}`", path.display(), crate::baseline::BASELINE_METADATA))?
     {
         s.baseline = s.timing.as_ref().map(|t| rig_metrics::baseline::compare(&floors, t));
     }
-    Ok(Report { summary: s, finished: log.finished, cut_short: log.cut_short })
+    Ok(Report { summary: s, finished: log.finished(), read })
 }
 
 /// The pitch surface slope `a` of the scenario's inner law (for the phase portrait's sliding line).
@@ -253,102 +350,184 @@ pub fn pitch_slope(s: &Scenario) -> Option<f64> {
 
 /// Draws the report's plots next to the log; returns the files.
 pub fn plots(path: &Path) -> Result<Vec<std::path::PathBuf>> {
-    let bytes = read_log_file(path)?;
-    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let log = open_log(path)?;
     let slope = log
-        .metadata
+        .metadata()
         .get(RUN_METADATA)
         .and_then(|m| m.get("scenario"))
         .and_then(|t| Scenario::from_toml(t, "log").ok())
         .as_ref()
         .and_then(pitch_slope);
+    let mut messages = log.messages();
+    let data = crate::plots::PlotData::from_messages(&mut messages)?;
+    // Damage is the report's to tell; the plots show what could be read.
+    messages.finish()?;
     let dir = path.parent().unwrap_or(Path::new("."));
-    crate::plots::draw(&log, dir, slope).with_context(|| format!("cannot draw the plots into {}", dir.display()))
+    crate::plots::draw(&data, dir, slope).with_context(|| format!("cannot draw the plots into {}", dir.display()))
 }
 
-/// Rewrites the readable part of a (killed recorder's) log as a complete, indexed file.
-/// Returns the number of messages written.
-pub fn recover(input: &Path, output: &Path) -> Result<usize> {
-    let bytes = read_log_file(input)?;
-    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
-    let mut note = BTreeMap::new();
-    note.insert("from".into(), input.display().to_string());
-    note.insert("was_finished".into(), log.finished.to_string());
-    note.insert("cut_short".into(), log.cut_short.clone().unwrap_or_default());
-    write_log(&log, output, concat!("rig ", env!("CARGO_PKG_VERSION"), " (recovered)"), &[("rig.recovered", note)])?;
-    Ok(log.messages.len())
+/// What `rig recover` wrote.
+#[derive(Debug)]
+pub struct Recovered {
+    pub messages: u64,
+    pub read: ReadOutcome,
+}
+
+impl Recovered {
+    /// Something of the input is not in the output (messages or metadata), or might not be.
+    pub fn dropped(&self) -> bool {
+        self.read.damage.iter().any(|d| d.drops_data())
+    }
+}
+
+/// Rewrites the readable part of a log (a killed recorder's, or a damaged one: its damaged
+/// chunks are skipped) as a complete, indexed file. The output appears whole or not at all.
+pub fn recover(input: &Path, output: &Path) -> Result<Recovered> {
+    let log = open_log(input)?;
+    let was_finished = log.finished();
+    let read = write_log(&log, output, concat!("rig ", env!("CARGO_PKG_VERSION"), " (recovered)"), |read| {
+        let mut note = BTreeMap::new();
+        note.insert("from".into(), input.display().to_string());
+        note.insert("was_finished".into(), was_finished.to_string());
+        note.insert("state".into(), format!("{:?}", read.state).to_lowercase());
+        note.insert("damage".into(), read.describe());
+        vec![("rig.recovered".to_string(), note)]
+    })?;
+    Ok(Recovered { messages: read.messages, read })
 }
 
 /// Adds the metadata record `name` to a finished log (replacing one of that name): the log is
 /// rewritten whole into a file beside it, which then replaces it, so no reader sees half a file.
-/// An unfinished log (a killed recorder's) is left as it is: `rig recover` it first.
+/// An unfinished log (a killed recorder's) is left as it is (`rig recover` it first); so is a
+/// damaged one.
 pub fn add_metadata(path: &Path, name: &str, entries: BTreeMap<String, String>) -> Result<()> {
-    let bytes = read_log_file(path)?;
-    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    if !log.finished || log.cut_short.is_some() {
+    let log = open_log(path)?;
+    if !log.finished() {
         bail!(
             "{} was not finished (was the recorder killed?): left as it is, without `{name}` (`rig recover` writes it complete)",
             path.display()
         );
     }
+    if !log.outline().damage.is_empty() {
+        let text: String = log.outline().damage.iter().map(|d| format!("  {}\n", d.describe(None))).collect();
+        return Err(DamagedLog { path: path.to_path_buf(), damage: text, lost: (0, true) }.into());
+    }
     let part = path.with_extension("mcap.part");
-    if let Err(e) = write_log(&log, &part, concat!("rig ", env!("CARGO_PKG_VERSION")), &[(name, entries)]) {
+    let read =
+        write_log(&log, &part, concat!("rig ", env!("CARGO_PKG_VERSION")), |_| vec![(name.to_string(), entries)])?;
+    if read.state == LogState::Damaged {
         let _ = std::fs::remove_file(&part);
-        return Err(e);
+        return Err(DamagedLog::new(path, &read).into());
     }
     std::fs::rename(&part, path).with_context(|| format!("cannot replace {}", path.display()))
 }
 
-/// Writes `log` whole to `output`: its channels, messages and metadata, then the `extra` records
-/// (which replace the log's records of the same name).
-fn write_log(log: &Log, output: &Path, library: &str, extra: &[(&str, BTreeMap<String, String>)]) -> Result<()> {
-    let file = std::fs::File::create(output).with_context(|| format!("cannot create {}", output.display()))?;
+/// A temporary name beside `output`, for a file that appears whole or not at all.
+fn part_path(output: &Path) -> std::path::PathBuf {
+    let name = output.file_name().map_or_else(|| "log".into(), |n| n.to_string_lossy().into_owned());
+    output.with_file_name(format!(".{name}.{}.part", std::process::id()))
+}
+
+/// Writes what can be read of `log` to `output`: its channels, messages and metadata, then the
+/// records `extra` makes from how the read went (they replace the log's records of the same
+/// name). Written beside `output` first and renamed once complete and synced: a full disk or a
+/// failure leaves no partial output.
+fn write_log(
+    log: &LogReader<FileSource>,
+    output: &Path,
+    library: &str,
+    extra: impl FnOnce(&ReadOutcome) -> Vec<(String, BTreeMap<String, String>)>,
+) -> Result<ReadOutcome> {
+    let part = part_path(output);
+    let written = write_log_to(log, &part, library, extra).and_then(|read| {
+        std::fs::rename(&part, output)
+            .with_context(|| format!("cannot rename {} to {}", part.display(), output.display()))?;
+        Ok(read)
+    });
+    if written.is_err() {
+        let _ = std::fs::remove_file(&part);
+    }
+    written.with_context(|| format!("{} was not written", output.display()))
+}
+
+fn write_log_to(
+    log: &LogReader<FileSource>,
+    part: &Path,
+    library: &str,
+    extra: impl FnOnce(&ReadOutcome) -> Vec<(String, BTreeMap<String, String>)>,
+) -> Result<ReadOutcome> {
+    let cannot = || format!("cannot write {}", part.display());
+    let file = std::fs::File::create(part).with_context(|| format!("cannot create {}", part.display()))?;
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .library(library)
         .create(std::io::BufWriter::new(file))
-        .with_context(|| format!("cannot write {}", output.display()))?;
-    let mut ids = BTreeMap::new();
-    for c in &log.channels {
-        let schema =
-            if c.schema_name.is_empty() { 0 } else { w.add_schema(&c.schema_name, &c.schema_encoding, &c.schema)? };
-        ids.insert(c.topic.clone(), w.add_channel(schema, &c.topic, &c.message_encoding, &BTreeMap::new())?);
+        .with_context(cannot)?;
+    let mut ids: BTreeMap<String, u16> = BTreeMap::new();
+    let mut messages = log.messages();
+    while let Some(m) = messages.next() {
+        let id = match ids.get(&m.topic) {
+            Some(id) => *id,
+            None => {
+                let c = messages.channel(&m.topic).cloned().unwrap_or_else(|| rig_recorder::read::ChannelInfo {
+                    topic: m.topic.clone(),
+                    message_encoding: "json".into(),
+                    schema_name: String::new(),
+                    schema_encoding: String::new(),
+                    schema: vec![],
+                });
+                let schema = if c.schema_name.is_empty() {
+                    0
+                } else {
+                    w.add_schema(&c.schema_name, &c.schema_encoding, &c.schema).with_context(cannot)?
+                };
+                let id = w.add_channel(schema, &c.topic, &c.message_encoding, &BTreeMap::new()).with_context(cannot)?;
+                ids.insert(m.topic.clone(), id);
+                id
+            }
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+        };
+        w.write_to_known_channel(&header, &m.data).with_context(cannot)?;
     }
-    for m in &log.messages {
-        w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: ids[&m.topic],
-                sequence: m.sequence,
-                log_time: m.log_time,
-                publish_time: m.publish_time,
-            },
-            &m.data,
-        )?;
-    }
-    for (name, meta) in &log.metadata {
+    let read = messages.finish()?;
+    let extra = extra(&read);
+    for (name, meta) in log.metadata() {
         if !extra.iter().any(|(n, _)| n == name) {
-            w.write_metadata(&mcap::records::Metadata { name: name.clone(), metadata: meta.clone() })?;
+            w.write_metadata(&mcap::records::Metadata { name: name.clone(), metadata: meta.clone() })
+                .with_context(cannot)?;
         }
     }
     for (name, meta) in extra {
-        w.write_metadata(&mcap::records::Metadata { name: name.to_string(), metadata: meta.clone() })?;
+        w.write_metadata(&mcap::records::Metadata { name, metadata: meta }).with_context(cannot)?;
     }
-    w.finish().with_context(|| format!("cannot finish {}", output.display()))?;
-    Ok(())
+    w.finish().with_context(cannot)?;
+    let file = w.into_inner().into_inner().map_err(|e| e.into_error()).with_context(cannot)?;
+    file.sync_all().with_context(cannot)?;
+    Ok(read)
 }
 
 /// `rig report --compare`: runs side by side in one table (Markdown) and overlaid plots, written
 /// into `out`. Returns the table.
-pub fn compare(logs: &[std::path::PathBuf], out: &Path) -> Result<String> {
+/// A damaged log is refused ([`DamagedLog`]) unless `allow_partial`, and then named partial.
+pub fn compare(logs: &[std::path::PathBuf], out: &Path, allow_partial: bool) -> Result<String> {
     use std::fmt::Write as _;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut reports = vec![];
     let mut names = vec![];
     for l in logs {
         let r = report(l)?;
+        if r.partial() && !allow_partial {
+            return Err(DamagedLog::new(l, &r.read).into());
+        }
         names.push(format!(
-            "{} ({})",
+            "{}{} ({})",
             r.summary.scenario,
+            if r.partial() { ", PARTIAL" } else { "" },
             l.parent()
                 .and_then(|p| p.file_name())
                 .map_or_else(|| l.display().to_string(), |f| f.to_string_lossy().into_owned())
@@ -398,14 +577,49 @@ pub fn compare(logs: &[std::path::PathBuf], out: &Path) -> Result<String> {
     // Overlaid plots: x position and the pitch error of every run.
     let mut series = vec![];
     for (l, name) in logs.iter().zip(&names) {
-        let bytes = read_log_file(l)?;
-        let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", l.display()))?;
-        let states: Vec<PlantState> = log.decode(topic::PLANT_STATE).map_err(|e| anyhow::anyhow!(e))?;
-        let att: Vec<AttitudeInternals> = log.decode(topic::ATTITUDE_INTERNALS).map_err(|e| anyhow::anyhow!(e))?;
+        let (states, att) = compare_series(l)?;
         series.push((name.clone(), states, att));
     }
     crate::plots::compare(&series, out)?;
     Ok(t)
+}
+
+/// The states and attitude internals of a log, for the overlaid plots.
+fn compare_series(path: &Path) -> Result<(Vec<PlantState>, Vec<AttitudeInternals>)> {
+    let log = open_log(path)?;
+    let (mut states, mut att) = (vec![], vec![]);
+    let mut messages = log.messages();
+    for m in &mut messages {
+        let de =
+            |e: serde_json::Error| anyhow::anyhow!("{}: a `{}` message does not decode: {e}", path.display(), m.topic);
+        match m.topic.trim_start_matches('/') {
+            topic::PLANT_STATE => states.push(serde_json::from_slice(&m.data).map_err(de)?),
+            topic::ATTITUDE_INTERNALS => att.push(serde_json::from_slice(&m.data).map_err(de)?),
+            _ => {}
+        }
+    }
+    messages.finish()?;
+    Ok((states, att))
+}
+
+/// The whole of a rig log that must not be damaged (timing replay): its scenario and messages.
+pub fn read_undamaged(path: &Path) -> Result<(Scenario, rig_recorder::read::Log)> {
+    let log = open_log(path)?;
+    let scenario = logged_scenario(&log, path)?;
+    let mut stream = log.messages();
+    let messages: Vec<Logged> = stream.by_ref().collect();
+    let read = stream.finish()?;
+    if read.state == LogState::Damaged {
+        return Err(DamagedLog::new(path, &read).into());
+    }
+    let whole = rig_recorder::read::Log {
+        messages,
+        channels: vec![],
+        metadata: log.metadata().clone(),
+        finished: log.finished(),
+        outcome: read,
+    };
+    Ok((scenario, whole))
 }
 
 /// Timing replay: the schedule a recorded run actually had. Every command becomes an attitude
@@ -415,13 +629,7 @@ pub fn compare(logs: &[std::path::PathBuf], out: &Path) -> Result<String> {
 /// releases come first within a step, as in the periodic schedule.
 pub fn recorded_schedule(path: &Path) -> Result<(Scenario, rig_sim::schedule::RecordedSchedule)> {
     use rig_sim::schedule::{LoopId, RecordedSchedule, Release};
-    let bytes = read_log_file(path)?;
-    let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let run = log.metadata.get(RUN_METADATA).ok_or_else(|| anyhow::anyhow!("{}: not a rig log", path.display()))?;
-    let scenario = Scenario::from_toml(
-        run.get("scenario").map(String::as_str).unwrap_or_default(),
-        &format!("{} (its scenario)", path.display()),
-    )?;
+    let (scenario, log) = read_undamaged(path)?;
     let step_ns = scenario.timing().step_ns;
     let err = |e: String| anyhow::anyhow!("{}: {e}", path.display());
     let states: Vec<PlantState> = log.decode(topic::PLANT_STATE).map_err(err)?;

@@ -11,6 +11,7 @@
 
 pub mod encode;
 pub mod live;
+pub mod mcap_read;
 pub mod read;
 
 use std::collections::BTreeMap;
@@ -299,14 +300,18 @@ impl<W: Write> MessageSink for McapSink<W> {
     }
 }
 
-/// Reads back the messages of one topic from an MCAP file's bytes, decoded.
+/// Reads back the messages of one topic from an MCAP file's bytes, decoded; a damaged log is an
+/// error (an unfinished one is read up to where it ends).
 pub fn read_topic<T: serde::de::DeserializeOwned>(mcap_bytes: &[u8], topic: &str) -> Result<Vec<T>, String> {
+    let reader = read::LogReader::from_source(mcap_bytes, "the log").map_err(|e| e.to_string())?;
+    let mut stream = reader.messages();
     let mut out = vec![];
-    for m in mcap::MessageStream::new(mcap_bytes).map_err(|e| e.to_string())? {
-        let m = m.map_err(|e| e.to_string())?;
-        if read::same_topic(&m.channel.topic, topic) {
-            out.push(serde_json::from_slice(&m.data).map_err(|e| e.to_string())?);
-        }
+    for m in stream.by_ref().filter(|m| read::same_topic(&m.topic, topic)) {
+        out.push(serde_json::from_slice(&m.data).map_err(|e| format!("a `{topic}` message does not decode: {e}"))?);
+    }
+    let outcome = stream.finish().map_err(|e| e.to_string())?;
+    if outcome.state == read::LogState::Damaged {
+        return Err(format!("the log is damaged:\n{}", outcome.describe()));
     }
     Ok(out)
 }

@@ -1,0 +1,223 @@
+//! The reader on logs made in memory and then damaged: never a panic, never a silent wrong answer.
+
+use std::collections::BTreeMap;
+
+use rig_contract::msg::{Header, PlantState};
+use rig_contract::sink::MessageSink;
+
+use super::*;
+use crate::{McapSink, TimeBase};
+
+const START: u64 = 1_700_000_000_000_000_000;
+
+/// A finished log: metadata, `chunks` chunks of `per_chunk` states (3 messages each), metadata.
+fn sample(chunks: u64, per_chunk: u64) -> Vec<u8> {
+    let mut buf = Vec::new();
+    {
+        let mut sink = McapSink::new(&mut buf, TimeBase::Sim { start_utc_ns: START }).unwrap();
+        sink.metadata("rig.run", BTreeMap::from([("scenario".to_string(), "name = \"x\"".to_string())])).unwrap();
+        for c in 0..chunks {
+            for i in 0..per_chunk {
+                let seq = c * per_chunk + i;
+                let header = Header { seq, sim_time_ns: seq * 1_000_000, mono_time_ns: 0 };
+                sink.plant_state(&PlantState { header, position_m: [seq as f64, 0.5, -1.0], ..Default::default() });
+            }
+            sink.flush().unwrap();
+        }
+        sink.metadata("rig.end", BTreeMap::from([("steps".to_string(), "7".to_string())])).unwrap();
+        sink.finish().unwrap();
+    }
+    buf
+}
+
+fn open(bytes: &[u8]) -> Result<LogReader<&[u8]>, ReadError> {
+    LogReader::from_source(bytes, "test.mcap")
+}
+
+fn read_all(bytes: &[u8]) -> (Vec<Logged>, ReadOutcome) {
+    let r = open(bytes).unwrap();
+    let mut s = r.messages();
+    let msgs: Vec<Logged> = s.by_ref().collect();
+    (msgs, s.finish().unwrap())
+}
+
+/// `(offset, length)` of each chunk record, from the clean file's summary.
+fn chunk_spans(bytes: &[u8]) -> Vec<(u64, u64)> {
+    let r = open(bytes).unwrap();
+    r.outline().summary.as_ref().unwrap().chunks.iter().map(|c| (c.chunk_offset, c.chunk_length)).collect()
+}
+
+fn same(a: &[Logged], b: &[Logged]) -> bool {
+    a.len() == b.len()
+        && a.iter().zip(b).all(|(x, y)| x.topic == y.topic && x.log_time == y.log_time && x.data == y.data)
+}
+
+#[test]
+fn a_clean_log_reads_whole_and_agrees_with_the_mcap_crate() {
+    let bytes = sample(5, 40);
+    let (msgs, out) = read_all(&bytes);
+    assert_eq!(out.state, LogState::Finished, "{}", out.describe());
+    assert_eq!((msgs.len(), out.messages), (600, 600));
+    let theirs: Vec<_> = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).collect();
+    assert_eq!(theirs.len(), msgs.len());
+    for (a, b) in msgs.iter().zip(&theirs) {
+        assert_eq!(
+            (a.topic.as_str(), a.log_time, a.sequence, &a.data[..]),
+            (b.channel.topic.as_str(), b.log_time, b.sequence, &b.data[..])
+        );
+    }
+    let r = open(&bytes).unwrap();
+    assert_eq!(r.metadata()["rig.end"]["steps"], "7");
+    assert!(r.metadata()["rig.run"]["scenario"].contains("name"));
+    assert_eq!(chunk_spans(&bytes).len(), 5);
+}
+
+#[test]
+fn a_log_cut_at_a_chunk_boundary_is_unfinished_not_damaged() {
+    let bytes = sample(5, 40);
+    let spans = chunk_spans(&bytes);
+    // The writer puts each chunk's message indexes after it: cut just before the third chunk.
+    let cut = spans[2].0 as usize;
+    let (msgs, out) = read_all(&bytes[..cut]);
+    assert_eq!(out.state, LogState::Unfinished, "{}", out.describe());
+    assert_eq!(msgs.len(), 240);
+    assert!(!open(&bytes[..cut]).unwrap().finished());
+    // Still has its start metadata.
+    assert!(open(&bytes[..cut]).unwrap().metadata().contains_key("rig.run"));
+}
+
+#[test]
+fn a_flipped_bit_in_a_chunk_names_the_chunk_its_span_and_its_messages_and_reading_goes_on() {
+    let bytes = sample(5, 40);
+    let (offset, len) = chunk_spans(&bytes)[2];
+    let mut bad = bytes.clone();
+    bad[(offset + len / 2) as usize] ^= 0x10;
+    let (msgs, out) = read_all(&bad);
+    assert_eq!(out.state, LogState::Damaged);
+    assert_eq!(out.damage.len(), 1, "{}", out.describe());
+    let d = &out.damage[0];
+    assert_eq!((d.chunk, d.offset, d.messages_lost), (Some(2), offset, Some(120)), "{d:?}");
+    assert_eq!((d.start_ns, d.end_ns), (Some(START + 80_000_000), Some(START + 119_000_000)));
+    assert_eq!(msgs.len(), 480);
+    let text = d.describe(out.start_ns);
+    assert!(
+        text.contains("chunk 2") && text.contains("0.080 s to 0.119 s") && text.contains("120 messages lost"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_chunk_length_beyond_the_file_or_huge_is_damage_and_the_next_chunk_is_found() {
+    let bytes = sample(4, 30);
+    let (offset, _) = chunk_spans(&bytes)[1];
+    for len in [u64::MAX, 1 << 62, bytes.len() as u64, 300 << 20] {
+        let mut bad = bytes.clone();
+        bad[offset as usize + 1..offset as usize + 9].copy_from_slice(&len.to_le_bytes());
+        let (msgs, out) = read_all(&bad);
+        assert_eq!(out.state, LogState::Damaged, "{len}");
+        assert_eq!(msgs.len(), 270, "{len}: {}", out.describe());
+        assert_eq!(out.lost(), (90, false), "{len}: {}", out.describe());
+        assert!(out.damage.iter().any(|d| d.chunk == Some(1)), "{len}: {}", out.describe());
+    }
+}
+
+#[test]
+fn bytes_9_to_17_overwritten_lose_no_message() {
+    let bytes = sample(3, 20);
+    let mut bad = bytes.clone();
+    bad[9..17].fill(0xff);
+    let (msgs, out) = read_all(&bad);
+    assert_eq!(out.state, LogState::Damaged);
+    assert_eq!(msgs.len(), 180, "{}", out.describe());
+}
+
+#[test]
+fn what_is_not_mcap_is_an_error_saying_what_it_is() {
+    let png = b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR".to_vec();
+    let random: Vec<u8> = (0..4096u32).map(|i| (i.wrapping_mul(2654435761) >> 13) as u8).collect();
+    for (bytes, says) in [
+        (vec![], "empty"),
+        (b"hello, this is text\n".to_vec(), "text"),
+        (png, "PNG"),
+        (random, "MCAP magic"),
+        (MAGIC[..5].to_vec(), "cut within the MCAP magic"),
+    ] {
+        let e = open(&bytes).err().expect("an error");
+        assert!(matches!(e, ReadError::NotMcap { .. }) && e.to_string().contains(says), "{e}");
+    }
+}
+
+#[test]
+fn a_file_cut_inside_its_summary_or_footer_is_damaged_but_loses_no_message() {
+    let bytes = sample(3, 20);
+    for keep in [bytes.len() - 1, bytes.len() - 8, bytes.len() - 30, bytes.len() - 60] {
+        let (msgs, out) = read_all(&bytes[..keep]);
+        assert_eq!(out.state, LogState::Damaged, "{keep}");
+        assert_eq!(msgs.len(), 180, "{keep}");
+        assert_eq!(out.lost(), (0, false), "{keep}: {}", out.describe());
+    }
+}
+
+/// A small deterministic generator (no dependency).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 >> 33
+    }
+    fn below(&mut self, n: u64) -> u64 {
+        self.next() % n.max(1)
+    }
+}
+
+/// Thousands of random damages: no panic, and whenever the reader says the log is not damaged,
+/// what it read is exactly the original (all of it, or a prefix of whole chunks when unfinished).
+#[test]
+fn random_damage_never_panics_and_never_reads_wrong_silently() {
+    let bytes = sample(4, 25);
+    let (clean, _) = read_all(&bytes);
+    let clean_meta = open(&bytes).unwrap().metadata().clone();
+    let mut rng = Lcg(12);
+    for case in 0..3000 {
+        let mut bad = bytes.clone();
+        match case % 5 {
+            0 => {
+                let i = rng.below(bad.len() as u64) as usize;
+                bad[i] ^= 1 << rng.below(8);
+            }
+            1 => {
+                for _ in 0..1 + rng.below(10) {
+                    let i = rng.below(bad.len() as u64) as usize;
+                    bad[i] = rng.next() as u8;
+                }
+            }
+            2 => bad.truncate(rng.below(bad.len() as u64) as usize),
+            3 => {
+                // A length field: 8 bytes of 0xff or a huge value somewhere.
+                let i = rng.below(bad.len() as u64 - 8) as usize;
+                let v = [u64::MAX, 1 << 62, 1 << 40, bad.len() as u64][rng.below(4) as usize];
+                bad[i..i + 8].copy_from_slice(&v.to_le_bytes());
+            }
+            _ => {
+                let i = rng.below(bad.len() as u64) as usize;
+                let n = rng.below(200) as usize;
+                bad.splice(i..i, std::iter::repeat_n(rng.next() as u8, n));
+            }
+        }
+        let Ok(r) = open(&bad) else { continue };
+        let mut s = r.messages();
+        let msgs: Vec<Logged> = s.by_ref().collect();
+        let out = s.finish().unwrap();
+        match out.state {
+            LogState::Finished => {
+                assert!(same(&msgs, &clean), "case {case}: finished but read differently");
+                assert_eq!(r.metadata(), &clean_meta, "case {case}");
+            }
+            LogState::Unfinished => {
+                assert!(same(&msgs, &clean[..msgs.len()]), "case {case}: unfinished but not a prefix");
+                assert!(msgs.len() % 75 == 0, "case {case}: {} messages is not whole chunks", msgs.len());
+            }
+            LogState::Damaged => assert!(!out.damage.is_empty()),
+        }
+    }
+}
