@@ -238,13 +238,13 @@ pub fn draw(data: &PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec
     };
     // Scenario events ([[events]]) as vertical lines on the time plots.
     let ev = if marks.is_empty() { "" } else { " (grey: scenario events)" };
-    let position = tracking(&["x", "y", "z"], &states, |s| s.position_m, &refs, |r| (t(&r.header), r.position_m));
+    let position = tracking(&["x", "y", "z"], states, |s| s.position_m, refs, |r| (t(&r.header), r.position_m));
     let title = format!("Position vs reference{ev}");
-    line_chart_marked(&out("position.png"), &title, "t (s)", "m", &position, &[], &[], &marks)?;
+    line_chart_marked(&out("position.png"), &title, "t (s)", "m", &position, &[], &[], marks)?;
     let attitude =
-        tracking(&["roll", "pitch", "yaw"], &states, |s| s.euler_rad, &sps, |s| (t(&s.header), s.euler_ref_rad));
+        tracking(&["roll", "pitch", "yaw"], states, |s| s.euler_rad, sps, |s| (t(&s.header), s.euler_ref_rad));
     let title = format!("Euler angles vs references{ev}");
-    line_chart_marked(&out("attitude.png"), &title, "t (s)", "rad", &attitude, &[], &[], &marks)?;
+    line_chart_marked(&out("attitude.png"), &title, "t (s)", "rad", &attitude, &[], &[], marks)?;
     // `[sensors]`: the estimator's error against the truth, paired by the state's sequence number.
     if !estimates.is_empty() {
         let truth: std::collections::HashMap<u64, &PlantState> = states.iter().map(|s| (s.header.seq, s)).collect();
@@ -264,10 +264,10 @@ pub fn draw(data: &PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec
             1e3 * rig_contract::angle::wrap(e.euler_rad[i] - s.euler_rad[i])
         });
         let title = format!("Attitude estimate minus truth{ev}");
-        line_chart_marked(&out("estimation_attitude.png"), &title, "t (s)", "mrad", &att, &[], &[], &marks)?;
+        line_chart_marked(&out("estimation_attitude.png"), &title, "t (s)", "mrad", &att, &[], &[], marks)?;
         let pos = error(["x", "y", "z"], &|e, s, i| 1e3 * (e.position_m[i] - s.position_m[i]));
         let title = format!("Position estimate minus truth{ev}");
-        line_chart_marked(&out("estimation_position.png"), &title, "t (s)", "mm", &pos, &[], &[], &marks)?;
+        line_chart_marked(&out("estimation_position.png"), &title, "t (s)", "mm", &pos, &[], &[], marks)?;
     }
     if cmds.iter().any(|c| c.rotor_rpm.iter().any(|r| *r != 0.0)) {
         let lines: Vec<Line> = (0..4)
@@ -302,7 +302,7 @@ pub fn draw(data: &PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec
             &lines,
             &shade,
             &[0.0, 7000.0],
-            &marks,
+            marks,
         )?;
     }
     if !att.is_empty() {

@@ -759,15 +759,28 @@ impl<'r, S: Source> Messages<'r, S> {
         self.reader.outline.summary.as_ref().map(|s| s.chunks[*i].clone())
     }
 
+    /// Closes the chunk an unfinished file ends with: the indexes that made it to the file
+    /// (some channels' may be missing) against what it held.
+    fn close_last_chunk(&mut self) {
+        if !self.reader.outline.finished
+            && let Some(c) = &mut self.last_chunk
+            && let Some(read) = &c.read
+        {
+            c.indexed.retain(|ch, n| read.get(ch) != Some(n));
+            if c.indexed.is_empty() {
+                self.last_chunk = None;
+            }
+        }
+        self.close_chunk();
+    }
+
     /// Closes the last chunk: its indexes against what it held.
     fn close_chunk(&mut self) {
         let Some(c) = self.last_chunk.take() else { return };
         let listed: u64 = c.indexed.values().sum();
         match (&c.read, c.damage) {
-            (None, Some(d)) => {
-                if self.damage[d].messages_lost.is_none() && !c.indexed.is_empty() {
-                    self.damage[d].messages_lost = Some(listed);
-                }
+            (None, Some(d)) if self.damage[d].messages_lost.is_none() && !c.indexed.is_empty() => {
+                self.damage[d].messages_lost = Some(listed);
             }
             (Some(read), _) if !c.indexed.is_empty() && *read != c.indexed => {
                 let held: u64 = read.values().sum();
@@ -874,7 +887,10 @@ impl<'r, S: Source> Messages<'r, S> {
         let src = &reader.src;
         let step = self.walk.next(src)?;
         match step {
-            Step::End => return Ok(false),
+            Step::End => {
+                self.close_last_chunk();
+                return Ok(false);
+            }
             Step::Garbage { from, to, why } => {
                 self.close_chunk();
                 self.hash_to(to)?;
@@ -882,12 +898,13 @@ impl<'r, S: Source> Messages<'r, S> {
                 self.push_damage(d, true);
             }
             Step::Cut { offset, head } => {
-                self.close_chunk();
                 // A killed recorder can leave the message indexes after its last whole chunk cut
                 // short: they hold no message, so the log is merely unfinished.
                 if head.is_some_and(|h| h.opcode == op::MESSAGE_INDEX) && !reader.outline.finished {
+                    self.close_last_chunk();
                     return Ok(false);
                 }
+                self.close_chunk();
                 let size = self.walk.end;
                 let mut d = match head {
                     Some(h) => Damage::new(

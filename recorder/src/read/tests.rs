@@ -215,7 +215,7 @@ fn random_damage_never_panics_and_never_reads_wrong_silently() {
             }
             LogState::Unfinished => {
                 assert!(same(&msgs, &clean[..msgs.len()]), "case {case}: unfinished but not a prefix");
-                assert!(msgs.len() % 75 == 0, "case {case}: {} messages is not whole chunks", msgs.len());
+                assert!(msgs.len().is_multiple_of(75), "case {case}: {} messages is not whole chunks", msgs.len());
             }
             LogState::Damaged => assert!(!out.damage.is_empty()),
         }
