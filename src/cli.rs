@@ -157,8 +157,7 @@ fn report_log(
         );
     }
     if let Some(json) = json {
-        std::fs::write(json, serde_json::to_string_pretty(&r.to_json()?)? + "\n")
-            .with_context(|| format!("cannot write {}", json.display()))?;
+        std::fs::write(json, r.to_json()? + "\n").with_context(|| format!("cannot write {}", json.display()))?;
     }
     print_plots(&log);
     Ok(ExitCode::SUCCESS)

@@ -34,16 +34,18 @@ impl Report {
         self.read.state == LogState::Damaged
     }
 
-    /// The summary as JSON; a partial report also says `partial: true` and lists the damage.
-    pub fn to_json(&self) -> Result<serde_json::Value> {
+    /// The summary as JSON text (fields in `summary.json`'s order); a partial report also says
+    /// `partial: true` and lists the damage.
+    pub fn to_json(&self) -> Result<String> {
+        if !self.partial() {
+            return Ok(serde_json::to_string_pretty(&self.summary)?);
+        }
         let mut v = serde_json::to_value(&self.summary)?;
-        if self.partial()
-            && let Some(o) = v.as_object_mut()
-        {
+        if let Some(o) = v.as_object_mut() {
             o.insert("partial".into(), true.into());
             o.insert("damage".into(), damage_json(&self.read));
         }
-        Ok(v)
+        Ok(serde_json::to_string_pretty(&v)?)
     }
 }
 
