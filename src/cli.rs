@@ -87,6 +87,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Baseline(a) => {
             let scenario = load(a.scenario.as_deref())?;
+            seconds_arg("--seconds (seconds per part)", a.seconds, MAX_BASELINE_SECONDS)?;
             let about = rig_processes::baseline::estimated_seconds(&scenario, a.seconds);
             eprintln!("rig baseline: {} s per part, about {about:.0} s in all", a.seconds);
             let b = rig_processes::baseline::measure(&scenario, a.seconds)?.baseline;
@@ -102,13 +103,45 @@ fn run(cli: Cli) -> Result<ExitCode> {
             print!("{}", rig_processes::doctor::report());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Check { scenarios } => {
-            for path in &scenarios {
-                load(Some(path))?;
+        Command::Check { scenarios } => Ok(check_files(&scenarios)),
+    }
+}
+
+/// `rig check`: every file checked and reported (an error does not hide the files after it);
+/// exit 2 when any fails. Settings that depend on this machine (a core it does not have) are
+/// warnings, the same a run gives.
+fn check_files(paths: &[PathBuf]) -> ExitCode {
+    let mut failed = 0;
+    for path in paths {
+        match load(Some(path)) {
+            Ok(s) => {
+                for w in rig_runtime::placement::core_warnings(&s, rig_runtime::rt::online_cores()) {
+                    eprintln!("rig: warning: {}: {w}", path.display());
+                }
+                if let Err(e) = rig_processes::noise::check_cores(&s.noise.cpu, rig_processes::noise::online_cores()) {
+                    eprintln!(
+                        "rig: warning: {}: {e} (a realtime run with this noise stops before it starts)",
+                        path.display()
+                    );
+                }
+                if let Some(Err(e)) = s.remote.as_ref().map(rig_processes::bridge::check_listen) {
+                    eprintln!("rig: {}: {e:#}", path.display());
+                    failed += 1;
+                    continue;
+                }
                 println!("{}: ok", path.display());
             }
-            Ok(ExitCode::SUCCESS)
+            Err(e) => {
+                eprintln!("rig: {e:#}");
+                failed += 1;
+            }
         }
+    }
+    if failed > 0 {
+        eprintln!("rig: {failed} of {} files failed the check", paths.len());
+        ExitCode::from(2)
+    } else {
+        ExitCode::SUCCESS
     }
 }
 
@@ -155,7 +188,11 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
     // Overrides are validated like the file.
     let origin = args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
     let scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with command-line overrides)"))?;
-    let out_dir = args.out.clone().unwrap_or_else(|| default_run_dir(&scenario.name));
+    if args.baseline {
+        seconds_arg("--baseline-seconds (seconds per part)", args.baseline_seconds, MAX_BASELINE_SECONDS)?;
+    }
+    seconds_arg("--external-timeout", args.external_timeout, MAX_EXTERNAL_TIMEOUT_S)?;
+    let out_dir = run_folder(args.out.as_deref(), args.force, &scenario.name)?;
     let req = RunRequest {
         scenario,
         out_dir,
@@ -185,6 +222,19 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
     println!("run folder: {}", report.out_dir.display());
     let code = report.exit_code();
     Ok(ExitCode::from(if verdicts_failed && matches!(code, 0 | 1) { VERDICT_FAILED } else { code }))
+}
+
+/// The longest part of a baseline block, s (`--seconds`, `--baseline-seconds`): an hour.
+const MAX_BASELINE_SECONDS: f64 = 3600.0;
+/// The longest wait for external processes (`--external-timeout`), s: a day.
+const MAX_EXTERNAL_TIMEOUT_S: f64 = 86_400.0;
+
+/// A number of seconds from the command line: finite, > 0 and at most `max`.
+fn seconds_arg(flag: &str, x: f64, max: f64) -> Result<f64> {
+    if !(x.is_finite() && x > 0.0 && x <= max) {
+        anyhow::bail!("{flag}: must be > 0 and at most {max} s (got {x})");
+    }
+    Ok(x)
 }
 
 /// Exit status of a run whose verdicts did not all hold.
@@ -244,38 +294,19 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         eprintln!("rig: note: {note}");
     }
     check_plugins(&scenario, &scenario.name.clone())?;
-    let out_dir = args.out.clone().unwrap_or_else(|| default_run_dir(&scenario.name));
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create the run folder {}", out_dir.display()))?;
+    let out_dir = run_folder(args.out.as_deref(), args.force, &scenario.name)?;
     let json_path = args.json.clone().unwrap_or_else(|| out_dir.join("summary.json"));
 
     let started = Instant::now();
     let mut builder = SummaryBuilder::new(&scenario);
+    let schedule = replay.as_ref().map(|r| r.1.clone());
     let (outcome, log_path) = if args.no_log {
-        (fly(&scenario, replay.as_ref().map(|r| r.1.clone()), &mut builder), None)
+        (fly(&scenario, schedule, &mut builder), None)
     } else {
-        // The same channels and schemas as a rig run, on sim time from now.
         let path = out_dir.join("run.mcap");
         let file = std::fs::File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
-        let start_utc_ns =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
-        let mut log = McapSink::new(std::io::BufWriter::new(file), TimeBase::Sim { start_utc_ns })
-            .with_context(|| format!("cannot write the log {}", path.display()))?;
-        log.metadata(report::RUN_METADATA, report::run_metadata(&scenario, "sim", "sim"))?;
-        log.metadata(report::NOISE_METADATA, report::noise_metadata(&scenario))?;
-        let outcome =
-            fly(&scenario, replay.as_ref().map(|r| r.1.clone()), &mut rig_contract::sink::Tee(&mut builder, &mut log));
-        if let Some(d) = &outcome.divergence {
-            let h = rig_contract::msg::Header { seq: 0, sim_time_ns: d.at_ns, mono_time_ns: 0 };
-            log.run_event(&rig_contract::msg::RunEvent::new(
-                h,
-                Role::Plant,
-                rig_contract::msg::event_kind::DIVERGED,
-                3,
-                &d.reason,
-            ));
-        }
-        log.metadata(report::END_METADATA, report::end_metadata(&outcome.clone().into()))?;
-        log.finish().with_context(|| format!("cannot finish the log {}", path.display()))?;
+        let outcome = fly_logged(&scenario, schedule, &mut builder, std::io::BufWriter::new(file))
+            .map_err(|e| log_write_error(e, &path))?;
         (outcome, Some(path))
     };
     let elapsed = started.elapsed().as_secs_f64();
@@ -301,6 +332,54 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     })
 }
 
+/// Flies with a log written to `w`: the same channels and schemas as a rig run, on sim time from
+/// now. The first write that failed is the error (not a later write the writer then refused).
+fn fly_logged<W: std::io::Write>(
+    scenario: &Scenario,
+    schedule: Option<rig_sim::schedule::RecordedSchedule>,
+    builder: &mut SummaryBuilder,
+    w: W,
+) -> Result<rig_sim::Outcome, rig_recorder::RecordError> {
+    let start_utc_ns =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    let mut log = McapSink::new(w, TimeBase::Sim { start_utc_ns })?;
+    log.metadata(report::RUN_METADATA, report::run_metadata(scenario, "sim", "sim"))?;
+    log.metadata(report::NOISE_METADATA, report::noise_metadata(scenario))?;
+    let outcome = fly(scenario, schedule, &mut rig_contract::sink::Tee(builder, &mut log));
+    if let Some(e) = log.take_error() {
+        return Err(e);
+    }
+    if let Some(d) = &outcome.divergence {
+        let h = rig_contract::msg::Header { seq: 0, sim_time_ns: d.at_ns, mono_time_ns: 0 };
+        log.run_event(&rig_contract::msg::RunEvent::new(
+            h,
+            Role::Plant,
+            rig_contract::msg::event_kind::DIVERGED,
+            3,
+            &d.reason,
+        ));
+    }
+    log.metadata(report::END_METADATA, report::end_metadata(&outcome.clone().into()))?;
+    log.finish()?;
+    Ok(outcome)
+}
+
+/// A failed write of the log at `path`, naming it, and saying so plainly when the disk is full.
+fn log_write_error(e: rig_recorder::RecordError, path: &Path) -> anyhow::Error {
+    let full = std::iter::successors(Some(&e as &dyn std::error::Error), |e| e.source())
+        .filter_map(|e| e.downcast_ref::<std::io::Error>())
+        .any(|io| io.kind() == std::io::ErrorKind::StorageFull);
+    let what = if full {
+        format!(
+            "cannot write the log {}: the disk is full (ENOSPC); free space or choose another --out (the summary is not written either)",
+            path.display()
+        )
+    } else {
+        format!("cannot write the log {}", path.display())
+    };
+    anyhow::Error::new(e).context(what)
+}
+
 /// Flies on the scenario's periodic schedule, or on a recorded one.
 fn fly(
     s: &Scenario,
@@ -322,6 +401,18 @@ fn fly(
             }
             outcome
         }
+    }
+}
+
+/// The run's folder, created: `--out` (refused when it holds a run, unless `--force`), or a new
+/// `runs/<UTC time>-<name>` no other run has.
+fn run_folder(out: Option<&Path>, force: bool, name: &str) -> Result<PathBuf> {
+    match out {
+        Some(dir) => {
+            rig_processes::run_dir::claim(dir, force)?;
+            Ok(dir.to_path_buf())
+        }
+        None => rig_processes::run_dir::create_unique(&default_run_dir(name)),
     }
 }
 
@@ -430,9 +521,13 @@ struct RunArgs {
     /// Simulated duration, s; overrides the scenario's.
     #[arg(long)]
     duration: Option<f64>,
-    /// Run folder (default: runs/<UTC time>-<scenario name>).
+    /// Run folder (default: runs/<UTC time>-<scenario name>, a new one for every run); refused
+    /// when it holds a run already, unless --force.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// With --out: write into the folder even if it holds a run already (its files are replaced).
+    #[arg(long)]
+    force: bool,
     /// Also write the JSON summary here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -526,9 +621,13 @@ fn parse_mode(s: &str) -> Result<RunMode, String> {
 struct SweepArgs {
     /// The sweep file (TOML): see `sweeps/` and README#sweeps.
     sweep: PathBuf,
-    /// Output folder (default: runs/<UTC time>-sweep-<name>).
+    /// Output folder (default: runs/<UTC time>-sweep-<name>, a new one for every sweep); refused
+    /// when it holds a sweep or a run already, unless --force.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// With --out: write into the folder even if it holds a run already (its files are replaced).
+    #[arg(long)]
+    force: bool,
     /// Runs in flight at once (default: the file's `jobs`, 0 = one per core; realtime: always 1).
     #[arg(long)]
     jobs: Option<usize>,
@@ -554,10 +653,12 @@ fn parse_sweep_mode(s: &str) -> Result<rig_sweep::SweepMode, String> {
 
 fn sweep(a: SweepArgs) -> Result<ExitCode> {
     let name = rig_sweep::SweepFile::load(&a.sweep)?.name;
-    let out_dir = a.out.unwrap_or_else(|| default_run_dir(&format!("sweep-{name}")));
+    let out_dir = run_folder(a.out.as_deref(), a.force, &format!("sweep-{name}"))?;
     let opts = rig_sweep::SweepOptions { out_dir: out_dir.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
-    let stop = rig_runtime_stop();
-    let o = rig_sweep::sweep(&a.sweep, &opts, &|| stop.load(std::sync::atomic::Ordering::Relaxed))?;
+    // The first Ctrl-C starts no new run and lets those in flight finish; the second stops them.
+    rig_runtime::signal::install();
+    rig_runtime::signal::stop_after(2);
+    let o = rig_sweep::sweep(&a.sweep, &opts, &|| rig_runtime::signal::signals_received() > 0)?;
     print!("{}", o.table_md);
     println!(
         "\n{} runs in {:.1} s ({:.2} runs/s, {} at a time): {} diverged, {} failed{}",
@@ -567,7 +668,19 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
         o.jobs,
         o.diverged,
         o.failed,
-        if o.interrupted { "; interrupted: the table has the runs made so far" } else { "" }
+        if o.interrupted {
+            format!(
+                "; interrupted: the table has the {} runs made so far{}",
+                o.runs - o.aborted,
+                if o.aborted > 0 {
+                    format!(" and {} stopped in flight (status interrupted)", o.aborted)
+                } else {
+                    String::new()
+                }
+            )
+        } else {
+            String::new()
+        }
     );
     for f in &o.files {
         println!("wrote {}", f.display());
@@ -591,18 +704,17 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
     })
 }
 
-/// Ctrl-C ends a sweep after the runs in flight (rig runs in flight stop too).
-fn rig_runtime_stop() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
-    rig_runtime::signal::install()
-}
-
 #[derive(clap::Args, Default)]
 struct SimArgs {
     /// Scenario file (TOML). Default: the built-in default scenario (scenarios/default.toml).
     scenario: Option<PathBuf>,
-    /// Run folder for the summary (default: runs/<UTC time>-<scenario name>).
+    /// Run folder for the summary (default: runs/<UTC time>-<scenario name>, a new one for every
+    /// run); refused when it holds a run already, unless --force.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// With --out: write into the folder even if it holds a run already (its files are replaced).
+    #[arg(long)]
+    force: bool,
     /// Write the JSON summary here instead of <run folder>/summary.json.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -618,4 +730,40 @@ struct SimArgs {
     schedule_from: Option<PathBuf>,
     #[command(flatten)]
     verdicts: VerdictArgs,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A disk that fills after `room` bytes.
+    struct FullAfter {
+        room: usize,
+    }
+
+    impl std::io::Write for FullAfter {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if buf.len() > self.room {
+                return Err(std::io::Error::from(std::io::ErrorKind::StorageFull));
+            }
+            self.room -= buf.len();
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_disk_that_fills_during_a_sim_names_enospc_and_the_log() {
+        let s = Scenario::from_toml(&DEFAULT_SCENARIO.replace("duration_s = 10.0", "duration_s = 2.0"), "d").unwrap();
+        // (room on the disk: at the header, in the first chunks, at the end)
+        for room in [0, 4096, 1 << 20, 3 << 20] {
+            let mut builder = SummaryBuilder::new(&s);
+            let e = fly_logged(&s, None, &mut builder, FullAfter { room }).expect_err("the disk is full");
+            let text = format!("{:#}", log_write_error(e, Path::new("runs/x/run.mcap")));
+            assert!(text.contains("runs/x/run.mcap") && text.contains("ENOSPC"), "{room}: {text}");
+            assert!(!text.contains("attempted another write"), "{room}: {text}");
+        }
+    }
 }

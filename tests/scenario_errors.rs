@@ -99,3 +99,153 @@ fn the_binary_reports_without_a_panic() {
     assert!(String::from_utf8_lossy(&missing.stderr).contains("cannot read the scenario"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Hostile values (huge, negative, NaN, infinite, beyond what an integer holds) in the fields that
+/// become counts, sizes, loops, nanoseconds or timeouts: each is refused, naming its field, and
+/// nothing panics or aborts on the way.
+#[test]
+fn hostile_values_are_refused_naming_their_field() {
+    let huge = i64::MAX.to_string();
+    // (what to append to the default scenario, or a replacement in it; the field named)
+    let appended: Vec<(String, &str)> = vec![
+        (format!("[rig]\nwatchdog_ms = {huge}\n"), "rig.watchdog_ms"),
+        (format!("[rig]\nstartup_timeout_ms = {huge}\n"), "rig.startup_timeout_ms"),
+        ("[rig]\nstartup_timeout_ms = -1\n".into(), "startup_timeout_ms"),
+        ("[rig]\ncpu_dma_latency_us = 4294967296\n".into(), "cpu_dma_latency_us"),
+        (format!("[rig.attitude]\ndeadline_us = {huge}\n"), "rig.attitude.deadline_us"),
+        (format!("[rig.position]\nphase_us = {huge}\n"), "rig.position.phase_us"),
+        (format!("[rig.plant]\nwake = {{ hybrid = {{ spin_us = {huge} }} }}\n"), "rig.plant.wake.hybrid.spin_us"),
+        ("[rig.recorder]\npriority = 300\n".into(), "priority"),
+        (format!("[remote]\nlink_timeout_ms = {huge}\n"), "remote.link_timeout_ms"),
+        (format!("[remote]\njoin_timeout_s = {huge}\n"), "remote.join_timeout_s"),
+        ("[noise.attitude.stale_input]\ncycles = 4294967295\n".into(), "noise.attitude.stale_input.cycles"),
+        ("[noise.attitude.stale_input]\ncycles = 4294967296\n".into(), "cycles"),
+        (
+            "[noise.attitude.compute_delay]\ndelay = { fixed = { us = 100 } }\nmax_us = inf\n".into(),
+            "noise.attitude.compute_delay.max_us",
+        ),
+        (
+            "[noise.attitude.compute_delay]\ndelay = { exponential = { mean_us = nan } }\n".into(),
+            "noise.attitude.compute_delay.delay.exponential.mean_us",
+        ),
+        (format!("[[noise.cpu]]\ncore = 0\nduty = 0.5\nburst_ms = 1\nmemory_kib = {huge}\n"), "noise.cpu.0.memory_kib"),
+        ("[[noise.cpu]]\ncore = 0\nduty = nan\nburst_ms = 1\n".into(), "noise.cpu.0.duty"),
+        ("[[noise.cpu]]\ncore = 0\nduty = 0.5\nburst_ms = inf\n".into(), "noise.cpu.0.burst_ms"),
+        ("[[noise.cpu]]\ncore = 0\nduty = 0.5\nburst_ms = 1e300\n".into(), "noise.cpu.0.burst_ms"),
+        ("[[noise.cpu]]\ncore = -1\nduty = 0.5\nburst_ms = 1\n".into(), "core"),
+        ("[sensors.imu]\nrate_hz = 4294967295\n".into(), "sensors.imu.rate_hz"),
+        ("[[events]]\nat_s = inf\ngust = { peak_m_s2 = [1.0, 0.0, 0.0], duration_s = 0.1 }\n".into(), "events.0.at_s"),
+        (
+            "[[events]]\nat_s = 1e300\ngust = { peak_m_s2 = [1.0, 0.0, 0.0], duration_s = 0.1 }\n".into(),
+            "events.0.at_s",
+        ),
+    ];
+    let replaced: Vec<(&str, String, &str)> = vec![
+        ("duration_s = 10.0", "duration_s = 1e12".into(), "duration_s"),
+        ("duration_s = 10.0", "duration_s = 1e300".into(), "duration_s"),
+        ("duration_s = 10.0", "duration_s = 1000000.1".into(), "duration_s"),
+        ("duration_s = 10.0", "duration_s = inf".into(), "duration_s"),
+        ("duration_s = 10.0", "duration_s = -inf".into(), "duration_s"),
+        ("duration_s = 10.0", "duration_s = nan".into(), "duration_s"),
+        ("duration_s = 10.0", "duration_s = -1.0".into(), "duration_s"),
+        ("duration_s = 10.0", "duration_s = 1e-300".into(), "duration_s"),
+        ("seed = 1", "seed = -1".into(), "seed"),
+        ("step_ns = 100_000", "step_ns = 0".into(), "step_ns"),
+        ("step_ns = 100_000", format!("step_ns = {huge}"), "step_ns"),
+        ("step_ns = 100_000", "step_ns = -5".into(), "step_ns"),
+        ("[attitude]\nrate_hz = 1000", "[attitude]\nrate_hz = 4294967295".into(), "attitude.rate_hz"),
+        ("[attitude]\nrate_hz = 1000", "[attitude]\nrate_hz = 0".into(), "attitude.rate_hz"),
+        ("[position]\nrate_hz = 100", "[position]\nrate_hz = 4294967296".into(), "rate_hz"),
+        ("at_s = 1.0", "at_s = nan".into(), "reference.step.at_s"),
+        ("mass_kg = 1.5", "mass_kg = 1e309".into(), "mass_kg"),
+        ("mass_kg = 1.5", "mass_kg = inf".into(), "plant.quadrotor.mass_kg"),
+    ];
+    let mut cases: Vec<(String, &str)> =
+        appended.into_iter().map(|(extra, field)| (format!("{GOOD}\n{extra}"), field)).collect();
+    for (from, to, field) in replaced {
+        assert!(GOOD.contains(from), "{from}");
+        cases.push((GOOD.replacen(from, &to, 1), field));
+    }
+    for (src, field) in &cases {
+        let got = std::panic::catch_unwind(|| Scenario::from_toml(src, "bad.toml"));
+        let e = match got {
+            Err(_) => panic!("{field}: panicked"),
+            Ok(Ok(_)) => panic!("{field}: accepted"),
+            Ok(Err(e)) => e.to_string(),
+        };
+        assert!(e.starts_with("bad.toml") && e.contains(field), "{field}: {e}");
+    }
+}
+
+#[test]
+fn an_overlong_duration_says_the_limit_not_a_sign() {
+    let e = err(&GOOD.replace("duration_s = 10.0", "duration_s = 1e12"));
+    assert!(e.contains("duration_s: at most 1e6 s") && !e.contains("> 0"), "{e}");
+    // The longest run allowed is valid (and a whole number of steps).
+    Scenario::from_toml(&GOOD.replace("duration_s = 10.0", "duration_s = 1e6"), "ok.toml").unwrap();
+}
+
+#[test]
+fn hostile_command_line_numbers_are_refused_by_the_binary() {
+    let dir = crate::common::fresh_dir("hostile-cli");
+    let out = dir.join("run");
+    let o = out.to_str().unwrap();
+    // (arguments, what the error names)
+    let cases: [(&[&str], &str); 9] = [
+        (&["sim", "--duration", "1e12", "--out", o], "duration_s"),
+        (&["sim", "--duration", "NaN", "--out", o], "duration_s"),
+        (&["sim", "--duration", "inf", "--out", o], "duration_s"),
+        (&["sim", "--duration", "-1", "--out", o], "duration_s"),
+        (&["run", "--duration", "1e12", "--out", o], "duration_s"),
+        (&["run", "--external-timeout", "1e300", "--out", o], "--external-timeout"),
+        (&["run", "--external-timeout", "NaN", "--out", o], "--external-timeout"),
+        (&["run", "--baseline", "--baseline-seconds", "1e15", "--out", o], "--baseline-seconds"),
+        (&["baseline", "--seconds", "inf"], "--seconds"),
+    ];
+    for (args, names) in cases {
+        let r = crate::common::rig(args);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(names) && !stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn check_reports_every_file_and_fails_if_any_does() {
+    let dir = crate::common::fresh_dir("check-many");
+    let good = dir.join("good.toml");
+    let bad1 = dir.join("bad1.toml");
+    let bad2 = dir.join("bad2.toml");
+    let good2 = dir.join("good2.toml");
+    std::fs::write(&good, GOOD).unwrap();
+    std::fs::write(&good2, GOOD).unwrap();
+    std::fs::write(&bad1, GOOD.replace("mass_kg = 1.5", "mass_kg = -1.5")).unwrap();
+    std::fs::write(&bad2, GOOD.replace("duration_s = 10.0", "duration_s = nan")).unwrap();
+    let paths: Vec<&str> = [&good, &bad1, &bad2, &good2].iter().map(|p| p.to_str().unwrap()).collect();
+    let r = crate::common::rig(&[&["check"], paths.as_slice()].concat());
+    let (stdout, stderr) = (String::from_utf8_lossy(&r.stdout), String::from_utf8_lossy(&r.stderr));
+    assert_eq!(r.status.code(), Some(2), "{stdout}{stderr}");
+    assert!(stdout.contains(&format!("{}: ok", paths[0])) && stdout.contains(&format!("{}: ok", paths[3])), "{stdout}");
+    assert!(stderr.contains("bad1.toml") && stderr.contains("mass_kg"), "{stderr}");
+    assert!(stderr.contains("bad2.toml") && stderr.contains("duration_s"), "{stderr}");
+    assert!(stderr.contains("2 of 4 files failed"), "{stderr}");
+    // All good: exit 0.
+    let r = crate::common::rig(&["check", paths[0], paths[3]]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn check_warns_of_a_core_this_machine_lacks_as_a_run_would() {
+    let dir = crate::common::fresh_dir("check-core");
+    let path = dir.join("core99.toml");
+    std::fs::write(&path, format!("{GOOD}\n[rig.attitude]\ncore = 99\n")).unwrap();
+    let r = crate::common::rig(&["check", path.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{stderr}");
+    let online = rig_runtime::rt::online_cores();
+    let runtime_text = rig_runtime::rt::missing_core(99, online).unwrap();
+    assert!(stderr.contains(&format!("warning: {}: rig.attitude.core: {runtime_text}", path.display())), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

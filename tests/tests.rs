@@ -5,6 +5,7 @@ mod common;
 mod determinism;
 mod events;
 mod faults;
+mod hostile;
 mod live;
 mod log;
 mod noise;

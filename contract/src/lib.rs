@@ -17,7 +17,9 @@
 
 pub mod angle;
 pub mod edit;
+pub mod endpoint;
 pub mod events;
+pub mod files;
 pub mod msg;
 pub mod noise;
 pub mod rng;

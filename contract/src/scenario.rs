@@ -17,6 +17,16 @@ use crate::verdict::{GoldenConfig, Verdict};
 /// The schema version this build reads.
 pub const SCHEMA_VERSION: u32 = 1;
 
+/// The longest run, s (about 11.6 days; far inside the 584 years a u64 of nanoseconds holds):
+/// longer soak tests are several runs.
+pub const MAX_DURATION_S: f64 = 1e6;
+/// The longest of the rig's waits and timeouts given in ms (watchdog, startup, lost link): 1 h.
+pub const MAX_TIMEOUT_MS: u64 = 3_600_000;
+/// The longest a run waits for a remote role to join, s: one day.
+pub const MAX_JOIN_TIMEOUT_S: u64 = 86_400;
+/// The largest per-process time in us (a deadline, a phase, a spin): 1 s.
+pub const MAX_PROCESS_US: u64 = 1_000_000;
+
 /// Standard gravity used by default, m/s^2 (the thesis's value).
 pub const GRAVITY_M_S2: f64 = 9.81;
 /// Rotor speed bound of the thesis, RPM.
@@ -1054,7 +1064,7 @@ impl Scenario {
 
     /// Reads and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let src = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+        let src = crate::files::read_text(path).map_err(|e| ScenarioError {
             origin: path.display().to_string(),
             line: None,
             field: None,
@@ -1139,6 +1149,41 @@ impl Scenario {
         Ok(stages)
     }
 
+    /// Upper bounds of the integer times that become `Duration`s and nanoseconds in the processes
+    /// (beyond them a product overflows or a deadline lies past the end of time).
+    fn check_time_limits(&self, v: &mut Validator) {
+        let ms = [("rig.watchdog_ms", self.rig.watchdog_ms), ("rig.startup_timeout_ms", self.rig.startup_timeout_ms)];
+        let remote_ms = self.remote.as_ref().map(|r| ("remote.link_timeout_ms", r.link_timeout_ms));
+        for (path, x) in ms.into_iter().chain(remote_ms) {
+            v.check(x <= MAX_TIMEOUT_MS, path, || format!("at most {MAX_TIMEOUT_MS} ms (1 h) (got {x})"));
+        }
+        if let Some(r) = &self.remote {
+            v.check(r.join_timeout_s <= MAX_JOIN_TIMEOUT_S, "remote.join_timeout_s", || {
+                format!("at most {MAX_JOIN_TIMEOUT_S} s (a day) (got {})", r.join_timeout_s)
+            });
+        }
+        for (name, p) in [
+            ("plant", &self.rig.plant),
+            ("attitude", &self.rig.attitude),
+            ("position", &self.rig.position),
+            ("recorder", &self.rig.recorder),
+        ] {
+            let spin = match p.wake {
+                Some(WakeConfig::Hybrid { spin_us }) => Some(("wake.hybrid.spin_us", spin_us)),
+                _ => None,
+            };
+            for (field, us) in [("deadline_us", p.deadline_us), ("phase_us", p.phase_us)]
+                .into_iter()
+                .filter_map(|(f, x)| x.map(|x| (f, x)))
+                .chain(spin)
+            {
+                v.check(us <= MAX_PROCESS_US, &format!("rig.{name}.{field}"), || {
+                    format!("at most {MAX_PROCESS_US} us (1 s) (got {us})")
+                });
+            }
+        }
+    }
+
     /// The nominal model, or the thesis's when the scenario gives none.
     pub fn nominal_or_thesis(&self) -> NominalParams {
         self.nominal.clone().unwrap_or_else(NominalParams::thesis)
@@ -1167,13 +1212,22 @@ impl Scenario {
             ),
             _ => {}
         }
-        match s_to_ns(self.duration_s) {
+        let d = self.duration_s;
+        match s_to_ns(d) {
+            _ if !d.is_finite() => v.fail("duration_s", format!("must be a finite number of seconds (got {d})")),
+            _ if d > MAX_DURATION_S => v.fail(
+                "duration_s",
+                format!(
+                    "at most {MAX_DURATION_S:e} s (about 11.6 days; split longer soak tests into runs) (got {d:e} s)"
+                ),
+            ),
             Some(d) if d > 0 && t.step_ns > 0 && d % t.step_ns == 0 => {}
             Some(d) if d > 0 => {
                 v.fail("duration_s", format!("must be a whole number of plant steps ({} ns)", t.step_ns))
             }
-            _ => v.fail("duration_s", format!("must be > 0 s (got {})", self.duration_s)),
+            _ => v.fail("duration_s", format!("must be > 0 s (got {d})")),
         }
+        self.check_time_limits(&mut v);
         let loop_rate = |rate: u32, path: &str, v: &mut Validator| {
             match (period_ns(rate), plant_period) {
             (None, _) => v.fail(path, format!("{rate} Hz does not divide a second into whole nanoseconds")),
@@ -1467,17 +1521,29 @@ impl Scenario {
             }
         }
         if let Some(r) = &self.remote {
-            let wildcard =
-                r.listen.split_once('/').is_some_and(|(_, a)| a.starts_with("0.0.0.0") || a.starts_with("[::]"));
-            v.check(!wildcard || r.listen_on_all_interfaces, "remote.listen", || {
-                format!(
-                    "`{}` listens on every interface: set remote.listen_on_all_interfaces = true to mean it",
-                    r.listen
-                )
-            });
-            v.check(r.listen.starts_with("tcp/"), "remote.listen", || {
-                format!("`{}`: the bridge speaks TCP (`tcp/<address>:<port>`)", r.listen)
-            });
+            // Numeric forms here; a host name is resolved when the run starts (the bridge checks
+            // what it resolves to the same way).
+            match crate::endpoint::tcp_host_port(&r.listen) {
+                Err(e) => v.fail("remote.listen", e),
+                Ok((host, _)) => {
+                    let scope = crate::endpoint::literal_ip(host).map(|ip| crate::endpoint::scope(&[ip]));
+                    v.check(
+                        scope != Some(crate::endpoint::Scope::AllInterfaces) || r.listen_on_all_interfaces,
+                        "remote.listen",
+                        || {
+                            format!(
+                                "`{}` listens on every interface: set remote.listen_on_all_interfaces = true to mean it",
+                                r.listen
+                            )
+                        },
+                    );
+                }
+            }
+            if let Some(p) = &r.peers_file {
+                v.check(!p.as_os_str().is_empty(), "remote.peers_file", || {
+                    "is empty: name the file of `user:password` lines".into()
+                });
+            }
             v.check(r.link_timeout_ms >= 20, "remote.link_timeout_ms", || {
                 "must be >= 20 (the heartbeat is 20 ms)".into()
             });
@@ -1718,8 +1784,9 @@ pub struct RemoteConfig {
     /// Required to listen on every interface (`0.0.0.0`, `[::]`): nothing does unless asked.
     #[serde(default)]
     pub listen_on_all_interfaces: bool,
-    /// Zenoh's user/password dictionary of the peers allowed to join, `user:password` per line.
-    /// Absent: any peer that reaches the endpoint may join (a warning says so).
+    /// Zenoh's user/password dictionary of the peers allowed to join, `user:password` per line,
+    /// readable by its owner only (`chmod 600`). Required unless `listen` is loopback; absent on
+    /// loopback: any process of this host may join (a warning says so).
     #[serde(default)]
     pub peers_file: Option<std::path::PathBuf>,
     /// What a lost link does to the run once it comes back: go on (default) or end the run.

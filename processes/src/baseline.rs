@@ -1124,8 +1124,7 @@ fn update_summary(path: &Path, floors: &Floors) -> Result<()> {
     let mut summary = rig_metrics::Summary::from_json(&text)
         .ok_or_else(|| anyhow!("{} is not a summary: the baseline is not in it", path.display()))?;
     summary.baseline = summary.timing.as_ref().map(|t| rig_metrics::baseline::compare(floors, t));
-    std::fs::write(path, serde_json::to_string_pretty(&summary)? + "\n")
-        .with_context(|| format!("cannot write {}", path.display()))
+    crate::run_dir::replace_file(path, (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())
 }
 
 /// The floors recorded in a log's `rig.baseline` metadata, if it has one.

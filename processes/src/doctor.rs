@@ -102,16 +102,7 @@ pub fn report() -> String {
         }
     );
     let (alive, dead) = rig_runtime::bus::list_nodes();
-    let _ = writeln!(
-        o,
-        "rig processes on this machine: {alive} alive, {} dead{}",
-        dead.len(),
-        if dead.is_empty() {
-            String::new()
-        } else {
-            format!(" ({}): the next `rig run` cleans their resources", dead.join(", "))
-        }
-    );
+    let _ = writeln!(o, "rig processes on this machine: {alive} alive, {} dead{}", dead.len(), dead_nodes_note());
     let stress = std::process::Command::new("stress-ng").arg("--version").output().ok();
     let cyclictest = std::process::Command::new("cyclictest").arg("--help").output().is_ok();
     let _ = writeln!(
@@ -145,4 +136,24 @@ mod tests {
         assert_eq!(super::stress_ng_version(line), Some("0.15.06"));
         assert_eq!(super::stress_ng_version("stress-ng"), None);
     }
+}
+
+/// What happens to the dead nodes' resources, as the next run's cleanup will find them.
+fn dead_nodes_note() -> String {
+    let survey = rig_runtime::stale::survey();
+    let (cleanable, stuck): (Vec<_>, Vec<_>) = survey.iter().partition(|d| d.cleanable);
+    let mut note = String::new();
+    if !cleanable.is_empty() {
+        let names: Vec<&str> = cleanable.iter().map(|d| d.name.as_str()).collect();
+        note += &format!(" ({}): the next `rig run` cleans their resources", names.join(", "));
+    }
+    for d in stuck {
+        let files: Vec<String> = d.files.iter().map(|f| f.display().to_string()).collect();
+        note += &format!(
+            "; {} cannot be cleaned automatically (it registered services when it died and iceoryx2 lost its details): with no rig process running, remove {}",
+            d.name,
+            files.join(" ")
+        );
+    }
+    note
 }

@@ -13,7 +13,7 @@ use rig_contract::msg::*;
 use rig_contract::scenario::{RunMode, Scenario};
 use rig_contract::topic;
 use rig_metrics::Summary;
-use rig_runtime::bus::{self, Bus};
+use rig_runtime::bus::Bus;
 use rig_runtime::clock::monotonic_ns;
 use rig_runtime::signal;
 use rig_runtime::supervise::{Supervisor, describe};
@@ -123,6 +123,9 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     // A taken live-view address stops the run here, before anything starts.
     if let Some(addr) = req.live {
         crate::live_view::check_free(addr)?;
+        if let Some(w) = crate::live_view::exposure_warning(addr) {
+            eprintln!("rig: warning: {w}");
+        }
     }
     // CPU noise: realtime runs only; every burner's core must exist before anything starts.
     let with_noise = s.rig.mode == RunMode::Realtime && !s.noise.cpu.is_empty();
@@ -153,8 +156,13 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
             remote.peers_file = Some(std::fs::canonicalize(p).with_context(|| {
                 format!("remote.peers_file `{}`: cannot read it (a path is relative to where rig runs)", p.display())
             })?);
-        } else {
-            eprintln!("rig: warning: no [remote] peers_file: any peer that reaches {} may join the run", remote.listen);
+        }
+        // Who may join, before anything starts: refused here rather than in the bridge's log.
+        if crate::bridge::check_remote(remote)? == rig_bridge::Auth::None {
+            eprintln!(
+                "rig: warning: no [remote] peers_file: any process of this host that reaches {} may join the run",
+                remote.listen
+            );
         }
         if !external.contains(&role) {
             external.push(role);
@@ -164,12 +172,12 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     let scenario_path = req.out_dir.join("scenario.toml");
     std::fs::write(&scenario_path, s.to_toml()).with_context(|| format!("cannot write {}", scenario_path.display()))?;
 
-    let (cleaned, failed) = bus::cleanup_dead_nodes();
-    if cleaned + failed > 0 && req.verbose {
-        eprintln!(
-            "rig: cleaned the resources of {cleaned} dead rig process(es) of earlier runs{}",
-            if failed > 0 { format!(" ({failed} could not be cleaned)") } else { String::new() }
-        );
+    let stale = rig_runtime::stale::cleanup_dead_nodes();
+    if stale.cleaned > 0 && req.verbose {
+        eprintln!("rig: cleaned the resources of {} dead rig process(es) of earlier runs", stale.cleaned);
+    }
+    for left in &stale.left {
+        eprintln!("rig: warning: stale resources of a dead rig process could not be cleaned: {left}");
     }
     let run_id = req.run_id.clone().unwrap_or_else(new_run_id);
     let bus = Bus::new(&run_id, Role::Launcher)?;
@@ -452,14 +460,14 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         {
             summary.remote = serde_json::from_str(&link).ok();
             let text = serde_json::to_string_pretty(summary)? + "\n";
-            std::fs::write(&summary_path, text).with_context(|| format!("cannot write {}", summary_path.display()))?;
+            crate::run_dir::replace_file(&summary_path, text.as_bytes())?;
         }
         // The wall time of the flight itself (start to the plant's end), not the process startup.
         if let (Some(summary), Some(wall)) = (&mut report.summary, loop_s) {
             summary.wall =
                 Some(rig_metrics::Wall { elapsed_s: wall, real_time_factor: summary.duration_s / wall.max(1e-9) });
             let text = serde_json::to_string_pretty(summary)? + "\n";
-            std::fs::write(&summary_path, text).with_context(|| format!("cannot write {}", summary_path.display()))?;
+            crate::run_dir::replace_file(&summary_path, text.as_bytes())?;
         }
     }
     if let (Some(json), Ok(text)) = (&req.json, std::fs::read_to_string(&summary_path)) {

@@ -19,6 +19,7 @@ pub mod plant;
 pub mod plots;
 pub mod recorder;
 pub mod report;
+pub mod run_dir;
 
 use std::process::ExitCode;
 

@@ -56,6 +56,22 @@ impl LiveView {
     }
 }
 
+/// The warning `rig run --live ADDR` gives when ADDR is not loopback: what it exposes, to whom.
+pub fn exposure_warning(addr: SocketAddr) -> Option<String> {
+    let ip = addr.ip().to_canonical();
+    if ip.is_loopback() {
+        return None;
+    }
+    let whom = if ip.is_unspecified() {
+        format!("every host that reaches port {} on any interface of this machine", addr.port())
+    } else {
+        format!("every host that reaches {addr}")
+    };
+    Some(format!(
+        "--live {addr} serves the run to {whom}, with no TLS and no authentication: every topic of its log (the plant's state and actuation, rotor commands, setpoints and references, controller internals, sensors and estimates, loop timing, machine stats and run events) to any Foxglove client that connects. Use --live 127.0.0.1:PORT and an SSH tunnel to keep it on this host"
+    ))
+}
+
 /// Fails when `addr` cannot be listened on now, saying why and what to do: the launcher asks
 /// before it starts any process (the recorder's own bind can still lose a race, and says the same).
 pub fn check_free(addr: SocketAddr) -> Result<()> {
@@ -140,5 +156,33 @@ mod tests {
         let t = |tid, core| rig_live::ThreadInEffect { tid, cores: vec![core], policy: "SCHED_OTHER".into() };
         assert_eq!(describe_threads(&[t(1, 0), t(2, 0)]), "2 thread(s) on cores [0], SCHED_OTHER");
         assert!(describe_threads(&[t(1, 0), t(2, 1)]).contains("thread 2 on cores [1]"));
+    }
+}
+
+#[cfg(test)]
+mod exposure_tests {
+    use super::*;
+
+    #[test]
+    fn only_loopback_is_served_without_a_warning() {
+        // (address, warned, what the warning names)
+        let cases = [
+            ("127.0.0.1:8765", false, ""),
+            ("[::1]:8765", false, ""),
+            ("[::ffff:127.0.0.1]:8765", false, ""),
+            ("0.0.0.0:8765", true, "any interface"),
+            ("[::]:8765", true, "any interface"),
+            ("10.0.0.1:8765", true, "10.0.0.1:8765"),
+        ];
+        for (addr, warned, names) in cases {
+            let w = exposure_warning(addr.parse().unwrap());
+            assert_eq!(w.is_some(), warned, "{addr}: {w:?}");
+            if let Some(w) = w {
+                assert!(
+                    w.contains(names) && w.contains("no TLS and no authentication") && w.contains("rotor commands"),
+                    "{w}"
+                );
+            }
+        }
     }
 }

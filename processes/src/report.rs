@@ -296,7 +296,8 @@ pub fn add_metadata(path: &Path, name: &str, entries: BTreeMap<String, String>) 
         let _ = std::fs::remove_file(&part);
         return Err(e);
     }
-    std::fs::rename(&part, path).with_context(|| format!("cannot replace {}", path.display()))
+    // Synced before the rename: a crash leaves the old log or the new one, never a torn one.
+    crate::run_dir::commit(&part, path)
 }
 
 /// Writes `log` whole to `output`: its channels, messages and metadata, then the `extra` records

@@ -351,26 +351,6 @@ pub fn list_nodes() -> (usize, Vec<String>) {
     (alive, dead)
 }
 
-/// Removes the stale resources of every dead rig node (a killed run's); returns `(cleaned, failed)`.
-pub fn cleanup_dead_nodes() -> (usize, usize) {
-    let mut views = vec![];
-    let _ = Node::<ipc::Service>::list(&config(), |state| {
-        if let NodeState::Dead(v) = state {
-            views.push(v);
-        }
-        CallbackProgression::Continue
-    });
-    let mut ok = 0;
-    let mut failed = 0;
-    for v in views {
-        match v.try_remove_stale_resources() {
-            Ok(_) => ok += 1,
-            Err(_) => failed += 1,
-        }
-    }
-    (ok, failed)
-}
-
 /// A publisher that can be used from any thread (iceoryx2's thread-safe IPC variant, the same
 /// shared memory and settings as [`Pub`], so ordinary subscribers receive it): for a callback that
 /// runs on a thread it does not own, such as a Zenoh subscriber's.

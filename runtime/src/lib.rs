@@ -7,6 +7,7 @@
 //! - [`rt`]: core, SCHED_FIFO, mlockall, pre-faulted stack, with refusals as warnings;
 //! - [`stats`]: context switches, CPU time, host steal and machine load, once a second;
 //! - [`signal`]: a stop flag set by SIGINT/SIGTERM;
+//! - [`stale`]: what dead rig processes leave in iceoryx2's files, and cleaning it;
 //! - [`supervise`]: children in their own process groups, parent-death signal, always reaped.
 
 pub mod bus;
@@ -15,5 +16,6 @@ pub mod periodic;
 pub mod placement;
 pub mod rt;
 pub mod signal;
+pub mod stale;
 pub mod stats;
 pub mod supervise;

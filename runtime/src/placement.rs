@@ -69,6 +69,23 @@ pub fn resolve(s: &Scenario, role: Role, cores: usize) -> Placement {
     }
 }
 
+/// Warnings about the scenario's `[rig.<role>] core` settings on a machine with `online` cores
+/// (the ones each process would give when it starts), each with the field it comes from.
+pub fn core_warnings(s: &Scenario, online: usize) -> Vec<String> {
+    let roles = [
+        ("rig.plant.core", s.rig.plant.core),
+        ("rig.attitude.core", s.rig.attitude.core),
+        ("rig.position.core", s.rig.position.core),
+        ("rig.recorder.core", s.rig.recorder.core),
+    ];
+    roles
+        .into_iter()
+        .filter_map(|(field, core)| {
+            core.and_then(|c| crate::rt::missing_core(c, online)).map(|w| format!("{field}: {w}"))
+        })
+        .collect()
+}
+
 /// Cores of this machine.
 pub fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
@@ -81,6 +98,16 @@ mod tests {
     fn scenario(extra: &str) -> Scenario {
         let src = format!("{}\n{extra}", include_str!("../../scenarios/default.toml"));
         Scenario::from_toml(&src, "x").unwrap()
+    }
+
+    #[test]
+    fn a_core_beyond_the_machine_is_named_with_its_field() {
+        let s = scenario("[rig.attitude]\ncore = 99\n[rig.recorder]\ncore = 1\n");
+        let w = core_warnings(&s, 2);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].starts_with("rig.attitude.core: core 99 does not exist on this machine (2 online"), "{w:?}");
+        assert_eq!(core_warnings(&s, 128), Vec::<String>::new());
+        assert_eq!(core_warnings(&scenario(""), 1), Vec::<String>::new());
     }
 
     #[test]

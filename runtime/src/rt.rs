@@ -45,16 +45,29 @@ pub struct RtReport {
     pub in_effect: InEffect,
 }
 
+/// The online CPUs: what a process may move to, whatever the caller's affinity (a child of a
+/// pinned parent inherits a one-core mask, and may still move to any core).
+pub fn online_cores() -> usize {
+    // SAFETY: plain query.
+    (unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }).max(1) as usize
+}
+
+/// The warning for pinning to `core` on a machine with `online` cores, when it does not exist
+/// (`rig check` gives the same one as a run).
+pub fn missing_core(core: usize, online: usize) -> Option<String> {
+    (core >= online).then(|| {
+        format!(
+            "core {core} does not exist on this machine ({online} online, see `nproc`); the process runs where it was"
+        )
+    })
+}
+
 /// Applies a request to the calling thread and process.
 pub fn apply(req: &RtRequest) -> RtReport {
     let mut warnings = Vec::new();
     if let Some(core) = req.core {
-        // Check against the online CPUs, not the caller's affinity: a child of a pinned parent
-        // inherits a one-core mask, and may still move to any core.
-        // SAFETY: plain query.
-        let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
-        if core >= online {
-            warnings.push(format!("core {core} does not exist on this machine ({online} online, see `nproc`); the process runs where it was"));
+        if let Some(w) = missing_core(core, online_cores()) {
+            warnings.push(w);
         } else if !core_affinity::set_for_current(core_affinity::CoreId { id: core }) {
             warnings.push(format!("pinning to core {core} was refused by the kernel; the process runs where it was"));
         }

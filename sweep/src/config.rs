@@ -40,6 +40,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+/// The most runs one sweep may have (seeds x uncertainty cases x every axis's values): its cells
+/// are kept, a scenario each, while it runs.
+pub const MAX_RUNS: u64 = 10_000;
+
 /// A whole sweep file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -114,6 +118,15 @@ impl Default for Seeds {
 }
 
 impl Seeds {
+    /// How many seeds, without listing them.
+    pub fn count(&self) -> u64 {
+        match self {
+            Self::Count(n) => *n,
+            Self::List(v) => v.len() as u64,
+        }
+    }
+
+    /// The seeds; call on a checked file (at most [`MAX_RUNS`]).
     pub fn list(&self) -> Vec<u64> {
         match self {
             Self::Count(n) => (1..=*n).collect(),
@@ -210,7 +223,7 @@ impl SweepFile {
     pub fn load(path: &Path) -> Result<Self, SweepError> {
         let file = path.display().to_string();
         let err = |message: String| SweepError { file: file.clone(), message };
-        let src = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read it: {e}")))?;
+        let src = rig_contract::files::read_text(path).map_err(|e| err(format!("cannot read it: {e}")))?;
         let s: Self = toml::from_str(&src).map_err(|e| {
             let line = e.span().map(|sp| src[..sp.start.min(src.len())].matches('\n').count() + 1);
             let message = e.message().to_string();
@@ -223,23 +236,26 @@ impl SweepFile {
         Ok(s)
     }
 
-    fn check(&self) -> Result<(), String> {
+    /// Checks a sweep (also after command-line overrides).
+    pub(crate) fn check(&self) -> Result<(), String> {
         if self.name.trim().is_empty() {
             return Err("name: must not be empty".into());
         }
-        if self.seeds.list().is_empty() {
+        if self.seeds.count() == 0 {
             return Err("seeds: at least one".into());
         }
-        if let Some(d) = self.duration_s
-            && !(d.is_finite() && d > 0.0)
-        {
-            return Err(format!("duration_s: must be > 0 (got {d})"));
+        if let Some(d) = self.duration_s {
+            let max = rig_contract::scenario::MAX_DURATION_S;
+            if !(d.is_finite() && d > 0.0 && d <= max) {
+                return Err(format!("duration_s: must be > 0 and at most {max:e} s (got {d})"));
+            }
         }
         if let Some(mc) = &self.uncertainty.monte_carlo
             && mc.draws == 0
         {
             return Err("uncertainty.monte_carlo.draws: at least one".into());
         }
+        self.check_size()?;
         let mut names = std::collections::BTreeSet::new();
         for (i, a) in self.axis.iter().enumerate() {
             if !names.insert(a.name.as_str()) {
@@ -274,6 +290,45 @@ impl SweepFile {
         }
         if !["x", "y", "z", "roll", "pitch", "yaw"].contains(&self.track.as_str()) {
             return Err(format!("track: `{}` is not a plant axis (x, y, z, roll, pitch, yaw)", self.track));
+        }
+        Ok(())
+    }
+
+    /// Uncertainty cases per combination of axis values: the corners and the draws, or the base.
+    pub fn case_count(&self) -> u64 {
+        let n = self.uncertainty.corners.len() as u64
+            + self.uncertainty.monte_carlo.as_ref().map_or(0, |m| u64::from(m.draws));
+        n.max(1)
+    }
+
+    /// Refuses a matrix of more than [`MAX_RUNS`] runs before anything is allocated for it,
+    /// naming the field that makes it so, or the product.
+    fn check_size(&self) -> Result<(), String> {
+        let too_many = |field: &str, n: u64| {
+            Err(format!(
+                "{field}: {n} is more than the {MAX_RUNS} runs a sweep may have (split it into several sweeps)"
+            ))
+        };
+        if self.seeds.count() > MAX_RUNS {
+            return too_many("seeds", self.seeds.count());
+        }
+        if let Some(mc) = &self.uncertainty.monte_carlo
+            && u64::from(mc.draws) > MAX_RUNS
+        {
+            return too_many("uncertainty.monte_carlo.draws", u64::from(mc.draws));
+        }
+        let mut factors: Vec<(String, u64)> =
+            self.axis.iter().map(|a| (a.name.clone(), a.values.len() as u64)).collect();
+        factors.push(("uncertainty cases".into(), self.case_count()));
+        factors.push(("seeds".into(), self.seeds.count()));
+        let runs = factors.iter().try_fold(1u64, |acc, (_, n)| acc.checked_mul(*n));
+        if runs.is_none_or(|r| r > MAX_RUNS) {
+            let shown: Vec<String> = factors.iter().map(|(name, n)| format!("{n} {name}")).collect();
+            let total = runs.map_or("more than 2^64".to_string(), |r| r.to_string());
+            return Err(format!(
+                "the matrix has {total} runs ({}): a sweep may have at most {MAX_RUNS} (split it into several sweeps)",
+                shown.join(" x ")
+            ));
         }
         Ok(())
     }

@@ -43,6 +43,8 @@ pub struct SweepOutcome {
     pub jobs: usize,
     pub table_md: String,
     pub files: Vec<PathBuf>,
+    /// Runs stopped in flight (a second Ctrl-C): rows of status `interrupted`.
+    pub aborted: usize,
     /// Runs with a verdict that did not hold.
     pub verdicts_failed: usize,
     /// Every run's verdicts, a suite per run (for JUnit XML).
@@ -57,6 +59,7 @@ pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync))
     }
     if opts.duration_s.is_some() {
         f.duration_s = opts.duration_s;
+        f.check().map_err(|e| anyhow::anyhow!("{} (with --duration): {e}", file.display()))?;
     }
     let cells = matrix::expand(&f, file)?;
     let cases = matrix::cases(&f);
@@ -93,8 +96,9 @@ pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync))
     // An interrupted sweep reports the runs it made.
     let done: Vec<(matrix::Cell, run::CellResult)> =
         cells.into_iter().zip(results).filter_map(|(c, r)| r.map(|r| (c, r))).collect();
-    let interrupted =
-        done.len() < cases.len() * f.seeds.list().len() * f.axis.iter().map(|a| a.values.len()).product::<usize>();
+    let aborted = done.iter().filter(|(_, r)| r.status == run::Status::Interrupted).count();
+    let interrupted = aborted > 0
+        || done.len() < cases.len() * f.seeds.list().len() * f.axis.iter().map(|a| a.values.len()).product::<usize>();
     let (cells, results): (Vec<_>, Vec<_>) = done.into_iter().unzip();
     let mut files = vec![opts.out_dir.join("runs.csv"), opts.out_dir.join("table.csv"), opts.out_dir.join("table.md")];
     report::write_runs_csv(&f, &cells, &cases, &results, &files[0])?;
@@ -115,6 +119,7 @@ pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync))
         failed: results.iter().filter(|r| r.status == run::Status::Failed).count(),
         diverged: results.iter().filter(|r| r.status == run::Status::Diverged).count(),
         interrupted,
+        aborted,
         elapsed_s,
         throughput: results.len() as f64 / elapsed_s.max(1e-9),
         jobs,

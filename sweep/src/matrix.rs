@@ -111,7 +111,7 @@ pub fn cases(f: &SweepFile) -> Vec<Case> {
 }
 
 fn read_table(path: &Path) -> Result<toml::Table> {
-    let src = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let src = rig_contract::files::read_text(path).with_context(|| format!("cannot read {}", path.display()))?;
     toml::from_str(&src).map_err(|e| anyhow!("{}: {}", path.display(), e.message()))
 }
 

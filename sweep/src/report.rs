@@ -88,7 +88,11 @@ pub fn groups(cells: &[Cell], results: &[CellResult]) -> Vec<Group> {
                 ss: stat(ok().map(|r| r.steady_state_error)),
                 chattering: stat(ok().map(|r| r.chattering_rpm)),
                 saturation: stat(ok().map(|r| r.saturation_share)),
-                miss_share: stat(rs.iter().filter(|r| r.status != Status::Failed).map(|r| r.deadline_miss_share)),
+                miss_share: stat(
+                    rs.iter()
+                        .filter(|r| matches!(r.status, Status::Ok | Status::Diverged))
+                        .map(|r| r.deadline_miss_share),
+                ),
             }
         })
         .collect()

@@ -25,6 +25,8 @@ pub enum Status {
     Diverged,
     /// The run could not be made (a process died, a setting was refused): see `error`.
     Failed,
+    /// Stopped in flight by a second Ctrl-C: neither a result nor a failure of the run.
+    Interrupted,
 }
 
 /// What one cell measured.
@@ -153,7 +155,10 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
             let wall = || started.elapsed().as_secs_f64();
             match launcher::run(&req) {
                 Err(e) => failed(cell.index, format!("{e:#}"), wall()),
-                Ok(r) if r.interrupted => failed(cell.index, "interrupted".into(), wall()),
+                Ok(r) if r.interrupted => CellResult {
+                    status: Status::Interrupted,
+                    ..failed(cell.index, "stopped in flight by a second Ctrl-C".into(), wall())
+                },
                 Ok(r) if !r.failures.is_empty() => failed(cell.index, r.failures.join("; "), wall()),
                 Ok(r) => match r.summary {
                     None => failed(cell.index, "the run left no summary".into(), wall()),
@@ -188,7 +193,9 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
 }
 
 /// Flies every cell with up to `jobs` in flight, drawing progress on stderr. Results come back in
-/// cell order; `stop` is polled between cells (Ctrl-C ends the sweep after the cells in flight).
+/// cell order; `stop` is polled between cells: once it holds, no cell starts and the cells in
+/// flight finish (a rig run among them stops early only if the process is asked to stop itself:
+/// a second Ctrl-C).
 pub fn fly_all(
     cells: &[Cell],
     mode: SweepMode,
@@ -204,6 +211,7 @@ pub fn fly_all(
     );
     let plain = bar.is_hidden();
     let next = AtomicUsize::new(0);
+    let said_stopping = std::sync::atomic::AtomicBool::new(false);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<CellResult>>> = Mutex::new(vec![None; cells.len()]);
     let started = Instant::now();
@@ -212,6 +220,11 @@ pub fn fly_all(
             scope.spawn(|| {
                 loop {
                     if stop() {
+                        if !said_stopping.swap(true, Ordering::Relaxed) {
+                            bar.println(
+                                "rig sweep: interrupted: no new run starts; the runs in flight finish and are kept (Ctrl-C again to stop them)",
+                            );
+                        }
                         break;
                     }
                     let i = next.fetch_add(1, Ordering::Relaxed);

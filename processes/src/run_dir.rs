@@ -1,0 +1,178 @@
+//! Run folders: one per run, never shared. A default folder (`runs/<UTC second>-<name>`) is
+//! created exclusively (a second run in the same second gets `-2`, `-3`, ...); a folder the user
+//! names (`--out`) that already holds a run is refused unless asked to write over it (`--force`).
+//! And files a command rewrites in place (a finished log, a summary) are replaced whole: a new
+//! file, synced, then renamed over the old one, so a crash leaves the old file or the new one.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+
+/// Files whose presence means a folder holds a run (`rig sim`, `rig run`) or a sweep.
+pub const RUN_FILES: [&str; 3] = ["run.mcap", "summary.json", "runs.csv"];
+
+/// How many suffixes a default folder tries before giving up (a thousand runs of one scenario
+/// started in the same second is not a rig anyone runs).
+const MAX_SUFFIX: u32 = 1000;
+
+/// Creates `wanted` (its parents as needed) exclusively: when another run has it, the first free
+/// `wanted-2`, `wanted-3`, ... Returns the folder created, which no other run can have.
+pub fn create_unique(wanted: &Path) -> Result<PathBuf> {
+    if let Some(parent) = wanted.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).with_context(|| format!("cannot create the folder {}", parent.display()))?;
+    }
+    for n in 1..=MAX_SUFFIX {
+        let candidate = if n == 1 {
+            wanted.to_path_buf()
+        } else {
+            let mut name = wanted.file_name().unwrap_or_default().to_os_string();
+            name.push(format!("-{n}"));
+            wanted.with_file_name(name)
+        };
+        match std::fs::create_dir(&candidate) {
+            Ok(()) => return Ok(candidate),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e).with_context(|| format!("cannot create the run folder {}", candidate.display())),
+        }
+    }
+    bail!("cannot create the run folder {}: it and {MAX_SUFFIX} suffixed ones are taken", wanted.display())
+}
+
+/// The run file `dir` holds, if any (a regular file among [`RUN_FILES`]).
+pub fn holds_run(dir: &Path) -> Option<PathBuf> {
+    RUN_FILES.iter().map(|f| dir.join(f)).find(|p| p.is_file())
+}
+
+/// Makes `dir` (a folder the user named) ready for a run: created if need be; refused when it
+/// already holds a run, unless `force`.
+pub fn claim(dir: &Path, force: bool) -> Result<()> {
+    if let Some(file) = holds_run(dir)
+        && !force
+    {
+        bail!(
+            "{} already holds a run ({} is there): choose another --out, or pass --force to write over it",
+            dir.display(),
+            file.display()
+        );
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))
+}
+
+/// Replaces `path` with `bytes` crash-safely: written to a file beside it, synced, renamed over
+/// it, and the folder synced (the rename itself survives a power cut).
+pub fn replace_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    let part = part_path(path);
+    let written = (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&part)?;
+        f.write_all(bytes)?;
+        f.sync_all()
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&part);
+        return Err(e).with_context(|| format!("cannot write {}", part.display()));
+    }
+    commit(&part, path)
+}
+
+/// `path` with `.part` appended: where [`replace_file`] writes before renaming.
+pub fn part_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".part");
+    path.with_file_name(name)
+}
+
+/// Syncs the finished `part` to disk, renames it over `path` and syncs the folder.
+pub fn commit(part: &Path, path: &Path) -> Result<()> {
+    std::fs::File::open(part)
+        .and_then(|f| f.sync_all())
+        .with_context(|| format!("cannot sync {} to disk", part.display()))?;
+    std::fs::rename(part, path).with_context(|| format!("cannot replace {}", path.display()))?;
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    // A folder that cannot be opened for syncing (some file systems) still has the rename.
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn temp(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("rig-run-dir-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn a_taken_default_folder_gets_the_next_suffix() {
+        let d = temp("unique");
+        let wanted = d.join("runs").join("20260101T000000Z-default");
+        let got: Vec<PathBuf> = (0..3).map(|_| create_unique(&wanted).unwrap()).collect();
+        assert_eq!(got[0], wanted);
+        assert_eq!(got[1], d.join("runs").join("20260101T000000Z-default-2"));
+        assert_eq!(got[2], d.join("runs").join("20260101T000000Z-default-3"));
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn concurrent_creators_never_share_a_folder() {
+        let d = temp("race");
+        let wanted = d.join("same-second");
+        let got: Vec<PathBuf> = std::thread::scope(|s| {
+            let hs: Vec<_> = (0..8).map(|_| s.spawn(|| create_unique(&wanted).unwrap())).collect();
+            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        let distinct: std::collections::BTreeSet<&PathBuf> = got.iter().collect();
+        assert_eq!(distinct.len(), got.len(), "{got:?}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_folder_holding_a_run_is_refused_without_force() {
+        // (file it holds, refused without --force)
+        let cases: [(Option<&str>, bool); 5] = [
+            (None, false),
+            (Some("run.mcap"), true),
+            (Some("summary.json"), true),
+            (Some("runs.csv"), true),
+            (Some("notes.txt"), false),
+        ];
+        for (i, (file, refused)) in cases.into_iter().enumerate() {
+            let d = temp(&format!("claim-{i}"));
+            if let Some(f) = file {
+                std::fs::write(d.join(f), "x").unwrap();
+            }
+            let r = claim(&d, false);
+            assert_eq!(r.is_err(), refused, "{file:?}: {r:?}");
+            if let Err(e) = r {
+                let e = format!("{e:#}");
+                assert!(e.contains("already holds a run") && e.contains("--force"), "{e}");
+            }
+            claim(&d, true).unwrap();
+            let _ = std::fs::remove_dir_all(&d);
+        }
+        // A device in the folder's place of run.mcap is not a run (the full-disk tests use one).
+        let d = temp("claim-device");
+        std::os::unix::fs::symlink("/dev/null", d.join("run.mcap")).unwrap();
+        claim(&d, false).unwrap();
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn replace_file_leaves_no_part_behind() {
+        let d = temp("replace");
+        let p = d.join("summary.json");
+        std::fs::write(&p, "old").unwrap();
+        replace_file(&p, b"new").unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "new");
+        assert!(!part_path(&p).exists());
+        // A folder that cannot take the new file keeps the old one whole.
+        let missing = d.join("no-such-folder").join("summary.json");
+        assert!(replace_file(&missing, b"new").is_err());
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
