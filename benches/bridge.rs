@@ -216,7 +216,17 @@ fn rig_run(h: &Hosts, remote: bool, dir: &std::path::Path) -> Option<serde_json:
     let id = if remote { "bench-remote" } else { "bench-local" };
     let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/default.toml")).unwrap();
     let file = dir.join(format!("{id}.toml"));
-    std::fs::write(&file, format!("{src}\n[remote]\nlisten = \"tcp/{}:7460\"\n", h.sim_ip())).unwrap();
+    // Beyond loopback the bridge needs a peers file, its owner's only.
+    let (peers, password) = (dir.join("peers.txt"), dir.join("password"));
+    for (p, text) in [(&peers, "bench:rotor-wash\n"), (&password, "rotor-wash\n")] {
+        std::fs::write(p, text).unwrap();
+        std::fs::set_permissions(p, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    }
+    std::fs::write(
+        &file,
+        format!("{src}\n[remote]\nlisten = \"tcp/{}:7460\"\npeers_file = \"{}\"\n", h.sim_ip(), peers.display()),
+    )
+    .unwrap();
     let out = dir.join(id);
     let rig = env!("CARGO_BIN_EXE_rig");
     let mut args = vec![
@@ -248,6 +258,10 @@ fn rig_run(h: &Hosts, remote: bool, dir: &std::path::Path) -> Option<serde_json:
                 id,
                 "--connect",
                 &format!("tcp/{}:7460", h.sim_ip()),
+                "--user",
+                "bench",
+                "--password-file",
+                password.to_str().unwrap(),
             ])
             .stdout(Stdio::null())
             .stderr(Stdio::null())

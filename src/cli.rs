@@ -658,6 +658,7 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
     // The first Ctrl-C starts no new run and lets those in flight finish; the second stops them.
     rig_runtime::signal::install();
     rig_runtime::signal::stop_after(2);
+    say_when_interrupted();
     let o = rig_sweep::sweep(&a.sweep, &opts, &|| rig_runtime::signal::signals_received() > 0)?;
     print!("{}", o.table_md);
     println!(
@@ -702,6 +703,22 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// Says, when it happens, what the first and the second Ctrl-C of a sweep do.
+fn say_when_interrupted() {
+    use rig_runtime::signal::signals_received;
+    std::thread::spawn(|| {
+        for (n, what) in [
+            (1, "interrupted: no new run starts; the runs in flight finish and are kept (Ctrl-C again to stop them)"),
+            (2, "interrupted again: stopping the rig runs in flight"),
+        ] {
+            while signals_received() < n {
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+            eprintln!("rig sweep: {what}");
+        }
+    });
 }
 
 #[derive(clap::Args, Default)]

@@ -328,3 +328,103 @@ fn processes_killed_while_starting_leave_nothing_the_next_run_cannot_clean() {
     assert!(!doctor.contains("cannot be cleaned automatically"), "{doctor}");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn a_remote_run_that_would_let_anyone_in_stops_before_it_starts() {
+    use std::os::unix::fs::PermissionsExt as _;
+    let d = fresh_dir("remote-auth");
+    let secret = |name: &str, text: &str, mode: u32| {
+        let p = d.join(name);
+        std::fs::write(&p, text).unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+        p
+    };
+    let (empty, blank, loose, good) = (
+        secret("empty", "", 0o600),
+        secret("blank", "\n \n", 0o600),
+        secret("loose", "fc:pw\n", 0o644),
+        secret("good", "fc:pw\n", 0o600),
+    );
+    let base = std::fs::read_to_string(scenario_path("default")).unwrap();
+    // ([remote] lines, what the error says)
+    let cases = [
+        (format!("peers_file = \"{}\"", empty.display()), "names no peer"),
+        (format!("peers_file = \"{}\"", blank.display()), "names no peer"),
+        (format!("peers_file = \"{}\"", loose.display()), "chmod 600"),
+        ("listen = \"tcp/0:7447\"".to_string(), "listen_on_all_interfaces"),
+        ("listen = \"tcp/[::0]:7447\"".to_string(), "listen_on_all_interfaces"),
+        ("listen = \"tcp/0.0.0.0:7447\"\nlisten_on_all_interfaces = true".to_string(), "no remote.peers_file"),
+        ("listen = \"tcp/10.0.0.1:7447\"".to_string(), "no remote.peers_file"),
+    ];
+    for (i, (remote, says)) in cases.iter().enumerate() {
+        let file = d.join(format!("s{i}.toml"));
+        std::fs::write(&file, format!("{base}\n[remote]\n{remote}\n")).unwrap();
+        let started = Instant::now();
+        let o = rig(&[
+            "run",
+            file.to_str().unwrap(),
+            "--remote",
+            "attitude",
+            "--out",
+            d.join(format!("o{i}")).to_str().unwrap(),
+        ]);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{remote}: {e}");
+        assert!(e.contains(says) && !e.contains("waiting up to"), "{remote}: {e}");
+        assert!(started.elapsed() < Duration::from_secs(20), "{remote}: refused before anything starts");
+    }
+    // rig join refuses a password file others can read, before it connects anywhere.
+    let pw = secret("pw", "pw\n", 0o640);
+    let o = rig(&[
+        "join",
+        "--run-id",
+        "x",
+        "--connect",
+        "tcp/127.0.0.1:9",
+        "--user",
+        "fc",
+        "--password-file",
+        pw.to_str().unwrap(),
+    ]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains(&format!("chmod 600 {}", pw.display())), "{e}");
+    let _ = good;
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn live_beyond_loopback_warns_at_start_naming_what_is_exposed() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let d = fresh_dir("live-warning");
+    let o = rig(&[
+        "run",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "0.2",
+        "--out",
+        d.join("r").to_str().unwrap(),
+        "--live=0.0.0.0:0",
+    ]);
+    let e = stderr(&o);
+    assert!(o.status.success(), "{e}");
+    assert!(
+        e.contains("warning: --live 0.0.0.0:0 serves the run to every host")
+            && e.contains("no TLS and no authentication")
+            && e.contains("rotor commands"),
+        "{e}"
+    );
+    let o = rig(&[
+        "run",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "0.2",
+        "--out",
+        d.join("l").to_str().unwrap(),
+        "--live=127.0.0.1:0",
+    ]);
+    assert!(o.status.success() && !stderr(&o).contains("no TLS"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&d);
+}

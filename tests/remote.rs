@@ -27,9 +27,13 @@ fn hosts(tag: &str) -> Option<Hosts> {
 
 /// `name` (a shipped scenario whose duration is 10 or 20 s) with a `[remote]` section.
 fn scenario(dir: &Path, h: &Hosts, name: &str, duration_s: f64, on_link_loss: &str) -> std::path::PathBuf {
-    std::fs::write(dir.join("peers.txt"), "fc:wind-in-the-rotors\n").unwrap();
-    std::fs::write(dir.join("password"), "wind-in-the-rotors\n").unwrap();
-    std::fs::write(dir.join("wrong"), "guess\n").unwrap();
+    // Secrets are their owner's only (a looser one is refused, as ssh refuses keys).
+    for (name, text) in
+        [("peers.txt", "fc:wind-in-the-rotors\n"), ("password", "wind-in-the-rotors\n"), ("wrong", "guess\n")]
+    {
+        std::fs::write(dir.join(name), text).unwrap();
+        std::fs::set_permissions(dir.join(name), std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    }
     let src = std::fs::read_to_string(scenario_path(name))
         .unwrap()
         .replace("duration_s = 10.0", &format!("duration_s = {duration_s}"))

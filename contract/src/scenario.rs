@@ -1044,7 +1044,7 @@ impl Scenario {
         let scenario: Scenario = toml::from_str(src).map_err(|e| ScenarioError {
             origin: origin.to_string(),
             line: e.span().map(|s| line_of(src, s.start)),
-            field: None,
+            field: e.span().and_then(|s| key_at(src, s.start)).filter(|k| !e.message().contains(&format!("`{k}`"))),
             message: e.message().trim().to_string(),
         })?;
         scenario.validate().map_err(|mut errors| {
@@ -1496,6 +1496,9 @@ impl Scenario {
         for (i, e) in self.events.iter().enumerate() {
             let p = format!("events.{i}");
             v.non_negative(e.at_s, &format!("{p}.at_s"));
+            v.check(!(e.at_s > MAX_DURATION_S), &format!("{p}.at_s"), || {
+                format!("at most the longest run, {MAX_DURATION_S:e} s (got {:e})", e.at_s)
+            });
             v.check(e.kinds() == 1, &p, || "name exactly one of rotor, gust, turbulence, sensor, controller".into());
             v.check(quad || e.kinds() == 0, &p, || "events act on the quadrotor plant only".into());
             if let Some(r) = &e.rotor {
@@ -1950,6 +1953,9 @@ fn check_noise(v: &mut Validator, n: &NoiseConfig, has_position: bool) {
             format!("must be within (0, 1] (got {})", c.duty)
         });
         v.positive(c.burst_ms, &format!("{p}.burst_ms"));
+        v.check(c.burst_ms <= MAX_DURATION_S * 1e3, &format!("{p}.burst_ms"), || {
+            format!("at most the longest run, {:e} ms (got {})", MAX_DURATION_S * 1e3, c.burst_ms)
+        });
         match c.policy {
             NoisePolicy::Fifo => v.check((1..=99).contains(&c.priority), &format!("{p}.priority"), || {
                 format!("a SCHED_FIFO burner needs a priority within 1..=99 (got {})", c.priority)
@@ -2056,6 +2062,16 @@ impl fmt::Display for ScenarioError {
         }
         write!(f, "{}", self.message)
     }
+}
+
+/// The key of the `key = value` line at `offset`, to name the field of a value that does not
+/// parse (out of its type's range, say).
+fn key_at(src: &str, offset: usize) -> Option<String> {
+    let start = src[..offset.min(src.len())].rfind('\n').map_or(0, |i| i + 1);
+    let line = src[start..].lines().next()?;
+    let (key, _) = line.split_once('=')?;
+    let key = key.trim().trim_matches('"');
+    (!key.is_empty() && !key.starts_with('[') && !key.starts_with('#')).then(|| key.to_string())
 }
 
 fn line_of(src: &str, offset: usize) -> usize {

@@ -116,6 +116,11 @@ fn new_run_id() -> String {
     format!("{:08x}", (t ^ (u64::from(std::process::id()) << 32)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32)
 }
 
+/// Whether this process was asked to stop (Ctrl-C, SIGTERM): a run that failed then was stopped.
+pub fn stop_requested() -> bool {
+    signal::stop_requested()
+}
+
 /// Runs a whole rig.
 pub fn run(req: &RunRequest) -> Result<RunReport> {
     signal::install();

@@ -154,6 +154,10 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
             };
             let wall = || started.elapsed().as_secs_f64();
             match launcher::run(&req) {
+                Err(_) if launcher::stop_requested() => CellResult {
+                    status: Status::Interrupted,
+                    ..failed(cell.index, "stopped while starting by a second Ctrl-C".into(), wall())
+                },
                 Err(e) => failed(cell.index, format!("{e:#}"), wall()),
                 Ok(r) if r.interrupted => CellResult {
                     status: Status::Interrupted,
@@ -211,7 +215,6 @@ pub fn fly_all(
     );
     let plain = bar.is_hidden();
     let next = AtomicUsize::new(0);
-    let said_stopping = std::sync::atomic::AtomicBool::new(false);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<CellResult>>> = Mutex::new(vec![None; cells.len()]);
     let started = Instant::now();
@@ -220,11 +223,6 @@ pub fn fly_all(
             scope.spawn(|| {
                 loop {
                     if stop() {
-                        if !said_stopping.swap(true, Ordering::Relaxed) {
-                            bar.println(
-                                "rig sweep: interrupted: no new run starts; the runs in flight finish and are kept (Ctrl-C again to stop them)",
-                            );
-                        }
                         break;
                     }
                     let i = next.fetch_add(1, Ordering::Relaxed);
