@@ -1496,7 +1496,7 @@ impl Scenario {
         for (i, e) in self.events.iter().enumerate() {
             let p = format!("events.{i}");
             v.non_negative(e.at_s, &format!("{p}.at_s"));
-            v.check(!(e.at_s > MAX_DURATION_S), &format!("{p}.at_s"), || {
+            v.check(e.at_s.is_nan() || e.at_s <= MAX_DURATION_S, &format!("{p}.at_s"), || {
                 format!("at most the longest run, {MAX_DURATION_S:e} s (got {:e})", e.at_s)
             });
             v.check(e.kinds() == 1, &p, || "name exactly one of rotor, gust, turbulence, sensor, controller".into());

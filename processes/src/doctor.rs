@@ -128,16 +128,6 @@ fn stress_ng_version(out: &str) -> Option<&str> {
     words.next()
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn reads_the_stress_ng_version() {
-        let line = "stress-ng, version 0.15.06 (gcc 12.2.0, x86_64 Linux 6.1.0) \u{1f4bb}\n";
-        assert_eq!(super::stress_ng_version(line), Some("0.15.06"));
-        assert_eq!(super::stress_ng_version("stress-ng"), None);
-    }
-}
-
 /// What happens to the dead nodes' resources, as the next run's cleanup will find them.
 fn dead_nodes_note() -> String {
     let survey = rig_runtime::stale::survey();
@@ -156,4 +146,14 @@ fn dead_nodes_note() -> String {
         );
     }
     note
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn reads_the_stress_ng_version() {
+        let line = "stress-ng, version 0.15.06 (gcc 12.2.0, x86_64 Linux 6.1.0) \u{1f4bb}\n";
+        assert_eq!(super::stress_ng_version(line), Some("0.15.06"));
+        assert_eq!(super::stress_ng_version("stress-ng"), None);
+    }
 }

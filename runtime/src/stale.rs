@@ -101,9 +101,10 @@ pub fn cleanup(orphan_age: Duration) -> Cleanup {
     for v in dead_nodes() {
         let id = v.id().value();
         let by_iceoryx2 = v.details().is_some() && v.try_remove_stale_resources().is_ok();
-        if by_iceoryx2 && !monitor_exists(&dir, id) {
-            out.cleaned += 1;
-        } else if registered_nothing(&dir, id) && remove_node_files(&dir, id) {
+        // What iceoryx2 could not remove, the rig removes when the node registered nothing.
+        let gone =
+            (by_iceoryx2 && !monitor_exists(&dir, id)) || (registered_nothing(&dir, id) && remove_node_files(&dir, id));
+        if gone {
             out.cleaned += 1;
         } else {
             let files: Vec<String> = node_files(&dir, id).iter().map(|f| f.display().to_string()).collect();
