@@ -192,7 +192,9 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         seconds_arg("--baseline-seconds (seconds per part)", args.baseline_seconds, MAX_BASELINE_SECONDS)?;
     }
     seconds_arg("--external-timeout", args.external_timeout, MAX_EXTERNAL_TIMEOUT_S)?;
+    let out_existed = args.out.as_ref().is_some_and(|o| o.exists());
     let out_dir = run_folder(args.out.as_deref(), args.force, &scenario.name)?;
+    let fresh_folder = |dir: &Path| !out_existed && std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_none());
     let req = RunRequest {
         scenario,
         out_dir,
@@ -206,7 +208,13 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         remote: args.remote,
         live: args.live,
     };
-    let report = launcher::run(&req)?;
+    let fresh = fresh_folder(&req.out_dir);
+    let report = launcher::run(&req).inspect_err(|_| {
+        // A run refused before it started leaves no folder behind (only an empty one it made).
+        if fresh {
+            let _ = std::fs::remove_dir(&req.out_dir);
+        }
+    })?;
     let mut verdicts_failed = false;
     if let Some(summary) = &report.summary {
         print!("{}", rig_metrics::render::render(summary));
