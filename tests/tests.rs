@@ -6,6 +6,7 @@ mod damaged_logs;
 mod determinism;
 mod events;
 mod faults;
+mod hostile;
 mod live;
 mod log;
 mod noise;

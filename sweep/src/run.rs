@@ -25,6 +25,8 @@ pub enum Status {
     Diverged,
     /// The run could not be made (a process died, a setting was refused): see `error`.
     Failed,
+    /// Stopped in flight by a second Ctrl-C: neither a result nor a failure of the run.
+    Interrupted,
 }
 
 /// What one cell measured.
@@ -152,8 +154,15 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
             };
             let wall = || started.elapsed().as_secs_f64();
             match launcher::run(&req) {
+                Err(_) if launcher::stop_requested() => CellResult {
+                    status: Status::Interrupted,
+                    ..failed(cell.index, "stopped while starting by a second Ctrl-C".into(), wall())
+                },
                 Err(e) => failed(cell.index, format!("{e:#}"), wall()),
-                Ok(r) if r.interrupted => failed(cell.index, "interrupted".into(), wall()),
+                Ok(r) if r.interrupted => CellResult {
+                    status: Status::Interrupted,
+                    ..failed(cell.index, "stopped in flight by a second Ctrl-C".into(), wall())
+                },
                 Ok(r) if !r.failures.is_empty() => failed(cell.index, r.failures.join("; "), wall()),
                 Ok(r) => match r.summary {
                     None => failed(cell.index, "the run left no summary".into(), wall()),
@@ -188,7 +197,9 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
 }
 
 /// Flies every cell with up to `jobs` in flight, drawing progress on stderr. Results come back in
-/// cell order; `stop` is polled between cells (Ctrl-C ends the sweep after the cells in flight).
+/// cell order; `stop` is polled between cells: once it holds, no cell starts and the cells in
+/// flight finish (a rig run among them stops early only if the process is asked to stop itself:
+/// a second Ctrl-C).
 pub fn fly_all(
     cells: &[Cell],
     mode: SweepMode,
