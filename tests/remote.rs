@@ -38,7 +38,7 @@ fn scenario(dir: &Path, h: &Hosts, name: &str, duration_s: f64, on_link_loss: &s
     std::fs::write(
         &file,
         format!(
-            "{src}\n[rig]\nwatchdog_ms = 200\n[remote]\nlisten = \"tcp/{}:7447\"\npeers_file = \"{}\"\non_link_loss = \"{on_link_loss}\"\njoin_timeout_s = 30\n",
+            "{src}\n[rig]\nwatchdog_ms = 200\nfailsafe_fails_run = false\n[remote]\nlisten = \"tcp/{}:7447\"\npeers_file = \"{}\"\non_link_loss = \"{on_link_loss}\"\njoin_timeout_s = 30\n",
             h.sim_ip(),
             dir.join("peers.txt").display()
         ),
@@ -118,8 +118,8 @@ fn the_attitude_loop_on_another_host_flies_and_a_cut_link_trips_the_watchdog() {
     let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let Some(h) = hosts("a") else { return };
     let dir = fresh_dir("remote-a");
-    // The nominal plant: the `hold` failsafe keeps it level while the link is down (in the default
-    // scenario's worst corner, 1.5 rad/s^2 on roll and pitch tumbles it within a second).
+    // The nominal plant, the default `recover` failsafe while the link is down (the engagement is
+    // reported, but this test is about the link: `failsafe_fails_run = false` above).
     let file = scenario(&dir, &h, "ch7-csmc-nominal", 14.0, "resume");
     let run = start_run(&h, &file, &dir, "remote-a");
     // A peer with the wrong password is refused: it never gets the run.

@@ -4,6 +4,7 @@ mod baseline;
 mod common;
 mod determinism;
 mod events;
+mod failsafe;
 mod faults;
 mod live;
 mod log;

@@ -79,7 +79,8 @@ pub struct Scenario {
     /// Tolerances for a comparison with a golden summary (`--golden FILE`).
     #[serde(default)]
     pub golden: GoldenConfig,
-    /// How `rig run` places and times the processes (ignored by `rig sim`).
+    /// How `rig run` places and times the processes (ignored by `rig sim`, but for the watchdog
+    /// and the failsafe, which act in every mode).
     #[serde(default)]
     pub rig: RigConfig,
 }
@@ -103,12 +104,19 @@ pub struct RigConfig {
     /// one of its periods (a faster plant is decimated).
     #[serde(default)]
     pub attitude_trigger: Trigger,
-    /// The plant applies the failsafe when no command arrived for this long, ms (default 500: well
-    /// above this machine's 4-5 ms host stalls).
+    /// The plant applies the failsafe when no rotor command arrived for this long, ms: wall time
+    /// in realtime, sim time (commands taking effect) in `rig sim` and lockstep. Default 50: 2.5
+    /// times the longest host stall seen on a 2-vCPU VM, short enough to catch a stalled attitude
+    /// loop before a held command tips the vehicle over (docs/decisions/0015).
     #[serde(default = "default_watchdog_ms")]
     pub watchdog_ms: u64,
+    /// What the plant does once the watchdog fired (every mode, `rig sim` included).
     #[serde(default)]
     pub failsafe: Failsafe,
+    /// A run whose failsafe engaged fails its verdicts (exit 4) unless this is `false` (or a
+    /// verdict of the scenario bounds a `failsafe.*` figure itself).
+    #[serde(default = "yes")]
+    pub failsafe_fails_run: bool,
     /// How long a process waits for its peers (and for the launcher's run) before giving up, ms.
     #[serde(default = "default_startup_timeout_ms")]
     pub startup_timeout_ms: u64,
@@ -133,6 +141,7 @@ impl Default for RigConfig {
             attitude_trigger: Trigger::default(),
             watchdog_ms: default_watchdog_ms(),
             failsafe: Failsafe::default(),
+            failsafe_fails_run: true,
             startup_timeout_ms: default_startup_timeout_ms(),
             cpu_dma_latency_us: None,
             log: true,
@@ -141,7 +150,7 @@ impl Default for RigConfig {
 }
 
 fn default_watchdog_ms() -> u64 {
-    500
+    50
 }
 fn default_startup_timeout_ms() -> u64 {
     5000
@@ -172,11 +181,26 @@ pub enum Trigger {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Failsafe {
-    /// Hold hover speed for the nominal mass, level (the vehicle drifts, does not fall).
+    /// Fly the vehicle from the plant's own true state and parameters: damp the body rates, then
+    /// level (roll and pitch to 0, yaw held), then hover (vertical speed to 0, the altitude of
+    /// the engagement held), through the mixer and rotor bounds.
     #[default]
+    Recover,
+    /// All rotors at hover speed for the nominal mass (no torque: a spinning or tilted vehicle
+    /// stays so).
     Hold,
     /// Stop the rotors.
     Cut,
+}
+
+impl Failsafe {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Recover => "recover",
+            Self::Hold => "hold",
+            Self::Cut => "cut",
+        }
+    }
 }
 
 /// Placement, priority and timing of one process. Absent fields take the mode's default
@@ -1426,7 +1450,11 @@ impl Scenario {
                 v.check(d > 0, &format!("rig.{name}.deadline_us"), || "must be > 0".into());
             }
         }
-        v.check(self.rig.watchdog_ms > 0, "rig.watchdog_ms", || "must be > 0".into());
+        // A watchdog shorter than two attitude periods fires between healthy commands.
+        let attitude_period_ns = self.timing().attitude_period_ns;
+        v.check(self.rig.watchdog_ms.saturating_mul(1_000_000) >= 2 * attitude_period_ns, "rig.watchdog_ms", || {
+            format!("must be at least two attitude periods ({} ms)", (2 * attitude_period_ns).div_ceil(1_000_000))
+        });
         v.check(self.rig.startup_timeout_ms > 0, "rig.startup_timeout_ms", || "must be > 0".into());
 
         let l = &self.limits;

@@ -100,6 +100,27 @@ pub struct Summary {
     /// `rig run --remote`: round trips, drops, late commands and outages of the link (absent otherwise).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub remote: Option<link::LinkReport>,
+    /// The plant's watchdog and failsafe (absent in older summaries).
+    #[serde(default)]
+    pub failsafe: Option<FailsafeSummary>,
+}
+
+/// What the plant's watchdog saw and how long its failsafe flew the vehicle (from the states'
+/// failsafe flag and the commands taking effect, so every mode and a recorded log agree).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct FailsafeSummary {
+    /// `[rig] failsafe`: `recover`, `hold` or `cut`.
+    pub mode: String,
+    pub watchdog_ms: u64,
+    /// Whether an engagement fails the run's verdicts (`[rig] failsafe_fails_run`).
+    pub fails_run: bool,
+    pub engaged: bool,
+    pub engagements: u64,
+    /// Time the failsafe flew the vehicle, s (in plant periods).
+    pub total_s: f64,
+    pub longest_s: f64,
+    /// Longest sim time between two rotor commands taking effect (from the start), s.
+    pub longest_command_gap_s: f64,
 }
 
 /// Tracking of one axis against its reference.
@@ -230,6 +251,45 @@ pub struct SummaryBuilder {
     surface_names: [&'static str; 6],
     has_rotors: bool,
     estimation: Option<estimation::EstimationBuilder>,
+    failsafe: FailsafeBuilder,
+}
+
+/// Failsafe episodes from the states' flags, command gaps from the actuations.
+#[derive(Default)]
+struct FailsafeBuilder {
+    summary: FailsafeSummary,
+    episode: Episode,
+    /// Sim time and flag of the previous state.
+    prev: Option<(u64, bool)>,
+    last_effect_ns: u64,
+    longest_gap_ns: u64,
+}
+
+impl FailsafeBuilder {
+    fn state(&mut self, t_ns: u64, engaged: bool) {
+        if let Some((t0, was)) = self.prev {
+            self.episode.add(was, t_ns.saturating_sub(t0));
+        }
+        if engaged && !self.prev.is_some_and(|p| p.1) {
+            self.summary.engagements += 1;
+        }
+        self.prev = Some((t_ns, engaged));
+    }
+
+    fn took_effect(&mut self, t_ns: u64) {
+        self.longest_gap_ns = self.longest_gap_ns.max(t_ns.saturating_sub(self.last_effect_ns));
+        self.last_effect_ns = self.last_effect_ns.max(t_ns);
+    }
+
+    fn finish(&self) -> FailsafeSummary {
+        FailsafeSummary {
+            engaged: self.summary.engagements > 0,
+            total_s: ns_to_s(self.episode.total_ns),
+            longest_s: ns_to_s(self.episode.longest_ns),
+            longest_command_gap_s: ns_to_s(self.longest_gap_ns),
+            ..self.summary.clone()
+        }
+    }
 }
 
 #[derive(Clone, Copy)]
@@ -282,6 +342,15 @@ impl SummaryBuilder {
             },
             has_rotors: matches!(s.plant, PlantConfig::Quadrotor(_)),
             estimation: s.sensors.as_ref().map(|_| estimation::EstimationBuilder::default()),
+            failsafe: FailsafeBuilder {
+                summary: FailsafeSummary {
+                    mode: s.rig.failsafe.name().to_string(),
+                    watchdog_ms: s.rig.watchdog_ms,
+                    fails_run: s.rig.failsafe_fails_run,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
         }
     }
 
@@ -356,6 +425,7 @@ impl SummaryBuilder {
             baseline: None,
             estimation: self.estimation.as_ref().map(|e| e.finish()),
             remote: None,
+            failsafe: Some(self.failsafe.finish()),
         }
     }
 
@@ -436,6 +506,7 @@ impl SummaryBuilder {
 
 impl MessageSink for SummaryBuilder {
     fn plant_state(&mut self, m: &PlantState) {
+        self.failsafe.state(m.header.sim_time_ns, m.flags & state_flags::FAILSAFE != 0);
         self.states.push((m.header.sim_time_ns, m.position_m, m.euler_rad));
         if let Some(e) = &mut self.estimation {
             e.truth(m);
@@ -473,6 +544,7 @@ impl MessageSink for SummaryBuilder {
         if m.effect_step == u64::MAX {
             return;
         }
+        self.failsafe.took_effect(m.header.sim_time_ns);
         while let Some(&(seq, mask)) = self.pending.front() {
             if seq > m.cmd_seq {
                 break;

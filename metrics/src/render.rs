@@ -72,6 +72,20 @@ pub fn render(s: &Summary) -> String {
     if s.rejected_commands > 0 {
         let _ = writeln!(o, "rejected non-finite commands: {}", s.rejected_commands);
     }
+    if let Some(f) = &s.failsafe {
+        let engaged = if f.engaged {
+            format!("ENGAGED {} time(s), {:.3} s in all, longest {:.3} s", f.engagements, f.total_s, f.longest_s)
+        } else {
+            "never engaged".into()
+        };
+        let _ = writeln!(
+            o,
+            "longest command gap {:.1} ms; watchdog {} ms, failsafe `{}` {engaged}",
+            f.longest_command_gap_s * 1e3,
+            f.watchdog_ms,
+            f.mode
+        );
+    }
     if let Some(t) = &s.timing {
         for (name, p) in &t.processes {
             if p.cycles == 0 {

@@ -67,8 +67,33 @@ pub fn lookup(v: &serde_json::Value, path: &str) -> Option<f64> {
     }
 }
 
-/// Every verdict of the scenario on `summary`.
+/// The metric of the implicit verdict on the failsafe.
+pub const FAILSAFE_ENGAGEMENTS: &str = "failsafe.engagements";
+
+/// Every verdict of the scenario on `summary`, and the implicit one: a run whose failsafe engaged
+/// fails, unless `[rig] failsafe_fails_run = false` or a verdict of the scenario bounds a
+/// `failsafe.*` figure itself. (Listed only when it fails, so other runs' output is unchanged.)
 pub fn evaluate(summary: &Summary, verdicts: &[Verdict]) -> Vec<Check> {
+    let mut checks = evaluate_listed(summary, verdicts);
+    let user_judges_failsafe = verdicts.iter().any(|v| v.metric.starts_with("failsafe."));
+    if let Some(f) = summary.failsafe.as_ref().filter(|f| f.engaged && f.fails_run && !user_judges_failsafe) {
+        checks.push(Check {
+            name: "the failsafe never engaged (implicit; `[rig] failsafe_fails_run = false` turns it off)".into(),
+            metric: FAILSAFE_ENGAGEMENTS.into(),
+            value: Some(f.engagements as f64),
+            bound: "<= 0".into(),
+            outcome: Outcome::Failed,
+            detail: Some(format!(
+                "the `{}` failsafe flew the vehicle {} time(s), {:.3} s in all (longest {:.3} s): the watchdog \
+                 ({} ms) saw no rotor command for {:.3} s",
+                f.mode, f.engagements, f.total_s, f.longest_s, f.watchdog_ms, f.longest_command_gap_s
+            )),
+        });
+    }
+    checks
+}
+
+fn evaluate_listed(summary: &Summary, verdicts: &[Verdict]) -> Vec<Check> {
     let v = figures(summary);
     verdicts
         .iter()

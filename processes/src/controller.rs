@@ -13,7 +13,7 @@ use rig_contract::scenario::{RunMode, Trigger};
 use rig_contract::topic;
 use rig_runtime::bus::{LATEST_BUFFER, MAX_BUFFER, Pub, Sub};
 use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
-use rig_runtime::periodic::{Cycle, Periodic};
+use rig_runtime::periodic::{Cycle, MissPolicy, Periodic};
 use rig_sim::nodes::{AttitudeNode, PositionNode};
 use rig_sim::schedule::{FaultSchedule, LoopId, Release, Schedule};
 
@@ -25,6 +25,57 @@ use crate::plant::Inbox;
 /// rate-limited that way (1, 2, 4, 8, ... refusals), every refusal still counted.
 fn crossed_power_of_two(total: u64, added: u64) -> bool {
     added > 0 && (total + 1 - added..=total).any(u64::is_power_of_two)
+}
+
+/// Stalls reported one by one (after that, at powers of two; every one is counted).
+const STALLS_LOGGED: u64 = 16;
+
+/// Notices a clock-triggered loop waking after more of its own releases already passed (SIGSTOP,
+/// a host stall, a higher-priority hog) and says what its miss policy does about them: one event
+/// per stall, not per late cycle.
+struct Resumes {
+    loop_name: &'static str,
+    period_ns: u64,
+    miss: MissPolicy,
+    behind: bool,
+    stalls: u64,
+}
+
+impl Resumes {
+    fn new(loop_name: &'static str, period_ns: u64, miss: MissPolicy) -> Self {
+        Self { loop_name, period_ns, miss, behind: false, stalls: 0 }
+    }
+
+    /// The event's text when cycle `c` is the first of a stall and is to be logged.
+    fn on_wake(&mut self, c: &Cycle) -> Option<String> {
+        let late_ns = c.wake_ns.saturating_sub(c.release_ns);
+        let passed = late_ns / self.period_ns.max(1);
+        let was_behind = std::mem::replace(&mut self.behind, passed > 0);
+        if passed == 0 || was_behind {
+            return None;
+        }
+        self.stalls += 1;
+        if self.stalls > STALLS_LOGGED && !self.stalls.is_power_of_two() {
+            return None;
+        }
+        let policy = match self.miss {
+            MissPolicy::RunLate => {
+                "miss policy `run_late`: it catches up, running each missed release now, late and back \
+                                    to back on the newest inputs, then keeps its grid"
+            }
+            MissPolicy::Skip => {
+                "miss policy `skip`: it skips ahead, every release already past its deadline skipped \
+                                 (no output, counted), up to the first on time"
+            }
+        };
+        Some(format!(
+            "{} loop resumed {:.1} ms after release {}: {passed} later release(s) had passed; {policy} (stall {})",
+            self.loop_name,
+            late_ns as f64 * 1e-6,
+            c.cycle,
+            self.stalls
+        ))
+    }
 }
 
 /// Keeps the newest good sample of an input and counts what happened to the others.
@@ -129,6 +180,7 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
     let mut last_run_seq = NO_SEQ;
     let mut warned_output = false;
     let mut injector = Injector::new(&ctx.scenario, LoopId::Attitude, t.attitude_period_ns);
+    let mut resumes = Resumes::new("attitude", t.attitude_period_ns, ctx.placement.miss);
     while !ctx.should_stop() {
         let cycle: Cycle = if data {
             // Sleep until a state arrives; run on a state that opens one of this loop's periods.
@@ -149,10 +201,11 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
             }
             periodic.begin_data(s.header.mono_time_ns, clock.now_ns())
         } else {
-            match periodic.wait(&clock) {
-                Some(c) => c,
-                None => continue,
+            let Some(c) = periodic.wait(&clock) else { continue };
+            if let Some(text) = resumes.on_wake(&c) {
+                ctx.event(event_kind::DEADLINE_MISS, 2, &text);
             }
+            c
         };
         let (missed, repeated, bad) = if data {
             (0, 0, 0)
@@ -382,8 +435,12 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
             );
             let mut state_in = Input::new();
             let mut injector = Injector::new(&s, LoopId::Position, period);
+            let mut resumes = Resumes::new("position", period, ctx.placement.miss);
             while !ctx.should_stop() {
                 let Some(cycle) = periodic.wait(&clock) else { continue };
+                if let Some(text) = resumes.on_wake(&cycle) {
+                    ctx.event(event_kind::DEADLINE_MISS, 2, &text);
+                }
                 let (missed, repeated, bad) =
                     state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?;
                 if crossed_power_of_two(state_in.rejected, bad) {
@@ -454,4 +511,31 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cycle(n: u64, release_ns: u64, wake_ns: u64) -> Cycle {
+        Cycle { cycle: n, release_ns, wake_ns, deadline_ns: release_ns + 1_000_000, skip: false, flags: 0 }
+    }
+
+    #[test]
+    fn a_stall_is_told_once_with_the_releases_missed_and_the_policy() {
+        let ms = 1_000_000;
+        for (miss, says) in [(MissPolicy::RunLate, "catches up"), (MissPolicy::Skip, "skips ahead")] {
+            let mut r = Resumes::new("attitude", ms, miss);
+            // On time, then a 300 ms stall after release 10, caught up one release per 10 us.
+            assert_eq!(r.on_wake(&cycle(9, 9 * ms, 9 * ms + 40_000)), None);
+            let text = r.on_wake(&cycle(10, 10 * ms, 310 * ms + 5_000)).expect("the stall is told");
+            assert!(text.contains("299 later release(s)") && text.contains(says), "{text}");
+            for n in 11..310 {
+                assert_eq!(r.on_wake(&cycle(n, n * ms, 310 * ms + (n - 10) * 10_000)), None, "cycle {n}");
+            }
+            assert_eq!(r.on_wake(&cycle(311, 311 * ms, 311 * ms + 30_000)), None);
+            // A second stall is a new event.
+            assert!(r.on_wake(&cycle(312, 312 * ms, 315 * ms)).unwrap().contains("(stall 2)"));
+        }
+    }
 }

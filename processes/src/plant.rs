@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use rig_contract::msg::*;
-use rig_contract::scenario::{Failsafe, PlantConfig, RunMode, Scenario};
+use rig_contract::scenario::{PlantConfig, RunMode};
 use rig_contract::topic;
 use rig_runtime::bus::{LATEST_BUFFER, Pub, Sub};
 use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
@@ -86,23 +86,6 @@ pub fn main(args: ProcessArgs) -> Result<()> {
     }
 }
 
-/// The command the failsafe applies.
-fn failsafe_command(s: &Scenario, mode: Failsafe) -> RotorCommand {
-    let n = s.nominal_or_thesis();
-    let hover = (n.mass_kg * n.gravity_m_s2 / (4.0 * n.thrust_coeff_n_per_rpm2)).sqrt().min(n.rotor_max_rpm);
-    let rpm = match mode {
-        Failsafe::Hold => hover,
-        Failsafe::Cut => 0.0,
-    };
-    RotorCommand {
-        header: Header { seq: NO_SEQ, ..Default::default() },
-        wrench_demand: [4.0 * n.thrust_coeff_n_per_rpm2 * rpm * rpm, 0.0, 0.0, 0.0],
-        rotor_rpm_unclamped: [rpm; 4],
-        rotor_rpm: [rpm; 4],
-        ..Default::default()
-    }
-}
-
 fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
     let s = ctx.scenario.clone();
     let t = s.timing();
@@ -113,11 +96,9 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
     let periods = t.duration_ns / t.plant_period_ns;
     let deadline = ctx.placement.deadline_ns.unwrap_or(t.plant_period_ns);
     let mut periodic = Periodic::new(t0, t.plant_period_ns, deadline, ctx.placement.wake, ctx.placement.miss);
-    let watchdog_ns = s.rig.watchdog_ms * 1_000_000;
-    let failsafe = failsafe_command(&s, s.rig.failsafe);
-    let mut last_command_ns = t0;
+    // The watchdog on wall time: what a stalled or lost loop looks like from here.
+    node.failsafe.on_wall_clock(t0);
     let mut last_command: Option<RotorCommand> = None;
-    let mut in_failsafe = false;
     let mut rejected = 0u64;
     let mut rejected_before = 0u64;
     let mut n = 0u64;
@@ -155,28 +136,14 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
         rejected_before = rejected;
         let now = clock.now_ns();
         if let Some(c) = newest {
-            last_command_ns = now;
             last_command = Some(c);
-            if in_failsafe {
-                in_failsafe = false;
-                ctx.event(event_kind::WATCHDOG, 1, "commands are back: the watchdog released the failsafe");
-            }
+            node.failsafe.command_arrived(now, k * t.step_ns);
             node.submit(c, c.source_state_sim_time_ns / t.step_ns, k);
         }
-        if !in_failsafe && now.saturating_sub(last_command_ns) > watchdog_ns {
-            in_failsafe = true;
-            ctx.event(
-                event_kind::WATCHDOG,
-                3,
-                &format!("no rotor command for {} ms: applying the `{:?}` failsafe", s.rig.watchdog_ms, s.rig.failsafe),
-            );
-            ctx.event(event_kind::FAILSAFE, 3, &format!("failsafe `{:?}` in effect", s.rig.failsafe));
-        }
+        node.failsafe.watch(now, k * t.step_ns);
+        log_failsafe_notices(ctx, &mut node);
         ports.references.drain(|r| monitor.reference(&r))?;
         let mut state = node.publish_state(k, clock.now_ns());
-        if in_failsafe {
-            state.flags |= state_flags::FAILSAFE;
-        }
         if rejected_now {
             state.flags |= state_flags::INPUT_REJECTED;
         }
@@ -186,10 +153,8 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
         ports.publish_sensors(&mut node)?;
         ports.publish_state(&node, &state)?;
         let published = clock.now_ns();
-        // As on the explicit schedule: the state of step k first, then what takes effect at k.
-        if in_failsafe {
-            let _ = node.plant.apply(&failsafe, k);
-        }
+        // As on the explicit schedule: the state of step k first, then what takes effect at k
+        // (the failsafe's command, while engaged).
         node.actuate(k, published, |a| {
             let _ = ports.actuation.publish(a);
         });
@@ -269,11 +234,19 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
             node.step(j);
         }
         ports.publish_sensors(&mut node)?;
+        log_failsafe_notices(ctx, &mut node);
         log_scenario_events(ctx, &mut node);
         k += publish_every;
     }
     ctx.event(event_kind::STOPPING, 1, "plant stopping (lockstep)");
     Ok(())
+}
+
+/// Says on the event topic what the watchdog and the failsafe did.
+fn log_failsafe_notices(ctx: &mut Ctx, node: &mut PlantNode) {
+    for n in node.failsafe.take_notices() {
+        ctx.event_at(n.kind, n.level, &n.text, n.at_ns);
+    }
 }
 
 /// Says on the event topic which `[[events]]` entries started in the steps just integrated.

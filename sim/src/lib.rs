@@ -16,6 +16,7 @@
 //! assert_eq!(outcome.steps, 1000);
 //! ```
 
+pub mod failsafe;
 pub mod faults;
 pub mod monitor;
 pub mod nodes;
@@ -167,9 +168,12 @@ impl<S: Schedule> Simulation<S> {
             self.plant.actuate(k, 0, |a| sink.actuation(a));
             self.plant.step(k);
             self.plant.take_sensor_messages(|m| sensor_message(sink, m));
+            for n in self.plant.failsafe.take_notices() {
+                let h = Header { seq: next(&mut event_seq), sim_time_ns: n.at_ns, mono_time_ns: 0 };
+                sink.run_event(&RunEvent::new(h, Role::Plant, n.kind, n.level, &n.text));
+            }
             for (at_ns, text) in self.plant.plant.timeline.take_started() {
-                let h = Header { seq: event_seq, sim_time_ns: at_ns, mono_time_ns: 0 };
-                event_seq += 1;
+                let h = Header { seq: next(&mut event_seq), sim_time_ns: at_ns, mono_time_ns: 0 };
                 let text = format!("{:.3} s: {text}", at_ns as f64 * 1e-9);
                 sink.run_event(&RunEvent::new(h, Role::Plant, event_kind::SCENARIO_EVENT, 1, &text));
             }
@@ -190,6 +194,11 @@ impl<S: Schedule> Simulation<S> {
             rejected_commands: self.plant.plant.rejected_commands(),
         }
     }
+}
+
+fn next(seq: &mut u64) -> u64 {
+    *seq += 1;
+    *seq - 1
 }
 
 /// A delivered sensor message to its sink method.

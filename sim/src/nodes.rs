@@ -16,6 +16,8 @@ use rig_contract::time::ns_to_s;
 use rig_plant::Plant;
 use rig_sensors::{SensorMessage, SensorSuite, models::TrueSample};
 
+use crate::failsafe::{PlantFailsafe, Vehicle, WatchdogClock};
+
 fn next(seq: &mut u64) -> u64 {
     let s = *seq;
     *seq += 1;
@@ -45,6 +47,8 @@ pub struct PlantNode {
     /// Sensor messages delivered since the last [`PlantNode::take_sensor_messages`].
     sensor_out: Vec<SensorMessage>,
     sensor_mono_ns: u64,
+    /// The watchdog on the commands and the failsafe it engages.
+    pub failsafe: PlantFailsafe,
 }
 
 impl PlantNode {
@@ -61,6 +65,7 @@ impl PlantNode {
             feed_loops: s.sensors.as_ref().is_some_and(|c| c.feed_loops),
             sensor_out: Vec::new(),
             sensor_mono_ns: 0,
+            failsafe: PlantFailsafe::new(s),
         }
     }
 
@@ -70,7 +75,11 @@ impl PlantNode {
         self.sensor_mono_ns = mono_time_ns;
         self.sense(k);
         let header = Header { seq: next(&mut self.state_seq), sim_time_ns: k * self.step_ns, mono_time_ns };
-        self.plant.state_msg(k, header)
+        let mut state = self.plant.state_msg(k, header);
+        if self.failsafe.engaged() {
+            state.flags |= state_flags::FAILSAFE;
+        }
+        state
     }
 
     /// The estimate that goes with `truth` (the state just published, with any flags the caller
@@ -123,6 +132,9 @@ impl PlantNode {
             }
             self.pending.pop_front();
             let took_effect = self.plant.apply(&p.msg, k).is_ok();
+            if took_effect && self.failsafe.clock == WatchdogClock::Schedule {
+                self.failsafe.command_arrived(k * self.step_ns, k * self.step_ns);
+            }
             let latency_ns = if mono_time_ns > 0 && p.msg.source_state_mono_time_ns > 0 {
                 mono_time_ns.saturating_sub(p.msg.source_state_mono_time_ns)
             } else {
@@ -136,6 +148,26 @@ impl PlantNode {
                 latency_ns,
             });
         }
+        if self.failsafe.clock == WatchdogClock::Schedule {
+            self.failsafe.watch(k * self.step_ns, k * self.step_ns);
+        }
+        let vehicle = self.vehicle();
+        if let Some(cmd) =
+            self.failsafe.command(vehicle.as_ref(), k.is_multiple_of(self.publish_every), k * self.step_ns)
+        {
+            let _ = self.plant.apply(&cmd, k);
+        }
+    }
+
+    /// The true state the failsafe flies on (`None` for the reduced models).
+    fn vehicle(&self) -> Option<Vehicle> {
+        let rig_plant::Model::Quadrotor(q) = &self.plant.model else { return None };
+        Some(Vehicle {
+            position_m: q.position_m(),
+            velocity_m_s: q.velocity_m_s(),
+            euler_rad: q.euler_rad(),
+            body_rate_rad_s: q.body_rate_rad_s(),
+        })
     }
 
     /// Integrates plant step `k` (the sensors sample it first, unless it is a publication step,
