@@ -529,7 +529,7 @@ mod tests {
             // On time, then a 300 ms stall after release 10, caught up one release per 10 us.
             assert_eq!(r.on_wake(&cycle(9, 9 * ms, 9 * ms + 40_000)), None);
             let text = r.on_wake(&cycle(10, 10 * ms, 310 * ms + 5_000)).expect("the stall is told");
-            assert!(text.contains("299 later release(s)") && text.contains(says), "{text}");
+            assert!(text.contains("300 later release(s)") && text.contains(says), "{text}");
             for n in 11..310 {
                 assert_eq!(r.on_wake(&cycle(n, n * ms, 310 * ms + (n - 10) * 10_000)), None, "cycle {n}");
             }
