@@ -19,6 +19,7 @@ pub mod baseline;
 pub mod estimation;
 pub mod link;
 pub mod render;
+pub mod spill;
 pub mod timing;
 pub mod verdict;
 
@@ -37,6 +38,9 @@ pub const SUMMARY_SCHEMA: &str = "rig.summary.v1";
 pub const FINAL_WINDOW: f64 = 0.1;
 /// Settling band, relative to the size of the step.
 pub const SETTLING_BAND: f64 = 0.02;
+
+/// Rotor commands kept waiting for the plant's actuation record (65 s at 1 kHz).
+const MAX_PENDING_COMMANDS: usize = 1 << 16;
 
 /// How a run ended, as the summary needs it.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -213,10 +217,10 @@ pub struct SummaryBuilder {
     position_law: Option<String>,
     altitude_law: Option<String>,
     axes: Vec<(&'static str, Source)>,
-    /// `(t_ns, position, euler)` of every state.
-    states: Vec<(u64, [f64; 3], [f64; 3])>,
+    /// `(t_ns, position, euler)` of every state (on disk past the first few thousand).
+    states: spill::Samples,
     /// `(t_ns, position, euler)` of every reference sample.
-    references: Vec<(u64, [f64; 3], [f64; 3])>,
+    references: spill::Samples,
     // Rotor commands not yet in effect, and the one in effect.
     pending: VecDeque<(u64, u32)>,
     mask_in_effect: u32,
@@ -263,8 +267,8 @@ impl SummaryBuilder {
             position_law: position.map(|p| p.law.display_name()),
             altitude_law: position.and_then(|p| p.altitude.as_ref()).map(|a| a.name().to_string()),
             axes,
-            states: Vec::new(),
-            references: Vec::new(),
+            states: spill::Samples::default(),
+            references: spill::Samples::default(),
             pending: VecDeque::new(),
             mask_in_effect: 0,
             mask_since_ns: 0,
@@ -359,41 +363,70 @@ impl SummaryBuilder {
         }
     }
 
-    fn axis(&self, src: Source) -> AxisMetrics {
-        let pick = |p: &[f64; 3], e: &[f64; 3]| match src {
+    /// Every state paired with the reference sampled at or before it (as the pointer walk over
+    /// the references in arrival order finds it), without the states that have none: `(t, y, r)`.
+    fn tracking(&self, src: Source) -> impl Iterator<Item = (u64, f64, f64)> + '_ {
+        let pick = move |p: &[f64; 3], e: &[f64; 3]| match src {
             Source::Position(i) => p[i],
             Source::Euler(i) => e[i],
         };
-        // Pair every state with the reference sampled at or before it.
-        let mut r = 0;
-        let mut pairs = Vec::with_capacity(self.states.len());
-        for (t, p, e) in &self.states {
-            while r + 1 < self.references.len() && self.references[r + 1].0 <= *t {
-                r += 1;
+        let mut refs = self.references.iter_from(0);
+        let mut current = refs.next();
+        let mut next = refs.next();
+        self.states.iter_from(0).filter_map(move |(t, p, e)| {
+            while next.is_some_and(|n| n.0 <= t) {
+                current = next;
+                next = refs.next();
             }
-            let reference = self.references.get(r).filter(|x| x.0 <= *t).map(|x| pick(&x.1, &x.2));
-            pairs.push((*t, pick(p, e), reference.unwrap_or(f64::NAN)));
-        }
-        let valid: Vec<_> = pairs.iter().filter(|p| p.2.is_finite()).copied().collect();
-        let rms_error = if valid.is_empty() {
-            0.0
-        } else {
-            (valid.iter().map(|(_, y, r)| (r - y).powi(2)).sum::<f64>() / valid.len() as f64).sqrt()
-        };
-        let final_reference = valid.last().map_or(0.0, |p| p.2);
+            let reference = current.filter(|x| x.0 <= t).map(|x| pick(&x.1, &x.2)).unwrap_or(f64::NAN);
+            reference.is_finite().then(|| (t, pick(&p, &e), reference))
+        })
+    }
 
+    /// The step-response figures of one axis, in three passes over the run's samples (which may
+    /// be on disk): the same sums in the same order as over one in-memory vector, so the same bits.
+    fn axis(&self, src: Source) -> AxisMetrics {
+        // The starting value of `Iterator::sum` for f64 (-0.0 or 0.0, by toolchain): kept, so a
+        // sum written as a loop has the very bits `sum()` had.
+        let zero = || std::iter::empty::<f64>().sum::<f64>();
+        // Pass 1: the error, the reference's changes, the last sample.
+        let (mut n, mut sq) = (0usize, zero());
+        let mut first: Option<(u64, f64, f64)> = None;
+        let mut last: Option<(u64, f64, f64)> = None;
+        let (mut changes, mut start, mut at_start) = (0usize, 0usize, None);
+        for p in self.tracking(src) {
+            sq += (p.2 - p.1).powi(2);
+            if let Some(prev) = last
+                && p.2 != prev.2
+            {
+                changes += 1;
+                (start, at_start) = (n, Some(p));
+            }
+            first.get_or_insert(p);
+            last = Some(p);
+            n += 1;
+        }
+        let rms_error = if n == 0 { 0.0 } else { (sq / n as f64).sqrt() };
+        let final_reference = last.map_or(0.0, |p| p.2);
         // The analysis window starts at the last change of the reference (a step response).
-        let changes: Vec<usize> = (1..valid.len()).filter(|&i| valid[i].2 != valid[i - 1].2).collect();
-        let start = changes.last().copied().unwrap_or(0);
-        let end_t = valid.last().map_or(0, |p| p.0);
-        let piecewise_constant = changes.len() <= 20
-            && valid.get(start).is_none_or(|p| p.0 <= valid.first().map_or(0, |f| f.0) + (end_t - valid[0].0) / 2);
-        let window = &valid[start.min(valid.len())..];
-        let tail = ((window.len() as f64 * FINAL_WINDOW).ceil() as usize).clamp(1, window.len().max(1));
-        let final_value = if window.is_empty() {
+        let window_start = at_start.or(first);
+        let end_t = last.map_or(0, |p| p.0);
+        let piecewise_constant = changes <= 20
+            && window_start.is_none_or(|p| {
+                let t_first = first.map_or(0, |f| f.0);
+                p.0 <= t_first + (end_t - t_first) / 2
+            });
+        let window_len = n - start.min(n);
+        let tail = ((window_len as f64 * FINAL_WINDOW).ceil() as usize).clamp(1, window_len.max(1));
+        // Pass 2: the final value, the mean of the window's tail.
+        let final_value = if window_len == 0 {
             0.0
         } else {
-            window[window.len() - tail..].iter().map(|p| p.1).sum::<f64>() / tail as f64
+            let mut sum = zero();
+            for p in self.tracking(src).skip(n - tail) {
+                sum += p.1;
+            }
+            sum / tail as f64
         };
         let mut m = AxisMetrics {
             rise_time_s: None,
@@ -404,31 +437,49 @@ impl SummaryBuilder {
             steady_state_error: final_reference - final_value,
             rms_error,
         };
-        if !piecewise_constant || window.len() < 2 {
+        let Some((t0, y0, r0)) = window_start.filter(|_| piecewise_constant && window_len >= 2) else {
             return m;
-        }
-        let (t0, y0) = (window[0].0, window[0].1);
+        };
         let change = final_value - y0;
         // The demanded step: from where the axis was to where the reference then pointed. An axis
         // whose reference never asked it to move (held yaw) has no step response.
-        let step_size = (window[0].2 - y0).abs();
+        let step_size = (r0 - y0).abs();
         if step_size < 1e-6 || change.abs() < 1e-9 {
             return m;
         }
+        // Pass 3: rise, settling and overshoot against the final value.
         let dir = change.signum();
         let progress = |y: f64| (y - y0) / change;
-        let t10 = window.iter().find(|p| progress(p.1) >= 0.1).map(|p| p.0);
-        let t90 = window.iter().find(|p| progress(p.1) >= 0.9).map(|p| p.0);
+        let band = SETTLING_BAND * change.abs();
+        let (mut t10, mut t90) = (None, None);
+        // After the last sample outside the band: `Some(None)` when that was the last sample.
+        let mut settled_from: Option<Option<u64>> = None;
+        let mut previous_outside = false;
+        let mut peak = 0.0;
+        for (t, y, _) in self.tracking(src).skip(start) {
+            if t10.is_none() && progress(y) >= 0.1 {
+                t10 = Some(t);
+            }
+            if t90.is_none() && progress(y) >= 0.9 {
+                t90 = Some(t);
+            }
+            if previous_outside {
+                settled_from = Some(Some(t));
+            }
+            previous_outside = (y - final_value).abs() > band;
+            if previous_outside {
+                settled_from = Some(None);
+            }
+            peak = f64::max(peak, (y - final_value) * dir);
+        }
         if let (Some(a), Some(b)) = (t10, t90) {
             m.rise_time_s = Some(ns_to_s(b - a));
         }
-        let band = SETTLING_BAND * change.abs();
-        m.settling_time_s = Some(match window.iter().rposition(|p| (p.1 - final_value).abs() > band) {
-            Some(i) if i + 1 < window.len() => ns_to_s(window[i + 1].0 - t0),
-            Some(_) => ns_to_s(end_t - t0),
+        m.settling_time_s = Some(match settled_from {
+            Some(Some(t)) => ns_to_s(t - t0),
+            Some(None) => ns_to_s(end_t - t0),
             None => 0.0,
         });
-        let peak = window.iter().map(|p| (p.1 - final_value) * dir).fold(0.0, f64::max);
         m.overshoot_pct = Some(100.0 * peak / change.abs());
         m
     }
@@ -460,6 +511,11 @@ impl MessageSink for SummaryBuilder {
         self.references.push((m.header.sim_time_ns, m.position_m, m.euler_rad));
     }
     fn rotor_command(&mut self, m: &RotorCommand) {
+        // Commands the plant never reports (a plant that stopped, a lossy log) are not kept
+        // for ever: one that old is never applied.
+        if self.pending.len() == MAX_PENDING_COMMANDS {
+            self.pending.pop_front();
+        }
         self.pending.push_back((m.header.seq, m.saturated_mask));
         if let Some(prev) = self.prev_rpm {
             for i in 0..4 {

@@ -237,7 +237,12 @@ pub struct TimingBuilder {
     gaps: BTreeMap<String, GapCounter>,
     settings: BTreeMap<String, String>,
     warnings: Vec<String>,
+    /// Warnings past [`MAX_WARNINGS`]: counted, not kept (each is in the log's `run/events`).
+    more_warnings: u64,
 }
+
+/// Warnings a summary lists; a run raising more (a warning per stall, say) keeps memory flat.
+pub const MAX_WARNINGS: usize = 100;
 
 impl TimingBuilder {
     /// Tells the builder the period of a role's loop, for the jitter figure.
@@ -314,7 +319,10 @@ impl TimingBuilder {
             event_kind::REALTIME_SETTINGS => {
                 self.settings.insert(role.to_string(), m.text().to_string());
             }
-            _ if m.level >= 2 => self.warnings.push(format!("{role}: {}", m.text())),
+            _ if m.level >= 2 && self.warnings.len() < MAX_WARNINGS => {
+                self.warnings.push(format!("{role}: {}", m.text()))
+            }
+            _ if m.level >= 2 => self.more_warnings += 1,
             _ => {}
         }
     }
@@ -362,7 +370,16 @@ impl TimingBuilder {
             messages_lost,
             messages_rejected: BTreeMap::new(),
             realtime_settings: self.settings.clone(),
-            warnings: self.warnings.clone(),
+            warnings: {
+                let mut w = self.warnings.clone();
+                if self.more_warnings > 0 {
+                    w.push(format!(
+                        "... and {} more warnings (every one is in the log's run/events)",
+                        self.more_warnings
+                    ));
+                }
+                w
+            },
             live: None,
         }
     }
@@ -371,6 +388,18 @@ impl TimingBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn warnings_are_bounded_and_the_rest_counted() {
+        let mut b = TimingBuilder::default();
+        for i in 0..MAX_WARNINGS + 250 {
+            b.run_event(&RunEvent::new(Header::default(), Role::Plant, event_kind::WARNING, 2, &format!("stall {i}")));
+        }
+        let w = b.finish().warnings;
+        assert_eq!(w.len(), MAX_WARNINGS + 1);
+        assert_eq!(w[0], "plant: stall 0");
+        assert!(w[MAX_WARNINGS].contains("250 more warnings"), "{}", w[MAX_WARNINGS]);
+    }
 
     #[test]
     fn gaps_are_counted() {

@@ -65,7 +65,10 @@ struct Sinks {
     /// Lockstep: commands and setpoints taken (their seqs count from 0, one per release).
     commands_through: u64,
     setpoints_through: u64,
-    states: Vec<PlantState>,
+    /// Lockstep: the states not yet acknowledged, oldest first (acknowledged ones are dropped, and
+    /// a realtime run keeps none: nothing acknowledges there).
+    unacked: std::collections::VecDeque<PlantState>,
+    lockstep: bool,
     rejected: std::collections::BTreeMap<String, u64>,
 }
 
@@ -139,7 +142,9 @@ fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
         }
         s.summary.plant_state(&m);
         s.last_state = Some(m);
-        s.states.push(m);
+        if s.lockstep {
+            s.unacked.push_back(m);
+        }
     })?;
     n += subs.estimates.drain(|m| {
         if !m.all_finite() {
@@ -318,7 +323,8 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         event_gaps: HashMap::new(),
         commands_through: 0,
         setpoints_through: 0,
-        states: Vec::new(),
+        unacked: std::collections::VecDeque::new(),
+        lockstep,
         rejected: Default::default(),
     };
     let meta = crate::report::run_metadata(&s, if lockstep { "lockstep" } else { "realtime" }, ctx.bus.run_id());
@@ -353,7 +359,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         missing = Missing::State;
         if lockstep {
             // Acknowledge, in order, every state whose outputs have all arrived.
-            while let Some(st) = sinks.states.get(acked) {
+            while let Some(&st) = sinks.unacked.front() {
                 // The releases of this state's plant period, counted once per state.
                 if window_of != Some(st.step) {
                     window_of = Some(st.step);
@@ -375,6 +381,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
                     header: Header { seq: acked as u64, sim_time_ns: st.header.sim_time_ns, mono_time_ns: 0 },
                     state_seq: st.header.seq,
                 })?;
+                sinks.unacked.pop_front();
                 acked += 1;
             }
         }
