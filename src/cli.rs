@@ -226,14 +226,24 @@ fn judge(s: &Scenario, summary: &rig_metrics::Summary, a: &VerdictArgs) -> Resul
 }
 
 fn sim(args: SimArgs) -> Result<ExitCode> {
-    let replay = match &args.schedule_from {
-        Some(p) => Some(report::recorded_schedule(p)?),
-        None => None,
+    let (recorded, mut replay) = match &args.schedule_from {
+        Some(p) => report::recorded_schedule(p).map(|(s, r)| (Some(s), Some(r)))?,
+        None => (None, None),
     };
-    let mut scenario = match &replay {
-        Some((s, _)) if args.scenario.is_none() => s.clone(),
+    let mut scenario = match &recorded {
+        Some(s) if args.scenario.is_none() => s.clone(),
         _ => load(args.scenario.as_deref())?,
     };
+    if let (Some(d), Some(r), Some(p)) = (args.duration, &recorded, &args.schedule_from)
+        && d > r.duration_s
+    {
+        anyhow::bail!(
+            "--duration {d}: the run recorded in {} lasted {} s; a replay cannot fly past its recorded schedule (give at most {})",
+            p.display(),
+            r.duration_s,
+            r.duration_s
+        );
+    }
     if let Some(d) = args.duration {
         scenario.duration_s = d;
         let origin =
@@ -251,7 +261,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     let started = Instant::now();
     let mut builder = SummaryBuilder::new(&scenario);
     let (outcome, log_path) = if args.no_log {
-        (fly(&scenario, replay.as_ref().map(|r| r.1.clone()), &mut builder), None)
+        (fly(&scenario, replay.take(), &mut builder), None)
     } else {
         // The same channels and schemas as a rig run, on sim time from now.
         let path = out_dir.join("run.mcap");
@@ -262,8 +272,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
             .with_context(|| format!("cannot write the log {}", path.display()))?;
         log.metadata(report::RUN_METADATA, report::run_metadata(&scenario, "sim", "sim"))?;
         log.metadata(report::NOISE_METADATA, report::noise_metadata(&scenario))?;
-        let outcome =
-            fly(&scenario, replay.as_ref().map(|r| r.1.clone()), &mut rig_contract::sink::Tee(&mut builder, &mut log));
+        let outcome = fly(&scenario, replay.take(), &mut rig_contract::sink::Tee(&mut builder, &mut log));
         if let Some(d) = &outcome.divergence {
             let h = rig_contract::msg::Header { seq: 0, sim_time_ns: d.at_ns, mono_time_ns: 0 };
             log.run_event(&rig_contract::msg::RunEvent::new(
@@ -279,6 +288,13 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         (outcome, Some(path))
     };
     let elapsed = started.elapsed().as_secs_f64();
+    let replay_ended = outcome.schedule_ended.as_ref().map(|why| {
+        format!(
+            "replay: {why}: stopped at {:.3} s of {} s (the summary covers the recorded part only)",
+            outcome.end_ns as f64 * 1e-9,
+            scenario.duration_s
+        )
+    });
     let mut summary = builder.finish(&outcome.into());
     summary.wall = Some(Wall { elapsed_s: elapsed, real_time_factor: summary.duration_s / elapsed.max(1e-12) });
 
@@ -286,6 +302,10 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     std::fs::write(&json_path, json + "\n")
         .with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
     print!("{}", rig_metrics::render::render(&summary));
+    if let Some(note) = &replay_ended {
+        println!("{note}");
+        eprintln!("rig: {note}");
+    }
     let verdicts_failed = judge(&scenario, &summary, &args.verdicts)?;
     if let Some(p) = log_path {
         println!("log: {}", p.display());
@@ -304,7 +324,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
 /// Flies on the scenario's periodic schedule, or on a recorded one.
 fn fly(
     s: &Scenario,
-    schedule: Option<rig_sim::schedule::RecordedSchedule>,
+    schedule: Option<report::Replay>,
     sink: &mut dyn rig_contract::sink::MessageSink,
 ) -> rig_sim::Outcome {
     match schedule {

@@ -408,69 +408,48 @@ pub fn compare(logs: &[std::path::PathBuf], out: &Path) -> Result<String> {
     Ok(t)
 }
 
-/// Timing replay: the schedule a recorded run actually had. Every command becomes an attitude
-/// release at the step of the state it was computed from, taking effect at the step the plant
-/// recorded (or never, for one the plant never applied); every setpoint becomes a position
-/// release at its state's step, visible from the first attitude release that used it. Position
-/// releases come first within a step, as in the periodic schedule.
-pub fn recorded_schedule(path: &Path) -> Result<(Scenario, rig_sim::schedule::RecordedSchedule)> {
-    use rig_sim::schedule::{LoopId, RecordedSchedule, Release};
+/// A recorded run's schedule, built while it is flown from the log's messages in log order.
+pub type Replay = rig_sim::replay::ReplaySchedule<Box<dyn Iterator<Item = Result<Recorded, String>>>>;
+use rig_sim::replay::Recorded;
+
+/// What timing replay needs of a logged message (`None`: a topic it does not use).
+fn recorded(m: &Logged, step_ns: u64) -> Option<Result<Recorded, String>> {
+    fn de<T: serde::de::DeserializeOwned>(m: &Logged) -> Result<T, String> {
+        serde_json::from_slice(&m.data).map_err(|e| format!("a `{}` message does not decode: {e}", m.topic))
+    }
+    let topic = m.topic.trim_start_matches('/');
+    Some(match topic {
+        topic::PLANT_STATE => de::<PlantState>(m).map(|s| Recorded::State { seq: s.header.seq, step: s.step }),
+        topic::ROTOR_COMMAND => de::<RotorCommand>(m).map(|c| Recorded::Command {
+            seq: c.header.seq,
+            input_step: c.source_state_sim_time_ns / step_ns,
+            setpoint_seq: c.setpoint_seq,
+        }),
+        topic::PLANT_ACTUATION => match de::<Actuation>(m) {
+            Ok(a) if a.effect_step == u64::MAX => return None,
+            a => a.map(|a| Recorded::Actuation { cmd_seq: a.cmd_seq, effect_step: a.effect_step }),
+        },
+        topic::ATTITUDE_SETPOINT => de::<AttitudeSetpoint>(m).map(|sp| Recorded::Setpoint {
+            seq: sp.header.seq,
+            source_state_seq: sp.source_state_seq,
+            stamp_step: sp.header.sim_time_ns / step_ns,
+        }),
+        _ => return None,
+    })
+}
+
+/// Timing replay: the schedule a recorded run actually had (see [`rig_sim::replay`]), with the
+/// run's scenario. The schedule reads the log's messages as the replay flies.
+pub fn recorded_schedule(path: &Path) -> Result<(Scenario, Replay)> {
     let bytes = read_log_file(path)?;
     let log = read(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    drop(bytes);
     let run = log.metadata.get(RUN_METADATA).ok_or_else(|| anyhow::anyhow!("{}: not a rig log", path.display()))?;
     let scenario = Scenario::from_toml(
         run.get("scenario").map(String::as_str).unwrap_or_default(),
         &format!("{} (its scenario)", path.display()),
     )?;
     let step_ns = scenario.timing().step_ns;
-    let err = |e: String| anyhow::anyhow!("{}: {e}", path.display());
-    let states: Vec<PlantState> = log.decode(topic::PLANT_STATE).map_err(err)?;
-    let commands: Vec<RotorCommand> = log.decode(topic::ROTOR_COMMAND).map_err(err)?;
-    let actuations: Vec<Actuation> = log.decode(topic::PLANT_ACTUATION).map_err(err)?;
-    let setpoints: Vec<AttitudeSetpoint> = log.decode(topic::ATTITUDE_SETPOINT).map_err(err)?;
-    if commands.is_empty() {
-        bail!("{}: no rotor commands to replay", path.display());
-    }
-    let state_step: BTreeMap<u64, u64> = states.iter().map(|s| (s.header.seq, s.step)).collect();
-    let effect: BTreeMap<u64, u64> =
-        actuations.iter().filter(|a| a.effect_step != u64::MAX).map(|a| (a.cmd_seq, a.effect_step)).collect();
-    // Commands run in their order, each at a step after the one before (a stale input reads an
-    // older state than its predecessor did, but the loop ran after it) and no later than it took
-    // effect; that run step is what decides which setpoint a command saw.
-    // A command also ran after the position release of the setpoint it used (which may have
-    // read a newer state than a stale attitude input).
-    let setpoint_step: BTreeMap<u64, u64> =
-        setpoints.iter().filter_map(|sp| Some((sp.header.seq, *state_step.get(&sp.source_state_seq)?))).collect();
-    let mut attitude = Vec::with_capacity(commands.len());
-    let mut last_run: Option<u64> = None;
-    for c in &commands {
-        let input_step = c.source_state_sim_time_ns / step_ns;
-        let effect_step = effect.get(&c.header.seq).copied();
-        let mut run = last_run.map_or(input_step, |l| input_step.max(l + 1));
-        if let Some(sp) = setpoint_step.get(&c.setpoint_seq) {
-            run = run.max(*sp);
-        }
-        if let Some(e) = effect_step {
-            run = run.min(e);
-        }
-        last_run = Some(run);
-        attitude.push(Release { loop_id: LoopId::Attitude, step: run, input_step, effect_step });
-    }
-    let mut releases = vec![];
-    let mut last_run = 0;
-    for sp in &setpoints {
-        let Some(&input_step) = state_step.get(&sp.source_state_seq) else { continue };
-        last_run = input_step.max(last_run);
-        // Visible from the run of the first command that used it (or a later setpoint).
-        let visible = commands
-            .iter()
-            .zip(&attitude)
-            .find(|(c, _)| c.setpoint_seq != NO_SEQ && c.setpoint_seq >= sp.header.seq)
-            .map(|(_, r)| r.step);
-        releases.push(Release { loop_id: LoopId::Position, step: last_run, input_step, effect_step: visible });
-    }
-    releases.extend(attitude);
-    // Stable: within a step, position releases (pushed first) stay ahead of attitude ones.
-    releases.sort_by_key(|r| (r.step, r.loop_id == LoopId::Attitude));
-    Ok((scenario, RecordedSchedule::new(releases)))
+    let messages = log.messages.into_iter().filter_map(move |m| recorded(&m, step_ns));
+    Ok((scenario, Replay::new(Box::new(messages), step_ns)))
 }

@@ -19,6 +19,7 @@
 pub mod faults;
 pub mod monitor;
 pub mod nodes;
+pub mod replay;
 pub mod schedule;
 
 use monitor::DivergenceMonitor;
@@ -63,6 +64,9 @@ pub struct Outcome {
     pub divergence: Option<Divergence>,
     /// Commands the plant refused as non-finite.
     pub rejected_commands: u64,
+    /// Why the run stopped before its duration although it did not diverge: its (recorded)
+    /// schedule ended ([`Schedule::end`]).
+    pub schedule_ended: Option<String>,
 }
 
 /// A run in progress: the three nodes on one schedule.
@@ -107,9 +111,10 @@ impl<S: Schedule> Simulation<S> {
         let steps = t.duration_ns / t.step_ns;
         let publish_every = t.plant_period_ns / t.step_ns;
         let mut releases = Vec::with_capacity(2);
-        // Published states, newest last, as far back as a stale input can reach.
-        let keep = (self.schedule.history_steps() / publish_every + 2) as usize;
-        let mut states: VecDeque<PlantState> = VecDeque::with_capacity(keep);
+        // Published states, newest last, as far back as a stale input can reach (a recorded
+        // schedule learns that as it reads its log: asked again at every state).
+        let keep = |s: &S| (s.history_steps() / publish_every + 2) as usize;
+        let mut states: VecDeque<PlantState> = VecDeque::with_capacity(keep(&self.schedule));
         let mut event_seq = 0;
         for k in 0..=steps {
             if k % publish_every == 0 {
@@ -123,7 +128,7 @@ impl<S: Schedule> Simulation<S> {
                 if let Some(e) = &estimate {
                     sink.estimated_state(e);
                 }
-                if states.len() == keep {
+                while states.len() >= keep(&self.schedule) {
                     states.pop_front();
                 }
                 states.push_back(self.plant.loop_view(&state, estimate.as_ref()));
@@ -133,6 +138,13 @@ impl<S: Schedule> Simulation<S> {
             }
             releases.clear();
             self.schedule.releases(k, &mut releases);
+            if let Some((end, why)) = self.schedule.end()
+                && end <= k
+            {
+                let mut outcome = self.outcome(k, None);
+                outcome.schedule_ended = Some(why);
+                return outcome;
+            }
             for r in &releases {
                 let state = *state_at(&states, r.input_step);
                 match r.loop_id {
@@ -188,6 +200,7 @@ impl<S: Schedule> Simulation<S> {
             end_ns: steps * self.timing.step_ns,
             divergence,
             rejected_commands: self.plant.plant.rejected_commands(),
+            schedule_ended: None,
         }
     }
 }

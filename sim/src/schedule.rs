@@ -44,6 +44,12 @@ pub trait Schedule {
     fn history_steps(&self) -> u64 {
         0
     }
+
+    /// `(step, why)`: the schedule has no releases from `step` on (a recording ended there), so
+    /// the run stops at that step instead of flying on without its loops. `None`: no end.
+    fn end(&self) -> Option<(u64, String)> {
+        None
+    }
 }
 
 /// The schedule of the scenario's rates: every loop at each multiple of its period, position
@@ -247,19 +253,21 @@ impl Schedule for FaultSchedule {
 pub struct RecordedSchedule {
     releases: Vec<Release>,
     next: usize,
+    history: u64,
 }
 
 impl RecordedSchedule {
     /// Releases in execution order (sorted by step; order within a step kept).
     pub fn new(mut releases: Vec<Release>) -> Self {
         releases.sort_by_key(|r| r.step);
-        Self { releases, next: 0 }
+        let history = releases.iter().map(|r| r.step.saturating_sub(r.input_step)).max().unwrap_or(0);
+        Self { releases, next: 0, history }
     }
 }
 
 impl Schedule for RecordedSchedule {
     fn history_steps(&self) -> u64 {
-        self.releases.iter().map(|r| r.step.saturating_sub(r.input_step)).max().unwrap_or(0)
+        self.history
     }
 
     fn releases(&mut self, step: u64, out: &mut Vec<Release>) {
