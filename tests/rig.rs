@@ -430,6 +430,13 @@ fn schedule_replay_reproduces_a_realtime_run() {
     for (i, (a, b)) in strip_mono(&recorded, zero).iter().zip(strip_mono(&replayed, zero)).enumerate() {
         assert_eq!(bits(std::slice::from_ref(a)), bits(std::slice::from_ref(&b)), "state {i} differs:\n{a:?}\n{b:?}");
     }
+    // And the summaries agree on every figure the flight makes (the outputs the realtime loops
+    // computed on the final state, after the plant stopped, are in neither).
+    let (rt, re) = (summary(&dir.join("rt")), summary(&dir.join("replay")));
+    assert_eq!(rt.axes, re.axes);
+    assert_eq!(rt.chattering, re.chattering);
+    assert_eq!(rt.saturation, re.saturation);
+    assert_eq!((rt.duration_s, rt.plant_steps), (re.duration_s, re.plant_steps));
 }
 
 #[test]

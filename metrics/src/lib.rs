@@ -234,6 +234,10 @@ pub struct SummaryBuilder {
     surface_names: [&'static str; 6],
     has_rotors: bool,
     estimation: Option<estimation::EstimationBuilder>,
+    /// The run's end (its duration): outputs the loops computed from the last state or later
+    /// never acted (a rig's loops run on the final state until stopped; `rig sim` does not run
+    /// them there), so they are left out, and a realtime run and its replay summarise alike.
+    end_ns: u64,
 }
 
 #[derive(Clone, Copy)]
@@ -286,6 +290,7 @@ impl SummaryBuilder {
             },
             has_rotors: matches!(s.plant, PlantConfig::Quadrotor(_)),
             estimation: s.sensors.as_ref().map(|_| estimation::EstimationBuilder::default()),
+            end_ns: s.timing().duration_ns,
         }
     }
 
@@ -508,9 +513,15 @@ impl MessageSink for SummaryBuilder {
         }
     }
     fn reference(&mut self, m: &Reference) {
+        if m.header.sim_time_ns >= self.end_ns {
+            return;
+        }
         self.references.push((m.header.sim_time_ns, m.position_m, m.euler_rad));
     }
     fn rotor_command(&mut self, m: &RotorCommand) {
+        if m.source_state_sim_time_ns >= self.end_ns {
+            return;
+        }
         // Commands the plant never reports (a plant that stopped, a lossy log) are not kept
         // for ever: one that old is never applied.
         if self.pending.len() == MAX_PENDING_COMMANDS {
@@ -541,11 +552,17 @@ impl MessageSink for SummaryBuilder {
         }
     }
     fn attitude_internals(&mut self, m: &AttitudeInternals) {
+        if m.header.sim_time_ns >= self.end_ns {
+            return;
+        }
         self.surfaces[0].push(m.roll.s);
         self.surfaces[1].push(m.pitch.s);
         self.surfaces[2].push(m.yaw.s);
     }
     fn position_internals(&mut self, m: &PositionInternals) {
+        if m.header.sim_time_ns >= self.end_ns {
+            return;
+        }
         self.surfaces[3].push(m.x.s);
         self.surfaces[4].push(m.y.s);
         self.surfaces[5].push(m.z.s);
