@@ -68,13 +68,14 @@ fn anonymous_file(dir: &std::path::Path) -> io::Result<File> {
 impl Samples {
     pub fn push(&mut self, s: Sample) {
         self.memory.push(s);
-        if self.memory.len() >= MEMORY_SAMPLES && self.failed.is_none() {
-            if let Err(e) = self.spill() {
-                let dir = std::env::temp_dir();
-                let why = format!("cannot spill summary samples to {}: {e}", dir.display());
-                eprintln!("rig: warning: {why}; keeping them in memory (set TMPDIR to a writable folder)");
-                self.failed = Some(why);
-            }
+        if self.memory.len() >= MEMORY_SAMPLES
+            && self.failed.is_none()
+            && let Err(e) = self.spill()
+        {
+            let dir = std::env::temp_dir();
+            let why = format!("cannot spill summary samples to {}: {e}", dir.display());
+            eprintln!("rig: warning: {why}; keeping them in memory (set TMPDIR to a writable folder)");
+            self.failed = Some(why);
         }
     }
 
