@@ -418,7 +418,38 @@ impl<S: Source> LogReader<S> {
 
     /// The messages, in file order, one chunk in memory at a time.
     pub fn messages(&self) -> Messages<'_, S> {
-        Messages::new(self)
+        Messages::new(ReaderRef::Borrowed(self))
+    }
+
+    /// The messages, owning the reader: for a stream that outlives the scope that opened the log
+    /// (timing replay reads the log while it flies).
+    pub fn into_messages(self) -> Messages<'static, S> {
+        Messages::new(ReaderRef::Owned(std::rc::Rc::new(self)))
+    }
+}
+
+/// The reader a stream reads from: borrowed, or owned by the stream.
+enum ReaderRef<'r, S: Source> {
+    Borrowed(&'r LogReader<S>),
+    Owned(std::rc::Rc<LogReader<S>>),
+}
+
+impl<S: Source> Clone for ReaderRef<'_, S> {
+    fn clone(&self) -> Self {
+        match self {
+            Self::Borrowed(r) => Self::Borrowed(r),
+            Self::Owned(r) => Self::Owned(r.clone()),
+        }
+    }
+}
+
+impl<S: Source> std::ops::Deref for ReaderRef<'_, S> {
+    type Target = LogReader<S>;
+    fn deref(&self) -> &LogReader<S> {
+        match self {
+            Self::Borrowed(r) => r,
+            Self::Owned(r) => r,
+        }
     }
 }
 
@@ -637,7 +668,7 @@ struct ChunkSeen {
 
 /// The streaming pass: messages one chunk at a time, damage noted as it is met.
 pub struct Messages<'r, S: Source> {
-    reader: &'r LogReader<S>,
+    reader: ReaderRef<'r, S>,
     walk: Walker,
     crc: crc32fast::Hasher,
     hashed_to: u64,
@@ -662,9 +693,9 @@ pub struct Messages<'r, S: Source> {
 }
 
 impl<'r, S: Source> Messages<'r, S> {
-    fn new(reader: &'r LogReader<S>) -> Self {
+    fn new(reader: ReaderRef<'r, S>) -> Self {
         let mut m = Self {
-            reader,
+            reader: reader.clone(),
             walk: Walker { pos: 8, end: reader.outline.data_limit },
             crc: crc32fast::Hasher::new(),
             hashed_to: 0,
@@ -883,7 +914,7 @@ impl<'r, S: Source> Messages<'r, S> {
 
     /// Walks to the next chunk or message; `false` at the end of the data section.
     fn advance(&mut self) -> io::Result<bool> {
-        let reader = self.reader;
+        let reader = self.reader.clone();
         let src = &reader.src;
         let step = self.walk.next(src)?;
         match step {
