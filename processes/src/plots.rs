@@ -140,52 +140,128 @@ fn t(h: &Header) -> f64 {
     h.sim_time_ns as f64 * 1e-9
 }
 
-/// Three measured axes and their references, one colour per axis (the reference fainter).
-fn tracking<R>(
-    names: &[&str; 3],
-    states: &[PlantState],
-    value: impl Fn(&PlantState) -> [f64; 3],
-    refs: &[R],
-    reference: impl Fn(&R) -> (f64, [f64; 3]),
-) -> Vec<Line> {
-    let mut lines = vec![];
-    for i in 0..3 {
-        lines.push(Line {
-            label: names[i].into(),
-            points: states.iter().map(|s| (t(&s.header), value(s)[i])).collect(),
-            color: COLORS[i],
-            reference: false,
-        });
-        lines.push(Line {
-            label: format!("{} ref", names[i]),
-            points: refs
-                .iter()
-                .map(|r| {
-                    let (x, v) = reference(r);
-                    (x, v[i])
-                })
-                .collect(),
-            color: COLORS[i],
-            reference: true,
-        });
-    }
-    lines
+/// Points a plotted series keeps at most: a plot is 1200 pixels wide, so a 10 s run at 1 kHz is
+/// drawn whole and a long run is thinned instead of held whole in memory.
+const MAX_POINTS: usize = 20_000;
+/// Samples kept for a spectrum: the FFT takes at most the last 2^16 (see [`spectrum`]).
+const SPECTRUM_SAMPLES: usize = 1 << 16;
+/// Saturation stretches kept for shading; past this, neighbours merge (the gap between is shaded).
+const MAX_SHADES: usize = 10_000;
+
+/// A series in bounded memory: every sample until [`MAX_POINTS`], then every second point of
+/// those and every 2^k-th sample from then on, so the points stay evenly spaced in samples.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Thinned {
+    points: Vec<(f64, f64)>,
+    stride: u64,
+    seen: u64,
 }
 
-/// The series the plots draw, decoded from a log in one pass (the raw messages are not kept).
+impl Thinned {
+    pub(crate) fn push(&mut self, x: f64, y: f64) {
+        let stride = self.stride.max(1);
+        if self.seen.is_multiple_of(stride) {
+            if self.points.len() >= MAX_POINTS {
+                let mut i = 0usize;
+                self.points.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                });
+                self.stride = stride * 2;
+                if self.seen.is_multiple_of(self.stride) {
+                    self.points.push((x, y));
+                }
+            } else {
+                self.stride = stride;
+                self.points.push((x, y));
+            }
+        }
+        self.seen += 1;
+    }
+
+    fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    fn line(&self, label: impl Into<String>, color: RGBColor, reference: bool) -> Line {
+        Line { label: label.into(), points: self.points.clone(), color, reference }
+    }
+}
+
+/// The last [`SPECTRUM_SAMPLES`] values of a series.
+#[derive(Default)]
+struct Tail(std::collections::VecDeque<f64>);
+
+impl Tail {
+    fn push(&mut self, v: f64) {
+        if self.0.len() == SPECTRUM_SAMPLES {
+            self.0.pop_front();
+        }
+        self.0.push_back(v);
+    }
+}
+
+/// Counts on the log-spaced bins of [`log_histogram`] (1 us to 100 ms).
+#[derive(Clone)]
+struct LogBins([u64; 51]);
+
+impl Default for LogBins {
+    fn default() -> Self {
+        Self([0; 51])
+    }
+}
+
+impl LogBins {
+    fn edge(i: usize) -> f64 {
+        10f64.powf(i as f64 / 10.0)
+    }
+    fn add(&mut self, ns: u64) {
+        let us = (ns as f64 / 1000.0).max(1.0);
+        let i = (0..self.0.len()).find(|&i| Self::edge(i) >= us).unwrap_or(self.0.len() - 1);
+        self.0[i] += 1;
+    }
+}
+
+/// One loop's timing, binned.
+#[derive(Default)]
+struct TimingBins {
+    wake: LogBins,
+    compute: LogBins,
+    cycles: u64,
+}
+
+/// The series the plots draw, taken from a log in one pass in bounded memory (neither the raw
+/// messages nor the decoded ones are kept).
 #[derive(Default)]
 pub struct PlotData {
-    states: Vec<PlantState>,
-    refs: Vec<Reference>,
-    cmds: Vec<RotorCommand>,
-    att: Vec<AttitudeInternals>,
-    sps: Vec<AttitudeSetpoint>,
+    position: [Thinned; 3],
+    position_ref: [Thinned; 3],
+    euler: [Thinned; 3],
+    euler_ref: [Thinned; 3],
+    rotors: [Thinned; 4],
+    rotors_spin: bool,
+    shade: Vec<(f64, f64)>,
+    shade_from: Option<f64>,
+    last_command_s: Option<f64>,
+    phase: Thinned,
+    attitude_samples: u64,
+    attitude_times: Vec<u64>,
+    spectra: [Tail; 3],
     /// Sim times (s) of scenario events.
     marks: Vec<f64>,
-    estimates: Vec<PlantState>,
-    timings: Vec<(Role, Vec<LoopTiming>)>,
-    acts: Vec<Actuation>,
+    /// Estimate minus truth (attitude in mrad, position in mm), paired by sequence number.
+    estimation_attitude: [Thinned; 3],
+    estimation_position: [Thinned; 3],
+    /// Recent states and estimates not yet paired (the recorder may log either first).
+    unpaired_truth: std::collections::VecDeque<(u64, [f64; 3], [f64; 3])>,
+    unpaired_estimates: std::collections::VecDeque<(u64, f64, [f64; 3], [f64; 3])>,
+    timings: [TimingBins; 3],
+    sensor_to_actuator: Thinned,
 }
+
+/// Unpaired states or estimates kept at most (a pair is logged a few ms apart).
+const PAIRING_WINDOW: usize = 4096;
+const TIMED_ROLES: [Role; 3] = [Role::Attitude, Role::Plant, Role::Position];
 
 impl PlotData {
     /// Takes what the plots need from `messages`. A message of a plotted topic that does not
@@ -195,18 +271,35 @@ impl PlotData {
             serde_json::from_slice(&m.data).map_err(|e| anyhow!("a `{}` message does not decode: {e}", m.topic))
         }
         let mut d = PlotData::default();
-        let roles = [Role::Attitude, Role::Plant, Role::Position];
-        let timing_topics: Vec<String> = roles.iter().map(|r| topic::timing(*r)).collect();
-        let mut timings: Vec<Vec<LoopTiming>> = vec![vec![]; roles.len()];
+        let timing_topics: Vec<String> = TIMED_ROLES.iter().map(|r| topic::timing(*r)).collect();
         for m in messages {
             match m.topic.trim_start_matches('/') {
-                topic::PLANT_STATE => d.states.push(de(&m)?),
-                topic::REFERENCE => d.refs.push(de(&m)?),
-                topic::ROTOR_COMMAND => d.cmds.push(de(&m)?),
-                topic::ATTITUDE_INTERNALS => d.att.push(de(&m)?),
-                topic::ATTITUDE_SETPOINT => d.sps.push(de(&m)?),
-                topic::PLANT_ACTUATION => d.acts.push(de(&m)?),
-                topic::ESTIMATED_STATE => d.estimates.extend(de::<PlantState>(&m).ok()),
+                topic::PLANT_STATE => d.state(&de(&m)?),
+                topic::REFERENCE => {
+                    let r: Reference = de(&m)?;
+                    for i in 0..3 {
+                        d.position_ref[i].push(t(&r.header), r.position_m[i]);
+                    }
+                }
+                topic::ROTOR_COMMAND => d.command(&de(&m)?),
+                topic::ATTITUDE_INTERNALS => d.attitude(&de(&m)?),
+                topic::ATTITUDE_SETPOINT => {
+                    let sp: AttitudeSetpoint = de(&m)?;
+                    for i in 0..3 {
+                        d.euler_ref[i].push(t(&sp.header), sp.euler_ref_rad[i]);
+                    }
+                }
+                topic::PLANT_ACTUATION => {
+                    let a: Actuation = de(&m)?;
+                    if a.effect_step != u64::MAX {
+                        d.sensor_to_actuator.push(t(&a.header), a.latency_ns as f64 / 1000.0);
+                    }
+                }
+                topic::ESTIMATED_STATE => {
+                    if let Ok(e) = de::<PlantState>(&m) {
+                        d.estimate(&e);
+                    }
+                }
                 topic::EVENTS => {
                     let v: serde_json::Value = de(&m).unwrap_or_default();
                     if v["kind"].as_u64() == Some(u64::from(event_kind::SCENARIO_EVENT))
@@ -216,20 +309,110 @@ impl PlotData {
                     }
                 }
                 t => {
-                    if let Some(i) = timing_topics.iter().position(|x| x == t) {
-                        timings[i].extend(de::<LoopTiming>(&m).ok());
+                    if let Some(i) = timing_topics.iter().position(|x| x == t)
+                        && let Ok(c) = de::<LoopTiming>(&m)
+                    {
+                        let b = &mut d.timings[i];
+                        b.cycles += 1;
+                        if c.flags & timing_flags::CATCH_UP == 0 {
+                            b.wake.add(c.wake_latency_ns);
+                        }
+                        if c.flags & timing_flags::SKIPPED == 0 {
+                            b.compute.add(c.compute_ns);
+                        }
                     }
                 }
             }
         }
-        d.timings = roles.into_iter().zip(timings).filter(|(_, v)| !v.is_empty()).collect();
+        if let (Some(s), Some(last)) = (d.shade_from, d.last_command_s) {
+            d.push_shade(s, last);
+        }
         Ok(d)
+    }
+
+    fn state(&mut self, s: &PlantState) {
+        for i in 0..3 {
+            self.position[i].push(t(&s.header), s.position_m[i]);
+            self.euler[i].push(t(&s.header), s.euler_rad[i]);
+        }
+        let seq = s.header.seq;
+        if let Some(k) = self.unpaired_estimates.iter().rposition(|e| e.0 == seq) {
+            let (_, at, p, e) = self.unpaired_estimates.remove(k).unwrap_or_default();
+            self.pair(at, (p, e), (s.position_m, s.euler_rad));
+        } else {
+            if self.unpaired_truth.len() == PAIRING_WINDOW {
+                self.unpaired_truth.pop_front();
+            }
+            self.unpaired_truth.push_back((seq, s.position_m, s.euler_rad));
+        }
+    }
+
+    fn has_estimates(&self) -> bool {
+        !self.estimation_attitude[0].is_empty()
+    }
+
+    fn estimate(&mut self, e: &PlantState) {
+        let seq = e.header.seq;
+        if let Some(k) = self.unpaired_truth.iter().rposition(|s| s.0 == seq) {
+            let (_, p, eu) = self.unpaired_truth.remove(k).unwrap_or_default();
+            self.pair(t(&e.header), (e.position_m, e.euler_rad), (p, eu));
+        } else {
+            if self.unpaired_estimates.len() == PAIRING_WINDOW {
+                self.unpaired_estimates.pop_front();
+            }
+            self.unpaired_estimates.push_back((seq, t(&e.header), e.position_m, e.euler_rad));
+        }
+    }
+
+    fn pair(&mut self, at: f64, estimate: ([f64; 3], [f64; 3]), truth: ([f64; 3], [f64; 3])) {
+        for i in 0..3 {
+            self.estimation_attitude[i].push(at, 1e3 * rig_contract::angle::wrap(estimate.1[i] - truth.1[i]));
+            self.estimation_position[i].push(at, 1e3 * (estimate.0[i] - truth.0[i]));
+        }
+    }
+
+    fn command(&mut self, c: &RotorCommand) {
+        let at = t(&c.header);
+        for i in 0..4 {
+            self.rotors[i].push(at, c.rotor_rpm[i]);
+        }
+        self.rotors_spin |= c.rotor_rpm.iter().any(|r| *r != 0.0);
+        self.spectra[0].push(c.rotor_rpm[0]);
+        // Shade the stretches where any rotor sat at a bound.
+        match (c.saturated_mask != 0, self.shade_from) {
+            (true, None) => self.shade_from = Some(at),
+            (false, Some(s)) => {
+                self.push_shade(s, at);
+                self.shade_from = None;
+            }
+            _ => {}
+        }
+        self.last_command_s = Some(at);
+    }
+
+    fn push_shade(&mut self, from: f64, to: f64) {
+        if self.shade.len() >= MAX_SHADES {
+            let merged: Vec<(f64, f64)> = self.shade.chunks(2).map(|c| (c[0].0, c[c.len() - 1].1)).collect();
+            self.shade = merged;
+        }
+        self.shade.push((from, to));
+    }
+
+    fn attitude(&mut self, a: &AttitudeInternals) {
+        self.phase.push(a.pitch.e, a.pitch.e_dot);
+        if self.attitude_times.len() < 2 {
+            self.attitude_times.push(a.header.sim_time_ns);
+        }
+        self.attitude_samples += 1;
+        self.spectra[1].push(a.pitch.u);
+        self.spectra[2].push(a.pitch.s);
     }
 }
 
 /// Draws every plot the log's data allows into `dir`; returns the files written.
 pub fn draw(data: &PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathBuf>> {
-    let PlotData { states, refs, cmds, att, sps, marks, estimates, timings, acts } = data;
+    let d = data;
+    let marks = &d.marks;
     let mut files = vec![];
     let mut out = |name: &str| {
         let p = dir.join(name);
@@ -238,81 +421,49 @@ pub fn draw(data: &PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec
     };
     // Scenario events ([[events]]) as vertical lines on the time plots.
     let ev = if marks.is_empty() { "" } else { " (grey: scenario events)" };
-    let position = tracking(&["x", "y", "z"], states, |s| s.position_m, refs, |r| (t(&r.header), r.position_m));
+    let tracking = |names: [&str; 3], measured: &[Thinned; 3], reference: &[Thinned; 3]| -> Vec<Line> {
+        (0..3)
+            .flat_map(|i| {
+                [
+                    measured[i].line(names[i], COLORS[i], false),
+                    reference[i].line(format!("{} ref", names[i]), COLORS[i], true),
+                ]
+            })
+            .collect()
+    };
+    let position = tracking(["x", "y", "z"], &d.position, &d.position_ref);
     let title = format!("Position vs reference{ev}");
     line_chart_marked(&out("position.png"), &title, "t (s)", "m", &position, &[], &[], marks)?;
-    let attitude =
-        tracking(&["roll", "pitch", "yaw"], states, |s| s.euler_rad, sps, |s| (t(&s.header), s.euler_ref_rad));
+    let attitude = tracking(["roll", "pitch", "yaw"], &d.euler, &d.euler_ref);
     let title = format!("Euler angles vs references{ev}");
     line_chart_marked(&out("attitude.png"), &title, "t (s)", "rad", &attitude, &[], &[], marks)?;
     // `[sensors]`: the estimator's error against the truth, paired by the state's sequence number.
-    if !estimates.is_empty() {
-        let truth: std::collections::HashMap<u64, &PlantState> = states.iter().map(|s| (s.header.seq, s)).collect();
-        let pairs: Vec<(&PlantState, &PlantState)> =
-            estimates.iter().filter_map(|e| Some((e, *truth.get(&e.header.seq)?))).collect();
-        let error = |names: [&str; 3], f: &dyn Fn(&PlantState, &PlantState, usize) -> f64| -> Vec<Line> {
-            (0..3)
-                .map(|i| Line {
-                    label: names[i].into(),
-                    points: pairs.iter().map(|(e, s)| (t(&e.header), f(e, s, i))).collect(),
-                    color: COLORS[i],
-                    reference: false,
-                })
-                .collect()
+    if d.has_estimates() {
+        let error = |names: [&str; 3], series: &[Thinned; 3]| -> Vec<Line> {
+            (0..3).map(|i| series[i].line(names[i], COLORS[i], false)).collect()
         };
-        let att = error(["roll", "pitch", "yaw"], &|e, s, i| {
-            1e3 * rig_contract::angle::wrap(e.euler_rad[i] - s.euler_rad[i])
-        });
+        let att = error(["roll", "pitch", "yaw"], &d.estimation_attitude);
         let title = format!("Attitude estimate minus truth{ev}");
         line_chart_marked(&out("estimation_attitude.png"), &title, "t (s)", "mrad", &att, &[], &[], marks)?;
-        let pos = error(["x", "y", "z"], &|e, s, i| 1e3 * (e.position_m[i] - s.position_m[i]));
+        let pos = error(["x", "y", "z"], &d.estimation_position);
         let title = format!("Position estimate minus truth{ev}");
         line_chart_marked(&out("estimation_position.png"), &title, "t (s)", "mm", &pos, &[], &[], marks)?;
     }
-    if cmds.iter().any(|c| c.rotor_rpm.iter().any(|r| *r != 0.0)) {
-        let lines: Vec<Line> = (0..4)
-            .map(|i| Line {
-                label: format!("rotor {}", i + 1),
-                points: cmds.iter().map(|c| (t(&c.header), c.rotor_rpm[i])).collect(),
-                color: COLORS[i],
-                reference: false,
-            })
-            .collect();
-        // Shade the stretches where any rotor sat at a bound.
-        let mut shade = vec![];
-        let mut start: Option<f64> = None;
-        for c in cmds.iter() {
-            match (c.saturated_mask != 0, start) {
-                (true, None) => start = Some(t(&c.header)),
-                (false, Some(s)) => {
-                    shade.push((s, t(&c.header)));
-                    start = None;
-                }
-                _ => {}
-            }
-        }
-        if let (Some(s), Some(last)) = (start, cmds.last()) {
-            shade.push((s, t(&last.header)));
-        }
+    if d.rotors_spin {
+        let lines: Vec<Line> = (0..4).map(|i| d.rotors[i].line(format!("rotor {}", i + 1), COLORS[i], false)).collect();
         line_chart_marked(
             &out("rotors.png"),
             &format!("Rotor speeds (saturation shaded; bounds 0 and 7000 RPM){ev}"),
             "t (s)",
             "RPM",
             &lines,
-            &shade,
+            &d.shade,
             &[0.0, 7000.0],
             marks,
         )?;
     }
-    if !att.is_empty() {
-        let portrait = Line {
-            label: "pitch (e, e_dot)".into(),
-            points: att.iter().map(|a| (a.pitch.e, a.pitch.e_dot)).collect(),
-            color: COLORS[0],
-            reference: false,
-        };
-        let mut lines = vec![portrait];
+    if d.attitude_samples > 0 {
+        let mut lines = vec![d.phase.line("pitch (e, e_dot)", COLORS[0], false)];
         if let Some(a) = pitch_slope {
             let ((e0, e1), _) = bounds(&lines);
             lines.push(Line {
@@ -325,63 +476,38 @@ pub fn draw(data: &PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec
         line_chart(&out("phase_pitch.png"), "Phase portrait, pitch", "e (rad)", "e_dot (rad/s)", &lines, &[], &[])?;
     }
     // Rig runs: timing.
-    if !timings.is_empty() {
-        let wake: Vec<(&str, Vec<u64>)> = timings
-            .iter()
-            .map(|(r, ts)| {
-                (
-                    r.name(),
-                    ts.iter().filter(|t| t.flags & timing_flags::CATCH_UP == 0).map(|t| t.wake_latency_ns).collect(),
-                )
-            })
-            .collect();
+    let timed: Vec<(&str, &TimingBins)> =
+        TIMED_ROLES.iter().zip(&d.timings).filter(|(_, b)| b.cycles > 0).map(|(r, b)| (r.name(), b)).collect();
+    if !timed.is_empty() {
+        let wake: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.wake)).collect();
         log_histogram(&out("wake_latency.png"), "Wake latency per process (log scales)", "wake latency (us)", &wake)?;
-        let compute: Vec<(&str, Vec<u64>)> = timings
-            .iter()
-            .map(|(r, ts)| {
-                (r.name(), ts.iter().filter(|t| t.flags & timing_flags::SKIPPED == 0).map(|t| t.compute_ns).collect())
-            })
-            .collect();
+        let compute: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.compute)).collect();
         log_histogram(
             &out("compute_time.png"),
             "Compute time per process (log scales)",
             "compute time (us)",
             &compute,
         )?;
-        let lines = vec![Line {
-            label: "sensor to actuator".into(),
-            points: acts
-                .iter()
-                .filter(|a| a.effect_step != u64::MAX)
-                .map(|a| (t(&a.header), a.latency_ns as f64 / 1000.0))
-                .collect(),
-            color: COLORS[0],
-            reference: false,
-        }];
+        let lines = vec![d.sensor_to_actuator.line("sensor to actuator", COLORS[0], false)];
         line_chart(&out("sensor_to_actuator.png"), "Sensor-to-actuator latency", "t (s)", "us", &lines, &[], &[])?;
     }
     // Spectra: rotor 1's command and the pitch sliding surface, at the attitude rate.
-    if att.len() >= 256 {
-        let rate = if att.len() > 1 {
-            1e9 / ((att[1].header.sim_time_ns.saturating_sub(att[0].header.sim_time_ns)).max(1) as f64)
-        } else {
-            1000.0
+    if d.attitude_samples >= 256 {
+        let rate = match d.attitude_times[..] {
+            [a, b, ..] => 1e9 / (b.saturating_sub(a).max(1) as f64),
+            _ => 1000.0,
         };
-        let series: Vec<(String, Vec<f64>)> = vec![
-            ("rotor 1 command (RPM)".into(), cmds.iter().map(|c| c.rotor_rpm[0]).collect()),
-            ("pitch command u".into(), att.iter().map(|a| a.pitch.u).collect()),
-            ("pitch sliding surface s".into(), att.iter().map(|a| a.pitch.s).collect()),
-        ];
+        let names = ["rotor 1 command (RPM)", "pitch command u", "pitch sliding surface s"];
         // A constant series has no spectrum (the reduced plants have no rotors).
-        let series: Vec<(String, Vec<f64>)> =
-            series.into_iter().filter(|(_, v)| v.iter().any(|x| *x != v[0])).collect();
-        let lines: Vec<Line> = series
+        let lines: Vec<Line> = names
             .iter()
+            .zip(&d.spectra)
+            .map(|(name, tail)| (name, tail.0.iter().copied().collect::<Vec<f64>>()))
+            .filter(|(_, v)| v.len() >= 256 && v.iter().any(|x| *x != v[0]))
             .enumerate()
-            .filter(|(_, (_, v))| v.len() >= 256)
             .map(|(i, (name, v))| Line {
-                label: name.clone(),
-                points: spectrum(v, rate),
+                label: name.to_string(),
+                points: spectrum(&v, rate),
                 color: COLORS[i],
                 reference: false,
             })
@@ -421,11 +547,11 @@ fn spectrum(x: &[f64], rate_hz: f64) -> Vec<(f64, f64)> {
 }
 
 /// A histogram per series on log-spaced bins from 1 us to 100 ms, counts on a log axis.
-fn log_histogram(path: &Path, title: &str, x_desc: &str, series: &[(&str, Vec<u64>)]) -> Result<()> {
+fn log_histogram(path: &Path, title: &str, x_desc: &str, series: &[(&str, &LogBins)]) -> Result<()> {
     fonts();
     let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let bins: Vec<f64> = (0..=50).map(|i| 10f64.powf(i as f64 / 10.0)).collect();
+    let bins: Vec<f64> = (0..=50).map(LogBins::edge).collect();
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 22))
         .margin(12)
@@ -440,16 +566,11 @@ fn log_histogram(path: &Path, title: &str, x_desc: &str, series: &[(&str, Vec<u6
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
-    for (k, (name, values)) in series.iter().enumerate() {
-        let mut counts = vec![0u64; bins.len()];
-        for v in values {
-            let us = (*v as f64 / 1000.0).max(1.0);
-            let i = bins.iter().position(|b| *b >= us).unwrap_or(bins.len() - 1);
-            counts[i] += 1;
-        }
+    for (k, (name, counts)) in series.iter().enumerate() {
+        let counts = &counts.0;
         let c = COLORS[k % COLORS.len()];
         let pts: Vec<(f64, f64)> =
-            bins.iter().zip(&counts).filter(|(_, n)| **n > 0).map(|(b, n)| (*b, *n as f64)).collect();
+            bins.iter().zip(counts).filter(|(_, n)| **n > 0).map(|(b, n)| (*b, *n as f64)).collect();
         chart
             .draw_series(LineSeries::new(pts, c.stroke_width(2)))
             .map_err(|e| anyhow!("{e}"))?
@@ -467,28 +588,70 @@ fn log_histogram(path: &Path, title: &str, x_desc: &str, series: &[(&str, Vec<u6
     Ok(())
 }
 
-/// Overlaid plots of several runs: x position and pitch error against time.
-pub fn compare(runs: &[(String, Vec<PlantState>, Vec<AttitudeInternals>)], dir: &Path) -> Result<()> {
-    let pos: Vec<Line> = runs
-        .iter()
-        .enumerate()
-        .map(|(i, (n, s, _))| Line {
-            label: n.clone(),
-            points: s.iter().map(|s| (t(&s.header), s.position_m[0])).collect(),
-            color: COLORS[i % COLORS.len()],
-            reference: false,
-        })
-        .collect();
+/// Overlaid plots of several runs: x position and pitch error against time (`(name, x, pitch e)`).
+pub(crate) fn compare(runs: &[(String, Thinned, Thinned)], dir: &Path) -> Result<()> {
+    let pos: Vec<Line> =
+        runs.iter().enumerate().map(|(i, (n, x, _))| x.line(n.clone(), COLORS[i % COLORS.len()], false)).collect();
     line_chart(&dir.join("compare_x.png"), "x position, runs overlaid", "t (s)", "m", &pos, &[], &[])?;
-    let err: Vec<Line> = runs
-        .iter()
-        .enumerate()
-        .map(|(i, (n, _, a))| Line {
-            label: n.clone(),
-            points: a.iter().map(|a| (t(&a.header), a.pitch.e)).collect(),
-            color: COLORS[i % COLORS.len()],
-            reference: false,
-        })
-        .collect();
+    let err: Vec<Line> =
+        runs.iter().enumerate().map(|(i, (n, _, e))| e.line(n.clone(), COLORS[i % COLORS.len()], false)).collect();
     line_chart(&dir.join("compare_pitch_error.png"), "Pitch error e, runs overlaid", "t (s)", "rad", &err, &[], &[])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_short_series_is_kept_whole() {
+        let mut s = Thinned::default();
+        for i in 0..MAX_POINTS {
+            s.push(i as f64, 0.0);
+        }
+        assert_eq!(s.points.len(), MAX_POINTS);
+        assert!(s.points.iter().enumerate().all(|(i, p)| p.0 == i as f64));
+    }
+
+    #[test]
+    fn a_long_series_stays_bounded_and_evenly_spaced() {
+        let mut s = Thinned::default();
+        let n = 37 * MAX_POINTS as u64 + 11;
+        for i in 0..n {
+            s.push(i as f64, 0.0);
+        }
+        assert!(s.points.len() <= MAX_POINTS && s.points.len() > MAX_POINTS / 4, "{}", s.points.len());
+        let gap = s.points[1].0 - s.points[0].0;
+        assert_eq!(gap, s.stride as f64);
+        assert!(s.points.windows(2).all(|w| w[1].0 - w[0].0 == gap), "uneven spacing");
+        assert_eq!(s.points[0].0, 0.0);
+        assert!(s.points.last().unwrap().0 > (n - 1 - s.stride) as f64, "the end of the run is drawn");
+    }
+
+    #[test]
+    fn shading_merges_neighbours_past_its_bound() {
+        let mut d = PlotData::default();
+        for i in 0..3 * MAX_SHADES {
+            d.push_shade(i as f64, i as f64 + 0.5);
+        }
+        assert!(d.shade.len() <= MAX_SHADES);
+        assert_eq!(d.shade[0].0, 0.0);
+        assert_eq!(d.shade.last().unwrap().1, 3.0 * MAX_SHADES as f64 - 0.5);
+    }
+
+    #[test]
+    fn estimates_pair_with_their_states_in_either_order() {
+        let state = |seq: u64, x: f64| PlantState {
+            header: Header { seq, sim_time_ns: seq * 1_000_000, mono_time_ns: 0 },
+            position_m: [x, 0.0, 0.0],
+            ..Default::default()
+        };
+        let mut d = PlotData::default();
+        d.state(&state(0, 1.0));
+        d.estimate(&state(0, 1.001));
+        d.estimate(&state(1, 2.002));
+        d.state(&state(1, 2.0));
+        let p = &d.estimation_position[0].points;
+        assert_eq!(p.len(), 2);
+        assert!((p[0].1 - 1.0).abs() < 1e-9 && (p[1].1 - 2.0).abs() < 1e-9, "{p:?}");
+    }
 }

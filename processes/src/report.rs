@@ -587,22 +587,28 @@ pub fn compare(logs: &[std::path::PathBuf], out: &Path, allow_partial: bool) -> 
     Ok(t)
 }
 
-/// The states and attitude internals of a log, for the overlaid plots.
-fn compare_series(path: &Path) -> Result<(Vec<PlantState>, Vec<AttitudeInternals>)> {
+/// The x position and pitch error of a log, for the overlaid plots (thinned: bounded memory).
+fn compare_series(path: &Path) -> Result<(crate::plots::Thinned, crate::plots::Thinned)> {
     let log = open_log(path)?;
-    let (mut states, mut att) = (vec![], vec![]);
+    let (mut x, mut pitch_e) = (crate::plots::Thinned::default(), crate::plots::Thinned::default());
     let mut messages = log.messages();
     for m in &mut messages {
         let de =
             |e: serde_json::Error| anyhow::anyhow!("{}: a `{}` message does not decode: {e}", path.display(), m.topic);
         match m.topic.trim_start_matches('/') {
-            topic::PLANT_STATE => states.push(serde_json::from_slice(&m.data).map_err(de)?),
-            topic::ATTITUDE_INTERNALS => att.push(serde_json::from_slice(&m.data).map_err(de)?),
+            topic::PLANT_STATE => {
+                let s: PlantState = serde_json::from_slice(&m.data).map_err(de)?;
+                x.push(s.header.sim_time_ns as f64 * 1e-9, s.position_m[0]);
+            }
+            topic::ATTITUDE_INTERNALS => {
+                let a: AttitudeInternals = serde_json::from_slice(&m.data).map_err(de)?;
+                pitch_e.push(a.header.sim_time_ns as f64 * 1e-9, a.pitch.e);
+            }
             _ => {}
         }
     }
     messages.finish()?;
-    Ok((states, att))
+    Ok((x, pitch_e))
 }
 
 /// A recorded run's schedule, built while it is flown from the log's messages in log order.
