@@ -493,7 +493,10 @@ fn fly(
 fn run_folder(out: Option<&Path>, force: bool, name: &str) -> Result<PathBuf> {
     match out {
         Some(dir) => {
-            rig_processes::run_dir::claim(dir, force)?;
+            // Held until the command ends: no other run starts in this folder meanwhile.
+            static CLAIMS: std::sync::Mutex<Vec<rig_processes::run_dir::Claim>> = std::sync::Mutex::new(Vec::new());
+            let claim = rig_processes::run_dir::claim(dir, force)?;
+            CLAIMS.lock().unwrap_or_else(|p| p.into_inner()).push(claim);
             Ok(dir.to_path_buf())
         }
         None => rig_processes::run_dir::create_unique(&default_run_dir(name)),

@@ -44,9 +44,27 @@ pub fn holds_run(dir: &Path) -> Option<PathBuf> {
     RUN_FILES.iter().map(|f| dir.join(f)).find(|p| p.is_file())
 }
 
-/// Makes `dir` (a folder the user named) ready for a run: created if need be; refused when it
-/// already holds a run, unless `force`.
-pub fn claim(dir: &Path, force: bool) -> Result<()> {
+/// A folder claimed for one run: it holds an exclusive `flock` on the folder until dropped (the
+/// kernel drops it when the process ends, however it ends), so two runs given the same `--out`
+/// at the same instant cannot both write into it.
+#[derive(Debug)]
+pub struct Claim(#[allow(dead_code)] std::fs::File);
+
+/// Makes `dir` (a folder the user named) ready for a run: created if need be, locked against
+/// other runs, and refused when it already holds a run, unless `force`.
+pub fn claim(dir: &Path, force: bool) -> Result<Claim> {
+    use std::os::fd::AsRawFd as _;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
+    let folder = std::fs::File::open(dir).with_context(|| format!("cannot open the run folder {}", dir.display()))?;
+    // SAFETY: flock on a descriptor this function owns; no memory is passed.
+    if unsafe { libc::flock(folder.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let e = std::io::Error::last_os_error();
+        if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
+            bail!("{} is being written by another run right now: choose another --out", dir.display());
+        }
+        return Err(e).with_context(|| format!("cannot lock the run folder {}", dir.display()));
+    }
+    // Checked under the lock: a run that finished in it just before is seen.
     if let Some(file) = holds_run(dir)
         && !force
     {
@@ -56,7 +74,7 @@ pub fn claim(dir: &Path, force: bool) -> Result<()> {
             file.display()
         );
     }
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))
+    Ok(Claim(folder))
 }
 
 /// Replaces `path` with `bytes` crash-safely: written to a file beside it, synced, renamed over
@@ -146,13 +164,17 @@ mod tests {
             if let Some(f) = file {
                 std::fs::write(d.join(f), "x").unwrap();
             }
-            let r = claim(&d, false);
+            let r = claim(&d, false).map(drop);
             assert_eq!(r.is_err(), refused, "{file:?}: {r:?}");
             if let Err(e) = r {
                 let e = format!("{e:#}");
                 assert!(e.contains("already holds a run") && e.contains("--force"), "{e}");
             }
-            claim(&d, true).unwrap();
+            let forced = claim(&d, true).unwrap();
+            // While one run has the folder, no other may start in it, forced or not.
+            let e = format!("{:#}", claim(&d, true).unwrap_err());
+            assert!(e.contains("being written by another run"), "{e}");
+            drop(forced);
             let _ = std::fs::remove_dir_all(&d);
         }
         // A device in the folder's place of run.mcap is not a run (the full-disk tests use one).
