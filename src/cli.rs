@@ -865,8 +865,12 @@ mod tests {
     #[test]
     fn a_disk_that_fills_during_a_sim_names_enospc_and_the_log() {
         let s = Scenario::from_toml(&DEFAULT_SCENARIO.replace("duration_s = 10.0", "duration_s = 2.0"), "d").unwrap();
-        // (room on the disk: at the header, in the first chunks, at the end)
-        for room in [0, 4096, 1 << 20, 3 << 20] {
+        // The whole log's size (it varies by a few bytes: host name, wall times), then room on
+        // the disk at the header, in the first chunks, halfway and near the end.
+        let mut whole = vec![];
+        fly_logged(&s, None, &mut SummaryBuilder::new(&s), &mut whole).unwrap();
+        let n = whole.len();
+        for room in [0, 4096, n / 2, n * 9 / 10] {
             let mut builder = SummaryBuilder::new(&s);
             let e = fly_logged(&s, None, &mut builder, FullAfter { room }).expect_err("the disk is full");
             let text = format!("{:#}", log_write_error(e, Path::new("runs/x/run.mcap")));
