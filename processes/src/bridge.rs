@@ -639,8 +639,12 @@ pub fn main(args: BridgeArgs) -> Result<()> {
         shared.report.lock().expect("not poisoned").outages.push(((since.saturating_sub(t0)) as f64 * 1e-9, out_s));
     }
     shared.stop.store(true, Ordering::SeqCst);
-    for t in threads {
-        let _ = t.join();
+    // A lost link that ends the run ends it now: joining the forwarders and closing the Zenoh
+    // session wait on a peer that is gone, for seconds, while the rest of the rig flies on.
+    if ended.is_none() {
+        for t in threads {
+            let _ = t.join();
+        }
     }
     let mut report = shared.report.lock().expect("not poisoned").clone();
     let h = rtt.lock().expect("not poisoned");
@@ -653,12 +657,13 @@ pub fn main(args: BridgeArgs) -> Result<()> {
     let path = args.out.join("link.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
         .with_context(|| format!("cannot write {}", path.display()))?;
+    if let Some(text) = ended {
+        eprintln!("rig: bridge process: {text}");
+        std::process::exit(2);
+    }
     let _ = session.close().wait();
     if let Some(e) = shared.error.lock().expect("not poisoned").take() {
         bail!("{e}");
-    }
-    if let Some(text) = ended {
-        bail!("{text}");
     }
     Ok(())
 }
