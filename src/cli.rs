@@ -36,7 +36,7 @@ pub fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
-    match cli.command.unwrap_or(Command::Run(RunArgs::default())) {
+    match cli.command.unwrap_or_else(|| Command::Run(RunArgs::defaults())) {
         Command::Sim(args) => sim(args),
         Command::Run(args) => run_rig(args),
         Command::Plant(a) => role(Role::Plant, a, None),
@@ -602,7 +602,7 @@ enum Command {
     },
 }
 
-#[derive(clap::Args, Default)]
+#[derive(clap::Args)]
 struct RunArgs {
     /// Scenario file (TOML). Default: the built-in default scenario (scenarios/default.toml).
     scenario: Option<PathBuf>,
@@ -656,6 +656,19 @@ struct RunArgs {
     #[arg(long, value_name = "ADDR", num_args = 0..=1, value_parser = parse_live,
           default_missing_value = rig_processes::live_view::DEFAULT_ADDR)]
     live: Option<std::net::SocketAddr>,
+}
+
+impl RunArgs {
+    /// What `rig run` with no arguments means (the bare `rig`, the README's main command): clap's
+    /// own defaults, never `Default`'s zeros (a zero `--external-timeout` is refused).
+    fn defaults() -> Self {
+        #[derive(Parser)]
+        struct Bare {
+            #[command(flatten)]
+            run: RunArgs,
+        }
+        Bare::parse_from(["rig"]).run
+    }
 }
 
 #[derive(clap::Args)]
@@ -877,5 +890,14 @@ mod tests {
             assert!(text.contains("runs/x/run.mcap") && text.contains("ENOSPC"), "{room}: {text}");
             assert!(!text.contains("attempted another write"), "{room}: {text}");
         }
+    }
+
+    #[test]
+    fn the_bare_command_is_rig_run_with_its_documented_defaults() {
+        // Regression (issue 12's session): `rig` alone refused its own default timeout.
+        let a = RunArgs::defaults();
+        assert_eq!(a.external_timeout, 120.0);
+        assert!(seconds_arg("--external-timeout", a.external_timeout, MAX_EXTERNAL_TIMEOUT_S).is_ok());
+        assert!(a.scenario.is_none() && a.mode.is_none() && a.out.is_none() && !a.force && !a.baseline);
     }
 }
