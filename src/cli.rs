@@ -98,7 +98,9 @@ fn check_files(paths: &[PathBuf]) -> ExitCode {
                         path.display()
                     );
                 }
-                if let Some(Err(e)) = s.remote.as_ref().map(rig_processes::bridge::check_listen) {
+                // The listen address and the peers file, as `rig run --remote` checks them (a
+                // relative peers_file is relative to where rig runs).
+                if let Some(Err(e)) = s.remote.as_ref().map(rig_processes::bridge::check_remote) {
                     eprintln!("rig: {}: {e:#}", path.display());
                     failed += 1;
                     continue;

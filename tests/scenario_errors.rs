@@ -249,3 +249,30 @@ fn check_warns_of_a_core_this_machine_lacks_as_a_run_would() {
     assert!(stderr.contains(&format!("warning: {}: rig.attitude.core: {runtime_text}", path.display())), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn check_refuses_a_peers_file_the_run_would_refuse() {
+    // Regression: `rig check` passed an empty, loose or binary peers file that `rig run --remote`
+    // then refused.
+    let dir = crate::common::fresh_dir("check-peers");
+    let cases: [(&str, &[u8], u32, bool); 4] = [
+        ("empty", b"", 0o600, false),
+        ("binary", &[0xff, 0xfe, 0x00, 0x13], 0o600, false),
+        ("loose", b"fc:wind-in-the-rotors\n", 0o644, false),
+        ("good", b"fc:wind-in-the-rotors\n", 0o600, true),
+    ];
+    for (name, text, mode, ok) in cases {
+        let peers = dir.join(format!("peers-{name}"));
+        std::fs::write(&peers, text).unwrap();
+        std::fs::set_permissions(&peers, std::os::unix::fs::PermissionsExt::from_mode(mode)).unwrap();
+        let path = dir.join(format!("{name}.toml"));
+        std::fs::write(&path, format!("{GOOD}\n[remote]\npeers_file = \"{}\"\n", peers.display())).unwrap();
+        let r = crate::common::rig(&["check", path.to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.success(), ok, "{name}: {stderr}");
+        if !ok {
+            assert!(stderr.contains("peers") && !stderr.contains("panicked"), "{name}: {stderr}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
