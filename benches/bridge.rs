@@ -106,8 +106,8 @@ fn bridged_echo(addr: Option<&str>) {
         (Forwarding::start(Side::Remote, &topics(), "bench-fc", "bench", &s).unwrap(), s)
     });
     let bus = Bus::new(if addr.is_some() { "bench-fc" } else { "bench-ipc" }, Role::Attitude).unwrap();
-    let states = bus.subscriber::<PlantState>(topic::PLANT_STATE, MAX_BUFFER).unwrap();
-    let commands = bus.publisher::<RotorCommand>(topic::ROTOR_COMMAND).unwrap();
+    let states = bus.subscriber(&topic::PLANT_STATE, MAX_BUFFER).unwrap();
+    let commands = bus.publisher(&topic::ROTOR_COMMAND).unwrap();
     let until = Instant::now() + Duration::from_secs(30);
     while Instant::now() < until {
         states.wait(Duration::from_millis(100));
@@ -134,8 +134,8 @@ fn bridged_ping(addr: Option<&str>) {
         (Forwarding::start(Side::Simulator, &topics(), "bench-sim", "bench", &s).unwrap(), s)
     });
     let bus = Bus::new(if addr.is_some() { "bench-sim" } else { "bench-ipc" }, Role::Plant).unwrap();
-    let states = bus.publisher::<PlantState>(topic::PLANT_STATE).unwrap();
-    let commands = bus.subscriber::<RotorCommand>(topic::ROTOR_COMMAND, MAX_BUFFER).unwrap();
+    let states = bus.publisher(&topic::PLANT_STATE).unwrap();
+    let commands = bus.subscriber(&topic::ROTOR_COMMAND, MAX_BUFFER).unwrap();
     std::thread::sleep(Duration::from_secs(2));
     let (mut rtt, mut one) = (vec![], vec![]);
     for seq in 0..MESSAGES {

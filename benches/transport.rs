@@ -42,7 +42,7 @@ fn subscriber(kind: &str, id: &str) {
     match kind {
         "rig" => {
             let bus = Bus::new(id, Role::Attitude).unwrap();
-            let sub = bus.subscriber::<PlantState>("plant/state", 16).unwrap();
+            let sub = bus.subscriber(&rig_contract::topic::PLANT_STATE, 16).unwrap();
             println!("ready");
             while (lat.len() as u64) < MESSAGES {
                 if !sub.wait(Duration::from_secs(5)) {
@@ -81,7 +81,7 @@ fn block(kind: &str, n: usize) -> Vec<u64> {
     let send: Box<dyn Fn(&PlantState)> = match kind {
         "rig" => {
             let bus = Bus::new(&id, Role::Plant).unwrap();
-            let p = bus.publisher::<PlantState>("plant/state").unwrap();
+            let p = bus.publisher(&rig_contract::topic::PLANT_STATE).unwrap();
             Box::new(move |m: &PlantState| p.publish(m).unwrap())
         }
         _ => {

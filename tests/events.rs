@@ -101,7 +101,7 @@ fn events_are_logged_and_lockstep_feels_them_as_sim_does() {
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let log = std::fs::read(dir.join("run").join("run.mcap")).unwrap();
-    let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
+    let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
     let (rec, _, _) = fly(&s);
     let zero = |mut s: PlantState| {
         s.header.mono_time_ns = 0;
@@ -111,11 +111,11 @@ fn events_are_logged_and_lockstep_feels_them_as_sim_does() {
         bits(&states.into_iter().map(zero).collect::<Vec<_>>()),
         bits(&rec.states.into_iter().map(zero).collect::<Vec<_>>())
     );
-    let events: Vec<serde_json::Value> = rig_recorder::read_topic(&log, topic::EVENTS).unwrap();
+    let events: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
     let texts: Vec<(u64, String)> = events
         .iter()
-        .filter(|e| e["kind"] == u64::from(event_kind::SCENARIO_EVENT))
-        .map(|e| (e["header"]["sim_time_ns"].as_u64().unwrap(), e["text"].as_str().unwrap().to_string()))
+        .filter(|e| e.kind == event_kind::SCENARIO_EVENT)
+        .map(|e| (e.header.sim_time_ns, e.text().to_string()))
         .collect();
     assert_eq!(texts.len(), 2, "{texts:?}");
     assert_eq!(texts[0].0, 1_500_000_000);

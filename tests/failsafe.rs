@@ -29,13 +29,13 @@ fn summary_of(dir: &Path) -> Summary {
 
 fn events_of(dir: &Path) -> Vec<(u32, u32, String)> {
     let log = std::fs::read(dir.join("run.mcap")).expect("run.mcap");
-    let ev: Vec<serde_json::Value> = rig_recorder::read_topic(&log, topic::EVENTS).unwrap();
+    let ev: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
     ev.iter()
         .map(|e| {
             (
-                e["kind"].as_u64().unwrap() as u32,
-                e["level"].as_u64().unwrap() as u32,
-                e["text"].as_str().unwrap().into(),
+                e.kind,
+                e.level,
+                e.text().into(),
             )
         })
         .collect()
@@ -110,7 +110,7 @@ fn a_stalled_attitude_loop_is_caught_the_vehicle_recovers_and_the_run_fails_by_d
         assert!(has(event_kind::DEADLINE_MISS, "attitude loop resumed"), "{events:?}");
         assert!(has(event_kind::DEADLINE_MISS, "catches up"), "{events:?}");
         let log = std::fs::read(run.join("run.mcap")).unwrap();
-        let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
+        let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
         let flagged = states.iter().filter(|s| s.flags & state_flags::FAILSAFE != 0).count();
         assert!(flagged >= 100, "{flagged} states in failsafe");
         // the failsafe kept the vehicle near level through the stall
@@ -160,7 +160,7 @@ fn starved_by_dropped_cycles_the_watchdog_engages_at_the_same_step_in_sim_and_lo
     // THEN its states are the sim's bit for bit, and it fails its verdicts the same way
     assert_eq!(out.status.code(), Some(4), "{}", String::from_utf8_lossy(&out.stderr));
     let log = std::fs::read(run.join("run.mcap")).unwrap();
-    let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
+    let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
     let zero = |st: &PlantState| PlantState { header: Header { mono_time_ns: 0, ..st.header }, ..*st };
     let states: Vec<PlantState> = states.iter().map(zero).collect();
     assert_eq!(bits(&states), bits(&rec.states), "lockstep states differ from rig sim");

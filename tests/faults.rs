@@ -94,8 +94,8 @@ fn lockstep_with_faults_equals_sim_bit_for_bit() {
     let out = rig(&["run", write(&dir, &s).to_str().unwrap(), "--out", dir.join("run").to_str().unwrap()]);
     assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     let log = std::fs::read(dir.join("run").join("run.mcap")).unwrap();
-    let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
-    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&log, topic::ROTOR_COMMAND).unwrap();
+    let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
+    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&log, &topic::ROTOR_COMMAND).unwrap();
     let (rec, _, _) = fly(&s);
     let zs = |mut s: PlantState| {
         s.header.mono_time_ns = 0;
@@ -141,7 +141,7 @@ pattern = { probability = 0.05 }
     let out = rig(&["run", write(&dir, &s).to_str().unwrap(), "--out", dir.join("rt").to_str().unwrap()]);
     assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     let log = std::fs::read(dir.join("rt").join("run.mcap")).unwrap();
-    let timing: Vec<LoopTiming> = rig_recorder::read_topic(&log, &topic::timing(Role::Attitude)).unwrap();
+    let timing: Vec<LoopTiming> = rig_recorder::read_topic(&log, &topic::TIMING.of(Role::Attitude)).unwrap();
     assert!(timing.len() > 2500, "{} attitude cycles", timing.len());
 
     // What the runtime injected is what the seeded plan says for those cycles, exactly.
@@ -180,9 +180,9 @@ pattern = { probability = 0.05 }
     let rt_log = dir.join("rt").join("run.mcap");
     let out = rig(&["sim", "--schedule-from", rt_log.to_str().unwrap(), "--out", dir.join("replay").to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let recorded: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
+    let recorded: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
     let replayed: Vec<PlantState> =
-        rig_recorder::read_topic(&std::fs::read(dir.join("replay").join("run.mcap")).unwrap(), topic::PLANT_STATE)
+        rig_recorder::read_topic(&std::fs::read(dir.join("replay").join("run.mcap")).unwrap(), &topic::PLANT_STATE)
             .unwrap();
     assert_eq!(recorded.len(), replayed.len());
     for (i, (a, b)) in recorded.iter().zip(&replayed).enumerate() {

@@ -102,7 +102,7 @@ fn a_killed_recorder_leaves_a_readable_log_that_recovers() {
     let states = log
         .messages
         .iter()
-        .filter(|m| rig_recorder::read::same_topic(&m.topic, rig_contract::topic::PLANT_STATE))
+        .filter(|m| rig_recorder::read::same_topic(&m.topic, &rig_contract::topic::PLANT_STATE.name()))
         .count();
     assert!(states >= 1000, "only {states} states survived");
     let rep = rig(&["report", log_path.to_str().unwrap()]);

@@ -35,8 +35,8 @@ fn summary(dir: &Path) -> Summary {
     Summary::from_json(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).expect("a summary")
 }
 
-fn events(dir: &Path) -> Vec<serde_json::Value> {
-    rig_recorder::read_topic(&std::fs::read(dir.join("run.mcap")).expect("run.mcap"), topic::EVENTS).unwrap()
+fn events(dir: &Path) -> Vec<rig_contract::msg::RunEvent> {
+    rig_recorder::read_topic(&std::fs::read(dir.join("run.mcap")).expect("run.mcap"), &topic::EVENTS).unwrap()
 }
 
 fn online_cores() -> usize {
@@ -139,7 +139,7 @@ fn rig_sim_and_lockstep_ignore_cpu_noise_with_a_note() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("is ignored by lockstep runs"), "{stderr}");
     assert!(!stderr.contains("preempts"), "a lockstep run warned about noise it does not start: {stderr}");
-    assert!(events(&run).iter().all(|e| !e["text"].as_str().unwrap_or("").starts_with("cpu noise")));
+    assert!(events(&run).iter().all(|e| !e.text().starts_with("cpu noise")));
 }
 
 /// The attitude loop's recorded timing of a 2 s realtime run.
@@ -196,7 +196,7 @@ fn a_fifo_hog_above_the_attitude_loop_shows_in_its_timing() {
     assert!(stderr.contains(warning), "{stderr}");
     let ev = events(&run);
     let said =
-        |kind: u32, what: &str| ev.iter().any(|e| e["kind"] == kind && e["text"].as_str().unwrap().contains(what));
+        |kind: u32, what: &str| ev.iter().any(|e| e.kind == kind && e.text().contains(what));
     assert!(said(event_kind::WARNING, warning), "{ev:?}");
     assert!(said(event_kind::STARTED, "cpu noise: core 1 fifo 90 duty 0.3 burst 5 ms periodic"), "{ev:?}");
     assert!(said(event_kind::STARTED, "noise.cpu.0 in effect: SCHED_FIFO priority 90 on cores [1]"), "{ev:?}");
@@ -259,7 +259,7 @@ fn a_killed_noise_process_fails_the_run_naming_it() {
     assert!(
         events(&run)
             .iter()
-            .any(|e| e["kind"] == event_kind::PROCESS_EXIT && e["text"].as_str().unwrap().contains("noise exited")),
+            .any(|e| e.kind == event_kind::PROCESS_EXIT && e.text().contains("noise exited")),
         "the log does not say the noise died"
     );
     assert!(pids_with(&["--run-id", &run_id]).is_empty(), "rig processes are still running");

@@ -94,13 +94,13 @@ fn join(h: &Hosts, run_id: &str, password: &Path, timeout_s: &str) -> Command {
 
 fn events(dir: &Path) -> Vec<(u32, u32, String)> {
     let log = std::fs::read(dir.join("run").join("run.mcap")).unwrap();
-    let ev: Vec<serde_json::Value> = rig_recorder::read_topic(&log, topic::EVENTS).unwrap();
+    let ev: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
     ev.iter()
         .map(|e| {
             (
-                e["kind"].as_u64().unwrap() as u32,
-                e["level"].as_u64().unwrap() as u32,
-                e["text"].as_str().unwrap().to_string(),
+                e.kind,
+                e.level,
+                e.text().to_string(),
             )
         })
         .collect()

@@ -72,9 +72,9 @@ fn lockstep_equals_sim_bit_for_bit() {
     let out = rig(&["run", "--mode", "lockstep", "--duration", "2", "--out", dir.to_str().unwrap()]);
     assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     let log = mcap(&dir);
-    let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
-    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&log, topic::ROTOR_COMMAND).unwrap();
-    let setpoints: Vec<AttitudeSetpoint> = rig_recorder::read_topic(&log, topic::ATTITUDE_SETPOINT).unwrap();
+    let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
+    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&log, &topic::ROTOR_COMMAND).unwrap();
+    let setpoints: Vec<AttitudeSetpoint> = rig_recorder::read_topic(&log, &topic::ATTITUDE_SETPOINT).unwrap();
 
     let mut s = preset("default");
     s.duration_s = 2.0;
@@ -198,19 +198,19 @@ fn killed_attitude_trips_the_watchdog_and_fails_the_run_naming_it() {
     assert!(stderr.contains("attitude-ctl exited: killed by SIGKILL"), "{stderr}");
     // The watchdog fired and is in the log; states after it carry the failsafe flag.
     let log = mcap(&dir.join("run"));
-    let events: Vec<serde_json::Value> = rig_recorder::read_topic(&log, topic::EVENTS).unwrap();
+    let events: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
     assert!(
         events
             .iter()
-            .any(|e| e["kind"] == event_kind::WATCHDOG && e["text"].as_str().unwrap().contains("no rotor command")),
+            .any(|e| e.kind == event_kind::WATCHDOG && e.text().contains("no rotor command")),
         "{events:?}"
     );
     assert!(
         events
             .iter()
-            .any(|e| e["kind"] == event_kind::PROCESS_EXIT && e["text"].as_str().unwrap().contains("attitude-ctl"))
+            .any(|e| e.kind == event_kind::PROCESS_EXIT && e.text().contains("attitude-ctl"))
     );
-    let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
+    let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
     assert!(states.iter().any(|s| s.flags & state_flags::FAILSAFE != 0));
     // A run right after the killed one starts cleanly.
     let again = out_dir("after-kill");
@@ -255,7 +255,7 @@ fn two_concurrent_runs_exchange_no_data() {
     for ((n, d), out) in names.iter().zip(&dirs).zip(children) {
         let out = out.unwrap();
         assert!(out.status.success(), "{n}: {}", String::from_utf8_lossy(&out.stderr));
-        let states: Vec<PlantState> = rig_recorder::read_topic(&mcap(d), topic::PLANT_STATE).unwrap();
+        let states: Vec<PlantState> = rig_recorder::read_topic(&mcap(d), &topic::PLANT_STATE).unwrap();
         let mut s = preset(n);
         s.duration_s = 1.5;
         let (rec, _, _) = fly(&s);
@@ -285,8 +285,8 @@ fn a_nan_on_a_channel_never_reaches_the_plant_state() {
     std::thread::sleep(std::time::Duration::from_millis(500));
     // A rogue publisher on the run's command and setpoint channels.
     let bus = rig_runtime::bus::Bus::new(&run_id, Role::Launcher).unwrap();
-    let commands = bus.publisher::<RotorCommand>(topic::ROTOR_COMMAND).unwrap();
-    let setpoints = bus.publisher::<AttitudeSetpoint>(topic::ATTITUDE_SETPOINT).unwrap();
+    let commands = bus.publisher(&topic::ROTOR_COMMAND).unwrap();
+    let setpoints = bus.publisher(&topic::ATTITUDE_SETPOINT).unwrap();
     for i in 0..300u64 {
         let mut c = RotorCommand { rotor_rpm: [5000.0; 4], ..Default::default() };
         c.header.seq = 1_000_000 + i;
@@ -299,15 +299,15 @@ fn a_nan_on_a_channel_never_reaches_the_plant_state() {
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let log = mcap(&dir);
-    let states: Vec<PlantState> = rig_recorder::read_topic(&log, topic::PLANT_STATE).unwrap();
+    let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
     assert!(states.len() > 2000);
     assert!(
         states.iter().all(|s| s.position_m.iter().chain(&s.euler_rad).chain(&s.rotor_rpm).all(|v| v.is_finite())),
         "a NaN reached the plant"
     );
-    let events: Vec<serde_json::Value> = rig_recorder::read_topic(&log, topic::EVENTS).unwrap();
+    let events: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
     let rejected =
-        |role: Role| events.iter().any(|e| e["kind"] == event_kind::INPUT_REJECTED && e["role"] == role as u32);
+        |role: Role| events.iter().any(|e| e.kind == event_kind::INPUT_REJECTED && e.role == role as u32);
     assert!(rejected(Role::Plant), "the plant did not report the rejected commands");
     assert!(states.iter().any(|s| s.flags & state_flags::INPUT_REJECTED != 0), "no state flags the rejection");
     assert!(rejected(Role::Attitude), "the attitude loop did not report the rejected setpoints");
@@ -386,7 +386,7 @@ fn a_4_khz_plant_is_decimated_for_a_data_triggered_attitude_loop() {
     // Released by states that open its 1 ms periods, never at 4 kHz.
     assert!(att <= 2001 && att > 1000, "attitude cycles {att}");
     let timing: Vec<LoopTiming> =
-        rig_recorder::read_topic(&mcap(&dir.join("run")), &topic::timing(Role::Attitude)).unwrap();
+        rig_recorder::read_topic(&mcap(&dir.join("run")), &topic::TIMING.of(Role::Attitude)).unwrap();
     assert!(timing.iter().all(|t| t.flags & timing_flags::DATA_TRIGGERED != 0));
     assert!(s.divergence.is_none());
 }
@@ -420,8 +420,8 @@ fn schedule_replay_reproduces_a_realtime_run() {
     let log = dir.join("rt").join("run.mcap");
     let out = rig(&["sim", "--schedule-from", log.to_str().unwrap(), "--out", dir.join("replay").to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let recorded: Vec<PlantState> = rig_recorder::read_topic(&mcap(&dir.join("rt")), topic::PLANT_STATE).unwrap();
-    let replayed: Vec<PlantState> = rig_recorder::read_topic(&mcap(&dir.join("replay")), topic::PLANT_STATE).unwrap();
+    let recorded: Vec<PlantState> = rig_recorder::read_topic(&mcap(&dir.join("rt")), &topic::PLANT_STATE).unwrap();
+    let replayed: Vec<PlantState> = rig_recorder::read_topic(&mcap(&dir.join("replay")), &topic::PLANT_STATE).unwrap();
     assert!(recorded.len() > 2500);
     assert_eq!(recorded.len(), replayed.len());
     // The realtime plant stepped on the same grid: states equal bit for bit but for the
@@ -481,7 +481,7 @@ fn an_external_attitude_process_written_against_the_contract_flies_the_run() {
     let t = s.timing.unwrap();
     assert!(t.sensor_to_actuator.count > 2000, "{:?}", t.sensor_to_actuator);
     assert_eq!(t.messages_lost_total, 0);
-    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&mcap(&dir), topic::ROTOR_COMMAND).unwrap();
+    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&mcap(&dir), &topic::ROTOR_COMMAND).unwrap();
     assert!(commands.len() > 2500);
     // Nothing of the run is left.
     assert!(pids_with(&[&run_id]).is_empty());

@@ -117,9 +117,9 @@ fn a_replay_stops_where_its_recording_ends_and_says_so() {
     assert!(stdout.contains("replay: the recording ends at step") && stdout.contains("of 2 s"), "{stdout}");
     // It flew the recorded part only, and that part as recorded.
     let recorded: Vec<PlantState> =
-        rig_recorder::read_topic(&std::fs::read(&cut).unwrap(), topic::PLANT_STATE).unwrap();
+        rig_recorder::read_topic(&std::fs::read(&cut).unwrap(), &topic::PLANT_STATE).unwrap();
     let replayed: Vec<PlantState> =
-        rig_recorder::read_topic(&std::fs::read(replay.join("run.mcap")).unwrap(), topic::PLANT_STATE).unwrap();
+        rig_recorder::read_topic(&std::fs::read(replay.join("run.mcap")).unwrap(), &topic::PLANT_STATE).unwrap();
     assert_eq!(bits(&recorded), bits(&replayed));
     let s = Summary::from_json(&std::fs::read_to_string(replay.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s.duration_s, rig_contract::time::ns_to_s(recorded.last().unwrap().header.sim_time_ns));

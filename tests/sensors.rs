@@ -193,7 +193,7 @@ fn lockstep_with_sensors_and_switches_equals_sim_and_records_the_sensor_topics()
         h.mono_time_ns = 0;
         h
     };
-    let imu: Vec<ImuSample> = rig_recorder::read_topic(&log, topic::IMU).unwrap();
+    let imu: Vec<ImuSample> = rig_recorder::read_topic(&log, &topic::IMU).unwrap();
     let imu: Vec<ImuSample> = imu
         .into_iter()
         .map(|mut m| {
@@ -202,9 +202,9 @@ fn lockstep_with_sensors_and_switches_equals_sim_and_records_the_sensor_topics()
         })
         .collect();
     assert_eq!(bits(&imu), bits(&rec.imu));
-    let fixes: Vec<PositionFix> = rig_recorder::read_topic(&log, topic::POSITION_FIX).unwrap();
+    let fixes: Vec<PositionFix> = rig_recorder::read_topic(&log, &topic::POSITION_FIX).unwrap();
     assert_eq!(fixes.len(), rec.fixes.len());
-    let est: Vec<PlantState> = rig_recorder::read_topic(&log, topic::ESTIMATED_STATE).unwrap();
+    let est: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::ESTIMATED_STATE).unwrap();
     let est: Vec<PlantState> = est
         .into_iter()
         .map(|mut m| {
@@ -217,7 +217,7 @@ fn lockstep_with_sensors_and_switches_equals_sim_and_records_the_sensor_topics()
     for png in ["estimation_attitude.png", "estimation_position.png"] {
         assert!(dir.join("run").join(png).is_file(), "{png}");
     }
-    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&log, topic::ROTOR_COMMAND).unwrap();
+    let commands: Vec<RotorCommand> = rig_recorder::read_topic(&log, &topic::ROTOR_COMMAND).unwrap();
     let commands: Vec<RotorCommand> = commands
         .into_iter()
         .map(|mut c| {

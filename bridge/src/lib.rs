@@ -56,19 +56,19 @@ pub enum Direction {
 
 /// The topics a remote role needs, each with its direction. Only the attitude loop can be
 /// remote for now: `state_topic` is what it flies on (`topic::loop_state`).
-pub fn topics_for(role: Role, state_topic: &'static str) -> Option<Vec<(String, Direction)>> {
+pub fn topics_for(role: Role, state_topic: topic::Topic<rig_contract::msg::PlantState>) -> Option<Vec<(String, Direction)>> {
     use Direction::*;
     match role {
         Role::Attitude => Some(vec![
-            (state_topic.to_string(), ToRemote),
-            (topic::ATTITUDE_SETPOINT.to_string(), ToRemote),
-            (topic::CONTROL.to_string(), ToRemote),
-            (topic::ROTOR_COMMAND.to_string(), FromRemote),
-            (topic::ATTITUDE_INTERNALS.to_string(), FromRemote),
-            (topic::timing(Role::Attitude), FromRemote),
-            (topic::stats(Role::Attitude), FromRemote),
-            (topic::READY.to_string(), FromRemote),
-            (topic::EVENTS.to_string(), FromRemote),
+            (state_topic.name(), ToRemote),
+            (topic::ATTITUDE_SETPOINT.name(), ToRemote),
+            (topic::CONTROL.name(), ToRemote),
+            (topic::ROTOR_COMMAND.name(), FromRemote),
+            (topic::ATTITUDE_INTERNALS.name(), FromRemote),
+            (topic::TIMING.of(Role::Attitude).name(), FromRemote),
+            (topic::STATS.of(Role::Attitude).name(), FromRemote),
+            (topic::READY.name(), FromRemote),
+            (topic::EVENTS.name(), FromRemote),
         ]),
         _ => None,
     }

@@ -2,8 +2,6 @@
 //! unchanged (same architecture and build on both sides, checked at connect by layout version and
 //! message sizes).
 
-use rig_contract::msg::*;
-
 /// A rig message whose bytes are its value: plain old data, no padding, no pointers.
 ///
 /// # Safety
@@ -15,22 +13,11 @@ pub unsafe trait Wire: Copy + std::fmt::Debug + 'static {
     const NAME: &'static str;
 }
 
-macro_rules! wire {
-    ($($t:ty),*) => {
-        $(unsafe impl Wire for $t { const NAME: &'static str = stringify!($t); })*
-    };
+// SAFETY: the catalogue's messages are plain old data without padding (`Message`'s contract).
+unsafe impl<T: rig_contract::Message> Wire for T {
+    const NAME: &'static str = T::TYPE_NAME;
 }
-wire!(
-    PlantState,
-    AttitudeSetpoint,
-    RotorCommand,
-    AttitudeInternals,
-    LoopTiming,
-    MachineStats,
-    RunEvent,
-    RunControl,
-    Ready
-);
+// SAFETY: three u64s, `#[repr(C)]`.
 unsafe impl Wire for crate::Ping {
     const NAME: &'static str = "Ping";
 }
@@ -48,27 +35,15 @@ pub fn from_bytes<T: Wire>(b: &[u8]) -> Option<T> {
         .then(|| unsafe { std::ptr::read_unaligned(b.as_ptr().cast::<T>()) })
 }
 
-/// `(type name, size)` of every type the bridges carry.
+/// `(type name, size)` of every message type of the catalogue (what the bridges may carry).
 pub fn layouts() -> Vec<(String, usize)> {
-    fn one<T: Wire>() -> (String, usize) {
-        (T::NAME.to_string(), std::mem::size_of::<T>())
-    }
-    vec![
-        one::<PlantState>(),
-        one::<AttitudeSetpoint>(),
-        one::<RotorCommand>(),
-        one::<AttitudeInternals>(),
-        one::<LoopTiming>(),
-        one::<MachineStats>(),
-        one::<RunEvent>(),
-        one::<RunControl>(),
-        one::<Ready>(),
-    ]
+    rig_contract::topic::layouts().into_iter().map(|(name, size)| (name.to_string(), size)).collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rig_contract::msg::PlantState;
 
     #[test]
     fn a_message_survives_its_bytes() {

@@ -3,9 +3,9 @@
 //! Everything two processes must agree on is defined here once and shared:
 //! - [`msg`]: fixed-size `#[repr(C)]` payloads with explicit type names (iceoryx2's
 //!   `ZeroCopySend`), the same values `rig sim` passes in-process;
-//! - [`topic`]: one constant per channel;
+//! - [`catalogue`]: every message and topic declared once, and what is derived from that: the
+//!   typed topics ([`topic`]), the sink trait ([`sink::MessageSink`]), each message's names;
 //! - [`scenario`]: the typed TOML schema of a run, with [`scenario::Scenario::validate`];
-//! - [`sink`]: the [`sink::MessageSink`] trait every consumer of a run's messages implements;
 //! - [`time`] and [`rng`]: integer-nanosecond time and keyed random streams, so every process
 //!   and every replay draws the same numbers.
 //!
@@ -16,6 +16,7 @@
 //! ```
 
 pub mod angle;
+pub mod catalogue;
 pub mod edit;
 pub mod endpoint;
 pub mod events;
@@ -25,10 +26,9 @@ pub mod noise;
 pub mod rng;
 pub mod scenario;
 pub mod sensors;
-pub mod sink;
 pub mod time;
-pub mod topic;
 pub mod verdict;
 
+pub use catalogue::{Message, sink, topic};
 pub use msg::*;
 pub use sink::MessageSink;

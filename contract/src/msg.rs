@@ -288,6 +288,11 @@ impl Role {
     pub fn from_u32(v: u32) -> Option<Self> {
         Self::ALL.into_iter().find(|r| *r as u32 == v)
     }
+
+    /// The role named `name` (as [`Role::name`] spells it).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.name() == name)
+    }
 }
 
 /// Bits of [`LoopTiming::flags`].
@@ -427,6 +432,25 @@ impl Serialize for RunEvent {
     }
 }
 
+/// A logged event reads back as it was written: the text as a string, cut to
+/// [`EVENT_TEXT_BYTES`] on a character boundary as [`RunEvent::new`] cuts it.
+impl<'de> Deserialize<'de> for RunEvent {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        struct Logged {
+            header: Header,
+            role: u32,
+            kind: u32,
+            level: u32,
+            text: String,
+        }
+        let l = Logged::deserialize(d)?;
+        let mut e = RunEvent::new(l.header, Role::Launcher, l.kind, l.level, &l.text);
+        e.role = l.role;
+        Ok(e)
+    }
+}
+
 impl RunEvent {
     /// An event with `text` cut to fit (on a character boundary).
     pub fn new(header: Header, role: Role, kind: u32, level: u32, text: &str) -> Self {
@@ -563,35 +587,6 @@ impl AllFinite for Reference {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn type_name<T: ZeroCopySend>() -> &'static str {
-        // SAFETY: `type_name` only returns the string given to the derive.
-        unsafe { <T as ZeroCopySend>::type_name() }
-    }
-
-    #[test]
-    fn type_names_are_explicit_and_unique() {
-        let names = [
-            type_name::<PlantState>(),
-            type_name::<AttitudeSetpoint>(),
-            type_name::<RotorCommand>(),
-            type_name::<AttitudeInternals>(),
-            type_name::<PositionInternals>(),
-            type_name::<Reference>(),
-            type_name::<Actuation>(),
-            type_name::<LoopTiming>(),
-            type_name::<MachineStats>(),
-            type_name::<RunEvent>(),
-            type_name::<ImuSample>(),
-            type_name::<PositionFix>(),
-        ];
-        for (i, a) in names.iter().enumerate() {
-            assert!(a.starts_with("rig::"), "{a}");
-            for b in &names[i + 1..] {
-                assert_ne!(a, b);
-            }
-        }
-    }
 
     #[test]
     fn layouts_have_no_implicit_padding() {

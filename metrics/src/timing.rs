@@ -385,6 +385,23 @@ impl TimingBuilder {
     }
 }
 
+/// The timing builder takes a run's messages as any sink does (the recorder and the report tee it
+/// with the summary); the summary takes what it needs of the same messages.
+impl rig_contract::sink::MessageSink for TimingBuilder {
+    fn loop_timing(&mut self, m: &LoopTiming) {
+        TimingBuilder::loop_timing(self, m);
+    }
+    fn machine_stats(&mut self, m: &MachineStats) {
+        TimingBuilder::machine_stats(self, m);
+    }
+    fn actuation(&mut self, m: &Actuation) {
+        TimingBuilder::actuation(self, m);
+    }
+    fn run_event(&mut self, m: &RunEvent) {
+        TimingBuilder::run_event(self, m);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -15,12 +15,12 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
-use iceoryx2::prelude::ZeroCopySend;
-use rig_bridge::wire::{self, Wire};
+use rig_bridge::wire;
 use rig_bridge::{Auth, Direction, Hello, LinkReport, Ping};
 use rig_contract::endpoint::{self, Scope};
 use rig_contract::msg::*;
 use rig_contract::scenario::{LinkLoss, RemoteConfig, Scenario, Trigger};
+use rig_contract::catalogue::{Message, Topic, TopicVisitor};
 use rig_contract::topic;
 use rig_runtime::bus::{Bus, MAX_BUFFER, Pub, SharedPub};
 use rig_runtime::clock::monotonic_ns;
@@ -123,27 +123,22 @@ pub enum Side {
     Remote,
 }
 
-fn header_seq<T: Wire>(m: &T) -> Option<u64> {
-    // Every bridged message starts with its `Header`: its first eight bytes are the sequence number.
-    let b = wire::to_bytes(m);
-    Some(u64::from_ne_bytes(b[..8].try_into().expect("8 bytes")))
-}
-
 /// iceoryx2 topic `topic` of local run `run_id` to Zenoh key `key`.
-fn forward_out<T: Wire + ZeroCopySend>(
+fn forward_out<T: Message>(
     run_id: String,
-    topic: String,
+    topic: Topic<T>,
     key: String,
     session: zenoh::Session,
     shared: Arc<Shared>,
 ) -> JoinHandle<()> {
     std::thread::spawn(move || {
+        let name = topic.name();
         let r = (|| -> Result<()> {
             let bus = Bus::new(&run_id, Role::Bridge)?;
-            let sub = if topic == topic::CONTROL {
-                bus.join_control::<T>(&topic, Duration::from_secs(10))?
+            let sub = if topic.is(&topic::CONTROL) {
+                bus.join_control(&topic, Duration::from_secs(10))?
             } else {
-                bus.subscriber::<T>(&topic, MAX_BUFFER)?
+                bus.subscriber(&topic, MAX_BUFFER)?
             };
             let publisher = session
                 .declare_publisher(key)
@@ -151,17 +146,17 @@ fn forward_out<T: Wire + ZeroCopySend>(
                 .priority(Priority::RealTime)
                 .express(true)
                 .wait()
-                .map_err(|e| anyhow!("cannot declare the Zenoh publisher of {topic}: {e}"))?;
-            let is_state = topic == topic::PLANT_STATE || topic == topic::ESTIMATED_STATE;
+                .map_err(|e| anyhow!("cannot declare the Zenoh publisher of {name}: {e}"))?;
+            let is_state = topic.is(&topic::PLANT_STATE) || topic.is(&topic::ESTIMATED_STATE);
             while !shared.stopping() {
                 sub.wait(Duration::from_millis(100));
                 sub.drain(|m| {
                     // A full link drops (congestion control `Drop`): never blocks this side.
                     let _ = publisher.put(wire::to_bytes(&m).to_vec()).wait();
-                    if is_state && let Some(seq) = header_seq(&m) {
-                        shared.newest_state_seq.store(seq, Ordering::Relaxed);
+                    if is_state {
+                        shared.newest_state_seq.store(m.header().seq, Ordering::Relaxed);
                     }
-                    shared.count(&topic, 0);
+                    shared.count(&name, 0);
                 })?;
             }
             Ok(())
@@ -176,45 +171,44 @@ fn forward_out<T: Wire + ZeroCopySend>(
 /// Zenoh's own callback (a thread-safe iceoryx2 publisher), so crossing costs no extra thread
 /// wake-up; only the remote host's control channel, which this bridge must create, goes through a
 /// thread of its own.
-fn forward_in<T: Wire + ZeroCopySend + Send + Sync>(
+fn forward_in<T: Message>(
     run_id: String,
-    topic: String,
+    topic: Topic<T>,
     key: String,
     session: zenoh::Session,
     shared: Arc<Shared>,
     side: Side,
 ) -> JoinHandle<()> {
     std::thread::spawn(move || {
+        let name = topic.name();
         let r = (|| -> Result<()> {
-            let owns_control = topic == topic::CONTROL && side == Side::Remote;
+            let owns_control = topic.is(&topic::CONTROL) && side == Side::Remote;
             let publisher: Option<SharedPub<T>> =
                 if owns_control { None } else { Some(SharedPub::<T>::open(&run_id, Role::Bridge, &topic)?) };
             // Sequence gaps per producer (events and ready come from several roles).
-            let next_seq: Mutex<std::collections::HashMap<u32, u64>> = Default::default();
+            let next_seq: Mutex<std::collections::HashMap<Option<Role>, u64>> = Default::default();
             let take = {
-                let (shared, topic) = (shared.clone(), topic.clone());
+                let (shared, name) = (shared.clone(), name.clone());
                 move |bytes: &[u8]| -> Option<T> {
                     let Some(mut m) = wire::from_bytes::<T>(bytes) else {
                         shared.fail(format!(
-                            "a {} message on {topic} has {} bytes: the hosts run different builds",
-                            T::NAME,
+                            "a {} message on {name} has {} bytes: the hosts run different builds",
+                            T::TYPE_NAME,
                             bytes.len()
                         ));
                         return None;
                     };
                     let mut dropped = 0;
-                    if let Some(seq) = header_seq(&m) {
-                        let mut next = next_seq.lock().expect("not poisoned");
-                        let producer = producer_of(&m);
-                        if let Some(want) = next.get(&producer)
-                            && seq > *want
-                        {
-                            dropped = seq - want;
-                        }
-                        next.insert(producer, seq + 1);
+                    let seq = m.header().seq;
+                    let mut next = next_seq.lock().expect("not poisoned");
+                    if let Some(want) = next.get(&m.producer())
+                        && seq > *want
+                    {
+                        dropped = seq - want;
                     }
-                    rewrite::<T>(&mut m, side, &topic, &shared);
-                    shared.count(&topic, dropped);
+                    next.insert(m.producer(), seq + 1);
+                    rewrite(&mut m, side, &topic, &shared);
+                    shared.count(&name, dropped);
                     Some(m)
                 }
             };
@@ -230,7 +224,7 @@ fn forward_in<T: Wire + ZeroCopySend + Send + Sync>(
                         }
                     })
                     .wait()
-                    .map_err(|e| anyhow!("cannot declare the Zenoh subscriber of {topic}: {e}"))?;
+                    .map_err(|e| anyhow!("cannot declare the Zenoh subscriber of {name}: {e}"))?;
                 while !shared.stopping() {
                     std::thread::sleep(Duration::from_millis(50));
                 }
@@ -238,12 +232,12 @@ fn forward_in<T: Wire + ZeroCopySend + Send + Sync>(
             }
             // On the remote host the bridge stands in for the launcher: it owns the run's control.
             let bus = Bus::new(&run_id, Role::Bridge)?;
-            let control: Pub<T> = bus.create_control::<T>(&topic)?;
+            let control: Pub<T> = bus.create_control(&topic)?;
             let sub = session
                 .declare_subscriber(key)
                 .with(zenoh::handlers::RingChannel::new(256))
                 .wait()
-                .map_err(|e| anyhow!("cannot declare the Zenoh subscriber of {topic}: {e}"))?;
+                .map_err(|e| anyhow!("cannot declare the Zenoh subscriber of {name}: {e}"))?;
             while !shared.stopping() {
                 let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(100)) else { continue };
                 if let Some(m) = take(&sample.payload().to_bytes()) {
@@ -258,41 +252,50 @@ fn forward_in<T: Wire + ZeroCopySend + Send + Sync>(
     })
 }
 
-/// The role of a message that carries one (events, timing, stats, ready), else 0.
-fn producer_of<T: Wire>(m: &T) -> u32 {
-    let b = wire::to_bytes(m);
-    match T::NAME {
-        "RunEvent" | "LoopTiming" | "MachineStats" | "Ready" => {
-            u32::from_ne_bytes(b[24..28].try_into().expect("4 bytes"))
-        }
-        _ => 0,
-    }
-}
-
 /// The two things a bridge changes in a message, both because monotonic clocks are per host:
 /// a remote host's start time is moved onto its own clock; and, on the simulator host, a rotor
 /// command computed from a state two or more states old is counted late.
-fn rewrite<T: Wire>(m: &mut T, side: Side, topic: &str, shared: &Shared) {
-    if side == Side::Remote && topic == topic::CONTROL {
-        // SAFETY of the cast: T is RunControl on this topic (checked by name).
-        if T::NAME == "RunControl" {
-            let b = wire::to_bytes(m).to_vec();
-            let mut c: RunControl = wire::from_bytes(&b).expect("same type");
-            if c.t0_mono_ns > 0 {
-                c.t0_mono_ns = (c.t0_mono_ns as i64 + shared.offset_ns()).max(0) as u64;
-            }
-            *m = wire::from_bytes(wire::to_bytes(&c)).expect("same type");
-        }
+fn rewrite<T: Message>(m: &mut T, side: Side, topic: &Topic<T>, shared: &Shared) {
+    let m = m as &mut dyn std::any::Any;
+    if side == Side::Remote
+        && topic.is(&topic::CONTROL)
+        && let Some(c) = m.downcast_mut::<RunControl>()
+        && c.t0_mono_ns > 0
+    {
+        c.t0_mono_ns = (c.t0_mono_ns as i64 + shared.offset_ns()).max(0) as u64;
     }
-    if side == Side::Simulator && topic == topic::ROTOR_COMMAND && T::NAME == "RotorCommand" {
-        let c: RotorCommand = wire::from_bytes(wire::to_bytes(m)).expect("same type");
-        if shared.newest_state_seq.load(Ordering::Relaxed) >= c.source_state_seq.saturating_add(2) {
-            shared.report.lock().expect("not poisoned").late_commands += 1;
+    if side == Side::Simulator
+        && topic.is(&topic::ROTOR_COMMAND)
+        && let Some(c) = m.downcast_ref::<RotorCommand>()
+        && shared.newest_state_seq.load(Ordering::Relaxed) >= c.source_state_seq.saturating_add(2)
+    {
+        shared.report.lock().expect("not poisoned").late_commands += 1;
+    }
+}
+
+/// Starts the forwarder of one topic, with its message type from the catalogue.
+struct Forwarder<'a> {
+    outbound: bool,
+    side: Side,
+    run: &'a str,
+    key: String,
+    session: &'a zenoh::Session,
+    shared: &'a Arc<Shared>,
+}
+
+impl TopicVisitor for Forwarder<'_> {
+    type Output = JoinHandle<()>;
+    fn visit<T: Message>(self, topic: Topic<T>) -> JoinHandle<()> {
+        let (run, s, sh) = (self.run.to_string(), self.session.clone(), self.shared.clone());
+        if self.outbound {
+            forward_out(run, topic, self.key, s, sh)
+        } else {
+            forward_in(run, topic, self.key, s, sh, self.side)
         }
     }
 }
 
-/// Starts the forwarder of `topic` in `dir` (as seen from `side`), with its message type.
+/// Starts the forwarder of `topic` in `dir` (as seen from `side`).
 fn forward(
     topic: &str,
     dir: Direction,
@@ -302,26 +305,10 @@ fn forward(
     session: &zenoh::Session,
     shared: &Arc<Shared>,
 ) -> Result<JoinHandle<()>> {
-    let key = rig_bridge::key(remote_run, topic);
     let outbound = (dir == Direction::ToRemote) == (side == Side::Simulator);
-    let (run, t, s, sh) = (local_run.to_string(), topic.to_string(), session.clone(), shared.clone());
-    macro_rules! go {
-        ($ty:ty) => {
-            if outbound { forward_out::<$ty>(run, t, key, s, sh) } else { forward_in::<$ty>(run, t, key, s, sh, side) }
-        };
-    }
-    Ok(match topic {
-        topic::PLANT_STATE | topic::ESTIMATED_STATE => go!(PlantState),
-        topic::ATTITUDE_SETPOINT => go!(AttitudeSetpoint),
-        topic::CONTROL => go!(RunControl),
-        topic::ROTOR_COMMAND => go!(RotorCommand),
-        topic::ATTITUDE_INTERNALS => go!(AttitudeInternals),
-        topic::READY => go!(Ready),
-        topic::EVENTS => go!(RunEvent),
-        t if t.starts_with("timing/") => go!(LoopTiming),
-        t if t.starts_with("stats/") => go!(MachineStats),
-        other => bail!("the bridge does not carry `{other}`"),
-    })
+    let key = rig_bridge::key(remote_run, topic);
+    let forwarder = Forwarder { outbound, side, run: local_run, key, session, shared };
+    topic::visit(topic, forwarder).ok_or_else(|| anyhow!("the bridge does not carry `{topic}`"))
 }
 
 /// The forwarding threads of one side of a link, for tools built on the bridge (the benchmark).
@@ -734,7 +721,7 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
     // The control channel first (this bridge owns it here), then everything else.
     let mut threads = vec![];
     for (t, dir) in
-        topics.iter().filter(|(t, _)| t == topic::CONTROL).chain(topics.iter().filter(|(t, _)| t != topic::CONTROL))
+        topics.iter().filter(|(t, _)| *t == topic::CONTROL.name()).chain(topics.iter().filter(|(t, _)| *t != topic::CONTROL.name()))
     {
         threads.push(forward(t, *dir, Side::Remote, &local_run, &hello.run_id, &session, &shared)?);
     }

@@ -50,10 +50,10 @@ impl Ctx {
         rig_sim::check_plugins(&scenario).map_err(|e| anyhow::anyhow!("{}: {e}", args.scenario.display()))?;
         let bus = Bus::new(&args.run_id, role)?;
         let timeout = Duration::from_millis(scenario.rig.startup_timeout_ms);
-        let control = bus.join_control::<RunControl>(topic::CONTROL, timeout)?;
-        let events = bus.publisher::<RunEvent>(topic::EVENTS)?.without_wakeup();
-        let timing = bus.publisher::<LoopTiming>(&topic::timing(role))?.without_wakeup();
-        let stats = bus.publisher::<MachineStats>(&topic::stats(role))?.without_wakeup();
+        let control = bus.join_control(&topic::CONTROL, timeout)?;
+        let events = bus.publisher(&topic::EVENTS)?.without_wakeup();
+        let timing = bus.publisher(&topic::TIMING.of(role))?.without_wakeup();
+        let stats = bus.publisher(&topic::STATS.of(role))?.without_wakeup();
         let placement = placement::resolve(&scenario, role, placement::cores());
         Ok(Self {
             role,
@@ -89,7 +89,7 @@ impl Ctx {
             self.placement.rt
         );
         self.event(event_kind::REALTIME_SETTINGS, 1, &settings);
-        let ready = self.bus.publisher::<Ready>(topic::READY)?;
+        let ready = self.bus.publisher(&topic::READY)?;
         let me = Ready {
             role: self.role as u32,
             layout_version: LAYOUT_VERSION,

@@ -135,12 +135,12 @@ pub fn attitude_main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Attitude, &args)?;
     let direct = ctx.scenario.timing().position_period_ns.is_none();
     let ports = AttitudePorts {
-        states: ctx.bus.subscriber(topic::loop_state(&ctx.scenario), state_buffer(&ctx))?,
-        setpoints: ctx.bus.subscriber(topic::ATTITUDE_SETPOINT, LATEST_BUFFER)?,
-        command: ctx.bus.publisher(topic::ROTOR_COMMAND)?,
-        internals: ctx.bus.publisher(topic::ATTITUDE_INTERNALS)?.without_wakeup(),
-        direct_setpoint: if direct { Some(ctx.bus.publisher(topic::ATTITUDE_SETPOINT)?) } else { None },
-        direct_reference: if direct { Some(ctx.bus.publisher(topic::REFERENCE)?) } else { None },
+        states: ctx.bus.subscriber(&topic::loop_state(&ctx.scenario), state_buffer(&ctx))?,
+        setpoints: ctx.bus.subscriber(&topic::ATTITUDE_SETPOINT, LATEST_BUFFER)?,
+        command: ctx.bus.publisher(&topic::ROTOR_COMMAND)?,
+        internals: ctx.bus.publisher(&topic::ATTITUDE_INTERNALS)?.without_wakeup(),
+        direct_setpoint: if direct { Some(ctx.bus.publisher(&topic::ATTITUDE_SETPOINT)?) } else { None },
+        direct_reference: if direct { Some(ctx.bus.publisher(&topic::REFERENCE)?) } else { None },
     };
     let start = ctx.ready_and_wait_start()?;
     let mut node = AttitudeNode::new(&ctx.scenario);
@@ -401,10 +401,10 @@ struct PositionPorts {
 pub fn position_main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Position, &args)?;
     let ports = PositionPorts {
-        states: ctx.bus.subscriber(topic::loop_state(&ctx.scenario), state_buffer(&ctx))?,
-        setpoint: ctx.bus.publisher(topic::ATTITUDE_SETPOINT)?,
-        internals: ctx.bus.publisher(topic::POSITION_INTERNALS)?.without_wakeup(),
-        reference: ctx.bus.publisher(topic::REFERENCE)?.without_wakeup(),
+        states: ctx.bus.subscriber(&topic::loop_state(&ctx.scenario), state_buffer(&ctx))?,
+        setpoint: ctx.bus.publisher(&topic::ATTITUDE_SETPOINT)?,
+        internals: ctx.bus.publisher(&topic::POSITION_INTERNALS)?.without_wakeup(),
+        reference: ctx.bus.publisher(&topic::REFERENCE)?.without_wakeup(),
     };
     let start = ctx.ready_and_wait_start()?;
     let Some(mut node) = PositionNode::new(&ctx.scenario) else {

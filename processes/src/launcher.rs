@@ -186,9 +186,9 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     }
     let run_id = req.run_id.clone().unwrap_or_else(new_run_id);
     let bus = Bus::new(&run_id, Role::Launcher)?;
-    let control = bus.create_control::<RunControl>(topic::CONTROL)?;
-    let ready = bus.subscriber::<Ready>(topic::READY, 64)?;
-    let events = bus.publisher::<RunEvent>(topic::EVENTS)?;
+    let control = bus.create_control(&topic::CONTROL)?;
+    let ready = bus.subscriber(&topic::READY, 64)?;
+    let events = bus.publisher(&topic::EVENTS)?;
     let mut event_seq = 0;
     let mut event = |kind: u32, level: u32, text: &str| {
         let h = Header { seq: event_seq, sim_time_ns: 0, mono_time_ns: monotonic_ns() };

@@ -65,19 +65,19 @@ impl Ports {
 pub fn main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Plant, &args)?;
     let ports = Ports {
-        state: ctx.bus.publisher(topic::PLANT_STATE)?,
+        state: ctx.bus.publisher(&topic::PLANT_STATE)?,
         sensors: match &ctx.scenario.sensors {
             Some(_) => Some(SensorPorts {
-                estimate: ctx.bus.publisher(topic::ESTIMATED_STATE)?,
-                imu: ctx.bus.publisher(topic::IMU)?.without_wakeup(),
-                fix: ctx.bus.publisher(topic::POSITION_FIX)?.without_wakeup(),
+                estimate: ctx.bus.publisher(&topic::ESTIMATED_STATE)?,
+                imu: ctx.bus.publisher(&topic::IMU)?.without_wakeup(),
+                fix: ctx.bus.publisher(&topic::POSITION_FIX)?.without_wakeup(),
             }),
             None => None,
         },
-        actuation: ctx.bus.publisher(topic::PLANT_ACTUATION)?.without_wakeup(),
-        commands: ctx.bus.subscriber(topic::ROTOR_COMMAND, LATEST_BUFFER)?,
-        references: ctx.bus.subscriber(topic::REFERENCE, LATEST_BUFFER)?,
-        acks: ctx.bus.subscriber(topic::STEP_ACK, LATEST_BUFFER)?,
+        actuation: ctx.bus.publisher(&topic::PLANT_ACTUATION)?.without_wakeup(),
+        commands: ctx.bus.subscriber(&topic::ROTOR_COMMAND, LATEST_BUFFER)?,
+        references: ctx.bus.subscriber(&topic::REFERENCE, LATEST_BUFFER)?,
+        acks: ctx.bus.subscriber(&topic::STEP_ACK, LATEST_BUFFER)?,
     };
     let start = ctx.ready_and_wait_start()?;
     match ctx.scenario.rig.mode {

@@ -7,6 +7,7 @@ use std::sync::Once;
 use anyhow::{Result, anyhow};
 use plotters::prelude::*;
 use rig_contract::msg::*;
+use rig_contract::sink::MessageSink;
 use rig_contract::topic;
 use rig_recorder::read::Logged;
 
@@ -264,64 +265,19 @@ const PAIRING_WINDOW: usize = 4096;
 const TIMED_ROLES: [Role; 3] = [Role::Attitude, Role::Plant, Role::Position];
 
 impl PlotData {
-    /// Takes what the plots need from `messages`. A message of a plotted topic that does not
-    /// decode is an error; optional ones (events, estimates, timing) that do not are left out.
+    /// Takes what the plots need from `messages`. A logged message that does not decode is an
+    /// error.
     pub fn from_messages(messages: impl Iterator<Item = Logged>) -> Result<Self> {
-        fn de<T: serde::de::DeserializeOwned>(m: &Logged) -> Result<T> {
-            serde_json::from_slice(&m.data).map_err(|e| anyhow!("a `{}` message does not decode: {e}", m.topic))
-        }
         let mut d = PlotData::default();
-        let timing_topics: Vec<String> = TIMED_ROLES.iter().map(|r| topic::timing(*r)).collect();
+        let stats = format!("/{}/", topic::STATS.base());
         for m in messages {
-            match m.topic.trim_start_matches('/') {
-                topic::PLANT_STATE => d.state(&de(&m)?),
-                topic::REFERENCE => {
-                    let r: Reference = de(&m)?;
-                    for i in 0..3 {
-                        d.position_ref[i].push(t(&r.header), r.position_m[i]);
-                    }
-                }
-                topic::ROTOR_COMMAND => d.command(&de(&m)?),
-                topic::ATTITUDE_INTERNALS => d.attitude(&de(&m)?),
-                topic::ATTITUDE_SETPOINT => {
-                    let sp: AttitudeSetpoint = de(&m)?;
-                    for i in 0..3 {
-                        d.euler_ref[i].push(t(&sp.header), sp.euler_ref_rad[i]);
-                    }
-                }
-                topic::PLANT_ACTUATION => {
-                    let a: Actuation = de(&m)?;
-                    if a.effect_step != u64::MAX {
-                        d.sensor_to_actuator.push(t(&a.header), a.latency_ns as f64 / 1000.0);
-                    }
-                }
-                topic::ESTIMATED_STATE => {
-                    if let Ok(e) = de::<PlantState>(&m) {
-                        d.estimate(&e);
-                    }
-                }
-                topic::EVENTS => {
-                    let v: serde_json::Value = de(&m).unwrap_or_default();
-                    if v["kind"].as_u64() == Some(u64::from(event_kind::SCENARIO_EVENT))
-                        && let Some(ns) = v["header"]["sim_time_ns"].as_u64()
-                    {
-                        d.marks.push(ns as f64 * 1e-9);
-                    }
-                }
-                t => {
-                    if let Some(i) = timing_topics.iter().position(|x| x == t)
-                        && let Ok(c) = de::<LoopTiming>(&m)
-                    {
-                        let b = &mut d.timings[i];
-                        b.cycles += 1;
-                        if c.flags & timing_flags::CATCH_UP == 0 {
-                            b.wake.add(c.wake_latency_ns);
-                        }
-                        if c.flags & timing_flags::SKIPPED == 0 {
-                            b.compute.add(c.compute_ns);
-                        }
-                    }
-                }
+            // Not drawn: not decoded.
+            let unused = topic::POSITION_INTERNALS.matches(&m.topic)
+                || topic::IMU.matches(&m.topic)
+                || topic::POSITION_FIX.matches(&m.topic)
+                || m.topic.starts_with(&stats);
+            if !unused {
+                rig_recorder::encode::deliver(&m, &mut d).map_err(|e| anyhow!(e))?;
             }
         }
         if let (Some(s), Some(last)) = (d.shade_from, d.last_command_s) {
@@ -596,6 +552,53 @@ pub(crate) fn compare(runs: &[(String, Thinned, Thinned)], dir: &Path) -> Result
     let err: Vec<Line> =
         runs.iter().enumerate().map(|(i, (n, _, e))| e.line(n.clone(), COLORS[i % COLORS.len()], false)).collect();
     line_chart(&dir.join("compare_pitch_error.png"), "Pitch error e, runs overlaid", "t (s)", "rad", &err, &[], &[])
+}
+
+/// The plots take what they draw of a run's messages.
+impl MessageSink for PlotData {
+    fn plant_state(&mut self, s: &PlantState) {
+        self.state(s);
+    }
+    fn estimated_state(&mut self, e: &PlantState) {
+        self.estimate(e);
+    }
+    fn reference(&mut self, r: &Reference) {
+        for i in 0..3 {
+            self.position_ref[i].push(t(&r.header), r.position_m[i]);
+        }
+    }
+    fn rotor_command(&mut self, c: &RotorCommand) {
+        self.command(c);
+    }
+    fn attitude_internals(&mut self, a: &AttitudeInternals) {
+        self.attitude(a);
+    }
+    fn attitude_setpoint(&mut self, sp: &AttitudeSetpoint) {
+        for i in 0..3 {
+            self.euler_ref[i].push(t(&sp.header), sp.euler_ref_rad[i]);
+        }
+    }
+    fn actuation(&mut self, a: &Actuation) {
+        if a.effect_step != u64::MAX {
+            self.sensor_to_actuator.push(t(&a.header), a.latency_ns as f64 / 1000.0);
+        }
+    }
+    fn run_event(&mut self, e: &RunEvent) {
+        if e.kind == event_kind::SCENARIO_EVENT {
+            self.marks.push(e.header.sim_time_ns as f64 * 1e-9);
+        }
+    }
+    fn loop_timing(&mut self, c: &LoopTiming) {
+        let Some(i) = TIMED_ROLES.iter().position(|r| *r as u32 == c.role) else { return };
+        let b = &mut self.timings[i];
+        b.cycles += 1;
+        if c.flags & timing_flags::CATCH_UP == 0 {
+            b.wake.add(c.wake_latency_ns);
+        }
+        if c.flags & timing_flags::SKIPPED == 0 {
+            b.compute.add(c.compute_ns);
+        }
+    }
 }
 
 #[cfg(test)]

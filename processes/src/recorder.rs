@@ -10,14 +10,15 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use rig_contract::catalogue::{EveryMessage, Message, Sequence, Topic, TopicVisitor};
 use rig_contract::msg::*;
-use rig_contract::scenario::RunMode;
-use rig_contract::sink::MessageSink;
+use rig_contract::scenario::{RunMode, Scenario};
+use rig_contract::sink::{MessageSink, Tee};
 use rig_contract::topic;
 use rig_metrics::timing::TimingBuilder;
 use rig_metrics::{RunEnd, SummaryBuilder};
 use rig_recorder::{McapSink, TimeBase};
-use rig_runtime::bus::{MAX_BUFFER, Pub, Sub};
+use rig_runtime::bus::{BusError, MAX_BUFFER, Pub, Sub};
 use rig_runtime::clock::monotonic_ns;
 use rig_sim::schedule::{FaultSchedule, LoopId, Schedule};
 
@@ -36,20 +37,81 @@ pub struct RecorderArgs {
     pub live: Option<SocketAddr>,
 }
 
-struct Subs {
-    states: Sub<PlantState>,
-    actuations: Sub<Actuation>,
-    commands: Sub<RotorCommand>,
-    att_internals: Sub<AttitudeInternals>,
-    setpoints: Sub<AttitudeSetpoint>,
-    pos_internals: Sub<PositionInternals>,
-    references: Sub<Reference>,
-    timing: Vec<Sub<LoopTiming>>,
-    stats: Vec<Sub<MachineStats>>,
-    events: Sub<RunEvent>,
-    estimates: Sub<PlantState>,
-    imu: Sub<ImuSample>,
-    fixes: Sub<PositionFix>,
+/// One recorded topic's subscriber, typed by the catalogue.
+struct Channel<T: Message> {
+    topic: Topic<T>,
+    name: String,
+    sub: Sub<T>,
+}
+
+/// A recorded topic whose message type the recorder's loop need not know.
+trait Recorded {
+    fn name(&self) -> &str;
+    /// Hands every message received so far to the sinks; returns how many.
+    fn drain(&self, sinks: &mut Sinks) -> Result<usize, BusError>;
+    fn wait(&self, timeout: Duration) -> bool;
+}
+
+impl<T: Message> Recorded for Channel<T> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn drain(&self, sinks: &mut Sinks) -> Result<usize, BusError> {
+        self.sub.drain(|m| sinks.take(&self.topic, &self.name, &m))
+    }
+    fn wait(&self, timeout: Duration) -> bool {
+        self.sub.wait(timeout)
+    }
+}
+
+/// Subscribes to one catalogue topic.
+#[derive(Clone, Copy)]
+struct Subscribe<'a>(&'a rig_runtime::bus::Bus);
+
+impl TopicVisitor for Subscribe<'_> {
+    type Output = Result<Box<dyn Recorded>, BusError>;
+    fn visit<T: Message>(self, topic: Topic<T>) -> Self::Output {
+        Ok(Box::new(Channel { name: topic.name(), sub: self.0.subscriber(&topic, MAX_BUFFER)?, topic }))
+    }
+}
+
+/// What the run's own bookkeeping needs of the messages: the end of the flight, a divergence,
+/// and (lockstep) which steps have all their outputs.
+#[derive(Default)]
+struct Progress {
+    last_state: Option<PlantState>,
+    divergence: Option<String>,
+    /// Lockstep: commands and setpoints taken (their seqs count from 0, one per release).
+    commands_through: u64,
+    setpoints_through: u64,
+    /// Lockstep: the states not yet acknowledged, oldest first (acknowledged ones are dropped, and
+    /// a realtime run keeps none: nothing acknowledges there).
+    unacked: std::collections::VecDeque<PlantState>,
+    lockstep: bool,
+}
+
+impl MessageSink for Progress {
+    fn plant_state(&mut self, m: &PlantState) {
+        self.last_state = Some(*m);
+        if self.lockstep {
+            self.unacked.push_back(*m);
+        }
+    }
+    fn rotor_command(&mut self, m: &RotorCommand) {
+        self.commands_through = self.commands_through.max(m.header.seq + 1);
+    }
+    fn attitude_setpoint(&mut self, m: &AttitudeSetpoint) {
+        self.setpoints_through = self.setpoints_through.max(m.header.seq + 1);
+    }
+    fn run_event(&mut self, m: &RunEvent) {
+        if m.kind == event_kind::DIVERGED {
+            self.divergence = Some(m.text().to_string());
+        }
+        if m.level >= 2 {
+            let role = Role::from_u32(m.role).map_or("?", Role::name);
+            eprintln!("rig {role}: {}", m.text());
+        }
+    }
 }
 
 /// Everything the recorder feeds.
@@ -58,21 +120,34 @@ struct Sinks {
     logging: bool,
     summary: SummaryBuilder,
     timing: TimingBuilder,
-    last_state: Option<PlantState>,
-    divergence: Option<String>,
-    event_gaps: HashMap<u32, rig_metrics::timing::GapCounter>,
-    // Lockstep bookkeeping: source-state sequences whose outputs have arrived.
-    /// Lockstep: commands and setpoints taken (their seqs count from 0, one per release).
-    commands_through: u64,
-    setpoints_through: u64,
-    /// Lockstep: the states not yet acknowledged, oldest first (acknowledged ones are dropped, and
-    /// a realtime run keeps none: nothing acknowledges there).
-    unacked: std::collections::VecDeque<PlantState>,
-    lockstep: bool,
+    progress: Progress,
+    event_gaps: HashMap<Option<Role>, rig_metrics::timing::GapCounter>,
     rejected: std::collections::BTreeMap<String, u64>,
 }
 
 impl Sinks {
+    /// One received message: checked, counted, logged, summarised.
+    fn take<T: Message>(&mut self, topic: &Topic<T>, name: &str, m: &T) {
+        if !m.all_finite() {
+            self.rejected(name);
+            return;
+        }
+        match topic.sequence() {
+            Sequence::PerTopic => self.seq(name, m.header().seq),
+            Sequence::PerProducer => {
+                let lost = self.event_gaps.entry(m.producer()).or_default().see(m.header().seq);
+                if lost > 0 {
+                    eprintln!("rig recorder: {lost} event(s) lost");
+                }
+            }
+        }
+        if self.logging {
+            self.mcap.message(topic, m);
+        }
+        topic.deliver(m, &mut Tee(&mut self.summary, &mut self.timing));
+        topic.deliver(m, &mut self.progress);
+    }
+
     /// A message with a non-finite value: never logged or summarised; counted and reported.
     fn rejected(&mut self, topic: &str) {
         let n = self.rejected.entry(topic.to_string()).or_insert(0);
@@ -94,159 +169,13 @@ impl Sinks {
     }
 }
 
-/// Drains every subscriber, in an order that keeps causes before effects.
-fn drain(subs: &Subs, s: &mut Sinks) -> Result<usize> {
+/// Drains every recorded topic, in the catalogue's order (causes before effects).
+fn drain(channels: &[Box<dyn Recorded>], s: &mut Sinks) -> Result<usize> {
     let mut n = 0;
     s.mcap.set_receive_time(monotonic_ns());
-    n += subs.references.drain(|m| {
-        if !m.all_finite() {
-            s.rejected(topic::REFERENCE);
-            return;
-        }
-        s.seq(topic::REFERENCE, m.header.seq);
-        if s.logging {
-            s.mcap.reference(&m);
-        }
-        s.summary.reference(&m);
-    })?;
-    n += subs.pos_internals.drain(|m| {
-        if !m.all_finite() {
-            s.rejected(topic::POSITION_INTERNALS);
-            return;
-        }
-        s.seq(topic::POSITION_INTERNALS, m.header.seq);
-        if s.logging {
-            s.mcap.position_internals(&m);
-        }
-        s.summary.position_internals(&m);
-    })?;
-    n += subs.setpoints.drain(|m| {
-        if !m.all_finite() {
-            s.rejected(topic::ATTITUDE_SETPOINT);
-            return;
-        }
-        s.seq(topic::ATTITUDE_SETPOINT, m.header.seq);
-        if s.logging {
-            s.mcap.attitude_setpoint(&m);
-        }
-        s.setpoints_through = s.setpoints_through.max(m.header.seq + 1);
-    })?;
-    n += subs.states.drain(|m| {
-        if !m.all_finite() {
-            s.rejected(topic::PLANT_STATE);
-            return;
-        }
-        s.seq(topic::PLANT_STATE, m.header.seq);
-        if s.logging {
-            s.mcap.plant_state(&m);
-        }
-        s.summary.plant_state(&m);
-        s.last_state = Some(m);
-        if s.lockstep {
-            s.unacked.push_back(m);
-        }
-    })?;
-    n += subs.estimates.drain(|m| {
-        if !m.all_finite() {
-            s.rejected(topic::ESTIMATED_STATE);
-            return;
-        }
-        s.seq(topic::ESTIMATED_STATE, m.header.seq);
-        if s.logging {
-            s.mcap.estimated_state(&m);
-        }
-        s.summary.estimated_state(&m);
-    })?;
-    n += subs.imu.drain(|m| {
-        if !m.all_finite() {
-            s.rejected(topic::IMU);
-            return;
-        }
-        s.seq(topic::IMU, m.header.seq);
-        if s.logging {
-            s.mcap.imu_sample(&m);
-        }
-        s.summary.imu_sample(&m);
-    })?;
-    n += subs.fixes.drain(|m| {
-        if !m.all_finite() {
-            s.rejected(topic::POSITION_FIX);
-            return;
-        }
-        s.seq(topic::POSITION_FIX, m.header.seq);
-        if s.logging {
-            s.mcap.position_fix(&m);
-        }
-        s.summary.position_fix(&m);
-    })?;
-    n += subs.att_internals.drain(|m| {
-        if !m.all_finite() {
-            s.rejected(topic::ATTITUDE_INTERNALS);
-            return;
-        }
-        s.seq(topic::ATTITUDE_INTERNALS, m.header.seq);
-        if s.logging {
-            s.mcap.attitude_internals(&m);
-        }
-        s.summary.attitude_internals(&m);
-    })?;
-    n += subs.commands.drain(|m| {
-        if !m.all_finite() {
-            s.rejected(topic::ROTOR_COMMAND);
-            return;
-        }
-        s.seq(topic::ROTOR_COMMAND, m.header.seq);
-        if s.logging {
-            s.mcap.rotor_command(&m);
-        }
-        s.summary.rotor_command(&m);
-        s.commands_through = s.commands_through.max(m.header.seq + 1);
-    })?;
-    n += subs.actuations.drain(|m| {
-        s.seq(topic::PLANT_ACTUATION, m.header.seq);
-        if s.logging {
-            s.mcap.actuation(&m);
-        }
-        s.summary.actuation(&m);
-        s.timing.actuation(&m);
-    })?;
-    for t in &subs.timing {
-        n += t.drain(|m| {
-            let topic = Role::from_u32(m.role).map_or_else(|| "timing/?".into(), topic::timing);
-            s.seq(&topic, m.header.seq);
-            if s.logging {
-                s.mcap.loop_timing(&m);
-            }
-            s.timing.loop_timing(&m);
-        })?;
+    for c in channels {
+        n += c.drain(s)?;
     }
-    for t in &subs.stats {
-        n += t.drain(|m| {
-            let topic = Role::from_u32(m.role).map_or_else(|| "stats/?".into(), topic::stats);
-            s.seq(&topic, m.header.seq);
-            if s.logging {
-                s.mcap.machine_stats(&m);
-            }
-            s.timing.machine_stats(&m);
-        })?;
-    }
-    n += subs.events.drain(|m| {
-        let lost = s.event_gaps.entry(m.role).or_default().see(m.header.seq);
-        if lost > 0 {
-            eprintln!("rig recorder: {lost} event(s) lost");
-        }
-        if s.logging {
-            s.mcap.run_event(&m);
-        }
-        s.timing.run_event(&m);
-        if m.kind == event_kind::DIVERGED {
-            s.divergence = Some(m.text().to_string());
-        }
-        if m.level >= 2 {
-            let role = Role::from_u32(m.role).map_or("?", Role::name);
-            eprintln!("rig {role}: {}", m.text());
-        }
-    })?;
     if let Some(e) = s.mcap.take_error() {
         return Err(e).context("the recorder cannot write its log");
     }
@@ -259,6 +188,50 @@ enum Missing {
     State,
     Command,
     Setpoint,
+}
+
+/// Lockstep: acknowledges, in order, every state whose outputs have all arrived.
+struct Acknowledger {
+    acks: Pub<StepAck>,
+    schedule: FaultSchedule,
+    publish_every: u64,
+    duration_ns: u64,
+    want_commands: u64,
+    want_setpoints: u64,
+    window_of: Option<u64>,
+    releases: Vec<rig_sim::schedule::Release>,
+    acked: u64,
+}
+
+impl Acknowledger {
+    /// Acknowledges what is complete; returns what the oldest remaining step still lacks.
+    fn acknowledge(&mut self, progress: &mut Progress) -> Result<Missing> {
+        while let Some(&st) = progress.unacked.front() {
+            // The releases of this state's plant period, counted once per state.
+            if self.window_of != Some(st.step) {
+                self.window_of = Some(st.step);
+                self.releases.clear();
+                for j in st.step..st.step + self.publish_every {
+                    self.schedule.releases(j, &mut self.releases);
+                }
+                self.want_commands += self.releases.iter().filter(|r| r.loop_id == LoopId::Attitude).count() as u64;
+                self.want_setpoints += self.releases.iter().filter(|r| r.loop_id == LoopId::Position).count() as u64;
+            }
+            let last = st.header.sim_time_ns >= self.duration_ns;
+            let have_cmd = progress.commands_through >= self.want_commands;
+            let have_sp = progress.setpoints_through >= self.want_setpoints;
+            if !(last || have_cmd && have_sp) {
+                return Ok(if have_sp { Missing::Command } else { Missing::Setpoint });
+            }
+            self.acks.publish(&StepAck {
+                header: Header { seq: self.acked, sim_time_ns: st.header.sim_time_ns, mono_time_ns: 0 },
+                state_seq: st.header.seq,
+            })?;
+            progress.unacked.pop_front();
+            self.acked += 1;
+        }
+        Ok(Missing::State)
+    }
 }
 
 /// Runs the recorder to the end of the run.
@@ -283,26 +256,10 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     } else {
         Box::new(std::io::sink())
     };
-    let roles = [Role::Plant, Role::Attitude, Role::Position, Role::Recorder];
-    let subs = Subs {
-        states: ctx.bus.subscriber(topic::PLANT_STATE, MAX_BUFFER)?,
-        actuations: ctx.bus.subscriber(topic::PLANT_ACTUATION, MAX_BUFFER)?,
-        commands: ctx.bus.subscriber(topic::ROTOR_COMMAND, MAX_BUFFER)?,
-        att_internals: ctx.bus.subscriber(topic::ATTITUDE_INTERNALS, MAX_BUFFER)?,
-        setpoints: ctx.bus.subscriber(topic::ATTITUDE_SETPOINT, MAX_BUFFER)?,
-        pos_internals: ctx.bus.subscriber(topic::POSITION_INTERNALS, MAX_BUFFER)?,
-        references: ctx.bus.subscriber(topic::REFERENCE, MAX_BUFFER)?,
-        timing: roles.iter().map(|r| ctx.bus.subscriber(&topic::timing(*r), MAX_BUFFER)).collect::<Result<_, _>>()?,
-        stats: roles.iter().map(|r| ctx.bus.subscriber(&topic::stats(*r), MAX_BUFFER)).collect::<Result<_, _>>()?,
-        events: ctx.bus.subscriber(topic::EVENTS, MAX_BUFFER)?,
-        estimates: ctx.bus.subscriber(topic::ESTIMATED_STATE, MAX_BUFFER)?,
-        imu: ctx.bus.subscriber(topic::IMU, MAX_BUFFER)?,
-        fixes: ctx.bus.subscriber(topic::POSITION_FIX, MAX_BUFFER)?,
-    };
-    let acks: Pub<StepAck> = ctx.bus.publisher(topic::STEP_ACK)?;
+    let channels = topic::each_recorded(Subscribe(&ctx.bus)).into_iter().collect::<Result<Vec<_>, _>>()?;
+    let acks: Pub<StepAck> = ctx.bus.publisher(&topic::STEP_ACK)?;
     let start = ctx.ready_and_wait_start()?;
     let s = ctx.scenario.clone();
-    let t = s.timing();
     let lockstep = s.rig.mode == RunMode::Lockstep;
     let time = if lockstep {
         TimeBase::Sim { start_utc_ns: start.t0_utc_ns }
@@ -318,75 +275,43 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         logging: logging || live.is_some(),
         summary: SummaryBuilder::new(&s),
         timing: TimingBuilder::default(),
-        last_state: None,
-        divergence: None,
+        progress: Progress { lockstep, ..Default::default() },
         event_gaps: HashMap::new(),
-        commands_through: 0,
-        setpoints_through: 0,
-        unacked: std::collections::VecDeque::new(),
-        lockstep,
         rejected: Default::default(),
     };
-    let meta = crate::report::run_metadata(&s, if lockstep { "lockstep" } else { "realtime" }, ctx.bus.run_id());
-    sinks.mcap.metadata(crate::report::RUN_METADATA, meta)?;
-    sinks.mcap.metadata(crate::report::NOISE_METADATA, crate::report::noise_metadata(&s))?;
-    sinks.timing.set_period(Role::Plant, t.plant_period_ns);
-    sinks.timing.set_period(Role::Attitude, t.attitude_period_ns);
-    if let Some(p) = t.position_period_ns {
-        sinks.timing.set_period(Role::Position, p);
-    }
-    let mut schedule = FaultSchedule::new(&s);
-    let publish_every = t.plant_period_ns / t.step_ns;
-    let (mut want_commands, mut want_setpoints) = (0, 0);
-    let mut window_of = None;
-    let mut releases = Vec::new();
-    let mut acked = 0usize;
+    start_log(&mut sinks, &s, lockstep, ctx.bus.run_id())?;
+    let t = s.timing();
+    let mut acknowledger = Acknowledger {
+        acks,
+        schedule: FaultSchedule::new(&s),
+        publish_every: t.plant_period_ns / t.step_ns,
+        duration_ns: t.duration_ns,
+        want_commands: 0,
+        want_setpoints: 0,
+        window_of: None,
+        releases: Vec::new(),
+        acked: 0,
+    };
+    let waits_on = |name: &str| channels.iter().position(|c| c.name() == name).expect("a recorded topic");
+    let waits = [
+        waits_on(&topic::PLANT_STATE.name()),
+        waits_on(&topic::ROTOR_COMMAND.name()),
+        waits_on(&topic::ATTITUDE_SETPOINT.name()),
+    ];
     let mut last_flush = monotonic_ns();
     let mut missing = Missing::State;
     loop {
         let stop = ctx.should_stop();
         if lockstep {
             // Sleep on what the oldest unacknowledged step still lacks.
-            match missing {
-                Missing::State => subs.states.wait(Duration::from_millis(20)),
-                Missing::Command => subs.commands.wait(Duration::from_millis(20)),
-                Missing::Setpoint => subs.setpoints.wait(Duration::from_millis(20)),
-            };
+            channels[waits[missing as usize]].wait(Duration::from_millis(20));
         } else {
             std::thread::sleep(Duration::from_millis(5));
         }
-        drain(&subs, &mut sinks)?;
-        missing = Missing::State;
-        if lockstep {
-            // Acknowledge, in order, every state whose outputs have all arrived.
-            while let Some(&st) = sinks.unacked.front() {
-                // The releases of this state's plant period, counted once per state.
-                if window_of != Some(st.step) {
-                    window_of = Some(st.step);
-                    releases.clear();
-                    for j in st.step..st.step + publish_every {
-                        schedule.releases(j, &mut releases);
-                    }
-                    want_commands += releases.iter().filter(|r| r.loop_id == LoopId::Attitude).count() as u64;
-                    want_setpoints += releases.iter().filter(|r| r.loop_id == LoopId::Position).count() as u64;
-                }
-                let last = st.header.sim_time_ns >= t.duration_ns;
-                let have_cmd = sinks.commands_through >= want_commands;
-                let have_sp = sinks.setpoints_through >= want_setpoints;
-                if !(last || have_cmd && have_sp) {
-                    missing = if have_sp { Missing::Command } else { Missing::Setpoint };
-                    break;
-                }
-                acks.publish(&StepAck {
-                    header: Header { seq: acked as u64, sim_time_ns: st.header.sim_time_ns, mono_time_ns: 0 },
-                    state_seq: st.header.seq,
-                })?;
-                sinks.unacked.pop_front();
-                acked += 1;
-            }
-        }
+        drain(&channels, &mut sinks)?;
+        missing = if lockstep { acknowledger.acknowledge(&mut sinks.progress)? } else { Missing::State };
         let now = monotonic_ns();
-        ctx.poll_stats(now, sinks.last_state.map_or(0, |st| st.header.sim_time_ns));
+        ctx.poll_stats(now, sinks.progress.last_state.map_or(0, |st| st.header.sim_time_ns));
         if now > last_flush + 1_000_000_000 {
             sinks.mcap.flush()?;
             last_flush = now;
@@ -394,32 +319,54 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         if stop {
             // Producers were stopped first: take what is left, then finish.
             std::thread::sleep(Duration::from_millis(20));
-            drain(&subs, &mut sinks)?;
+            drain(&channels, &mut sinks)?;
             break;
         }
     }
-    let end_ns = sinks.last_state.map_or(0, |st| st.header.sim_time_ns);
-    let end = RunEnd {
-        end_ns,
-        steps: end_ns / t.step_ns,
-        divergence: sinks.divergence.clone().map(|r| (end_ns, r)),
-        rejected_commands: 0,
-    };
-    let mut summary = sinks.summary.finish(&end);
+    finish(sinks, &args.out, t.step_ns, lockstep, logging, live)
+}
+
+/// The log's metadata records and the timing builder's loop periods, before the first message.
+fn start_log(sinks: &mut Sinks, s: &Scenario, lockstep: bool, run_id: &str) -> Result<()> {
+    let meta = crate::report::run_metadata(s, if lockstep { "lockstep" } else { "realtime" }, run_id);
+    sinks.mcap.metadata(crate::report::RUN_METADATA, meta)?;
+    sinks.mcap.metadata(crate::report::NOISE_METADATA, crate::report::noise_metadata(s))?;
+    let t = s.timing();
+    sinks.timing.set_period(Role::Plant, t.plant_period_ns);
+    sinks.timing.set_period(Role::Attitude, t.attitude_period_ns);
+    if let Some(p) = t.position_period_ns {
+        sinks.timing.set_period(Role::Position, p);
+    }
+    Ok(())
+}
+
+/// Writes `summary.json` and finishes the log with its end records.
+fn finish(
+    sinks: Sinks,
+    out: &std::path::Path,
+    step_ns: u64,
+    lockstep: bool,
+    logging: bool,
+    live: Option<crate::live_view::LiveView>,
+) -> Result<()> {
+    let Sinks { mut mcap, summary, timing, progress, rejected, .. } = sinks;
+    let end_ns = progress.last_state.map_or(0, |st| st.header.sim_time_ns);
+    let end = RunEnd { end_ns, steps: end_ns / step_ns, divergence: progress.divergence.clone().map(|r| (end_ns, r)), rejected_commands: 0 };
+    let mut summary = summary.finish(&end);
     summary.mode = if lockstep { "lockstep" } else { "realtime" }.to_string();
-    let mut timing = sinks.timing.finish();
-    timing.messages_rejected = sinks.rejected.clone();
+    let mut timing = timing.finish();
+    timing.messages_rejected = rejected;
     timing.live = live.map(crate::live_view::LiveView::finish);
     summary.timing = Some(timing);
     let json = serde_json::to_string_pretty(&summary)? + "\n";
-    std::fs::write(args.out.join("summary.json"), json).context("cannot write summary.json")?;
-    sinks.mcap.metadata(crate::report::END_METADATA, crate::report::end_metadata(&end))?;
+    std::fs::write(out.join("summary.json"), json).context("cannot write summary.json")?;
+    mcap.metadata(crate::report::END_METADATA, crate::report::end_metadata(&end))?;
     let settings =
         summary.timing.as_ref().map(|t| t.realtime_settings.clone().into_iter().collect()).unwrap_or_default();
-    sinks.mcap.metadata("rig.realtime", settings)?;
-    let written = sinks.mcap.finish()?;
+    mcap.metadata("rig.realtime", settings)?;
+    let written = mcap.finish()?;
     if logging {
-        eprintln!("rig recorder: {written} messages in {}", path.display());
+        eprintln!("rig recorder: {written} messages in {}", out.join("run.mcap").display());
     }
     Ok(())
 }

@@ -4,10 +4,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, anyhow, bail};
+use rig_contract::catalogue::{EveryMessage, Message, Sequence, Topic};
 use rig_contract::msg::*;
 use rig_contract::scenario::Scenario;
-use rig_contract::sink::MessageSink;
+use rig_contract::sink::{MessageSink, Tee};
 use rig_contract::topic;
 use rig_metrics::timing::TimingBuilder;
 use rig_metrics::{RunEnd, Summary, SummaryBuilder};
@@ -188,100 +189,46 @@ pub fn end_metadata(end: &RunEnd) -> BTreeMap<String, String> {
     m
 }
 
+/// What a report takes from each logged message, besides the summary and the timing builder:
+/// sequence gaps, the last state, a divergence event.
+struct Feed<'a> {
+    summary: &'a mut SummaryBuilder,
+    timing: &'a mut TimingBuilder,
+    last_state: Option<PlantState>,
+    divergence: Option<String>,
+}
+
+impl EveryMessage for Feed<'_> {
+    fn message<T: Message>(&mut self, topic: &Topic<T>, msg: &T) {
+        if topic.sequence() == Sequence::PerTopic {
+            self.timing.sequence(&topic.name(), msg.header().seq);
+        }
+        topic.deliver(msg, &mut Tee(&mut *self.summary, &mut *self.timing));
+        let any = msg as &dyn std::any::Any;
+        if let Some(s) = any.downcast_ref::<PlantState>()
+            && topic.is(&topic::PLANT_STATE)
+        {
+            self.last_state = Some(*s);
+        }
+        if let Some(e) = any.downcast_ref::<RunEvent>()
+            && e.kind == event_kind::DIVERGED
+        {
+            self.divergence = Some(e.text().to_string());
+        }
+    }
+}
+
+/// Feeds every logged message of a catalogue topic to the summary and the timing builder.
 fn feed(
     messages: impl Iterator<Item = Logged>,
     summary: &mut SummaryBuilder,
     timing: &mut TimingBuilder,
 ) -> Result<(Option<PlantState>, Option<String>)> {
-    let mut last_state = None;
-    let mut divergence = None;
-    fn de<T: serde::de::DeserializeOwned>(m: &Logged) -> Result<T> {
-        serde_json::from_slice(&m.data).with_context(|| format!("a `{}` message does not decode", m.topic))
-    }
+    let mut feed = Feed { summary, timing, last_state: None, divergence: None };
     for m in messages {
-        let m = &m;
-        match m.topic.trim_start_matches('/') {
-            topic::PLANT_STATE => {
-                let s: PlantState = de(m)?;
-                timing.sequence(topic::PLANT_STATE, s.header.seq);
-                summary.plant_state(&s);
-                last_state = Some(s);
-            }
-            topic::PLANT_ACTUATION => {
-                let a: Actuation = de(m)?;
-                timing.sequence(topic::PLANT_ACTUATION, a.header.seq);
-                summary.actuation(&a);
-                timing.actuation(&a);
-            }
-            topic::ROTOR_COMMAND => {
-                let c: RotorCommand = de(m)?;
-                timing.sequence(topic::ROTOR_COMMAND, c.header.seq);
-                summary.rotor_command(&c);
-            }
-            topic::ATTITUDE_INTERNALS => {
-                let i: AttitudeInternals = de(m)?;
-                timing.sequence(topic::ATTITUDE_INTERNALS, i.header.seq);
-                summary.attitude_internals(&i);
-            }
-            topic::POSITION_INTERNALS => {
-                let i: PositionInternals = de(m)?;
-                timing.sequence(topic::POSITION_INTERNALS, i.header.seq);
-                summary.position_internals(&i);
-            }
-            topic::REFERENCE => {
-                let r: Reference = de(m)?;
-                timing.sequence(topic::REFERENCE, r.header.seq);
-                summary.reference(&r);
-            }
-            topic::ESTIMATED_STATE => {
-                let s: PlantState = de(m)?;
-                timing.sequence(topic::ESTIMATED_STATE, s.header.seq);
-                summary.estimated_state(&s);
-            }
-            topic::IMU => {
-                let s: ImuSample = de(m)?;
-                timing.sequence(topic::IMU, s.header.seq);
-                summary.imu_sample(&s);
-            }
-            topic::POSITION_FIX => {
-                let f: PositionFix = de(m)?;
-                timing.sequence(topic::POSITION_FIX, f.header.seq);
-                summary.position_fix(&f);
-            }
-            topic::ATTITUDE_SETPOINT => {
-                let s: AttitudeSetpoint = de(m)?;
-                timing.sequence(topic::ATTITUDE_SETPOINT, s.header.seq);
-            }
-            topic::EVENTS => {
-                let v: serde_json::Value = de(m)?;
-                let text = v["text"].as_str().unwrap_or_default();
-                let role = v["role"].as_u64().and_then(|r| Role::from_u32(r as u32)).unwrap_or(Role::Launcher);
-                let ev = RunEvent::new(
-                    Header::default(),
-                    role,
-                    v["kind"].as_u64().unwrap_or(0) as u32,
-                    v["level"].as_u64().unwrap_or(1) as u32,
-                    text,
-                );
-                timing.run_event(&ev);
-                if ev.kind == event_kind::DIVERGED {
-                    divergence = Some(text.to_string());
-                }
-            }
-            t if t.starts_with("timing/") => {
-                let lt: LoopTiming = de(m)?;
-                timing.sequence(t, lt.header.seq);
-                timing.loop_timing(&lt);
-            }
-            t if t.starts_with("stats/") => {
-                let st: MachineStats = de(m)?;
-                timing.sequence(t, st.header.seq);
-                timing.machine_stats(&st);
-            }
-            _ => {}
-        }
+        rig_recorder::encode::deliver(&m, &mut feed).map_err(|e| anyhow!(e))?;
     }
-    Ok((last_state, divergence))
+    Ok((feed.last_state, feed.divergence))
 }
 
 /// The summary of a log, from what could be read of it (see [`Report::partial`]).
@@ -589,56 +536,77 @@ pub fn compare(logs: &[std::path::PathBuf], out: &Path, allow_partial: bool) -> 
 
 /// The x position and pitch error of a log, for the overlaid plots (thinned: bounded memory).
 fn compare_series(path: &Path) -> Result<(crate::plots::Thinned, crate::plots::Thinned)> {
+    #[derive(Default)]
+    struct Series(crate::plots::Thinned, crate::plots::Thinned);
+    impl MessageSink for Series {
+        fn plant_state(&mut self, s: &PlantState) {
+            self.0.push(s.header.sim_time_ns as f64 * 1e-9, s.position_m[0]);
+        }
+        fn attitude_internals(&mut self, a: &AttitudeInternals) {
+            self.1.push(a.header.sim_time_ns as f64 * 1e-9, a.pitch.e);
+        }
+    }
     let log = open_log(path)?;
-    let (mut x, mut pitch_e) = (crate::plots::Thinned::default(), crate::plots::Thinned::default());
+    let mut series = Series::default();
     let mut messages = log.messages();
     for m in &mut messages {
-        let de =
-            |e: serde_json::Error| anyhow::anyhow!("{}: a `{}` message does not decode: {e}", path.display(), m.topic);
-        match m.topic.trim_start_matches('/') {
-            topic::PLANT_STATE => {
-                let s: PlantState = serde_json::from_slice(&m.data).map_err(de)?;
-                x.push(s.header.sim_time_ns as f64 * 1e-9, s.position_m[0]);
-            }
-            topic::ATTITUDE_INTERNALS => {
-                let a: AttitudeInternals = serde_json::from_slice(&m.data).map_err(de)?;
-                pitch_e.push(a.header.sim_time_ns as f64 * 1e-9, a.pitch.e);
-            }
-            _ => {}
+        if topic::PLANT_STATE.matches(&m.topic) || topic::ATTITUDE_INTERNALS.matches(&m.topic) {
+            rig_recorder::encode::deliver(&m, &mut series).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         }
     }
     messages.finish()?;
-    Ok((x, pitch_e))
+    Ok((series.0, series.1))
 }
 
 /// A recorded run's schedule, built while it is flown from the log's messages in log order.
 pub type Replay = rig_sim::replay::ReplaySchedule<Box<dyn Iterator<Item = Result<Recorded, String>>>>;
 use rig_sim::replay::Recorded;
 
-/// What timing replay needs of a logged message (`None`: a topic it does not use).
-fn recorded(m: &Logged, step_ns: u64) -> Option<Result<Recorded, String>> {
-    fn de<T: serde::de::DeserializeOwned>(m: &Logged) -> Result<T, String> {
-        serde_json::from_slice(&m.data).map_err(|e| format!("a `{}` message does not decode: {e}", m.topic))
+/// What timing replay takes of one message.
+struct Replayed {
+    step_ns: u64,
+    taken: Option<Recorded>,
+}
+
+impl MessageSink for Replayed {
+    fn plant_state(&mut self, s: &PlantState) {
+        self.taken = Some(Recorded::State { seq: s.header.seq, step: s.step });
     }
-    let topic = m.topic.trim_start_matches('/');
-    Some(match topic {
-        topic::PLANT_STATE => de::<PlantState>(m).map(|s| Recorded::State { seq: s.header.seq, step: s.step }),
-        topic::ROTOR_COMMAND => de::<RotorCommand>(m).map(|c| Recorded::Command {
+    fn rotor_command(&mut self, c: &RotorCommand) {
+        self.taken = Some(Recorded::Command {
             seq: c.header.seq,
-            input_step: c.source_state_sim_time_ns / step_ns,
+            input_step: c.source_state_sim_time_ns / self.step_ns,
             setpoint_seq: c.setpoint_seq,
-        }),
-        topic::PLANT_ACTUATION => match de::<Actuation>(m) {
-            Ok(a) if a.effect_step == u64::MAX => return None,
-            a => a.map(|a| Recorded::Actuation { cmd_seq: a.cmd_seq, effect_step: a.effect_step }),
-        },
-        topic::ATTITUDE_SETPOINT => de::<AttitudeSetpoint>(m).map(|sp| Recorded::Setpoint {
+        });
+    }
+    fn actuation(&mut self, a: &Actuation) {
+        if a.effect_step != u64::MAX {
+            self.taken = Some(Recorded::Actuation { cmd_seq: a.cmd_seq, effect_step: a.effect_step });
+        }
+    }
+    fn attitude_setpoint(&mut self, sp: &AttitudeSetpoint) {
+        self.taken = Some(Recorded::Setpoint {
             seq: sp.header.seq,
             source_state_seq: sp.source_state_seq,
-            stamp_step: sp.header.sim_time_ns / step_ns,
-        }),
-        _ => return None,
-    })
+            stamp_step: sp.header.sim_time_ns / self.step_ns,
+        });
+    }
+}
+
+/// What timing replay needs of a logged message (`None`: a topic it does not use).
+fn recorded(m: &Logged, step_ns: u64) -> Option<Result<Recorded, String>> {
+    let used = topic::PLANT_STATE.matches(&m.topic)
+        || topic::ROTOR_COMMAND.matches(&m.topic)
+        || topic::PLANT_ACTUATION.matches(&m.topic)
+        || topic::ATTITUDE_SETPOINT.matches(&m.topic);
+    if !used {
+        return None;
+    }
+    let mut replayed = Replayed { step_ns, taken: None };
+    match rig_recorder::encode::deliver(m, &mut replayed) {
+        Err(e) => Some(Err(e)),
+        Ok(_) => replayed.taken.map(Ok),
+    }
 }
 
 /// Timing replay: the schedule a recorded run actually had (see [`rig_sim::replay`]), with the

@@ -12,6 +12,9 @@
 use serde::Serialize;
 use serde_json::{Map, Value, json};
 
+use rig_contract::catalogue::{Encoding, Message, Topic, TopicVisitor};
+use rig_contract::sink::MessageSink;
+use rig_contract::topic;
 use rig_contract::msg::{Header, LAYOUT_VERSION, PlantState, RunEvent};
 
 /// Version of the JSON encoding (channels, field names, derived Foxglove channels).
@@ -39,6 +42,36 @@ pub fn rig_json<T: Serialize>(msg: &T, header: &Header) -> Value {
         h.insert("stamp".into(), stamp(header.sim_time_ns));
     }
     v
+}
+
+/// A logged rig message, decoded in its catalogue encoding.
+pub fn decode<T: Message>(m: &crate::read::Logged) -> Result<T, String> {
+    match T::ENCODING {
+        Encoding::Json => {
+            serde_json::from_slice(&m.data).map_err(|e| format!("a `{}` message does not decode: {e}", m.topic))
+        }
+    }
+}
+
+/// Decodes a logged message of a catalogue topic and hands it to that topic's sink method;
+/// `Ok(false)` for a channel outside the catalogue (the derived Foxglove channels, a foreign
+/// log's own).
+pub fn deliver(m: &crate::read::Logged, sink: &mut dyn MessageSink) -> Result<bool, String> {
+    struct Deliver<'a, 'b> {
+        m: &'a crate::read::Logged,
+        sink: &'a mut (dyn MessageSink + 'b),
+    }
+    impl TopicVisitor for Deliver<'_, '_> {
+        type Output = Result<(), String>;
+        fn visit<T: Message>(self, topic: Topic<T>) -> Self::Output {
+            topic.deliver(&decode::<T>(self.m)?, self.sink);
+            Ok(())
+        }
+    }
+    match topic::visit(&m.topic, Deliver { m, sink }) {
+        Some(r) => r.map(|()| true),
+        None => Ok(false),
+    }
 }
 
 /// The schema name of a rig message type (`rig::PlantState` becomes `rig.PlantState`).

@@ -19,10 +19,9 @@ use std::io::Write;
 
 use mcap::records::MessageHeader;
 use mcap::write::NoSeek;
+use rig_contract::catalogue::{Encoding, EveryMessage, Message, Topic};
 use rig_contract::msg::*;
-use rig_contract::sink::MessageSink;
 use rig_contract::topic;
-use serde::Serialize;
 
 /// Why the log could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -146,24 +145,34 @@ impl<W: Write> McapSink<W> {
         Ok(())
     }
 
-    /// Writes one rig message on `topic`, of schema `schema_name` (e.g. `rig.PlantState`).
-    pub fn write<T: Serialize>(
-        &mut self,
-        topic: &str,
-        schema_name: &str,
-        header: &Header,
-        msg: &T,
-    ) -> Result<(), RecordError> {
-        let value = encode::rig_json(msg, header);
+    /// Writes one rig message on its topic, in its catalogue encoding, with the Foxglove
+    /// channels derived from it (the vehicle's transform and pose, the log line of an event).
+    pub fn write<T: Message>(&mut self, topic: &Topic<T>, msg: &T) -> Result<(), RecordError> {
+        let header = msg.header();
         // Foxglove's message paths expect topics that start with a slash.
-        let topic = &format!("/{topic}");
-        let id = self.channel(topic, schema_name, || {
-            let mut s = encode::infer_schema(&value);
-            s["title"] = serde_json::Value::String(schema_name.to_string());
-            s
-        })?;
+        let topic_name = &format!("/{}", topic.name());
         let (log_time, publish_time) = self.time.map(header, self.receive_mono_ns);
-        self.put(id, header.seq as u32, log_time, publish_time, &value, topic)
+        match T::ENCODING {
+            Encoding::Json => {
+                let value = encode::rig_json(msg, header);
+                let id = self.channel(topic_name, T::SCHEMA_NAME, || {
+                    let mut s = encode::infer_schema(&value);
+                    s["title"] = serde_json::Value::String(T::SCHEMA_NAME.to_string());
+                    s
+                })?;
+                self.put(id, header.seq as u32, log_time, publish_time, &value, topic_name)?;
+            }
+        }
+        let any = msg as &dyn std::any::Any;
+        if let Some(state) = any.downcast_ref::<PlantState>()
+            && topic.is(&topic::PLANT_STATE)
+        {
+            self.plant_state_derived(state)?;
+        }
+        if let Some(event) = any.downcast_ref::<RunEvent>() {
+            self.run_event_derived(event)?;
+        }
+        Ok(())
     }
 
     /// A line in the run's Foxglove log from the recorder itself (gaps, rejected messages).
@@ -242,72 +251,22 @@ impl<W: Write> McapSink<W> {
     }
 }
 
-impl<W: Write> MessageSink for McapSink<W> {
-    fn plant_state(&mut self, m: &PlantState) {
-        let r =
-            self.write(topic::PLANT_STATE, "rig.PlantState", &m.header, m).and_then(|_| self.plant_state_derived(m));
-        self.keep(r);
-    }
-    fn actuation(&mut self, m: &Actuation) {
-        let r = self.write(topic::PLANT_ACTUATION, "rig.Actuation", &m.header, m);
-        self.keep(r);
-    }
-    fn rotor_command(&mut self, m: &RotorCommand) {
-        let r = self.write(topic::ROTOR_COMMAND, "rig.RotorCommand", &m.header, m);
-        self.keep(r);
-    }
-    fn attitude_internals(&mut self, m: &AttitudeInternals) {
-        let r = self.write(topic::ATTITUDE_INTERNALS, "rig.AttitudeInternals", &m.header, m);
-        self.keep(r);
-    }
-    fn attitude_setpoint(&mut self, m: &AttitudeSetpoint) {
-        let r = self.write(topic::ATTITUDE_SETPOINT, "rig.AttitudeSetpoint", &m.header, m);
-        self.keep(r);
-    }
-    fn position_internals(&mut self, m: &PositionInternals) {
-        let r = self.write(topic::POSITION_INTERNALS, "rig.PositionInternals", &m.header, m);
-        self.keep(r);
-    }
-    fn reference(&mut self, m: &Reference) {
-        let r = self.write(topic::REFERENCE, "rig.Reference", &m.header, m);
-        self.keep(r);
-    }
-    fn loop_timing(&mut self, m: &LoopTiming) {
-        let t = Role::from_u32(m.role).map_or_else(|| "timing/unknown".to_string(), topic::timing);
-        let r = self.write(&t, "rig.LoopTiming", &m.header, m);
-        self.keep(r);
-    }
-    fn machine_stats(&mut self, m: &MachineStats) {
-        let t = Role::from_u32(m.role).map_or_else(|| "stats/unknown".to_string(), topic::stats);
-        let r = self.write(&t, "rig.MachineStats", &m.header, m);
-        self.keep(r);
-    }
-    fn run_event(&mut self, m: &RunEvent) {
-        let r = self.write(topic::EVENTS, "rig.RunEvent", &m.header, m).and_then(|_| self.run_event_derived(m));
-        self.keep(r);
-    }
-    fn estimated_state(&mut self, m: &PlantState) {
-        let r = self.write(topic::ESTIMATED_STATE, "rig.PlantState", &m.header, m);
-        self.keep(r);
-    }
-    fn imu_sample(&mut self, m: &ImuSample) {
-        let r = self.write(topic::IMU, "rig.ImuSample", &m.header, m);
-        self.keep(r);
-    }
-    fn position_fix(&mut self, m: &PositionFix) {
-        let r = self.write(topic::POSITION_FIX, "rig.PositionFix", &m.header, m);
+impl<W: Write> EveryMessage for McapSink<W> {
+    fn message<T: Message>(&mut self, topic: &Topic<T>, msg: &T) {
+        let r = self.write(topic, msg);
         self.keep(r);
     }
 }
 
 /// Reads back the messages of one topic from an MCAP file's bytes, decoded; a damaged log is an
 /// error (an unfinished one is read up to where it ends).
-pub fn read_topic<T: serde::de::DeserializeOwned>(mcap_bytes: &[u8], topic: &str) -> Result<Vec<T>, String> {
+pub fn read_topic<T: Message>(mcap_bytes: &[u8], topic: &Topic<T>) -> Result<Vec<T>, String> {
+    let topic = &topic.name();
     let reader = read::LogReader::from_source(mcap_bytes, "the log").map_err(|e| e.to_string())?;
     let mut stream = reader.messages();
     let mut out = vec![];
     for m in stream.by_ref().filter(|m| read::same_topic(&m.topic, topic)) {
-        out.push(serde_json::from_slice(&m.data).map_err(|e| format!("a `{topic}` message does not decode: {e}"))?);
+        out.push(encode::decode(&m)?);
     }
     let outcome = stream.finish().map_err(|e| e.to_string())?;
     if outcome.state == read::LogState::Damaged {
@@ -319,6 +278,7 @@ pub fn read_topic<T: serde::de::DeserializeOwned>(mcap_bytes: &[u8], topic: &str
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rig_contract::sink::MessageSink;
 
     #[test]
     fn round_trip_is_bit_exact() {
@@ -338,7 +298,7 @@ mod tests {
             }
             sink.finish().unwrap();
         }
-        let back: Vec<PlantState> = read_topic(&buf, topic::PLANT_STATE).unwrap();
+        let back: Vec<PlantState> = read_topic(&buf, &topic::PLANT_STATE).unwrap();
         assert_eq!(back.len(), states.len());
         for (a, b) in states.iter().zip(&back) {
             assert_eq!(a.position_m.map(f64::to_bits), b.position_m.map(f64::to_bits));

@@ -1216,12 +1216,9 @@ pub struct Log {
 
 impl Log {
     /// Decodes every message of `topic` as `T`.
-    pub fn decode<T: serde::de::DeserializeOwned>(&self, topic: &str) -> Result<Vec<T>, String> {
-        self.messages
-            .iter()
-            .filter(|m| same_topic(&m.topic, topic))
-            .map(|m| serde_json::from_slice(&m.data).map_err(|e| format!("a `{topic}` message does not decode: {e}")))
-            .collect()
+    pub fn decode<T: rig_contract::Message>(&self, topic: &rig_contract::topic::Topic<T>) -> Result<Vec<T>, String> {
+        let topic = &topic.name();
+        self.messages.iter().filter(|m| same_topic(&m.topic, topic)).map(crate::encode::decode).collect()
     }
 }
 

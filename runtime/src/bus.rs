@@ -15,6 +15,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+use rig_contract::catalogue::{Message, Topic};
 use rig_contract::msg::Role;
 
 /// The rig's iceoryx2 resource prefix.
@@ -43,6 +44,10 @@ pub enum BusError {
     NoSuchRun { run_id: String, waited_ms: u64 },
     #[error("run `{run_id}` already exists on this machine (pick another run id)")]
     RunExists { run_id: String },
+    #[error(
+        "{role} may not publish on `{topic}` (the catalogue, rig_contract::catalogue, lets {allowed} publish it)"
+    )]
+    NotPublisher { role: &'static str, topic: String, allowed: String },
     #[error("sending on `{service}` failed: {detail}")]
     Send { service: String, detail: String },
     #[error("receiving on `{service}` failed: {detail}")]
@@ -65,6 +70,7 @@ pub fn service_name(run_id: &str, topic: &str) -> String {
 pub struct Bus {
     node: Node<ipc::Service>,
     run_id: String,
+    role: Role,
 }
 
 impl Bus {
@@ -79,38 +85,30 @@ impl Bus {
             .config(&config())
             .create::<ipc::Service>()
             .map_err(|e| BusError::NodeCreate { name, detail: format!("{e:?}") })?;
-        Ok(Self { node, run_id: run_id.to_string() })
+        Ok(Self { node, run_id: run_id.to_string(), role })
     }
 
     pub fn run_id(&self) -> &str {
         &self.run_id
     }
 
-    /// A publisher on `topic` (created if need be).
-    pub fn publisher<T: ZeroCopySend + Copy + std::fmt::Debug + 'static>(
-        &self,
-        topic: &str,
-    ) -> Result<Pub<T>, BusError> {
-        let (ps, ev, service) = self.open::<T>(topic, Open::OrCreate)?;
+    /// A publisher on `topic` (created if need be), if this process's role may publish it.
+    pub fn publisher<T: Message>(&self, topic: &Topic<T>) -> Result<Pub<T>, BusError> {
+        self.check_publisher(topic)?;
+        let (ps, ev, service) = self.open::<T>(&topic.name(), Open::OrCreate)?;
         make_pub(&ps, &ev, service)
     }
 
     /// A subscriber on `topic` holding up to `buffer` samples (created if need be).
-    pub fn subscriber<T: ZeroCopySend + Copy + std::fmt::Debug + 'static>(
-        &self,
-        topic: &str,
-        buffer: usize,
-    ) -> Result<Sub<T>, BusError> {
-        let (ps, ev, service) = self.open::<T>(topic, Open::OrCreate)?;
+    pub fn subscriber<T: Message>(&self, topic: &Topic<T>, buffer: usize) -> Result<Sub<T>, BusError> {
+        let (ps, ev, service) = self.open::<T>(&topic.name(), Open::OrCreate)?;
         make_sub(&ps, &ev, service, buffer)
     }
 
     /// The launcher's side of the run's control channel: creating it claims the run id.
-    pub fn create_control<T: ZeroCopySend + Copy + std::fmt::Debug + 'static>(
-        &self,
-        topic: &str,
-    ) -> Result<Pub<T>, BusError> {
-        match self.open::<T>(topic, Open::Create) {
+    pub fn create_control<T: Message>(&self, topic: &Topic<T>) -> Result<Pub<T>, BusError> {
+        self.check_publisher(topic)?;
+        match self.open::<T>(&topic.name(), Open::Create) {
             Ok((ps, ev, service)) => make_pub(&ps, &ev, service),
             Err(BusError::ChannelOpen { detail, .. }) if detail.contains("AlreadyExists") => {
                 Err(BusError::RunExists { run_id: self.run_id.clone() })
@@ -120,15 +118,12 @@ impl Bus {
     }
 
     /// A process's side of the control channel: it must exist (a launcher made it) within `timeout`.
-    pub fn join_control<T: ZeroCopySend + Copy + std::fmt::Debug + 'static>(
-        &self,
-        topic: &str,
-        timeout: Duration,
-    ) -> Result<Sub<T>, BusError> {
+    pub fn join_control<T: Message>(&self, topic: &Topic<T>, timeout: Duration) -> Result<Sub<T>, BusError> {
         let start = Instant::now();
         let mut announced = false;
+        let topic = topic.name();
         loop {
-            match self.open::<T>(topic, Open::Existing) {
+            match self.open::<T>(&topic, Open::Existing) {
                 Ok((ps, ev, service)) => return make_sub(&ps, &ev, service, LATEST_BUFFER),
                 Err(BusError::ChannelOpen { detail, .. }) if detail.contains("DoesNotExist") => {
                     if !announced {
@@ -150,6 +145,14 @@ impl Bus {
                 Err(e) => return Err(e),
             }
         }
+    }
+
+    fn check_publisher<T>(&self, topic: &Topic<T>) -> Result<(), BusError> {
+        if topic.may_publish(self.role) {
+            return Ok(());
+        }
+        let allowed: Vec<&str> = topic.publishers().iter().map(|r| r.name()).collect();
+        Err(BusError::NotPublisher { role: self.role.name(), topic: topic.name(), allowed: allowed.join(", ") })
     }
 
     #[allow(clippy::type_complexity)]
@@ -362,9 +365,13 @@ pub struct SharedPub<T: ZeroCopySend + std::fmt::Debug + 'static> {
     service: String,
 }
 
-impl<T: ZeroCopySend + Copy + std::fmt::Debug + Send + Sync + 'static> SharedPub<T> {
+impl<T: Message> SharedPub<T> {
     /// A publisher on `topic` of run `run_id` (created if need be), in a node of its own.
-    pub fn open(run_id: &str, role: Role, topic: &str) -> Result<Self, BusError> {
+    pub fn open(run_id: &str, role: Role, topic: &Topic<T>) -> Result<Self, BusError> {
+        if !topic.may_publish(role) {
+            let allowed: Vec<&str> = topic.publishers().iter().map(|r| r.name()).collect();
+            return Err(BusError::NotPublisher { role: role.name(), topic: topic.name(), allowed: allowed.join(", ") });
+        }
         set_log_level(LogLevel::Error);
         let name = format!("{}-{run_id}", role.name());
         let node_name =
@@ -374,7 +381,7 @@ impl<T: ZeroCopySend + Copy + std::fmt::Debug + Send + Sync + 'static> SharedPub
             .config(&config())
             .create::<ipc_threadsafe::Service>()
             .map_err(|e| BusError::NodeCreate { name: name.clone(), detail: format!("{e:?}") })?;
-        let service = service_name(run_id, topic);
+        let service = service_name(run_id, &topic.name());
         let err = |detail: String| BusError::ChannelOpen { service: service.clone(), detail };
         let sname = ServiceName::new(&service).map_err(|e| err(format!("{e:?}")))?;
         let ps = node.service_builder(&sname).publish_subscribe::<T>();
@@ -402,6 +409,7 @@ impl<T: ZeroCopySend + Copy + std::fmt::Debug + Send + Sync + 'static> SharedPub
 mod tests {
     use super::*;
     use rig_contract::msg::{Header, PlantState, RotorCommand};
+    use rig_contract::topic;
 
     fn run_id(tag: &str) -> String {
         format!("test-{tag}-{}", std::process::id())
@@ -410,8 +418,8 @@ mod tests {
     #[test]
     fn publish_subscribe_and_wake() {
         let bus = Bus::new(&run_id("ps"), Role::Plant).unwrap();
-        let sub = bus.subscriber::<PlantState>("plant/state", 8).unwrap();
-        let publ = bus.publisher::<PlantState>("plant/state").unwrap();
+        let sub = bus.subscriber(&topic::PLANT_STATE, 8).unwrap();
+        let publ = bus.publisher(&topic::PLANT_STATE).unwrap();
         for seq in 0..3 {
             publ.publish(&PlantState { header: Header { seq, ..Default::default() }, ..Default::default() }).unwrap();
         }
@@ -424,8 +432,8 @@ mod tests {
     #[test]
     fn another_layout_on_the_same_topic_is_refused() {
         let bus = Bus::new(&run_id("layout"), Role::Plant).unwrap();
-        let _a = bus.publisher::<PlantState>("x").unwrap();
-        let err = bus.subscriber::<RotorCommand>("x", 8).err().expect("must fail");
+        let _a = bus.publisher(&Topic::<PlantState>::unlisted("x")).unwrap();
+        let err = bus.subscriber(&Topic::<RotorCommand>::unlisted("x"), 8).err().expect("must fail");
         assert!(matches!(err, BusError::LayoutMismatch { .. }), "{err}");
     }
 
@@ -433,7 +441,7 @@ mod tests {
     fn joining_a_run_no_launcher_started_times_out_with_a_message() {
         let bus = Bus::new(&run_id("nosuch"), Role::Attitude).unwrap();
         let err =
-            bus.join_control::<rig_contract::msg::RunControl>("run/control", Duration::from_millis(100)).err().unwrap();
+            bus.join_control(&topic::CONTROL, Duration::from_millis(100)).err().unwrap();
         assert!(err.to_string().contains("no launcher started run"), "{err}");
     }
 
@@ -441,11 +449,15 @@ mod tests {
     fn a_run_id_can_be_claimed_once() {
         let id = run_id("claim");
         let a = Bus::new(&id, Role::Launcher).unwrap();
-        let _c = a.create_control::<rig_contract::msg::RunControl>("run/control").unwrap();
+        let _c = a.create_control(&topic::CONTROL).unwrap();
         let b = Bus::new(&id, Role::Launcher).unwrap();
-        assert!(matches!(
-            b.create_control::<rig_contract::msg::RunControl>("run/control"),
-            Err(BusError::RunExists { .. })
-        ));
+        assert!(matches!(b.create_control(&topic::CONTROL), Err(BusError::RunExists { .. })));
+    }
+
+    #[test]
+    fn a_role_the_catalogue_does_not_list_cannot_publish() {
+        let bus = Bus::new(&run_id("role"), Role::Attitude).unwrap();
+        let err = bus.publisher(&topic::PLANT_STATE).err().expect("must fail");
+        assert!(err.to_string().contains("attitude-ctl may not publish on `plant/state`"), "{err}");
     }
 }

@@ -43,8 +43,9 @@ struct Channel<T: ZeroCopySend + std::fmt::Debug + 'static> {
 fn channel<T: ZeroCopySend + std::fmt::Debug + 'static>(
     node: &Node<ipc::Service>,
     run: &str,
-    topic: &str,
+    topic: topic::Topic<T>,
 ) -> Result<Channel<T>> {
+    let topic = &topic.name();
     let name = ServiceName::new(&format!("rig/{run}/{topic}")).map_err(|e| format!("{topic}: {e:?}"))?;
     let ps = node
         .service_builder(&name)
