@@ -30,15 +30,7 @@ fn summary_of(dir: &Path) -> Summary {
 fn events_of(dir: &Path) -> Vec<(u32, u32, String)> {
     let log = std::fs::read(dir.join("run.mcap")).expect("run.mcap");
     let ev: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
-    ev.iter()
-        .map(|e| {
-            (
-                e.kind,
-                e.level,
-                e.text().into(),
-            )
-        })
-        .collect()
+    ev.iter().map(|e| (e.kind, e.level, e.text().into())).collect()
 }
 
 /// 300 ms of dropped attitude cycles from 2 s on: six times the default watchdog.

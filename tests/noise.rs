@@ -195,8 +195,7 @@ fn a_fifo_hog_above_the_attitude_loop_shows_in_its_timing() {
         "noise.cpu.0 (SCHED_FIFO 90 on core 1) preempts the attitude loop (SCHED_FIFO 80) for up to 5 ms per burst";
     assert!(stderr.contains(warning), "{stderr}");
     let ev = events(&run);
-    let said =
-        |kind: u32, what: &str| ev.iter().any(|e| e.kind == kind && e.text().contains(what));
+    let said = |kind: u32, what: &str| ev.iter().any(|e| e.kind == kind && e.text().contains(what));
     assert!(said(event_kind::WARNING, warning), "{ev:?}");
     assert!(said(event_kind::STARTED, "cpu noise: core 1 fifo 90 duty 0.3 burst 5 ms periodic"), "{ev:?}");
     assert!(said(event_kind::STARTED, "noise.cpu.0 in effect: SCHED_FIFO priority 90 on cores [1]"), "{ev:?}");
@@ -257,9 +256,7 @@ fn a_killed_noise_process_fails_the_run_naming_it() {
     assert!(stderr.contains("noise exited: killed by SIGKILL"), "{stderr}");
     assert!(started.elapsed() < Duration::from_secs(15), "the run went on without its noise");
     assert!(
-        events(&run)
-            .iter()
-            .any(|e| e.kind == event_kind::PROCESS_EXIT && e.text().contains("noise exited")),
+        events(&run).iter().any(|e| e.kind == event_kind::PROCESS_EXIT && e.text().contains("noise exited")),
         "the log does not say the noise died"
     );
     assert!(pids_with(&["--run-id", &run_id]).is_empty(), "rig processes are still running");

@@ -95,15 +95,7 @@ fn join(h: &Hosts, run_id: &str, password: &Path, timeout_s: &str) -> Command {
 fn events(dir: &Path) -> Vec<(u32, u32, String)> {
     let log = std::fs::read(dir.join("run").join("run.mcap")).unwrap();
     let ev: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
-    ev.iter()
-        .map(|e| {
-            (
-                e.kind,
-                e.level,
-                e.text().to_string(),
-            )
-        })
-        .collect()
+    ev.iter().map(|e| (e.kind, e.level, e.text().to_string())).collect()
 }
 
 fn wait_with_timeout(mut c: Child, limit: Duration) -> std::process::Output {
@@ -161,6 +153,14 @@ fn the_attitude_loop_on_another_host_flies_and_a_cut_link_trips_the_watchdog() {
         link.outages
     );
     assert!(link.rtt_p50_us > 0.0 && link.pongs_received > 100);
+    // The remote host's clock estimate is in the log: both namespaces read one CLOCK_MONOTONIC,
+    // so the offset is within a round trip of zero.
+    let log = std::fs::read(dir.join("run").join("run.mcap")).unwrap();
+    let clock: Vec<ClockOffset> = rig_recorder::read_topic(&log, &topic::CLOCK_OFFSET).unwrap();
+    assert!(clock.len() > 100, "{} clock estimates", clock.len());
+    let last = clock.last().unwrap();
+    assert!(last.samples > 0 && last.offset_ns.unsigned_abs() < 20_000_000, "{last:?}");
+    assert!(clock.windows(2).all(|w| w[1].header.seq > w[0].header.seq), "sequence numbers go forward");
     assert_eq!(link.outages.len(), 1, "{:?}", link.outages);
     assert!((0.8..3.5).contains(&link.outages[0].1), "{:?}", link.outages);
     let ev = events(&dir);

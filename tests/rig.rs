@@ -200,16 +200,10 @@ fn killed_attitude_trips_the_watchdog_and_fails_the_run_naming_it() {
     let log = mcap(&dir.join("run"));
     let events: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
     assert!(
-        events
-            .iter()
-            .any(|e| e.kind == event_kind::WATCHDOG && e.text().contains("no rotor command")),
+        events.iter().any(|e| e.kind == event_kind::WATCHDOG && e.text().contains("no rotor command")),
         "{events:?}"
     );
-    assert!(
-        events
-            .iter()
-            .any(|e| e.kind == event_kind::PROCESS_EXIT && e.text().contains("attitude-ctl"))
-    );
+    assert!(events.iter().any(|e| e.kind == event_kind::PROCESS_EXIT && e.text().contains("attitude-ctl")));
     let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
     assert!(states.iter().any(|s| s.flags & state_flags::FAILSAFE != 0));
     // A run right after the killed one starts cleanly.
@@ -283,8 +277,11 @@ fn a_nan_on_a_channel_never_reaches_the_plant_state() {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     std::thread::sleep(std::time::Duration::from_millis(500));
-    // A rogue publisher on the run's command and setpoint channels.
-    let bus = rig_runtime::bus::Bus::new(&run_id, Role::Launcher).unwrap();
+    // A faulty attitude loop beside the real one, on the run's command and setpoint channels
+    // (the catalogue lets the attitude loop publish both; the launcher may publish neither).
+    let launcher = rig_runtime::bus::Bus::new(&run_id, Role::Launcher).unwrap();
+    assert!(launcher.publisher(&topic::ROTOR_COMMAND).is_err());
+    let bus = rig_runtime::bus::Bus::new(&run_id, Role::Attitude).unwrap();
     let commands = bus.publisher(&topic::ROTOR_COMMAND).unwrap();
     let setpoints = bus.publisher(&topic::ATTITUDE_SETPOINT).unwrap();
     for i in 0..300u64 {
@@ -306,8 +303,7 @@ fn a_nan_on_a_channel_never_reaches_the_plant_state() {
         "a NaN reached the plant"
     );
     let events: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
-    let rejected =
-        |role: Role| events.iter().any(|e| e.kind == event_kind::INPUT_REJECTED && e.role == role as u32);
+    let rejected = |role: Role| events.iter().any(|e| e.kind == event_kind::INPUT_REJECTED && e.role == role as u32);
     assert!(rejected(Role::Plant), "the plant did not report the rejected commands");
     assert!(states.iter().any(|s| s.flags & state_flags::INPUT_REJECTED != 0), "no state flags the rejection");
     assert!(rejected(Role::Attitude), "the attitude loop did not report the rejected setpoints");

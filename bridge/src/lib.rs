@@ -56,7 +56,10 @@ pub enum Direction {
 
 /// The topics a remote role needs, each with its direction. Only the attitude loop can be
 /// remote for now: `state_topic` is what it flies on (`topic::loop_state`).
-pub fn topics_for(role: Role, state_topic: topic::Topic<rig_contract::msg::PlantState>) -> Option<Vec<(String, Direction)>> {
+pub fn topics_for(
+    role: Role,
+    state_topic: topic::Topic<rig_contract::msg::PlantState>,
+) -> Option<Vec<(String, Direction)>> {
     use Direction::*;
     match role {
         Role::Attitude => Some(vec![
@@ -69,6 +72,7 @@ pub fn topics_for(role: Role, state_topic: topic::Topic<rig_contract::msg::Plant
             (topic::STATS.of(Role::Attitude).name(), FromRemote),
             (topic::READY.name(), FromRemote),
             (topic::EVENTS.name(), FromRemote),
+            (topic::CLOCK_OFFSET.name(), FromRemote),
         ]),
         _ => None,
     }

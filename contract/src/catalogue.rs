@@ -167,9 +167,10 @@ impl<T> Topic<T> {
         let name = name.strip_prefix('/').unwrap_or(name);
         match self.instance {
             None => name == self.base,
-            Some(instance) => name.strip_prefix(self.base).and_then(|r| r.strip_prefix('/')).is_some_and(|r| {
-                instance.map_or("unknown", Role::name) == r
-            }),
+            Some(instance) => name
+                .strip_prefix(self.base)
+                .and_then(|r| r.strip_prefix('/'))
+                .is_some_and(|r| instance.map_or("unknown", Role::name) == r),
         }
     }
 
@@ -416,6 +417,7 @@ catalogue! {
         RunControl {}
         Ready { producer }
         StepAck {}
+        ClockOffset {}
     }
     // The topics the recorder logs, in its drain order (causes before effects): name, the roles
     // that may publish, how sequence numbers count, the sink method.
@@ -449,6 +451,8 @@ catalogue! {
         /// [`MachineStats`] of one process: `stats/<role>`.
         STATS: family MachineStats = "stats", by [Plant, Attitude, Position, Recorder], PerTopic,
             sink machine_stats;
+        /// [`ClockOffset`], from the remote host's bridge, every heartbeat (runs with `[remote]`).
+        CLOCK_OFFSET: topic ClockOffset = "bridge/clock", by [Bridge], PerTopic, sink clock_offset;
         /// [`RunEvent`], from every process, each counting its own sequence.
         EVENTS: topic RunEvent = "run/events", by [Launcher, Plant, Attitude, Position, Recorder], PerProducer,
             sink run_event;

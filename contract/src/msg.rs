@@ -13,7 +13,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever any layout below changes; processes refuse peers with another version.
-pub const LAYOUT_VERSION: u32 = 4;
+pub const LAYOUT_VERSION: u32 = 5;
 
 /// Common header of every message.
 #[repr(C)]
@@ -474,6 +474,23 @@ pub mod control {
     pub const START: u32 = 1;
     /// Stop at the next cycle and exit cleanly.
     pub const STOP: u32 = 2;
+}
+
+/// A remote host's clock against the simulator host's, from the bridges' heartbeat (`rig join`,
+/// every heartbeat): the estimate that maps that host's monotonic stamps onto this one's. Its
+/// `header.mono_time_ns` is already on the simulator host's clock.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("rig::ClockOffset")]
+pub struct ClockOffset {
+    pub header: Header,
+    /// The remote host's CLOCK_MONOTONIC minus the simulator host's: the median of the recent
+    /// heartbeats' estimates (each: arrival - send - half the round trip).
+    pub offset_ns: i64,
+    /// The round trip the newest estimate used.
+    pub rtt_ns: u64,
+    /// Heartbeats in the median.
+    pub samples: u64,
 }
 
 /// From the launcher to every process of a run.

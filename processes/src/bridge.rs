@@ -17,10 +17,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow, bail};
 use rig_bridge::wire;
 use rig_bridge::{Auth, Direction, Hello, LinkReport, Ping};
+use rig_contract::catalogue::{Message, Topic, TopicVisitor};
 use rig_contract::endpoint::{self, Scope};
 use rig_contract::msg::*;
 use rig_contract::scenario::{LinkLoss, RemoteConfig, Scenario, Trigger};
-use rig_contract::catalogue::{Message, Topic, TopicVisitor};
 use rig_contract::topic;
 use rig_runtime::bus::{Bus, MAX_BUFFER, Pub, SharedPub};
 use rig_runtime::clock::monotonic_ns;
@@ -720,8 +720,10 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
         rig_bridge::topics_for(role, topic::loop_state(&scenario)).ok_or_else(|| anyhow!("no topics for {role:?}"))?;
     // The control channel first (this bridge owns it here), then everything else.
     let mut threads = vec![];
-    for (t, dir) in
-        topics.iter().filter(|(t, _)| *t == topic::CONTROL.name()).chain(topics.iter().filter(|(t, _)| *t != topic::CONTROL.name()))
+    for (t, dir) in topics
+        .iter()
+        .filter(|(t, _)| *t == topic::CONTROL.name())
+        .chain(topics.iter().filter(|(t, _)| *t != topic::CONTROL.name()))
     {
         threads.push(forward(t, *dir, Side::Remote, &local_run, &hello.run_id, &session, &shared)?);
     }
@@ -733,8 +735,11 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
         .express(true)
         .wait()
         .map_err(|e| anyhow!("cannot declare the heartbeat echo: {e}"))?;
+    // The estimate goes to the simulator host's log with the role's own topics.
+    let clock: SharedPub<ClockOffset> = SharedPub::open(&local_run, Role::Bridge, &topic::CLOCK_OFFSET)?;
     let _pings = {
         let shared = shared.clone();
+        let seq = AtomicU64::new(0);
         session
             .declare_subscriber(rig_bridge::key(&hello.run_id, "bridge/ping"))
             .callback(move |sample| {
@@ -750,6 +755,12 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
                         v.remove(0);
                     }
                     v.push(offset);
+                    let samples = v.len() as u64;
+                    drop(v);
+                    let offset_ns = shared.offset_ns();
+                    let mono_time_ns = (monotonic_ns() as i64 - offset_ns).max(0) as u64;
+                    let header = Header { seq: seq.fetch_add(1, Ordering::Relaxed), sim_time_ns: 0, mono_time_ns };
+                    let _ = clock.publish(&ClockOffset { header, offset_ns, rtt_ns: p.last_rtt_ns, samples });
                 }
             })
             .wait()

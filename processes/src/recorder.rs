@@ -351,7 +351,12 @@ fn finish(
 ) -> Result<()> {
     let Sinks { mut mcap, summary, timing, progress, rejected, .. } = sinks;
     let end_ns = progress.last_state.map_or(0, |st| st.header.sim_time_ns);
-    let end = RunEnd { end_ns, steps: end_ns / step_ns, divergence: progress.divergence.clone().map(|r| (end_ns, r)), rejected_commands: 0 };
+    let end = RunEnd {
+        end_ns,
+        steps: end_ns / step_ns,
+        divergence: progress.divergence.clone().map(|r| (end_ns, r)),
+        rejected_commands: 0,
+    };
     let mut summary = summary.finish(&end);
     summary.mode = if lockstep { "lockstep" } else { "realtime" }.to_string();
     let mut timing = timing.finish();

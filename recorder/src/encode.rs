@@ -13,9 +13,9 @@ use serde::Serialize;
 use serde_json::{Map, Value, json};
 
 use rig_contract::catalogue::{Encoding, Message, Topic, TopicVisitor};
+use rig_contract::msg::{Header, LAYOUT_VERSION, PlantState, RunEvent};
 use rig_contract::sink::MessageSink;
 use rig_contract::topic;
-use rig_contract::msg::{Header, LAYOUT_VERSION, PlantState, RunEvent};
 
 /// Version of the JSON encoding (channels, field names, derived Foxglove channels).
 pub const ENCODING_VERSION: u32 = 1;

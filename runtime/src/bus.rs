@@ -44,9 +44,7 @@ pub enum BusError {
     NoSuchRun { run_id: String, waited_ms: u64 },
     #[error("run `{run_id}` already exists on this machine (pick another run id)")]
     RunExists { run_id: String },
-    #[error(
-        "{role} may not publish on `{topic}` (the catalogue, rig_contract::catalogue, lets {allowed} publish it)"
-    )]
+    #[error("{role} may not publish on `{topic}` (the catalogue, rig_contract::catalogue, lets {allowed} publish it)")]
     NotPublisher { role: &'static str, topic: String, allowed: String },
     #[error("sending on `{service}` failed: {detail}")]
     Send { service: String, detail: String },
@@ -440,8 +438,7 @@ mod tests {
     #[test]
     fn joining_a_run_no_launcher_started_times_out_with_a_message() {
         let bus = Bus::new(&run_id("nosuch"), Role::Attitude).unwrap();
-        let err =
-            bus.join_control(&topic::CONTROL, Duration::from_millis(100)).err().unwrap();
+        let err = bus.join_control(&topic::CONTROL, Duration::from_millis(100)).err().unwrap();
         assert!(err.to_string().contains("no launcher started run"), "{err}");
     }
 
