@@ -17,7 +17,7 @@ use rig_bridge::{Auth, Direction};
 use rig_contract::msg::*;
 use rig_contract::topic;
 use rig_processes::bridge::{Forwarding, Side, open_session};
-use rig_processes::netns::Hosts;
+use rig_machine::netns::Hosts;
 use rig_runtime::bus::{Bus, MAX_BUFFER};
 use rig_runtime::clock::monotonic_ns;
 use zenoh::Wait;

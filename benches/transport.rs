@@ -10,7 +10,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use rig_contract::msg::{Header, PlantState, Role};
-use rig_processes::baseline::BareChannel;
+use rig_machine::baseline::BareChannel;
 use rig_runtime::bus::Bus;
 use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
 use rig_runtime::rt::{RtRequest, apply};

@@ -13,7 +13,7 @@ use rig_contract::sink::MessageSink;
 use rig_metrics::{SummaryBuilder, Wall};
 use rig_processes::common::ProcessArgs;
 use rig_processes::launcher::{self, RunRequest};
-use rig_processes::report;
+use rig_analysis::report;
 use rig_recorder::{McapSink, TimeBase};
 use rig_sim::Simulation;
 use rig_sim::schedule::LoopId;
@@ -62,10 +62,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Baseline(a) => {
             let scenario = load(a.scenario.as_deref())?;
             seconds_arg("--seconds (seconds per part)", a.seconds, MAX_BASELINE_SECONDS)?;
-            let about = rig_processes::baseline::estimated_seconds(&scenario, a.seconds);
+            let about = rig_machine::baseline::estimated_seconds(&scenario, a.seconds);
             eprintln!("rig baseline: {} s per part, about {about:.0} s in all", a.seconds);
-            let b = rig_processes::baseline::measure(&scenario, a.seconds)?.baseline;
-            print!("{}", rig_processes::baseline::render(&b));
+            let b = rig_machine::baseline::measure(&scenario, a.seconds)?.baseline;
+            print!("{}", rig_machine::baseline::render(&b));
             if let Some(json) = a.json {
                 std::fs::write(&json, serde_json::to_string_pretty(&b)? + "\n")
                     .with_context(|| format!("cannot write {}", json.display()))?;
@@ -74,7 +74,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Sweep(a) => sweep(a),
         Command::Doctor => {
-            print!("{}", rig_processes::doctor::report());
+            print!("{}", rig_machine::doctor::report());
             Ok(ExitCode::SUCCESS)
         }
         Command::Check { scenarios } => Ok(check_files(&scenarios)),

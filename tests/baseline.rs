@@ -9,7 +9,8 @@ use rig_contract::msg::Role;
 use rig_metrics::Summary;
 use rig_metrics::baseline::Floors;
 use rig_metrics::timing::Percentiles;
-use rig_processes::baseline::{BASELINE_METADATA, BASELINE_SCHEMA, Baseline};
+use rig_machine::baseline::{BASELINE_SCHEMA, Baseline};
+use rig_metrics::baseline::BASELINE_METADATA;
 
 use crate::common::{fresh_dir, preset, rig};
 use crate::rig::ONE_RIG_AT_A_TIME;

@@ -279,7 +279,7 @@ fn rewriting_a_finished_log_replaces_it_whole_or_not_at_all() {
     assert!(o.status.success(), "{}", stderr(&o));
     let log = out.join("run.mcap");
     let meta = |v: &str| std::iter::once(("k".to_string(), v.to_string())).collect();
-    rig_processes::report::add_metadata(&log, "rig.test", meta("1")).unwrap();
+    rig_analysis::report::add_metadata(&log, "rig.test", meta("1")).unwrap();
     let part = out.join("run.mcap.part");
     assert!(!part.exists(), "the new file is renamed over the old one");
     let rewritten = std::fs::read(&log).unwrap();
@@ -287,7 +287,7 @@ fn rewriting_a_finished_log_replaces_it_whole_or_not_at_all() {
     assert!(read.finished && read.metadata["rig.test"]["k"] == "1");
     // A rewrite that cannot be written leaves the log as it was, byte for byte.
     std::fs::create_dir(&part).unwrap();
-    assert!(rig_processes::report::add_metadata(&log, "rig.test", meta("2")).is_err());
+    assert!(rig_analysis::report::add_metadata(&log, "rig.test", meta("2")).is_err());
     assert_eq!(std::fs::read(&log).unwrap(), rewritten);
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use rig_contract::msg::*;
 use rig_contract::topic;
 
-use rig_processes::netns::Hosts;
+use rig_machine::netns::Hosts;
 
 use crate::common::*;
 use crate::rig::ONE_RIG_AT_A_TIME;

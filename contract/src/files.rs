@@ -2,9 +2,12 @@
 //! of a bounded size. A FIFO, a device or a socket named as a scenario would block the reader
 //! forever (a FIFO waits for a writer) or read without end (`/dev/zero`); a huge file would be
 //! read whole before a line of it is checked.
+//!
+//! And files a command rewrites in place (a finished log, a summary) are replaced whole: a new
+//! file, synced, then renamed over the old one, so a crash leaves the old file or the new one.
 
-use std::io::Read as _;
-use std::path::Path;
+use std::io::{Read as _, Write as _};
+use std::path::{Path, PathBuf};
 
 /// The largest text file a rig reads as configuration, bytes (the shipped scenarios are a few KB).
 pub const MAX_TEXT_BYTES: u64 = 16 << 20;
@@ -54,6 +57,47 @@ fn not_regular(kind: std::fs::FileType) -> std::io::Error {
     std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("{what}: only regular files are read"))
 }
 
+/// Writes `bytes` to `path` whole: beside it first, synced, then renamed over it ([`commit`]).
+pub fn replace_file(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let part = part_path(path);
+    let written = (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&part)?;
+        f.write_all(bytes)?;
+        f.sync_all()
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&part);
+        return Err(context(e, format!("cannot write {}", part.display())));
+    }
+    commit(&part, path)
+}
+
+/// `path` with `.part` appended: where [`replace_file`] writes before renaming.
+pub fn part_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".part");
+    path.with_file_name(name)
+}
+
+/// Syncs the finished `part` to disk, renames it over `path` and syncs the folder.
+pub fn commit(part: &Path, path: &Path) -> std::io::Result<()> {
+    std::fs::File::open(part)
+        .and_then(|f| f.sync_all())
+        .map_err(|e| context(e, format!("cannot sync {} to disk", part.display())))?;
+    std::fs::rename(part, path).map_err(|e| context(e, format!("cannot replace {}", path.display())))?;
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    // A folder that cannot be opened for syncing (some file systems) still has the rename.
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// `e` with what was being done to which file in front of it.
+fn context(e: std::io::Error, what: String) -> std::io::Error {
+    std::io::Error::new(e.kind(), format!("{what}: {e}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -88,5 +132,21 @@ mod tests {
 
     unsafe extern "C" {
         fn mkfifo(path: *const std::ffi::c_char, mode: u32) -> i32;
+    }
+
+    #[test]
+    fn replace_file_leaves_no_part_behind() {
+        let d = std::env::temp_dir().join(format!("rig-files-replace-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        let p = d.join("summary.json");
+        std::fs::write(&p, "old").unwrap();
+        replace_file(&p, b"new").unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "new");
+        assert!(!part_path(&p).exists());
+        // A folder that cannot take the new file keeps the old one whole.
+        let missing = d.join("no-such-folder").join("summary.json");
+        assert!(replace_file(&missing, b"new").is_err());
+        let _ = std::fs::remove_dir_all(&d);
     }
 }

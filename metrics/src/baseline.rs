@@ -87,6 +87,16 @@ pub fn compare(floors: &Floors, timing: &TimingSummary) -> BaselineComparison {
     BaselineComparison { blocks: floors.blocks, seconds_per_part: floors.seconds_per_part, loops }
 }
 
+/// The log's metadata record that carries the floor (`rig run --baseline`, `rig baseline --log`).
+pub const BASELINE_METADATA: &str = "rig.baseline";
+
+/// The floor a log's [`BASELINE_METADATA`] record carries, if it carries one.
+pub fn floors_from_metadata(meta: &BTreeMap<String, String>) -> Result<Option<Floors>, String> {
+    meta.get("floor")
+        .map(|f| serde_json::from_str(f).map_err(|e| format!("the log's `rig.baseline` floor does not decode: {e}")))
+        .transpose()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -219,7 +219,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     };
     // `--baseline`: the floor before the flight, before any process of the run is started.
     let baseline_before = match req.baseline_seconds {
-        Some(seconds) => Some(crate::baseline::before_flight(s, seconds, req.verbose)?),
+        Some(seconds) => Some(rig_machine::baseline::before_flight(s, seconds, req.verbose)?),
         None => None,
     };
     let mut sup = Supervisor::default();
@@ -455,7 +455,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     if let Some(before) = &baseline_before
         && !report.interrupted
     {
-        crate::baseline::after_flight(s, before, &req.out_dir, req.verbose);
+        rig_machine::baseline::after_flight(s, before, &req.out_dir, req.verbose);
     }
     let summary_path = req.out_dir.join("summary.json");
     if let Ok(text) = std::fs::read_to_string(&summary_path) {
@@ -465,14 +465,14 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         {
             summary.remote = serde_json::from_str(&link).ok();
             let text = serde_json::to_string_pretty(summary)? + "\n";
-            crate::run_dir::replace_file(&summary_path, text.as_bytes())?;
+            rig_contract::files::replace_file(&summary_path, text.as_bytes())?;
         }
         // The wall time of the flight itself (start to the plant's end), not the process startup.
         if let (Some(summary), Some(wall)) = (&mut report.summary, loop_s) {
             summary.wall =
                 Some(rig_metrics::Wall { elapsed_s: wall, real_time_factor: summary.duration_s / wall.max(1e-9) });
             let text = serde_json::to_string_pretty(summary)? + "\n";
-            crate::run_dir::replace_file(&summary_path, text.as_bytes())?;
+            rig_contract::files::replace_file(&summary_path, text.as_bytes())?;
         }
     }
     if let (Some(json), Ok(text)) = (&req.json, std::fs::read_to_string(&summary_path)) {

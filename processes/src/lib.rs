@@ -1,24 +1,30 @@
 //! The rig's processes. Each role wires one node of `rig_sim::nodes` (the same logic `rig sim`
-//! runs) to the bus and a clock: [`plant`], [`controller`] (attitude and position), [`recorder`];
-//! [`launcher`] starts, supervises and stops them; [`noise`] burns CPU beside them.
+//! runs) to the bus and a clock; the launcher starts, supervises and stops them.
+//!
+//! - [`plant`], [`controller`] (attitude and position), [`recorder`]: the roles' shells;
+//! - [`common`]: what every shell shares (joining a run, Ready, stop, events, timing and stats);
+//! - [`inject`]: the scenario's timing faults (`[noise.<loop>]`) applied by a realtime loop;
+//! - [`launcher`]: `rig run` (placement, start order, supervision, the summary);
+//! - [`noise`]: the CPU burners a scenario's `[noise.cpu]` starts beside the loops (a process of
+//!   the run, started and stopped by the launcher);
+//! - [`bridge`]: `rig bridge` and `rig join`, the two ends of a run with a remote role;
+//! - [`live_view`]: the recorder's Foxglove WebSocket server;
+//! - [`run_dir`]: run folders (one per run, never shared, locked while a command writes them).
+//!
+//! Offline analysis of logs is `rig-analysis`; measuring the machine is `rig-machine`.
 //!
 //! Every process is started by `rig <role> --run-id ID --scenario FILE` or by its standalone
 //! binary (`rig-plant`, `rig-attitude-ctl`, `rig-position-ctl`, `rig-recorder`).
 
-pub mod baseline;
 pub mod bridge;
 pub mod common;
 pub mod controller;
-pub mod doctor;
 pub mod inject;
 pub mod launcher;
 pub mod live_view;
-pub mod netns;
 pub mod noise;
 pub mod plant;
-pub mod plots;
 pub mod recorder;
-pub mod report;
 pub mod run_dir;
 
 use std::process::ExitCode;

@@ -328,9 +328,9 @@ pub fn main(args: RecorderArgs) -> Result<()> {
 
 /// The log's metadata records and the timing builder's loop periods, before the first message.
 fn start_log(sinks: &mut Sinks, s: &Scenario, lockstep: bool, run_id: &str) -> Result<()> {
-    let meta = crate::report::run_metadata(s, if lockstep { "lockstep" } else { "realtime" }, run_id);
-    sinks.mcap.metadata(crate::report::RUN_METADATA, meta)?;
-    sinks.mcap.metadata(crate::report::NOISE_METADATA, crate::report::noise_metadata(s))?;
+    let meta = rig_analysis::report::run_metadata(s, if lockstep { "lockstep" } else { "realtime" }, run_id);
+    sinks.mcap.metadata(rig_analysis::report::RUN_METADATA, meta)?;
+    sinks.mcap.metadata(rig_analysis::report::NOISE_METADATA, rig_analysis::report::noise_metadata(s))?;
     let t = s.timing();
     sinks.timing.set_period(Role::Plant, t.plant_period_ns);
     sinks.timing.set_period(Role::Attitude, t.attitude_period_ns);
@@ -360,7 +360,7 @@ fn finish(
     summary.timing = Some(timing);
     let json = serde_json::to_string_pretty(&summary)? + "\n";
     std::fs::write(out.join("summary.json"), json).context("cannot write summary.json")?;
-    mcap.metadata(crate::report::END_METADATA, crate::report::end_metadata(&end))?;
+    mcap.metadata(rig_analysis::report::END_METADATA, rig_analysis::report::end_metadata(&end))?;
     let settings =
         summary.timing.as_ref().map(|t| t.realtime_settings.clone().into_iter().collect()).unwrap_or_default();
     mcap.metadata("rig.realtime", settings)?;

@@ -1,8 +1,7 @@
 //! Run folders: one per run, never shared. A default folder (`runs/<UTC second>-<name>`) is
 //! created exclusively (a second run in the same second gets `-2`, `-3`, ...); a folder the user
 //! names (`--out`) that already holds a run is refused unless asked to write over it (`--force`).
-//! And files a command rewrites in place (a finished log, a summary) are replaced whole: a new
-//! file, synced, then renamed over the old one, so a crash leaves the old file or the new one.
+//! (Files a command rewrites in place are replaced whole by `rig_contract::files::replace_file`.)
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -77,43 +76,6 @@ pub fn claim(dir: &Path, force: bool) -> Result<Claim> {
     Ok(Claim(folder))
 }
 
-/// Replaces `path` with `bytes` crash-safely: written to a file beside it, synced, renamed over
-/// it, and the folder synced (the rename itself survives a power cut).
-pub fn replace_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    let part = part_path(path);
-    let written = (|| -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&part)?;
-        f.write_all(bytes)?;
-        f.sync_all()
-    })();
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&part);
-        return Err(e).with_context(|| format!("cannot write {}", part.display()));
-    }
-    commit(&part, path)
-}
-
-/// `path` with `.part` appended: where [`replace_file`] writes before renaming.
-pub fn part_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".part");
-    path.with_file_name(name)
-}
-
-/// Syncs the finished `part` to disk, renames it over `path` and syncs the folder.
-pub fn commit(part: &Path, path: &Path) -> Result<()> {
-    std::fs::File::open(part)
-        .and_then(|f| f.sync_all())
-        .with_context(|| format!("cannot sync {} to disk", part.display()))?;
-    std::fs::rename(part, path).with_context(|| format!("cannot replace {}", path.display()))?;
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    // A folder that cannot be opened for syncing (some file systems) still has the rename.
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -181,20 +143,6 @@ mod tests {
         let d = temp("claim-device");
         std::os::unix::fs::symlink("/dev/null", d.join("run.mcap")).unwrap();
         claim(&d, false).unwrap();
-        let _ = std::fs::remove_dir_all(&d);
-    }
-
-    #[test]
-    fn replace_file_leaves_no_part_behind() {
-        let d = temp("replace");
-        let p = d.join("summary.json");
-        std::fs::write(&p, "old").unwrap();
-        replace_file(&p, b"new").unwrap();
-        assert_eq!(std::fs::read_to_string(&p).unwrap(), "new");
-        assert!(!part_path(&p).exists());
-        // A folder that cannot take the new file keeps the old one whole.
-        let missing = d.join("no-such-folder").join("summary.json");
-        assert!(replace_file(&missing, b"new").is_err());
         let _ = std::fs::remove_dir_all(&d);
     }
 }

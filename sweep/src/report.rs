@@ -338,7 +338,7 @@ fn first_divergence(f: &SweepFile, groups: &[Group]) -> String {
 /// One PNG per facet: each figure against the x axis's level, one curve per series value.
 pub fn write_plots(f: &SweepFile, groups: &[Group], dir: &Path) -> Result<Vec<std::path::PathBuf>> {
     let (Some(x), series) = f.plot_axes() else { return Ok(vec![]) };
-    rig_processes::plots::fonts();
+    rig_analysis::plots::fonts();
     let mut facets: BTreeMap<Vec<usize>, Vec<&Group>> = BTreeMap::new();
     for g in groups {
         facets.entry(facet_of(f, g)).or_default().push(g);

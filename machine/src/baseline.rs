@@ -53,7 +53,7 @@ use serde::{Deserialize, Serialize};
 pub const BASELINE_SCHEMA: &str = "rig.baseline.v1";
 /// The log's metadata record of `rig run --baseline`: `before` and `after` (each block's
 /// [`Baseline`]) and `floor` (the pooled [`Floors`]), JSON strings.
-pub const BASELINE_METADATA: &str = "rig.baseline";
+use rig_metrics::baseline::BASELINE_METADATA;
 /// A stall: a wake more than this late.
 const STALL_NS: u64 = 1_000_000;
 /// cyclictest's histogram bound (`-h`), us; later wakes are its overflows.
@@ -1110,7 +1110,7 @@ fn record_after_flight(s: &Scenario, before: &Block, out_dir: &Path, verbose: bo
         meta.insert("before".to_string(), serde_json::to_string(&before.baseline)?);
         meta.insert("after".to_string(), serde_json::to_string(&after.baseline)?);
         meta.insert("floor".to_string(), floor_json);
-        crate::report::add_metadata(&log, BASELINE_METADATA, meta)
+        rig_analysis::report::add_metadata(&log, BASELINE_METADATA, meta)
     } else if s.rig.log {
         Err(anyhow!("there is no {} to record the baseline in", log.display()))
     } else {
@@ -1124,15 +1124,9 @@ fn update_summary(path: &Path, floors: &Floors) -> Result<()> {
     let mut summary = rig_metrics::Summary::from_json(&text)
         .ok_or_else(|| anyhow!("{} is not a summary: the baseline is not in it", path.display()))?;
     summary.baseline = summary.timing.as_ref().map(|t| rig_metrics::baseline::compare(floors, t));
-    crate::run_dir::replace_file(path, (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())
+    Ok(rig_contract::files::replace_file(path, (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())?)
 }
 
-/// The floors recorded in a log's `rig.baseline` metadata, if it has one.
-pub fn floors_from_metadata(meta: &BTreeMap<String, String>) -> Result<Option<Floors>> {
-    meta.get("floor")
-        .map(|f| serde_json::from_str(f).context("the log's `rig.baseline` floor does not decode"))
-        .transpose()
-}
 
 // ---------------------------------------------------------------------------------------------
 // The table.

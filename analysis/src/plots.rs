@@ -367,120 +367,145 @@ impl PlotData {
 
 /// Draws every plot the log's data allows into `dir`; returns the files written.
 pub fn draw(data: &PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathBuf>> {
-    let d = data;
-    let marks = &d.marks;
-    let mut files = vec![];
-    let mut out = |name: &str| {
-        let p = dir.join(name);
-        files.push(p.clone());
-        p
-    };
+    let mut out = Outputs { dir, files: vec![] };
     // Scenario events ([[events]]) as vertical lines on the time plots.
-    let ev = if marks.is_empty() { "" } else { " (grey: scenario events)" };
-    let tracking = |names: [&str; 3], measured: &[Thinned; 3], reference: &[Thinned; 3]| -> Vec<Line> {
-        (0..3)
-            .flat_map(|i| {
-                [
-                    measured[i].line(names[i], COLORS[i], false),
-                    reference[i].line(format!("{} ref", names[i]), COLORS[i], true),
-                ]
-            })
-            .collect()
-    };
+    let ev = if data.marks.is_empty() { "" } else { " (grey: scenario events)" };
+    draw_tracking(data, &mut out, ev)?;
+    // `[sensors]`: the estimator's error against the truth, paired by the state's sequence number.
+    if data.has_estimates() {
+        draw_estimation(data, &mut out, ev)?;
+    }
+    if data.rotors_spin {
+        draw_rotors(data, &mut out, ev)?;
+    }
+    if data.attitude_samples > 0 {
+        draw_phase(data, &mut out, pitch_slope)?;
+    }
+    draw_timing(data, &mut out)?;
+    // Spectra: rotor 1's command and the pitch sliding surface, at the attitude rate.
+    if data.attitude_samples >= 256 {
+        draw_spectra(data, &mut out)?;
+    }
+    Ok(out.files)
+}
+
+/// The files [`draw`] writes, in the order it writes them.
+struct Outputs<'a> {
+    dir: &'a Path,
+    files: Vec<PathBuf>,
+}
+
+impl Outputs<'_> {
+    fn path(&mut self, name: &str) -> PathBuf {
+        let p = self.dir.join(name);
+        self.files.push(p.clone());
+        p
+    }
+}
+
+/// Each measured series beside its reference, dashed.
+fn tracking(names: [&str; 3], measured: &[Thinned; 3], reference: &[Thinned; 3]) -> Vec<Line> {
+    (0..3)
+        .flat_map(|i| {
+            [
+                measured[i].line(names[i], COLORS[i], false),
+                reference[i].line(format!("{} ref", names[i]), COLORS[i], true),
+            ]
+        })
+        .collect()
+}
+
+fn draw_tracking(d: &PlotData, out: &mut Outputs, ev: &str) -> Result<()> {
     let position = tracking(["x", "y", "z"], &d.position, &d.position_ref);
     let title = format!("Position vs reference{ev}");
-    line_chart_marked(&out("position.png"), &title, "t (s)", "m", &position, &[], &[], marks)?;
+    line_chart_marked(&out.path("position.png"), &title, "t (s)", "m", &position, &[], &[], &d.marks)?;
     let attitude = tracking(["roll", "pitch", "yaw"], &d.euler, &d.euler_ref);
     let title = format!("Euler angles vs references{ev}");
-    line_chart_marked(&out("attitude.png"), &title, "t (s)", "rad", &attitude, &[], &[], marks)?;
-    // `[sensors]`: the estimator's error against the truth, paired by the state's sequence number.
-    if d.has_estimates() {
-        let error = |names: [&str; 3], series: &[Thinned; 3]| -> Vec<Line> {
-            (0..3).map(|i| series[i].line(names[i], COLORS[i], false)).collect()
-        };
-        let att = error(["roll", "pitch", "yaw"], &d.estimation_attitude);
-        let title = format!("Attitude estimate minus truth{ev}");
-        line_chart_marked(&out("estimation_attitude.png"), &title, "t (s)", "mrad", &att, &[], &[], marks)?;
-        let pos = error(["x", "y", "z"], &d.estimation_position);
-        let title = format!("Position estimate minus truth{ev}");
-        line_chart_marked(&out("estimation_position.png"), &title, "t (s)", "mm", &pos, &[], &[], marks)?;
+    line_chart_marked(&out.path("attitude.png"), &title, "t (s)", "rad", &attitude, &[], &[], &d.marks)
+}
+
+fn draw_estimation(d: &PlotData, out: &mut Outputs, ev: &str) -> Result<()> {
+    let error = |names: [&str; 3], series: &[Thinned; 3]| -> Vec<Line> {
+        (0..3).map(|i| series[i].line(names[i], COLORS[i], false)).collect()
+    };
+    let att = error(["roll", "pitch", "yaw"], &d.estimation_attitude);
+    let title = format!("Attitude estimate minus truth{ev}");
+    line_chart_marked(&out.path("estimation_attitude.png"), &title, "t (s)", "mrad", &att, &[], &[], &d.marks)?;
+    let pos = error(["x", "y", "z"], &d.estimation_position);
+    let title = format!("Position estimate minus truth{ev}");
+    line_chart_marked(&out.path("estimation_position.png"), &title, "t (s)", "mm", &pos, &[], &[], &d.marks)
+}
+
+fn draw_rotors(d: &PlotData, out: &mut Outputs, ev: &str) -> Result<()> {
+    let lines: Vec<Line> = (0..4).map(|i| d.rotors[i].line(format!("rotor {}", i + 1), COLORS[i], false)).collect();
+    line_chart_marked(
+        &out.path("rotors.png"),
+        &format!("Rotor speeds (saturation shaded; bounds 0 and 7000 RPM){ev}"),
+        "t (s)",
+        "RPM",
+        &lines,
+        &d.shade,
+        &[0.0, 7000.0],
+        &d.marks,
+    )
+}
+
+fn draw_phase(d: &PlotData, out: &mut Outputs, pitch_slope: Option<f64>) -> Result<()> {
+    let mut lines = vec![d.phase.line("pitch (e, e_dot)", COLORS[0], false)];
+    if let Some(a) = pitch_slope {
+        let ((e0, e1), _) = bounds(&lines);
+        lines.push(Line {
+            label: format!("sliding line s = 0 (e_dot = -{a} e)"),
+            points: vec![(e0, -a * e0), (e1, -a * e1)],
+            color: COLORS[1],
+            reference: true,
+        });
     }
-    if d.rotors_spin {
-        let lines: Vec<Line> = (0..4).map(|i| d.rotors[i].line(format!("rotor {}", i + 1), COLORS[i], false)).collect();
-        line_chart_marked(
-            &out("rotors.png"),
-            &format!("Rotor speeds (saturation shaded; bounds 0 and 7000 RPM){ev}"),
-            "t (s)",
-            "RPM",
-            &lines,
-            &d.shade,
-            &[0.0, 7000.0],
-            marks,
-        )?;
-    }
-    if d.attitude_samples > 0 {
-        let mut lines = vec![d.phase.line("pitch (e, e_dot)", COLORS[0], false)];
-        if let Some(a) = pitch_slope {
-            let ((e0, e1), _) = bounds(&lines);
-            lines.push(Line {
-                label: format!("sliding line s = 0 (e_dot = -{a} e)"),
-                points: vec![(e0, -a * e0), (e1, -a * e1)],
-                color: COLORS[1],
-                reference: true,
-            });
-        }
-        line_chart(&out("phase_pitch.png"), "Phase portrait, pitch", "e (rad)", "e_dot (rad/s)", &lines, &[], &[])?;
-    }
-    // Rig runs: timing.
+    line_chart(&out.path("phase_pitch.png"), "Phase portrait, pitch", "e (rad)", "e_dot (rad/s)", &lines, &[], &[])
+}
+
+/// Rig runs: each process's wake latency and compute time, and the sensor-to-actuator latency.
+fn draw_timing(d: &PlotData, out: &mut Outputs) -> Result<()> {
     let timed: Vec<(&str, &TimingBins)> =
         TIMED_ROLES.iter().zip(&d.timings).filter(|(_, b)| b.cycles > 0).map(|(r, b)| (r.name(), b)).collect();
-    if !timed.is_empty() {
-        let wake: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.wake)).collect();
-        log_histogram(&out("wake_latency.png"), "Wake latency per process (log scales)", "wake latency (us)", &wake)?;
-        let compute: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.compute)).collect();
-        log_histogram(
-            &out("compute_time.png"),
-            "Compute time per process (log scales)",
-            "compute time (us)",
-            &compute,
-        )?;
-        let lines = vec![d.sensor_to_actuator.line("sensor to actuator", COLORS[0], false)];
-        line_chart(&out("sensor_to_actuator.png"), "Sensor-to-actuator latency", "t (s)", "us", &lines, &[], &[])?;
+    if timed.is_empty() {
+        return Ok(());
     }
-    // Spectra: rotor 1's command and the pitch sliding surface, at the attitude rate.
-    if d.attitude_samples >= 256 {
-        let rate = match d.attitude_times[..] {
-            [a, b, ..] => 1e9 / (b.saturating_sub(a).max(1) as f64),
-            _ => 1000.0,
-        };
-        let names = ["rotor 1 command (RPM)", "pitch command u", "pitch sliding surface s"];
-        // A constant series has no spectrum (the reduced plants have no rotors).
-        let lines: Vec<Line> = names
-            .iter()
-            .zip(&d.spectra)
-            .map(|(name, tail)| (name, tail.0.iter().copied().collect::<Vec<f64>>()))
-            .filter(|(_, v)| v.len() >= 256 && v.iter().any(|x| *x != v[0]))
-            .enumerate()
-            .map(|(i, (name, v))| Line {
-                label: name.to_string(),
-                points: spectrum(&v, rate),
-                color: COLORS[i],
-                reference: false,
-            })
-            .collect();
-        if !lines.is_empty() {
-            line_chart(
-                &out("spectrum.png"),
-                &format!("Amplitude spectra (normalised; Nyquist {:.0} Hz: chattering shows at the right)", rate / 2.0),
-                "frequency (Hz)",
-                "log10 amplitude / peak",
-                &lines,
-                &[],
-                &[],
-            )?;
-        }
+    let wake: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.wake)).collect();
+    log_histogram(&out.path("wake_latency.png"), "Wake latency per process (log scales)", "wake latency (us)", &wake)?;
+    let compute: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.compute)).collect();
+    log_histogram(&out.path("compute_time.png"), "Compute time per process (log scales)", "compute time (us)", &compute)?;
+    let lines = vec![d.sensor_to_actuator.line("sensor to actuator", COLORS[0], false)];
+    line_chart(&out.path("sensor_to_actuator.png"), "Sensor-to-actuator latency", "t (s)", "us", &lines, &[], &[])
+}
+
+fn draw_spectra(d: &PlotData, out: &mut Outputs) -> Result<()> {
+    let rate = match d.attitude_times[..] {
+        [a, b, ..] => 1e9 / (b.saturating_sub(a).max(1) as f64),
+        _ => 1000.0,
+    };
+    let names = ["rotor 1 command (RPM)", "pitch command u", "pitch sliding surface s"];
+    // A constant series has no spectrum (the reduced plants have no rotors).
+    let lines: Vec<Line> = names
+        .iter()
+        .zip(&d.spectra)
+        .map(|(name, tail)| (name, tail.0.iter().copied().collect::<Vec<f64>>()))
+        .filter(|(_, v)| v.len() >= 256 && v.iter().any(|x| *x != v[0]))
+        .enumerate()
+        .map(|(i, (name, v))| Line { label: name.to_string(), points: spectrum(&v, rate), color: COLORS[i], reference: false })
+        .collect();
+    if lines.is_empty() {
+        return Ok(());
     }
-    Ok(files)
+    line_chart(
+        &out.path("spectrum.png"),
+        &format!("Amplitude spectra (normalised; Nyquist {:.0} Hz: chattering shows at the right)", rate / 2.0),
+        "frequency (Hz)",
+        "log10 amplitude / peak",
+        &lines,
+        &[],
+        &[],
+    )
 }
 
 /// The amplitude spectrum of `x` sampled at `rate_hz` (mean removed, Hann window), as

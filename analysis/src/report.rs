@@ -273,9 +273,10 @@ pub fn report(path: &Path) -> Result<Report> {
         s.timing = Some(timing.finish());
     }
     // `rig run --baseline`: each loop against the floor the log carries.
-    if let Some(meta) = log.metadata().get(crate::baseline::BASELINE_METADATA)
-        && let Some(floors) = crate::baseline::floors_from_metadata(meta)
-            .with_context(|| format!("{}: `{}`", path.display(), crate::baseline::BASELINE_METADATA))?
+    if let Some(meta) = log.metadata().get(rig_metrics::baseline::BASELINE_METADATA)
+        && let Some(floors) = rig_metrics::baseline::floors_from_metadata(meta)
+            .map_err(|e| anyhow!(e))
+            .with_context(|| format!("{}: `{}`", path.display(), rig_metrics::baseline::BASELINE_METADATA))?
     {
         s.baseline = s.timing.as_ref().map(|t| rig_metrics::baseline::compare(&floors, t));
     }
@@ -369,7 +370,7 @@ pub fn add_metadata(path: &Path, name: &str, entries: BTreeMap<String, String>) 
         return Err(DamagedLog::new(path, &read).into());
     }
     // Synced before the rename: a crash leaves the old log or the new one, never a torn one.
-    crate::run_dir::commit(&part, path)
+    Ok(rig_contract::files::commit(&part, path)?)
 }
 
 /// A temporary name beside `output`, for a file that appears whole or not at all.
