@@ -62,8 +62,7 @@ fn rig_block(extra: &str, dir: &Path) -> Option<(f64, u64, u64, f64)> {
 /// `(p99 us, stalls over 1 ms, samples)` of one cyclictest block at the attitude loop's core,
 /// priority and period (`rig_machine::baseline::cyclictest`, which `rig baseline` runs too).
 fn cyclictest_block(pm_qos: bool) -> Option<(f64, u64, u64)> {
-    let run =
-        rig_machine::baseline::cyclictest("attitude-ctl", 1, Some(80), 1000, BLOCK_S as f64, pm_qos.then_some(0));
+    let run = rig_machine::baseline::cyclictest("attitude-ctl", 1, Some(80), 1000, BLOCK_S as f64, pm_qos.then_some(0));
     run.latency.map(|p| (p.p99_us, run.stalls_over_1ms, p.count))
 }
 

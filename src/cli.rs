@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use rig_analysis::report;
 use rig_contract::msg::Role;
 use rig_contract::scenario::RunMode;
 use rig_contract::scenario::Scenario;
@@ -13,7 +14,6 @@ use rig_contract::sink::MessageSink;
 use rig_metrics::{SummaryBuilder, Wall};
 use rig_processes::common::ProcessArgs;
 use rig_processes::launcher::{self, RunRequest};
-use rig_analysis::report;
 use rig_recorder::{McapSink, TimeBase};
 use rig_sim::Simulation;
 use rig_sim::schedule::LoopId;

@@ -6,11 +6,11 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 use rig_contract::msg::Role;
+use rig_machine::baseline::{BASELINE_SCHEMA, Baseline};
 use rig_metrics::Summary;
+use rig_metrics::baseline::BASELINE_METADATA;
 use rig_metrics::baseline::Floors;
 use rig_metrics::timing::Percentiles;
-use rig_machine::baseline::{BASELINE_SCHEMA, Baseline};
-use rig_metrics::baseline::BASELINE_METADATA;
 
 use crate::common::{fresh_dir, preset, rig};
 use crate::rig::ONE_RIG_AT_A_TIME;

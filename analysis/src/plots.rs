@@ -474,7 +474,12 @@ fn draw_timing(d: &PlotData, out: &mut Outputs) -> Result<()> {
     let wake: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.wake)).collect();
     log_histogram(&out.path("wake_latency.png"), "Wake latency per process (log scales)", "wake latency (us)", &wake)?;
     let compute: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.compute)).collect();
-    log_histogram(&out.path("compute_time.png"), "Compute time per process (log scales)", "compute time (us)", &compute)?;
+    log_histogram(
+        &out.path("compute_time.png"),
+        "Compute time per process (log scales)",
+        "compute time (us)",
+        &compute,
+    )?;
     let lines = vec![d.sensor_to_actuator.line("sensor to actuator", COLORS[0], false)];
     line_chart(&out.path("sensor_to_actuator.png"), "Sensor-to-actuator latency", "t (s)", "us", &lines, &[], &[])
 }
@@ -492,7 +497,12 @@ fn draw_spectra(d: &PlotData, out: &mut Outputs) -> Result<()> {
         .map(|(name, tail)| (name, tail.0.iter().copied().collect::<Vec<f64>>()))
         .filter(|(_, v)| v.len() >= 256 && v.iter().any(|x| *x != v[0]))
         .enumerate()
-        .map(|(i, (name, v))| Line { label: name.to_string(), points: spectrum(&v, rate), color: COLORS[i], reference: false })
+        .map(|(i, (name, v))| Line {
+            label: name.to_string(),
+            points: spectrum(&v, rate),
+            color: COLORS[i],
+            reference: false,
+        })
         .collect();
     if lines.is_empty() {
         return Ok(());

@@ -1127,7 +1127,6 @@ fn update_summary(path: &Path, floors: &Floors) -> Result<()> {
     Ok(rig_contract::files::replace_file(path, (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())?)
 }
 
-
 // ---------------------------------------------------------------------------------------------
 // The table.
 

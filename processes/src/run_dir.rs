@@ -3,7 +3,6 @@
 //! names (`--out`) that already holds a run is refused unless asked to write over it (`--force`).
 //! (Files a command rewrites in place are replaced whole by `rig_contract::files::replace_file`.)
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
