@@ -130,5 +130,3 @@ pub fn is_wildcard(endpoint: &str) -> bool {
     let addr = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
     addr.starts_with("0.0.0.0") || addr.starts_with("[::]")
 }
-
-pub use rig_metrics::link::LinkReport;

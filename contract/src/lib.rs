@@ -23,6 +23,7 @@ pub mod files;
 pub mod msg;
 pub mod noise;
 pub mod rng;
+pub mod run_end;
 pub mod scenario;
 pub mod sensors;
 pub mod sink;

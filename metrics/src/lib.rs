@@ -26,6 +26,7 @@ pub mod verdict;
 use std::collections::{BTreeMap, VecDeque};
 
 use rig_contract::msg::*;
+use rig_contract::run_end::RunEnd;
 use rig_contract::scenario::{PlantConfig, Scenario};
 use rig_contract::sink::MessageSink;
 use rig_contract::time::ns_to_s;
@@ -42,30 +43,10 @@ pub const SETTLING_BAND: f64 = 0.02;
 /// Rotor commands kept waiting for the plant's actuation record (65 s at 1 kHz).
 const MAX_PENDING_COMMANDS: usize = 1 << 16;
 
-/// How a run ended, as the summary needs it.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct RunEnd {
-    pub end_ns: u64,
-    pub steps: u64,
-    pub divergence: Option<(u64, String)>,
-    pub rejected_commands: u64,
-}
-
 impl Summary {
     /// Parses a `summary.json`.
     pub fn from_json(text: &str) -> Option<Self> {
         serde_json::from_str(text).ok()
-    }
-}
-
-impl From<rig_sim::Outcome> for RunEnd {
-    fn from(o: rig_sim::Outcome) -> Self {
-        Self {
-            end_ns: o.end_ns,
-            steps: o.steps,
-            divergence: o.divergence.map(|d| (d.at_ns, d.reason)),
-            rejected_commands: o.rejected_commands,
-        }
     }
 }
 

@@ -11,11 +11,12 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use rig_contract::msg::*;
+use rig_contract::run_end::RunEnd;
 use rig_contract::scenario::RunMode;
 use rig_contract::sink::MessageSink;
 use rig_contract::topic;
+use rig_metrics::SummaryBuilder;
 use rig_metrics::timing::TimingBuilder;
-use rig_metrics::{RunEnd, SummaryBuilder};
 use rig_recorder::{McapSink, TimeBase};
 use rig_runtime::bus::{MAX_BUFFER, Pub, Sub};
 use rig_runtime::clock::monotonic_ns;

@@ -6,11 +6,12 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use rig_contract::msg::*;
+use rig_contract::run_end::RunEnd;
 use rig_contract::scenario::Scenario;
 use rig_contract::sink::MessageSink;
 use rig_contract::topic;
 use rig_metrics::timing::TimingBuilder;
-use rig_metrics::{RunEnd, Summary, SummaryBuilder};
+use rig_metrics::{Summary, SummaryBuilder};
 use rig_recorder::read::{FileSource, LogReader, LogState, Logged, ReadOutcome};
 
 /// Metadata record naming the run (scenario, mode, run id, versions, host, revision).

@@ -26,6 +26,7 @@ pub mod schedule;
 use monitor::DivergenceMonitor;
 use nodes::{AttitudeNode, PlantNode, PositionNode};
 use rig_contract::msg::*;
+use rig_contract::run_end::RunEnd;
 use rig_contract::scenario::{RunTiming, Scenario};
 use rig_contract::sink::MessageSink;
 use schedule::{FaultSchedule, LoopId, Schedule};
@@ -68,6 +69,19 @@ pub struct Outcome {
     /// Why the run stopped before its duration although it did not diverge: its (recorded)
     /// schedule ended ([`Schedule::end`]).
     pub schedule_ended: Option<String>,
+}
+
+/// The summary's view of the end (`rig_metrics::SummaryBuilder::finish` takes it): here, where both
+/// types are known, so the summary depends on the contract alone.
+impl From<Outcome> for RunEnd {
+    fn from(o: Outcome) -> Self {
+        Self {
+            end_ns: o.end_ns,
+            steps: o.steps,
+            divergence: o.divergence.map(|d| (d.at_ns, d.reason)),
+            rejected_commands: o.rejected_commands,
+        }
+    }
 }
 
 /// A run in progress: the three nodes on one schedule.
