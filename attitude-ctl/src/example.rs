@@ -7,10 +7,10 @@
 //! for `u` with the nominal `f(x) = a1 x + a2 x^2` (a backward difference of `e` instead makes the
 //! sampled loop unstable: with `kd = -2.5` each sample's change is -2.5 times the previous one).
 
+use control_core::pid::sign;
+use control_core::{Pid, sgn};
 use rig_contract::msg::AxisInternals;
 use rig_contract::scenario::{AttitudeLawConfig, ErrorSign, PidGains};
-
-use crate::law::{Pid, sgn};
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum ExampleLaw {
@@ -33,10 +33,7 @@ impl ExampleLaw {
                     integral_limit: None,
                     derivative_on: Default::default(),
                 }),
-                sign: match g.error_sign {
-                    ErrorSign::MeasuredMinusReference => 1.0,
-                    ErrorSign::ReferenceMinusMeasured => -1.0,
-                },
+                sign: sign(g.error_sign, ErrorSign::MeasuredMinusReference),
                 kd: g.kd,
                 a1: g.a1,
                 a2: g.a2,

@@ -19,7 +19,7 @@ pub mod law;
 pub mod mixer;
 pub mod plugin;
 
-use law::{AxisInput, AxisLaw, AxisModel, Pid, Smc};
+use law::{AxisInput, AxisLaw, AxisModel, AxisPid, Smc};
 use mixer::Mixer;
 use rig_contract::msg::{AttitudeSetpoint, AxisInternals, PlantState};
 use rig_contract::scenario::{AttitudeLawConfig, Axis, ErrorRate, PlantConfig, Scenario};
@@ -89,7 +89,7 @@ impl AttitudeController {
         let build = |axis: Axis| -> Option<AxisLaw> {
             let m = model(axis);
             Some(match &s.attitude.law {
-                AttitudeLawConfig::Pid(g) => AxisLaw::Pid(Pid::new(g.get(axis)?)),
+                AttitudeLawConfig::Pid(g) => AxisLaw::Pid(AxisPid::new(g.get(axis)?)),
                 AttitudeLawConfig::SignExact(g) => AxisLaw::Smc(Smc::sign_exact(g.get(axis)?, m)),
                 AttitudeLawConfig::SignRobust(g) => AxisLaw::Smc(Smc::sign_robust(g.get(axis)?)),
                 AttitudeLawConfig::Sat(g) => AxisLaw::Smc(Smc::sat(g.get(axis)?, m)),

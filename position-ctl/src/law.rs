@@ -3,7 +3,8 @@
 //! `e = reference - position`, `e_dot = reference rate - velocity`, `T = m0 g`. The output `w` is
 //! dimensionless: an angle reference for x and y, a fractional collective for altitude.
 
-use attitude_ctl::law::{Pid, sat, sgn};
+use control_core::pid::sign;
+use control_core::{Pid, sat, sgn};
 use rig_contract::scenario::{
     AgileGains, CsmcGains, CsmcIntegralGains, CsmcSwitchingGains, DerivativeOn, ErrorSign, PidGains,
 };
@@ -45,11 +46,7 @@ pub enum OuterLaw {
 
 impl OuterLaw {
     pub fn pid(g: &PidGains) -> Self {
-        let sign = match g.error_sign {
-            ErrorSign::ReferenceMinusMeasured => 1.0,
-            ErrorSign::MeasuredMinusReference => -1.0,
-        };
-        Self::Pid { pid: Pid::new(g), sign }
+        Self::Pid { pid: Pid::new(g), sign: sign(g.error_sign, ErrorSign::ReferenceMinusMeasured) }
     }
     pub fn csmc_switching(g: &CsmcSwitchingGains) -> Self {
         Self::CsmcSwitching { a2: g.a2, k3: g.k3, l: g.disturbance_bound }

@@ -1,10 +1,10 @@
 //! Per-axis inner laws. Each is a pure function of the axis state, its reference, the nominal
-//! model and the sample time; the only state is a PID's integral and previous error.
+//! model and the sample time; the only state is a PID's integral.
 
 pub mod pid;
 pub mod smc;
 
-pub use pid::Pid;
+pub use pid::AxisPid;
 pub use smc::Smc;
 
 /// What a law sees of one axis, all in SI units.
@@ -39,7 +39,7 @@ pub struct AxisStep {
 /// One axis's law, chosen by the scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub enum AxisLaw {
-    Pid(Pid),
+    Pid(AxisPid),
     Smc(Smc),
 }
 
@@ -65,23 +65,5 @@ impl AxisLaw {
         if let Self::Pid(p) = self {
             p.reset();
         }
-    }
-}
-
-/// `sat(x) = clip(x, -1, 1)` (eq 5.1; the printed `|s/eps| <= eps` means `<= 1`).
-#[inline]
-pub fn sat(x: f64) -> f64 {
-    x.clamp(-1.0, 1.0)
-}
-
-/// `sgn` with `sgn(0) = 0` (eq 4.9).
-#[inline]
-pub fn sgn(x: f64) -> f64 {
-    if x > 0.0 {
-        1.0
-    } else if x < 0.0 {
-        -1.0
-    } else {
-        0.0
     }
 }

@@ -4,11 +4,12 @@
 //! (a documented variant, chosen by the controller). `J` and `l` are the nominal model's; for yaw
 //! `l = 1` (`u4` acts directly, eq 2.22).
 
+use control_core::{sat, sgn};
 use rig_contract::scenario::{
     ApproxGains, Ch7Gains, MixedGains, SatGains, SatRobustGains, SignExactGains, SignRobustGains,
 };
 
-use super::{AxisInput, AxisModel, AxisStep, sat, sgn};
+use super::{AxisInput, AxisModel, AxisStep};
 
 /// One sliding-mode law with its gains. Stateless: the output depends on this sample only.
 #[derive(Debug, Clone, PartialEq)]
