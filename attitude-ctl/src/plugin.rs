@@ -5,7 +5,8 @@
 //! thesis's `u`) and the internals of each axis (error, error rate, sliding surface or whatever the
 //! law calls its switching variable, and `u`). The rig does the rest: the collective thrust (tilt
 //! compensated), the mixer, rotor saturation, which it reports back through
-//! [`AttitudeLaw::saturation`] for anti-windup.
+//! [`AttitudeLaw::saturation`] for anti-windup. The registry is [`control_core::registry`]'s, the
+//! one the position loop's plug-ins use too.
 //!
 //! A crate registers its law under a name before the rig starts, and a scenario chooses it:
 //!
@@ -42,11 +43,11 @@
 //! assert!(plugin::registered().contains(&"doc_pd".to_string()));
 //! ```
 
-use std::collections::BTreeMap;
-use std::sync::RwLock;
-
+use control_core::registry::Registry;
 use rig_contract::msg::{AttitudeSetpoint, AxisInternals, PlantState};
-use rig_contract::scenario::{AttitudeLawConfig, NominalParams, PluginLaw, Scenario};
+use rig_contract::scenario::{AttitudeLawConfig, Scenario};
+
+pub use control_core::registry::LawContext;
 
 /// What a law returns each sample.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -69,66 +70,27 @@ pub trait AttitudeLaw: Send {
     fn reset(&mut self) {}
 }
 
-/// What a law's constructor is given.
-#[derive(Debug, Clone, Copy)]
-pub struct LawContext<'a> {
-    /// The scenario's `[attitude.law.plugin]` (its `params` as written).
-    pub law: &'a PluginLaw,
-    /// The model the controllers assume (the thesis's when the scenario has none).
-    pub nominal: &'a NominalParams,
-    /// The attitude loop's sample time, s.
-    pub period_s: f64,
-}
-
-impl LawContext<'_> {
-    /// A required number parameter (an integer is taken as a float).
-    pub fn param(&self, name: &str) -> Result<f64, String> {
-        self.law.number(name, None)
-    }
-
-    /// A number parameter with a default.
-    pub fn param_or(&self, name: &str, default: Option<f64>) -> Result<f64, String> {
-        self.law.number(name, default)
-    }
-
-    /// Parameters the law does not know: a typo should not silently leave a default in place.
-    pub fn reject_unknown(&self, known: &[&str]) -> Result<(), String> {
-        self.law.reject_unknown(known)
-    }
-}
-
 /// A law's constructor: checks the parameters, returns the law or what is wrong with them.
-pub type Factory = fn(&LawContext) -> Result<Box<dyn AttitudeLaw>, String>;
+pub type Factory = control_core::registry::Factory<dyn AttitudeLaw>;
 
-static REGISTRY: RwLock<BTreeMap<String, Factory>> = RwLock::new(BTreeMap::new());
+static REGISTRY: Registry<dyn AttitudeLaw> = Registry::new("attitude.law.plugin", " (see examples/super-twisting)");
 
 /// Makes `factory` available under `name` (a later registration under the same name wins).
 pub fn register(name: &str, factory: Factory) {
-    REGISTRY.write().unwrap_or_else(|e| e.into_inner()).insert(name.to_string(), factory);
+    REGISTRY.register(name, factory);
 }
 
 /// Every registered name.
 pub fn registered() -> Vec<String> {
-    REGISTRY.read().unwrap_or_else(|e| e.into_inner()).keys().cloned().collect()
+    REGISTRY.registered()
 }
 
 /// Builds the plugin law of a scenario (`Ok(None)` when its law is not a plugin). The error names
 /// the field and what to do.
 pub fn build(s: &Scenario) -> Result<Option<Box<dyn AttitudeLaw>>, String> {
     let AttitudeLawConfig::Plugin(p) = &s.attitude.law else { return Ok(None) };
-    let factory = REGISTRY.read().unwrap_or_else(|e| e.into_inner()).get(&p.name).copied();
-    let Some(factory) = factory else {
-        let known = registered();
-        return Err(format!(
-            "attitude.law.plugin.name: no law is registered as `{}` in this rig binary ({}); a plugin's \
-             crate registers it and runs the rig through rig_cli::main (see examples/super-twisting)",
-            p.name,
-            if known.is_empty() { "none are".to_string() } else { format!("registered: {}", known.join(", ")) }
-        ));
-    };
-    let nominal = s.nominal_or_thesis();
-    let ctx = LawContext { law: p, nominal: &nominal, period_s: s.timing().attitude_period_ns as f64 * 1e-9 };
-    factory(&ctx).map(Some).map_err(|e| format!("attitude.law.plugin ({}): {e}", p.name))
+    let period_s = s.timing().attitude_period_ns as f64 * 1e-9;
+    REGISTRY.build(p, &s.nominal_or_thesis(), period_s).map(Some)
 }
 
 /// Checks that a scenario's plugin law (if any) is registered and accepts its parameters.

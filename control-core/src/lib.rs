@@ -1,6 +1,6 @@
 //! The primitives the attitude and the position loops both build their laws on: the switching
-//! functions [`sat`] and [`sgn`] and the [`Pid`] of eq 7.1. Pure functions of their inputs and
-//! state: no IO, no clock.
+//! functions [`sat`] and [`sgn`], the [`Pid`] of eq 7.1, and the [`registry`] that plug-in laws of
+//! either loop are registered in. Pure functions of their inputs and state: no IO, no clock.
 //!
 //! ```
 //! use control_core::{sat, sgn};
@@ -8,6 +8,7 @@
 //! ```
 
 pub mod pid;
+pub mod registry;
 
 pub use pid::Pid;
 

@@ -1,5 +1,5 @@
 //! Position laws from other crates: the stable interface and the registry (the outer-loop twin of
-//! `attitude_ctl::plugin`).
+//! `attitude_ctl::plugin`, on the same [`control_core::registry`]).
 //!
 //! A law flies x, y and altitude at once: from the plant state and the reference sample it returns
 //! the roll and pitch references and the vertical thrust (N, before tilt compensation: the attitude
@@ -14,11 +14,11 @@
 //! # no [position.altitude]: the plugin flies altitude too
 //! ```
 
-use std::collections::BTreeMap;
-use std::sync::RwLock;
-
+use control_core::registry::Registry;
 use rig_contract::msg::{AxisInternals, PlantState};
-use rig_contract::scenario::{NominalParams, PluginLaw, PositionLawConfig, Scenario};
+use rig_contract::scenario::{PositionLawConfig, Scenario};
+
+pub use control_core::registry::LawContext;
 
 use crate::reference::RefSample;
 
@@ -42,63 +42,26 @@ pub trait PositionLaw: Send {
     fn reset(&mut self) {}
 }
 
-/// What a law's constructor is given.
-#[derive(Debug, Clone, Copy)]
-pub struct LawContext<'a> {
-    /// The scenario's `[position.law.plugin]` (its `params` as written).
-    pub law: &'a PluginLaw,
-    pub nominal: &'a NominalParams,
-    /// The position loop's sample time, s.
-    pub period_s: f64,
-}
+/// A law's constructor: checks the parameters, returns the law or what is wrong with them.
+pub type Factory = control_core::registry::Factory<dyn PositionLaw>;
 
-impl LawContext<'_> {
-    /// A required number parameter.
-    pub fn param(&self, name: &str) -> Result<f64, String> {
-        self.law.number(name, None)
-    }
+static REGISTRY: Registry<dyn PositionLaw> = Registry::new("position.law.plugin", "");
 
-    /// A number parameter with a default.
-    pub fn param_or(&self, name: &str, default: Option<f64>) -> Result<f64, String> {
-        self.law.number(name, default)
-    }
-
-    /// Refuses parameters the law does not know.
-    pub fn reject_unknown(&self, known: &[&str]) -> Result<(), String> {
-        self.law.reject_unknown(known)
-    }
-}
-
-pub type Factory = fn(&LawContext) -> Result<Box<dyn PositionLaw>, String>;
-
-static REGISTRY: RwLock<BTreeMap<String, Factory>> = RwLock::new(BTreeMap::new());
-
-/// Makes `factory` available under `name`.
+/// Makes `factory` available under `name` (a later registration under the same name wins).
 pub fn register(name: &str, factory: Factory) {
-    REGISTRY.write().unwrap_or_else(|e| e.into_inner()).insert(name.to_string(), factory);
+    REGISTRY.register(name, factory);
 }
 
+/// Every registered name.
 pub fn registered() -> Vec<String> {
-    REGISTRY.read().unwrap_or_else(|e| e.into_inner()).keys().cloned().collect()
+    REGISTRY.registered()
 }
 
 /// Builds the plugin position law of a scenario (`Ok(None)` when it has none).
 pub fn build(s: &Scenario) -> Result<Option<Box<dyn PositionLaw>>, String> {
     let Some(PositionLawConfig::Plugin(p)) = s.position.as_ref().map(|p| &p.law) else { return Ok(None) };
-    let factory = REGISTRY.read().unwrap_or_else(|e| e.into_inner()).get(&p.name).copied();
-    let Some(factory) = factory else {
-        let known = registered();
-        return Err(format!(
-            "position.law.plugin.name: no law is registered as `{}` in this rig binary ({}); a plugin's \
-             crate registers it and runs the rig through rig_cli::main",
-            p.name,
-            if known.is_empty() { "none are".to_string() } else { format!("registered: {}", known.join(", ")) }
-        ));
-    };
-    let nominal = s.nominal_or_thesis();
     let period_s = s.timing().position_period_ns.unwrap_or(0) as f64 * 1e-9;
-    let ctx = LawContext { law: p, nominal: &nominal, period_s };
-    factory(&ctx).map(Some).map_err(|e| format!("position.law.plugin ({}): {e}", p.name))
+    REGISTRY.build(p, &s.nominal_or_thesis(), period_s).map(Some)
 }
 
 /// Checks that a scenario's plugin position law (if any) is registered and takes its parameters.
