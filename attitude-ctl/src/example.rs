@@ -9,8 +9,10 @@
 
 use control_core::pid::sign;
 use control_core::{Pid, sgn};
-use rig_contract::msg::AxisInternals;
+use rig_contract::msg::{AttitudeSetpoint, AxisInternals, PlantState};
 use rig_contract::scenario::{AttitudeLawConfig, ErrorSign, PidGains};
+
+use crate::plugin::{AttitudeLaw, LawOutput};
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum ExampleLaw {
@@ -43,7 +45,7 @@ impl ExampleLaw {
     }
 
     /// One sample: `u` and the internals (`e = x - x_ref`).
-    pub fn update(&mut self, x: f64, x_ref: f64, dt_s: f64) -> (f64, AxisInternals) {
+    pub fn step(&mut self, x: f64, x_ref: f64, dt_s: f64) -> (f64, AxisInternals) {
         let e = x - x_ref;
         match self {
             Self::Sign { k1, k2, a1 } => {
@@ -59,8 +61,20 @@ impl ExampleLaw {
             }
         }
     }
+}
 
-    pub fn reset(&mut self) {
+/// The plant's one coordinate `x` is the state's `position_m[0]`, its reference the setpoint's
+/// `euler_ref_rad[0]`; `u` and the internals go out in entry 0.
+impl AttitudeLaw for ExampleLaw {
+    fn update(&mut self, state: &PlantState, sp: &AttitudeSetpoint, dt_s: f64) -> LawOutput {
+        let (u, internals) = self.step(state.position_m[0], sp.euler_ref_rad[0], dt_s);
+        let mut out = LawOutput::default();
+        out.torque_nm[0] = u;
+        out.internals[0] = internals;
+        out
+    }
+
+    fn reset(&mut self) {
         if let Self::Pid { pid, .. } = self {
             pid.reset();
         }

@@ -19,20 +19,22 @@ pub mod law;
 pub mod mixer;
 pub mod plugin;
 
-use law::{AxisInput, AxisLaw, AxisModel, AxisPid, Smc};
+use example::ExampleLaw;
+use law::AxisLaws;
 use mixer::Mixer;
+use plugin::AttitudeLaw;
 use rig_contract::msg::{AttitudeSetpoint, AxisInternals, PlantState};
-use rig_contract::scenario::{AttitudeLawConfig, Axis, ErrorRate, PlantConfig, Scenario};
+use rig_contract::scenario::{Axis, PlantConfig, Scenario};
 
-/// What the controller flies.
+/// What the controller flies: where the law's output goes.
 #[derive(Debug, Clone, PartialEq)]
 enum Target {
-    /// All three axes and the mixer.
+    /// All three axes, through the mixer.
     Quadrotor { mixer: Mixer },
     /// One axis of the single-axis model; its `u` goes out directly.
     SingleAxis(Axis),
-    /// The example plant.
-    Example(example::ExampleLaw),
+    /// The example plant: its `u` goes out directly, in entry 0.
+    Example,
 }
 
 /// One sample's result.
@@ -50,22 +52,18 @@ pub struct AttitudeOutput {
     pub thrust_applied_n: f64,
 }
 
-/// The inner loop.
+/// The inner loop: one law (the thesis's per-axis laws, the example plant's or a plug-in's, all
+/// behind [`AttitudeLaw`]) and where its output goes.
 pub struct AttitudeController {
-    laws: [Option<AxisLaw>; 3],
-    /// A law from another crate (`[attitude.law.plugin]`), for all three axes at once.
-    plugin: Option<Box<dyn plugin::AttitudeLaw>>,
-    error_rate: ErrorRate,
+    law: Box<dyn AttitudeLaw>,
+    /// `attitude.law`'s name, for `Debug` (a law need not implement it).
+    law_name: &'static str,
     target: Target,
 }
 
 impl std::fmt::Debug for AttitudeController {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("AttitudeController")
-            .field("laws", &self.laws)
-            .field("plugin", &self.plugin.is_some())
-            .field("target", &self.target)
-            .finish()
+        f.debug_struct("AttitudeController").field("law", &self.law_name).field("target", &self.target).finish()
     }
 }
 
@@ -82,26 +80,6 @@ impl AttitudeController {
     pub fn try_new(s: &Scenario) -> Result<Self, String> {
         let plugin = plugin::build(s)?;
         let nominal = s.nominal_or_thesis();
-        let model = |axis: Axis| AxisModel {
-            inertia_kg_m2: nominal.inertia_kg_m2[axis.index()],
-            arm_m: if axis == Axis::Yaw { 1.0 } else { nominal.arm_m },
-        };
-        let build = |axis: Axis| -> Option<AxisLaw> {
-            let m = model(axis);
-            Some(match &s.attitude.law {
-                AttitudeLawConfig::Pid(g) => AxisLaw::Pid(AxisPid::new(g.get(axis)?)),
-                AttitudeLawConfig::SignExact(g) => AxisLaw::Smc(Smc::sign_exact(g.get(axis)?, m)),
-                AttitudeLawConfig::SignRobust(g) => AxisLaw::Smc(Smc::sign_robust(g.get(axis)?)),
-                AttitudeLawConfig::Sat(g) => AxisLaw::Smc(Smc::sat(g.get(axis)?, m)),
-                AttitudeLawConfig::SatRobust(g) => AxisLaw::Smc(Smc::sat_robust(g.get(axis)?)),
-                AttitudeLawConfig::Approx(g) => AxisLaw::Smc(Smc::approx(g.get(axis)?)),
-                AttitudeLawConfig::Mixed(g) => AxisLaw::Smc(Smc::mixed(g.get(axis)?)),
-                AttitudeLawConfig::Ch7(g) => AxisLaw::Smc(Smc::ch7(g.get(axis)?)),
-                AttitudeLawConfig::ExampleSign(_) | AttitudeLawConfig::ExamplePid(_) | AttitudeLawConfig::Plugin(_) => {
-                    return None;
-                }
-            })
-        };
         let target = match &s.plant {
             PlantConfig::Quadrotor(_) => Target::Quadrotor {
                 mixer: Mixer {
@@ -111,14 +89,15 @@ impl AttitudeController {
                 },
             },
             PlantConfig::SingleAxis(p) => Target::SingleAxis(p.axis),
-            PlantConfig::Example(_) => Target::Example(example::ExampleLaw::new(&s.attitude.law)),
+            PlantConfig::Example(_) => Target::Example,
         };
-        let laws = match &target {
-            Target::Quadrotor { .. } => [build(Axis::Roll), build(Axis::Pitch), build(Axis::Yaw)],
-            Target::SingleAxis(axis) => std::array::from_fn(|i| (i == axis.index()).then(|| build(*axis)).flatten()),
-            Target::Example(_) => [None, None, None],
+        let law: Box<dyn AttitudeLaw> = match (&target, plugin) {
+            (Target::Example, _) => Box::new(ExampleLaw::new(&s.attitude.law)),
+            (_, Some(plugin)) => plugin,
+            (Target::Quadrotor { .. }, None) => Box::new(AxisLaws::new(s, &[Axis::Roll, Axis::Pitch, Axis::Yaw])),
+            (Target::SingleAxis(axis), None) => Box::new(AxisLaws::new(s, &[*axis])),
         };
-        Ok(Self { laws, plugin, error_rate: s.attitude.error_rate, target })
+        Ok(Self { law, law_name: s.attitude.law.name(), target })
     }
 
     /// One sample: the state it flies with, the setpoint in effect, the sample time in seconds.
@@ -126,35 +105,9 @@ impl AttitudeController {
     /// For the reduced plants the setpoint's `euler_ref_rad` carries the reference of the
     /// modelled coordinate (the example plant's scalar reference in entry 0).
     pub fn update(&mut self, state: &PlantState, sp: &AttitudeSetpoint, dt_s: f64) -> AttitudeOutput {
-        let mut out = AttitudeOutput::default();
-        if let Target::Example(law) = &mut self.target {
-            let (u, internals) = law.update(state.position_m[0], sp.euler_ref_rad[0], dt_s);
-            out.wrench_demand[0] = u;
-            out.internals[0] = internals;
-            return out;
-        }
-        let mut u = [0.0; 3];
-        if let Some(p) = &mut self.plugin {
-            let o = p.update(state, sp, dt_s);
-            u = o.torque_nm;
-            out.internals = o.internals;
-        }
-        for (i, law) in self.laws.iter_mut().enumerate() {
-            let Some(law) = law else { continue };
-            let x = AxisInput {
-                angle_rad: state.euler_rad[i],
-                rate_rad_s: state.body_rate_rad_s[i],
-                angle_ref_rad: sp.euler_ref_rad[i],
-                rate_ref_rad_s: sp.euler_rate_ref_rad_s[i],
-            };
-            let e_dot = match self.error_rate {
-                ErrorRate::BodyRate => x.rate_rad_s,
-                ErrorRate::RateError => x.rate_rad_s - x.rate_ref_rad_s,
-            };
-            let step = law.update(&x, e_dot, dt_s);
-            u[i] = step.u;
-            out.internals[i] = AxisInternals { e: step.e, e_dot: step.e_dot, s: step.s, u: step.u, u_applied: step.u };
-        }
+        let law = self.law.update(state, sp, dt_s);
+        let u = law.torque_nm;
+        let mut out = AttitudeOutput { internals: law.internals, ..Default::default() };
         match &self.target {
             Target::Quadrotor { mixer } => {
                 // Collective: the vertical demand over the tilt, recomputed at this loop's rate.
@@ -172,16 +125,11 @@ impl AttitudeController {
                     let applied = m.wrench_applied[i + 1];
                     out.internals[i].u_applied = applied;
                     dirs[i] = if m.saturated_mask == 0 { 0 } else { (u[i] - applied).signum() as i8 };
-                    if let Some(law) = &mut self.laws[i] {
-                        law.set_saturation(dirs[i]);
-                    }
                 }
-                if let Some(p) = &mut self.plugin {
-                    p.saturation(dirs);
-                }
+                self.law.saturation(dirs);
             }
             Target::SingleAxis(axis) => out.wrench_demand[axis.index() + 1] = u[axis.index()],
-            Target::Example(_) => unreachable!("handled above"),
+            Target::Example => out.wrench_demand[0] = u[0],
         }
         out
     }
@@ -203,14 +151,6 @@ impl AttitudeController {
 
     /// Clears every law's state (integrals).
     pub fn reset(&mut self) {
-        for law in self.laws.iter_mut().flatten() {
-            law.reset();
-        }
-        if let Target::Example(l) = &mut self.target {
-            l.reset();
-        }
-        if let Some(p) = &mut self.plugin {
-            p.reset();
-        }
+        self.law.reset();
     }
 }

@@ -5,8 +5,9 @@
 //! thesis's `u`) and the internals of each axis (error, error rate, sliding surface or whatever the
 //! law calls its switching variable, and `u`). The rig does the rest: the collective thrust (tilt
 //! compensated), the mixer, rotor saturation, which it reports back through
-//! [`AttitudeLaw::saturation`] for anti-windup. The registry is [`control_core::registry`]'s, the
-//! one the position loop's plug-ins use too.
+//! [`AttitudeLaw::saturation`] for anti-windup. The rig's own laws fly through the same interface
+//! ([`crate::law::AxisLaws`], [`crate::example::ExampleLaw`]); the registry is
+//! [`control_core::registry`]'s, the one the position loop's plug-ins use too.
 //!
 //! A crate registers its law under a name before the rig starts, and a scenario chooses it:
 //!
