@@ -1,9 +1,11 @@
 //! The summary as people read it in a terminal.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-use crate::Summary;
-use crate::timing::Percentiles;
+use crate::baseline::BaselineComparison;
+use crate::timing::{Percentiles, ProcessTiming, TimingSummary};
+use crate::{AxisMetrics, FailsafeSummary, Summary};
 
 fn opt(v: Option<f64>, unit: &str) -> String {
     v.map_or_else(|| "-".into(), |v| format!("{v:.3}{unit}"))
@@ -20,9 +22,27 @@ fn pct(p: &Percentiles) -> String {
     s
 }
 
-/// The summary as text.
+/// The summary as text: what ran, the flight's figures, the rig's timing and how the run ended.
 pub fn render(s: &Summary) -> String {
     let mut o = String::new();
+    title(&mut o, s);
+    axes(&mut o, &s.axes);
+    actuators(&mut o, s);
+    if let Some(f) = &s.failsafe {
+        failsafe(&mut o, f);
+    }
+    if let Some(t) = &s.timing {
+        timing(&mut o, t);
+    }
+    if let Some(b) = &s.baseline {
+        baseline(&mut o, b);
+    }
+    ending(&mut o, s);
+    o
+}
+
+/// What ran: scenario, plant, laws, duration and mode.
+fn title(o: &mut String, s: &Summary) {
     let _ = writeln!(
         o,
         "{}: {} plant, attitude {}{}, {:.2} s {}",
@@ -36,12 +56,16 @@ pub fn render(s: &Summary) -> String {
         s.duration_s,
         if s.mode == "sim" { "simulated".to_string() } else { format!("flown ({})", s.mode) }
     );
+}
+
+/// The step-response table, one row per axis.
+fn axes(o: &mut String, axes: &BTreeMap<String, AxisMetrics>) {
     let _ = writeln!(
         o,
         "{:<6} {:>10} {:>10} {:>10} {:>12} {:>12}",
         "axis", "rise", "settle", "overshoot", "ss error", "rms error"
     );
-    for (name, a) in &s.axes {
+    for (name, a) in axes {
         let _ = writeln!(
             o,
             "{:<6} {:>10} {:>10} {:>10} {:>12.6} {:>12.6}",
@@ -53,6 +77,10 @@ pub fn render(s: &Summary) -> String {
             a.rms_error
         );
     }
+}
+
+/// Rotor saturation, chattering and the commands the plant refused.
+fn actuators(o: &mut String, s: &Summary) {
     let sat = &s.saturation;
     let _ = writeln!(
         o,
@@ -72,109 +100,123 @@ pub fn render(s: &Summary) -> String {
     if s.rejected_commands > 0 {
         let _ = writeln!(o, "rejected non-finite commands: {}", s.rejected_commands);
     }
-    if let Some(f) = &s.failsafe {
-        let engaged = if f.engaged {
-            format!("ENGAGED {} time(s), {:.3} s in all, longest {:.3} s", f.engagements, f.total_s, f.longest_s)
-        } else {
-            "never engaged".into()
-        };
+}
+
+/// The watchdog's longest command gap and whether the failsafe flew.
+fn failsafe(o: &mut String, f: &FailsafeSummary) {
+    let engaged = if f.engaged {
+        format!("ENGAGED {} time(s), {:.3} s in all, longest {:.3} s", f.engagements, f.total_s, f.longest_s)
+    } else {
+        "never engaged".into()
+    };
+    let _ = writeln!(
+        o,
+        "longest command gap {:.1} ms; watchdog {} ms, failsafe `{}` {engaged}",
+        f.longest_command_gap_s * 1e3,
+        f.watchdog_ms,
+        f.mode
+    );
+}
+
+/// Each process's cycles and latencies, then the rig-wide figures of a rig run.
+fn timing(o: &mut String, t: &TimingSummary) {
+    for (name, p) in &t.processes {
+        if p.cycles > 0 {
+            process_timing(o, name, p);
+        }
+    }
+    let _ = writeln!(o, "sensor-to-actuator latency {}", pct(&t.sensor_to_actuator));
+    let _ = writeln!(o, "messages lost: {}", t.messages_lost_total);
+    for (topic, n) in &t.messages_rejected {
+        let _ = writeln!(o, "non-finite messages rejected on {topic}: {n}");
+    }
+    if let Some(l) = &t.live {
         let _ = writeln!(
             o,
-            "longest command gap {:.1} ms; watchdog {} ms, failsafe `{}` {engaged}",
-            f.longest_command_gap_s * 1e3,
-            f.watchdog_ms,
-            f.mode
+            "live view ws://{}: {} client(s) seen; of {} messages offered, {} sent, {} dropped (queue of {} full), {} unwatched (no client subscribed); {}",
+            l.address, l.clients_seen, l.offered, l.sent, l.dropped, l.queue_capacity, l.unwatched, l.threads
         );
     }
-    if let Some(t) = &s.timing {
-        for (name, p) in &t.processes {
-            if p.cycles == 0 {
-                continue;
-            }
-            let _ = writeln!(
-                o,
-                "{name}: {} cycles, {} deadline misses, {} skipped, {} cycles over 1 ms late in {} stalls ({} catch-up cycles)",
-                p.cycles, p.deadline_misses, p.skipped, p.wakes_over_1ms, p.stalls_over_1ms, p.catch_up_cycles
-            );
-            let _ = writeln!(o, "  wake latency   {}", pct(&p.wake_latency));
-            let _ = writeln!(o, "  period jitter  {}", pct(&p.period_jitter));
-            let _ = writeln!(o, "  compute        {}", pct(&p.compute));
-            let _ = writeln!(o, "  input age      {}", pct(&p.input_age));
-            let _ = writeln!(
-                o,
-                "  inputs missed {}, repeated {}; involuntary switches {}; host steal up to {:.1} %, machine busy up to {:.0} %",
-                p.inputs_missed,
-                p.inputs_repeated,
-                p.involuntary_switches,
-                100.0 * p.max_steal_share,
-                100.0 * p.max_busy_share
-            );
-            if p.injected.any() {
-                let _ = writeln!(
-                    o,
-                    "  injected: {} dropped, {} stale, {} delayed cycles; delay {}",
-                    p.injected.dropped_cycles,
-                    p.injected.stale_cycles,
-                    p.injected.delayed_cycles,
-                    pct(&p.injected.delay)
-                );
-            }
-            if p.spin_overruns > 0 {
-                let _ = writeln!(
-                    o,
-                    "  hybrid wake overruns {} ({:.2} % of cycles)",
-                    p.spin_overruns,
-                    100.0 * p.spin_overruns as f64 / p.cycles as f64
-                );
-            }
-        }
-        let _ = writeln!(o, "sensor-to-actuator latency {}", pct(&t.sensor_to_actuator));
-        let _ = writeln!(o, "messages lost: {}", t.messages_lost_total);
-        for (topic, n) in &t.messages_rejected {
-            let _ = writeln!(o, "non-finite messages rejected on {topic}: {n}");
-        }
-        if let Some(l) = &t.live {
-            let _ = writeln!(
-                o,
-                "live view ws://{}: {} client(s) seen; of {} messages offered, {} sent, {} dropped (queue of {} full), {} unwatched (no client subscribed); {}",
-                l.address, l.clients_seen, l.offered, l.sent, l.dropped, l.queue_capacity, l.unwatched, l.threads
-            );
-        }
-        for (role, setting) in &t.realtime_settings {
-            let _ = writeln!(o, "in effect, {role}: {setting}");
-        }
-        for w in &t.warnings {
-            let _ = writeln!(o, "warning: {w}");
-        }
+    for (role, setting) in &t.realtime_settings {
+        let _ = writeln!(o, "in effect, {role}: {setting}");
     }
-    if let Some(b) = &s.baseline {
+    for w in &t.warnings {
+        let _ = writeln!(o, "warning: {w}");
+    }
+}
+
+/// One process's cycles, latencies, missed inputs and injected faults.
+fn process_timing(o: &mut String, name: &str, p: &ProcessTiming) {
+    let _ = writeln!(
+        o,
+        "{name}: {} cycles, {} deadline misses, {} skipped, {} cycles over 1 ms late in {} stalls ({} catch-up cycles)",
+        p.cycles, p.deadline_misses, p.skipped, p.wakes_over_1ms, p.stalls_over_1ms, p.catch_up_cycles
+    );
+    let _ = writeln!(o, "  wake latency   {}", pct(&p.wake_latency));
+    let _ = writeln!(o, "  period jitter  {}", pct(&p.period_jitter));
+    let _ = writeln!(o, "  compute        {}", pct(&p.compute));
+    let _ = writeln!(o, "  input age      {}", pct(&p.input_age));
+    let _ = writeln!(
+        o,
+        "  inputs missed {}, repeated {}; involuntary switches {}; host steal up to {:.1} %, machine busy up to {:.0} %",
+        p.inputs_missed,
+        p.inputs_repeated,
+        p.involuntary_switches,
+        100.0 * p.max_steal_share,
+        100.0 * p.max_busy_share
+    );
+    if p.injected.any() {
         let _ = writeln!(
             o,
-            "wake latency against the machine's floor ({} blocks of {} s per part, before and after the flight):",
-            b.blocks, b.seconds_per_part
+            "  injected: {} dropped, {} stale, {} delayed cycles; delay {}",
+            p.injected.dropped_cycles,
+            p.injected.stale_cycles,
+            p.injected.delayed_cycles,
+            pct(&p.injected.delay)
         );
-        if b.loops.is_empty() {
-            let _ = writeln!(o, "  no loop of this run recorded wake latencies to compare");
-        }
-        for (name, l) in &b.loops {
-            let x = |r: Option<f64>| r.map_or_else(|| "-".into(), |r| format!("{r:.2}x"));
-            let prio = l.floor.priority.map_or_else(|| "SCHED_OTHER".into(), |p| format!("FIFO {p}"));
-            let _ = writeln!(
-                o,
-                "  {name:<13} p50 {:.1} us = {} floor {:.1}; p99 {:.1} us = {} floor {:.1}  ({}, core {}, {prio}, n={}, {} stalls > 1 ms)",
-                l.loop_p50_us,
-                x(l.p50_ratio),
-                l.floor.latency.p50_us,
-                l.loop_p99_us,
-                x(l.p99_ratio),
-                l.floor.latency.p99_us,
-                l.floor.source,
-                l.floor.core,
-                l.floor.latency.count,
-                l.floor.stalls_over_1ms
-            );
-        }
     }
+    if p.spin_overruns > 0 {
+        let _ = writeln!(
+            o,
+            "  hybrid wake overruns {} ({:.2} % of cycles)",
+            p.spin_overruns,
+            100.0 * p.spin_overruns as f64 / p.cycles as f64
+        );
+    }
+}
+
+/// Each loop's wake latency against the machine's floor (`rig run --baseline`).
+fn baseline(o: &mut String, b: &BaselineComparison) {
+    let _ = writeln!(
+        o,
+        "wake latency against the machine's floor ({} blocks of {} s per part, before and after the flight):",
+        b.blocks, b.seconds_per_part
+    );
+    if b.loops.is_empty() {
+        let _ = writeln!(o, "  no loop of this run recorded wake latencies to compare");
+    }
+    for (name, l) in &b.loops {
+        let x = |r: Option<f64>| r.map_or_else(|| "-".into(), |r| format!("{r:.2}x"));
+        let prio = l.floor.priority.map_or_else(|| "SCHED_OTHER".into(), |p| format!("FIFO {p}"));
+        let _ = writeln!(
+            o,
+            "  {name:<13} p50 {:.1} us = {} floor {:.1}; p99 {:.1} us = {} floor {:.1}  ({}, core {}, {prio}, n={}, {} stalls > 1 ms)",
+            l.loop_p50_us,
+            x(l.p50_ratio),
+            l.floor.latency.p50_us,
+            l.loop_p99_us,
+            x(l.p99_ratio),
+            l.floor.latency.p99_us,
+            l.floor.source,
+            l.floor.core,
+            l.floor.latency.count,
+            l.floor.stalls_over_1ms
+        );
+    }
+}
+
+/// Whether the run diverged, and its wall time.
+fn ending(o: &mut String, s: &Summary) {
     match &s.divergence {
         Some(d) => {
             let _ = writeln!(o, "DIVERGED at {:.3} s: {}", d.at_s, d.reason);
@@ -186,5 +228,4 @@ pub fn render(s: &Summary) -> String {
     if let Some(w) = &s.wall {
         let _ = writeln!(o, "wall time {:.3} s, {:.0}x real time", w.elapsed_s, w.real_time_factor);
     }
-    o
 }
