@@ -16,12 +16,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use rig_bridge::wire;
-use rig_bridge::{Auth, Direction, Hello, LinkReport, Ping};
+use rig_bridge::{Auth, Direction, Hello, Ping};
 use rig_contract::catalogue::{Message, Topic, TopicVisitor};
 use rig_contract::endpoint::{self, Scope};
 use rig_contract::msg::*;
 use rig_contract::scenario::{LinkLoss, RemoteConfig, Scenario, Trigger};
 use rig_contract::topic;
+use rig_metrics::link::LinkReport;
 use rig_runtime::bus::{Bus, MAX_BUFFER, Pub, SharedPub};
 use rig_runtime::clock::monotonic_ns;
 use zenoh::Wait;
@@ -703,6 +704,48 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
     pin(Some(0));
     // Nothing listens on this host: it only connects.
     let session = open_session(&[], std::slice::from_ref(&args.connect), &auth)?;
+    let hello = ask_for_run(&session, &args)?;
+    let role = role_of(&hello.role)?;
+    let (scenario, scenario_path) = write_scenario(&hello, &args)?;
+    // This host's services carry their own run id: another run on this machine never mixes in.
+    let local_run = format!("{}-{}", hello.run_id, role.name());
+    let shared = Arc::new(Shared::default());
+    let topics =
+        rig_bridge::topics_for(role, topic::loop_state(&scenario)).ok_or_else(|| anyhow!("no topics for {role:?}"))?;
+    // The control channel first (this bridge owns it here), then everything else.
+    let mut threads = vec![];
+    for (t, dir) in topics
+        .iter()
+        .filter(|(t, _)| *t == topic::CONTROL.name())
+        .chain(topics.iter().filter(|(t, _)| *t != topic::CONTROL.name()))
+    {
+        threads.push(forward(t, *dir, Side::Remote, &local_run, &hello.run_id, &session, &shared)?);
+    }
+    let _pings = echo_heartbeat(&session, &hello.run_id, &local_run, &shared)?;
+    std::thread::sleep(Duration::from_millis(200));
+    eprintln!("rig join: joined run {} at {}; starting the {} here", hello.run_id, args.connect, role.name());
+    let child = start_role(role, &local_run, &scenario_path, process_bin.as_deref())?;
+    // The simulator host is gone when its heartbeat has been silent this long: stop the role.
+    let gone_ns = scenario.remote.as_ref().map_or(200, |r| r.link_timeout_ms).max(500) * 10 * 1_000_000;
+    let status = supervise_role(child, role, &hello.run_id, gone_ns, &shared)?;
+    // Let the last messages cross, then stop.
+    std::thread::sleep(Duration::from_millis(200));
+    shared.stop.store(true, Ordering::SeqCst);
+    for t in threads {
+        let _ = t.join();
+    }
+    let _ = session.close().wait();
+    if let Some(e) = shared.error.lock().expect("not poisoned").take() {
+        bail!("{e}");
+    }
+    let code = status.and_then(|s| s.code()).unwrap_or(1);
+    eprintln!("rig join: the {} exited with {code}", role.name());
+    Ok(code as u8)
+}
+
+/// Asks the simulator host for the run until it answers or `--timeout-s` passes; checks that both
+/// hosts speak the same message layouts.
+fn ask_for_run(session: &zenoh::Session, args: &JoinArgs) -> Result<Hello> {
     let until = Instant::now() + Duration::from_secs(args.timeout_s);
     let hello: Hello = loop {
         let replies = session
@@ -739,7 +782,11 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
             wire::layouts()
         );
     }
-    let role = role_of(&hello.role)?;
+    Ok(hello)
+}
+
+/// The run's scenario as this host flies it, written where the role reads it.
+fn write_scenario(hello: &Hello, args: &JoinArgs) -> Result<(Scenario, PathBuf)> {
     let mut scenario = Scenario::from_toml(&hello.scenario, &format!("run {}'s scenario", hello.run_id))?;
     // The remote loop runs on each state that arrives: its releases follow the plant's clock,
     // whatever this host's clock says.
@@ -749,62 +796,62 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
     let scenario_path = dir.join("scenario.toml");
     std::fs::write(&scenario_path, scenario.to_toml())
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;
-    // This host's services carry their own run id: another run on this machine never mixes in.
-    let local_run = format!("{}-{}", hello.run_id, role.name());
-    let shared = Arc::new(Shared::default());
-    let topics =
-        rig_bridge::topics_for(role, topic::loop_state(&scenario)).ok_or_else(|| anyhow!("no topics for {role:?}"))?;
-    // The control channel first (this bridge owns it here), then everything else.
-    let mut threads = vec![];
-    for (t, dir) in topics
-        .iter()
-        .filter(|(t, _)| *t == topic::CONTROL.name())
-        .chain(topics.iter().filter(|(t, _)| *t != topic::CONTROL.name()))
-    {
-        threads.push(forward(t, *dir, Side::Remote, &local_run, &hello.run_id, &session, &shared)?);
-    }
-    // Echo the heartbeat; estimate this clock's offset from the simulator host's.
+    Ok((scenario, scenario_path))
+}
+
+/// Echoes the simulator host's heartbeat and estimates this clock's offset from it; each estimate
+/// goes to the simulator host's log (`bridge/clock`) with the role's own topics.
+fn echo_heartbeat(
+    session: &zenoh::Session,
+    run_id: &str,
+    local_run: &str,
+    shared: &Arc<Shared>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
     let ponger = session
-        .declare_publisher(rig_bridge::key(&hello.run_id, "bridge/pong"))
+        .declare_publisher(rig_bridge::key(run_id, "bridge/pong"))
         .congestion_control(CongestionControl::Drop)
         .priority(Priority::RealTime)
         .express(true)
         .wait()
         .map_err(|e| anyhow!("cannot declare the heartbeat echo: {e}"))?;
-    // The estimate goes to the simulator host's log with the role's own topics.
-    let clock: SharedPub<ClockOffset> = SharedPub::open(&local_run, Role::Bridge, &topic::CLOCK_OFFSET)?;
-    let _pings = {
-        let shared = shared.clone();
-        let seq = AtomicU64::new(0);
-        session
-            .declare_subscriber(rig_bridge::key(&hello.run_id, "bridge/ping"))
-            .callback(move |sample| {
-                let bytes = sample.payload().to_bytes();
-                let _ = ponger.put(bytes.to_vec()).wait();
-                shared.last_ping_ns.store(monotonic_ns(), Ordering::Relaxed);
-                if let Some(p) = wire::from_bytes::<Ping>(&bytes)
-                    && p.last_rtt_ns > 0
-                {
-                    let offset = monotonic_ns() as i64 - p.sent_ns as i64 - (p.last_rtt_ns / 2) as i64;
-                    let mut v = shared.clock_offset_ns.lock().expect("not poisoned");
-                    if v.len() == 64 {
-                        v.remove(0);
-                    }
-                    v.push(offset);
-                    let samples = v.len() as u64;
-                    drop(v);
-                    let offset_ns = shared.offset_ns();
-                    let mono_time_ns = (monotonic_ns() as i64 - offset_ns).max(0) as u64;
-                    let header = Header { seq: seq.fetch_add(1, Ordering::Relaxed), sim_time_ns: 0, mono_time_ns };
-                    let _ = clock.publish(&ClockOffset { header, offset_ns, rtt_ns: p.last_rtt_ns, samples });
+    let clock: SharedPub<ClockOffset> = SharedPub::open(local_run, Role::Bridge, &topic::CLOCK_OFFSET)?;
+    let shared = shared.clone();
+    let seq = AtomicU64::new(0);
+    session
+        .declare_subscriber(rig_bridge::key(run_id, "bridge/ping"))
+        .callback(move |sample| {
+            let bytes = sample.payload().to_bytes();
+            let _ = ponger.put(bytes.to_vec()).wait();
+            shared.last_ping_ns.store(monotonic_ns(), Ordering::Relaxed);
+            if let Some(p) = wire::from_bytes::<Ping>(&bytes)
+                && p.last_rtt_ns > 0
+            {
+                let offset = monotonic_ns() as i64 - p.sent_ns as i64 - (p.last_rtt_ns / 2) as i64;
+                let mut v = shared.clock_offset_ns.lock().expect("not poisoned");
+                if v.len() == 64 {
+                    v.remove(0);
                 }
-            })
-            .wait()
-            .map_err(|e| anyhow!("cannot declare the heartbeat subscriber: {e}"))?
-    };
-    std::thread::sleep(Duration::from_millis(200));
-    eprintln!("rig join: joined run {} at {}; starting the {} here", hello.run_id, args.connect, role.name());
-    let mut cmd = match &process_bin {
+                v.push(offset);
+                let samples = v.len() as u64;
+                drop(v);
+                let offset_ns = shared.offset_ns();
+                let mono_time_ns = (monotonic_ns() as i64 - offset_ns).max(0) as u64;
+                let header = Header { seq: seq.fetch_add(1, Ordering::Relaxed), sim_time_ns: 0, mono_time_ns };
+                let _ = clock.publish(&ClockOffset { header, offset_ns, rtt_ns: p.last_rtt_ns, samples });
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("cannot declare the heartbeat subscriber: {e}"))
+}
+
+/// Starts the role on this host; it dies with this process (a killed `rig join` leaves nothing).
+fn start_role(
+    role: Role,
+    local_run: &str,
+    scenario_path: &std::path::Path,
+    process_bin: Option<&std::path::Path>,
+) -> Result<std::process::Child> {
+    let mut cmd = match process_bin {
         Some(d) => std::process::Command::new(d.join(format!("rig-{}", role.name()))),
         None => {
             let mut c = std::process::Command::new(std::env::current_exe().context("cannot find the rig executable")?);
@@ -812,8 +859,7 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
             c
         }
     };
-    cmd.args(["--run-id", &local_run, "--scenario"]).arg(&scenario_path);
-    // The role dies with this process: a killed `rig join` leaves nothing behind.
+    cmd.args(["--run-id", local_run, "--scenario"]).arg(scenario_path);
     unsafe {
         use std::os::unix::process::CommandExt;
         cmd.pre_exec(|| {
@@ -821,42 +867,37 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
             Ok(())
         });
     }
-    let mut child = cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))?;
-    // The simulator host is gone when its heartbeat has been silent this long: stop the role.
-    let gone_ns = scenario.remote.as_ref().map_or(200, |r| r.link_timeout_ms).max(500) * 10 * 1_000_000;
-    let status = loop {
+    cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))
+}
+
+/// Waits for the role to exit; stops it on a signal, a failed forwarder, or when the simulator
+/// host's heartbeat has been silent for `gone_ns`.
+fn supervise_role(
+    mut child: std::process::Child,
+    role: Role,
+    run_id: &str,
+    gone_ns: u64,
+    shared: &Shared,
+) -> Result<Option<std::process::ExitStatus>> {
+    loop {
         if let Some(st) = child.try_wait()? {
-            break Some(st);
+            return Ok(Some(st));
         }
         let silent = monotonic_ns().saturating_sub(shared.last_ping_ns.load(Ordering::Relaxed));
         let gone = shared.last_ping_ns.load(Ordering::Relaxed) > 0 && silent > gone_ns;
         if gone {
             eprintln!(
-                "rig join: no heartbeat from run {} for {} s: stopping the {}",
-                hello.run_id,
+                "rig join: no heartbeat from run {run_id} for {} s: stopping the {}",
                 silent / 1_000_000_000,
                 role.name()
             );
         }
         if rig_runtime::signal::stop_requested() || shared.stopping() || gone {
             let _ = child.kill();
-            break child.wait().ok();
+            return Ok(child.wait().ok());
         }
         std::thread::sleep(Duration::from_millis(20));
-    };
-    // Let the last messages cross, then stop.
-    std::thread::sleep(Duration::from_millis(200));
-    shared.stop.store(true, Ordering::SeqCst);
-    for t in threads {
-        let _ = t.join();
     }
-    let _ = session.close().wait();
-    if let Some(e) = shared.error.lock().expect("not poisoned").take() {
-        bail!("{e}");
-    }
-    let code = status.and_then(|s| s.code()).unwrap_or(1);
-    eprintln!("rig join: the {} exited with {code}", role.name());
-    Ok(code as u8)
 }
 
 #[cfg(test)]
