@@ -18,17 +18,13 @@
 pub mod angle;
 pub mod edit;
 pub mod endpoint;
-pub mod events;
 pub mod files;
 pub mod msg;
-pub mod noise;
 pub mod rng;
 pub mod scenario;
-pub mod sensors;
 pub mod sink;
 pub mod time;
 pub mod topic;
-pub mod verdict;
 
 pub use msg::*;
 pub use sink::MessageSink;

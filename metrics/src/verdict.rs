@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-use rig_contract::verdict::{GoldenConfig, Verdict};
+use rig_contract::scenario::verdict::{GoldenConfig, Verdict};
 use serde::{Deserialize, Serialize};
 
 use crate::Summary;

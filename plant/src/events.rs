@@ -2,8 +2,8 @@
 //! Dryden-type turbulence, evaluated at the start of each plant step (like the disturbances), so a
 //! run's events fall on the same steps in every mode.
 
-use rig_contract::events::Event;
 use rig_contract::rng;
+use rig_contract::scenario::events::Event;
 
 /// The timeline of a run.
 #[derive(Debug, Clone, Default)]
@@ -80,7 +80,7 @@ impl Timeline {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rig_contract::events::{GustEvent, RotorEvent, TurbulenceEvent};
+    use rig_contract::scenario::events::{GustEvent, RotorEvent, TurbulenceEvent};
 
     fn ev(at_s: f64) -> Event {
         Event { at_s, rotor: None, gust: None, turbulence: None, sensor: None, controller: None }

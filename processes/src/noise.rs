@@ -26,8 +26,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use rig_contract::msg::Role;
-use rig_contract::noise::{BurstTiming, CpuNoise, NoisePolicy};
 use rig_contract::rng;
+use rig_contract::scenario::noise::{BurstTiming, CpuNoise, NoisePolicy};
 use rig_contract::scenario::{RunMode, Scenario};
 use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
 use rig_runtime::placement;

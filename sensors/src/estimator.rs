@@ -27,7 +27,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use rig_contract::msg::{ImuSample, PositionFix, sensor_flags};
-use rig_contract::sensors::EstimatorConfig;
+use rig_contract::scenario::sensors::EstimatorConfig;
 
 use rig_contract::angle::wrap;
 

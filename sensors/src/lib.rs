@@ -1,5 +1,5 @@
 //! What the loops measure: sensor models and the estimator that turns their samples into the
-//! state the loops fly on (`[sensors]`, see `rig_contract::sensors`).
+//! state the loops fly on (`[sensors]`, see `rig_contract::scenario::sensors`).
 //!
 //! [`SensorSuite`] is pure logic, stepped by the plant node on plant steps in every mode: at step
 //! `k` it samples the true state for each sensor whose clock ticks, queues the sample until
@@ -21,8 +21,8 @@ pub mod models;
 
 use std::collections::VecDeque;
 
-use rig_contract::events::{SensorFault, SensorName};
 use rig_contract::msg::{Header, ImuSample, PlantState, PositionFix, state_flags};
+use rig_contract::scenario::events::{SensorFault, SensorName};
 use rig_contract::scenario::{PlantConfig, Scenario};
 use rig_contract::time::ns_to_s;
 

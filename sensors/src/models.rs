@@ -3,7 +3,7 @@
 use rig_contract::angle::wrap;
 use rig_contract::msg::{ImuSample, PositionFix, sensor_flags};
 use rig_contract::rng;
-use rig_contract::sensors::{ImuConfig, PositionSensor};
+use rig_contract::scenario::sensors::{ImuConfig, PositionSensor};
 
 use crate::ActiveFaults;
 
@@ -236,7 +236,10 @@ mod tests {
         let c = ImuConfig {
             rate_hz: 1000,
             latency_s: 0.0,
-            gyro: rig_contract::sensors::GyroConfig { bias_walk_rad_s_per_sqrt_s: 0.01, ..Default::default() },
+            gyro: rig_contract::scenario::sensors::GyroConfig {
+                bias_walk_rad_s_per_sqrt_s: 0.01,
+                ..Default::default()
+            },
             accel: Default::default(),
         };
         let mut finals = vec![];

@@ -10,8 +10,8 @@
 //! non-decreasing cycle indices (skipped indices are advanced through, so a cycle the runtime
 //! never ran does not shift later draws).
 
-use rig_contract::noise::{DelayFault, Distribution, LoopFaults, Pattern};
 use rig_contract::rng::{self, stream};
+use rig_contract::scenario::noise::{DelayFault, Distribution, LoopFaults, Pattern};
 
 use crate::schedule::LoopId;
 
@@ -194,7 +194,7 @@ impl FaultPlan {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rig_contract::noise::{DropFault, StaleFault};
+    use rig_contract::scenario::noise::{DropFault, StaleFault};
 
     fn delay(d: Distribution, pattern: Pattern) -> Option<DelayFault> {
         Some(DelayFault { delay: d, max_us: 1e6, pattern, from_s: 0.0, until_s: None })

@@ -9,8 +9,8 @@ use std::collections::VecDeque;
 
 use attitude_ctl::AttitudeController;
 use position_ctl::{PositionController, reference::Trajectory};
-use rig_contract::events::outgoing_weight;
 use rig_contract::msg::*;
+use rig_contract::scenario::events::outgoing_weight;
 use rig_contract::scenario::{ControllerStage, PlantConfig, Scenario};
 use rig_contract::time::ns_to_s;
 use rig_plant::Plant;
@@ -191,7 +191,7 @@ impl PlantNode {
 
 /// A loop's controller changes on the timeline (`controller` events): the incoming controller
 /// runs in shadow from its warm-up on, takes over at the switch, and the outgoing one keeps running
-/// while the output crossfades (see `rig_contract::events`).
+/// while the output crossfades (see `rig_contract::scenario::events`).
 struct Stages<C> {
     /// Each coming controller, built when the loop is (never inside the loop), with its times.
     upcoming: VecDeque<(ControllerStage, C)>,

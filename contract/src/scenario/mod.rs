@@ -10,9 +10,14 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use crate::noise::*;
 use crate::time::{period_ns, s_to_ns};
-use crate::verdict::{GoldenConfig, Verdict};
+use noise::*;
+use verdict::{GoldenConfig, Verdict};
+
+pub mod events;
+pub mod noise;
+pub mod sensors;
+pub mod verdict;
 
 /// The schema version this build reads.
 pub const SCHEMA_VERSION: u32 = 1;
@@ -71,7 +76,7 @@ pub struct Scenario {
     pub schedule: ScheduleConfig,
     #[serde(default)]
     pub limits: Limits,
-    /// Injected timing faults and CPU noise (see [`crate::noise`]), seeded by `seed`.
+    /// Injected timing faults and CPU noise (see [`noise`]), seeded by `seed`.
     #[serde(default)]
     pub noise: NoiseConfig,
     /// A role on another host (`rig run --remote attitude`): the bridge's endpoint and peers.
@@ -79,11 +84,11 @@ pub struct Scenario {
     pub remote: Option<RemoteConfig>,
     /// What the loops measure (see [`crate::sensors`]); absent: they read the true state.
     #[serde(default)]
-    pub sensors: Option<crate::sensors::SensorsConfig>,
+    pub sensors: Option<sensors::SensorsConfig>,
     /// What happens to the vehicle when (see [`crate::events`]).
     #[serde(default)]
-    pub events: Vec<crate::events::Event>,
-    /// What the run must show to pass (see [`crate::verdict`]).
+    pub events: Vec<events::Event>,
+    /// What the run must show to pass (see [`verdict`]).
     #[serde(default)]
     pub verdicts: Vec<Verdict>,
     /// Tolerances for a comparison with a golden summary (`--golden FILE`).
@@ -1122,7 +1127,7 @@ impl Scenario {
     /// with the event's (and every earlier one's) `set` applied, without events. Errors name the
     /// event's index.
     pub fn controller_stages(&self) -> Result<Vec<ControllerStage>, (usize, String)> {
-        let mut order: Vec<(usize, &crate::events::Event)> =
+        let mut order: Vec<(usize, &events::Event)> =
             self.events.iter().enumerate().filter(|(_, e)| e.controller.is_some()).collect();
         order.sort_by(|a, b| a.1.at_s.total_cmp(&b.1.at_s));
         let mut base = self.clone();
@@ -1589,7 +1594,7 @@ impl Scenario {
                 if let Some(d) = se.duration_s {
                     v.positive(d, &format!("{p}.sensor.duration_s"));
                 }
-                use crate::events::SensorName;
+                use events::SensorName;
                 let has = |imu: bool| {
                     self.sensors.as_ref().is_some_and(|c| if imu { c.imu.is_some() } else { c.position.is_some() })
                 };
@@ -1881,7 +1886,7 @@ pub struct ControllerStage {
     pub scenario: Scenario,
 }
 
-fn check_sensors(v: &mut Validator, c: &crate::sensors::SensorsConfig, step_ns: u64) {
+fn check_sensors(v: &mut Validator, c: &sensors::SensorsConfig, step_ns: u64) {
     let whole_steps = |v: &mut Validator, seconds: f64, path: &str| {
         v.non_negative(seconds, path);
         let ns = seconds * 1e9;
