@@ -45,6 +45,10 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use super::sensors::SensorsConfig;
+use super::validate::Validator;
+use super::{MAX_DURATION_S, Scenario};
+
 /// One event: when, and exactly one of what.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -214,5 +218,136 @@ pub fn outgoing_weight(since_s: f64, blend_s: f64) -> f64 {
         1.0
     } else {
         0.5 * (1.0 + (std::f64::consts::PI * since_s / blend_s).cos())
+    }
+}
+
+impl Event {
+    /// When, and that it names one kind the plant has (`quad`: the plant is the quadrotor), and
+    /// that kind's values; `p` is the entry's path (`events.3`).
+    pub(crate) fn validate(&self, p: &str, quad: bool, v: &mut Validator) {
+        v.non_negative(self.at_s, &format!("{p}.at_s"));
+        v.check(self.at_s.is_nan() || self.at_s <= MAX_DURATION_S, &format!("{p}.at_s"), || {
+            format!("at most the longest run, {MAX_DURATION_S:e} s (got {:e})", self.at_s)
+        });
+        v.check(self.kinds() == 1, p, || "name exactly one of rotor, gust, turbulence, sensor, controller".into());
+        v.check(quad || self.kinds() == 0, p, || "events act on the quadrotor plant only".into());
+        if let Some(r) = &self.rotor {
+            v.check(r.index < 4, &format!("{p}.rotor.index"), || format!("must be 0..=3 (got {})", r.index));
+            v.check(
+                r.efficiency.is_finite() && (0.0..=1.0).contains(&r.efficiency),
+                &format!("{p}.rotor.efficiency"),
+                || format!("must be within [0, 1] (got {})", r.efficiency),
+            );
+        }
+        if let Some(g) = &self.gust {
+            v.finite_all(&g.peak_m_s2, &format!("{p}.gust.peak_m_s2"));
+            v.positive(g.duration_s, &format!("{p}.gust.duration_s"));
+        }
+        if let Some(t) = &self.turbulence {
+            v.non_negative(t.intensity_m_s2, &format!("{p}.turbulence.intensity_m_s2"));
+            v.positive(t.time_constant_s, &format!("{p}.turbulence.time_constant_s"));
+            if let Some(u) = t.until_s {
+                v.check(u.is_finite() && u > self.at_s, &format!("{p}.turbulence.until_s"), || {
+                    format!("must be > at_s (got {u})")
+                });
+            }
+        }
+    }
+
+    /// A sensor fault's sensor exists in `sensors`; a controller event's blend, warm-up and
+    /// paths. Run after `[sensors]` is checked (the order of the messages).
+    pub(crate) fn check_sensor_and_controller(&self, p: &str, sensors: Option<&SensorsConfig>, v: &mut Validator) {
+        if let Some(se) = &self.sensor {
+            if let Some(d) = se.duration_s {
+                v.positive(d, &format!("{p}.sensor.duration_s"));
+            }
+            let needs_imu = se.name != SensorName::Position;
+            let has = sensors.is_some_and(|c| if needs_imu { c.imu.is_some() } else { c.position.is_some() });
+            v.check(has, &format!("{p}.sensor.name"), || {
+                format!(
+                    "the scenario has no {} to fault: add [sensors.{}]",
+                    se.name.name(),
+                    if needs_imu { "imu" } else { "position" }
+                )
+            });
+        }
+        if let Some(c) = &self.controller {
+            v.non_negative(c.blend_s, &format!("{p}.controller.blend_s"));
+            v.non_negative(c.warmup_s, &format!("{p}.controller.warmup_s"));
+            v.check(!c.set.is_empty(), &format!("{p}.controller.set"), || "give at least one path to set".into());
+        }
+    }
+}
+
+/// The controllers from one `controller` event on (see [`Scenario::controller_stages`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerStage {
+    /// Index of the event in `[[events]]`.
+    pub event: usize,
+    /// The switch: the first loop sample whose state is at or after it flies the new controller.
+    pub at_ns: u64,
+    /// The new controller starts running in shadow here.
+    pub warmup_from_ns: u64,
+    pub blend_ns: u64,
+    pub attitude_changed: bool,
+    pub position_changed: bool,
+    /// The scenario the new controllers are built from.
+    pub scenario: Scenario,
+}
+
+impl Scenario {
+    /// The controllers after each `controller` event, in time order: each stage is this scenario
+    /// with the event's (and every earlier one's) `set` applied, without events. Errors name the
+    /// event's index.
+    pub fn controller_stages(&self) -> Result<Vec<ControllerStage>, (usize, String)> {
+        let mut order: Vec<(usize, &Event)> =
+            self.events.iter().enumerate().filter(|(_, e)| e.controller.is_some()).collect();
+        order.sort_by(|a, b| a.1.at_s.total_cmp(&b.1.at_s));
+        let mut base = self.clone();
+        base.events.clear();
+        base.verdicts.clear();
+        let mut table = toml::Table::try_from(&base).map_err(|e| (0, e.to_string()))?;
+        let mut stages = vec![];
+        let mut prev_at = f64::NEG_INFINITY;
+        for (i, e) in order {
+            let c = e.controller.as_ref().expect("filtered");
+            if e.at_s - c.warmup_s < prev_at {
+                return Err((
+                    i,
+                    format!("its warm-up ({} s before at_s) overlaps the previous controller event", c.warmup_s),
+                ));
+            }
+            prev_at = e.at_s + c.blend_s;
+            for (path, value) in &c.set {
+                if !(path.starts_with("attitude.") || path.starts_with("position.")) {
+                    return Err((i, format!("`{path}`: a controller event sets attitude.* or position.* only")));
+                }
+                crate::edit::set_path(&mut table, path, Some(value.clone())).map_err(|m| (i, m))?;
+            }
+            let next: Scenario =
+                table.clone().try_into().map_err(|e: toml::de::Error| (i, e.message().trim().to_string()))?;
+            if let Err(errors) = next.validate() {
+                let text: Vec<String> = errors.iter().map(|e| format!("{}: {}", e.path, e.message)).collect();
+                return Err((i, format!("the controller it makes is invalid: {}", text.join("; "))));
+            }
+            let same_rates = next.attitude.rate_hz == base.attitude.rate_hz
+                && next.position.as_ref().map(|p| p.rate_hz) == base.position.as_ref().map(|p| p.rate_hz)
+                && next.position.is_some() == base.position.is_some();
+            if !same_rates {
+                return Err((i, "a controller event cannot change a loop's rate or remove a loop".into()));
+            }
+            let ns = |s: f64| (s.max(0.0) * 1e9).round() as u64;
+            let last = stages.last().map_or(&base, |st: &ControllerStage| &st.scenario);
+            stages.push(ControllerStage {
+                event: i,
+                at_ns: ns(e.at_s),
+                warmup_from_ns: ns(e.at_s - c.warmup_s),
+                blend_ns: ns(c.blend_s),
+                attitude_changed: next.attitude != last.attitude,
+                position_changed: next.position != last.position,
+                scenario: next,
+            });
+        }
+        Ok(stages)
     }
 }

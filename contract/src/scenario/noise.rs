@@ -26,6 +26,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::MAX_DURATION_S;
+use super::validate::Validator;
+
 /// The `[noise]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -216,5 +219,123 @@ impl CpuNoise {
     /// Mean gap between bursts, ms.
     pub fn gap_ms(&self) -> f64 {
         self.burst_ms * (1.0 - self.duty) / self.duty
+    }
+}
+
+impl NoiseConfig {
+    /// `has_position`: whether the run has a position loop (its faults need one).
+    pub(crate) fn validate(&self, has_position: bool, v: &mut Validator) {
+        self.attitude.validate("noise.attitude", v);
+        if !has_position {
+            v.check(self.position.is_empty(), "noise.position", || {
+                "this scenario has no position loop to inject faults into".into()
+            });
+        }
+        self.position.validate("noise.position", v);
+        for (i, c) in self.cpu.iter().enumerate() {
+            c.validate(&format!("noise.cpu.{i}"), v);
+        }
+    }
+}
+
+impl LoopFaults {
+    fn validate(&self, base: &str, v: &mut Validator) {
+        for (kind, d) in [("compute_delay", &self.compute_delay), ("publication_delay", &self.publication_delay)] {
+            if let Some(d) = d {
+                d.validate(&format!("{base}.{kind}"), v);
+            }
+        }
+        if let Some(d) = &self.drop {
+            check_activation(&d.pattern, d.from_s, d.until_s, &format!("{base}.drop"), v);
+        }
+        if let Some(st) = &self.stale_input {
+            let p = format!("{base}.stale_input");
+            v.check((1..=1000).contains(&st.cycles), &format!("{p}.cycles"), || {
+                format!("must be within 1..=1000 (got {})", st.cycles)
+            });
+            check_activation(&st.pattern, st.from_s, st.until_s, &p, v);
+        }
+    }
+}
+
+impl DelayFault {
+    fn validate(&self, p: &str, v: &mut Validator) {
+        self.delay.validate(&format!("{p}.delay"), v);
+        v.positive(self.max_us, &format!("{p}.max_us"));
+        check_activation(&self.pattern, self.from_s, self.until_s, p, v);
+    }
+}
+
+impl Distribution {
+    fn validate(&self, p: &str, v: &mut Validator) {
+        match self {
+            Self::Fixed { us } => v.non_negative(*us, &format!("{p}.fixed.us")),
+            Self::Uniform { min_us, max_us } => {
+                v.non_negative(*min_us, &format!("{p}.uniform.min_us"));
+                v.check(max_us.is_finite() && max_us >= min_us, &format!("{p}.uniform.max_us"), || {
+                    format!("must be >= min_us (got {max_us})")
+                });
+            }
+            Self::Exponential { mean_us } => v.positive(*mean_us, &format!("{p}.exponential.mean_us")),
+            Self::Pareto { min_us, shape } => {
+                v.positive(*min_us, &format!("{p}.pareto.min_us"));
+                v.positive(*shape, &format!("{p}.pareto.shape"));
+            }
+            Self::LogNormal { median_us, sigma } => {
+                v.positive(*median_us, &format!("{p}.log_normal.median_us"));
+                v.non_negative(*sigma, &format!("{p}.log_normal.sigma"));
+            }
+        }
+    }
+}
+
+/// When a fault is active: its window (`from_s`, `until_s`) and its pattern, under `p`.
+fn check_activation(pattern: &Pattern, from_s: f64, until_s: Option<f64>, p: &str, v: &mut Validator) {
+    v.non_negative(from_s, &format!("{p}.from_s"));
+    if let Some(u) = until_s {
+        v.check(u.is_finite() && u > from_s, &format!("{p}.until_s"), || format!("must be > from_s (got {u})"));
+    }
+    match pattern {
+        Pattern::Always => {}
+        Pattern::Probability(prob) => {
+            v.check(prob.is_finite() && (0.0..=1.0).contains(prob), &format!("{p}.pattern.probability"), || {
+                format!("must be within [0, 1] (got {prob})")
+            })
+        }
+        Pattern::Periodic { every_ms, length_ms } => {
+            v.positive(*every_ms, &format!("{p}.pattern.periodic.every_ms"));
+            v.check(
+                length_ms.is_finite() && *length_ms > 0.0 && length_ms <= every_ms,
+                &format!("{p}.pattern.periodic.length_ms"),
+                || format!("must be within (0, every_ms] (got {length_ms})"),
+            );
+        }
+        Pattern::Bursts { mean_gap_ms, mean_length_ms } => {
+            v.positive(*mean_gap_ms, &format!("{p}.pattern.bursts.mean_gap_ms"));
+            v.positive(*mean_length_ms, &format!("{p}.pattern.bursts.mean_length_ms"));
+        }
+    }
+}
+
+impl CpuNoise {
+    fn validate(&self, p: &str, v: &mut Validator) {
+        v.check(self.duty.is_finite() && self.duty > 0.0 && self.duty <= 1.0, &format!("{p}.duty"), || {
+            format!("must be within (0, 1] (got {})", self.duty)
+        });
+        v.positive(self.burst_ms, &format!("{p}.burst_ms"));
+        v.check(self.burst_ms <= MAX_DURATION_S * 1e3, &format!("{p}.burst_ms"), || {
+            format!("at most the longest run, {:e} ms (got {})", MAX_DURATION_S * 1e3, self.burst_ms)
+        });
+        match self.policy {
+            NoisePolicy::Fifo => v.check((1..=99).contains(&self.priority), &format!("{p}.priority"), || {
+                format!("a SCHED_FIFO burner needs a priority within 1..=99 (got {})", self.priority)
+            }),
+            NoisePolicy::Other => v.check(self.priority == 0, &format!("{p}.priority"), || {
+                "SCHED_OTHER has no priority: leave it out or use policy = \"fifo\"".into()
+            }),
+        }
+        v.check(self.memory_kib <= 4 << 20, &format!("{p}.memory_kib"), || {
+            format!("at most 4 GiB (got {} KiB)", self.memory_kib)
+        });
     }
 }

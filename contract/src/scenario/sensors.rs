@@ -24,6 +24,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::validate::Validator;
+use crate::time::period_ns;
+
 /// The section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -33,7 +36,7 @@ pub struct SensorsConfig {
     pub seed: Option<u64>,
     /// The loops read the estimator's state (default). `false`: they read the true state and the
     /// sensors and the estimate are only recorded (to see the estimator's error without its effect).
-    #[serde(default = "yes")]
+    #[serde(default = "super::yes")]
     pub feed_loops: bool,
     /// Gyro and accelerometer. Absent: the estimate's attitude and rates are the true ones.
     #[serde(default)]
@@ -43,10 +46,6 @@ pub struct SensorsConfig {
     pub position: Option<PositionSensorConfig>,
     #[serde(default)]
     pub estimator: EstimatorConfig,
-}
-
-fn yes() -> bool {
-    true
 }
 
 /// An inertial measurement unit: one sample clock for both parts.
@@ -220,5 +219,83 @@ impl Default for EstimatorConfig {
             position_time_constant_s: default_position_tau(),
             gyro_lowpass_hz: None,
         }
+    }
+}
+
+impl SensorsConfig {
+    /// `step_ns`: the plant step, which every sample period and latency is a whole number of.
+    pub(crate) fn validate(&self, step_ns: u64, v: &mut Validator) {
+        if let Some(imu) = &self.imu {
+            imu.validate(step_ns, v);
+        }
+        if let Some(p) = &self.position {
+            p.validate(step_ns, v);
+        }
+        self.estimator.validate(v);
+    }
+}
+
+impl ImuConfig {
+    fn validate(&self, step_ns: u64, v: &mut Validator) {
+        check_sample_rate(self.rate_hz, "sensors.imu.rate_hz", step_ns, v);
+        check_whole_steps(self.latency_s, "sensors.imu.latency_s", step_ns, v);
+        let g = &self.gyro;
+        v.non_negative(g.noise_std_rad_s, "sensors.imu.gyro.noise_std_rad_s");
+        v.finite_all(&g.bias_rad_s, "sensors.imu.gyro.bias_rad_s");
+        v.non_negative(g.bias_walk_rad_s_per_sqrt_s, "sensors.imu.gyro.bias_walk_rad_s_per_sqrt_s");
+        let a = &self.accel;
+        v.non_negative(a.noise_std_m_s2, "sensors.imu.accel.noise_std_m_s2");
+        v.finite_all(&a.bias_m_s2, "sensors.imu.accel.bias_m_s2");
+        v.non_negative(a.bias_walk_m_s2_per_sqrt_s, "sensors.imu.accel.bias_walk_m_s2_per_sqrt_s");
+    }
+}
+
+impl PositionSensorConfig {
+    /// Checks the values the sensor will use: the given ones over the preset's.
+    fn validate(&self, step_ns: u64, v: &mut Validator) {
+        let r = self.resolved();
+        check_sample_rate(r.rate_hz, "sensors.position.rate_hz", step_ns, v);
+        check_whole_steps(r.latency_s, "sensors.position.latency_s", step_ns, v);
+        v.non_negative_all(&r.noise_std_m, "sensors.position.noise_std_m");
+        v.non_negative(r.bias_walk_m_per_sqrt_s, "sensors.position.bias_walk_m_per_sqrt_s");
+        if let Some(h) = r.heading_noise_std_rad {
+            v.non_negative(h, "sensors.position.heading_noise_std_rad");
+        }
+    }
+}
+
+impl EstimatorConfig {
+    fn validate(&self, v: &mut Validator) {
+        v.positive(self.attitude_time_constant_s, "sensors.estimator.attitude_time_constant_s");
+        if let Some(b) = self.gyro_bias_time_constant_s {
+            v.non_negative(b, "sensors.estimator.gyro_bias_time_constant_s");
+        }
+        v.positive(self.accel_gate_m_s2, "sensors.estimator.accel_gate_m_s2");
+        v.positive(self.heading_time_constant_s, "sensors.estimator.heading_time_constant_s");
+        v.positive(self.position_time_constant_s, "sensors.estimator.position_time_constant_s");
+        if let Some(f) = self.gyro_lowpass_hz {
+            v.positive(f, "sensors.estimator.gyro_lowpass_hz");
+        }
+    }
+}
+
+/// A sample period: a whole number of plant steps (a sensor samples the state at a step).
+fn check_sample_rate(hz: u32, path: &str, step_ns: u64, v: &mut Validator) {
+    match period_ns(hz) {
+        Some(p) if step_ns > 0 && p % step_ns == 0 => {}
+        _ => v.fail(path, format!("{hz} Hz: the sample period must be a whole number of plant steps ({step_ns} ns)")),
+    }
+}
+
+/// A latency: non-negative and a whole number of plant steps (delivered at a step).
+fn check_whole_steps(seconds: f64, path: &str, step_ns: u64, v: &mut Validator) {
+    v.non_negative(seconds, path);
+    let ns = seconds * 1e9;
+    if step_ns > 0
+        && seconds.is_finite()
+        && seconds >= 0.0
+        && (ns / step_ns as f64 - (ns / step_ns as f64).round()).abs() > 1e-6
+    {
+        v.fail(path, format!("must be a whole number of plant steps ({step_ns} ns)"));
     }
 }

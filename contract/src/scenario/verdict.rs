@@ -24,6 +24,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use super::validate::Validator;
+
 /// One bound on one figure.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -78,4 +80,30 @@ pub struct GoldenConfig {
     /// Dotted summary path to the largest allowed `|run - golden|`.
     #[serde(default)]
     pub tolerance: BTreeMap<String, f64>,
+}
+
+impl Verdict {
+    /// `p`: the entry's path (`verdicts.0`).
+    pub(crate) fn validate(&self, p: &str, v: &mut Validator) {
+        v.check(!self.metric.trim().is_empty(), &format!("{p}.metric"), || "must name a summary figure".into());
+        v.check(self.min.is_some() || self.max.is_some() || self.abs_max.is_some(), p, || {
+            "give at least one bound: min, max or abs_max".into()
+        });
+        for (name, b) in [("min", self.min), ("max", self.max), ("abs_max", self.abs_max)] {
+            if let Some(b) = b {
+                v.finite(b, &format!("{p}.{name}"));
+            }
+        }
+        if let (Some(lo), Some(hi)) = (self.min, self.max) {
+            v.check(lo <= hi, &format!("{p}.max"), || format!("must be >= min ({lo})"));
+        }
+    }
+}
+
+impl GoldenConfig {
+    pub(crate) fn validate(&self, v: &mut Validator) {
+        for (path, tol) in &self.tolerance {
+            v.non_negative(*tol, &format!("golden.tolerance.{path}"));
+        }
+    }
 }
