@@ -4,7 +4,9 @@
 //! - [`msg`]: fixed-size `#[repr(C)]` payloads with explicit type names (iceoryx2's
 //!   `ZeroCopySend`), the same values `rig sim` passes in-process;
 //! - [`topic`]: one constant per channel;
-//! - [`scenario`]: the typed TOML schema of a run, with [`scenario::Scenario::validate`];
+//! - [`scenario`]: the typed TOML schema of a run, one module per part of the file (plant,
+//!   laws, reference, rig, noise, sensors, events, verdicts, ...) each with its checks, run in
+//!   order by [`scenario::Scenario::validate`];
 //! - [`sink`]: the [`sink::MessageSink`] trait every consumer of a run's messages implements;
 //! - [`time`] and [`rng`]: integer-nanosecond time and keyed random streams, so every process
 //!   and every replay draws the same numbers.

@@ -40,6 +40,9 @@
 //! `1-cosine` pulse `a(t) = peak (1 - cos(2 pi (t - at) / duration)) / 2`, and first-order
 //! Gauss-Markov turbulence (the Dryden form's longitudinal filter, time constant `L/V`) with standard
 //! deviation `intensity`, seeded by the scenario's seed, sampled once per plant step.
+//!
+//! Here too: the checks of each entry, and [`Scenario::controller_stages`], the controllers the
+//! `controller` events make (each one validated as a scenario of its own).
 
 use std::collections::BTreeMap;
 

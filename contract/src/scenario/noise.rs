@@ -5,7 +5,8 @@
 //! Every random draw is keyed by the scenario's `seed`, the loop and the cycle index, so a run's
 //! faults are the same in every mode and every replay. The vocabulary follows PX4's failure
 //! injection: a *slow* loop (`compute_delay`), a *delayed* output (`publication_delay`), an
-//! *intermittent* loop (`drop`), a *stuck* input (`stale_input`); each can come in bursts.
+//! *intermittent* loop (`drop`), a *stuck* input (`stale_input`); each can come in bursts. The
+//! checks of every fault and burner sit beside their types.
 //!
 //! ```toml
 //! [noise.attitude.compute_delay]

@@ -20,7 +20,7 @@
 //!
 //! Each sensor samples the true state at a plant step and delivers the sample `latency_s` later
 //! (both whole plant steps). Noise is white per sample; a bias starts at its given value and
-//! walks by `bias_walk * sqrt(dt) * N(0, 1)` per sample.
+//! walks by `bias_walk * sqrt(dt) * N(0, 1)` per sample. The checks of each part sit beside it.
 
 use serde::{Deserialize, Serialize};
 

@@ -4,7 +4,7 @@
 //! (`axes.x.steady_state_error`, `saturation.share`, `timing.processes.attitude-ctl.deadline_misses`)
 //! or one of the derived figures: `diverged` (0 or 1), `timing.processes.<process>.deadline_miss_share`
 //! (misses over cycles). `[golden]` names tolerances for a comparison with a stored golden summary
-//! (`--golden FILE` on `rig run`, `rig sim`).
+//! (`--golden FILE` on `rig run`, `rig sim`). Here: their types and their checks.
 //!
 //! ```toml
 //! [[verdicts]]
