@@ -5,7 +5,9 @@
 //!   `ZeroCopySend`), the same values `rig sim` passes in-process;
 //! - [`catalogue`]: every message and topic declared once, and what is derived from that: the
 //!   typed topics ([`topic`]), the sink trait ([`sink::MessageSink`]), each message's names;
-//! - [`scenario`]: the typed TOML schema of a run, with [`scenario::Scenario::validate`];
+//! - [`scenario`]: the typed TOML schema of a run, one module per part of the file (plant,
+//!   laws, reference, rig, noise, sensors, events, verdicts, ...) each with its checks, run in
+//!   order by [`scenario::Scenario::validate`];
 //! - [`time`] and [`rng`]: integer-nanosecond time and keyed random streams, so every process
 //!   and every replay draws the same numbers.
 //!
@@ -19,16 +21,12 @@ pub mod angle;
 pub mod catalogue;
 pub mod edit;
 pub mod endpoint;
-pub mod events;
 pub mod files;
 pub mod msg;
-pub mod noise;
 pub mod rng;
 pub mod run_end;
 pub mod scenario;
-pub mod sensors;
 pub mod time;
-pub mod verdict;
 
 pub use catalogue::{Message, sink, topic};
 pub use msg::*;

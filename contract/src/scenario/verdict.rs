@@ -4,7 +4,7 @@
 //! (`axes.x.steady_state_error`, `saturation.share`, `timing.processes.attitude-ctl.deadline_misses`)
 //! or one of the derived figures: `diverged` (0 or 1), `timing.processes.<process>.deadline_miss_share`
 //! (misses over cycles). `[golden]` names tolerances for a comparison with a stored golden summary
-//! (`--golden FILE` on `rig run`, `rig sim`).
+//! (`--golden FILE` on `rig run`, `rig sim`). Here: their types and their checks.
 //!
 //! ```toml
 //! [[verdicts]]
@@ -23,6 +23,8 @@
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
+
+use super::validate::Validator;
 
 /// One bound on one figure.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -78,4 +80,30 @@ pub struct GoldenConfig {
     /// Dotted summary path to the largest allowed `|run - golden|`.
     #[serde(default)]
     pub tolerance: BTreeMap<String, f64>,
+}
+
+impl Verdict {
+    /// `p`: the entry's path (`verdicts.0`).
+    pub(crate) fn validate(&self, p: &str, v: &mut Validator) {
+        v.check(!self.metric.trim().is_empty(), &format!("{p}.metric"), || "must name a summary figure".into());
+        v.check(self.min.is_some() || self.max.is_some() || self.abs_max.is_some(), p, || {
+            "give at least one bound: min, max or abs_max".into()
+        });
+        for (name, b) in [("min", self.min), ("max", self.max), ("abs_max", self.abs_max)] {
+            if let Some(b) = b {
+                v.finite(b, &format!("{p}.{name}"));
+            }
+        }
+        if let (Some(lo), Some(hi)) = (self.min, self.max) {
+            v.check(lo <= hi, &format!("{p}.max"), || format!("must be >= min ({lo})"));
+        }
+    }
+}
+
+impl GoldenConfig {
+    pub(crate) fn validate(&self, v: &mut Validator) {
+        for (path, tol) in &self.tolerance {
+            v.non_negative(*tol, &format!("golden.tolerance.{path}"));
+        }
+    }
 }
