@@ -537,7 +537,7 @@ mod tests {
         let end = start + readme[start..].find("\n- **").expect("the next bullet");
         let listed: Vec<&str> = readme[start..end].split('`').skip(1).step_by(2).collect();
         let mut listed: Vec<String> = listed.iter().map(|t| t.replace("<process>", "<role>")).collect();
-        listed.retain(|t| t != "rig/<run id>/<topic>" && t != "rig_" && !t.contains('['));
+        listed.retain(|t| t != "rig/<run id>/<topic>" && t != "rig_" && !t.contains('[') && !t.ends_with(".rs"));
         let mut catalogue: Vec<String> = topic::RECORDED.iter().chain(topic::PLUMBING).map(|t| t.to_string()).collect();
         listed.sort();
         catalogue.sort();
