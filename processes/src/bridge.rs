@@ -587,6 +587,7 @@ pub fn main(args: BridgeArgs) -> Result<()> {
     };
     threads.push(pings);
     ctx.ready_and_wait_start()?;
+    ctx.report_machine_stats();
     let timeout_ns = remote.link_timeout_ms * 1_000_000;
     let mut lost_since: Option<u64> = None;
     let start = monotonic_ns();
@@ -631,7 +632,6 @@ pub fn main(args: BridgeArgs) -> Result<()> {
             }
             _ => {}
         }
-        ctx.poll_stats(now, 0);
         std::thread::sleep(Duration::from_millis(20));
     }
     if let Some(since) = lost_since {

@@ -1,14 +1,15 @@
 //! What every process does around its loop: load the scenario, join the run, place itself, say
-//! it is ready, wait for the start, publish its timing and stats, and stop cleanly.
+//! it is ready, wait for the start, publish its timing and, from a thread of its own, its machine
+//! statistics, and stop cleanly.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use rig_contract::msg::*;
 use rig_contract::scenario::Scenario;
 use rig_contract::topic;
-use rig_runtime::bus::{Bus, Pub, Sub};
+use rig_runtime::bus::{Bus, Pub, SharedPub, Sub};
 use rig_runtime::clock::monotonic_ns;
 use rig_runtime::placement::{self, Placement};
 use rig_runtime::{rt, signal, stats};
@@ -33,11 +34,9 @@ pub struct Ctx {
     control: Sub<RunControl>,
     events: Pub<RunEvent>,
     timing: Pub<LoopTiming>,
-    stats: Pub<MachineStats>,
-    sampler: stats::Sampler,
+    stats: stats::Reporter,
     event_seq: u64,
     timing_seq: u64,
-    stats_seq: u64,
     stop: bool,
     pub start: RunControl,
 }
@@ -53,7 +52,8 @@ impl Ctx {
         let control = bus.join_control::<RunControl>(topic::CONTROL, timeout)?;
         let events = bus.publisher::<RunEvent>(topic::EVENTS)?.without_wakeup();
         let timing = bus.publisher::<LoopTiming>(&topic::timing(role))?.without_wakeup();
-        let stats = bus.publisher::<MachineStats>(&topic::stats(role))?.without_wakeup();
+        // Before the placement applies: the statistics thread keeps SCHED_OTHER and every core.
+        let stats = machine_stats(&args.run_id, role)?;
         let placement = placement::resolve(&scenario, role, placement::cores());
         Ok(Self {
             role,
@@ -64,10 +64,8 @@ impl Ctx {
             events,
             timing,
             stats,
-            sampler: stats::Sampler::new(monotonic_ns()),
             event_seq: 0,
             timing_seq: 0,
-            stats_seq: 0,
             stop: false,
             start: RunControl::default(),
         })
@@ -162,25 +160,40 @@ impl Ctx {
         t.role = self.role as u32;
         self.timing_seq += 1;
         let _ = self.timing.publish(&t);
+        self.stats.set_sim_time(sim_time_ns);
     }
 
-    /// Publishes the machine statistics once a second.
-    pub fn poll_stats(&mut self, now_ns: u64, sim_time_ns: u64) {
-        if let Some(r) = self.sampler.poll(now_ns) {
-            let msg = MachineStats {
-                header: Header { seq: self.stats_seq, sim_time_ns, mono_time_ns: now_ns },
-                role: self.role as u32,
-                involuntary_switches: r.involuntary_switches,
-                voluntary_switches: r.voluntary_switches,
-                cpu_time_ns: r.cpu_time_ns,
-                steal_share: r.steal_share,
-                busy_share: r.busy_share,
-                ..Default::default()
-            };
-            self.stats_seq += 1;
-            let _ = self.stats.publish(&msg);
-        }
+    /// Starts publishing the machine statistics, once a second from their own thread (realtime
+    /// loops, the recorder and the bridge; lockstep loops do not).
+    pub fn report_machine_stats(&self) {
+        self.stats.start();
     }
+
+    /// The sim time the machine statistics are stamped with (a loop's timing records set it).
+    pub fn note_sim_time(&self, sim_time_ns: u64) {
+        self.stats.set_sim_time(sim_time_ns);
+    }
+}
+
+/// The machine statistics of `role` on `stats/<role>`, from a thread with a port of its own.
+fn machine_stats(run_id: &str, role: Role) -> Result<stats::Reporter> {
+    let port = SharedPub::<MachineStats>::open(run_id, role, &topic::stats(role))?;
+    let mut seq = 0;
+    let reporter = stats::Reporter::spawn(Duration::from_secs(1), move |r, mono_time_ns, sim_time_ns| {
+        let msg = MachineStats {
+            header: Header { seq, sim_time_ns, mono_time_ns },
+            role: role as u32,
+            involuntary_switches: r.involuntary_switches,
+            voluntary_switches: r.voluntary_switches,
+            cpu_time_ns: r.cpu_time_ns,
+            steal_share: r.steal_share,
+            busy_share: r.busy_share,
+            ..Default::default()
+        };
+        seq += 1;
+        let _ = port.publish(&msg);
+    });
+    reporter.with_context(|| format!("{}: cannot start the machine statistics thread", role.name()))
 }
 
 pub fn state_is_finite(s: &PlantState) -> bool {

@@ -181,6 +181,7 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
     let mut warned_output = false;
     let mut injector = Injector::new(&ctx.scenario, LoopId::Attitude, t.attitude_period_ns);
     let mut resumes = Resumes::new("attitude", t.attitude_period_ns, ctx.placement.miss);
+    ctx.report_machine_stats();
     while !ctx.should_stop() {
         let cycle: Cycle = if data {
             // Sleep until a state arrives; run on a state that opens one of this loop's periods.
@@ -284,7 +285,6 @@ fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
             );
         }
         ctx.publish_timing(timing, state.header.sim_time_ns);
-        ctx.poll_stats(end, state.header.sim_time_ns);
     }
     Ok(())
 }
@@ -436,6 +436,7 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
             let mut state_in = Input::new();
             let mut injector = Injector::new(&s, LoopId::Position, period);
             let mut resumes = Resumes::new("position", period, ctx.placement.miss);
+            ctx.report_machine_stats();
             while !ctx.should_stop() {
                 let Some(cycle) = periodic.wait(&clock) else { continue };
                 if let Some(text) = resumes.on_wake(&cycle) {
@@ -471,7 +472,6 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
                 timing.inputs_missed[0] = missed;
                 timing.inputs_repeated[0] = repeated;
                 ctx.publish_timing(timing, state.header.sim_time_ns);
-                ctx.poll_stats(end, state.header.sim_time_ns);
             }
         }
         RunMode::Lockstep => {

@@ -102,6 +102,7 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
     let mut rejected = 0u64;
     let mut rejected_before = 0u64;
     let mut n = 0u64;
+    ctx.report_machine_stats();
     while n <= periods {
         let Some(cycle) = periodic.wait(&clock) else {
             if ctx.should_stop() {
@@ -171,7 +172,6 @@ fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
         timing.inputs_missed[0] = received.saturating_sub(1);
         timing.inputs_repeated[0] = u32::from(received == 0);
         ctx.publish_timing(timing, k * t.step_ns);
-        ctx.poll_stats(published, k * t.step_ns);
         n += 1;
     }
     ctx.event(event_kind::STOPPING, 1, &format!("plant stopping after {n} periods"));

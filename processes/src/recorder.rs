@@ -301,6 +301,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     };
     let acks: Pub<StepAck> = ctx.bus.publisher(topic::STEP_ACK)?;
     let start = ctx.ready_and_wait_start()?;
+    ctx.report_machine_stats();
     let s = ctx.scenario.clone();
     let t = s.timing();
     let lockstep = s.rig.mode == RunMode::Lockstep;
@@ -386,7 +387,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
             }
         }
         let now = monotonic_ns();
-        ctx.poll_stats(now, sinks.last_state.map_or(0, |st| st.header.sim_time_ns));
+        ctx.note_sim_time(sinks.last_state.map_or(0, |st| st.header.sim_time_ns));
         if now > last_flush + 1_000_000_000 {
             sinks.mcap.flush()?;
             last_flush = now;

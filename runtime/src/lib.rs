@@ -5,7 +5,8 @@
 //! - [`clock`]: the [`clock::Clock`] trait, CLOCK_MONOTONIC with absolute sleeps, a manual clock;
 //! - [`periodic`]: absolute releases, sleep or hybrid wake, deadlines, the miss policy;
 //! - [`rt`]: core, SCHED_FIFO, mlockall, pre-faulted stack, with refusals as warnings;
-//! - [`stats`]: context switches, CPU time, host steal and machine load, once a second;
+//! - [`stats`]: context switches, CPU time, host steal and machine load, once a second, from a
+//!   thread beside the loop;
 //! - [`signal`]: a stop flag set by SIGINT/SIGTERM;
 //! - [`stale`]: what dead rig processes leave in iceoryx2's files, and cleaning it;
 //! - [`supervise`]: children in their own process groups, parent-death signal, always reaped.

@@ -52,3 +52,16 @@ pub fn request_stop() {
     install().store(true, Ordering::Relaxed);
     REQUESTED.store(true, Ordering::Relaxed);
 }
+
+/// Blocks SIGINT and SIGTERM in the calling thread, so that they reach the process's main thread
+/// and cut its wait short (a helper thread calls this first).
+pub fn block_stop_signals() {
+    // SAFETY: an initialised, local signal set; pthread_sigmask only changes this thread's mask.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+    }
+}
