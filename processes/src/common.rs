@@ -1,6 +1,6 @@
 //! What every process does around its loop: load the scenario, join the run, place itself, say
-//! it is ready, wait for the start, publish its timing and, from a thread of its own, its machine
-//! statistics, and stop cleanly.
+//! it is ready, wait for the start, publish its timing (the [`Shell`] of its realtime cycle) and,
+//! from a thread of its own, its machine statistics, and stop cleanly.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -11,6 +11,8 @@ use rig_contract::scenario::Scenario;
 use rig_contract::topic;
 use rig_runtime::bus::{Bus, Pub, SharedPub, Sub};
 use rig_runtime::clock::monotonic_ns;
+use rig_runtime::cycle::Shell;
+use rig_runtime::periodic::Periodic;
 use rig_runtime::placement::{self, Placement};
 use rig_runtime::{rt, signal, stats};
 
@@ -173,6 +175,25 @@ impl Ctx {
     pub fn note_sim_time(&self, sim_time_ns: u64) {
         self.stats.set_sim_time(sim_time_ns);
     }
+
+    /// This process's release grid from `first_release_ns`: every `period_ns`, with its
+    /// placement's deadline (default: the period), wake mode and miss policy.
+    pub fn release_grid(&self, first_release_ns: u64, period_ns: u64) -> Periodic {
+        let p = &self.placement;
+        Periodic::new(first_release_ns, period_ns, p.deadline_ns.unwrap_or(period_ns), p.wake, p.miss)
+    }
+}
+
+impl Shell for Ctx {
+    fn should_stop(&mut self) -> bool {
+        Ctx::should_stop(self)
+    }
+    fn event(&mut self, kind: u32, level: u32, text: &str) {
+        Ctx::event(self, kind, level, text)
+    }
+    fn publish_timing(&mut self, timing: LoopTiming, sim_time_ns: u64) {
+        Ctx::publish_timing(self, timing, sim_time_ns)
+    }
 }
 
 /// The machine statistics of `role` on `stats/<role>`, from a thread with a port of its own.
@@ -194,16 +215,4 @@ fn machine_stats(run_id: &str, role: Role) -> Result<stats::Reporter> {
         let _ = port.publish(&msg);
     });
     reporter.with_context(|| format!("{}: cannot start the machine statistics thread", role.name()))
-}
-
-pub fn state_is_finite(s: &PlantState) -> bool {
-    s.all_finite()
-}
-
-pub fn setpoint_is_finite(s: &AttitudeSetpoint) -> bool {
-    s.all_finite()
-}
-
-pub fn command_is_finite(c: &RotorCommand) -> bool {
-    c.all_finite()
 }

@@ -1,8 +1,9 @@
 //! The attitude and position processes: a node of `rig_sim::nodes` on the bus and a clock.
 //!
-//! Realtime: each loop wakes on its own absolute release grid (or, for attitude, on each plant
-//! state that opens one of its periods), reads the newest inputs, checks them at the door, runs
-//! its node and publishes. Lockstep: each runs exactly where the schedule releases it.
+//! Realtime: each node's step is a [`PeriodicTask`] of the cycle runtime, which wakes it on its
+//! own absolute release grid (or, for attitude, on each plant state that opens one of its
+//! periods), drains and checks its inputs at the door, injects its faults and publishes its
+//! timing. Lockstep: each runs exactly where the schedule releases it.
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -12,108 +13,17 @@ use rig_contract::msg::*;
 use rig_contract::scenario::{RunMode, Trigger};
 use rig_contract::topic;
 use rig_runtime::bus::{LATEST_BUFFER, MAX_BUFFER, Pub, Sub};
-use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
-use rig_runtime::periodic::{Cycle, MissPolicy, Periodic};
-use rig_sim::nodes::{AttitudeNode, PositionNode};
+use rig_runtime::clock::{Monotonic, monotonic_ns};
+use rig_runtime::cycle::{self, Input, PeriodicTask, RealtimeLoop, Step, Stepped};
+use rig_sim::nodes::{AttitudeNode, AttitudeOut, PositionNode, PositionOut};
 use rig_sim::schedule::{FaultSchedule, LoopId, Release, Schedule};
 
-use crate::common::{Ctx, ProcessArgs, command_is_finite, setpoint_is_finite, state_is_finite};
-use crate::inject::Injector;
+use crate::common::{Ctx, ProcessArgs};
+use crate::inject::PlannedFaults;
 use crate::plant::Inbox;
 
-/// Whether a count that just grew by `added` to `total` passed a power of two: rejection events are
-/// rate-limited that way (1, 2, 4, 8, ... refusals), every refusal still counted.
-fn crossed_power_of_two(total: u64, added: u64) -> bool {
-    added > 0 && (total + 1 - added..=total).any(u64::is_power_of_two)
-}
-
-/// Stalls reported one by one (after that, at powers of two; every one is counted).
-const STALLS_LOGGED: u64 = 16;
-
-/// Notices a clock-triggered loop waking after more of its own releases already passed (SIGSTOP,
-/// a host stall, a higher-priority hog) and says what its miss policy does about them: one event
-/// per stall, not per late cycle.
-struct Resumes {
-    loop_name: &'static str,
-    period_ns: u64,
-    miss: MissPolicy,
-    behind: bool,
-    stalls: u64,
-}
-
-impl Resumes {
-    fn new(loop_name: &'static str, period_ns: u64, miss: MissPolicy) -> Self {
-        Self { loop_name, period_ns, miss, behind: false, stalls: 0 }
-    }
-
-    /// The event's text when cycle `c` is the first of a stall and is to be logged.
-    fn on_wake(&mut self, c: &Cycle) -> Option<String> {
-        let late_ns = c.wake_ns.saturating_sub(c.release_ns);
-        let passed = late_ns / self.period_ns.max(1);
-        let was_behind = std::mem::replace(&mut self.behind, passed > 0);
-        if passed == 0 || was_behind {
-            return None;
-        }
-        self.stalls += 1;
-        if self.stalls > STALLS_LOGGED && !self.stalls.is_power_of_two() {
-            return None;
-        }
-        let policy = match self.miss {
-            MissPolicy::RunLate => {
-                "miss policy `run_late`: it catches up, running each missed release now, late and back \
-                                    to back on the newest inputs, then keeps its grid"
-            }
-            MissPolicy::Skip => {
-                "miss policy `skip`: it skips ahead, every release already past its deadline skipped \
-                                 (no output, counted), up to the first on time"
-            }
-        };
-        Some(format!(
-            "{} loop resumed {:.1} ms after release {}: {passed} later release(s) had passed; {policy} (stall {})",
-            self.loop_name,
-            late_ns as f64 * 1e-6,
-            c.cycle,
-            self.stalls
-        ))
-    }
-}
-
-/// Keeps the newest good sample of an input and counts what happened to the others.
-struct Input<T> {
-    last: Option<T>,
-    last_seq: u64,
-    rejected: u64,
-}
-
-impl<T: Copy> Input<T> {
-    fn new() -> Self {
-        Self { last: None, last_seq: NO_SEQ, rejected: 0 }
-    }
-
-    /// Drains `sub`: `(missed, repeated, newly rejected)`; keeps the newest finite sample.
-    fn take(&mut self, sub: &Sub<T>, ok: impl Fn(&T) -> bool, seq: impl Fn(&T) -> u64) -> Result<(u32, u32, u64)>
-    where
-        T: iceoryx2::prelude::ZeroCopySend + std::fmt::Debug + 'static,
-    {
-        let mut good = 0u32;
-        let mut bad = 0u64;
-        let mut newest = None;
-        sub.drain(|m| {
-            if ok(&m) {
-                good += 1;
-                newest = Some(m);
-            } else {
-                bad += 1;
-            }
-        })?;
-        self.rejected += bad;
-        if let Some(m) = newest {
-            self.last_seq = seq(&m);
-            self.last = Some(m);
-        }
-        Ok((good.saturating_sub(1), u32::from(good == 0), bad))
-    }
-}
+/// What a controller does with a refused input.
+const HELD: &str = "the last good one is held";
 
 /// Realtime loops want the newest state; a lockstep loop keeps every state between its releases
 /// (a stale input may read one of them).
@@ -150,7 +60,7 @@ pub fn attitude_main(args: ProcessArgs) -> Result<()> {
     }
 }
 
-fn publish_attitude(ports: &AttitudePorts, out: &rig_sim::nodes::AttitudeOut) -> Result<()> {
+fn publish_attitude(ports: &AttitudePorts, out: &AttitudeOut) -> Result<()> {
     if let (Some(sp), Some(p)) = (&out.direct_setpoint, &ports.direct_setpoint) {
         p.publish(sp)?;
     }
@@ -163,129 +73,73 @@ fn publish_attitude(ports: &AttitudePorts, out: &rig_sim::nodes::AttitudeOut) ->
     Ok(())
 }
 
-fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNode, t0: u64) -> Result<()> {
-    let t = ctx.scenario.timing();
-    let clock = Monotonic;
-    let deadline = ctx.placement.deadline_ns.unwrap_or(t.attitude_period_ns);
-    let mut periodic = Periodic::new(
-        t0 + ctx.placement.phase_ns,
-        t.attitude_period_ns,
-        deadline,
-        ctx.placement.wake,
-        ctx.placement.miss,
-    );
-    let mut state_in = Input::new();
-    let mut sp_in = Input::new();
-    let data = ctx.scenario.rig.attitude_trigger == Trigger::Data;
-    let mut last_run_seq = NO_SEQ;
-    let mut warned_output = false;
-    let mut injector = Injector::new(&ctx.scenario, LoopId::Attitude, t.attitude_period_ns);
-    let mut resumes = Resumes::new("attitude", t.attitude_period_ns, ctx.placement.miss);
-    ctx.report_machine_stats();
-    while !ctx.should_stop() {
-        let cycle: Cycle = if data {
-            // Sleep until a state arrives; run on a state that opens one of this loop's periods.
-            if !ports.states.wait(Duration::from_millis(100)) {
-                continue;
-            }
-            let (_, _, bad) = state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?;
-            if crossed_power_of_two(state_in.rejected, bad) {
-                ctx.event(
-                    event_kind::INPUT_REJECTED,
-                    2,
-                    "rejected a non-finite plant state; the last good one is held",
-                );
-            }
-            let Some(s) = state_in.last else { continue };
-            if s.header.seq == last_run_seq || s.header.sim_time_ns % t.attitude_period_ns != 0 {
-                continue;
-            }
-            periodic.begin_data(s.header.mono_time_ns, clock.now_ns())
-        } else {
-            let Some(c) = periodic.wait(&clock) else { continue };
-            if let Some(text) = resumes.on_wake(&c) {
-                ctx.event(event_kind::DEADLINE_MISS, 2, &text);
-            }
-            c
-        };
-        let (missed, repeated, bad) = if data {
-            (0, 0, 0)
-        } else {
-            state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?
-        };
-        if crossed_power_of_two(state_in.rejected, bad) {
-            ctx.event(
-                event_kind::INPUT_REJECTED,
-                2,
-                &format!("rejected a non-finite plant state ({} so far); the last good one is held", state_in.rejected),
-            );
+/// The attitude loop's step: the node on the newest state and setpoint.
+struct AttitudeTask<'a> {
+    ports: &'a AttitudePorts,
+    node: &'a mut AttitudeNode,
+    setpoints: Input<AttitudeSetpoint, &'a Sub<AttitudeSetpoint>>,
+    warned_output: bool,
+}
+
+impl PeriodicTask for AttitudeTask<'_> {
+    type Shell = Ctx;
+    type Input = PlantState;
+    type Output = AttitudeOut;
+    type Error = anyhow::Error;
+
+    fn drain_others(&mut self, ctx: &mut Ctx) -> Result<()> {
+        if let Some(sp) = self.setpoints.drain(ctx)?.fresh {
+            self.node.offer_setpoint(sp, 0);
         }
-        let (_, _, bad_sp) = sp_in.take(&ports.setpoints, setpoint_is_finite, |s: &AttitudeSetpoint| s.header.seq)?;
-        if crossed_power_of_two(sp_in.rejected, bad_sp) {
-            ctx.event(
-                event_kind::INPUT_REJECTED,
-                2,
-                &format!(
-                    "rejected a non-finite attitude setpoint ({} so far); the last good one is held",
-                    sp_in.rejected
-                ),
-            );
-        }
-        let Some(state) = state_in.last else {
-            // Nothing to fly with yet: the cycle produces no output.
-            let timing = periodic.finish(&cycle, clock.now_ns());
-            ctx.publish_timing(timing, 0);
-            continue;
-        };
-        if let Some(sp) = sp_in.last.take() {
-            node.offer_setpoint(sp, 0);
-        }
-        let n = if data { state.header.sim_time_ns / t.attitude_period_ns } else { cycle.cycle };
-        let faults = injector.cycle(n);
-        let state = injector.input(state, faults.stale_cycles);
-        let mut end = clock.now_ns();
-        if !cycle.skip && !faults.dropped {
-            let out = node.run(&state, clock.now_ns());
-            Injector::hold(&faults, &clock);
-            if command_is_finite(&out.command) {
-                publish_attitude(ports, &out)?;
-            } else if !warned_output {
-                warned_output = true;
-                ctx.event(
-                    event_kind::WARNING,
-                    3,
-                    "the law produced a non-finite command: not published (the plant's watchdog will act)",
-                );
-            }
-            last_run_seq = state.header.seq;
-            end = clock.now_ns();
-        }
-        let mut timing = periodic.finish(&cycle, end);
-        Injector::stamp(&faults, &mut timing);
-        timing.input_age_ns = [
-            cycle.wake_ns.saturating_sub(state.header.mono_time_ns),
-            node.setpoint()
-                .header
-                .mono_time_ns
-                .checked_sub(0)
-                .filter(|m| *m > 0)
-                .map_or(u64::MAX, |m| cycle.wake_ns.saturating_sub(m)),
-        ];
-        timing.inputs_missed[0] = missed;
-        timing.inputs_repeated[0] = repeated;
-        if timing.flags & timing_flags::DEADLINE_MISSED != 0 && timing.misses_total.is_power_of_two() {
-            ctx.event(
-                event_kind::DEADLINE_MISS,
-                2,
-                &format!(
-                    "attitude deadline missed ({} so far), slack {} us",
-                    timing.misses_total,
-                    timing.slack_ns / 1000
-                ),
-            );
-        }
-        ctx.publish_timing(timing, state.header.sim_time_ns);
+        Ok(())
     }
+
+    fn step(&mut self, _: &mut Ctx, step: &Step<'_, PlantState>) -> Result<Stepped<AttitudeOut>> {
+        let state = step.input.expect("the cycle runtime steps a controller only with a state");
+        Ok(Stepped::Output(self.node.run(state, step.clock.now_ns())))
+    }
+
+    fn publish(&mut self, ctx: &mut Ctx, out: &AttitudeOut) -> Result<()> {
+        if out.command.all_finite() {
+            publish_attitude(self.ports, out)?;
+        } else if !self.warned_output {
+            self.warned_output = true;
+            ctx.event(
+                event_kind::WARNING,
+                3,
+                "the law produced a non-finite command: not published (the plant's watchdog will act)",
+            );
+        }
+        Ok(())
+    }
+
+    fn second_input_mono_ns(&self) -> Option<u64> {
+        Some(self.node.setpoint().header.mono_time_ns).filter(|m| *m > 0)
+    }
+}
+
+fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNode, t0: u64) -> Result<()> {
+    let period = ctx.scenario.timing().attitude_period_ns;
+    let trigger = match ctx.scenario.rig.attitude_trigger {
+        Trigger::Clock => cycle::Trigger::Clock,
+        Trigger::Data => cycle::Trigger::Data,
+    };
+    let grid = ctx.release_grid(t0 + ctx.placement.phase_ns, period);
+    let faults = PlannedFaults::new(&ctx.scenario, LoopId::Attitude, period);
+    let mut task = AttitudeTask {
+        ports,
+        node,
+        setpoints: Input::new(&ports.setpoints, "attitude setpoint", HELD),
+        warned_output: false,
+    };
+    let mut states = Input::new(&ports.states, "plant state", HELD);
+    ctx.report_machine_stats();
+    RealtimeLoop::new("attitude", grid, Monotonic)
+        .triggered_by(trigger)
+        .telling_stalls()
+        .telling_deadline_misses()
+        .with_faults(faults)
+        .run(ctx, &mut task, &mut states)?;
     Ok(())
 }
 
@@ -414,128 +268,90 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
         }
         return Ok(());
     };
-    let publish = |out: &rig_sim::nodes::PositionOut| -> Result<()> {
-        ports.reference.publish(&out.reference)?;
-        ports.internals.publish(&out.internals)?;
-        ports.setpoint.publish(&out.setpoint)?;
-        Ok(())
-    };
-    let s = ctx.scenario.clone();
-    let t = s.timing();
-    match s.rig.mode {
-        RunMode::Realtime => {
-            let clock = Monotonic;
-            let period = t.position_period_ns.expect("a position loop");
-            let mut periodic = Periodic::new(
-                start.t0_mono_ns + ctx.placement.phase_ns,
-                period,
-                ctx.placement.deadline_ns.unwrap_or(period),
-                ctx.placement.wake,
-                ctx.placement.miss,
-            );
-            let mut state_in = Input::new();
-            let mut injector = Injector::new(&s, LoopId::Position, period);
-            let mut resumes = Resumes::new("position", period, ctx.placement.miss);
-            ctx.report_machine_stats();
-            while !ctx.should_stop() {
-                let Some(cycle) = periodic.wait(&clock) else { continue };
-                if let Some(text) = resumes.on_wake(&cycle) {
-                    ctx.event(event_kind::DEADLINE_MISS, 2, &text);
-                }
-                let (missed, repeated, bad) =
-                    state_in.take(&ports.states, state_is_finite, |s: &PlantState| s.header.seq)?;
-                if crossed_power_of_two(state_in.rejected, bad) {
-                    ctx.event(
-                        event_kind::INPUT_REJECTED,
-                        2,
-                        &format!("rejected a non-finite plant state ({} so far)", state_in.rejected),
-                    );
-                }
-                let Some(state) = state_in.last else {
-                    let timing = periodic.finish(&cycle, clock.now_ns());
-                    ctx.publish_timing(timing, 0);
-                    continue;
-                };
-                let faults = injector.cycle(cycle.cycle);
-                let state = injector.input(state, faults.stale_cycles);
-                if !cycle.skip && !faults.dropped {
-                    let out = node.run(&state, clock.now_ns());
-                    Injector::hold(&faults, &clock);
-                    if setpoint_is_finite(&out.setpoint) {
-                        publish(&out)?;
-                    }
-                }
-                let end = clock.now_ns();
-                let mut timing = periodic.finish(&cycle, end);
-                Injector::stamp(&faults, &mut timing);
-                timing.input_age_ns[0] = cycle.wake_ns.saturating_sub(state.header.mono_time_ns);
-                timing.inputs_missed[0] = missed;
-                timing.inputs_repeated[0] = repeated;
-                ctx.publish_timing(timing, state.header.sim_time_ns);
-            }
-        }
-        RunMode::Lockstep => {
-            let mut schedule = FaultSchedule::new(&s);
-            let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
-            let steps = t.duration_ns / t.step_ns;
-            let publish_every = t.plant_period_ns / t.step_ns;
-            let mut states = StateHistory::new(&schedule, publish_every);
-            let mut releases = Vec::new();
-            let mut k = 0;
-            while k < steps {
-                releases.clear();
-                for j in k..k + publish_every {
-                    schedule.releases(j, &mut releases);
-                }
-                let mine: Vec<Release> = releases.iter().filter(|r| r.loop_id == LoopId::Position).copied().collect();
-                if !mine.is_empty() {
-                    if !states.wait_until(&mut ctx, &ports.states, k, timeout)? {
-                        break;
-                    }
-                    for r in mine {
-                        let out = node.run(states.at(r.input_step), 0);
-                        publish(&out)?;
-                    }
-                } else {
-                    // Keep the states a later stale input may read.
-                    ports.states.drain(|st| {
-                        if states.states.len() == states.keep {
-                            states.states.pop_front();
-                        }
-                        states.states.push_back(st);
-                    })?;
-                }
-                k += publish_every;
-            }
-            wait_for_stop(&mut ctx);
-        }
+    match ctx.scenario.rig.mode {
+        RunMode::Realtime => position_realtime(&mut ctx, &ports, &mut node, start.t0_mono_ns),
+        RunMode::Lockstep => position_lockstep(&mut ctx, &ports, &mut node),
     }
+}
+
+fn publish_position(ports: &PositionPorts, out: &PositionOut) -> Result<()> {
+    ports.reference.publish(&out.reference)?;
+    ports.internals.publish(&out.internals)?;
+    ports.setpoint.publish(&out.setpoint)?;
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+/// The position loop's step: the node on the newest state.
+struct PositionTask<'a> {
+    ports: &'a PositionPorts,
+    node: &'a mut PositionNode,
+}
 
-    fn cycle(n: u64, release_ns: u64, wake_ns: u64) -> Cycle {
-        Cycle { cycle: n, release_ns, wake_ns, deadline_ns: release_ns + 1_000_000, skip: false, flags: 0 }
+impl PeriodicTask for PositionTask<'_> {
+    type Shell = Ctx;
+    type Input = PlantState;
+    type Output = PositionOut;
+    type Error = anyhow::Error;
+
+    fn step(&mut self, _: &mut Ctx, step: &Step<'_, PlantState>) -> Result<Stepped<PositionOut>> {
+        let state = step.input.expect("the cycle runtime steps a controller only with a state");
+        Ok(Stepped::Output(self.node.run(state, step.clock.now_ns())))
     }
 
-    #[test]
-    fn a_stall_is_told_once_with_the_releases_missed_and_the_policy() {
-        let ms = 1_000_000;
-        for (miss, says) in [(MissPolicy::RunLate, "catches up"), (MissPolicy::Skip, "skips ahead")] {
-            let mut r = Resumes::new("attitude", ms, miss);
-            // On time, then a 300 ms stall after release 10, caught up one release per 10 us.
-            assert_eq!(r.on_wake(&cycle(9, 9 * ms, 9 * ms + 40_000)), None);
-            let text = r.on_wake(&cycle(10, 10 * ms, 310 * ms + 5_000)).expect("the stall is told");
-            assert!(text.contains("300 later release(s)") && text.contains(says), "{text}");
-            for n in 11..310 {
-                assert_eq!(r.on_wake(&cycle(n, n * ms, 310 * ms + (n - 10) * 10_000)), None, "cycle {n}");
-            }
-            assert_eq!(r.on_wake(&cycle(311, 311 * ms, 311 * ms + 30_000)), None);
-            // A second stall is a new event.
-            assert!(r.on_wake(&cycle(312, 312 * ms, 315 * ms)).unwrap().contains("(stall 2)"));
+    fn publish(&mut self, _: &mut Ctx, out: &PositionOut) -> Result<()> {
+        if out.setpoint.all_finite() { publish_position(self.ports, out) } else { Ok(()) }
+    }
+}
+
+fn position_realtime(ctx: &mut Ctx, ports: &PositionPorts, node: &mut PositionNode, t0: u64) -> Result<()> {
+    let period = ctx.scenario.timing().position_period_ns.expect("a position loop");
+    let grid = ctx.release_grid(t0 + ctx.placement.phase_ns, period);
+    let faults = PlannedFaults::new(&ctx.scenario, LoopId::Position, period);
+    let mut states = Input::new(&ports.states, "plant state", HELD);
+    ctx.report_machine_stats();
+    RealtimeLoop::new("position", grid, Monotonic).telling_stalls().with_faults(faults).run(
+        ctx,
+        &mut PositionTask { ports, node },
+        &mut states,
+    )?;
+    Ok(())
+}
+
+fn position_lockstep(ctx: &mut Ctx, ports: &PositionPorts, node: &mut PositionNode) -> Result<()> {
+    let s = ctx.scenario.clone();
+    let t = s.timing();
+    let mut schedule = FaultSchedule::new(&s);
+    let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
+    let steps = t.duration_ns / t.step_ns;
+    let publish_every = t.plant_period_ns / t.step_ns;
+    let mut states = StateHistory::new(&schedule, publish_every);
+    let mut releases = Vec::new();
+    let mut k = 0;
+    while k < steps {
+        releases.clear();
+        for j in k..k + publish_every {
+            schedule.releases(j, &mut releases);
         }
+        let mine: Vec<Release> = releases.iter().filter(|r| r.loop_id == LoopId::Position).copied().collect();
+        if !mine.is_empty() {
+            if !states.wait_until(ctx, &ports.states, k, timeout)? {
+                break;
+            }
+            for r in mine {
+                let out = node.run(states.at(r.input_step), 0);
+                publish_position(ports, &out)?;
+            }
+        } else {
+            // Keep the states a later stale input may read.
+            ports.states.drain(|st| {
+                if states.states.len() == states.keep {
+                    states.states.pop_front();
+                }
+                states.states.push_back(st);
+            })?;
+        }
+        k += publish_every;
     }
+    wait_for_stop(ctx);
+    Ok(())
 }

@@ -1,6 +1,7 @@
-//! The plant process: steps the model against CLOCK_MONOTONIC (realtime) or as each step's
-//! commands arrive (lockstep), applies the newest rotor command (zero-order hold), publishes the
-//! state every plant period, and records when each command took effect.
+//! The plant process: steps the model against CLOCK_MONOTONIC (realtime, a [`PeriodicTask`] of
+//! the cycle runtime) or as each step's commands arrive (lockstep), applies the newest rotor
+//! command (zero-order hold), publishes the state every plant period, and records when each
+//! command took effect.
 
 use std::time::Duration;
 
@@ -9,14 +10,14 @@ use rig_contract::msg::*;
 use rig_contract::scenario::{PlantConfig, RunMode};
 use rig_contract::topic;
 use rig_runtime::bus::{LATEST_BUFFER, Pub, Sub};
-use rig_runtime::clock::{Clock, Monotonic, monotonic_ns};
-use rig_runtime::periodic::Periodic;
+use rig_runtime::clock::{Monotonic, monotonic_ns};
+use rig_runtime::cycle::{Input, Next, PeriodicTask, RealtimeLoop, Step, Stepped};
 use rig_sensors::SensorMessage;
 use rig_sim::monitor::DivergenceMonitor;
 use rig_sim::nodes::PlantNode;
 use rig_sim::schedule::{FaultSchedule, LoopId, Release, Schedule};
 
-use crate::common::{Ctx, ProcessArgs, command_is_finite};
+use crate::common::{Ctx, ProcessArgs};
 
 struct Ports {
     state: Pub<PlantState>,
@@ -86,95 +87,102 @@ pub fn main(args: ProcessArgs) -> Result<()> {
     }
 }
 
+/// The plant's period: apply the newest good command, publish the state of its first step, then
+/// (off the measured path) integrate the period.
+struct PlantTask<'a> {
+    ports: &'a Ports,
+    node: PlantNode,
+    monitor: DivergenceMonitor,
+    step_ns: u64,
+    steps_per_period: u64,
+    periods: u64,
+}
+
+impl PeriodicTask for PlantTask<'_> {
+    type Shell = Ctx;
+    type Input = RotorCommand;
+    type Output = PlantState;
+    type Error = anyhow::Error;
+    const NEEDS_INPUT: bool = false;
+    const SKIPPABLE: bool = false;
+
+    fn drain_others(&mut self, _: &mut Ctx) -> Result<()> {
+        self.ports.references.drain(|r| self.monitor.reference(&r))?;
+        Ok(())
+    }
+
+    fn step(&mut self, ctx: &mut Ctx, step: &Step<'_, RotorCommand>) -> Result<Stepped<PlantState>> {
+        let k = step.release * self.steps_per_period;
+        let now = step.clock.now_ns();
+        // The newest command; older ones that arrived in the same period never act (counted).
+        if let Some(c) = step.fresh {
+            self.node.failsafe.command_arrived(now, k * self.step_ns);
+            self.node.submit(*c, c.source_state_sim_time_ns / self.step_ns, k);
+        }
+        self.node.failsafe.watch(now, k * self.step_ns);
+        log_failsafe_notices(ctx, &mut self.node);
+        let mut state = self.node.publish_state(k, step.clock.now_ns());
+        // Every refusal is counted (and told, rate-limited) by the runtime; it flags this state.
+        if step.refused {
+            state.flags |= state_flags::INPUT_REJECTED;
+        }
+        if diverged(ctx, &self.monitor, &state) {
+            return Ok(Stepped::EndRun);
+        }
+        Ok(Stepped::Output(state))
+    }
+
+    fn publish(&mut self, _: &mut Ctx, state: &PlantState) -> Result<()> {
+        self.ports.publish_sensors(&mut self.node)?;
+        self.ports.publish_state(&self.node, state)
+    }
+
+    fn after(&mut self, ctx: &mut Ctx, step: &Step<'_, RotorCommand>, published: u64) -> Result<Next> {
+        let k = step.release * self.steps_per_period;
+        // As on the explicit schedule: the state of step k first, then what takes effect at k
+        // (the failsafe's command, while engaged).
+        self.node.actuate(k, published, |a| {
+            let _ = self.ports.actuation.publish(a);
+        });
+        if step.release == self.periods {
+            return Ok(Next::EndRun);
+        }
+        self.node.set_sensor_clock(published);
+        for j in k..k + self.steps_per_period {
+            self.node.step(j);
+        }
+        self.ports.publish_sensors(&mut self.node)?;
+        log_scenario_events(ctx, &mut self.node);
+        Ok(Next::Continue)
+    }
+
+    fn timing_sim_time_ns(&self, step: &Step<'_, RotorCommand>) -> u64 {
+        step.release * self.steps_per_period * self.step_ns
+    }
+}
+
 fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
     let s = ctx.scenario.clone();
     let t = s.timing();
-    let clock = Monotonic;
-    let mut node = PlantNode::new(&s);
-    let mut monitor = DivergenceMonitor::new(&s);
-    let steps_per_period = t.plant_period_ns / t.step_ns;
-    let periods = t.duration_ns / t.plant_period_ns;
-    let deadline = ctx.placement.deadline_ns.unwrap_or(t.plant_period_ns);
-    let mut periodic = Periodic::new(t0, t.plant_period_ns, deadline, ctx.placement.wake, ctx.placement.miss);
+    let mut task = PlantTask {
+        ports,
+        node: PlantNode::new(&s),
+        monitor: DivergenceMonitor::new(&s),
+        step_ns: t.step_ns,
+        steps_per_period: t.plant_period_ns / t.step_ns,
+        periods: t.duration_ns / t.plant_period_ns,
+    };
     // The watchdog on wall time: what a stalled or lost loop looks like from here.
-    node.failsafe.on_wall_clock(t0);
-    let mut last_command: Option<RotorCommand> = None;
-    let mut rejected = 0u64;
-    let mut rejected_before = 0u64;
-    let mut n = 0u64;
+    task.node.failsafe.on_wall_clock(t0);
+    let mut commands = Input::new(&ports.commands, "rotor command", "the newest good one is applied");
     ctx.report_machine_stats();
-    while n <= periods {
-        let Some(cycle) = periodic.wait(&clock) else {
-            if ctx.should_stop() {
-                break;
-            }
-            continue;
-        };
-        if ctx.should_stop() {
-            break;
-        }
-        let k = n * steps_per_period;
-        // The newest command; older ones that arrived in the same period never act (counted).
-        let mut newest = None;
-        let mut received = 0u32;
-        ports.commands.drain(|c| {
-            received += 1;
-            if command_is_finite(&c) {
-                newest = Some(c);
-            } else {
-                rejected += 1;
-            }
-        })?;
-        // Every refusal is counted and flags this period's state; the event is rate-limited.
-        let rejected_now = rejected > rejected_before;
-        if rejected_now && (rejected - rejected_before..=rejected).any(|n| n.is_power_of_two()) {
-            ctx.event(
-                event_kind::INPUT_REJECTED,
-                2,
-                &format!("rejected a non-finite rotor command ({rejected} so far); the newest good one is applied"),
-            );
-        }
-        rejected_before = rejected;
-        let now = clock.now_ns();
-        if let Some(c) = newest {
-            last_command = Some(c);
-            node.failsafe.command_arrived(now, k * t.step_ns);
-            node.submit(c, c.source_state_sim_time_ns / t.step_ns, k);
-        }
-        node.failsafe.watch(now, k * t.step_ns);
-        log_failsafe_notices(ctx, &mut node);
-        ports.references.drain(|r| monitor.reference(&r))?;
-        let mut state = node.publish_state(k, clock.now_ns());
-        if rejected_now {
-            state.flags |= state_flags::INPUT_REJECTED;
-        }
-        if diverged(ctx, &monitor, &state) {
-            break;
-        }
-        ports.publish_sensors(&mut node)?;
-        ports.publish_state(&node, &state)?;
-        let published = clock.now_ns();
-        // As on the explicit schedule: the state of step k first, then what takes effect at k
-        // (the failsafe's command, while engaged).
-        node.actuate(k, published, |a| {
-            let _ = ports.actuation.publish(a);
-        });
-        if n < periods {
-            node.set_sensor_clock(published);
-            for j in k..k + steps_per_period {
-                node.step(j);
-            }
-            ports.publish_sensors(&mut node)?;
-            log_scenario_events(ctx, &mut node);
-        }
-        let mut timing = periodic.finish(&cycle, published);
-        timing.input_age_ns[0] = last_command.map_or(u64::MAX, |c| cycle.wake_ns.saturating_sub(c.header.mono_time_ns));
-        timing.inputs_missed[0] = received.saturating_sub(1);
-        timing.inputs_repeated[0] = u32::from(received == 0);
-        ctx.publish_timing(timing, k * t.step_ns);
-        n += 1;
-    }
-    ctx.event(event_kind::STOPPING, 1, &format!("plant stopping after {n} periods"));
+    // The plant's grid is the run's t0 itself: the loops' phases are offsets from it.
+    let ended = RealtimeLoop::new("plant", ctx.release_grid(t0, t.plant_period_ns), Monotonic).run(
+        ctx,
+        &mut task,
+        &mut commands,
+    )?;
+    ctx.event(event_kind::STOPPING, 1, &format!("plant stopping after {} periods", ended.cycles));
     Ok(())
 }
 

@@ -66,3 +66,13 @@ impl Clock for Manual {
         true
     }
 }
+
+/// A borrowed clock is a clock: a loop can run on a clock its caller keeps (and moves, in tests).
+impl<C: Clock + ?Sized> Clock for &C {
+    fn now_ns(&self) -> u64 {
+        (**self).now_ns()
+    }
+    fn sleep_until(&self, t_ns: u64) -> bool {
+        (**self).sleep_until(t_ns)
+    }
+}

@@ -3,6 +3,8 @@
 //! inputs, produce these outputs".
 //!
 //! - [`clock`]: the [`clock::Clock`] trait, CLOCK_MONOTONIC with absolute sleeps, a manual clock;
+//! - [`cycle`]: the realtime cycle of a periodic task (release, drain and refuse, faults, step,
+//!   stamp, timing), the one every loop process runs with its node's step;
 //! - [`periodic`]: absolute releases, sleep or hybrid wake, deadlines, the miss policy;
 //! - [`rt`]: core, SCHED_FIFO, mlockall, pre-faulted stack, with refusals as warnings;
 //! - [`stats`]: context switches, CPU time, host steal and machine load, once a second, from a
@@ -13,6 +15,7 @@
 
 pub mod bus;
 pub mod clock;
+pub mod cycle;
 pub mod periodic;
 pub mod placement;
 pub mod rt;
