@@ -4,6 +4,7 @@
 //! `--process-bin DIR` it starts `DIR/rig-plant`, `DIR/rig-attitude-ctl`, ... instead (the
 //! standalone binaries of this crate, the same entry points).
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -13,7 +14,7 @@ use rig_contract::msg::*;
 use rig_contract::scenario::{RunMode, Scenario};
 use rig_contract::topic;
 use rig_metrics::Summary;
-use rig_runtime::bus::Bus;
+use rig_runtime::bus::{Bus, Pub, Sub};
 use rig_runtime::clock::monotonic_ns;
 use rig_runtime::signal;
 use rig_runtime::supervise::{Supervisor, describe};
@@ -121,41 +122,117 @@ pub fn stop_requested() -> bool {
     signal::stop_requested()
 }
 
-/// Runs a whole rig.
+/// Runs a whole rig: checks, the run folder, the processes started in order, the start,
+/// supervision, the stop in order, the summary.
 pub fn run(req: &RunRequest) -> Result<RunReport> {
     signal::install();
-    let s = &req.scenario;
-    // A taken live-view address stops the run here, before anything starts.
+    check_live_view(req)?;
+    let noise = CpuNoise::check(&req.scenario)?;
+    let folder = write_run_folder(req)?;
+    let s = &folder.scenario;
+    clean_stale_resources(req.verbose);
+    let run_id = req.run_id.clone().unwrap_or_else(new_run_id);
+    let mut bus = LauncherBus::open(&run_id, folder.external.clone())?;
+    if req.verbose {
+        eprintln!("rig: run {run_id} ({:?}) in {}", s.rig.mode, req.out_dir.display());
+    }
+    // PM QoS: the request holds while the file stays open (the kernel drops it when we exit).
+    let _pm_qos = hold_cpu_dma_latency(s, &mut bus);
+    // `--baseline`: the floor before the flight, before any process of the run is started.
+    let baseline_before = match req.baseline_seconds {
+        Some(seconds) => Some(crate::baseline::before_flight(s, seconds, req.verbose)?),
+        None => None,
+    };
+    let mut sup = Supervisor::default();
+    let startup = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 2);
+    let mut report = RunReport {
+        summary: None,
+        failures: vec![],
+        interrupted: false,
+        run_id: run_id.clone(),
+        out_dir: req.out_dir.clone(),
+    };
+    let started = start_processes(req, &folder, &run_id, &mut sup, &mut bus, startup)
+        .and_then(|()| start_noise(req, &noise, &folder.scenario_path, &mut bus, startup))
+        .and_then(|noise_proc| start_run(s, &run_id, &mut bus, noise_proc));
+    let mut noise_proc = match started {
+        Ok(noise_proc) => noise_proc,
+        Err(e) => {
+            sup.stop_all(&STOP_ORDER, Duration::from_millis(500));
+            return Err(e);
+        }
+    };
+    let loop_s = supervise(s, &mut sup, noise_proc.as_mut(), &mut bus, &mut report);
+    stop_processes(req, &mut sup, noise_proc.as_mut(), &mut bus, &mut report);
+    // `--baseline`: the floor after the flight, with every process stopped; into the log and summary.
+    if let Some(before) = &baseline_before
+        && !report.interrupted
+    {
+        crate::baseline::after_flight(s, before, &req.out_dir, req.verbose);
+    }
+    finish_summary(req, &mut report, loop_s)?;
+    Ok(report)
+}
+
+/// A taken live-view address stops the run here, before anything starts.
+fn check_live_view(req: &RunRequest) -> Result<()> {
     if let Some(addr) = req.live {
         crate::live_view::check_free(addr)?;
         if let Some(w) = crate::live_view::exposure_warning(addr) {
             eprintln!("rig: warning: {w}");
         }
     }
-    // CPU noise: realtime runs only; every burner's core must exist before anything starts.
-    let with_noise = s.rig.mode == RunMode::Realtime && !s.noise.cpu.is_empty();
-    let noise_warnings = if with_noise {
-        noise::check_cores(&s.noise.cpu, noise::online_cores())
-            .map_err(|e| anyhow::anyhow!("scenario `{}`: {e}", s.name))?;
-        noise::warnings_for(s)
-    } else {
-        if let Some(note) = noise::ignored_note(s, "lockstep runs") {
-            eprintln!("rig: note: {note}");
+    Ok(())
+}
+
+/// The run's CPU noise: realtime runs only.
+struct CpuNoise {
+    on: bool,
+    warnings: Vec<String>,
+}
+
+impl CpuNoise {
+    /// Every burner's core must exist before anything starts; the warnings are printed now and
+    /// logged once the rig is ready.
+    fn check(s: &Scenario) -> Result<Self> {
+        let on = s.rig.mode == RunMode::Realtime && !s.noise.cpu.is_empty();
+        let warnings = if on {
+            noise::check_cores(&s.noise.cpu, noise::online_cores())
+                .map_err(|e| anyhow::anyhow!("scenario `{}`: {e}", s.name))?;
+            noise::warnings_for(s)
+        } else {
+            if let Some(note) = noise::ignored_note(s, "lockstep runs") {
+                eprintln!("rig: note: {note}");
+            }
+            vec![]
+        };
+        for w in &warnings {
+            eprintln!("rig: warning: {w}");
         }
-        vec![]
-    };
-    for w in &noise_warnings {
-        eprintln!("rig: warning: {w}");
+        Ok(Self { on, warnings })
     }
+}
+
+/// The run folder with the scenario as the processes read it.
+struct RunFolder {
+    /// The request's scenario, with `--remote`'s peers file made absolute.
+    scenario: Scenario,
+    scenario_path: PathBuf,
+    /// Roles left to processes the user starts (`--external`), and the `--remote` one.
+    external: Vec<Role>,
+}
+
+/// Creates the run folder and writes `scenario.toml` into it; `--remote` checked first.
+fn write_run_folder(req: &RunRequest) -> Result<RunFolder> {
     std::fs::create_dir_all(&req.out_dir)
         .with_context(|| format!("cannot create the run folder {}", req.out_dir.display()))?;
-    let mut written = s.clone();
+    let mut scenario = req.scenario.clone();
     let mut external = req.external.clone();
     if let Some(role) = req.remote {
-        if s.rig.mode != RunMode::Realtime {
+        if scenario.rig.mode != RunMode::Realtime {
             bail!("--remote runs in realtime only: a lockstep run cannot wait on another host's link");
         }
-        let remote = written.remote.get_or_insert_with(Default::default);
+        let remote = scenario.remote.get_or_insert_with(Default::default);
         // The bridge reads the run folder's copy: make the peers file's path absolute now.
         if let Some(p) = &remote.peers_file {
             remote.peers_file = Some(std::fs::canonicalize(p).with_context(|| {
@@ -173,77 +250,64 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
             external.push(role);
         }
     }
-    let s = &written;
     let scenario_path = req.out_dir.join("scenario.toml");
-    std::fs::write(&scenario_path, s.to_toml()).with_context(|| format!("cannot write {}", scenario_path.display()))?;
+    std::fs::write(&scenario_path, scenario.to_toml())
+        .with_context(|| format!("cannot write {}", scenario_path.display()))?;
+    Ok(RunFolder { scenario, scenario_path, external })
+}
 
+/// What dead rig processes of earlier runs left in iceoryx2's files.
+fn clean_stale_resources(verbose: bool) {
     let stale = rig_runtime::stale::cleanup_dead_nodes();
-    if stale.cleaned > 0 && req.verbose {
+    if stale.cleaned > 0 && verbose {
         eprintln!("rig: cleaned the resources of {} dead rig process(es) of earlier runs", stale.cleaned);
     }
     for left in &stale.left {
         eprintln!("rig: warning: stale resources of a dead rig process could not be cleaned: {left}");
     }
-    let run_id = req.run_id.clone().unwrap_or_else(new_run_id);
-    let bus = Bus::new(&run_id, Role::Launcher)?;
-    let control = bus.create_control::<RunControl>(topic::CONTROL)?;
-    let ready = bus.subscriber::<Ready>(topic::READY, 64)?;
-    let events = bus.publisher::<RunEvent>(topic::EVENTS)?;
-    let mut event_seq = 0;
-    let mut event = |kind: u32, level: u32, text: &str| {
-        let h = Header { seq: event_seq, sim_time_ns: 0, mono_time_ns: monotonic_ns() };
-        event_seq += 1;
-        let _ = events.publish(&RunEvent::new(h, Role::Launcher, kind, level, text));
-    };
-    if req.verbose {
-        eprintln!("rig: run {run_id} ({:?}) in {}", s.rig.mode, req.out_dir.display());
+}
+
+/// The launcher's side of the run: the control channel it claims, the processes' readiness, and
+/// its own events.
+struct LauncherBus {
+    control: Pub<RunControl>,
+    ready: Sub<Ready>,
+    events: Pub<RunEvent>,
+    event_seq: u64,
+    ready_roles: BTreeSet<u32>,
+    /// Roles left to processes the user starts or another host runs (a late one is a hint).
+    external: Vec<Role>,
+    // The ports' node: it must outlive them.
+    _bus: Bus,
+}
+
+impl LauncherBus {
+    fn open(run_id: &str, external: Vec<Role>) -> Result<Self> {
+        let bus = Bus::new(run_id, Role::Launcher)?;
+        Ok(Self {
+            control: bus.create_control::<RunControl>(topic::CONTROL)?,
+            ready: bus.subscriber::<Ready>(topic::READY, 64)?,
+            events: bus.publisher::<RunEvent>(topic::EVENTS)?,
+            event_seq: 0,
+            ready_roles: BTreeSet::new(),
+            external,
+            _bus: bus,
+        })
     }
 
-    // PM QoS: the request holds while the file stays open (the kernel drops it when we exit).
-    let _pm_qos = match s.rig.cpu_dma_latency_us {
-        Some(us) => match rig_runtime::rt::hold_cpu_dma_latency(us) {
-            Ok(f) => {
-                event(event_kind::REALTIME_SETTINGS, 1, &format!("holding /dev/cpu_dma_latency at {us} us"));
-                Some(f)
-            }
-            Err(e) => {
-                let w = format!(
-                    "cannot hold /dev/cpu_dma_latency at {us} us ({e}); deep idle states stay allowed (needs root)"
-                );
-                eprintln!("rig: warning: {w}");
-                event(event_kind::WARNING, 2, &w);
-                None
-            }
-        },
-        None => None,
-    };
-    // `--baseline`: the floor before the flight, before any process of the run is started.
-    let baseline_before = match req.baseline_seconds {
-        Some(seconds) => Some(crate::baseline::before_flight(s, seconds, req.verbose)?),
-        None => None,
-    };
-    let mut sup = Supervisor::default();
-    let startup = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 2);
-    let mut report = RunReport {
-        summary: None,
-        failures: vec![],
-        interrupted: false,
-        run_id: run_id.clone(),
-        out_dir: req.out_dir.clone(),
-    };
-    let mut ready_roles = std::collections::BTreeSet::new();
+    fn event(&mut self, kind: u32, level: u32, text: &str) {
+        let h = Header { seq: self.event_seq, sim_time_ns: 0, mono_time_ns: monotonic_ns() };
+        self.event_seq += 1;
+        let _ = self.events.publish(&RunEvent::new(h, Role::Launcher, kind, level, text));
+    }
 
-    // Recorder first: it must be subscribed to every topic before the plant's first sample.
-    let wait_ready = |roles: &[Role],
-                      sup: &mut Supervisor,
-                      ready_roles: &mut std::collections::BTreeSet<u32>,
-                      startup: Duration|
-     -> Result<()> {
+    /// Waits until every one of `roles` said it is ready, within `startup`.
+    fn wait_ready(&mut self, roles: &[Role], sup: &mut Supervisor, startup: Duration) -> Result<()> {
         let until = Instant::now() + startup;
-        while roles.iter().any(|r| !ready_roles.contains(&(*r as u32))) {
-            ready.wait(Duration::from_millis(20));
-            ready.drain(|m| {
-                ready_roles.insert(m.role);
+        while roles.iter().any(|r| !self.ready_roles.contains(&(*r as u32))) {
+            self.ready.wait(Duration::from_millis(20));
+            self.ready.drain(|m| {
+                self.ready_roles.insert(m.role);
             })?;
             if let Some((role, status)) = sup.poll().into_iter().next() {
                 bail!("{} exited before the run started: {}", role.name(), describe(status));
@@ -253,131 +317,173 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
             }
             if Instant::now() > until {
                 let missing: Vec<&str> =
-                    roles.iter().filter(|r| !ready_roles.contains(&(**r as u32))).map(|r| r.name()).collect();
+                    roles.iter().filter(|r| !self.ready_roles.contains(&(**r as u32))).map(|r| r.name()).collect();
                 bail!(
                     "{} did not get ready within {} s{}",
                     missing.join(", "),
                     startup.as_secs(),
-                    if external.is_empty() { "" } else { " (an external process must join the run: docs/contract.md)" }
+                    if self.external.is_empty() {
+                        ""
+                    } else {
+                        " (an external process must join the run: docs/contract.md)"
+                    }
                 );
             }
         }
         Ok(())
-    };
-    let started = (|| -> Result<()> {
-        sup.spawn(Role::Recorder, command_for(req, Role::Recorder, &scenario_path, &run_id)?)
-            .context("cannot start the recorder")?;
-        wait_ready(&[Role::Recorder], &mut sup, &mut ready_roles, startup)?;
-        for role in START_ORDER.into_iter().filter(|r| !external.contains(r)) {
-            sup.spawn(role, command_for(req, role, &scenario_path, &run_id)?)
-                .with_context(|| format!("cannot start {}", role.name()))?;
+    }
+}
+
+/// `[rig] cpu_dma_latency_us`: holds the PM QoS request, or warns that it cannot.
+fn hold_cpu_dma_latency(s: &Scenario, bus: &mut LauncherBus) -> Option<std::fs::File> {
+    let us = s.rig.cpu_dma_latency_us?;
+    match rig_runtime::rt::hold_cpu_dma_latency(us) {
+        Ok(f) => {
+            bus.event(event_kind::REALTIME_SETTINGS, 1, &format!("holding /dev/cpu_dma_latency at {us} us"));
+            Some(f)
         }
-        let mut ours: Vec<Role> = START_ORDER.into_iter().filter(|r| !external.contains(r)).collect();
-        if let Some(role) = req.remote {
-            sup.spawn(Role::Bridge, command_for(req, Role::Bridge, &scenario_path, &run_id)?)
-                .context("cannot start the bridge")?;
-            ours.push(Role::Bridge);
-            wait_ready(&ours, &mut sup, &mut ready_roles, startup)?;
-            let r = s.remote.clone().unwrap_or_default();
+        Err(e) => {
+            let w = format!(
+                "cannot hold /dev/cpu_dma_latency at {us} us ({e}); deep idle states stay allowed (needs root)"
+            );
+            eprintln!("rig: warning: {w}");
+            bus.event(event_kind::WARNING, 2, &w);
+            None
+        }
+    }
+}
+
+/// Starts the recorder, then the loops this run owns (and the bridge), and waits until they,
+/// and the external or remote ones, are ready.
+fn start_processes(
+    req: &RunRequest,
+    folder: &RunFolder,
+    run_id: &str,
+    sup: &mut Supervisor,
+    bus: &mut LauncherBus,
+    startup: Duration,
+) -> Result<()> {
+    let (scenario_path, external) = (&folder.scenario_path, &folder.external);
+    // Recorder first: it must be subscribed to every topic before the plant's first sample.
+    sup.spawn(Role::Recorder, command_for(req, Role::Recorder, scenario_path, run_id)?)
+        .context("cannot start the recorder")?;
+    bus.wait_ready(&[Role::Recorder], sup, startup)?;
+    let mut ours: Vec<Role> = START_ORDER.into_iter().filter(|r| !external.contains(r)).collect();
+    for &role in &ours {
+        sup.spawn(role, command_for(req, role, scenario_path, run_id)?)
+            .with_context(|| format!("cannot start {}", role.name()))?;
+    }
+    if let Some(role) = req.remote {
+        sup.spawn(Role::Bridge, command_for(req, Role::Bridge, scenario_path, run_id)?)
+            .context("cannot start the bridge")?;
+        ours.push(Role::Bridge);
+        bus.wait_ready(&ours, sup, startup)?;
+        let r = folder.scenario.remote.clone().unwrap_or_default();
+        // Printed whether verbose or not: the user has to act on it.
+        eprintln!(
+            "rig: waiting up to {} s for the remote {}: on that host run\n  rig join --run-id {run_id} --connect {}{}",
+            r.join_timeout_s,
+            role.name(),
+            r.listen,
+            if r.peers_file.is_some() { " --user <name> --password-file <file>" } else { "" }
+        );
+        bus.event(
+            event_kind::STARTED,
+            1,
+            &format!("{} is remote: waiting for it to join at {}", role.name(), r.listen),
+        );
+        return bus.wait_ready(&[role], sup, Duration::from_secs(r.join_timeout_s));
+    }
+    bus.wait_ready(&ours, sup, startup)?;
+    if !external.is_empty() {
+        for role in external {
             // Printed whether verbose or not: the user has to act on it.
             eprintln!(
-                "rig: waiting up to {} s for the remote {}: on that host run\n  rig join --run-id {run_id} --connect {}{}",
-                r.join_timeout_s,
+                "rig: waiting up to {} s for the external {} process: start it with --run-id {run_id} --scenario {}",
+                req.external_timeout.as_secs(),
                 role.name(),
-                r.listen,
-                if r.peers_file.is_some() { " --user <name> --password-file <file>" } else { "" }
+                scenario_path.display()
             );
-            event(
-                event_kind::STARTED,
-                1,
-                &format!("{} is remote: waiting for it to join at {}", role.name(), r.listen),
-            );
-            wait_ready(&[role], &mut sup, &mut ready_roles, Duration::from_secs(r.join_timeout_s))?;
-            return Ok(());
+            bus.event(event_kind::STARTED, 1, &format!("{} is external: waiting for it to join", role.name()));
         }
-        wait_ready(&ours, &mut sup, &mut ready_roles, startup)?;
-        if !external.is_empty() {
-            for role in &external {
-                // Printed whether verbose or not: the user has to act on it.
-                eprintln!(
-                    "rig: waiting up to {} s for the external {} process: start it with --run-id {run_id} --scenario {}",
-                    req.external_timeout.as_secs(),
-                    role.name(),
-                    scenario_path.display()
-                );
-                event(event_kind::STARTED, 1, &format!("{} is external: waiting for it to join", role.name()));
-            }
-            wait_ready(&external, &mut sup, &mut ready_roles, req.external_timeout)?;
-        }
-        Ok(())
-    })();
-    if let Err(e) = started {
-        sup.stop_all(&STOP_ORDER, Duration::from_millis(500));
-        return Err(e);
+        bus.wait_ready(external, sup, req.external_timeout)?;
     }
+    Ok(())
+}
 
-    // CPU noise once the rig is ready: its burners placed, then burning from the run's t0.
-    let mut noise_proc = None;
-    if with_noise {
-        for w in &noise_warnings {
-            event(event_kind::WARNING, 2, w);
-        }
-        let ready = noise_command(req, &scenario_path)
-            .and_then(|cmd| NoiseProcess::spawn(cmd).with_context(|| format!("cannot start {}", noise::NAME)))
-            .and_then(|mut p| p.wait_ready(startup).map(|said| (p, said)));
-        match ready {
-            Ok((p, said)) => {
-                for line in &said {
-                    let (level, text) = noise::classify(line);
-                    if level >= 2 {
-                        eprintln!("rig: warning: {text}");
-                    } else if req.verbose {
-                        eprintln!("rig: {text}");
-                    }
-                    event(if level >= 2 { event_kind::WARNING } else { event_kind::STARTED }, level, text);
-                }
-                noise_proc = Some(p);
-            }
-            Err(e) => {
-                sup.stop_all(&STOP_ORDER, Duration::from_millis(500));
-                return Err(e);
-            }
-        }
+/// CPU noise once the rig is ready: its burners placed (what they said logged), not yet burning.
+fn start_noise(
+    req: &RunRequest,
+    noise: &CpuNoise,
+    scenario_path: &Path,
+    bus: &mut LauncherBus,
+    startup: Duration,
+) -> Result<Option<NoiseProcess>> {
+    if !noise.on {
+        return Ok(None);
     }
+    for w in &noise.warnings {
+        bus.event(event_kind::WARNING, 2, w);
+    }
+    let mut p = NoiseProcess::spawn(noise_command(req, scenario_path)?)
+        .with_context(|| format!("cannot start {}", noise::NAME))?;
+    for line in &p.wait_ready(startup)? {
+        let (level, text) = noise::classify(line);
+        if level >= 2 {
+            eprintln!("rig: warning: {text}");
+        } else if req.verbose {
+            eprintln!("rig: {text}");
+        }
+        bus.event(if level >= 2 { event_kind::WARNING } else { event_kind::STARTED }, level, text);
+    }
+    Ok(Some(p))
+}
 
-    // One time origin for every loop, a little ahead so each is waiting when it comes.
+/// One time origin for every loop, a little ahead so each is waiting when it comes: the noise
+/// burns from it, and the START carries it.
+fn start_run(
+    s: &Scenario,
+    run_id: &str,
+    bus: &mut LauncherBus,
+    mut noise_proc: Option<NoiseProcess>,
+) -> Result<Option<NoiseProcess>> {
     let t0_mono_ns = monotonic_ns() + 50_000_000;
     let t0_utc_ns = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64) + 50_000_000;
-    if let Some(p) = &mut noise_proc
-        && let Err(e) = p.start(t0_mono_ns)
-    {
-        sup.stop_all(&STOP_ORDER, Duration::from_millis(500));
-        return Err(e);
+    if let Some(p) = &mut noise_proc {
+        p.start(t0_mono_ns)?;
     }
-    control.publish(&RunControl {
+    bus.control.publish(&RunControl {
         command: control::START,
         layout_version: LAYOUT_VERSION,
         t0_mono_ns,
         t0_utc_ns,
         ..Default::default()
     })?;
-    event(event_kind::STARTED, 1, &format!("run {run_id} started, {:?} mode", s.rig.mode));
+    bus.event(event_kind::STARTED, 1, &format!("run {run_id} started, {:?} mode", s.rig.mode));
+    Ok(noise_proc)
+}
 
-    // Supervise until the plant ends the run, a process fails, or the user interrupts.
+/// Supervises until the plant ends the run, a process fails, or the user interrupts; the wall
+/// time of the flight when the plant ended it.
+fn supervise(
+    s: &Scenario,
+    sup: &mut Supervisor,
+    mut noise_proc: Option<&mut NoiseProcess>,
+    bus: &mut LauncherBus,
+    report: &mut RunReport,
+) -> Option<f64> {
     let grace = Duration::from_millis(s.rig.watchdog_ms + 500);
-    let dur_s = s.duration_s;
     let budget = match s.rig.mode {
-        RunMode::Realtime => Duration::from_secs_f64(dur_s + 30.0),
-        RunMode::Lockstep => Duration::from_secs_f64(dur_s * 20.0 + 120.0),
+        RunMode::Realtime => Duration::from_secs_f64(s.duration_s + 30.0),
+        RunMode::Lockstep => Duration::from_secs_f64(s.duration_s * 20.0 + 120.0),
     };
     let begin = Instant::now();
-    let mut loop_s = None;
     loop {
         std::thread::sleep(Duration::from_millis(10));
         if signal::stop_requested() {
             report.interrupted = true;
             eprintln!("rig: interrupted: stopping every process");
-            break;
+            return None;
         }
         let mut plant_done = false;
         for (role, status) in sup.poll() {
@@ -386,14 +492,14 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
             } else {
                 let what = format!("{} exited: {}", role.name(), describe(status));
                 eprintln!("rig: {what}");
-                event(event_kind::PROCESS_EXIT, 3, &what);
+                bus.event(event_kind::PROCESS_EXIT, 3, &what);
                 report.failures.push(what);
             }
         }
-        if let Some(status) = noise_proc.as_mut().and_then(NoiseProcess::poll) {
+        if let Some(status) = noise_proc.as_deref_mut().and_then(NoiseProcess::poll) {
             let what = format!("{} exited: {}", noise::NAME, describe(status));
             eprintln!("rig: {what}");
-            event(event_kind::PROCESS_EXIT, 3, &what);
+            bus.event(event_kind::PROCESS_EXIT, 3, &what);
             report.failures.push(what);
         }
         if !report.failures.is_empty() {
@@ -402,25 +508,34 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
             while Instant::now() < until && sup.running(Role::Plant) {
                 std::thread::sleep(Duration::from_millis(10));
             }
-            break;
+            return None;
         }
         if plant_done {
-            loop_s = Some(begin.elapsed().as_secs_f64() - 0.05);
-            break;
+            return Some(begin.elapsed().as_secs_f64() - 0.05);
         }
         if begin.elapsed() > budget {
             report.failures.push(format!("the run did not end within {} s", budget.as_secs()));
-            break;
+            return None;
         }
     }
-    // The noise first, so the loops stop and the recorder drains without it.
-    if let Some(p) = &mut noise_proc {
+}
+
+/// Stops the noise first (so the loops stop and the recorder drains without it), then the
+/// producers, then waits for the recorder to drain and finish.
+fn stop_processes(
+    req: &RunRequest,
+    sup: &mut Supervisor,
+    noise_proc: Option<&mut NoiseProcess>,
+    bus: &mut LauncherBus,
+    report: &mut RunReport,
+) {
+    if let Some(p) = noise_proc {
         let (status, said) = p.stop(Duration::from_secs(2));
         for line in &said {
             if req.verbose {
                 eprintln!("rig: {line}");
             }
-            event(event_kind::STOPPING, 1, line);
+            bus.event(event_kind::STOPPING, 1, line);
         }
         if let Some(st) = status
             && !st.success()
@@ -429,8 +544,8 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
             report.failures.push(format!("{} did not stop cleanly: {}", noise::NAME, describe(st)));
         }
     }
-    let _ =
-        control.publish(&RunControl { command: control::STOP, layout_version: LAYOUT_VERSION, ..Default::default() });
+    let stop = RunControl { command: control::STOP, layout_version: LAYOUT_VERSION, ..Default::default() };
+    let _ = bus.control.publish(&stop);
     for role in [Role::Attitude, Role::Position, Role::Plant, Role::Bridge] {
         if let Some(st) = sup.stop(role, Duration::from_secs(2))
             && !st.success()
@@ -451,12 +566,11 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     {
         report.failures.push(format!("recorder exited: {}", describe(st)));
     }
-    // `--baseline`: the floor after the flight, with every process stopped; into the log and summary.
-    if let Some(before) = &baseline_before
-        && !report.interrupted
-    {
-        crate::baseline::after_flight(s, before, &req.out_dir, req.verbose);
-    }
+}
+
+/// Reads the recorder's summary into the report, with the bridge's view of the link and the
+/// flight's wall time written into it, and copies it to `--json`.
+fn finish_summary(req: &RunRequest, report: &mut RunReport, loop_s: Option<f64>) -> Result<()> {
     let summary_path = req.out_dir.join("summary.json");
     if let Ok(text) = std::fs::read_to_string(&summary_path) {
         report.summary = rig_metrics::Summary::from_json(&text);
@@ -478,5 +592,5 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     if let (Some(json), Ok(text)) = (&req.json, std::fs::read_to_string(&summary_path)) {
         std::fs::write(json, text).with_context(|| format!("cannot write {}", json.display()))?;
     }
-    Ok(report)
+    Ok(())
 }
