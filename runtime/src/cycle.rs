@@ -290,6 +290,9 @@ pub struct RealtimeLoop<'a, C: Clock> {
     tell_stalls: bool,
     tell_deadline_misses: bool,
     faults: Option<Box<dyn FaultSource + 'a>>,
+    stalls: Stalls,
+    /// The sample a data-triggered loop last ran on: it runs once on each.
+    last_trigger_seq: u64,
 }
 
 impl<'a, C: Clock> RealtimeLoop<'a, C> {
@@ -298,12 +301,14 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
     pub fn new(name: &'static str, periodic: Periodic, clock: C) -> Self {
         Self {
             name,
+            stalls: Stalls::new(name, periodic.period_ns, periodic.miss),
             periodic,
             clock,
             trigger: Trigger::Clock,
             tell_stalls: false,
             tell_deadline_misses: false,
             faults: None,
+            last_trigger_seq: NO_SEQ,
         }
     }
 
@@ -337,38 +342,14 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
         task: &mut T,
         input: &mut Input<T::Input, S>,
     ) -> Result<Ended, T::Error> {
-        let period_ns = self.periodic.period_ns;
-        let mut stalls = Stalls::new(self.name, period_ns, self.periodic.miss);
         let mut history = History::new(self.faults.as_ref().map_or(0, |f| f.max_stale_cycles()));
-        let mut last_trigger_seq = NO_SEQ;
         let mut ended = Ended { cycles: 0, by_task: false };
         while !shell.should_stop() {
-            // Release, and the input's drain.
-            let (cycle, release, drained) = match self.trigger {
-                Trigger::Clock => {
-                    let Some(c) = self.periodic.wait(&self.clock) else { continue };
-                    if self.tell_stalls
-                        && let Some(text) = stalls.on_wake(&c)
-                    {
-                        shell.event(event_kind::DEADLINE_MISS, 2, &text);
-                    }
-                    (c, c.cycle, input.drain(shell)?)
-                }
-                Trigger::Data => {
-                    if !input.source.wait(Duration::from_millis(100)) {
-                        continue;
-                    }
-                    let drained = input.drain(shell)?;
-                    let Some(h) = input.newest().map(|s| *s.header()) else { continue };
-                    if h.seq == last_trigger_seq || h.sim_time_ns % period_ns != 0 {
-                        continue;
-                    }
-                    (self.periodic.begin_data(h.mono_time_ns, self.clock.now_ns()), h.sim_time_ns / period_ns, drained)
-                }
-            };
+            let Some(Released { cycle, release, drained }) = self.release(shell, input)? else { continue };
             task.drain_others(shell)?;
             let newest = input.newest().copied();
             if T::NEEDS_INPUT && newest.is_none() {
+                // Nothing to compute on yet: the cycle has only its timing.
                 let timing = self.periodic.finish(&cycle, self.clock.now_ns());
                 shell.publish_timing(timing, 0);
                 ended.cycles += 1;
@@ -397,36 +378,15 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
                 task.publish(shell, &output)?;
                 let end = self.clock.now_ns();
                 if let Some(s) = newest {
-                    last_trigger_seq = s.header().seq;
+                    self.last_trigger_seq = s.header().seq;
                 }
                 next = task.after(shell, &step, end)?;
                 end
             };
-            // The timing record.
-            let mut timing = self.periodic.finish(&cycle, end);
-            stamp(&faults, &mut timing);
-            let age = |mono_ns: u64| cycle.wake_ns.saturating_sub(mono_ns);
-            timing.input_age_ns = [
-                used.map_or(u64::MAX, |s| age(s.header().mono_time_ns)),
-                task.second_input_mono_ns().map_or(u64::MAX, age),
-            ];
-            if self.trigger == Trigger::Clock {
-                timing.inputs_missed[0] = drained.good.saturating_sub(1);
-                timing.inputs_repeated[0] = u32::from(drained.good == 0);
-            }
-            if self.tell_deadline_misses
-                && timing.flags & timing_flags::DEADLINE_MISSED != 0
-                && crossed_power_of_two(timing.misses_total, 1)
-            {
-                let text = format!(
-                    "{} deadline missed ({} so far), slack {} us",
-                    self.name,
-                    timing.misses_total,
-                    timing.slack_ns / 1000
-                );
-                shell.event(event_kind::DEADLINE_MISS, 2, &text);
-            }
-            shell.publish_timing(timing, task.timing_sim_time_ns(&step));
+            let sim_time_ns = task.timing_sim_time_ns(&step);
+            let published_ns = [used.map(|s| s.header().mono_time_ns), task.second_input_mono_ns()];
+            let timing = self.record(shell, &cycle, end, &faults, &drained, published_ns);
+            shell.publish_timing(timing, sim_time_ns);
             ended.cycles += 1;
             if next == Next::EndRun {
                 ended.by_task = true;
@@ -435,6 +395,81 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
         }
         Ok(ended)
     }
+
+    /// Waits for the next release and drains the input: the cycle, the release it serves and
+    /// what the drain took. `None` when there is nothing to run (a signal cut the wait; no new
+    /// sample opened a period of a data-triggered loop).
+    fn release<I: Sample, S: Source<I>>(
+        &mut self,
+        shell: &mut impl Shell,
+        input: &mut Input<I, S>,
+    ) -> Result<Option<Released<I>>, BusError> {
+        let period_ns = self.periodic.period_ns;
+        match self.trigger {
+            Trigger::Clock => {
+                let Some(c) = self.periodic.wait(&self.clock) else { return Ok(None) };
+                if self.tell_stalls
+                    && let Some(text) = self.stalls.on_wake(&c)
+                {
+                    shell.event(event_kind::DEADLINE_MISS, 2, &text);
+                }
+                Ok(Some(Released { cycle: c, release: c.cycle, drained: input.drain(shell)? }))
+            }
+            Trigger::Data => {
+                if !input.source.wait(Duration::from_millis(100)) {
+                    return Ok(None);
+                }
+                let drained = input.drain(shell)?;
+                let Some(h) = input.newest().map(|s| *s.header()) else { return Ok(None) };
+                if h.seq == self.last_trigger_seq || h.sim_time_ns % period_ns != 0 {
+                    return Ok(None);
+                }
+                let cycle = self.periodic.begin_data(h.mono_time_ns, self.clock.now_ns());
+                Ok(Some(Released { cycle, release: h.sim_time_ns / period_ns, drained }))
+            }
+        }
+    }
+
+    /// The timing record of a cycle that ended at `end_ns`; a deadline miss told. `published_ns`:
+    /// when the input used and the task's second input were published.
+    fn record<I>(
+        &mut self,
+        shell: &mut impl Shell,
+        cycle: &Cycle,
+        end_ns: u64,
+        faults: &Injected,
+        drained: &Drained<I>,
+        published_ns: [Option<u64>; 2],
+    ) -> LoopTiming {
+        let mut timing = self.periodic.finish(cycle, end_ns);
+        stamp(faults, &mut timing);
+        timing.input_age_ns = published_ns.map(|p| p.map_or(u64::MAX, |m| cycle.wake_ns.saturating_sub(m)));
+        // A data-triggered cycle took the one sample that released it.
+        if self.trigger == Trigger::Clock {
+            timing.inputs_missed[0] = drained.good.saturating_sub(1);
+            timing.inputs_repeated[0] = u32::from(drained.good == 0);
+        }
+        if self.tell_deadline_misses
+            && timing.flags & timing_flags::DEADLINE_MISSED != 0
+            && crossed_power_of_two(timing.misses_total, 1)
+        {
+            let text = format!(
+                "{} deadline missed ({} so far), slack {} us",
+                self.name,
+                timing.misses_total,
+                timing.slack_ns / 1000
+            );
+            shell.event(event_kind::DEADLINE_MISS, 2, &text);
+        }
+        timing
+    }
+}
+
+/// A cycle released, the release it serves and what the drain of the input took.
+struct Released<I> {
+    cycle: Cycle,
+    release: u64,
+    drained: Drained<I>,
 }
 
 /// The input samples of the last cycles, for a stale fault to read an old one.
