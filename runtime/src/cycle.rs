@@ -77,7 +77,7 @@ impl<T, S: Source<T>> Source<T> for &S {
 
 /// Whether a count that just grew by `added` to `total` passed a power of two: what may happen
 /// every cycle is told at the 1st, 2nd, 4th, 8th, ... time, and every time is still counted.
-pub fn crossed_power_of_two(total: u64, added: u64) -> bool {
+fn crossed_power_of_two(total: u64, added: u64) -> bool {
     added > 0 && (total + 1 - added..=total).any(u64::is_power_of_two)
 }
 
@@ -135,11 +135,6 @@ impl<T: Sample, S: Source<T>> Input<T, S> {
     pub fn newest(&self) -> Option<&T> {
         self.newest.as_ref()
     }
-
-    /// Samples refused since the start.
-    pub fn rejected(&self) -> u64 {
-        self.rejected
-    }
 }
 
 /// Where a cycle's messages go: the process's run events and timing records.
@@ -179,7 +174,6 @@ pub struct Step<'a, I> {
     /// The release the cycle serves: the grid's cycle number, or for a data-triggered loop the
     /// period its triggering sample opens. The fault plan's and the plant's counter.
     pub release: u64,
-    pub cycle: &'a Cycle,
     /// The input to compute on: the newest good sample, or an older one when a stale fault says
     /// so; `None` before the first good one (only for a task that runs without, see
     /// [`PeriodicTask::NEEDS_INPUT`]).
@@ -277,8 +271,6 @@ pub enum Trigger {
 pub struct Ended {
     /// Cycles whose timing record was published.
     pub cycles: u64,
-    /// The task ended the run ([`Stepped::EndRun`], [`Next::EndRun`]); otherwise a stop request.
-    pub by_task: bool,
 }
 
 /// The realtime loop of one [`PeriodicTask`]: release, drain, faults, step, stamp, timing.
@@ -343,7 +335,7 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
         input: &mut Input<T::Input, S>,
     ) -> Result<Ended, T::Error> {
         let mut history = History::new(self.faults.as_ref().map_or(0, |f| f.max_stale_cycles()));
-        let mut ended = Ended { cycles: 0, by_task: false };
+        let mut ended = Ended { cycles: 0 };
         while !shell.should_stop() {
             let Some(Released { cycle, release, drained }) = self.release(shell, input)? else { continue };
             task.drain_others(shell)?;
@@ -360,7 +352,6 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
             let used = newest.map(|s| history.read(s, faults.stale_cycles));
             let step = Step {
                 release,
-                cycle: &cycle,
                 input: used.as_ref(),
                 fresh: drained.fresh.as_ref(),
                 refused: drained.refused > 0,
@@ -370,10 +361,7 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
             let end = if (cycle.skip && T::SKIPPABLE) || faults.dropped {
                 self.clock.now_ns()
             } else {
-                let Stepped::Output(output) = task.step(shell, &step)? else {
-                    ended.by_task = true;
-                    return Ok(ended);
-                };
+                let Stepped::Output(output) = task.step(shell, &step)? else { return Ok(ended) };
                 hold(&faults, &self.clock);
                 task.publish(shell, &output)?;
                 let end = self.clock.now_ns();
@@ -389,7 +377,6 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
             shell.publish_timing(timing, sim_time_ns);
             ended.cycles += 1;
             if next == Next::EndRun {
-                ended.by_task = true;
                 return Ok(ended);
             }
         }
@@ -719,7 +706,6 @@ mod tests {
         }
         // 5 passed 1, 2 and 4 at once; 6 passes none; 8 is the next.
         assert_eq!(told, ["rejected a non-finite plant state (8 so far); the last good one is held"]);
-        assert_eq!(input.rejected(), 8);
         assert!(!crossed_power_of_two(3, 0) && crossed_power_of_two(4, 1) && !crossed_power_of_two(6, 2));
     }
 
@@ -732,7 +718,7 @@ mod tests {
         let ended = RealtimeLoop::new("attitude", grid(&clock, MS, MissPolicy::RunLate), &clock)
             .run(&mut shell, &mut task, &mut input)
             .unwrap();
-        assert_eq!(ended, Ended { cycles: 5, by_task: false });
+        assert_eq!(ended, Ended { cycles: 5 });
         assert_eq!(task.stepped, [(2, Some(7)), (3, Some(7)), (4, Some(7))]);
         assert_eq!(task.published, 3);
         let sim: Vec<u64> = shell.timing.iter().map(|(_, s)| *s).collect();
@@ -867,7 +853,7 @@ mod tests {
         let ended = RealtimeLoop::new("plant", grid(&clock, MS, MissPolicy::RunLate), &clock)
             .run(&mut shell, &mut plant, &mut input)
             .unwrap();
-        assert_eq!((ended, shell.timing.len()), (Ended { cycles: 3, by_task: true }, 3));
+        assert_eq!((ended, shell.timing.len()), (Ended { cycles: 3 }, 3));
     }
 
     fn at(n: u64, release_ns: u64, wake_ns: u64) -> Cycle {

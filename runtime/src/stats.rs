@@ -57,7 +57,7 @@ fn rusage(who: libc::c_int) -> (u64, u64, u64) {
 
 /// The process's switches and CPU time, less the calling thread's own: read from the statistics
 /// thread, what the rest of the process (its loop) did, as when the loop read them itself.
-pub fn rusage_of_other_threads() -> (u64, u64, u64) {
+fn rusage_of_other_threads() -> (u64, u64, u64) {
     let (pi, pv, pc) = rusage(libc::RUSAGE_SELF);
     let (ti, tv, tc) = rusage(libc::RUSAGE_THREAD);
     (pi.saturating_sub(ti), pv.saturating_sub(tv), pc.saturating_sub(tc))
