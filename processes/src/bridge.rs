@@ -518,6 +518,7 @@ pub fn main(args: BridgeArgs) -> Result<()> {
     );
     threads.push(heartbeat.ping(shared.clone())?);
     ctx.ready_and_wait_start()?;
+    ctx.report_machine_stats();
     let ended = watch_link(&mut ctx, role, &remote, &shared, &heartbeat.last_pong);
     shared.stop.store(true, Ordering::SeqCst);
     // A lost link that ends the run ends it now: joining the forwarders and closing the Zenoh
@@ -683,7 +684,6 @@ fn watch_link(
             }
             _ => {}
         }
-        ctx.poll_stats(now, 0);
         std::thread::sleep(Duration::from_millis(20));
     }
     if let Some(since) = lost_since {

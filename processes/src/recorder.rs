@@ -260,6 +260,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     let channels = topic::each_recorded(Subscribe(&ctx.bus)).into_iter().collect::<Result<Vec<_>, _>>()?;
     let acks: Pub<StepAck> = ctx.bus.publisher(&topic::STEP_ACK)?;
     let start = ctx.ready_and_wait_start()?;
+    ctx.report_machine_stats();
     let s = ctx.scenario.clone();
     let lockstep = s.rig.mode == RunMode::Lockstep;
     let time = if lockstep {
@@ -312,7 +313,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         drain(&channels, &mut sinks)?;
         missing = if lockstep { acknowledger.acknowledge(&mut sinks.progress)? } else { Missing::State };
         let now = monotonic_ns();
-        ctx.poll_stats(now, sinks.progress.last_state.map_or(0, |st| st.header.sim_time_ns));
+        ctx.note_sim_time(sinks.progress.last_state.map_or(0, |st| st.header.sim_time_ns));
         if now > last_flush + 1_000_000_000 {
             sinks.mcap.flush()?;
             last_flush = now;
