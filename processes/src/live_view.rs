@@ -122,12 +122,12 @@ struct Feed {
 }
 
 impl rig_recorder::live::LiveTap for Feed {
-    fn channel(&mut self, id: u16, topic: &str, schema_name: &str, schema: &[u8]) {
+    fn channel(&mut self, id: u16, info: &rig_recorder::live::ChannelInfo) {
         let i = usize::from(id);
         if self.channels.len() <= i {
             self.channels.resize(i + 1, None);
         }
-        self.channels[i] = Some(self.tap.channel(topic, schema_name, schema));
+        self.channels[i] = Some(self.tap.channel(info.topic, info.schema_name, info.schema));
     }
 
     fn offer(&mut self, id: u16, log_time_ns: u64, payload: &[u8]) {

@@ -120,7 +120,14 @@ impl<W: Write> McapSink<W> {
         let id = self.writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?;
         self.channels.insert(topic.to_string(), id);
         if let Some(tap) = &mut self.live {
-            tap.channel(id, topic, schema_name, &schema);
+            let info = live::ChannelInfo {
+                topic,
+                message_encoding: "json",
+                schema_name,
+                schema_encoding: "jsonschema",
+                schema: &schema,
+            };
+            tap.channel(id, &info);
         }
         Ok(id)
     }

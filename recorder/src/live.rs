@@ -5,12 +5,23 @@
 //! (`/tf`, `/pose`, `/log`) included. The trait keeps this crate free of any server: the
 //! recorder process plugs `rig-live`'s server in; tests plug in a recording.
 
+/// A channel as the MCAP file declares it: what a live client needs to decode its messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChannelInfo<'a> {
+    pub topic: &'a str,
+    /// MCAP message encoding (`protobuf`, `json`).
+    pub message_encoding: &'a str,
+    pub schema_name: &'a str,
+    /// MCAP schema encoding (`protobuf`: a FileDescriptorSet; `jsonschema`).
+    pub schema_encoding: &'a str,
+    pub schema: &'a [u8],
+}
+
 /// Receives every channel and message a [`McapSink`](crate::McapSink) writes. Both calls are on
 /// the recorder's path: they must not block.
 pub trait LiveTap: Send {
-    /// Channel `id` (the MCAP's) was created on `topic` with a jsonschema named `schema_name`;
-    /// its messages are JSON.
-    fn channel(&mut self, id: u16, topic: &str, schema_name: &str, schema: &[u8]);
+    /// Channel `id` (the MCAP's) was created as `info` says.
+    fn channel(&mut self, id: u16, info: &ChannelInfo);
     /// A message of channel `id`, logged at `log_time_ns` (ns since the Unix epoch).
     fn offer(&mut self, id: u16, log_time_ns: u64, payload: &[u8]);
 }
@@ -34,8 +45,9 @@ mod tests {
     struct Recording(Arc<Mutex<Seen>>);
 
     impl LiveTap for Recording {
-        fn channel(&mut self, id: u16, topic: &str, schema_name: &str, schema: &[u8]) {
-            self.0.lock().unwrap().channels.push((id, topic.into(), schema_name.into(), schema.into()));
+        fn channel(&mut self, id: u16, info: &ChannelInfo) {
+            let mut seen = self.0.lock().unwrap();
+            seen.channels.push((id, info.topic.into(), info.schema_name.into(), info.schema.into()));
         }
         fn offer(&mut self, id: u16, log_time_ns: u64, payload: &[u8]) {
             self.0.lock().unwrap().messages.push((id, log_time_ns, payload.into()));
