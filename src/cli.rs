@@ -375,16 +375,15 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
 
     let started = Instant::now();
     let mut builder = SummaryBuilder::new(&scenario);
-    let (outcome, log_path) = if args.no_log {
+    let (outcome, log) = if args.no_log {
         (fly(&scenario, replay.take(), &mut builder), None)
     } else {
         let path = out_dir.join("run.mcap");
         let file = std::fs::File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
-        let outcome = fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file))
+        let (outcome, log) = fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file))
             .map_err(|e| log_write_error(e, &path))?;
-        (outcome, Some(path))
+        (outcome, Some((log, path)))
     };
-    let elapsed = started.elapsed().as_secs_f64();
     let replay_ended = outcome.schedule_ended.as_ref().map(|why| {
         format!(
             "replay: {why}: stopped at {:.3} s of {} s (the summary covers the recorded part only)",
@@ -393,11 +392,19 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         )
     });
     let mut summary = builder.finish(&outcome.into());
+    let elapsed = started.elapsed().as_secs_f64();
     summary.wall = Some(Wall { elapsed_s: elapsed, real_time_factor: summary.duration_s / elapsed.max(1e-12) });
 
-    let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")?;
-    std::fs::write(&json_path, json + "\n")
-        .with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
+    let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")? + "\n";
+    let log_path = match log {
+        Some((log, path)) => {
+            let files = rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json };
+            log.finish_run(&files).map_err(|e| log_write_error(e, &path))?;
+            Some(path)
+        }
+        None => None,
+    };
+    std::fs::write(&json_path, json).with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
     print!("{}", rig_metrics::render::render(&summary));
     if let Some(note) = &replay_ended {
         println!("{note}");
@@ -419,13 +426,14 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
 }
 
 /// Flies with a log written to `w`: the same channels and schemas as a rig run, on sim time from
-/// now. The first write that failed is the error (not a later write the writer then refused).
+/// now; the log is left open for the run's files ([`McapSink::finish_run`]). The first write that
+/// failed is the error (not a later write the writer then refused).
 fn fly_logged<W: std::io::Write>(
     scenario: &Scenario,
     schedule: Option<report::Replay>,
     builder: &mut SummaryBuilder,
     w: W,
-) -> Result<rig_sim::Outcome, rig_recorder::RecordError> {
+) -> Result<(rig_sim::Outcome, McapSink<W>), rig_recorder::RecordError> {
     let start_utc_ns =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
     let mut log = McapSink::new(w, TimeBase::Sim { start_utc_ns })?;
@@ -446,8 +454,7 @@ fn fly_logged<W: std::io::Write>(
         ));
     }
     log.metadata(report::END_METADATA, report::end_metadata(&outcome.clone().into()))?;
-    log.finish()?;
-    Ok(outcome)
+    Ok((outcome, log))
 }
 
 /// A failed write of the log at `path`, naming it, and saying so plainly when the disk is full.
@@ -877,17 +884,22 @@ mod tests {
         }
     }
 
+    /// The whole of `rig sim`'s logging, the run's files included.
+    fn log_run<W: std::io::Write>(s: &Scenario, w: W) -> Result<(), rig_recorder::RecordError> {
+        let (_, log) = fly_logged(s, None, &mut SummaryBuilder::new(s), w)?;
+        log.finish_run(&rig_recorder::RunFiles { scenario: &s.to_toml(), summary: "{}" }).map(|_| ())
+    }
+
     #[test]
     fn a_disk_that_fills_during_a_sim_names_enospc_and_the_log() {
         let s = Scenario::from_toml(&DEFAULT_SCENARIO.replace("duration_s = 10.0", "duration_s = 2.0"), "d").unwrap();
         // The whole log's size (it varies by a few bytes: host name, wall times), then room on
         // the disk at the header, in the first chunks, halfway and near the end.
         let mut whole = vec![];
-        fly_logged(&s, None, &mut SummaryBuilder::new(&s), &mut whole).unwrap();
+        log_run(&s, &mut whole).unwrap();
         let n = whole.len();
         for room in [0, 4096, n / 2, n * 9 / 10] {
-            let mut builder = SummaryBuilder::new(&s);
-            let e = fly_logged(&s, None, &mut builder, FullAfter { room }).expect_err("the disk is full");
+            let e = log_run(&s, FullAfter { room }).expect_err("the disk is full");
             let text = format!("{:#}", log_write_error(e, Path::new("runs/x/run.mcap")));
             assert!(text.contains("runs/x/run.mcap") && text.contains("ENOSPC"), "{room}: {text}");
             assert!(!text.contains("attempted another write"), "{room}: {text}");

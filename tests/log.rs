@@ -29,18 +29,22 @@ fn sim_log_matches_its_schemas_and_the_report_equals_the_live_summary() {
     let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
     let log = read(&bytes).unwrap();
     assert_eq!(log.outcome.state, rig_recorder::read::LogState::Finished, "{}", log.outcome.describe());
-    // Every channel has a flat jsonschema and every message conforms to it.
-    for c in &log.channels {
-        assert_eq!((c.message_encoding.as_str(), c.schema_encoding.as_str()), ("json", "jsonschema"), "{}", c.topic);
-        let schema: serde_json::Value = serde_json::from_slice(&c.schema).unwrap();
-        assert!(encode::is_flat(&schema), "{}", c.topic);
-        for m in log.messages.iter().filter(|m| m.topic == c.topic) {
-            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-            encode::conforms(&v, &schema).unwrap_or_else(|e| panic!("{}: {e}", c.topic));
-        }
+    // Every channel is protobuf with its FileDescriptorSet, and every rig message decodes
+    // (tests/readers.rs reads them again with Python's own mcap and protobuf readers).
+    let mut decoded = 0;
+    struct Nothing;
+    impl rig_contract::catalogue::EveryMessage for Nothing {
+        fn message<T: rig_contract::catalogue::Message>(&mut self, _: &rig_contract::catalogue::Topic<T>, _: &T) {}
     }
+    for c in &log.channels {
+        assert_eq!((c.message_encoding.as_str(), c.schema_encoding.as_str()), ("protobuf", "protobuf"), "{}", c.topic);
+    }
+    for m in &log.messages {
+        decoded += usize::from(encode::deliver(m, &mut Nothing).unwrap_or_else(|e| panic!("{e}")));
+    }
+    assert!(decoded > 10_000, "{decoded} rig messages");
     let names: Vec<&str> = log.channels.iter().map(|c| c.schema_name.as_str()).collect();
-    assert!(names.contains(&"foxglove.FrameTransform") && names.contains(&"foxglove.PoseInFrame"), "{names:?}");
+    assert!(names.contains(&"foxglove.SceneUpdate") && names.contains(&"foxglove.FrameTransform"), "{names:?}");
     assert!(log.metadata["rig.run"]["scenario"].contains("[plant.quadrotor]"));
     assert!(!log.metadata["rig.run"]["git_revision"].is_empty());
     // rig report on the log alone gives the summary the run printed.

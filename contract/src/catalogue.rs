@@ -22,12 +22,13 @@ use crate::msg::*;
 /// ([`ENCODING`]); the recorder implements each variant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Encoding {
-    /// JSON (floats round-trip bit for bit) with a flat inline jsonschema per channel.
-    Json,
+    /// Protobuf from the message's serde derive, a FileDescriptorSet per channel
+    /// (docs/decisions/0020-log-encoding.md; floats round-trip bit for bit).
+    Protobuf,
 }
 
 /// The encoding of every recorded message: change it here.
-pub const ENCODING: Encoding = Encoding::Json;
+pub const ENCODING: Encoding = Encoding::Protobuf;
 
 /// A message the rig's channels carry: plain data with a fixed `#[repr(C)]` layout.
 ///
@@ -55,6 +56,9 @@ pub unsafe trait Message:
     const ENCODING: Encoding = ENCODING;
 
     fn header(&self) -> &Header;
+
+    /// The header, to restamp (a bridge moving a remote host's stamps onto the simulator's clock).
+    fn header_mut(&mut self) -> &mut Header;
 
     /// Whether every float is finite (messages without floats always are).
     fn all_finite(&self) -> bool {
@@ -87,6 +91,13 @@ pub enum Sequence {
     PerTopic,
     /// Several producers on one topic, each counting its own (events): gaps are per producer.
     PerProducer,
+}
+
+/// A topic's identity: equal keys, equal names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct TopicKey {
+    base: &'static str,
+    instance: Option<Option<Role>>,
 }
 
 /// A typed topic: its name, its message type, who may publish it and, for a recorded topic, the
@@ -136,6 +147,12 @@ impl<T: Message> Topic<T> {
 impl<T> Topic<T> {
     /// The channel name (`plant/state`, `timing/plant`); on the bus `rig/<run id>/<name>`, in logs
     /// `/<name>`.
+    /// What tells this topic from every other without building its name (a writer's channel
+    /// lookup per message).
+    pub fn key(&self) -> TopicKey {
+        TopicKey { base: self.base, instance: self.instance }
+    }
+
     pub fn name(&self) -> String {
         match self.instance {
             None => self.base.to_string(),
@@ -264,6 +281,9 @@ macro_rules! catalogue {
                 const SCHEMA_NAME: &'static str = concat!("rig.", stringify!($ty));
                 fn header(&self) -> &Header {
                     &self.header
+                }
+                fn header_mut(&mut self) -> &mut Header {
+                    &mut self.header
                 }
                 $( catalogue!(@item $trait_item); )*
             }

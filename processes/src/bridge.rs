@@ -131,6 +131,7 @@ fn forward_out<T: Message>(
     key: String,
     session: zenoh::Session,
     shared: Arc<Shared>,
+    side: Side,
 ) -> JoinHandle<()> {
     std::thread::spawn(move || {
         let name = topic.name();
@@ -151,7 +152,13 @@ fn forward_out<T: Message>(
             let is_state = topic.is(&topic::PLANT_STATE) || topic.is(&topic::ESTIMATED_STATE);
             while !shared.stopping() {
                 sub.wait(Duration::from_millis(100));
-                sub.drain(|m| {
+                sub.drain(|mut m| {
+                    // The simulator host logs every stamp on its own clock (issue 14): a remote
+                    // role's go out moved by this host's offset estimate.
+                    if side == Side::Remote && m.header().mono_time_ns > 0 {
+                        let h = m.header_mut();
+                        h.mono_time_ns = (h.mono_time_ns as i64 - shared.offset_ns()).max(1) as u64;
+                    }
                     // A full link drops (congestion control `Drop`): never blocks this side.
                     let _ = publisher.put(wire::to_bytes(&m).to_vec()).wait();
                     if is_state {
@@ -289,7 +296,7 @@ impl TopicVisitor for Forwarder<'_> {
     fn visit<T: Message>(self, topic: Topic<T>) -> JoinHandle<()> {
         let (run, s, sh) = (self.run.to_string(), self.session.clone(), self.shared.clone());
         if self.outbound {
-            forward_out(run, topic, self.key, s, sh)
+            forward_out(run, topic, self.key, s, sh, self.side)
         } else {
             forward_in(run, topic, self.key, s, sh, self.side)
         }
@@ -835,8 +842,9 @@ fn echo_heartbeat(
                 let samples = v.len() as u64;
                 drop(v);
                 let offset_ns = shared.offset_ns();
-                let mono_time_ns = (monotonic_ns() as i64 - offset_ns).max(0) as u64;
-                let header = Header { seq: seq.fetch_add(1, Ordering::Relaxed), sim_time_ns: 0, mono_time_ns };
+                // On this host's clock: `forward_out` moves it onto the simulator's, as every stamp.
+                let header =
+                    Header { seq: seq.fetch_add(1, Ordering::Relaxed), sim_time_ns: 0, mono_time_ns: monotonic_ns() };
                 let _ = clock.publish(&ClockOffset { header, offset_ns, rtt_ns: p.last_rtt_ns, samples });
             }
         })

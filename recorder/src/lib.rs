@@ -1,26 +1,33 @@
 //! The recorder's library: every message of a run to one MCAP file.
 //!
 //! [`McapSink`] is a [`MessageSink`]: `rig sim` hands it messages in-process, the recorder process
-//! hands it what it receives. Messages are JSON (floats round-trip bit for bit), one channel per
-//! topic, in zstd chunks written whole: the writer does not seek, so a killed recorder leaves only
-//! whole chunks behind, and [`McapSink::flush`] closes a chunk.
+//! hands it what it receives. Rig messages are protobuf ([`proto`], from their serde derive; floats
+//! round-trip bit for bit), Foxglove's own types (`/log`, and the 3D view's) protobuf through the
+//! `foxglove` crate's schemas; one channel per topic, in zstd chunks written whole: the writer does
+//! not seek, so a killed recorder leaves only whole chunks behind, and [`McapSink::flush`] closes a
+//! chunk. docs/decisions/0020-log-encoding.md says why.
 //!
-//! Clocks: in realtime, `log_time` is the receive time and `publish_time` the producer's stamp,
-//! both CLOCK_MONOTONIC mapped to UTC at run start; in `rig sim` and lockstep both are run start
-//! plus sim time. The MCAP sequence is the producer's (low 32 bits; the payload keeps all 64).
+//! Time: each message's `log_time` and `publish_time` are its own sample time on the run's UTC
+//! origin: in realtime the producer's CLOCK_MONOTONIC stamp mapped to UTC at run start (a remote
+//! role's already moved onto this host's clock by its bridge), in `rig sim` and lockstep run start
+//! plus sim time. So a 1 kHz topic has 1 kHz distinct times, whenever the recorder drained it. The
+//! MCAP sequence counts each channel's messages from 0 (the payload keeps the producer's own).
 
 pub mod encode;
 pub mod live;
 pub mod mcap_read;
+pub mod proto;
 pub mod read;
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::io::Write;
 
 use mcap::records::MessageHeader;
 use mcap::write::NoSeek;
-use rig_contract::catalogue::{Encoding, EveryMessage, Message, Topic};
+use rig_contract::catalogue::{Encoding, EveryMessage, Message, Topic, TopicKey};
 use rig_contract::msg::*;
+#[cfg(test)]
 use rig_contract::topic;
 
 /// Why the log could not be written.
@@ -28,8 +35,8 @@ use rig_contract::topic;
 pub enum RecordError {
     #[error("cannot write the log: {0}")]
     Mcap(#[from] mcap::McapError),
-    #[error("cannot encode a `{topic}` message: {source}")]
-    Encode { topic: String, source: serde_json::Error },
+    #[error("cannot encode a `{topic}` message: {reason}")]
+    Encode { topic: String, reason: String },
 }
 
 /// How message stamps become MCAP times.
@@ -42,27 +49,67 @@ pub enum TimeBase {
 }
 
 impl TimeBase {
-    fn map(&self, header: &Header, receive_mono_ns: u64) -> (u64, u64) {
+    /// The sample time of a message with `header` (UTC ns): its producer's stamp; the receive
+    /// time for a message that has none (the recorder's own lines).
+    fn sample_time(&self, header: &Header, receive_mono_ns: u64) -> u64 {
         match *self {
-            TimeBase::Sim { start_utc_ns } => (start_utc_ns + header.sim_time_ns, start_utc_ns + header.sim_time_ns),
+            TimeBase::Sim { start_utc_ns } => start_utc_ns + header.sim_time_ns,
             TimeBase::Monotonic { t0_mono_ns, t0_utc_ns } => {
-                let utc = |m: u64| (t0_utc_ns as i128 + m as i128 - t0_mono_ns as i128).max(0) as u64;
-                let publish = if header.mono_time_ns > 0 { utc(header.mono_time_ns) } else { utc(receive_mono_ns) };
-                (utc(receive_mono_ns.max(1)), publish)
+                let mono = if header.mono_time_ns > 0 { header.mono_time_ns } else { receive_mono_ns.max(1) };
+                (t0_utc_ns as i128 + mono as i128 - t0_mono_ns as i128).max(0) as u64
             }
         }
     }
 }
 
+/// A channel the sink created, with what its messages need.
+struct Channel {
+    id: u16,
+    /// Messages written so far: the next one's MCAP sequence.
+    written: u32,
+}
+
+/// A channel of a rig topic, found by its key without building the topic's name.
+struct RigChannel {
+    key: TopicKey,
+    channel: Channel,
+}
+
+/// A channel of a Foxglove message the sink derives (`/log`, the 3D view's).
+struct DerivedChannel {
+    topic: &'static str,
+    channel: Channel,
+}
+
+/// Name of the attached scenario, as run (overrides applied), in TOML.
+pub const SCENARIO_ATTACHMENT: &str = "scenario.toml";
+/// Name of the attached summary (`summary.json`'s text).
+pub const SUMMARY_ATTACHMENT: &str = "summary.json";
+/// Name of the attached Foxglove/Lichtblick layout of the run.
+pub const LAYOUT_ATTACHMENT: &str = "layout.json";
+
+/// The files a run's log carries as attachments.
+#[derive(Debug, Clone, Copy)]
+pub struct RunFiles<'a> {
+    pub scenario: &'a str,
+    pub summary: &'a str,
+}
+
 /// Writes messages to MCAP.
 pub struct McapSink<W: Write> {
     writer: mcap::Writer<NoSeek<W>>,
-    channels: BTreeMap<String, u16>,
-    log_seq: u32,
+    rig: Vec<RigChannel>,
+    derived: Vec<DerivedChannel>,
+    /// (topic, schema name) of every channel, in creation order.
+    listed: Vec<(String, String)>,
     time: TimeBase,
     receive_mono_ns: u64,
     error: Option<RecordError>,
     written: u64,
+    /// The newest log time written: the attachments' time.
+    last_time_ns: u64,
+    /// One message's bytes, reused.
+    buf: Vec<u8>,
     /// A live view that sees every channel and message the file gets.
     live: Option<Box<dyn live::LiveTap>>,
 }
@@ -79,12 +126,15 @@ impl<W: Write> McapSink<W> {
             .create(NoSeek::new(w))?;
         let mut sink = Self {
             writer,
-            channels: BTreeMap::new(),
-            log_seq: 0,
+            rig: Vec::new(),
+            derived: Vec::new(),
+            listed: Vec::new(),
             time,
             receive_mono_ns: 0,
             error: None,
             written: 0,
+            last_time_ns: 0,
+            buf: Vec::with_capacity(1024),
             live: None,
         };
         // Write the header out now: a full disk or an unwritable sink fails here, before the run.
@@ -99,132 +149,152 @@ impl<W: Write> McapSink<W> {
         self
     }
 
-    /// The receive time of the messages that follow (realtime).
+    /// The receive time of the messages that follow (realtime): the time of a message without a
+    /// producer's stamp.
     pub fn set_receive_time(&mut self, mono_ns: u64) {
         self.receive_mono_ns = mono_ns;
     }
 
-    /// The channel of `topic`, created with `schema` (named `schema_name`) on first use.
-    fn channel(
+    /// (topic, schema name) of every channel written so far: what a layout may show.
+    pub fn channels(&self) -> &[(String, String)] {
+        &self.listed
+    }
+
+    /// Creates a channel on `topic` with its schema; returns its MCAP id.
+    fn create_channel(
         &mut self,
         topic: &str,
         schema_name: &str,
-        schema: impl FnOnce() -> serde_json::Value,
+        schema_encoding: &str,
+        schema: &[u8],
+        message_encoding: &str,
     ) -> Result<u16, RecordError> {
-        if let Some(id) = self.channels.get(topic) {
-            return Ok(*id);
-        }
-        let schema =
-            serde_json::to_vec(&schema()).map_err(|source| RecordError::Encode { topic: topic.to_string(), source })?;
-        let schema_id = self.writer.add_schema(schema_name, "jsonschema", &schema)?;
-        let id = self.writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?;
-        self.channels.insert(topic.to_string(), id);
+        let schema_id = self.writer.add_schema(schema_name, schema_encoding, schema)?;
+        let id = self.writer.add_channel(schema_id, topic, message_encoding, &BTreeMap::new())?;
+        self.listed.push((topic.to_string(), schema_name.to_string()));
         if let Some(tap) = &mut self.live {
-            let info = live::ChannelInfo {
-                topic,
-                message_encoding: "json",
-                schema_name,
-                schema_encoding: "jsonschema",
-                schema: &schema,
-            };
+            let info = live::ChannelInfo { topic, message_encoding, schema_name, schema_encoding, schema };
             tap.channel(id, &info);
         }
         Ok(id)
     }
 
+    /// Writes `self.buf` as the next message of `channel`.
     fn put(
-        &mut self,
-        id: u16,
-        sequence: u32,
-        log_time: u64,
-        publish_time: u64,
-        value: &serde_json::Value,
-        topic: &str,
+        writer: &mut mcap::Writer<NoSeek<W>>,
+        live: &mut Option<Box<dyn live::LiveTap>>,
+        channel: &mut Channel,
+        time_ns: u64,
+        data: &[u8],
     ) -> Result<(), RecordError> {
-        let data =
-            serde_json::to_vec(value).map_err(|source| RecordError::Encode { topic: topic.to_string(), source })?;
-        self.writer
-            .write_to_known_channel(&MessageHeader { channel_id: id, sequence, log_time, publish_time }, &data)?;
-        self.written += 1;
-        if let Some(tap) = &mut self.live {
-            tap.offer(id, log_time, &data);
+        let header =
+            MessageHeader { channel_id: channel.id, sequence: channel.written, log_time: time_ns, publish_time: time_ns };
+        writer.write_to_known_channel(&header, data)?;
+        channel.written = channel.written.wrapping_add(1);
+        if let Some(tap) = live {
+            tap.offer(channel.id, time_ns, data);
         }
         Ok(())
     }
 
     /// Writes one rig message on its topic, in its catalogue encoding, with the Foxglove
-    /// channels derived from it (the vehicle's transform and pose, the log line of an event).
+    /// channels derived from it (the log line of an event).
     pub fn write<T: Message>(&mut self, topic: &Topic<T>, msg: &T) -> Result<(), RecordError> {
         let header = msg.header();
-        // Foxglove's message paths expect topics that start with a slash.
-        let topic_name = &format!("/{}", topic.name());
-        let (log_time, publish_time) = self.time.map(header, self.receive_mono_ns);
-        match T::ENCODING {
-            Encoding::Json => {
-                let value = encode::rig_json(msg, header);
-                let id = self.channel(topic_name, T::SCHEMA_NAME, || {
-                    let mut s = encode::infer_schema(&value);
-                    s["title"] = serde_json::Value::String(T::SCHEMA_NAME.to_string());
-                    s
-                })?;
-                self.put(id, header.seq as u32, log_time, publish_time, &value, topic_name)?;
+        let time_ns = self.time.sample_time(header, self.receive_mono_ns);
+        let key = topic.key();
+        let i = match self.rig.iter().position(|c| c.key == key) {
+            Some(i) => i,
+            None => {
+                let name = format!("/{}", topic.name());
+                let (schema, message_encoding) = match T::ENCODING {
+                    Encoding::Protobuf => {
+                        let shape = proto::Shape::of_value(msg)
+                            .map_err(|e| RecordError::Encode { topic: name.clone(), reason: e.to_string() })?;
+                        (proto::descriptor_set(&shape), "protobuf")
+                    }
+                };
+                let id = self.create_channel(&name, T::SCHEMA_NAME, "protobuf", &schema, message_encoding)?;
+                self.rig.push(RigChannel { key, channel: Channel { id, written: 0 } });
+                self.rig.len() - 1
             }
+        };
+        self.buf.clear();
+        match T::ENCODING {
+            Encoding::Protobuf => proto::encode(msg, time_ns, &mut self.buf)
+                .map_err(|e| RecordError::Encode { topic: topic.name(), reason: e.to_string() })?,
         }
+        Self::put(&mut self.writer, &mut self.live, &mut self.rig[i].channel, time_ns, &self.buf)?;
+        self.written += 1;
+        self.last_time_ns = self.last_time_ns.max(time_ns);
         let any = msg as &dyn std::any::Any;
-        if let Some(state) = any.downcast_ref::<PlantState>()
-            && topic.is(&topic::PLANT_STATE)
-        {
-            self.plant_state_derived(state)?;
-        }
         if let Some(event) = any.downcast_ref::<RunEvent>() {
-            self.run_event_derived(event)?;
+            let name = rig_contract::msg::Role::from_u32(event.role).map_or("rig", |r| r.name());
+            self.write_foxglove(encode::LOG_TOPIC, time_ns, &encode::log_line(name, event.level + 1, event.text(), time_ns))?;
         }
         Ok(())
     }
 
-    /// A line in the run's Foxglove log from the recorder itself (gaps, rejected messages).
+    /// Writes a Foxglove message (`foxglove::schemas::*`) on a derived topic at `time_ns`.
+    pub fn write_foxglove<M: foxglove::Encode>(
+        &mut self,
+        topic: &'static str,
+        time_ns: u64,
+        msg: &M,
+    ) -> Result<(), RecordError> {
+        let i = match self.derived.iter().position(|c| c.topic == topic) {
+            Some(i) => i,
+            None => {
+                let schema = M::get_schema().unwrap_or_else(|| foxglove::Schema {
+                    name: String::new(),
+                    encoding: String::new(),
+                    data: Cow::Borrowed(&[]),
+                });
+                let encoding = M::get_message_encoding();
+                let id = self.create_channel(topic, &schema.name, &schema.encoding, &schema.data, &encoding)?;
+                self.derived.push(DerivedChannel { topic, channel: Channel { id, written: 0 } });
+                self.derived.len() - 1
+            }
+        };
+        self.buf.clear();
+        msg.encode(&mut self.buf).map_err(|e| RecordError::Encode { topic: topic.to_string(), reason: e.to_string() })?;
+        Self::put(&mut self.writer, &mut self.live, &mut self.derived[i].channel, time_ns, &self.buf)?;
+        self.written += 1;
+        Ok(())
+    }
+
+    /// A line in the run's Foxglove log from the recorder itself (gaps, rejected messages), at
+    /// the receive time.
     pub fn log(&mut self, foxglove_level: u32, text: &str) -> Result<(), RecordError> {
-        let t = self.time.map(&Header::default(), self.receive_mono_ns).0;
-        let id = self.channel(encode::LOG_TOPIC, "foxglove.Log", encode::log_schema)?;
-        let seq = self.log_seq;
-        self.log_seq += 1;
-        self.put(id, seq, t, t, &encode::log_line("recorder", foxglove_level, text, t), encode::LOG_TOPIC)
-    }
-
-    fn plant_state_derived(&mut self, m: &PlantState) -> Result<(), RecordError> {
-        let (log_time, publish_time) = self.time.map(&m.header, self.receive_mono_ns);
-        let tf = self.channel(encode::TF_TOPIC, "foxglove.FrameTransform", encode::frame_transform_schema)?;
-        self.put(
-            tf,
-            m.header.seq as u32,
-            log_time,
-            publish_time,
-            &encode::frame_transform(m, publish_time),
-            encode::TF_TOPIC,
-        )?;
-        let pose = self.channel(encode::POSE_TOPIC, "foxglove.PoseInFrame", encode::pose_in_frame_schema)?;
-        self.put(
-            pose,
-            m.header.seq as u32,
-            log_time,
-            publish_time,
-            &encode::pose_in_frame(m, publish_time),
-            encode::POSE_TOPIC,
-        )
-    }
-
-    fn run_event_derived(&mut self, m: &RunEvent) -> Result<(), RecordError> {
-        let (log_time, publish_time) = self.time.map(&m.header, self.receive_mono_ns);
-        let id = self.channel(encode::LOG_TOPIC, "foxglove.Log", encode::log_schema)?;
-        let seq = self.log_seq;
-        self.log_seq += 1;
-        self.put(id, seq, log_time, publish_time, &encode::log_entry(m, publish_time), encode::LOG_TOPIC)
+        let t = self.time.sample_time(&Header::default(), self.receive_mono_ns);
+        self.write_foxglove(encode::LOG_TOPIC, t, &encode::log_line("recorder", foxglove_level, text, t))
     }
 
     /// Writes file-level metadata (the scenario, the revision, the settings in effect).
     pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<(), RecordError> {
         self.writer.write_metadata(&mcap::records::Metadata { name: name.to_string(), metadata: entries })?;
         Ok(())
+    }
+
+    /// Attaches a file to the log (the scenario as run, the summary, the run's layout), stamped
+    /// at `time_ns`, so one file carries the run.
+    pub fn attach(&mut self, name: &str, media_type: &str, time_ns: u64, data: &[u8]) -> Result<(), RecordError> {
+        self.writer.attach(&mcap::Attachment {
+            log_time: time_ns,
+            create_time: time_ns,
+            name: name.to_string(),
+            media_type: media_type.to_string(),
+            data: Cow::Borrowed(data),
+        })?;
+        Ok(())
+    }
+
+    /// Attaches the run's files and finishes the log: one file carries the run.
+    pub fn finish_run(mut self, files: &RunFiles) -> Result<u64, RecordError> {
+        let t = self.last_time_ns;
+        self.attach(SCENARIO_ATTACHMENT, "application/toml", t, files.scenario.as_bytes())?;
+        self.attach(SUMMARY_ATTACHMENT, "application/json", t, files.summary.as_bytes())?;
+        self.finish()
     }
 
     /// Closes the current chunk: everything so far survives a crash.

@@ -56,8 +56,7 @@ mod tests {
 
     #[test]
     fn the_tap_sees_every_channel_and_message_of_the_file_byte_for_byte() {
-        // GIVEN a sink with a tap, fed a state (three channels: the state, /tf, /pose), a
-        // command, a run event (itself and /log) and a line of the recorder's own
+        // GIVEN a sink with a tap, fed states, commands, a run event (itself and /log) and a line of the recorder's own
         let seen = Arc::new(Mutex::new(Seen::default()));
         let mut buf = Vec::new();
         {
@@ -81,7 +80,7 @@ mod tests {
             .values()
             .map(|c| {
                 let s = c.schema.as_ref().expect("a schema");
-                assert_eq!((c.message_encoding.as_str(), s.encoding.as_str()), ("json", "jsonschema"));
+                assert_eq!((c.message_encoding.as_str(), s.encoding.as_str()), ("protobuf", "protobuf"));
                 (c.id, c.topic.clone(), s.name.clone(), s.data.to_vec())
             })
             .collect();
@@ -89,7 +88,7 @@ mod tests {
         let mut tap_channels = seen.channels.clone();
         tap_channels.sort();
         assert_eq!(tap_channels, file_channels);
-        assert_eq!(tap_channels.len(), 6, "state, tf, pose, command, events, log: {tap_channels:?}");
+        assert_eq!(tap_channels.len(), 4, "state, command, events, log: {tap_channels:?}");
         let file_messages: Vec<_> = mcap::MessageStream::new(&buf)
             .unwrap()
             .map(|m| {
@@ -98,6 +97,6 @@ mod tests {
             })
             .collect();
         assert_eq!(seen.messages, file_messages);
-        assert_eq!(seen.messages.len(), 3 * 4 + 2 + 1);
+        assert_eq!(seen.messages.len(), 3 * 2 + 2 + 1);
     }
 }

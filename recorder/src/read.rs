@@ -23,11 +23,33 @@ pub fn same_topic(logged: &str, topic: &str) -> bool {
     logged == topic || logged.strip_prefix('/') == Some(topic)
 }
 
+/// How a logged message's bytes are encoded (its channel's MCAP message encoding).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MessageEncoding {
+    /// Logs from this version on (docs/decisions/0020-log-encoding.md).
+    Protobuf,
+    /// Logs written before the protobuf encoding (encoding version 1): still read.
+    Json,
+    /// Anything else: a foreign log's own.
+    Other,
+}
+
+impl MessageEncoding {
+    pub fn of(mcap_message_encoding: &str) -> Self {
+        match mcap_message_encoding {
+            "protobuf" => Self::Protobuf,
+            "json" => Self::Json,
+            _ => Self::Other,
+        }
+    }
+}
+
 /// One message as logged.
 #[derive(Debug, Clone)]
 pub struct Logged {
     pub topic: String,
     pub schema_name: String,
+    pub encoding: MessageEncoding,
     pub log_time: u64,
     pub publish_time: u64,
     pub sequence: u32,
@@ -905,6 +927,7 @@ impl<'r, S: Source> Messages<'r, S> {
         Some(Logged {
             topic: ch.topic.clone(),
             schema_name: self.schemas.get(&ch.schema_id).map_or_else(String::new, |s| s.name.clone()),
+            encoding: MessageEncoding::of(&ch.message_encoding),
             log_time: m.log_time,
             publish_time: m.publish_time,
             sequence: m.sequence,

@@ -1,0 +1,1326 @@
+//! The log's protobuf encoding of rig messages, driven by their serde derives: one definition (the
+//! `#[repr(C)]` struct in `rig_contract::msg`) gives the bytes, the schema and the decoder, so no
+//! `.proto` file can drift from the layout (docs/decisions/0020-log-encoding.md).
+//!
+//! - [`Shape::of`] traces a message type from its `Default` value: fields in declaration order,
+//!   numbered from 1; a fixed array `[T; N]` is a `repeated` field (packed for numbers), a nested
+//!   struct a nested message, `&str` a `string`.
+//! - [`descriptor_set`] turns a shape into the channel's schema: a `FileDescriptorSet` (proto3,
+//!   package `rig`) naming the message `rig.<Type>`, what Foxglove, Lichtblick and the Python
+//!   `mcap-protobuf-support` reader decode by.
+//! - [`encode`] writes every field, zeros included, so a float reads back bit for bit (`-0.0`
+//!   too); each `header` also gets a `stamp` (`rig.Time {sec, nsec}`): the message's absolute log
+//!   time, which viewers read as the header stamp. Sim time stays in `header.sim_time_ns`.
+//! - [`decode`] reads any valid protobuf of the type (fields in any order, packed or not,
+//!   unknown fields skipped) and fails with a message, never a panic, on damaged bytes: every
+//!   length is checked against the bytes there are, and recursion follows the type, not the data.
+
+use std::fmt;
+
+use prost::Message as _;
+use prost_types::field_descriptor_proto::{Label, Type};
+use prost_types::{DescriptorProto, FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
+use serde::de::{self, DeserializeOwned, IntoDeserializer, MapAccess, SeqAccess, Visitor};
+use serde::ser::{self, Impossible, Serialize};
+
+/// The package of every rig message's protobuf schema.
+pub const PACKAGE: &str = "rig";
+
+/// Name of the struct whose encoding gets the absolute `stamp`.
+const HEADER: &str = "Header";
+/// The stamp's message: what Foxglove reads as a time (`{sec, nsec}`).
+const TIME: &str = "Time";
+
+/// Why a message could not be encoded, traced or decoded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ProtoError(pub String);
+
+impl fmt::Display for ProtoError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for ProtoError {}
+
+impl ser::Error for ProtoError {
+    fn custom<T: fmt::Display>(msg: T) -> Self {
+        ProtoError(msg.to_string())
+    }
+}
+
+impl de::Error for ProtoError {
+    fn custom<T: fmt::Display>(msg: T) -> Self {
+        ProtoError(msg.to_string())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Shapes
+
+/// The scalar kinds rig messages use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scalar {
+    F64,
+    F32,
+    U64,
+    U32,
+    I64,
+    I32,
+    Bool,
+    Str,
+}
+
+/// What one field holds.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Kind {
+    Scalar(Scalar),
+    Message(Shape),
+}
+
+/// One field: its name, what it holds, and its length when it is a fixed array.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Field {
+    pub name: String,
+    pub kind: Kind,
+    pub array: Option<usize>,
+}
+
+/// A message type's fields, in wire order (field number = index + 1).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shape {
+    pub name: String,
+    pub fields: Vec<Field>,
+}
+
+impl Shape {
+    /// The shape of `T`, traced from its default value.
+    pub fn of<T: Serialize + Default>() -> Result<Shape, ProtoError> {
+        Self::of_value(&T::default())
+    }
+
+    /// The shape of `sample`'s type (rig messages have one shape whatever their values).
+    pub fn of_value<T: Serialize>(sample: &T) -> Result<Shape, ProtoError> {
+        match sample.serialize(KindTracer)? {
+            (Kind::Message(shape), None) => Ok(shape),
+            _ => Err(ProtoError("only structs are messages".into())),
+        }
+    }
+
+    /// Every message type this one uses, itself first, each once.
+    fn messages(&self) -> Vec<&Shape> {
+        let mut out = vec![self];
+        let mut i = 0;
+        while i < out.len() {
+            for f in &out[i].fields {
+                if let Kind::Message(m) = &f.kind
+                    && !out.iter().any(|s| s.name == m.name)
+                {
+                    out.push(m);
+                }
+            }
+            i += 1;
+        }
+        out
+    }
+}
+
+fn time_shape() -> Shape {
+    Shape {
+        name: TIME.into(),
+        fields: vec![
+            Field { name: "sec".into(), kind: Kind::Scalar(Scalar::U32), array: None },
+            Field { name: "nsec".into(), kind: Kind::Scalar(Scalar::U32), array: None },
+        ],
+    }
+}
+
+/// Serializes a value into its kind (and array length) instead of bytes.
+struct KindTracer;
+
+type Traced = (Kind, Option<usize>);
+
+fn scalar(s: Scalar) -> Result<Traced, ProtoError> {
+    Ok((Kind::Scalar(s), None))
+}
+
+fn unsupported<T>(what: &str) -> Result<T, ProtoError> {
+    Err(ProtoError(format!("rig messages carry no {what}")))
+}
+
+impl ser::Serializer for KindTracer {
+    type Ok = Traced;
+    type Error = ProtoError;
+    type SerializeSeq = Impossible<Traced, ProtoError>;
+    type SerializeTuple = TupleTracer;
+    type SerializeTupleStruct = Impossible<Traced, ProtoError>;
+    type SerializeTupleVariant = Impossible<Traced, ProtoError>;
+    type SerializeMap = Impossible<Traced, ProtoError>;
+    type SerializeStruct = StructTracer;
+    type SerializeStructVariant = Impossible<Traced, ProtoError>;
+
+    fn serialize_bool(self, _: bool) -> Result<Traced, ProtoError> {
+        scalar(Scalar::Bool)
+    }
+    fn serialize_i8(self, _: i8) -> Result<Traced, ProtoError> {
+        scalar(Scalar::I32)
+    }
+    fn serialize_i16(self, _: i16) -> Result<Traced, ProtoError> {
+        scalar(Scalar::I32)
+    }
+    fn serialize_i32(self, _: i32) -> Result<Traced, ProtoError> {
+        scalar(Scalar::I32)
+    }
+    fn serialize_i64(self, _: i64) -> Result<Traced, ProtoError> {
+        scalar(Scalar::I64)
+    }
+    fn serialize_u8(self, _: u8) -> Result<Traced, ProtoError> {
+        scalar(Scalar::U32)
+    }
+    fn serialize_u16(self, _: u16) -> Result<Traced, ProtoError> {
+        scalar(Scalar::U32)
+    }
+    fn serialize_u32(self, _: u32) -> Result<Traced, ProtoError> {
+        scalar(Scalar::U32)
+    }
+    fn serialize_u64(self, _: u64) -> Result<Traced, ProtoError> {
+        scalar(Scalar::U64)
+    }
+    fn serialize_f32(self, _: f32) -> Result<Traced, ProtoError> {
+        scalar(Scalar::F32)
+    }
+    fn serialize_f64(self, _: f64) -> Result<Traced, ProtoError> {
+        scalar(Scalar::F64)
+    }
+    fn serialize_char(self, _: char) -> Result<Traced, ProtoError> {
+        unsupported("chars")
+    }
+    fn serialize_str(self, _: &str) -> Result<Traced, ProtoError> {
+        scalar(Scalar::Str)
+    }
+    fn serialize_bytes(self, _: &[u8]) -> Result<Traced, ProtoError> {
+        unsupported("byte slices")
+    }
+    fn serialize_none(self) -> Result<Traced, ProtoError> {
+        unsupported("options")
+    }
+    fn serialize_some<T: ?Sized + Serialize>(self, _: &T) -> Result<Traced, ProtoError> {
+        unsupported("options")
+    }
+    fn serialize_unit(self) -> Result<Traced, ProtoError> {
+        unsupported("units")
+    }
+    fn serialize_unit_struct(self, _: &'static str) -> Result<Traced, ProtoError> {
+        unsupported("unit structs")
+    }
+    fn serialize_unit_variant(self, _: &'static str, _: u32, _: &'static str) -> Result<Traced, ProtoError> {
+        unsupported("enums")
+    }
+    fn serialize_newtype_struct<T: ?Sized + Serialize>(self, _: &'static str, v: &T) -> Result<Traced, ProtoError> {
+        v.serialize(self)
+    }
+    fn serialize_newtype_variant<T: ?Sized + Serialize>(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: &T,
+    ) -> Result<Traced, ProtoError> {
+        unsupported("enums")
+    }
+    fn serialize_seq(self, _: Option<usize>) -> Result<Self::SerializeSeq, ProtoError> {
+        unsupported("variable-length sequences")
+    }
+    fn serialize_tuple(self, len: usize) -> Result<TupleTracer, ProtoError> {
+        Ok(TupleTracer { len, kind: None })
+    }
+    fn serialize_tuple_struct(self, _: &'static str, _: usize) -> Result<Self::SerializeTupleStruct, ProtoError> {
+        unsupported("tuple structs")
+    }
+    fn serialize_tuple_variant(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: usize,
+    ) -> Result<Self::SerializeTupleVariant, ProtoError> {
+        unsupported("enums")
+    }
+    fn serialize_map(self, _: Option<usize>) -> Result<Self::SerializeMap, ProtoError> {
+        unsupported("maps")
+    }
+    fn serialize_struct(self, name: &'static str, _: usize) -> Result<StructTracer, ProtoError> {
+        Ok(StructTracer { shape: Shape { name: name.into(), fields: vec![] } })
+    }
+    fn serialize_struct_variant(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: usize,
+    ) -> Result<Self::SerializeStructVariant, ProtoError> {
+        unsupported("enums")
+    }
+}
+
+struct TupleTracer {
+    len: usize,
+    kind: Option<Kind>,
+}
+
+impl ser::SerializeTuple for TupleTracer {
+    type Ok = Traced;
+    type Error = ProtoError;
+    fn serialize_element<T: ?Sized + Serialize>(&mut self, v: &T) -> Result<(), ProtoError> {
+        let (kind, array) = v.serialize(KindTracer)?;
+        if array.is_some() {
+            return unsupported("arrays of arrays");
+        }
+        match &self.kind {
+            Some(k) if *k != kind => unsupported("arrays of mixed elements"),
+            _ => {
+                self.kind = Some(kind);
+                Ok(())
+            }
+        }
+    }
+    fn end(self) -> Result<Traced, ProtoError> {
+        match self.kind {
+            Some(k) => Ok((k, Some(self.len))),
+            None => unsupported("empty arrays"),
+        }
+    }
+}
+
+struct StructTracer {
+    shape: Shape,
+}
+
+impl ser::SerializeStruct for StructTracer {
+    type Ok = Traced;
+    type Error = ProtoError;
+    fn serialize_field<T: ?Sized + Serialize>(&mut self, key: &'static str, v: &T) -> Result<(), ProtoError> {
+        let (kind, array) = v.serialize(KindTracer)?;
+        self.shape.fields.push(Field { name: key.into(), kind, array });
+        Ok(())
+    }
+    fn end(mut self) -> Result<Traced, ProtoError> {
+        if self.shape.name == HEADER {
+            self.shape.fields.push(Field { name: "stamp".into(), kind: Kind::Message(time_shape()), array: None });
+        }
+        Ok((Kind::Message(self.shape), None))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Schemas
+
+/// The channel schema of a message type: a binary `FileDescriptorSet` with one proto3 file.
+pub fn descriptor_set(shape: &Shape) -> Vec<u8> {
+    let message_type = shape.messages().into_iter().map(descriptor).collect();
+    let file = FileDescriptorProto {
+        name: Some(format!("{PACKAGE}/{}.proto", shape.name)),
+        package: Some(PACKAGE.into()),
+        message_type,
+        syntax: Some("proto3".into()),
+        ..Default::default()
+    };
+    FileDescriptorSet { file: vec![file] }.encode_to_vec()
+}
+
+fn descriptor(shape: &Shape) -> DescriptorProto {
+    let field = shape
+        .fields
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let (ty, type_name) = match &f.kind {
+                Kind::Scalar(s) => (scalar_type(*s), None),
+                Kind::Message(m) => (Type::Message, Some(format!(".{PACKAGE}.{}", m.name))),
+            };
+            FieldDescriptorProto {
+                name: Some(f.name.clone()),
+                number: Some(i as i32 + 1),
+                label: Some(if f.array.is_some() { Label::Repeated } else { Label::Optional } as i32),
+                r#type: Some(ty as i32),
+                type_name,
+                json_name: Some(f.name.clone()),
+                ..Default::default()
+            }
+        })
+        .collect();
+    DescriptorProto { name: Some(shape.name.clone()), field, ..Default::default() }
+}
+
+fn scalar_type(s: Scalar) -> Type {
+    match s {
+        Scalar::F64 => Type::Double,
+        Scalar::F32 => Type::Float,
+        Scalar::U64 => Type::Uint64,
+        Scalar::U32 => Type::Uint32,
+        Scalar::I64 => Type::Int64,
+        Scalar::I32 => Type::Int32,
+        Scalar::Bool => Type::Bool,
+        Scalar::Str => Type::String,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Encoding
+
+const VARINT: u8 = 0;
+const I64: u8 = 1;
+const LEN: u8 = 2;
+const I32: u8 = 5;
+
+fn put_varint(buf: &mut Vec<u8>, mut v: u64) {
+    while v >= 0x80 {
+        buf.push((v as u8) | 0x80);
+        v >>= 7;
+    }
+    buf.push(v as u8);
+}
+
+fn put_key(buf: &mut Vec<u8>, field: u32, wire: u8) {
+    put_varint(buf, (u64::from(field) << 3) | u64::from(wire));
+}
+
+/// Writes the length of what was written since `start` in front of it.
+fn close_len(buf: &mut Vec<u8>, start: usize) {
+    let len = buf.len() - start;
+    if len < 0x80 {
+        buf.insert(start, len as u8);
+    } else {
+        let mut prefix = Vec::with_capacity(3);
+        put_varint(&mut prefix, len as u64);
+        buf.splice(start..start, prefix);
+    }
+}
+
+/// Appends `msg`'s protobuf to `buf`, its header stamped with `stamp_ns` (absolute, ns).
+pub fn encode<T: Serialize>(msg: &T, stamp_ns: u64, buf: &mut Vec<u8>) -> Result<(), ProtoError> {
+    msg.serialize(MessageWriter { buf, stamp_ns })
+}
+
+/// Writes a struct's fields (the top-level message has no key or length).
+struct MessageWriter<'a> {
+    buf: &'a mut Vec<u8>,
+    stamp_ns: u64,
+}
+
+impl<'a> ser::Serializer for MessageWriter<'a> {
+    type Ok = ();
+    type Error = ProtoError;
+    type SerializeSeq = Impossible<(), ProtoError>;
+    type SerializeTuple = Impossible<(), ProtoError>;
+    type SerializeTupleStruct = Impossible<(), ProtoError>;
+    type SerializeTupleVariant = Impossible<(), ProtoError>;
+    type SerializeMap = Impossible<(), ProtoError>;
+    type SerializeStruct = FieldsWriter<'a>;
+    type SerializeStructVariant = Impossible<(), ProtoError>;
+
+    fn serialize_struct(self, name: &'static str, _: usize) -> Result<FieldsWriter<'a>, ProtoError> {
+        Ok(FieldsWriter { buf: self.buf, stamp_ns: self.stamp_ns, next: 1, header: name == HEADER, close_at: None })
+    }
+
+    fn serialize_bool(self, _: bool) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_i8(self, _: i8) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_i16(self, _: i16) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_i32(self, _: i32) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_i64(self, _: i64) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_u8(self, _: u8) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_u16(self, _: u16) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_u32(self, _: u32) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_u64(self, _: u64) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_f32(self, _: f32) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_f64(self, _: f64) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_char(self, _: char) -> Result<(), ProtoError> {
+        unsupported("chars")
+    }
+    fn serialize_str(self, _: &str) -> Result<(), ProtoError> {
+        unsupported("bare scalars")
+    }
+    fn serialize_bytes(self, _: &[u8]) -> Result<(), ProtoError> {
+        unsupported("byte slices")
+    }
+    fn serialize_none(self) -> Result<(), ProtoError> {
+        unsupported("options")
+    }
+    fn serialize_some<T: ?Sized + Serialize>(self, _: &T) -> Result<(), ProtoError> {
+        unsupported("options")
+    }
+    fn serialize_unit(self) -> Result<(), ProtoError> {
+        unsupported("units")
+    }
+    fn serialize_unit_struct(self, _: &'static str) -> Result<(), ProtoError> {
+        unsupported("unit structs")
+    }
+    fn serialize_unit_variant(self, _: &'static str, _: u32, _: &'static str) -> Result<(), ProtoError> {
+        unsupported("enums")
+    }
+    fn serialize_newtype_struct<T: ?Sized + Serialize>(self, _: &'static str, v: &T) -> Result<(), ProtoError> {
+        v.serialize(self)
+    }
+    fn serialize_newtype_variant<T: ?Sized + Serialize>(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: &T,
+    ) -> Result<(), ProtoError> {
+        unsupported("enums")
+    }
+    fn serialize_seq(self, _: Option<usize>) -> Result<Self::SerializeSeq, ProtoError> {
+        unsupported("variable-length sequences")
+    }
+    fn serialize_tuple(self, _: usize) -> Result<Self::SerializeTuple, ProtoError> {
+        unsupported("bare arrays")
+    }
+    fn serialize_tuple_struct(self, _: &'static str, _: usize) -> Result<Self::SerializeTupleStruct, ProtoError> {
+        unsupported("tuple structs")
+    }
+    fn serialize_tuple_variant(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: usize,
+    ) -> Result<Self::SerializeTupleVariant, ProtoError> {
+        unsupported("enums")
+    }
+    fn serialize_map(self, _: Option<usize>) -> Result<Self::SerializeMap, ProtoError> {
+        unsupported("maps")
+    }
+    fn serialize_struct_variant(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: usize,
+    ) -> Result<Self::SerializeStructVariant, ProtoError> {
+        unsupported("enums")
+    }
+}
+
+struct FieldsWriter<'a> {
+    buf: &'a mut Vec<u8>,
+    stamp_ns: u64,
+    next: u32,
+    header: bool,
+    /// Where a nested message's fields start: its length goes there at the end.
+    close_at: Option<usize>,
+}
+
+impl ser::SerializeStruct for FieldsWriter<'_> {
+    type Ok = ();
+    type Error = ProtoError;
+    fn serialize_field<T: ?Sized + Serialize>(&mut self, _: &'static str, v: &T) -> Result<(), ProtoError> {
+        let field = self.next;
+        self.next += 1;
+        v.serialize(ValueWriter { buf: self.buf, stamp_ns: self.stamp_ns, field: Some(field) })
+    }
+    fn end(self) -> Result<(), ProtoError> {
+        if self.header {
+            let s = self.stamp_ns;
+            put_key(self.buf, self.next, LEN);
+            let start = self.buf.len();
+            put_key(self.buf, 1, VARINT);
+            put_varint(self.buf, (s / 1_000_000_000).min(u64::from(u32::MAX)));
+            put_key(self.buf, 2, VARINT);
+            put_varint(self.buf, s % 1_000_000_000);
+            close_len(self.buf, start);
+        }
+        if let Some(start) = self.close_at {
+            close_len(self.buf, start);
+        }
+        Ok(())
+    }
+}
+
+/// Writes one value: a keyed field (`field: Some(n)`) or an element of a packed array (`None`).
+struct ValueWriter<'a> {
+    buf: &'a mut Vec<u8>,
+    stamp_ns: u64,
+    field: Option<u32>,
+}
+
+impl ValueWriter<'_> {
+    fn key(&mut self, wire: u8) {
+        if let Some(f) = self.field {
+            put_key(self.buf, f, wire);
+        }
+    }
+    fn varint(mut self, v: u64) -> Result<(), ProtoError> {
+        self.key(VARINT);
+        put_varint(self.buf, v);
+        Ok(())
+    }
+}
+
+impl<'a> ser::Serializer for ValueWriter<'a> {
+    type Ok = ();
+    type Error = ProtoError;
+    type SerializeSeq = Impossible<(), ProtoError>;
+    type SerializeTuple = ArrayWriter<'a>;
+    type SerializeTupleStruct = Impossible<(), ProtoError>;
+    type SerializeTupleVariant = Impossible<(), ProtoError>;
+    type SerializeMap = Impossible<(), ProtoError>;
+    type SerializeStruct = FieldsWriter<'a>;
+    type SerializeStructVariant = Impossible<(), ProtoError>;
+
+    fn serialize_bool(self, v: bool) -> Result<(), ProtoError> {
+        self.varint(u64::from(v))
+    }
+    fn serialize_i8(self, v: i8) -> Result<(), ProtoError> {
+        self.serialize_i64(i64::from(v))
+    }
+    fn serialize_i16(self, v: i16) -> Result<(), ProtoError> {
+        self.serialize_i64(i64::from(v))
+    }
+    fn serialize_i32(self, v: i32) -> Result<(), ProtoError> {
+        // int32 is sign-extended to 64 bits on the wire.
+        self.serialize_i64(i64::from(v))
+    }
+    fn serialize_i64(self, v: i64) -> Result<(), ProtoError> {
+        self.varint(v as u64)
+    }
+    fn serialize_u8(self, v: u8) -> Result<(), ProtoError> {
+        self.varint(u64::from(v))
+    }
+    fn serialize_u16(self, v: u16) -> Result<(), ProtoError> {
+        self.varint(u64::from(v))
+    }
+    fn serialize_u32(self, v: u32) -> Result<(), ProtoError> {
+        self.varint(u64::from(v))
+    }
+    fn serialize_u64(self, v: u64) -> Result<(), ProtoError> {
+        self.varint(v)
+    }
+    fn serialize_f32(mut self, v: f32) -> Result<(), ProtoError> {
+        self.key(I32);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+        Ok(())
+    }
+    fn serialize_f64(mut self, v: f64) -> Result<(), ProtoError> {
+        self.key(I64);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+        Ok(())
+    }
+    fn serialize_char(self, _: char) -> Result<(), ProtoError> {
+        unsupported("chars")
+    }
+    fn serialize_str(mut self, v: &str) -> Result<(), ProtoError> {
+        if self.field.is_none() {
+            return unsupported("arrays of strings");
+        }
+        self.key(LEN);
+        put_varint(self.buf, v.len() as u64);
+        self.buf.extend_from_slice(v.as_bytes());
+        Ok(())
+    }
+    fn serialize_bytes(self, _: &[u8]) -> Result<(), ProtoError> {
+        unsupported("byte slices")
+    }
+    fn serialize_none(self) -> Result<(), ProtoError> {
+        unsupported("options")
+    }
+    fn serialize_some<T: ?Sized + Serialize>(self, _: &T) -> Result<(), ProtoError> {
+        unsupported("options")
+    }
+    fn serialize_unit(self) -> Result<(), ProtoError> {
+        unsupported("units")
+    }
+    fn serialize_unit_struct(self, _: &'static str) -> Result<(), ProtoError> {
+        unsupported("unit structs")
+    }
+    fn serialize_unit_variant(self, _: &'static str, _: u32, _: &'static str) -> Result<(), ProtoError> {
+        unsupported("enums")
+    }
+    fn serialize_newtype_struct<T: ?Sized + Serialize>(self, _: &'static str, v: &T) -> Result<(), ProtoError> {
+        v.serialize(self)
+    }
+    fn serialize_newtype_variant<T: ?Sized + Serialize>(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: &T,
+    ) -> Result<(), ProtoError> {
+        unsupported("enums")
+    }
+    fn serialize_seq(self, _: Option<usize>) -> Result<Self::SerializeSeq, ProtoError> {
+        unsupported("variable-length sequences")
+    }
+    fn serialize_tuple(self, _: usize) -> Result<ArrayWriter<'a>, ProtoError> {
+        let Some(field) = self.field else { return unsupported("arrays of arrays") };
+        Ok(ArrayWriter { buf: self.buf, stamp_ns: self.stamp_ns, field, packed_start: None })
+    }
+    fn serialize_tuple_struct(self, _: &'static str, _: usize) -> Result<Self::SerializeTupleStruct, ProtoError> {
+        unsupported("tuple structs")
+    }
+    fn serialize_tuple_variant(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: usize,
+    ) -> Result<Self::SerializeTupleVariant, ProtoError> {
+        unsupported("enums")
+    }
+    fn serialize_map(self, _: Option<usize>) -> Result<Self::SerializeMap, ProtoError> {
+        unsupported("maps")
+    }
+    fn serialize_struct(self, name: &'static str, _: usize) -> Result<FieldsWriter<'a>, ProtoError> {
+        // `ArrayWriter` never packs messages, so a nested one always has its field number.
+        let Some(field) = self.field else { return unsupported("structs in packed arrays") };
+        put_key(self.buf, field, LEN);
+        let start = self.buf.len();
+        Ok(FieldsWriter { buf: self.buf, stamp_ns: self.stamp_ns, next: 1, header: name == HEADER, close_at: Some(start) })
+    }
+    fn serialize_struct_variant(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: usize,
+    ) -> Result<Self::SerializeStructVariant, ProtoError> {
+        unsupported("enums")
+    }
+}
+
+/// A fixed array: numbers packed into one length-delimited field, messages one field each.
+struct ArrayWriter<'a> {
+    buf: &'a mut Vec<u8>,
+    stamp_ns: u64,
+    field: u32,
+    /// Where the packed numbers start, once the first one is written.
+    packed_start: Option<usize>,
+}
+
+impl ser::SerializeTuple for ArrayWriter<'_> {
+    type Ok = ();
+    type Error = ProtoError;
+    fn serialize_element<T: ?Sized + Serialize>(&mut self, v: &T) -> Result<(), ProtoError> {
+        if self.packed_start.is_none() && !is_message(v) {
+            put_key(self.buf, self.field, LEN);
+            self.packed_start = Some(self.buf.len());
+        }
+        match self.packed_start {
+            Some(_) => v.serialize(ValueWriter { buf: self.buf, stamp_ns: self.stamp_ns, field: None }),
+            None => write_nested(self.buf, self.stamp_ns, self.field, v),
+        }
+    }
+    fn end(self) -> Result<(), ProtoError> {
+        if let Some(start) = self.packed_start {
+            close_len(self.buf, start);
+        }
+        Ok(())
+    }
+}
+
+/// Whether `v` serializes as a struct (cheap: the tracer stops at the first call).
+fn is_message<T: ?Sized + Serialize>(v: &T) -> bool {
+    matches!(v.serialize(KindProbe), Err(Probe::Struct))
+}
+
+/// Writes field `field` as a nested message: key, length, fields.
+fn write_nested<T: ?Sized + Serialize>(buf: &mut Vec<u8>, stamp_ns: u64, field: u32, v: &T) -> Result<(), ProtoError> {
+    v.serialize(ValueWriter { buf, stamp_ns, field: Some(field) })
+}
+
+/// Answers "is this a struct?" by failing at once with the answer.
+struct KindProbe;
+
+#[derive(Debug)]
+enum Probe {
+    Struct,
+    Other,
+}
+
+impl fmt::Display for Probe {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{self:?}")
+    }
+}
+
+impl std::error::Error for Probe {}
+
+impl ser::Error for Probe {
+    fn custom<T: fmt::Display>(_: T) -> Self {
+        Probe::Other
+    }
+}
+
+macro_rules! probe_other {
+    ($($f:ident($t:ty)),*) => {
+        $(fn $f(self, _: $t) -> Result<(), Probe> { Err(Probe::Other) })*
+    };
+}
+
+impl ser::Serializer for KindProbe {
+    type Ok = ();
+    type Error = Probe;
+    type SerializeSeq = Impossible<(), Probe>;
+    type SerializeTuple = Impossible<(), Probe>;
+    type SerializeTupleStruct = Impossible<(), Probe>;
+    type SerializeTupleVariant = Impossible<(), Probe>;
+    type SerializeMap = Impossible<(), Probe>;
+    type SerializeStruct = Impossible<(), Probe>;
+    type SerializeStructVariant = Impossible<(), Probe>;
+
+    probe_other!(
+        serialize_bool(bool),
+        serialize_i8(i8),
+        serialize_i16(i16),
+        serialize_i32(i32),
+        serialize_i64(i64),
+        serialize_u8(u8),
+        serialize_u16(u16),
+        serialize_u32(u32),
+        serialize_u64(u64),
+        serialize_f32(f32),
+        serialize_f64(f64),
+        serialize_char(char),
+        serialize_str(&str),
+        serialize_bytes(&[u8]),
+        serialize_unit_struct(&'static str)
+    );
+    fn serialize_none(self) -> Result<(), Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_some<T: ?Sized + Serialize>(self, _: &T) -> Result<(), Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_unit(self) -> Result<(), Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_unit_variant(self, _: &'static str, _: u32, _: &'static str) -> Result<(), Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_newtype_struct<T: ?Sized + Serialize>(self, _: &'static str, v: &T) -> Result<(), Probe> {
+        v.serialize(self)
+    }
+    fn serialize_newtype_variant<T: ?Sized + Serialize>(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: &T,
+    ) -> Result<(), Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_seq(self, _: Option<usize>) -> Result<Self::SerializeSeq, Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_tuple(self, _: usize) -> Result<Self::SerializeTuple, Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_tuple_struct(self, _: &'static str, _: usize) -> Result<Self::SerializeTupleStruct, Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_tuple_variant(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: usize,
+    ) -> Result<Self::SerializeTupleVariant, Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_map(self, _: Option<usize>) -> Result<Self::SerializeMap, Probe> {
+        Err(Probe::Other)
+    }
+    fn serialize_struct(self, _: &'static str, _: usize) -> Result<Self::SerializeStruct, Probe> {
+        Err(Probe::Struct)
+    }
+    fn serialize_struct_variant(
+        self,
+        _: &'static str,
+        _: u32,
+        _: &'static str,
+        _: usize,
+    ) -> Result<Self::SerializeStructVariant, Probe> {
+        Err(Probe::Other)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Decoding
+
+/// Decodes `bytes` as a `T` (see the module docs for what it accepts).
+pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ProtoError> {
+    T::deserialize(MessageReader { bytes })
+}
+
+/// One occurrence of a field on the wire.
+#[derive(Debug, Clone, Copy)]
+enum Wire<'de> {
+    Varint(u64),
+    I64(u64),
+    I32(u32),
+    Len(&'de [u8]),
+}
+
+fn damaged<T>(what: &str) -> Result<T, ProtoError> {
+    Err(ProtoError(format!("damaged protobuf: {what}")))
+}
+
+fn read_varint(bytes: &mut &[u8]) -> Result<u64, ProtoError> {
+    let mut v = 0u64;
+    for i in 0..10 {
+        let Some((&b, rest)) = bytes.split_first() else { return damaged("a varint runs past the end") };
+        *bytes = rest;
+        v |= u64::from(b & 0x7f) << (7 * i);
+        if b < 0x80 {
+            return Ok(v);
+        }
+    }
+    damaged("a varint longer than 10 bytes")
+}
+
+fn take<'de>(bytes: &mut &'de [u8], n: usize) -> Result<&'de [u8], ProtoError> {
+    if bytes.len() < n {
+        return damaged(&format!("a field of {n} bytes with {} left", bytes.len()));
+    }
+    let (head, rest) = bytes.split_at(n);
+    *bytes = rest;
+    Ok(head)
+}
+
+/// Splits a message into its fields' occurrences, by field number (1-based; others skipped).
+fn split_fields<'de>(mut bytes: &'de [u8], n_fields: usize) -> Result<Vec<Vec<Wire<'de>>>, ProtoError> {
+    let mut fields = vec![Vec::new(); n_fields];
+    while !bytes.is_empty() {
+        let key = read_varint(&mut bytes)?;
+        let number = key >> 3;
+        let wire = match key & 7 {
+            0 => Wire::Varint(read_varint(&mut bytes)?),
+            1 => Wire::I64(u64::from_le_bytes(take(&mut bytes, 8)?.try_into().expect("8 bytes"))),
+            2 => {
+                let len = read_varint(&mut bytes)?;
+                let len = usize::try_from(len).map_err(|_| ProtoError("damaged protobuf: a huge length".into()))?;
+                Wire::Len(take(&mut bytes, len)?)
+            }
+            5 => Wire::I32(u32::from_le_bytes(take(&mut bytes, 4)?.try_into().expect("4 bytes"))),
+            w => return damaged(&format!("wire type {w} (groups or garbage)")),
+        };
+        if number == 0 {
+            return damaged("field number 0");
+        }
+        if let Some(slot) = usize::try_from(number - 1).ok().and_then(|i| fields.get_mut(i)) {
+            slot.push(wire);
+        }
+    }
+    Ok(fields)
+}
+
+/// Deserializes a whole message.
+struct MessageReader<'de> {
+    bytes: &'de [u8],
+}
+
+fn not_a_message<T>() -> Result<T, ProtoError> {
+    Err(ProtoError("a protobuf message decodes only into a struct".into()))
+}
+
+impl<'de> de::Deserializer<'de> for MessageReader<'de> {
+    type Error = ProtoError;
+
+    fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, ProtoError> {
+        not_a_message()
+    }
+    fn deserialize_struct<V: Visitor<'de>>(
+        self,
+        _: &'static str,
+        fields: &'static [&'static str],
+        visitor: V,
+    ) -> Result<V::Value, ProtoError> {
+        let values = split_fields(self.bytes, fields.len())?;
+        visitor.visit_map(FieldsReader { names: fields, values, next: 0 })
+    }
+    fn deserialize_newtype_struct<V: Visitor<'de>>(self, _: &'static str, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_newtype_struct(self)
+    }
+    fn deserialize_ignored_any<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_unit()
+    }
+
+    serde::forward_to_deserialize_any! {
+        bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 f64 char str string
+        bytes byte_buf option unit unit_struct seq tuple
+        tuple_struct map enum identifier
+    }
+}
+
+struct FieldsReader<'de> {
+    names: &'static [&'static str],
+    values: Vec<Vec<Wire<'de>>>,
+    next: usize,
+}
+
+impl<'de> MapAccess<'de> for FieldsReader<'de> {
+    type Error = ProtoError;
+    fn next_key_seed<K: de::DeserializeSeed<'de>>(&mut self, seed: K) -> Result<Option<K::Value>, ProtoError> {
+        // Absent fields are left to serde, which names the one it misses.
+        while self.next < self.names.len() && self.values[self.next].is_empty() {
+            self.next += 1;
+        }
+        match self.names.get(self.next) {
+            Some(name) => seed.deserialize((*name).into_deserializer()).map(Some),
+            None => Ok(None),
+        }
+    }
+    fn next_value_seed<V: de::DeserializeSeed<'de>>(&mut self, seed: V) -> Result<V::Value, ProtoError> {
+        let occurrences = std::mem::take(&mut self.values[self.next]);
+        let name = self.names[self.next];
+        self.next += 1;
+        seed.deserialize(ValueReader { occurrences: &occurrences })
+            .map_err(|e| ProtoError(format!("field `{name}`: {e}")))
+    }
+}
+
+/// Deserializes one field from its occurrences (the last wins for a scalar, as protobuf says).
+struct ValueReader<'a, 'de> {
+    occurrences: &'a [Wire<'de>],
+}
+
+impl<'de> ValueReader<'_, 'de> {
+    fn last(&self) -> Wire<'de> {
+        *self.occurrences.last().expect("fields with no occurrence are skipped")
+    }
+    fn varint(&self) -> Result<u64, ProtoError> {
+        match self.last() {
+            Wire::Varint(v) => Ok(v),
+            w => damaged(&format!("expected a varint, found {w:?}")),
+        }
+    }
+}
+
+fn to<T: TryFrom<u64>>(v: u64, what: &str) -> Result<T, ProtoError> {
+    T::try_from(v).map_err(|_| ProtoError(format!("{v} does not fit a {what}")))
+}
+
+impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
+    type Error = ProtoError;
+
+    fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, ProtoError> {
+        Err(ProtoError("a protobuf field needs its type to be read".into()))
+    }
+    fn deserialize_bool<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_bool(self.varint()? != 0)
+    }
+    fn deserialize_i8<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        self.deserialize_i64(v)
+    }
+    fn deserialize_i16<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        self.deserialize_i64(v)
+    }
+    fn deserialize_i32<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        self.deserialize_i64(v)
+    }
+    fn deserialize_i64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_i64(self.varint()? as i64)
+    }
+    fn deserialize_u8<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_u8(to(self.varint()?, "u8")?)
+    }
+    fn deserialize_u16<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_u16(to(self.varint()?, "u16")?)
+    }
+    fn deserialize_u32<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_u32(to(self.varint()?, "u32")?)
+    }
+    fn deserialize_u64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_u64(self.varint()?)
+    }
+    fn deserialize_f32<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        match self.last() {
+            Wire::I32(b) => v.visit_f32(f32::from_bits(b)),
+            w => damaged(&format!("expected a float, found {w:?}")),
+        }
+    }
+    fn deserialize_f64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        match self.last() {
+            Wire::I64(b) => v.visit_f64(f64::from_bits(b)),
+            w => damaged(&format!("expected a double, found {w:?}")),
+        }
+    }
+    fn deserialize_str<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        match self.last() {
+            Wire::Len(b) => match std::str::from_utf8(b) {
+                Ok(s) => v.visit_borrowed_str(s),
+                Err(_) => damaged("a string that is not UTF-8"),
+            },
+            w => damaged(&format!("expected a string, found {w:?}")),
+        }
+    }
+    fn deserialize_string<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        self.deserialize_str(v)
+    }
+    fn deserialize_tuple<V: Visitor<'de>>(self, len: usize, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_seq(Elements { occurrences: self.occurrences, next: 0, packed: &[], left: len })
+    }
+    fn deserialize_struct<V: Visitor<'de>>(
+        self,
+        name: &'static str,
+        fields: &'static [&'static str],
+        v: V,
+    ) -> Result<V::Value, ProtoError> {
+        match self.last() {
+            Wire::Len(bytes) => MessageReader { bytes }.deserialize_struct(name, fields, v),
+            w => damaged(&format!("expected a message, found {w:?}")),
+        }
+    }
+    fn deserialize_newtype_struct<V: Visitor<'de>>(self, _: &'static str, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_newtype_struct(self)
+    }
+    fn deserialize_ignored_any<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_unit()
+    }
+
+    serde::forward_to_deserialize_any! {
+        i128 u128 char bytes byte_buf option unit unit_struct seq
+        tuple_struct map enum identifier
+    }
+}
+
+/// The elements of a repeated field: packed runs of numbers, or one occurrence per element.
+struct Elements<'a, 'de> {
+    occurrences: &'a [Wire<'de>],
+    next: usize,
+    /// The rest of the packed run being read.
+    packed: &'de [u8],
+    left: usize,
+}
+
+impl<'de> Elements<'_, 'de> {
+    /// The next unpacked occurrence, or a packed run's bytes to read a number from.
+    fn number(&mut self) -> Result<Number<'_, 'de>, ProtoError> {
+        while self.packed.is_empty() {
+            match self.occurrences.get(self.next) {
+                None => return damaged("fewer elements than the array holds"),
+                Some(Wire::Len(b)) => {
+                    self.packed = b;
+                    self.next += 1;
+                }
+                Some(w) => {
+                    self.next += 1;
+                    return Ok(Number::Single(*w));
+                }
+            }
+        }
+        Ok(Number::Packed(&mut self.packed))
+    }
+}
+
+enum Number<'p, 'de> {
+    Single(Wire<'de>),
+    Packed(&'p mut &'de [u8]),
+}
+
+impl<'de> SeqAccess<'de> for Elements<'_, 'de> {
+    type Error = ProtoError;
+    fn next_element_seed<T: de::DeserializeSeed<'de>>(&mut self, seed: T) -> Result<Option<T::Value>, ProtoError> {
+        if self.left == 0 {
+            return Ok(None);
+        }
+        self.left -= 1;
+        seed.deserialize(ElementReader { elements: self }).map(Some)
+    }
+    fn size_hint(&self) -> Option<usize> {
+        Some(self.left)
+    }
+}
+
+struct ElementReader<'e, 'a, 'de> {
+    elements: &'e mut Elements<'a, 'de>,
+}
+
+impl<'de> ElementReader<'_, '_, 'de> {
+    fn varint(self) -> Result<u64, ProtoError> {
+        match self.elements.number()? {
+            Number::Packed(bytes) => read_varint(bytes),
+            Number::Single(Wire::Varint(v)) => Ok(v),
+            Number::Single(w) => damaged(&format!("expected a varint element, found {w:?}")),
+        }
+    }
+    fn fixed<const N: usize>(self) -> Result<[u8; N], ProtoError> {
+        match self.elements.number()? {
+            Number::Packed(bytes) => Ok(take(bytes, N)?.try_into().expect("N bytes")),
+            Number::Single(Wire::I64(b)) if N == 8 => Ok(b.to_le_bytes()[..N].try_into().expect("N bytes")),
+            Number::Single(Wire::I32(b)) if N == 4 => Ok(b.to_le_bytes()[..N].try_into().expect("N bytes")),
+            Number::Single(w) => damaged(&format!("expected a {N}-byte element, found {w:?}")),
+        }
+    }
+}
+
+impl<'de> de::Deserializer<'de> for ElementReader<'_, '_, 'de> {
+    type Error = ProtoError;
+
+    fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, ProtoError> {
+        Err(ProtoError("a protobuf element needs its type to be read".into()))
+    }
+    fn deserialize_bool<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_bool(self.varint()? != 0)
+    }
+    fn deserialize_i8<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        self.deserialize_i64(v)
+    }
+    fn deserialize_i16<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        self.deserialize_i64(v)
+    }
+    fn deserialize_i32<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        self.deserialize_i64(v)
+    }
+    fn deserialize_i64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_i64(self.varint()? as i64)
+    }
+    fn deserialize_u8<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_u8(to(self.varint()?, "u8")?)
+    }
+    fn deserialize_u16<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_u16(to(self.varint()?, "u16")?)
+    }
+    fn deserialize_u32<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_u32(to(self.varint()?, "u32")?)
+    }
+    fn deserialize_u64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_u64(self.varint()?)
+    }
+    fn deserialize_f32<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_f32(f32::from_le_bytes(self.fixed::<4>()?))
+    }
+    fn deserialize_f64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_f64(f64::from_le_bytes(self.fixed::<8>()?))
+    }
+    fn deserialize_struct<V: Visitor<'de>>(
+        self,
+        name: &'static str,
+        fields: &'static [&'static str],
+        v: V,
+    ) -> Result<V::Value, ProtoError> {
+        let e = self.elements;
+        match e.occurrences.get(e.next) {
+            Some(Wire::Len(bytes)) => {
+                e.next += 1;
+                MessageReader { bytes }.deserialize_struct(name, fields, v)
+            }
+            Some(w) => damaged(&format!("expected a message element, found {w:?}")),
+            None => damaged("fewer elements than the array holds"),
+        }
+    }
+    fn deserialize_ignored_any<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
+        v.visit_unit()
+    }
+
+    serde::forward_to_deserialize_any! {
+        i128 u128 char str string bytes byte_buf option unit unit_struct seq tuple
+        tuple_struct map enum identifier newtype_struct
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prost_types::FileDescriptorSet;
+    use rig_contract::msg::*;
+
+    fn round_trip<T: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(m: &T) -> T {
+        let mut buf = Vec::new();
+        encode(m, 1_700_000_000_123_456_789, &mut buf).unwrap();
+        decode(&buf).unwrap()
+    }
+
+    #[test]
+    fn floats_read_back_bit_for_bit() {
+        let s = PlantState {
+            header: Header { seq: u64::MAX, sim_time_ns: 7, mono_time_ns: 1 << 40 },
+            position_m: [-0.0, f64::MIN_POSITIVE / 2.0, std::f64::consts::PI],
+            euler_rad: [1e-300, -1e300, 5e-324],
+            flags: u32::MAX,
+            ..Default::default()
+        };
+        let back = round_trip(&s);
+        assert_eq!(back.position_m.map(f64::to_bits), s.position_m.map(f64::to_bits));
+        assert_eq!(back.euler_rad.map(f64::to_bits), s.euler_rad.map(f64::to_bits));
+        assert_eq!(back, s);
+        let t = LoopTiming { slack_ns: -123_456, ..Default::default() };
+        assert_eq!(round_trip(&t), t);
+        let e = RunEvent::new(Header::default(), Role::Plant, event_kind::WATCHDOG, 2, "held: ünïcode");
+        assert_eq!(round_trip(&e), e);
+    }
+
+    #[test]
+    fn the_schema_names_every_field_and_the_stamp() {
+        let shape = Shape::of::<PlantState>().unwrap();
+        let set = FileDescriptorSet::decode(descriptor_set(&shape).as_slice()).unwrap();
+        let file = &set.file[0];
+        assert_eq!(file.package(), "rig");
+        let names: Vec<&str> = file.message_type.iter().map(|m| m.name()).collect();
+        assert_eq!(names, ["PlantState", "Header", "Time"]);
+        let state = &file.message_type[0];
+        let position = state.field.iter().find(|f| f.name() == "position_m").unwrap();
+        assert_eq!((position.label(), position.r#type()), (Label::Repeated, Type::Double));
+        let header = &file.message_type[1];
+        assert_eq!(header.field.last().unwrap().name(), "stamp");
+        assert_eq!(header.field.last().unwrap().type_name(), ".rig.Time");
+    }
+
+    #[test]
+    fn damaged_bytes_are_errors_not_panics() {
+        let s = PlantState { position_m: [1.0, 2.0, 3.0], ..Default::default() };
+        let mut buf = Vec::new();
+        encode(&s, 5, &mut buf).unwrap();
+        // Every truncation and every single-byte corruption: an error or a value, never a panic.
+        for n in 0..buf.len() {
+            let _ = decode::<PlantState>(&buf[..n]);
+            for flip in [0x00u8, 0xff, 0x80, 0x07] {
+                let mut b = buf.clone();
+                b[n] = flip;
+                let _ = decode::<PlantState>(&b);
+            }
+        }
+        assert!(decode::<PlantState>(&buf[..buf.len() - 3]).is_err());
+        let huge = [0x0a, 0xff, 0xff, 0xff, 0xff, 0x0f];
+        assert!(decode::<PlantState>(&huge).unwrap_err().0.contains("damaged"));
+    }
+
+    #[test]
+    fn unpacked_and_reordered_fields_decode_as_protobuf_allows() {
+        // RotorCommand written by prost-style code: rotor_rpm unpacked, fields reversed.
+        let shape = Shape::of::<RotorCommand>().unwrap();
+        let rpm_field = shape.fields.iter().position(|f| f.name == "rotor_rpm").unwrap() as u32 + 1;
+        let mut buf = Vec::new();
+        for x in [1.0f64, 2.0, 3.0, 4.0] {
+            put_key(&mut buf, rpm_field, I64);
+            buf.extend_from_slice(&x.to_le_bytes());
+        }
+        let mut full = Vec::new();
+        encode(&RotorCommand::default(), 0, &mut full).unwrap();
+        buf.extend_from_slice(&full); // later packed occurrence of rotor_rpm adds 4 more zeros: ignored
+        let back: RotorCommand = decode(&buf).unwrap();
+        assert_eq!(back.rotor_rpm, [1.0, 2.0, 3.0, 4.0]);
+    }
+}
