@@ -13,6 +13,7 @@ pub mod encode;
 pub mod live;
 pub mod mcap_read;
 pub mod read;
+pub mod scene;
 
 use std::collections::BTreeMap;
 use std::io::Write;

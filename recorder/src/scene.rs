@@ -1,0 +1,566 @@
+//! The 3D view of a run: the vehicle, its rotors and targets as Foxglove scene messages.
+//!
+//! [`Scene`] is pure: it sees the rig messages the log gets ([`Scene::observe`]) and appends the
+//! viewer messages due ([`ViewerMessage`], each with its topic); the MCAP sink and the live view
+//! write them like any other channel.
+//!
+//! - **Rate.** One frame (`/tf`, `/pose`, `/scene`, in that order) on the first true plant state
+//!   (`plant/state`, never `estimator/state`) of each [`FRAME_PERIOD_NS`] slot of sim time: 50 Hz,
+//!   decided on `header.sim_time_ns`, so `rig sim`, lockstep and realtime draw the same frames, and
+//!   a plant slower than 50 Hz gets one frame per state. The full-rate topics stay for the plots.
+//! - **Frames.** `world` (fixed, z up) and `base_link` (the vehicle: translation = position,
+//!   rotation = `attitude_wxyz`). The quadrotor's rotor frames `rotor_1`..`rotor_4` sit on
+//!   `base_link` and never move: [`Scene::start`] sends them once on `/tf_static`, with a
+//!   `/tf` for `base_link` at the scenario's initial state, so the frame tree exists before the
+//!   first state.
+//! - **Quadrotor.** The X frame of the thesis (eq 2.24, `docs/decisions/0002`): rotor 1
+//!   front-left, 2 rear-right, 3 front-right, 4 rear-left. `arm_m` is the moment arm about body x
+//!   and y, so rotor i sits at `(±arm, ±arm, 0)` of the plant's *true* arm. Arms, a centre block
+//!   and a white heading arrow along body +x; each rotor a disc coloured by its latest command
+//!   (`attitude/rotor_command`) within `[0, rotor_max_rpm]`, blue (0) through green to amber (the
+//!   max), red and 1.4 times larger when the command sits at the max bound or the mixer clamped it
+//!   there, magenta and larger at the 0 bound, grey before the first command; a white thrust
+//!   arrow along the rotor's axis, `KT rpm^2` of the state's actual speed (the motor lag shows),
+//!   [`HOVER_ARROW_M`] long at the true hover thrust per rotor (ground effect and rotor
+//!   efficiency events are not in it). The reference position (`position/reference`, position
+//!   references only) is a green sphere; the position loop's setpoint (`position/attitude_setpoint`:
+//!   the attitude and vertical thrust it demands) a cyan arrow from the vehicle along the demanded
+//!   thrust axis, [`SETPOINT_ARROW_M`] long at the true hover weight; the trail a yellow line
+//!   through the positions of the last [`TRAIL_S`] s.
+//! - **Single-axis model.** A beam of twice the true arm turning about the modelled axis at the
+//!   origin (`base_link` carries the angle), rotor discs at its ends (no command colours: the model
+//!   has no rotors), and the reference angle as a translucent green beam.
+//! - **The chapter 4.2 example plant** has a scalar state and no geometry: no scene, no frames.
+
+use std::any::Any;
+use std::collections::VecDeque;
+
+use foxglove::Encode;
+use foxglove::schemas::{
+    ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, Duration, FrameTransform, FrameTransforms, KeyValuePair,
+    LinePrimitive, Point3, Pose, PoseInFrame, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive,
+    Timestamp, Vector3, line_primitive,
+};
+use rig_contract::catalogue::{Message, Topic};
+use rig_contract::msg::{AttitudeSetpoint, PlantState, Reference, RotorCommand};
+use rig_contract::scenario::{Axis, PlantConfig, Scenario};
+use rig_contract::topic;
+
+/// `foxglove.FrameTransform`: world to `base_link`, one per frame.
+pub const TF_TOPIC: &str = "/tf";
+/// `foxglove.FrameTransforms`: the frames fixed on the vehicle, once at start.
+pub const TF_STATIC_TOPIC: &str = "/tf_static";
+/// `foxglove.PoseInFrame`: the vehicle's pose in `world`, one per frame.
+pub const POSE_TOPIC: &str = "/pose";
+/// `foxglove.SceneUpdate`: the whole scene, one per frame.
+pub const SCENE_TOPIC: &str = "/scene";
+/// The fixed frame.
+pub const WORLD_FRAME: &str = "world";
+/// The vehicle's frame.
+pub const VEHICLE_FRAME: &str = "base_link";
+/// Sim time between frames: 50 Hz, under the 60 Hz viewers call high frequency.
+pub const FRAME_PERIOD_NS: u64 = 20_000_000;
+/// Length of a rotor's thrust arrow at the hover thrust per rotor, m.
+pub const HOVER_ARROW_M: f64 = 0.3;
+/// Length of the setpoint's thrust arrow at the vehicle's weight, m.
+pub const SETPOINT_ARROW_M: f64 = 0.5;
+/// How far back the trail reaches, s.
+pub const TRAIL_S: u64 = 5;
+/// Sim time between trail points: 10 per second keeps each frame small (the log's size budget).
+const TRAIL_PERIOD_NS: u64 = 100_000_000;
+const TRAIL_POINTS: usize = (TRAIL_S * 1_000_000_000 / TRAIL_PERIOD_NS) as usize;
+/// A rotor disc's diameter, as a share of the arm (the thesis gives no propeller size).
+const ROTOR_DIAMETER_PER_ARM: f64 = 1.0;
+/// How much larger a rotor at a bound is drawn.
+const AT_BOUND_SCALE: f64 = 1.4;
+
+/// A message for the viewer, on the topic it is paired with.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ViewerMessage {
+    Transform(FrameTransform),
+    Transforms(FrameTransforms),
+    Pose(PoseInFrame),
+    Scene(SceneUpdate),
+}
+
+impl ViewerMessage {
+    /// Its schema (`foxglove.SceneUpdate`, protobuf with the descriptor set built in).
+    pub fn schema(&self) -> Option<foxglove::Schema> {
+        match self {
+            Self::Transform(_) => FrameTransform::get_schema(),
+            Self::Transforms(_) => FrameTransforms::get_schema(),
+            Self::Pose(_) => PoseInFrame::get_schema(),
+            Self::Scene(_) => SceneUpdate::get_schema(),
+        }
+    }
+
+    /// Appends its protobuf encoding to `buf`.
+    pub fn encode(&self, buf: &mut Vec<u8>) -> Result<(), <SceneUpdate as Encode>::Error> {
+        match self {
+            Self::Transform(m) => m.encode(buf),
+            Self::Transforms(m) => m.encode(buf),
+            Self::Pose(m) => m.encode(buf),
+            Self::Scene(m) => m.encode(buf),
+        }
+    }
+}
+
+/// What the scenario's plant lets us draw.
+#[derive(Debug, Clone, PartialEq)]
+enum Body {
+    Quadrotor {
+        arm_m: f64,
+        rotor_max_rpm: f64,
+        thrust_coeff_n_per_rpm2: f64,
+        /// True weight over four, N: the thrust of a rotor at hover.
+        hover_thrust_per_rotor_n: f64,
+        /// Whether `position/reference` carries a position to mark.
+        position_reference: bool,
+    },
+    SingleAxis {
+        axis: Axis,
+        arm_m: f64,
+    },
+    /// The example plant: nothing to draw.
+    Nothing,
+}
+
+/// Where a rotor's command sits within its bounds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum RotorLevel {
+    NoCommand,
+    /// Share of the way from the lower to the upper bound.
+    InRange(f64),
+    AtMin,
+    AtMax,
+}
+
+/// Builds the 3D view from a run's messages (see the module docs).
+#[derive(Debug, Clone)]
+pub struct Scene {
+    body: Body,
+    /// The first state's pose before any state: `(position, attitude_wxyz)`.
+    initial: ([f64; 3], [f64; 4]),
+    next_frame_ns: u64,
+    next_trail_ns: u64,
+    trail: VecDeque<[f64; 3]>,
+    command: Option<RotorCommand>,
+    setpoint: Option<AttitudeSetpoint>,
+    reference: Option<Reference>,
+}
+
+impl Scene {
+    /// What the scenario's plant lets us draw (full quadrotor, the reduced plants).
+    pub fn for_scenario(s: &Scenario) -> Scene {
+        let (body, initial) = match &s.plant {
+            PlantConfig::Quadrotor(q) => (
+                Body::Quadrotor {
+                    arm_m: q.arm_m,
+                    rotor_max_rpm: q.rotor_max_rpm,
+                    thrust_coeff_n_per_rpm2: q.thrust_coeff_n_per_rpm2,
+                    hover_thrust_per_rotor_n: q.mass_kg * q.gravity_m_s2 / 4.0,
+                    position_reference: s.reference.is_position(),
+                },
+                (q.initial.position_m, quaternion_zyx(q.initial.euler_rad)),
+            ),
+            PlantConfig::SingleAxis(p) => {
+                let mut euler = [0.0; 3];
+                euler[p.axis.index()] = p.initial_angle_rad;
+                (Body::SingleAxis { axis: p.axis, arm_m: p.arm_m }, ([0.0; 3], quaternion_zyx(euler)))
+            }
+            PlantConfig::Example(_) => (Body::Nothing, ([0.0; 3], [1.0, 0.0, 0.0, 0.0])),
+        };
+        Scene {
+            body,
+            initial,
+            next_frame_ns: 0,
+            next_trail_ns: 0,
+            trail: VecDeque::with_capacity(TRAIL_POINTS),
+            command: None,
+            setpoint: None,
+            reference: None,
+        }
+    }
+
+    /// Messages the viewer needs before any other (static frames, the frame tree), at `time_ns`.
+    pub fn start(&mut self, time_ns: u64, out: &mut Vec<(&'static str, ViewerMessage)>) {
+        if let Body::Quadrotor { arm_m, .. } = self.body {
+            let transforms = (0..4)
+                .map(|i| FrameTransform {
+                    timestamp: Some(timestamp(time_ns)),
+                    parent_frame_id: VEHICLE_FRAME.into(),
+                    child_frame_id: rotor_frame(i),
+                    translation: Some(vec3(rotor_offset(i, arm_m))),
+                    rotation: Some(IDENTITY),
+                })
+                .collect();
+            out.push((TF_STATIC_TOPIC, ViewerMessage::Transforms(FrameTransforms { transforms })));
+        }
+        if self.body != Body::Nothing {
+            let (position, attitude) = self.initial;
+            out.push((TF_TOPIC, ViewerMessage::Transform(vehicle_transform(position, attitude, time_ns))));
+        }
+    }
+
+    /// Sees every rig message the log gets (in log order), `time_ns` = that message's log time
+    /// (UTC ns, absolute); appends the viewer messages due now.
+    pub fn observe<T: Message>(
+        &mut self,
+        topic: &Topic<T>,
+        msg: &T,
+        time_ns: u64,
+        out: &mut Vec<(&'static str, ViewerMessage)>,
+    ) {
+        if self.body == Body::Nothing {
+            return;
+        }
+        let any = msg as &dyn Any;
+        if let Some(c) = any.downcast_ref::<RotorCommand>() {
+            if topic.is(&topic::ROTOR_COMMAND) {
+                self.command = Some(*c);
+            }
+        } else if let Some(sp) = any.downcast_ref::<AttitudeSetpoint>() {
+            if topic.is(&topic::ATTITUDE_SETPOINT) {
+                self.setpoint = Some(*sp);
+            }
+        } else if let Some(r) = any.downcast_ref::<Reference>() {
+            if topic.is(&topic::REFERENCE) {
+                self.reference = Some(*r);
+            }
+        } else if let Some(state) = any.downcast_ref::<PlantState>()
+            && topic.is(&topic::PLANT_STATE)
+        {
+            self.state(state, time_ns, out);
+        }
+    }
+
+    /// A true plant state: a frame when its slot of sim time has none yet.
+    fn state(&mut self, s: &PlantState, time_ns: u64, out: &mut Vec<(&'static str, ViewerMessage)>) {
+        let sim_ns = s.header.sim_time_ns;
+        if sim_ns < self.next_frame_ns {
+            return;
+        }
+        self.next_frame_ns = next_slot(sim_ns, FRAME_PERIOD_NS);
+        if sim_ns >= self.next_trail_ns {
+            self.next_trail_ns = next_slot(sim_ns, TRAIL_PERIOD_NS);
+            if self.trail.len() == TRAIL_POINTS {
+                self.trail.pop_front();
+            }
+            self.trail.push_back(s.position_m);
+        }
+        out.push((TF_TOPIC, ViewerMessage::Transform(vehicle_transform(s.position_m, s.attitude_wxyz, time_ns))));
+        out.push((
+            POSE_TOPIC,
+            ViewerMessage::Pose(PoseInFrame {
+                timestamp: Some(timestamp(time_ns)),
+                frame_id: WORLD_FRAME.into(),
+                pose: Some(pose(s.position_m, quaternion(s.attitude_wxyz))),
+            }),
+        ));
+        let entities = match self.body {
+            Body::Quadrotor { .. } => self.quadrotor(s, time_ns),
+            Body::SingleAxis { axis, arm_m } => self.single_axis(axis, arm_m, time_ns),
+            Body::Nothing => vec![],
+        };
+        out.push((SCENE_TOPIC, ViewerMessage::Scene(SceneUpdate { deletions: vec![], entities })));
+    }
+
+    fn quadrotor(&self, s: &PlantState, time_ns: u64) -> Vec<SceneEntity> {
+        let Body::Quadrotor {
+            arm_m,
+            rotor_max_rpm,
+            thrust_coeff_n_per_rpm2,
+            hover_thrust_per_rotor_n,
+            position_reference,
+        } = self.body
+        else {
+            return vec![];
+        };
+        let mut body = entity("vehicle", VEHICLE_FRAME, true, time_ns);
+        body.lines.push(LinePrimitive {
+            r#type: line_primitive::Type::LineList as i32,
+            pose: Some(pose([0.0; 3], IDENTITY)),
+            thickness: 0.1 * arm_m,
+            scale_invariant: false,
+            points: (0..4).flat_map(|i| [point([0.0; 3]), point(rotor_offset(i, arm_m))]).collect(),
+            color: Some(BODY),
+            ..Default::default()
+        });
+        body.cubes.push(CubePrimitive {
+            pose: Some(pose([0.0; 3], IDENTITY)),
+            size: Some(vec3([0.5 * arm_m, 0.5 * arm_m, 0.2 * arm_m])),
+            color: Some(BODY),
+        });
+        body.arrows.push(arrow([0.0, 0.0, 0.1 * arm_m], IDENTITY, 0.8 * arm_m, 0.05 * arm_m, WHITE));
+        let mut entities = vec![body];
+        let hover_n = hover_thrust_per_rotor_n.max(f64::MIN_POSITIVE);
+        for i in 0..4 {
+            let level = self.command.map_or(RotorLevel::NoCommand, |c| rotor_level(&c, i, rotor_max_rpm));
+            let rpm = s.rotor_rpm[i];
+            let thrust_n = thrust_coeff_n_per_rpm2 * rpm * rpm;
+            let mut rotor = entity(&format!("rotor_{}", i + 1), &rotor_frame(i), true, time_ns);
+            rotor.cylinders.push(rotor_disc(arm_m, level));
+            rotor.arrows.push(arrow([0.0; 3], X_TO_Z, HOVER_ARROW_M * thrust_n / hover_n, 0.06 * arm_m, WHITE));
+            rotor.texts.push(label(&(i + 1).to_string(), [0.0, 0.0, -0.25 * arm_m]));
+            rotor.metadata = vec![
+                key_value("state_rpm", format!("{rpm:.0}")),
+                key_value("thrust_n", format!("{thrust_n:.3}")),
+                key_value("command", describe(self.command.as_ref(), i, level)),
+            ];
+            entities.push(rotor);
+        }
+        if position_reference && let Some(r) = &self.reference {
+            let mut e = entity("reference", WORLD_FRAME, false, time_ns);
+            e.spheres.push(SpherePrimitive {
+                pose: Some(pose(r.position_m, IDENTITY)),
+                size: Some(vec3([0.6 * arm_m; 3])),
+                color: Some(REFERENCE),
+            });
+            entities.push(e);
+        }
+        if let Some(sp) = &self.setpoint {
+            let [roll, pitch, _] = sp.euler_ref_rad;
+            let collective_n = sp.thrust_vertical_n / (roll.cos() * pitch.cos()).max(0.5);
+            let length = SETPOINT_ARROW_M * collective_n / (4.0 * hover_n);
+            let orientation = multiply(quaternion_zyx(sp.euler_ref_rad), X_TO_Z_WXYZ);
+            let mut e = entity("setpoint", WORLD_FRAME, false, time_ns);
+            e.arrows.push(arrow(s.position_m, quaternion(orientation), length, 0.05 * arm_m, SETPOINT));
+            entities.push(e);
+        }
+        let mut trail = entity("trail", WORLD_FRAME, false, time_ns);
+        trail.lines.push(LinePrimitive {
+            r#type: line_primitive::Type::LineStrip as i32,
+            pose: Some(pose([0.0; 3], IDENTITY)),
+            thickness: 2.0,
+            scale_invariant: true,
+            points: self.trail.iter().chain([&s.position_m]).map(|p| point(*p)).collect(),
+            color: Some(TRAIL),
+            ..Default::default()
+        });
+        entities.push(trail);
+        entities
+    }
+
+    fn single_axis(&self, axis: Axis, arm_m: f64, time_ns: u64) -> Vec<SceneEntity> {
+        let mut body = entity("vehicle", VEHICLE_FRAME, true, time_ns);
+        beam(&mut body, axis, arm_m, [1.0, 0.0, 0.0, 0.0], BODY);
+        let mut entities = vec![body];
+        if let Some(r) = &self.reference {
+            let mut euler = [0.0; 3];
+            euler[axis.index()] = r.euler_rad[axis.index()];
+            let mut e = entity("reference", WORLD_FRAME, false, time_ns);
+            beam(&mut e, axis, arm_m, quaternion_zyx(euler), REFERENCE);
+            entities.push(e);
+        }
+        entities
+    }
+}
+
+const IDENTITY: Quaternion = Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 };
+/// Turns an arrow (which points along +x) to point along +z: -90 degrees about y, `[w, x, y, z]`.
+const X_TO_Z_WXYZ: [f64; 4] = [std::f64::consts::FRAC_1_SQRT_2, 0.0, -std::f64::consts::FRAC_1_SQRT_2, 0.0];
+const X_TO_Z: Quaternion =
+    Quaternion { x: 0.0, y: -std::f64::consts::FRAC_1_SQRT_2, z: 0.0, w: std::f64::consts::FRAC_1_SQRT_2 };
+
+const BODY: Color = Color { r: 0.35, g: 0.35, b: 0.38, a: 1.0 };
+const WHITE: Color = Color { r: 0.95, g: 0.95, b: 0.95, a: 0.9 };
+const NO_COMMAND: Color = Color { r: 0.6, g: 0.6, b: 0.6, a: 0.8 };
+const LOW: Color = Color { r: 0.15, g: 0.35, b: 1.0, a: 0.85 };
+const MID: Color = Color { r: 0.1, g: 0.8, b: 0.3, a: 0.85 };
+const HIGH: Color = Color { r: 1.0, g: 0.75, b: 0.0, a: 0.85 };
+/// A rotor at its upper bound.
+pub const AT_MAX: Color = Color { r: 1.0, g: 0.0, b: 0.0, a: 1.0 };
+/// A rotor at its lower bound (0 RPM).
+pub const AT_MIN: Color = Color { r: 0.85, g: 0.0, b: 0.85, a: 1.0 };
+const REFERENCE: Color = Color { r: 0.1, g: 0.9, b: 0.2, a: 0.5 };
+const SETPOINT: Color = Color { r: 0.0, g: 0.8, b: 1.0, a: 0.8 };
+const TRAIL: Color = Color { r: 1.0, g: 0.85, b: 0.2, a: 0.8 };
+
+/// The start of the first slot of `period_ns` after the one holding `t_ns`.
+fn next_slot(t_ns: u64, period_ns: u64) -> u64 {
+    (t_ns / period_ns).saturating_add(1).saturating_mul(period_ns)
+}
+
+/// Rotor `i` (0-based; rotor i + 1 of eq 2.24) on `base_link`: 1 front-left, 2 rear-right,
+/// 3 front-right, 4 rear-left, each `arm_m` from body x and from body y.
+fn rotor_offset(i: usize, arm_m: f64) -> [f64; 3] {
+    const SIGNS: [[f64; 2]; 4] = [[1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0]];
+    [SIGNS[i][0] * arm_m, SIGNS[i][1] * arm_m, 0.0]
+}
+
+fn rotor_frame(i: usize) -> String {
+    format!("rotor_{}", i + 1)
+}
+
+/// Where rotor `i`'s command sits: at a bound when the mixer clamped it or it lies on one.
+fn rotor_level(c: &RotorCommand, i: usize, max_rpm: f64) -> RotorLevel {
+    let rpm = c.rotor_rpm[i];
+    let clamped = c.saturated_mask & (1 << i) != 0;
+    if rpm >= max_rpm || (clamped && c.rotor_rpm_unclamped[i] > max_rpm) {
+        RotorLevel::AtMax
+    } else if rpm <= 0.0 || clamped {
+        RotorLevel::AtMin
+    } else {
+        RotorLevel::InRange(rpm / max_rpm)
+    }
+}
+
+/// What a rotor's metadata says of its command.
+fn describe(command: Option<&RotorCommand>, i: usize, level: RotorLevel) -> String {
+    match (command, level) {
+        (None, _) | (_, RotorLevel::NoCommand) => "none yet".into(),
+        (Some(c), RotorLevel::AtMax) => format!("{:.0} rpm asked, held at the max bound", c.rotor_rpm_unclamped[i]),
+        (Some(c), RotorLevel::AtMin) => format!("{:.0} rpm asked, held at the 0 bound", c.rotor_rpm_unclamped[i]),
+        (Some(c), RotorLevel::InRange(f)) => format!("{:.0} rpm, {:.0} % of the max", c.rotor_rpm[i], 100.0 * f),
+    }
+}
+
+fn rotor_disc(arm_m: f64, level: RotorLevel) -> CylinderPrimitive {
+    let (color, scale) = match level {
+        RotorLevel::NoCommand => (NO_COMMAND, 1.0),
+        RotorLevel::InRange(f) => (ramp(f), 1.0),
+        RotorLevel::AtMin => (AT_MIN, AT_BOUND_SCALE),
+        RotorLevel::AtMax => (AT_MAX, AT_BOUND_SCALE),
+    };
+    let d = ROTOR_DIAMETER_PER_ARM * arm_m * scale;
+    CylinderPrimitive {
+        pose: Some(pose([0.0; 3], IDENTITY)),
+        size: Some(vec3([d, d, 0.08 * arm_m * scale])),
+        bottom_scale: 1.0,
+        top_scale: 1.0,
+        color: Some(color),
+    }
+}
+
+/// Blue at 0, green at half, amber at 1.
+fn ramp(f: f64) -> Color {
+    let f = if f.is_finite() { f.clamp(0.0, 1.0) } else { 0.0 };
+    let (a, b, t) = if f < 0.5 { (LOW, MID, 2.0 * f) } else { (MID, HIGH, 2.0 * f - 1.0) };
+    let mix = |x: f64, y: f64| x + (y - x) * t;
+    Color { r: mix(a.r, b.r), g: mix(a.g, b.g), b: mix(a.b, b.b), a: mix(a.a, b.a) }
+}
+
+/// The single-axis body: a beam across the turning axis with a disc at each end, turned by
+/// `turn_wxyz` about the origin of its frame.
+fn beam(e: &mut SceneEntity, axis: Axis, arm_m: f64, turn_wxyz: [f64; 4], color: Color) {
+    let (size, end) = match axis {
+        Axis::Roll => ([0.1 * arm_m, 2.0 * arm_m, 0.1 * arm_m], [0.0, arm_m, 0.0]),
+        Axis::Pitch | Axis::Yaw => ([2.0 * arm_m, 0.1 * arm_m, 0.1 * arm_m], [arm_m, 0.0, 0.0]),
+    };
+    let turn = quaternion(turn_wxyz);
+    e.cubes.push(CubePrimitive { pose: Some(pose([0.0; 3], turn)), size: Some(vec3(size)), color: Some(color) });
+    for side in [1.0, -1.0] {
+        e.cylinders.push(CylinderPrimitive {
+            pose: Some(pose(rotate(turn_wxyz, end.map(|v| side * v)), turn)),
+            size: Some(vec3([arm_m, arm_m, 0.08 * arm_m])),
+            bottom_scale: 1.0,
+            top_scale: 1.0,
+            color: Some(color),
+        });
+    }
+}
+
+fn entity(id: &str, frame_id: &str, frame_locked: bool, time_ns: u64) -> SceneEntity {
+    SceneEntity {
+        timestamp: Some(timestamp(time_ns)),
+        frame_id: frame_id.into(),
+        id: id.into(),
+        // Every frame replaces every entity by id: nothing needs to expire on its own.
+        lifetime: Some(Duration::new(0, 0)),
+        frame_locked,
+        ..Default::default()
+    }
+}
+
+/// An arrow from `tail` along `orientation`'s x axis, `length` long (head included).
+fn arrow(tail: [f64; 3], orientation: Quaternion, length: f64, diameter: f64, color: Color) -> ArrowPrimitive {
+    let length = if length.is_finite() { length.max(0.0) } else { 0.0 };
+    let head_length = (0.25 * length).min(3.0 * diameter);
+    ArrowPrimitive {
+        pose: Some(pose(tail, orientation)),
+        shaft_length: length - head_length,
+        shaft_diameter: diameter,
+        head_length,
+        head_diameter: 2.0 * diameter,
+        color: Some(color),
+    }
+}
+
+fn label(text: &str, at: [f64; 3]) -> TextPrimitive {
+    TextPrimitive {
+        pose: Some(pose(at, IDENTITY)),
+        billboard: true,
+        font_size: 14.0,
+        scale_invariant: true,
+        color: Some(WHITE),
+        text: text.into(),
+    }
+}
+
+fn key_value(key: &str, value: String) -> KeyValuePair {
+    KeyValuePair { key: key.into(), value }
+}
+
+fn vehicle_transform(position: [f64; 3], attitude_wxyz: [f64; 4], time_ns: u64) -> FrameTransform {
+    FrameTransform {
+        timestamp: Some(timestamp(time_ns)),
+        parent_frame_id: WORLD_FRAME.into(),
+        child_frame_id: VEHICLE_FRAME.into(),
+        translation: Some(vec3(position)),
+        rotation: Some(quaternion(attitude_wxyz)),
+    }
+}
+
+/// A UTC time in ns as a Foxglove timestamp (saturating after 2106).
+fn timestamp(ns: u64) -> Timestamp {
+    let sec = u32::try_from(ns / 1_000_000_000).unwrap_or(u32::MAX);
+    Timestamp::new(sec, (ns % 1_000_000_000) as u32)
+}
+
+fn vec3([x, y, z]: [f64; 3]) -> Vector3 {
+    Vector3 { x, y, z }
+}
+
+fn point([x, y, z]: [f64; 3]) -> Point3 {
+    Point3 { x, y, z }
+}
+
+fn pose(position: [f64; 3], orientation: Quaternion) -> Pose {
+    Pose { position: Some(vec3(position)), orientation: Some(orientation) }
+}
+
+/// The rig's `[w, x, y, z]` as Foxglove's quaternion.
+fn quaternion([w, x, y, z]: [f64; 4]) -> Quaternion {
+    Quaternion { x, y, z, w }
+}
+
+/// ZYX Euler angles `[roll, pitch, yaw]` as `[w, x, y, z]`: `Rz(yaw) Ry(pitch) Rx(roll)`.
+fn quaternion_zyx([roll, pitch, yaw]: [f64; 3]) -> [f64; 4] {
+    let (sr, cr) = (0.5 * roll).sin_cos();
+    let (sp, cp) = (0.5 * pitch).sin_cos();
+    let (sy, cy) = (0.5 * yaw).sin_cos();
+    [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+}
+
+/// `v` turned by the unit quaternion `q` (`[w, x, y, z]`).
+fn rotate(q: [f64; 4], [x, y, z]: [f64; 3]) -> [f64; 3] {
+    let [w, qx, qy, qz] = q;
+    let conjugate = [w, -qx, -qy, -qz];
+    let [_, rx, ry, rz] = multiply(multiply(q, [0.0, x, y, z]), conjugate);
+    [rx, ry, rz]
+}
+
+/// The Hamilton product `a b` of `[w, x, y, z]` quaternions (`b` applied first).
+fn multiply([aw, ax, ay, az]: [f64; 4], [bw, bx, by, bz]: [f64; 4]) -> [f64; 4] {
+    [
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ]
+}
