@@ -539,12 +539,7 @@ fn quaternion_zyx([roll, pitch, yaw]: [f64; 3]) -> [f64; 4] {
     let (sr, cr) = (0.5 * roll).sin_cos();
     let (sp, cp) = (0.5 * pitch).sin_cos();
     let (sy, cy) = (0.5 * yaw).sin_cos();
-    [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
+    [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 }
 
 /// `v` turned by the unit quaternion `q` (`[w, x, y, z]`).
@@ -563,4 +558,269 @@ fn multiply([aw, ax, ay, az]: [f64; 4], [bw, bx, by, bz]: [f64; 4]) -> [f64; 4] 
         aw * by - ax * bz + ay * bw + az * bx,
         aw * bz + ax * by - ay * bx + az * bw,
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use foxglove::Decode;
+    use rig_contract::msg::Header;
+
+    const T0_NS: u64 = 1_700_000_000_000_000_000;
+
+    fn scenario(file: &str) -> Scenario {
+        let path = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios")).join(file);
+        Scenario::load(&path).unwrap()
+    }
+
+    fn quadrotor(arm_m: f64) -> Scenario {
+        let mut s = scenario("default.toml");
+        let PlantConfig::Quadrotor(q) = &mut s.plant else { panic!("default.toml flies the quadrotor") };
+        q.arm_m = arm_m;
+        s
+    }
+
+    fn state(sim_time_ns: u64, rotor_rpm: [f64; 4]) -> PlantState {
+        PlantState {
+            header: Header { seq: sim_time_ns / 1_000_000, sim_time_ns, mono_time_ns: 0 },
+            position_m: [0.0, 0.0, 10.0],
+            attitude_wxyz: [1.0, 0.0, 0.0, 0.0],
+            rotor_rpm,
+            ..Default::default()
+        }
+    }
+
+    fn scene_of<'a>(out: &'a [(&'static str, ViewerMessage)]) -> &'a SceneUpdate {
+        out.iter()
+            .find_map(|(t, m)| match m {
+                ViewerMessage::Scene(u) if *t == SCENE_TOPIC => Some(u),
+                _ => None,
+            })
+            .expect("a scene update")
+    }
+
+    fn entity_named<'a>(u: &'a SceneUpdate, id: &str) -> &'a SceneEntity {
+        u.entities.iter().find(|e| e.id == id).unwrap_or_else(|| panic!("no entity {id}"))
+    }
+
+    fn v3(v: Option<Vector3>) -> [f64; 3] {
+        let v = v.unwrap();
+        [v.x, v.y, v.z]
+    }
+
+    /// The direction a Foxglove arrow with this pose points in.
+    fn arrow_direction(p: &Pose) -> [f64; 3] {
+        let q = p.orientation.unwrap();
+        rotate([q.w, q.x, q.y, q.z], [1.0, 0.0, 0.0])
+    }
+
+    fn close(a: [f64; 3], b: [f64; 3]) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12)
+    }
+
+    fn hover_rpm(s: &Scenario) -> f64 {
+        let PlantConfig::Quadrotor(q) = &s.plant else { unreachable!() };
+        (q.mass_kg * q.gravity_m_s2 / 4.0 / q.thrust_coeff_n_per_rpm2).sqrt()
+    }
+
+    #[test]
+    fn rotors_sit_in_the_x_frame_at_the_true_arm() {
+        for arm in [0.2, 0.3] {
+            let mut scene = Scene::for_scenario(&quadrotor(arm));
+            let mut out = vec![];
+            scene.start(T0_NS, &mut out);
+            let ViewerMessage::Transforms(statics) = &out[0].1 else { panic!("start begins with the static frames") };
+            assert_eq!(out[0].0, TF_STATIC_TOPIC);
+            // Eq 2.24's numbering: 1 front-left, 2 rear-right, 3 front-right, 4 rear-left.
+            let expected = [[arm, arm, 0.0], [-arm, -arm, 0.0], [arm, -arm, 0.0], [-arm, arm, 0.0]];
+            assert_eq!(statics.transforms.len(), 4);
+            for (i, t) in statics.transforms.iter().enumerate() {
+                assert_eq!(
+                    (t.parent_frame_id.as_str(), t.child_frame_id.clone()),
+                    (VEHICLE_FRAME, format!("rotor_{}", i + 1))
+                );
+                assert!(close(v3(t.translation), expected[i]), "rotor {} at {:?}", i + 1, t.translation);
+            }
+            out.clear();
+            scene.observe(&topic::PLANT_STATE, &state(0, [0.0; 4]), T0_NS, &mut out);
+            let update = scene_of(&out);
+            let arms = &entity_named(update, "vehicle").lines[0].points;
+            let tips: Vec<[f64; 3]> = arms.iter().skip(1).step_by(2).map(|p| [p.x, p.y, p.z]).collect();
+            assert!(tips.iter().zip(expected).all(|(a, b)| close(*a, b)), "arms end at {tips:?}");
+            for i in 0..4 {
+                let rotor = entity_named(update, &format!("rotor_{}", i + 1));
+                assert_eq!(rotor.frame_id, format!("rotor_{}", i + 1));
+                assert!(rotor.frame_locked);
+                assert!((v3(rotor.cylinders[0].size)[0] - arm).abs() < 1e-12, "the disc scales with the arm");
+            }
+        }
+    }
+
+    #[test]
+    fn rotor_colours_follow_saturation() {
+        let s = quadrotor(0.25);
+        let PlantConfig::Quadrotor(q) = &s.plant else { unreachable!() };
+        let max = q.rotor_max_rpm;
+        let mut scene = Scene::for_scenario(&s);
+        let mut out = vec![];
+        scene.observe(&topic::PLANT_STATE, &state(0, [5000.0; 4]), T0_NS, &mut out);
+        let before = entity_named(scene_of(&out), "rotor_1").cylinders[0];
+        assert_eq!(before.color, Some(NO_COMMAND), "no command yet: neutral");
+        let command = RotorCommand {
+            // Rotor 1 asked past the max and clamped; rotor 2 exactly at the max; rotor 3 in
+            // range; rotor 4 asked below 0 and clamped.
+            rotor_rpm_unclamped: [max + 800.0, max, 0.5 * max, -300.0],
+            rotor_rpm: [max, max, 0.5 * max, 0.0],
+            saturated_mask: 0b1001,
+            ..Default::default()
+        };
+        scene.observe(&topic::ROTOR_COMMAND, &command, T0_NS, &mut out);
+        out.clear();
+        scene.observe(&topic::PLANT_STATE, &state(FRAME_PERIOD_NS, [5000.0; 4]), T0_NS + FRAME_PERIOD_NS, &mut out);
+        let update = scene_of(&out);
+        let disc = |i: usize| entity_named(update, &format!("rotor_{i}")).cylinders[0];
+        let in_range = disc(3);
+        assert_eq!(disc(1).color, Some(AT_MAX));
+        assert_eq!(disc(2).color, Some(AT_MAX), "a command on the bound is at the bound");
+        assert_eq!(disc(4).color, Some(AT_MIN));
+        assert!(![Some(AT_MAX), Some(AT_MIN), Some(NO_COMMAND)].contains(&in_range.color));
+        for i in [1, 2, 4] {
+            assert!(v3(disc(i).size)[0] > 1.3 * v3(in_range.size)[0], "rotor {i} at a bound is drawn larger");
+        }
+        assert!(entity_named(update, "rotor_1").metadata.iter().any(|kv| kv.value.contains("max bound")));
+    }
+
+    #[test]
+    fn thrust_arrows_are_proportional_to_the_actual_rotor_thrust() {
+        let s = quadrotor(0.25);
+        let hover = hover_rpm(&s);
+        let mut scene = Scene::for_scenario(&s);
+        let mut out = vec![];
+        // Rotor 2 at twice the hover thrust, rotor 3 stopped.
+        scene.observe(&topic::PLANT_STATE, &state(0, [hover, hover * 2f64.sqrt(), 0.0, hover]), T0_NS, &mut out);
+        let update = scene_of(&out);
+        let arrow = |i: usize| entity_named(update, &format!("rotor_{i}")).arrows[0];
+        let length = |a: ArrowPrimitive| a.shaft_length + a.head_length;
+        assert!((length(arrow(1)) - HOVER_ARROW_M).abs() < 1e-9);
+        assert!((length(arrow(2)) - 2.0 * HOVER_ARROW_M).abs() < 1e-9);
+        assert_eq!(length(arrow(3)), 0.0);
+        assert!(close(arrow_direction(&arrow(1).pose.unwrap()), [0.0, 0.0, 1.0]), "thrust points along body +z");
+    }
+
+    #[test]
+    fn the_reference_setpoint_and_trail_are_drawn_in_the_world() {
+        let s = quadrotor(0.25);
+        let mut scene = Scene::for_scenario(&s);
+        let mut out = vec![];
+        let reference = Reference { position_m: [0.5, 0.0, 10.0], ..Default::default() };
+        let pitch = 0.2_f64;
+        let PlantConfig::Quadrotor(q) = &s.plant else { unreachable!() };
+        let weight_n = q.mass_kg * q.gravity_m_s2;
+        let setpoint =
+            AttitudeSetpoint { euler_ref_rad: [0.0, pitch, 0.0], thrust_vertical_n: weight_n, ..Default::default() };
+        scene.observe(&topic::REFERENCE, &reference, T0_NS, &mut out);
+        scene.observe(&topic::ATTITUDE_SETPOINT, &setpoint, T0_NS, &mut out);
+        assert!(out.is_empty(), "only a plant state makes a frame");
+        for ms in 0..6000u64 {
+            let mut st = state(ms * 1_000_000, [0.0; 4]);
+            st.position_m = [0.001 * ms as f64, 0.0, 10.0];
+            scene.observe(&topic::PLANT_STATE, &st, T0_NS + ms * 1_000_000, &mut out);
+        }
+        let update = &out
+            .iter()
+            .rev()
+            .find_map(|(_, m)| if let ViewerMessage::Scene(u) = m { Some(u.clone()) } else { None })
+            .unwrap();
+        let sphere = entity_named(update, "reference");
+        assert_eq!(sphere.frame_id, WORLD_FRAME);
+        assert!(close(v3(sphere.spheres[0].pose.unwrap().position), [0.5, 0.0, 10.0]));
+        let sp = entity_named(update, "setpoint").arrows[0];
+        // Positive pitch tilts thrust toward +x (decision 0002).
+        assert!(close(arrow_direction(&sp.pose.unwrap()), [pitch.sin(), 0.0, pitch.cos()]));
+        assert!((sp.shaft_length + sp.head_length - SETPOINT_ARROW_M / pitch.cos()).abs() < 1e-9);
+        assert!(close(v3(sp.pose.unwrap().position), [5.98, 0.0, 10.0]), "from the vehicle's newest frame");
+        let trail = &entity_named(update, "trail").lines[0].points;
+        assert_eq!(trail.len(), TRAIL_POINTS + 1, "bounded: the last {TRAIL_S} s and the vehicle");
+        assert!((trail[0].x - 1.0).abs() < 1e-12 && (trail[TRAIL_POINTS].x - 5.98).abs() < 1e-12);
+    }
+
+    #[test]
+    fn frames_come_at_a_viewer_rate_decided_on_sim_time() {
+        let mut scene = Scene::for_scenario(&quadrotor(0.25));
+        let mut per_second = [0u32; 10];
+        let mut out = vec![];
+        for ms in 0..10_000u64 {
+            out.clear();
+            scene.observe(&topic::PLANT_STATE, &state(ms * 1_000_000, [4000.0; 4]), T0_NS + ms * 1_000_000, &mut out);
+            // The estimate never makes a frame of its own.
+            scene.observe(&topic::ESTIMATED_STATE, &state(ms * 1_000_000 + 1, [0.0; 4]), T0_NS, &mut out);
+            let topics: Vec<&str> = out.iter().map(|(t, _)| *t).collect();
+            assert!(topics.is_empty() || topics == [TF_TOPIC, POSE_TOPIC, SCENE_TOPIC], "{topics:?}");
+            per_second[(ms / 1000) as usize] += u32::from(!topics.is_empty());
+        }
+        assert!(per_second.iter().all(|n| (21..=60).contains(n)), "frames per second of sim time: {per_second:?}");
+    }
+
+    #[test]
+    fn start_gives_the_frame_tree_and_every_message_encodes() {
+        let s = quadrotor(0.25);
+        let mut scene = Scene::for_scenario(&s);
+        let mut out = vec![];
+        scene.start(T0_NS, &mut out);
+        let ViewerMessage::Transform(tf) = &out[1].1 else { panic!("start gives base_link's transform") };
+        assert_eq!(
+            (out[1].0, tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()),
+            (TF_TOPIC, WORLD_FRAME, VEHICLE_FRAME)
+        );
+        assert!(close(v3(tf.translation), [0.0, 0.0, 10.0]), "at the scenario's initial position");
+        assert_eq!(tf.timestamp.unwrap().total_nanos(), T0_NS);
+        scene.observe(&topic::REFERENCE, &Reference::default(), T0_NS, &mut out);
+        scene.observe(&topic::ATTITUDE_SETPOINT, &AttitudeSetpoint::default(), T0_NS, &mut out);
+        scene.observe(&topic::ROTOR_COMMAND, &RotorCommand::default(), T0_NS, &mut out);
+        scene.observe(&topic::PLANT_STATE, &state(0, [4000.0; 4]), T0_NS, &mut out);
+        assert_eq!(out.len(), 5);
+        for (topic, m) in &out {
+            let mut buf = Vec::new();
+            m.encode(&mut buf).unwrap();
+            assert!(!buf.is_empty(), "{topic} encodes to nothing");
+            let back = match m {
+                ViewerMessage::Transform(_) => ViewerMessage::Transform(FrameTransform::decode(&buf[..]).unwrap()),
+                ViewerMessage::Transforms(_) => ViewerMessage::Transforms(FrameTransforms::decode(&buf[..]).unwrap()),
+                ViewerMessage::Pose(_) => ViewerMessage::Pose(PoseInFrame::decode(&buf[..]).unwrap()),
+                ViewerMessage::Scene(_) => ViewerMessage::Scene(SceneUpdate::decode(&buf[..]).unwrap()),
+            };
+            assert_eq!(&back, m, "{topic} round-trips");
+            let schema = m.schema().unwrap();
+            assert_eq!(schema.encoding, "protobuf");
+            assert!(schema.name.starts_with("foxglove."));
+        }
+    }
+
+    #[test]
+    fn the_single_axis_model_is_a_turning_beam_and_the_example_plant_has_no_scene() {
+        let s = scenario("ch4-sign-exact.toml");
+        let mut scene = Scene::for_scenario(&s);
+        let mut out = vec![];
+        scene.start(T0_NS, &mut out);
+        assert_eq!(out.iter().map(|(t, _)| *t).collect::<Vec<_>>(), [TF_TOPIC], "no rotor frames to fix");
+        let reference = Reference { euler_rad: [0.0, 0.1, 0.0], ..Default::default() };
+        scene.observe(&topic::REFERENCE, &reference, T0_NS, &mut out);
+        let half = 0.05_f64;
+        let st = PlantState { attitude_wxyz: [half.cos(), 0.0, half.sin(), 0.0], ..state(0, [0.0; 4]) };
+        scene.observe(&topic::PLANT_STATE, &st, T0_NS, &mut out);
+        let update = scene_of(&out);
+        let beam = entity_named(update, "vehicle");
+        assert_eq!(beam.frame_id, VEHICLE_FRAME);
+        assert!((v3(beam.cubes[0].size)[0] - 0.5).abs() < 1e-12, "twice the true arm along x for pitch");
+        let ghost = entity_named(update, "reference");
+        let end = v3(ghost.cylinders[0].pose.unwrap().position);
+        // Pitching by 0.1 rad turns +x toward -z (right-handed about y).
+        assert!(close(end, [0.25 * 0.1f64.cos(), 0.0, -0.25 * 0.1f64.sin()]), "{end:?}");
+
+        let mut example = Scene::for_scenario(&scenario("example-table-4.1-pid.toml"));
+        let mut out = vec![];
+        example.start(T0_NS, &mut out);
+        example.observe(&topic::PLANT_STATE, &state(0, [0.0; 4]), T0_NS, &mut out);
+        assert!(out.is_empty());
+    }
 }
