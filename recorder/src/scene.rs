@@ -302,11 +302,9 @@ impl Scene {
             rotor.cylinders.push(rotor_disc(arm_m, level));
             rotor.arrows.push(arrow([0.0; 3], X_TO_Z, HOVER_ARROW_M * thrust_n / hover_n, 0.06 * arm_m, WHITE));
             rotor.texts.push(label(&(i + 1).to_string(), [0.0, 0.0, -0.25 * arm_m]));
-            rotor.metadata = vec![
-                key_value("state_rpm", format!("{rpm:.0}")),
-                key_value("thrust_n", format!("{thrust_n:.3}")),
-                key_value("command", describe(self.command.as_ref(), i, level)),
-            ];
+            // The bound as a word (hovering shows it); the numbers are in the plots, and
+            // per-frame numbers as text would not compress.
+            rotor.metadata = vec![key_value("command", describe(level))];
             entities.push(rotor);
         }
         if position_reference && let Some(r) = &self.reference {
@@ -406,13 +404,14 @@ fn rotor_level(c: &RotorCommand, i: usize, max_rpm: f64) -> RotorLevel {
 }
 
 /// What a rotor's metadata says of its command.
-fn describe(command: Option<&RotorCommand>, i: usize, level: RotorLevel) -> String {
-    match (command, level) {
-        (None, _) | (_, RotorLevel::NoCommand) => "none yet".into(),
-        (Some(c), RotorLevel::AtMax) => format!("{:.0} rpm asked, held at the max bound", c.rotor_rpm_unclamped[i]),
-        (Some(c), RotorLevel::AtMin) => format!("{:.0} rpm asked, held at the 0 bound", c.rotor_rpm_unclamped[i]),
-        (Some(c), RotorLevel::InRange(f)) => format!("{:.0} rpm, {:.0} % of the max", c.rotor_rpm[i], 100.0 * f),
+fn describe(level: RotorLevel) -> String {
+    match level {
+        RotorLevel::NoCommand => "none yet",
+        RotorLevel::InRange(_) => "within its bounds",
+        RotorLevel::AtMax => "at the max bound",
+        RotorLevel::AtMin => "at the 0 bound",
     }
+    .into()
 }
 
 fn rotor_disc(arm_m: f64, level: RotorLevel) -> CylinderPrimitive {
@@ -478,9 +477,9 @@ fn arrow(tail: [f64; 3], orientation: Quaternion, length: f64, diameter: f64, co
     let head_length = (0.25 * length).min(3.0 * diameter);
     ArrowPrimitive {
         pose: Some(pose(tail, orientation)),
-        shaft_length: length - head_length,
+        shaft_length: shown(length - head_length),
         shaft_diameter: diameter,
-        head_length,
+        head_length: shown(head_length),
         head_diameter: 2.0 * diameter,
         color: Some(color),
     }
@@ -517,12 +516,18 @@ fn timestamp(ns: u64) -> Timestamp {
     Timestamp::new(sec, (ns % 1_000_000_000) as u32)
 }
 
+/// A coordinate as the view shows it: to f32 precision (a micrometre at 10 m). The cleared low
+/// bits compress, and the full-rate topics keep every bit for the plots.
+fn shown(v: f64) -> f64 {
+    v as f32 as f64
+}
+
 fn vec3([x, y, z]: [f64; 3]) -> Vector3 {
-    Vector3 { x, y, z }
+    Vector3 { x: shown(x), y: shown(y), z: shown(z) }
 }
 
 fn point([x, y, z]: [f64; 3]) -> Point3 {
-    Point3 { x, y, z }
+    Point3 { x: shown(x), y: shown(y), z: shown(z) }
 }
 
 fn pose(position: [f64; 3], orientation: Quaternion) -> Pose {
@@ -531,7 +536,7 @@ fn pose(position: [f64; 3], orientation: Quaternion) -> Pose {
 
 /// The rig's `[w, x, y, z]` as Foxglove's quaternion.
 fn quaternion([w, x, y, z]: [f64; 4]) -> Quaternion {
-    Quaternion { x, y, z, w }
+    Quaternion { x: shown(x), y: shown(y), z: shown(z), w: shown(w) }
 }
 
 /// ZYX Euler angles `[roll, pitch, yaw]` as `[w, x, y, z]`: `Rz(yaw) Ry(pitch) Rx(roll)`.
@@ -615,7 +620,7 @@ mod tests {
     }
 
     fn close(a: [f64; 3], b: [f64; 3]) -> bool {
-        a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12)
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)
     }
 
     fn hover_rpm(s: &Scenario) -> f64 {
@@ -651,7 +656,7 @@ mod tests {
                 let rotor = entity_named(update, &format!("rotor_{}", i + 1));
                 assert_eq!(rotor.frame_id, format!("rotor_{}", i + 1));
                 assert!(rotor.frame_locked);
-                assert!((v3(rotor.cylinders[0].size)[0] - arm).abs() < 1e-12, "the disc scales with the arm");
+                assert!((v3(rotor.cylinders[0].size)[0] - arm).abs() < 1e-6, "the disc scales with the arm");
             }
         }
     }
@@ -687,7 +692,7 @@ mod tests {
         for i in [1, 2, 4] {
             assert!(v3(disc(i).size)[0] > 1.3 * v3(in_range.size)[0], "rotor {i} at a bound is drawn larger");
         }
-        assert!(entity_named(update, "rotor_1").metadata.iter().any(|kv| kv.value.contains("max bound")));
+        assert!(entity_named(update, "rotor_1").metadata.iter().any(|kv| kv.value == "at the max bound"));
     }
 
     #[test]
@@ -701,8 +706,8 @@ mod tests {
         let update = scene_of(&out);
         let arrow = |i: usize| entity_named(update, &format!("rotor_{i}")).arrows[0];
         let length = |a: ArrowPrimitive| a.shaft_length + a.head_length;
-        assert!((length(arrow(1)) - HOVER_ARROW_M).abs() < 1e-9);
-        assert!((length(arrow(2)) - 2.0 * HOVER_ARROW_M).abs() < 1e-9);
+        assert!((length(arrow(1)) - HOVER_ARROW_M).abs() < 1e-6);
+        assert!((length(arrow(2)) - 2.0 * HOVER_ARROW_M).abs() < 1e-6);
         assert_eq!(length(arrow(3)), 0.0);
         assert!(close(arrow_direction(&arrow(1).pose.unwrap()), [0.0, 0.0, 1.0]), "thrust points along body +z");
     }
@@ -737,11 +742,11 @@ mod tests {
         let sp = entity_named(update, "setpoint").arrows[0];
         // Positive pitch tilts thrust toward +x (decision 0002).
         assert!(close(arrow_direction(&sp.pose.unwrap()), [pitch.sin(), 0.0, pitch.cos()]));
-        assert!((sp.shaft_length + sp.head_length - SETPOINT_ARROW_M / pitch.cos()).abs() < 1e-9);
+        assert!((sp.shaft_length + sp.head_length - SETPOINT_ARROW_M / pitch.cos()).abs() < 1e-6);
         assert!(close(v3(sp.pose.unwrap().position), [5.98, 0.0, 10.0]), "from the vehicle's newest frame");
         let trail = &entity_named(update, "trail").lines[0].points;
         assert_eq!(trail.len(), TRAIL_POINTS + 1, "bounded: the last {TRAIL_S} s and the vehicle");
-        assert!((trail[0].x - 1.0).abs() < 1e-12 && (trail[TRAIL_POINTS].x - 5.98).abs() < 1e-12);
+        assert!((trail[0].x - 1.0).abs() < 1e-6 && (trail[TRAIL_POINTS].x - 5.98).abs() < 1e-6);
     }
 
     #[test]
@@ -759,6 +764,43 @@ mod tests {
             per_second[(ms / 1000) as usize] += u32::from(!topics.is_empty());
         }
         assert!(per_second.iter().all(|n| (21..=60).contains(n)), "frames per second of sim time: {per_second:?}");
+    }
+
+    #[test]
+    fn a_minute_of_frames_is_a_small_share_of_the_logs_size_budget() {
+        let mut scene = Scene::for_scenario(&quadrotor(0.25));
+        let mut out = vec![];
+        scene.start(T0_NS, &mut out);
+        let (mut raw, mut log) = (0, Vec::new());
+        // Every float varies in every digit, as a flight's do, so compression finds only the
+        // repeated structure.
+        let noise = |ms: u64, k: f64| (ms as f64 * 0.7391 + k).sin();
+        for ms in 0..60_000u64 {
+            let t = T0_NS + ms * 1_000_000;
+            let rpm: [f64; 4] = std::array::from_fn(|i| 5000.0 + 2000.0 * noise(ms, i as f64));
+            if ms % 10 == 0 {
+                let reference = Reference { position_m: [noise(ms, 9.0), 0.0, 10.0], ..Default::default() };
+                let euler_ref_rad = [0.1 * noise(ms, 5.0), 0.1 * noise(ms, 6.0), 0.0];
+                let setpoint = AttitudeSetpoint { euler_ref_rad, thrust_vertical_n: 14.7, ..Default::default() };
+                scene.observe(&topic::REFERENCE, &reference, t, &mut out);
+                scene.observe(&topic::ATTITUDE_SETPOINT, &setpoint, t, &mut out);
+            }
+            scene.observe(&topic::ROTOR_COMMAND, &RotorCommand { rotor_rpm: rpm, ..Default::default() }, t, &mut out);
+            let mut st = state(ms * 1_000_000, rpm);
+            st.position_m = [noise(ms, 1.0), noise(ms, 2.0), 10.0 + noise(ms, 3.0)];
+            st.attitude_wxyz = quaternion_zyx([0.1 * noise(ms, 4.0), 0.1 * noise(ms, 5.0), noise(ms, 6.0)]);
+            scene.observe(&topic::PLANT_STATE, &st, t, &mut out);
+            for (_, m) in out.drain(..) {
+                let before = log.len();
+                m.encode(&mut log).unwrap();
+                raw += log.len() - before;
+            }
+        }
+        // The log writes zstd chunks of 1 MiB; a realtime log's budget is 15 MiB per minute of
+        // flight (issue 14): the view takes at most a fifteenth of it.
+        let compressed: usize = log.chunks(1 << 20).map(|c| zstd::encode_all(c, 0).unwrap().len()).sum();
+        println!("the 3D view, one minute of flight: {raw} bytes, {compressed} in zstd chunks");
+        assert!(compressed < 1 << 20, "{compressed} bytes per minute");
     }
 
     #[test]
@@ -811,7 +853,7 @@ mod tests {
         let update = scene_of(&out);
         let beam = entity_named(update, "vehicle");
         assert_eq!(beam.frame_id, VEHICLE_FRAME);
-        assert!((v3(beam.cubes[0].size)[0] - 0.5).abs() < 1e-12, "twice the true arm along x for pitch");
+        assert!((v3(beam.cubes[0].size)[0] - 0.5).abs() < 1e-6, "twice the true arm along x for pitch");
         let ghost = entity_named(update, "reference");
         let end = v3(ghost.cylinders[0].pose.unwrap().position);
         // Pitching by 0.1 rad turns +x toward -z (right-handed about y).
