@@ -19,18 +19,23 @@
 //!   and a white heading arrow along body +x; each rotor a disc coloured by its latest command
 //!   (`attitude/rotor_command`) within `[0, rotor_max_rpm]`, blue (0) through green to amber (the
 //!   max), red and 1.4 times larger when the command sits at the max bound or the mixer clamped it
-//!   there, magenta and larger at the 0 bound, grey before the first command; a white thrust
+//!   there, magenta and larger at the 0 bound, grey before the first command (under the
+//!   watchdog's failsafe the speeds the plant applies decide instead); a white thrust
 //!   arrow along the rotor's axis, `KT rpm^2` of the state's actual speed (the motor lag shows),
 //!   [`HOVER_ARROW_M`] long at the true hover thrust per rotor (ground effect and rotor
 //!   efficiency events are not in it). The reference position (`position/reference`, position
 //!   references only) is a green sphere; the position loop's setpoint (`position/attitude_setpoint`:
-//!   the attitude and vertical thrust it demands) a cyan arrow from the vehicle along the demanded
-//!   thrust axis, [`SETPOINT_ARROW_M`] long at the true hover weight; the trail a yellow line
-//!   through the positions of the last [`TRAIL_S`] s.
+//!   the attitude and vertical thrust it demands; with a direct attitude reference, that reference
+//!   at hover thrust) a cyan arrow from the vehicle along the demanded thrust axis, [`SETPOINT_ARROW_M`] long at the true hover weight; the trail a yellow line
+//!   through the positions of the last [`TRAIL_S`] s (10 points a second).
 //! - **Single-axis model.** A beam of twice the true arm turning about the modelled axis at the
-//!   origin (`base_link` carries the angle), rotor discs at its ends (no command colours: the model
-//!   has no rotors), and the reference angle as a translucent green beam.
+//!   origin (`base_link` carries the angle), a disc at each end where its input acts (grey: the
+//!   model has no rotor speeds), and the reference angle as a translucent green beam.
 //! - **The chapter 4.2 example plant** has a scalar state and no geometry: no scene, no frames.
+//!
+//! Every frame carries the whole scene (entities replaced by id, lifetime 0), so a viewer that
+//! seeks shows it from the one update it reads back. Coordinates are sent to f32 precision: the
+//! cleared low bits let a minute of frames compress to under 1 MB.
 
 use std::any::Any;
 use std::collections::VecDeque;
@@ -42,7 +47,7 @@ use foxglove::schemas::{
     Timestamp, Vector3, line_primitive,
 };
 use rig_contract::catalogue::{Message, Topic};
-use rig_contract::msg::{AttitudeSetpoint, PlantState, Reference, RotorCommand};
+use rig_contract::msg::{AttitudeSetpoint, PlantState, Reference, RotorCommand, state_flags};
 use rig_contract::scenario::{Axis, PlantConfig, Scenario};
 use rig_contract::topic;
 
@@ -294,9 +299,15 @@ impl Scene {
         body.arrows.push(arrow([0.0, 0.0, 0.1 * arm_m], IDENTITY, 0.8 * arm_m, 0.05 * arm_m, WHITE));
         let mut entities = vec![body];
         let hover_n = hover_thrust_per_rotor_n.max(f64::MIN_POSITIVE);
+        let failsafe = s.flags & state_flags::FAILSAFE != 0;
         for i in 0..4 {
-            let level = self.command.map_or(RotorLevel::NoCommand, |c| rotor_level(&c, i, rotor_max_rpm));
             let rpm = s.rotor_rpm[i];
+            // Under the watchdog's failsafe the plant applies its own speeds, not the newest command.
+            let level = if failsafe {
+                speed_level(rpm, rotor_max_rpm)
+            } else {
+                self.command.map_or(RotorLevel::NoCommand, |c| rotor_level(&c, i, rotor_max_rpm))
+            };
             let thrust_n = thrust_coeff_n_per_rpm2 * rpm * rpm;
             let mut rotor = entity(&format!("rotor_{}", i + 1), &rotor_frame(i), true, time_ns);
             rotor.cylinders.push(rotor_disc(arm_m, level));
@@ -304,7 +315,8 @@ impl Scene {
             rotor.texts.push(label(&(i + 1).to_string(), [0.0, 0.0, -0.25 * arm_m]));
             // The bound as a word (hovering shows it); the numbers are in the plots, and
             // per-frame numbers as text would not compress.
-            rotor.metadata = vec![key_value("command", describe(level))];
+            let source = if failsafe { "failsafe" } else { "command" };
+            rotor.metadata = vec![key_value(source, describe(level))];
             entities.push(rotor);
         }
         if position_reference && let Some(r) = &self.reference {
@@ -392,11 +404,19 @@ fn rotor_frame(i: usize) -> String {
 
 /// Where rotor `i`'s command sits: at a bound when the mixer clamped it or it lies on one.
 fn rotor_level(c: &RotorCommand, i: usize, max_rpm: f64) -> RotorLevel {
-    let rpm = c.rotor_rpm[i];
     let clamped = c.saturated_mask & (1 << i) != 0;
-    if rpm >= max_rpm || (clamped && c.rotor_rpm_unclamped[i] > max_rpm) {
+    match speed_level(c.rotor_rpm[i], max_rpm) {
+        RotorLevel::InRange(_) if clamped && c.rotor_rpm_unclamped[i] > max_rpm => RotorLevel::AtMax,
+        RotorLevel::InRange(_) if clamped => RotorLevel::AtMin,
+        level => level,
+    }
+}
+
+/// Where a rotor speed sits within `[0, max_rpm]`.
+fn speed_level(rpm: f64, max_rpm: f64) -> RotorLevel {
+    if rpm >= max_rpm {
         RotorLevel::AtMax
-    } else if rpm <= 0.0 || clamped {
+    } else if rpm <= 0.0 {
         RotorLevel::AtMin
     } else {
         RotorLevel::InRange(rpm / max_rpm)
@@ -693,6 +713,18 @@ mod tests {
             assert!(v3(disc(i).size)[0] > 1.3 * v3(in_range.size)[0], "rotor {i} at a bound is drawn larger");
         }
         assert!(entity_named(update, "rotor_1").metadata.iter().any(|kv| kv.value == "at the max bound"));
+
+        // Under the failsafe the speeds the plant applies decide, not the held command.
+        let mut held = state(2 * FRAME_PERIOD_NS, [max, 0.5 * max, 0.5 * max, 0.5 * max]);
+        held.flags = state_flags::FAILSAFE;
+        out.clear();
+        scene.observe(&topic::PLANT_STATE, &held, T0_NS + 2 * FRAME_PERIOD_NS, &mut out);
+        let update = scene_of(&out);
+        let rotor = |i: usize| entity_named(update, &format!("rotor_{i}"));
+        assert_eq!(rotor(1).cylinders[0].color, Some(AT_MAX));
+        assert!(![Some(AT_MAX), Some(AT_MIN)].contains(&rotor(2).cylinders[0].color));
+        assert!(![Some(AT_MAX), Some(AT_MIN)].contains(&rotor(4).cylinders[0].color));
+        assert_eq!(rotor(4).metadata[0].key, "failsafe");
     }
 
     #[test]
