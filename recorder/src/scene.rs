@@ -113,21 +113,25 @@ impl ViewerMessage {
 /// What the scenario's plant lets us draw.
 #[derive(Debug, Clone, PartialEq)]
 enum Body {
-    Quadrotor {
-        arm_m: f64,
-        rotor_max_rpm: f64,
-        thrust_coeff_n_per_rpm2: f64,
-        /// True weight over four, N: the thrust of a rotor at hover.
-        hover_thrust_per_rotor_n: f64,
-        /// Whether `position/reference` carries a position to mark.
-        position_reference: bool,
-    },
+    Quadrotor(Airframe),
     SingleAxis {
         axis: Axis,
         arm_m: f64,
     },
     /// The example plant: nothing to draw.
     Nothing,
+}
+
+/// The true quadrotor's geometry and rotor bounds.
+#[derive(Debug, Clone, PartialEq)]
+struct Airframe {
+    arm_m: f64,
+    rotor_max_rpm: f64,
+    thrust_coeff_n_per_rpm2: f64,
+    /// True weight over four, N: the thrust of a rotor at hover.
+    hover_thrust_per_rotor_n: f64,
+    /// Whether `position/reference` carries a position to mark.
+    position_reference: bool,
 }
 
 /// Where a rotor's command sits within its bounds.
@@ -144,7 +148,8 @@ enum RotorLevel {
 #[derive(Debug, Clone)]
 pub struct Scene {
     body: Body,
-    /// The first state's pose before any state: `(position, attitude_wxyz)`.
+    /// What `base_link` shows before the first state: the scenario's initial `(position,
+    /// attitude_wxyz)`.
     initial: ([f64; 3], [f64; 4]),
     next_frame_ns: u64,
     next_trail_ns: u64,
@@ -159,13 +164,13 @@ impl Scene {
     pub fn for_scenario(s: &Scenario) -> Scene {
         let (body, initial) = match &s.plant {
             PlantConfig::Quadrotor(q) => (
-                Body::Quadrotor {
+                Body::Quadrotor(Airframe {
                     arm_m: q.arm_m,
                     rotor_max_rpm: q.rotor_max_rpm,
                     thrust_coeff_n_per_rpm2: q.thrust_coeff_n_per_rpm2,
                     hover_thrust_per_rotor_n: q.mass_kg * q.gravity_m_s2 / 4.0,
                     position_reference: s.reference.is_position(),
-                },
+                }),
                 (q.initial.position_m, quaternion_zyx(q.initial.euler_rad)),
             ),
             PlantConfig::SingleAxis(p) => {
@@ -189,7 +194,7 @@ impl Scene {
 
     /// Messages the viewer needs before any other (static frames, the frame tree), at `time_ns`.
     pub fn start(&mut self, time_ns: u64, out: &mut Vec<(&'static str, ViewerMessage)>) {
-        if let Body::Quadrotor { arm_m, .. } = self.body {
+        if let Body::Quadrotor(Airframe { arm_m, .. }) = self.body {
             let transforms = (0..4)
                 .map(|i| FrameTransform {
                     timestamp: Some(timestamp(time_ns)),
@@ -262,25 +267,16 @@ impl Scene {
                 pose: Some(pose(s.position_m, quaternion(s.attitude_wxyz))),
             }),
         ));
-        let entities = match self.body {
-            Body::Quadrotor { .. } => self.quadrotor(s, time_ns),
-            Body::SingleAxis { axis, arm_m } => self.single_axis(axis, arm_m, time_ns),
+        let entities = match &self.body {
+            Body::Quadrotor(airframe) => self.quadrotor(airframe, s, time_ns),
+            Body::SingleAxis { axis, arm_m } => self.single_axis(*axis, *arm_m, time_ns),
             Body::Nothing => vec![],
         };
         out.push((SCENE_TOPIC, ViewerMessage::Scene(SceneUpdate { deletions: vec![], entities })));
     }
 
-    fn quadrotor(&self, s: &PlantState, time_ns: u64) -> Vec<SceneEntity> {
-        let Body::Quadrotor {
-            arm_m,
-            rotor_max_rpm,
-            thrust_coeff_n_per_rpm2,
-            hover_thrust_per_rotor_n,
-            position_reference,
-        } = self.body
-        else {
-            return vec![];
-        };
+    fn quadrotor(&self, a: &Airframe, s: &PlantState, time_ns: u64) -> Vec<SceneEntity> {
+        let arm_m = a.arm_m;
         let mut body = entity("vehicle", VEHICLE_FRAME, true, time_ns);
         body.lines.push(LinePrimitive {
             r#type: line_primitive::Type::LineList as i32,
@@ -298,17 +294,17 @@ impl Scene {
         });
         body.arrows.push(arrow([0.0, 0.0, 0.1 * arm_m], IDENTITY, 0.8 * arm_m, 0.05 * arm_m, WHITE));
         let mut entities = vec![body];
-        let hover_n = hover_thrust_per_rotor_n.max(f64::MIN_POSITIVE);
+        let hover_n = a.hover_thrust_per_rotor_n.max(f64::MIN_POSITIVE);
         let failsafe = s.flags & state_flags::FAILSAFE != 0;
         for i in 0..4 {
             let rpm = s.rotor_rpm[i];
             // Under the watchdog's failsafe the plant applies its own speeds, not the newest command.
             let level = if failsafe {
-                speed_level(rpm, rotor_max_rpm)
+                speed_level(rpm, a.rotor_max_rpm)
             } else {
-                self.command.map_or(RotorLevel::NoCommand, |c| rotor_level(&c, i, rotor_max_rpm))
+                self.command.map_or(RotorLevel::NoCommand, |c| rotor_level(&c, i, a.rotor_max_rpm))
             };
-            let thrust_n = thrust_coeff_n_per_rpm2 * rpm * rpm;
+            let thrust_n = a.thrust_coeff_n_per_rpm2 * rpm * rpm;
             let mut rotor = entity(&format!("rotor_{}", i + 1), &rotor_frame(i), true, time_ns);
             rotor.cylinders.push(rotor_disc(arm_m, level));
             rotor.arrows.push(arrow([0.0; 3], X_TO_Z, HOVER_ARROW_M * thrust_n / hover_n, 0.06 * arm_m, WHITE));
@@ -319,7 +315,9 @@ impl Scene {
             rotor.metadata = vec![key_value(source, describe(level))];
             entities.push(rotor);
         }
-        if position_reference && let Some(r) = &self.reference {
+        if a.position_reference
+            && let Some(r) = &self.reference
+        {
             let mut e = entity("reference", WORLD_FRAME, false, time_ns);
             e.spheres.push(SpherePrimitive {
                 pose: Some(pose(r.position_m, IDENTITY)),
