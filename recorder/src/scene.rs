@@ -307,7 +307,13 @@ impl Scene {
             let thrust_n = a.thrust_coeff_n_per_rpm2 * rpm * rpm;
             let mut rotor = entity(&format!("rotor_{}", i + 1), &rotor_frame(i), true, time_ns);
             rotor.cylinders.push(rotor_disc(arm_m, level));
-            rotor.arrows.push(arrow([0.0; 3], X_TO_Z, HOVER_ARROW_M * thrust_n / hover_n, 0.06 * arm_m, WHITE));
+            rotor.arrows.push(arrow(
+                [0.0; 3],
+                quaternion(X_TO_Z_WXYZ),
+                HOVER_ARROW_M * thrust_n / hover_n,
+                0.06 * arm_m,
+                WHITE,
+            ));
             rotor.texts.push(label(&(i + 1).to_string(), [0.0, 0.0, -0.25 * arm_m]));
             // The bound as a word (hovering shows it); the numbers are in the plots, and
             // per-frame numbers as text would not compress.
@@ -367,8 +373,6 @@ impl Scene {
 const IDENTITY: Quaternion = Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 };
 /// Turns an arrow (which points along +x) to point along +z: -90 degrees about y, `[w, x, y, z]`.
 const X_TO_Z_WXYZ: [f64; 4] = [std::f64::consts::FRAC_1_SQRT_2, 0.0, -std::f64::consts::FRAC_1_SQRT_2, 0.0];
-const X_TO_Z: Quaternion =
-    Quaternion { x: 0.0, y: -std::f64::consts::FRAC_1_SQRT_2, z: 0.0, w: std::f64::consts::FRAC_1_SQRT_2 };
 
 const BODY: Color = Color { r: 0.35, g: 0.35, b: 0.38, a: 1.0 };
 const WHITE: Color = Color { r: 0.95, g: 0.95, b: 0.95, a: 0.9 };
@@ -377,9 +381,9 @@ const LOW: Color = Color { r: 0.15, g: 0.35, b: 1.0, a: 0.85 };
 const MID: Color = Color { r: 0.1, g: 0.8, b: 0.3, a: 0.85 };
 const HIGH: Color = Color { r: 1.0, g: 0.75, b: 0.0, a: 0.85 };
 /// A rotor at its upper bound.
-pub const AT_MAX: Color = Color { r: 1.0, g: 0.0, b: 0.0, a: 1.0 };
+const AT_MAX: Color = Color { r: 1.0, g: 0.0, b: 0.0, a: 1.0 };
 /// A rotor at its lower bound (0 RPM).
-pub const AT_MIN: Color = Color { r: 0.85, g: 0.0, b: 0.85, a: 1.0 };
+const AT_MIN: Color = Color { r: 0.85, g: 0.0, b: 0.85, a: 1.0 };
 const REFERENCE: Color = Color { r: 0.1, g: 0.9, b: 0.2, a: 0.5 };
 const SETPOINT: Color = Color { r: 0.0, g: 0.8, b: 1.0, a: 0.8 };
 const TRAIL: Color = Color { r: 1.0, g: 0.85, b: 0.2, a: 0.8 };
