@@ -1,6 +1,7 @@
 //! `cargo bench --bench recorder`: the recorder's encoding and file sink, figures only.
-//! Throughput in messages per second (target >= 200k msg/s, 30x the rig's default traffic of
-//! about 7k msg/s) and MCAP bytes per minute of flight on the default scenario.
+//! Throughput in messages per second (target >= 1M msg/s, issue 14; the rig's default traffic is
+//! about 7k msg/s), the protobuf encoder and decoder alone, and MCAP bytes per minute of flight
+//! on the default scenario.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -43,8 +44,46 @@ fn main() {
     }
     rates.sort_by(f64::total_cmp);
     println!(
-        "recorder encode + MCAP write: median {:.0} msg/s (min {:.0}, max {:.0}; 5 runs of {n} messages, the state's /tf and /pose included) (target >= 200k)",
+        "recorder encode + MCAP write: median {:.0} msg/s (min {:.0}, max {:.0}; 5 runs of {n} messages) (target >= 1M)",
         rates[2], rates[0], rates[4]
+    );
+
+    // The protobuf encoder and decoder alone, on the biggest message.
+    let states: Vec<PlantState> = (0..n)
+        .map(|i| PlantState {
+            header: Header { seq: i, sim_time_ns: i * 1_000_000, mono_time_ns: i * 999_937 },
+            position_m: [i as f64 * 1e-3, 0.1, 10.0 + (i as f64).sin()],
+            euler_rad: [(i as f64 * 1e-2).cos(), 1.0 / 3.0, -0.5],
+            attitude_wxyz: [1.0, 1e-3, 2e-3, 3e-3],
+            rotor_rpm: [6000.0 + i as f64 * 1e-3; 4],
+            ..Default::default()
+        })
+        .collect();
+    let (mut enc, mut dec) = (vec![], vec![]);
+    let mut bytes = 0;
+    for _ in 0..5 {
+        let mut buf = Vec::with_capacity(512);
+        let mut all = Vec::with_capacity(states.len());
+        let t = Instant::now();
+        for s in &states {
+            buf.clear();
+            rig_recorder::proto::encode(s, 1_700_000_000_000_000_000 + s.header.sim_time_ns, &mut buf).unwrap();
+            all.push(buf.clone());
+        }
+        enc.push(n as f64 / t.elapsed().as_secs_f64());
+        bytes = all.iter().map(Vec::len).sum::<usize>() / all.len();
+        let t = Instant::now();
+        for b in &all {
+            black_box(rig_recorder::proto::decode::<PlantState>(b).unwrap());
+        }
+        dec.push(n as f64 / t.elapsed().as_secs_f64());
+    }
+    for v in [&mut enc, &mut dec] {
+        v.sort_by(f64::total_cmp);
+    }
+    println!(
+        "protobuf PlantState ({bytes} bytes): encode median {:.0} msg/s ({:.0}-{:.0}), decode median {:.0} msg/s ({:.0}-{:.0})",
+        enc[2], enc[0], enc[4], dec[2], dec[0], dec[4]
     );
 
     // Bytes per minute of flight: the default scenario for 60 s in rig sim.

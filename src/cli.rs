@@ -436,9 +436,12 @@ fn fly_logged<W: std::io::Write>(
 ) -> Result<(rig_sim::Outcome, McapSink<W>), rig_recorder::RecordError> {
     let start_utc_ns =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
-    let mut log = McapSink::new(w, TimeBase::Sim { start_utc_ns })?;
+    let mut log = McapSink::new(w, TimeBase::Sim { start_utc_ns })?
+        .with_scene(rig_recorder::scene::Scene::for_scenario(scenario));
     log.metadata(report::RUN_METADATA, report::run_metadata(scenario, "sim", "sim"))?;
     log.metadata(report::NOISE_METADATA, report::noise_metadata(scenario))?;
+    // The run's log panel says what flew, as a rig run's events do.
+    log.log(2, &format!("rig sim: scenario `{}`, {} s", scenario.name, scenario.duration_s))?;
     let outcome = fly(scenario, schedule, &mut rig_contract::sink::Tee(builder, &mut log));
     if let Some(e) = log.take_error() {
         return Err(e);

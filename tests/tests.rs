@@ -12,6 +12,7 @@ mod live;
 mod log;
 mod noise;
 mod plugins;
+mod readers;
 mod remote;
 mod rig;
 mod scenario_errors;

@@ -246,7 +246,8 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
         log_scenario_events(ctx, &mut node);
         k += publish_every;
     }
-    ctx.event(event_kind::STOPPING, 1, "plant stopping (lockstep)");
+    // At the sim time it stops: a lockstep log's times are sim times.
+    ctx.event_at(event_kind::STOPPING, 1, "plant stopping (lockstep)", k * t.step_ns);
     Ok(())
 }
 

@@ -268,7 +268,9 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     } else {
         TimeBase::Monotonic { t0_mono_ns: start.t0_mono_ns, t0_utc_ns: start.t0_utc_ns }
     };
-    let mut mcap = McapSink::new(BufWriter::new(file), time)?;
+    let mut mcap = McapSink::new(BufWriter::new(file), time)?
+        .with_scene(rig_recorder::scene::Scene::for_scenario(&s))
+        .with_reorder();
     if let Some(view) = &live {
         mcap = mcap.with_live(view.tap());
     }
@@ -325,7 +327,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
             break;
         }
     }
-    finish(sinks, &args.out, t.step_ns, lockstep, logging, live)
+    finish(sinks, &s, &args.out, lockstep, logging, live)
 }
 
 /// The log's metadata records and the timing builder's loop periods, before the first message.
@@ -345,8 +347,8 @@ fn start_log(sinks: &mut Sinks, s: &Scenario, lockstep: bool, run_id: &str) -> R
 /// Writes `summary.json` and finishes the log with its end records.
 fn finish(
     sinks: Sinks,
+    scenario: &Scenario,
     out: &std::path::Path,
-    step_ns: u64,
     lockstep: bool,
     logging: bool,
     live: Option<crate::live_view::LiveView>,
@@ -355,7 +357,7 @@ fn finish(
     let end_ns = progress.last_state.map_or(0, |st| st.header.sim_time_ns);
     let end = RunEnd {
         end_ns,
-        steps: end_ns / step_ns,
+        steps: end_ns / scenario.timing().step_ns,
         divergence: progress.divergence.clone().map(|r| (end_ns, r)),
         rejected_commands: 0,
     };
@@ -366,12 +368,12 @@ fn finish(
     timing.live = live.map(crate::live_view::LiveView::finish);
     summary.timing = Some(timing);
     let json = serde_json::to_string_pretty(&summary)? + "\n";
-    std::fs::write(out.join("summary.json"), json).context("cannot write summary.json")?;
+    std::fs::write(out.join("summary.json"), &json).context("cannot write summary.json")?;
     mcap.metadata(rig_analysis::report::END_METADATA, rig_analysis::report::end_metadata(&end))?;
     let settings =
         summary.timing.as_ref().map(|t| t.realtime_settings.clone().into_iter().collect()).unwrap_or_default();
     mcap.metadata("rig.realtime", settings)?;
-    let written = mcap.finish()?;
+    let written = mcap.finish_run(&rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json })?;
     if logging {
         eprintln!("rig recorder: {written} messages in {}", out.join("run.mcap").display());
     }

@@ -18,6 +18,7 @@ pub mod live;
 pub mod mcap_read;
 pub mod proto;
 pub mod read;
+pub mod scene;
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -72,14 +73,30 @@ struct Channel {
 /// A channel of a rig topic, found by its key without building the topic's name.
 struct RigChannel {
     key: TopicKey,
-    channel: Channel,
+    /// Index in [`McapSink::channels_by_index`].
+    channel: usize,
 }
 
 /// A channel of a Foxglove message the sink derives (`/log`, the 3D view's).
 struct DerivedChannel {
     topic: &'static str,
-    channel: Channel,
+    channel: usize,
 }
+
+/// A realtime message held until every message stamped before it has had time to arrive.
+#[derive(PartialEq, Eq, PartialOrd, Ord)]
+struct Held {
+    time_ns: u64,
+    /// Arrival order: equal times keep it.
+    order: u64,
+    channel: usize,
+    data: Vec<u8>,
+}
+
+/// How long (of the recorder's receive time) a realtime message waits for earlier-stamped ones
+/// from other producers: the recorder drains every few ms, a loaded host delays a producer tens
+/// of ms. Later stragglers are still written, just out of order (readers index by time).
+pub const REORDER_WINDOW_NS: u64 = 250_000_000;
 
 /// Name of the attached scenario, as run (overrides applied), in TOML.
 pub const SCENARIO_ATTACHMENT: &str = "scenario.toml";
@@ -98,6 +115,7 @@ pub struct RunFiles<'a> {
 /// Writes messages to MCAP.
 pub struct McapSink<W: Write> {
     writer: mcap::Writer<NoSeek<W>>,
+    channels_by_index: Vec<Channel>,
     rig: Vec<RigChannel>,
     derived: Vec<DerivedChannel>,
     /// (topic, schema name) of every channel, in creation order.
@@ -108,10 +126,18 @@ pub struct McapSink<W: Write> {
     written: u64,
     /// The newest log time written: the attachments' time.
     last_time_ns: u64,
+    /// Realtime messages waiting to be written in time order.
+    reorder: bool,
+    held: std::collections::BinaryHeap<std::cmp::Reverse<Held>>,
+    held_order: u64,
     /// One message's bytes, reused.
     buf: Vec<u8>,
     /// A live view that sees every channel and message the file gets.
     live: Option<Box<dyn live::LiveTap>>,
+    /// The 3D view's messages, made from the rig's ([`scene`]).
+    scene: Option<scene::Scene>,
+    scene_started: bool,
+    viewer_due: Vec<(&'static str, scene::ViewerMessage)>,
 }
 
 impl<W: Write> McapSink<W> {
@@ -126,6 +152,7 @@ impl<W: Write> McapSink<W> {
             .create(NoSeek::new(w))?;
         let mut sink = Self {
             writer,
+            channels_by_index: Vec::new(),
             rig: Vec::new(),
             derived: Vec::new(),
             listed: Vec::new(),
@@ -134,8 +161,14 @@ impl<W: Write> McapSink<W> {
             error: None,
             written: 0,
             last_time_ns: 0,
+            reorder: false,
+            held: std::collections::BinaryHeap::new(),
+            held_order: 0,
             buf: Vec::with_capacity(1024),
             live: None,
+            scene: None,
+            scene_started: false,
+            viewer_due: Vec::new(),
         };
         // Write the header out now: a full disk or an unwritable sink fails here, before the run.
         sink.writer.flush()?;
@@ -149,10 +182,32 @@ impl<W: Write> McapSink<W> {
         self
     }
 
+    /// Also writes the 3D view (`/tf_static`, then `/tf`, `/pose` and `/scene` at a viewer's rate)
+    /// of the vehicle `scene` draws.
+    pub fn with_scene(mut self, scene: scene::Scene) -> Self {
+        self.scene = Some(scene);
+        self
+    }
+
     /// The receive time of the messages that follow (realtime): the time of a message without a
     /// producer's stamp.
     pub fn set_receive_time(&mut self, mono_ns: u64) {
         self.receive_mono_ns = mono_ns;
+        if self.reorder
+            && let TimeBase::Monotonic { .. } = self.time
+        {
+            let now = self.time.sample_time(&Header::default(), mono_ns);
+            let r = self.release(now.saturating_sub(REORDER_WINDOW_NS));
+            self.keep(r);
+        }
+    }
+
+    /// Writes messages in log-time order although they arrive per producer (the recorder
+    /// process): each waits [`REORDER_WINDOW_NS`] (of receive time in realtime, of sim time in
+    /// lockstep) for earlier-stamped ones. `rig sim` hands messages in time order and needs none.
+    pub fn with_reorder(mut self) -> Self {
+        self.reorder = true;
+        self
     }
 
     /// (topic, schema name) of every channel written so far: what a layout may show.
@@ -179,20 +234,49 @@ impl<W: Write> McapSink<W> {
         Ok(id)
     }
 
-    /// Writes `self.buf` as the next message of `channel`.
-    fn put(
+    /// Writes `self.buf` at `time_ns` on channel `channel` (an index): now, or through the
+    /// reorder window ([`Self::with_reorder`]). The live view gets it now.
+    fn put(&mut self, channel: usize, time_ns: u64) -> Result<(), RecordError> {
+        if let Some(tap) = &mut self.live {
+            tap.offer(self.channels_by_index[channel].id, time_ns, &self.buf);
+        }
+        self.written += 1;
+        self.last_time_ns = self.last_time_ns.max(time_ns);
+        if !self.reorder {
+            return Self::write_now(&mut self.writer, &mut self.channels_by_index[channel], time_ns, &self.buf);
+        }
+        self.held_order += 1;
+        let held = Held { time_ns, order: self.held_order, channel, data: self.buf.clone() };
+        self.held.push(std::cmp::Reverse(held));
+        if let TimeBase::Sim { .. } = self.time {
+            // Lockstep: the newest sim time is how far the run has come.
+            self.release(self.last_time_ns.saturating_sub(REORDER_WINDOW_NS))?;
+        }
+        Ok(())
+    }
+
+    fn write_now(
         writer: &mut mcap::Writer<NoSeek<W>>,
-        live: &mut Option<Box<dyn live::LiveTap>>,
         channel: &mut Channel,
         time_ns: u64,
         data: &[u8],
     ) -> Result<(), RecordError> {
-        let header =
-            MessageHeader { channel_id: channel.id, sequence: channel.written, log_time: time_ns, publish_time: time_ns };
+        let header = MessageHeader {
+            channel_id: channel.id,
+            sequence: channel.written,
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
         writer.write_to_known_channel(&header, data)?;
         channel.written = channel.written.wrapping_add(1);
-        if let Some(tap) = live {
-            tap.offer(channel.id, time_ns, data);
+        Ok(())
+    }
+
+    /// Writes the held messages stamped before `until_ns`, in time order.
+    fn release(&mut self, until_ns: u64) -> Result<(), RecordError> {
+        while self.held.peek().is_some_and(|h| h.0.time_ns < until_ns) {
+            let std::cmp::Reverse(h) = self.held.pop().expect("peeked");
+            Self::write_now(&mut self.writer, &mut self.channels_by_index[h.channel], h.time_ns, &h.data)?;
         }
         Ok(())
     }
@@ -215,7 +299,8 @@ impl<W: Write> McapSink<W> {
                     }
                 };
                 let id = self.create_channel(&name, T::SCHEMA_NAME, "protobuf", &schema, message_encoding)?;
-                self.rig.push(RigChannel { key, channel: Channel { id, written: 0 } });
+                self.channels_by_index.push(Channel { id, written: 0 });
+                self.rig.push(RigChannel { key, channel: self.channels_by_index.len() - 1 });
                 self.rig.len() - 1
             }
         };
@@ -224,13 +309,25 @@ impl<W: Write> McapSink<W> {
             Encoding::Protobuf => proto::encode(msg, time_ns, &mut self.buf)
                 .map_err(|e| RecordError::Encode { topic: topic.name(), reason: e.to_string() })?,
         }
-        Self::put(&mut self.writer, &mut self.live, &mut self.rig[i].channel, time_ns, &self.buf)?;
-        self.written += 1;
-        self.last_time_ns = self.last_time_ns.max(time_ns);
+        self.put(self.rig[i].channel, time_ns)?;
+        if let Some(scene) = &mut self.scene {
+            if !self.scene_started {
+                self.scene_started = true;
+                scene.start(time_ns, &mut self.viewer_due);
+            }
+            scene.observe(topic, msg, time_ns, &mut self.viewer_due);
+            if !self.viewer_due.is_empty() {
+                self.write_viewer(time_ns)?;
+            }
+        }
         let any = msg as &dyn std::any::Any;
         if let Some(event) = any.downcast_ref::<RunEvent>() {
             let name = rig_contract::msg::Role::from_u32(event.role).map_or("rig", |r| r.name());
-            self.write_foxglove(encode::LOG_TOPIC, time_ns, &encode::log_line(name, event.level + 1, event.text(), time_ns))?;
+            self.write_foxglove(
+                encode::LOG_TOPIC,
+                time_ns,
+                &encode::log_line(name, event.level + 1, event.text(), time_ns),
+            )?;
         }
         Ok(())
     }
@@ -242,24 +339,55 @@ impl<W: Write> McapSink<W> {
         time_ns: u64,
         msg: &M,
     ) -> Result<(), RecordError> {
+        self.write_derived(
+            topic,
+            time_ns,
+            || (M::get_schema(), M::get_message_encoding()),
+            |buf| msg.encode(buf).map_err(|e| e.to_string()),
+        )
+    }
+
+    /// Writes what `encode` makes on a derived topic, creating its channel with `schema` first.
+    fn write_derived(
+        &mut self,
+        topic: &'static str,
+        time_ns: u64,
+        schema: impl FnOnce() -> (Option<foxglove::Schema>, String),
+        encode: impl FnOnce(&mut Vec<u8>) -> Result<(), String>,
+    ) -> Result<(), RecordError> {
         let i = match self.derived.iter().position(|c| c.topic == topic) {
             Some(i) => i,
             None => {
-                let schema = M::get_schema().unwrap_or_else(|| foxglove::Schema {
+                let (schema, encoding) = schema();
+                let schema = schema.unwrap_or_else(|| foxglove::Schema {
                     name: String::new(),
                     encoding: String::new(),
                     data: Cow::Borrowed(&[]),
                 });
-                let encoding = M::get_message_encoding();
                 let id = self.create_channel(topic, &schema.name, &schema.encoding, &schema.data, &encoding)?;
-                self.derived.push(DerivedChannel { topic, channel: Channel { id, written: 0 } });
+                self.channels_by_index.push(Channel { id, written: 0 });
+                self.derived.push(DerivedChannel { topic, channel: self.channels_by_index.len() - 1 });
                 self.derived.len() - 1
             }
         };
         self.buf.clear();
-        msg.encode(&mut self.buf).map_err(|e| RecordError::Encode { topic: topic.to_string(), reason: e.to_string() })?;
-        Self::put(&mut self.writer, &mut self.live, &mut self.derived[i].channel, time_ns, &self.buf)?;
-        self.written += 1;
+        encode(&mut self.buf).map_err(|reason| RecordError::Encode { topic: topic.to_string(), reason })?;
+        self.put(self.derived[i].channel, time_ns)
+    }
+
+    /// Writes the 3D view's messages the scene has made.
+    fn write_viewer(&mut self, time_ns: u64) -> Result<(), RecordError> {
+        let due = std::mem::take(&mut self.viewer_due);
+        for (topic, m) in &due {
+            self.write_derived(
+                topic,
+                time_ns,
+                || (m.schema(), "protobuf".to_string()),
+                |buf| m.encode(buf).map_err(|e| e.to_string()),
+            )?;
+        }
+        self.viewer_due = due;
+        self.viewer_due.clear();
         Ok(())
     }
 
@@ -291,13 +419,15 @@ impl<W: Write> McapSink<W> {
 
     /// Attaches the run's files and finishes the log: one file carries the run.
     pub fn finish_run(mut self, files: &RunFiles) -> Result<u64, RecordError> {
+        self.release(u64::MAX)?;
         let t = self.last_time_ns;
         self.attach(SCENARIO_ATTACHMENT, "application/toml", t, files.scenario.as_bytes())?;
         self.attach(SUMMARY_ATTACHMENT, "application/json", t, files.summary.as_bytes())?;
         self.finish()
     }
 
-    /// Closes the current chunk: everything so far survives a crash.
+    /// Closes the current chunk: everything written so far survives a crash (realtime messages
+    /// still in the reorder window go out with a later chunk).
     pub fn flush(&mut self) -> Result<(), RecordError> {
         self.writer.flush()?;
         Ok(())
@@ -308,6 +438,7 @@ impl<W: Write> McapSink<W> {
         if let Some(e) = self.error.take() {
             return Err(e);
         }
+        self.release(u64::MAX)?;
         self.writer.finish()?;
         Ok(self.written)
     }

@@ -697,7 +697,13 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
         let Some(field) = self.field else { return unsupported("structs in packed arrays") };
         put_key(self.buf, field, LEN);
         let start = self.buf.len();
-        Ok(FieldsWriter { buf: self.buf, stamp_ns: self.stamp_ns, next: 1, header: name == HEADER, close_at: Some(start) })
+        Ok(FieldsWriter {
+            buf: self.buf,
+            stamp_ns: self.stamp_ns,
+            next: 1,
+            header: name == HEADER,
+            close_at: Some(start),
+        })
     }
     fn serialize_struct_variant(
         self,
@@ -909,9 +915,12 @@ fn take<'de>(bytes: &mut &'de [u8], n: usize) -> Result<&'de [u8], ProtoError> {
     Ok(head)
 }
 
-/// Splits a message into its fields' occurrences, by field number (1-based; others skipped).
-fn split_fields<'de>(mut bytes: &'de [u8], n_fields: usize) -> Result<Vec<Vec<Wire<'de>>>, ProtoError> {
-    let mut fields = vec![Vec::new(); n_fields];
+/// A message's fields' occurrences in wire order, as (field index, value); fields beyond the
+/// type's are skipped. One allocation per message, whatever its field count.
+type Occurrences<'de> = Vec<(usize, Wire<'de>)>;
+
+fn split_fields<'de>(mut bytes: &'de [u8], n_fields: usize) -> Result<Occurrences<'de>, ProtoError> {
+    let mut fields = Vec::with_capacity(n_fields + 2);
     while !bytes.is_empty() {
         let key = read_varint(&mut bytes)?;
         let number = key >> 3;
@@ -929,8 +938,8 @@ fn split_fields<'de>(mut bytes: &'de [u8], n_fields: usize) -> Result<Vec<Vec<Wi
         if number == 0 {
             return damaged("field number 0");
         }
-        if let Some(slot) = usize::try_from(number - 1).ok().and_then(|i| fields.get_mut(i)) {
-            slot.push(wire);
+        if let Some(i) = usize::try_from(number - 1).ok().filter(|i| *i < n_fields) {
+            fields.push((i, wire));
         }
     }
     Ok(fields)
@@ -976,7 +985,7 @@ impl<'de> de::Deserializer<'de> for MessageReader<'de> {
 
 struct FieldsReader<'de> {
     names: &'static [&'static str],
-    values: Vec<Vec<Wire<'de>>>,
+    values: Occurrences<'de>,
     next: usize,
 }
 
@@ -984,7 +993,7 @@ impl<'de> MapAccess<'de> for FieldsReader<'de> {
     type Error = ProtoError;
     fn next_key_seed<K: de::DeserializeSeed<'de>>(&mut self, seed: K) -> Result<Option<K::Value>, ProtoError> {
         // Absent fields are left to serde, which names the one it misses.
-        while self.next < self.names.len() && self.values[self.next].is_empty() {
+        while self.next < self.names.len() && !self.values.iter().any(|(i, _)| *i == self.next) {
             self.next += 1;
         }
         match self.names.get(self.next) {
@@ -993,22 +1002,23 @@ impl<'de> MapAccess<'de> for FieldsReader<'de> {
         }
     }
     fn next_value_seed<V: de::DeserializeSeed<'de>>(&mut self, seed: V) -> Result<V::Value, ProtoError> {
-        let occurrences = std::mem::take(&mut self.values[self.next]);
-        let name = self.names[self.next];
+        let (field, name) = (self.next, self.names[self.next]);
         self.next += 1;
-        seed.deserialize(ValueReader { occurrences: &occurrences })
+        seed.deserialize(ValueReader { occurrences: &self.values, field })
             .map_err(|e| ProtoError(format!("field `{name}`: {e}")))
     }
 }
 
 /// Deserializes one field from its occurrences (the last wins for a scalar, as protobuf says).
 struct ValueReader<'a, 'de> {
-    occurrences: &'a [Wire<'de>],
+    occurrences: &'a [(usize, Wire<'de>)],
+    field: usize,
 }
 
 impl<'de> ValueReader<'_, 'de> {
     fn last(&self) -> Wire<'de> {
-        *self.occurrences.last().expect("fields with no occurrence are skipped")
+        let mut of_field = self.occurrences.iter().rev().filter(|(i, _)| *i == self.field);
+        of_field.next().expect("fields with no occurrence are skipped").1
     }
     fn varint(&self) -> Result<u64, ProtoError> {
         match self.last() {
@@ -1080,7 +1090,7 @@ impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
         self.deserialize_str(v)
     }
     fn deserialize_tuple<V: Visitor<'de>>(self, len: usize, v: V) -> Result<V::Value, ProtoError> {
-        v.visit_seq(Elements { occurrences: self.occurrences, next: 0, packed: &[], left: len })
+        v.visit_seq(Elements { occurrences: self.occurrences, field: self.field, next: 0, packed: &[], left: len })
     }
     fn deserialize_struct<V: Visitor<'de>>(
         self,
@@ -1108,7 +1118,9 @@ impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
 
 /// The elements of a repeated field: packed runs of numbers, or one occurrence per element.
 struct Elements<'a, 'de> {
-    occurrences: &'a [Wire<'de>],
+    occurrences: &'a [(usize, Wire<'de>)],
+    field: usize,
+    /// The next occurrence to look at (of any field).
     next: usize,
     /// The rest of the packed run being read.
     packed: &'de [u8],
@@ -1116,19 +1128,24 @@ struct Elements<'a, 'de> {
 }
 
 impl<'de> Elements<'_, 'de> {
+    /// The next occurrence of this field, moving past it.
+    fn next_occurrence(&mut self) -> Option<Wire<'de>> {
+        while let Some((i, w)) = self.occurrences.get(self.next) {
+            self.next += 1;
+            if *i == self.field {
+                return Some(*w);
+            }
+        }
+        None
+    }
+
     /// The next unpacked occurrence, or a packed run's bytes to read a number from.
     fn number(&mut self) -> Result<Number<'_, 'de>, ProtoError> {
         while self.packed.is_empty() {
-            match self.occurrences.get(self.next) {
+            match self.next_occurrence() {
                 None => return damaged("fewer elements than the array holds"),
-                Some(Wire::Len(b)) => {
-                    self.packed = b;
-                    self.next += 1;
-                }
-                Some(w) => {
-                    self.next += 1;
-                    return Ok(Number::Single(*w));
-                }
+                Some(Wire::Len(b)) => self.packed = b,
+                Some(w) => return Ok(Number::Single(w)),
             }
         }
         Ok(Number::Packed(&mut self.packed))
@@ -1221,12 +1238,8 @@ impl<'de> de::Deserializer<'de> for ElementReader<'_, '_, 'de> {
         fields: &'static [&'static str],
         v: V,
     ) -> Result<V::Value, ProtoError> {
-        let e = self.elements;
-        match e.occurrences.get(e.next) {
-            Some(Wire::Len(bytes)) => {
-                e.next += 1;
-                MessageReader { bytes }.deserialize_struct(name, fields, v)
-            }
+        match self.elements.next_occurrence() {
+            Some(Wire::Len(bytes)) => MessageReader { bytes }.deserialize_struct(name, fields, v),
             Some(w) => damaged(&format!("expected a message element, found {w:?}")),
             None => damaged("fewer elements than the array holds"),
         }
