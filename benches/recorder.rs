@@ -67,7 +67,7 @@ fn main() {
         let t = Instant::now();
         for s in &states {
             buf.clear();
-            rig_recorder::proto::encode(s, 1_700_000_000_000_000_000 + s.header.sim_time_ns, &mut buf).unwrap();
+            rig_recorder::proto::encode(s, &mut buf).unwrap();
             all.push(buf.clone());
         }
         enc.push(n as f64 / t.elapsed().as_secs_f64());

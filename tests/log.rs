@@ -88,11 +88,20 @@ fn a_killed_recorder_leaves_a_readable_log_that_recovers() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    while !dir.join("run.mcap").exists() {
-        std::thread::sleep(std::time::Duration::from_millis(20));
+    // Until the log holds a second of flight (flushed at least once a second; a loaded machine
+    // starts the run late), then one more flush.
+    let states_in = |bytes: &[u8]| {
+        read(bytes).map_or(0, |log| {
+            let name = rig_contract::topic::PLANT_STATE.name();
+            log.messages.iter().filter(|m| rig_recorder::read::same_topic(&m.topic, &name)).count()
+        })
+    };
+    let waited = std::time::Instant::now();
+    while states_in(&std::fs::read(dir.join("run.mcap")).unwrap_or_default()) < 1000 {
+        assert!(waited.elapsed().as_secs() < 60, "no second of flight logged in 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(200));
     }
-    // Past two flushes (at least one a second).
-    std::thread::sleep(std::time::Duration::from_millis(2600));
+    std::thread::sleep(std::time::Duration::from_millis(1100));
     let recorder = crate::rig::pids_with(&["recorder", "--run-id", &run_id]);
     assert_eq!(recorder.len(), 1, "{recorder:?}");
     // SAFETY: killing a process this test's rig started.

@@ -94,8 +94,7 @@ fn check_run(dir: &Path, realtime: bool) {
         let n = c["messages"].as_u64().unwrap();
         assert!(n > 0, "{topic}");
         assert_eq!((c["encoding"].as_str(), c["schema_encoding"].as_str()), (Some("protobuf"), Some("protobuf")));
-        for field in ["sequence_backwards", "log_time_backwards", "publish_not_log", "stamp_not_log", "missing_fields"]
-        {
+        for field in ["sequence_backwards", "log_time_backwards", "publish_not_log", "missing_fields"] {
             assert_eq!(c[field], 0, "{topic}: {field} in {}", log.display());
         }
         // Per-sample time: a data topic has as many distinct log times as messages (events
@@ -113,12 +112,22 @@ fn check_run(dir: &Path, realtime: bool) {
     let frames = channels["/scene"]["messages"].as_u64().unwrap();
     assert!(frames * 1000 <= states * 60 + 1000 && frames * 1000 >= states * 20, "{frames} frames, {states} states");
     assert_eq!(channels.contains_key("/timing/plant"), realtime, "{:?}", channels.keys());
-    // The run travels with its log.
-    let summary = std::fs::read(dir.join("summary.json")).unwrap();
+    // The run travels with its log: the summary (the launcher adds its wall time to the file
+    // afterwards), the scenario as run, the layout written beside it.
     let attached = &read["attachments"];
-    assert_eq!(attached["summary.json"]["bytes"], summary.len(), "{attached}");
-    assert!(attached["scenario.toml"]["bytes"].as_u64().unwrap() > 100, "{attached}");
-    assert!(attached["layout.json"]["bytes"].as_u64().unwrap() > 100, "{attached}");
+    let text = |name: &str| attached[name]["text"].as_str().unwrap_or_else(|| panic!("no {name}: {attached}"));
+    let without_wall = |t: &str| {
+        let mut v: Value = serde_json::from_str(t).unwrap();
+        v.as_object_mut().unwrap().remove("wall");
+        v
+    };
+    let summary = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+    assert_eq!(without_wall(text("summary.json")), without_wall(&summary));
+    let scenario = rig_contract::scenario::Scenario::from_toml(text("scenario.toml"), "the attached scenario").unwrap();
+    assert_eq!(scenario.duration_s, 3.0);
+    let layout = std::fs::read_to_string(dir.join("layout.json")).unwrap();
+    assert_eq!(text("layout.json"), layout);
+    assert!(layout.contains("lichtblickPanelTitle") && layout.contains("foxglovePanelTitle"));
 }
 
 #[test]

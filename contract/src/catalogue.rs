@@ -23,7 +23,7 @@ use crate::msg::*;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Encoding {
     /// Protobuf from the message's serde derive, a FileDescriptorSet per channel
-    /// (docs/decisions/0020-log-encoding.md; floats round-trip bit for bit).
+    /// (docs/decisions/0021-log-encoding.md; floats round-trip bit for bit).
     Protobuf,
 }
 

@@ -5,7 +5,7 @@
 //! round-trip bit for bit), Foxglove's own types (`/log`, and the 3D view's) protobuf through the
 //! `foxglove` crate's schemas; one channel per topic, in zstd chunks written whole: the writer does
 //! not seek, so a killed recorder leaves only whole chunks behind, and [`McapSink::flush`] closes a
-//! chunk. docs/decisions/0020-log-encoding.md says why.
+//! chunk. docs/decisions/0021-log-encoding.md says why.
 //!
 //! Time: each message's `log_time` and `publish_time` are its own sample time on the run's UTC
 //! origin: in realtime the producer's CLOCK_MONOTONIC stamp mapped to UTC at run start (a remote
@@ -306,7 +306,7 @@ impl<W: Write> McapSink<W> {
         };
         self.buf.clear();
         match T::ENCODING {
-            Encoding::Protobuf => proto::encode(msg, time_ns, &mut self.buf)
+            Encoding::Protobuf => proto::encode(msg, &mut self.buf)
                 .map_err(|e| RecordError::Encode { topic: topic.name(), reason: e.to_string() })?,
         }
         self.put(self.rig[i].channel, time_ns)?;

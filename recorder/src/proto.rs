@@ -1,6 +1,6 @@
 //! The log's protobuf encoding of rig messages, driven by their serde derives: one definition (the
 //! `#[repr(C)]` struct in `rig_contract::msg`) gives the bytes, the schema and the decoder, so no
-//! `.proto` file can drift from the layout (docs/decisions/0020-log-encoding.md).
+//! `.proto` file can drift from the layout (docs/decisions/0021-log-encoding.md).
 //!
 //! - [`Shape::of`] traces a message type from its `Default` value: fields in declaration order,
 //!   numbered from 1; a fixed array `[T; N]` is a `repeated` field (packed for numbers), a nested
@@ -9,8 +9,8 @@
 //!   package `rig`) naming the message `rig.<Type>`, what Foxglove, Lichtblick and the Python
 //!   `mcap-protobuf-support` reader decode by.
 //! - [`encode`] writes every field, zeros included, so a float reads back bit for bit (`-0.0`
-//!   too); each `header` also gets a `stamp` (`rig.Time {sec, nsec}`): the message's absolute log
-//!   time, which viewers read as the header stamp. Sim time stays in `header.sim_time_ns`.
+//!   too). No field is a time Foxglove would read as one: the absolute time of a sample is its
+//!   MCAP log time; sim time is `header.sim_time_ns`.
 //! - [`decode`] reads any valid protobuf of the type (fields in any order, packed or not,
 //!   unknown fields skipped) and fails with a message, never a panic, on damaged bytes: every
 //!   length is checked against the bytes there are, and recursion follows the type, not the data.
@@ -25,11 +25,6 @@ use serde::ser::{self, Impossible, Serialize};
 
 /// The package of every rig message's protobuf schema.
 pub const PACKAGE: &str = "rig";
-
-/// Name of the struct whose encoding gets the absolute `stamp`.
-const HEADER: &str = "Header";
-/// The stamp's message: what Foxglove reads as a time (`{sec, nsec}`).
-const TIME: &str = "Time";
 
 /// Why a message could not be encoded, traced or decoded.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -122,16 +117,6 @@ impl Shape {
             i += 1;
         }
         out
-    }
-}
-
-fn time_shape() -> Shape {
-    Shape {
-        name: TIME.into(),
-        fields: vec![
-            Field { name: "sec".into(), kind: Kind::Scalar(Scalar::U32), array: None },
-            Field { name: "nsec".into(), kind: Kind::Scalar(Scalar::U32), array: None },
-        ],
     }
 }
 
@@ -304,10 +289,7 @@ impl ser::SerializeStruct for StructTracer {
         self.shape.fields.push(Field { name: key.into(), kind, array });
         Ok(())
     }
-    fn end(mut self) -> Result<Traced, ProtoError> {
-        if self.shape.name == HEADER {
-            self.shape.fields.push(Field { name: "stamp".into(), kind: Kind::Message(time_shape()), array: None });
-        }
+    fn end(self) -> Result<Traced, ProtoError> {
         Ok((Kind::Message(self.shape), None))
     }
 }
@@ -397,15 +379,14 @@ fn close_len(buf: &mut Vec<u8>, start: usize) {
     }
 }
 
-/// Appends `msg`'s protobuf to `buf`, its header stamped with `stamp_ns` (absolute, ns).
-pub fn encode<T: Serialize>(msg: &T, stamp_ns: u64, buf: &mut Vec<u8>) -> Result<(), ProtoError> {
-    msg.serialize(MessageWriter { buf, stamp_ns })
+/// Appends `msg`'s protobuf to `buf`.
+pub fn encode<T: Serialize>(msg: &T, buf: &mut Vec<u8>) -> Result<(), ProtoError> {
+    msg.serialize(MessageWriter { buf })
 }
 
 /// Writes a struct's fields (the top-level message has no key or length).
 struct MessageWriter<'a> {
     buf: &'a mut Vec<u8>,
-    stamp_ns: u64,
 }
 
 impl<'a> ser::Serializer for MessageWriter<'a> {
@@ -419,8 +400,8 @@ impl<'a> ser::Serializer for MessageWriter<'a> {
     type SerializeStruct = FieldsWriter<'a>;
     type SerializeStructVariant = Impossible<(), ProtoError>;
 
-    fn serialize_struct(self, name: &'static str, _: usize) -> Result<FieldsWriter<'a>, ProtoError> {
-        Ok(FieldsWriter { buf: self.buf, stamp_ns: self.stamp_ns, next: 1, header: name == HEADER, close_at: None })
+    fn serialize_struct(self, _: &'static str, _: usize) -> Result<FieldsWriter<'a>, ProtoError> {
+        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: None })
     }
 
     fn serialize_bool(self, _: bool) -> Result<(), ProtoError> {
@@ -526,9 +507,7 @@ impl<'a> ser::Serializer for MessageWriter<'a> {
 
 struct FieldsWriter<'a> {
     buf: &'a mut Vec<u8>,
-    stamp_ns: u64,
     next: u32,
-    header: bool,
     /// Where a nested message's fields start: its length goes there at the end.
     close_at: Option<usize>,
 }
@@ -539,19 +518,9 @@ impl ser::SerializeStruct for FieldsWriter<'_> {
     fn serialize_field<T: ?Sized + Serialize>(&mut self, _: &'static str, v: &T) -> Result<(), ProtoError> {
         let field = self.next;
         self.next += 1;
-        v.serialize(ValueWriter { buf: self.buf, stamp_ns: self.stamp_ns, field: Some(field) })
+        v.serialize(ValueWriter { buf: self.buf, field: Some(field) })
     }
     fn end(self) -> Result<(), ProtoError> {
-        if self.header {
-            let s = self.stamp_ns;
-            put_key(self.buf, self.next, LEN);
-            let start = self.buf.len();
-            put_key(self.buf, 1, VARINT);
-            put_varint(self.buf, (s / 1_000_000_000).min(u64::from(u32::MAX)));
-            put_key(self.buf, 2, VARINT);
-            put_varint(self.buf, s % 1_000_000_000);
-            close_len(self.buf, start);
-        }
         if let Some(start) = self.close_at {
             close_len(self.buf, start);
         }
@@ -562,7 +531,6 @@ impl ser::SerializeStruct for FieldsWriter<'_> {
 /// Writes one value: a keyed field (`field: Some(n)`) or an element of a packed array (`None`).
 struct ValueWriter<'a> {
     buf: &'a mut Vec<u8>,
-    stamp_ns: u64,
     field: Option<u32>,
 }
 
@@ -675,7 +643,7 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
     }
     fn serialize_tuple(self, _: usize) -> Result<ArrayWriter<'a>, ProtoError> {
         let Some(field) = self.field else { return unsupported("arrays of arrays") };
-        Ok(ArrayWriter { buf: self.buf, stamp_ns: self.stamp_ns, field, packed_start: None })
+        Ok(ArrayWriter { buf: self.buf, field, packed_start: None })
     }
     fn serialize_tuple_struct(self, _: &'static str, _: usize) -> Result<Self::SerializeTupleStruct, ProtoError> {
         unsupported("tuple structs")
@@ -692,18 +660,12 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
     fn serialize_map(self, _: Option<usize>) -> Result<Self::SerializeMap, ProtoError> {
         unsupported("maps")
     }
-    fn serialize_struct(self, name: &'static str, _: usize) -> Result<FieldsWriter<'a>, ProtoError> {
+    fn serialize_struct(self, _: &'static str, _: usize) -> Result<FieldsWriter<'a>, ProtoError> {
         // `ArrayWriter` never packs messages, so a nested one always has its field number.
         let Some(field) = self.field else { return unsupported("structs in packed arrays") };
         put_key(self.buf, field, LEN);
         let start = self.buf.len();
-        Ok(FieldsWriter {
-            buf: self.buf,
-            stamp_ns: self.stamp_ns,
-            next: 1,
-            header: name == HEADER,
-            close_at: Some(start),
-        })
+        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: Some(start) })
     }
     fn serialize_struct_variant(
         self,
@@ -719,7 +681,6 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
 /// A fixed array: numbers packed into one length-delimited field, messages one field each.
 struct ArrayWriter<'a> {
     buf: &'a mut Vec<u8>,
-    stamp_ns: u64,
     field: u32,
     /// Where the packed numbers start, once the first one is written.
     packed_start: Option<usize>,
@@ -734,8 +695,8 @@ impl ser::SerializeTuple for ArrayWriter<'_> {
             self.packed_start = Some(self.buf.len());
         }
         match self.packed_start {
-            Some(_) => v.serialize(ValueWriter { buf: self.buf, stamp_ns: self.stamp_ns, field: None }),
-            None => write_nested(self.buf, self.stamp_ns, self.field, v),
+            Some(_) => v.serialize(ValueWriter { buf: self.buf, field: None }),
+            None => v.serialize(ValueWriter { buf: self.buf, field: Some(self.field) }),
         }
     }
     fn end(self) -> Result<(), ProtoError> {
@@ -749,11 +710,6 @@ impl ser::SerializeTuple for ArrayWriter<'_> {
 /// Whether `v` serializes as a struct (cheap: the tracer stops at the first call).
 fn is_message<T: ?Sized + Serialize>(v: &T) -> bool {
     matches!(v.serialize(KindProbe), Err(Probe::Struct))
-}
-
-/// Writes field `field` as a nested message: key, length, fields.
-fn write_nested<T: ?Sized + Serialize>(buf: &mut Vec<u8>, stamp_ns: u64, field: u32, v: &T) -> Result<(), ProtoError> {
-    v.serialize(ValueWriter { buf, stamp_ns, field: Some(field) })
 }
 
 /// Answers "is this a struct?" by failing at once with the answer.
@@ -1262,7 +1218,7 @@ mod tests {
 
     fn round_trip<T: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(m: &T) -> T {
         let mut buf = Vec::new();
-        encode(m, 1_700_000_000_123_456_789, &mut buf).unwrap();
+        encode(m, &mut buf).unwrap();
         decode(&buf).unwrap()
     }
 
@@ -1286,26 +1242,25 @@ mod tests {
     }
 
     #[test]
-    fn the_schema_names_every_field_and_the_stamp() {
+    fn the_schema_names_every_field_and_nested_message() {
         let shape = Shape::of::<PlantState>().unwrap();
         let set = FileDescriptorSet::decode(descriptor_set(&shape).as_slice()).unwrap();
         let file = &set.file[0];
         assert_eq!(file.package(), "rig");
         let names: Vec<&str> = file.message_type.iter().map(|m| m.name()).collect();
-        assert_eq!(names, ["PlantState", "Header", "Time"]);
+        assert_eq!(names, ["PlantState", "Header"]);
         let state = &file.message_type[0];
         let position = state.field.iter().find(|f| f.name() == "position_m").unwrap();
         assert_eq!((position.label(), position.r#type()), (Label::Repeated, Type::Double));
-        let header = &file.message_type[1];
-        assert_eq!(header.field.last().unwrap().name(), "stamp");
-        assert_eq!(header.field.last().unwrap().type_name(), ".rig.Time");
+        let header = state.field.iter().find(|f| f.name() == "header").unwrap();
+        assert_eq!((header.r#type(), header.type_name()), (Type::Message, ".rig.Header"));
     }
 
     #[test]
     fn damaged_bytes_are_errors_not_panics() {
         let s = PlantState { position_m: [1.0, 2.0, 3.0], ..Default::default() };
         let mut buf = Vec::new();
-        encode(&s, 5, &mut buf).unwrap();
+        encode(&s, &mut buf).unwrap();
         // Every truncation and every single-byte corruption: an error or a value, never a panic.
         for n in 0..buf.len() {
             let _ = decode::<PlantState>(&buf[..n]);
@@ -1331,7 +1286,7 @@ mod tests {
             buf.extend_from_slice(&x.to_le_bytes());
         }
         let mut full = Vec::new();
-        encode(&RotorCommand::default(), 0, &mut full).unwrap();
+        encode(&RotorCommand::default(), &mut full).unwrap();
         buf.extend_from_slice(&full); // later packed occurrence of rotor_rpm adds 4 more zeros: ignored
         let back: RotorCommand = decode(&buf).unwrap();
         assert_eq!(back.rotor_rpm, [1.0, 2.0, 3.0, 4.0]);

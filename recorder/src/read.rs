@@ -26,7 +26,7 @@ pub fn same_topic(logged: &str, topic: &str) -> bool {
 /// How a logged message's bytes are encoded (its channel's MCAP message encoding).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MessageEncoding {
-    /// Logs from this version on (docs/decisions/0020-log-encoding.md).
+    /// Logs from this version on (docs/decisions/0021-log-encoding.md).
     Protobuf,
     /// Logs written before the protobuf encoding (encoding version 1): still read.
     Json,

@@ -5,7 +5,7 @@ Usage: python check_log.py RUN.mcap  -> prints one JSON object (what tests/reade
 Every message of every channel is decoded with `mcap-protobuf-support` from the channel's own
 FileDescriptorSet (an exception fails the check); per channel it counts messages, distinct log
 times, sequences that go backwards, messages whose publish time differs from their log time,
-header stamps that differ from the log time, and fields the decoded message lacks.
+and nested messages the decoded message lacks.
 """
 
 import json
@@ -33,7 +33,6 @@ def main(path):
                     "last_log_time": -1,
                     "log_time_backwards": 0,
                     "publish_not_log": 0,
-                    "stamp_not_log": 0,
                     "fields": sorted(f.name for f in decoded.DESCRIPTOR.fields),
                     "missing_fields": 0,
                 },
@@ -48,16 +47,16 @@ def main(path):
             c["last_log_time"] = message.log_time
             if message.publish_time != message.log_time:
                 c["publish_not_log"] += 1
-            header = getattr(decoded, "header", None)
-            if header is not None and hasattr(header, "stamp"):
-                if header.stamp.sec * 1_000_000_000 + header.stamp.nsec != message.log_time:
-                    c["stamp_not_log"] += 1
             # proto3 scalars have no presence; messages do: a rig message lacking its header is wrong.
             for f in decoded.DESCRIPTOR.fields:
                 if f.message_type is not None and not f.is_repeated and not decoded.HasField(f.name):
                     c["missing_fields"] += 1
         for a in reader.iter_attachments():
-            out["attachments"][a.name] = {"media_type": a.media_type, "bytes": len(a.data)}
+            out["attachments"][a.name] = {
+                "media_type": a.media_type,
+                "bytes": len(a.data),
+                "text": a.data.decode("utf-8", errors="replace"),
+            }
         for m in reader.iter_metadata():
             out["metadata"].append(m.name)
     for c in out["channels"].values():
