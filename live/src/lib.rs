@@ -5,47 +5,53 @@
 //! tap's [`LiveTap::offer`] never waits: a message for a topic no client watches is counted and
 //! left (the common case, and nearly free: one atomic load); a watched one is copied into a
 //! bounded queue, or counted as dropped when the queue is full. A [`LiveServer`] owns a small
-//! tokio runtime (one worker) that drains the queue every few milliseconds into Foxglove's own
-//! WebSocket server (the `foxglove` crate), which sends each client what it subscribed to.
+//! tokio runtime (one worker) that drains the queue every few milliseconds and sends each client
+//! what it subscribed to, over the Foxglove WebSocket protocol ([`protocol`]) under either of its
+//! names, `foxglove.websocket.v1` (Lichtblick, `@foxglove/ws-protocol`) and `foxglove.sdk.v1`
+//! (current Foxglove apps), with time messages so the app's clock follows the run.
 //!
 //! - [`LiveServer::start`] binds the address (port 0: one the kernel picks, see
 //!   [`LiveServer::addr`]) and fails with [`LiveStartError::Bind`] naming it when it is taken.
-//! - [`LiveOptions`] sets the queue's capacity, the server's per-client backlog, the drain period,
-//!   and the core every thread of the server is pinned to (always at SCHED_OTHER), so the server
-//!   stays off the cores of the real-time loops. [`LiveServer::threads`] says what the kernel
-//!   reports for them.
-//! - [`LiveTap::channel`] announces a channel (topic, schema name and jsonschema bytes; messages
-//!   are JSON); clients see it advertised and may subscribe.
+//! - [`LiveOptions`] sets the queue's capacity, the per-client backlog, the drain period, how
+//!   long a client may stall, how many may connect, and the core every thread of the server is
+//!   pinned to (always at SCHED_OTHER), so the server stays off the cores of the real-time loops.
+//!   [`LiveServer::threads`] says what the kernel reports for them.
+//! - [`LiveTap::channel`] announces a channel (topic, encodings, schema: any encoding, advertised
+//!   as given); clients see it advertised and may subscribe. [`LiveTap::remove`] unadvertises it.
 //! - [`LiveServer::stop`] hands over what is queued, closes the connections and returns the
 //!   counters ([`LiveStats`]).
 //!
 //! [`client::LiveClient`] is a small blocking client of the same protocol, for tests and checks.
 //!
 //! ```no_run
-//! use rig_live::{LiveOptions, LiveServer};
+//! use rig_live::{ChannelSpec, LiveOptions, LiveServer};
 //! let server = LiveServer::start("127.0.0.1:8765".parse().unwrap(), &LiveOptions::default())?;
 //! let tap = server.tap();
-//! let state = tap.channel("/plant/state", "rig.PlantState", br#"{"type":"object"}"#);
+//! let schema = br#"{"type":"object"}"#;
+//! let spec = ChannelSpec { topic: "/plant/state", message_encoding: "json", schema_name: "rig.PlantState", schema_encoding: "jsonschema", schema };
+//! let state = tap.channel(&spec).expect("a text schema");
 //! tap.offer(&state, 1_700_000_000_000_000_000, br#"{"seq":1}"#);
 //! let stats = server.stop();
 //! println!("{} offered, {} sent, {} dropped", stats.offered, stats.sent, stats.dropped);
 //! # Ok::<(), rig_live::LiveStartError>(())
 //! ```
 //!
-//! Panics: none on purpose; a client that misbehaves is the server's to drop.
+//! Panics: none on purpose; a client that misbehaves or stalls is dropped.
 
 #![warn(missing_docs)]
 
 pub mod client;
+pub mod protocol;
+mod server;
 
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use foxglove::websocket::ServerListener;
-use foxglove::{ChannelBuilder, Context, FoxgloveError, PartialMetadata, RawChannel, Schema, WebSocketServer};
+pub use protocol::{ChannelError, Subprotocol};
+use server::{Announcement, Hub, Item, SessionRules, Slot};
 
 /// How a [`LiveServer`] is set up. `Default` plus `with_*` setters.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -53,12 +59,21 @@ pub struct LiveOptions {
     queue_capacity: usize,
     client_backlog: usize,
     drain_period: Duration,
+    stall_limit: Duration,
+    max_clients: usize,
     core: Option<usize>,
 }
 
 impl Default for LiveOptions {
     fn default() -> Self {
-        Self { queue_capacity: 4096, client_backlog: 4096, drain_period: Duration::from_millis(5), core: None }
+        Self {
+            queue_capacity: 4096,
+            client_backlog: 4096,
+            drain_period: Duration::from_millis(5),
+            stall_limit: Duration::from_secs(5),
+            max_clients: 8,
+            core: None,
+        }
     }
 }
 
@@ -70,8 +85,8 @@ impl LiveOptions {
         self
     }
 
-    /// Messages the server keeps per client before it drops that client's oldest (default 4096).
-    /// Drops there are the `foxglove` crate's and are not counted in [`LiveStats`].
+    /// Frames (messages, time messages, announcements) queued per client before that client
+    /// loses messages (default 4096; counted in [`LiveStats::lagged`]).
     pub fn with_client_backlog(mut self, n: usize) -> Self {
         self.client_backlog = n.max(1);
         self
@@ -80,6 +95,19 @@ impl LiveOptions {
     /// How often the server takes what is queued (default 5 ms: the producer never wakes it).
     pub fn with_drain_period(mut self, d: Duration) -> Self {
         self.drain_period = d.max(Duration::from_micros(100));
+        self
+    }
+
+    /// How long a client may leave the server's writes waiting (its socket full: it does not
+    /// read) before it is dropped; also the limit on its handshake (default 5 s).
+    pub fn with_stall_limit(mut self, d: Duration) -> Self {
+        self.stall_limit = d.max(Duration::from_millis(10));
+        self
+    }
+
+    /// Clients served at once (at least 1, default 8); more are refused with HTTP 503.
+    pub fn with_max_clients(mut self, n: usize) -> Self {
+        self.max_clients = n.max(1);
         self
     }
 
@@ -109,14 +137,6 @@ pub enum LiveStartError {
     /// The server's runtime could not be built (out of threads or memory).
     #[error("the live view cannot start its runtime: {0}")]
     Runtime(std::io::Error),
-    /// The `foxglove` server refused to start for another reason.
-    #[error("the live view on {addr} did not start: {message}")]
-    Server {
-        /// The address asked for.
-        addr: SocketAddr,
-        /// The `foxglove` crate's error.
-        message: String,
-    },
 }
 
 /// The server's counters. `offered = unwatched + dropped + sent` once the server has stopped.
@@ -128,10 +148,15 @@ pub struct LiveStats {
     pub unwatched: u64,
     /// Watched, but the queue was full (or the server had stopped): dropped, not queued.
     pub dropped: u64,
-    /// Handed to the server for the clients subscribed to their topic.
+    /// Handed to the clients subscribed to their topic.
     pub sent: u64,
-    /// Clients that connected.
+    /// Copies of sent messages a client's full backlog could not take: lost for that (slow)
+    /// client alone.
+    pub lagged: u64,
+    /// Clients that connected (refused handshakes are not counted).
     pub clients_seen: u64,
+    /// Clients dropped: they sent what is not the protocol, or stalled past the limit.
+    pub clients_dropped: u64,
 }
 
 /// What the kernel reports for one of the server's threads.
@@ -149,10 +174,11 @@ pub struct ThreadInEffect {
 pub struct LiveServer {
     addr: SocketAddr,
     shared: Arc<Shared>,
+    hub: Arc<Hub>,
     tap: LiveTap,
     runtime: Option<tokio::runtime::Runtime>,
-    server: Option<foxglove::WebSocketServerHandle>,
     bridge: Option<tokio::task::JoinHandle<()>>,
+    acceptor: Option<(tokio::task::JoinHandle<()>, tokio::sync::watch::Sender<bool>)>,
 }
 
 /// The producer's handle: announces channels and offers messages, never blocking. Clones share
@@ -161,7 +187,22 @@ pub struct LiveServer {
 pub struct LiveTap {
     shared: Arc<Shared>,
     data: SyncSender<Item>,
-    registrations: tokio::sync::mpsc::UnboundedSender<Registration>,
+    announcements: tokio::sync::mpsc::UnboundedSender<Announcement>,
+}
+
+/// A channel to announce: what a client needs to decode its messages, as the log declares it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChannelSpec<'a> {
+    /// Topic.
+    pub topic: &'a str,
+    /// Message encoding (`protobuf`, `json`, ...).
+    pub message_encoding: &'a str,
+    /// Schema name (`rig.PlantState`, `foxglove.FrameTransform`, ...).
+    pub schema_name: &'a str,
+    /// Schema encoding (`protobuf`: a binary FileDescriptorSet; `jsonschema`, ...).
+    pub schema_encoding: &'a str,
+    /// The schema's bytes.
+    pub schema: &'a [u8],
 }
 
 /// One announced channel, for [`LiveTap::offer`].
@@ -172,6 +213,11 @@ impl LiveChannel {
     /// The channel's topic.
     pub fn topic(&self) -> &str {
         &self.0.topic
+    }
+
+    /// The channel's id on the wire (what clients see advertised).
+    pub fn id(&self) -> u64 {
+        self.0.id
     }
 }
 
@@ -186,33 +232,20 @@ pub enum Offered {
     Dropped,
 }
 
-/// A channel: its topic, and the server's channel once the server has created it.
-struct Slot {
-    topic: String,
-    raw: OnceLock<Arc<RawChannel>>,
-}
-
-struct Registration {
-    slot: Arc<Slot>,
-    schema_name: String,
-    schema: Vec<u8>,
-}
-
-struct Item {
-    slot: Arc<Slot>,
-    log_time_ns: u64,
-    payload: Vec<u8>,
-}
-
 #[derive(Default)]
 struct Shared {
     offered: AtomicU64,
     unwatched: AtomicU64,
     dropped: AtomicU64,
     sent: AtomicU64,
+    lagged: AtomicU64,
     clients_seen: AtomicU64,
+    clients_dropped: AtomicU64,
     /// Clients connected now: with none, the bridge does not tick at all.
     clients_now: AtomicU64,
+    /// The newest log time offered: the clock the time messages carry.
+    newest_log_time_ns: AtomicU64,
+    next_channel: AtomicU64,
     stop: AtomicBool,
     /// Wakes the bridge at once (to stop, or because a client came).
     wake: tokio::sync::Notify,
@@ -227,29 +260,17 @@ impl Shared {
             unwatched: self.unwatched.load(Ordering::Relaxed),
             dropped: self.dropped.load(Ordering::Relaxed),
             sent: self.sent.load(Ordering::Relaxed),
+            lagged: self.lagged.load(Ordering::Relaxed),
             clients_seen: self.clients_seen.load(Ordering::Relaxed),
+            clients_dropped: self.clients_dropped.load(Ordering::Relaxed),
         }
-    }
-}
-
-/// Counts the clients, and wakes the bridge when the first comes.
-struct Clients(Arc<Shared>);
-
-impl ServerListener for Clients {
-    fn on_client_connect(&self) {
-        self.0.clients_seen.fetch_add(1, Ordering::Relaxed);
-        self.0.clients_now.fetch_add(1, Ordering::Relaxed);
-        self.0.wake.notify_one();
-    }
-    fn on_client_disconnect(&self) {
-        self.0.clients_now.fetch_sub(1, Ordering::Relaxed);
     }
 }
 
 impl LiveServer {
     /// Starts the server on `addr` and its runtime (one worker thread, pinned as `options` say).
     pub fn start(addr: SocketAddr, options: &LiveOptions) -> Result<Self, LiveStartError> {
-        let shared = Arc::new(Shared::default());
+        let shared = Arc::new(Shared { next_channel: AtomicU64::new(1), ..Default::default() });
         let on_start = shared.clone();
         let core = options.core;
         let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -260,37 +281,42 @@ impl LiveServer {
             .on_thread_start(move || place_this_thread(core, &on_start))
             .build()
             .map_err(LiveStartError::Runtime)?;
-        let context = Context::new();
-        // An IPv6 host goes in brackets: the crate binds `format!("{host}:{port}")`.
-        let host = match addr {
-            SocketAddr::V4(a) => a.ip().to_string(),
-            SocketAddr::V6(a) => format!("[{}]", a.ip()),
-        };
-        let server = WebSocketServer::new()
-            .name("rig")
-            .context(&context)
-            .bind(host, addr.port())
-            .message_backlog_size(options.client_backlog)
-            .listener(Arc::new(Clients(shared.clone())));
-        // Started from inside our runtime, the server spawns its tasks there, never on the
-        // crate's own default runtime (a thread per core, unpinned).
-        let handle = runtime.block_on(server.start()).map_err(|e| match e {
-            FoxgloveError::Bind(source) => LiveStartError::Bind { addr, source },
-            other => LiveStartError::Server { addr, message: other.to_string() },
-        })?;
-        let bound = SocketAddr::new(addr.ip(), handle.port());
+        let listener = runtime
+            .block_on(tokio::net::TcpListener::bind(addr))
+            .map_err(|source| LiveStartError::Bind { addr, source })?;
+        let bound = listener.local_addr().map_err(|source| LiveStartError::Bind { addr, source })?;
+        let started_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+        let rules = Arc::new(SessionRules {
+            name: "rig".to_string(),
+            // A client that sees another session id knows the server restarted.
+            session_id: started_ns.to_string(),
+            backlog: options.client_backlog,
+            stall_limit: options.stall_limit,
+            max_clients: options.max_clients,
+        });
+        let hub = Arc::new(Hub::default());
         let (data, data_rx) = std::sync::mpsc::sync_channel(options.queue_capacity);
-        let (registrations, reg_rx) = tokio::sync::mpsc::unbounded_channel();
-        let bridge = runtime.spawn(bridge(
+        let (announcements, announcements_rx) = tokio::sync::mpsc::unbounded_channel();
+        let bridge = runtime.spawn(server::bridge(
             shared.clone(),
-            context,
-            reg_rx,
+            hub.clone(),
+            announcements_rx,
             data_rx,
             options.drain_period,
             options.queue_capacity,
         ));
-        let tap = LiveTap { shared: shared.clone(), data, registrations };
-        Ok(Self { addr: bound, shared, tap, runtime: Some(runtime), server: Some(handle), bridge: Some(bridge) })
+        let (stop, stop_rx) = tokio::sync::watch::channel(false);
+        let acceptor = runtime.spawn(server::accept(listener, hub.clone(), shared.clone(), rules, stop_rx));
+        let tap = LiveTap { shared: shared.clone(), data, announcements };
+        Ok(Self {
+            addr: bound,
+            shared,
+            hub,
+            tap,
+            runtime: Some(runtime),
+            bridge: Some(bridge),
+            acceptor: Some((acceptor, stop)),
+        })
     }
 
     /// The address the server listens on (with the port the kernel chose for port 0).
@@ -319,8 +345,9 @@ impl LiveServer {
         tids.into_iter().filter_map(thread_in_effect).collect()
     }
 
-    /// Hands over what is queued, closes every connection (waiting up to a second) and stops
-    /// the runtime. Offers after this are counted as dropped.
+    /// Hands over what is queued, closes every connection once its client was sent what was
+    /// queued for it (waiting up to a second) and stops the runtime. Offers after this are
+    /// left or dropped, as counted.
     pub fn stop(mut self) -> LiveStats {
         self.shutdown();
         self.shared.stats()
@@ -333,9 +360,11 @@ impl LiveServer {
         if let Some(bridge) = self.bridge.take() {
             let _ = runtime.block_on(bridge);
         }
-        if let Some(server) = self.server.take() {
-            let closing = server.stop();
-            let _ = runtime.block_on(async { tokio::time::timeout(Duration::from_secs(1), closing.wait()).await });
+        // The clients' queues close: each task writes what is left, then closes its connection.
+        self.hub.close();
+        if let Some((acceptor, stop)) = self.acceptor.take() {
+            let _ = stop.send(true);
+            let _ = runtime.block_on(acceptor);
         }
         runtime.shutdown_timeout(Duration::from_millis(500));
     }
@@ -348,96 +377,48 @@ impl Drop for LiveServer {
 }
 
 impl LiveTap {
-    /// Announces a channel of JSON messages with a jsonschema named `schema_name`; clients see it
-    /// advertised at once. Never blocks (announcements have their own unbounded queue: channels
-    /// are few).
-    pub fn channel(&self, topic: &str, schema_name: &str, schema: &[u8]) -> LiveChannel {
-        let slot = Arc::new(Slot { topic: topic.to_string(), raw: OnceLock::new() });
-        let _ = self.registrations.send(Registration {
-            slot: slot.clone(),
-            schema_name: schema_name.to_string(),
-            schema: schema.to_vec(),
-        });
-        LiveChannel(slot)
+    /// Announces a channel; clients see it advertised exactly as given (a binary schema,
+    /// `protobuf` or `flatbuffer`, travels base64-encoded, as the protocol says). Never blocks
+    /// (announcements have their own unbounded queue: channels are few). Fails only for a text
+    /// schema encoding whose schema is not UTF-8.
+    pub fn channel(&self, spec: &ChannelSpec) -> Result<LiveChannel, ChannelError> {
+        let id = self.shared.next_channel.fetch_add(1, Ordering::Relaxed);
+        let entry = protocol::ChannelEntry {
+            id,
+            topic: spec.topic,
+            message_encoding: spec.message_encoding,
+            schema_name: spec.schema_name,
+            schema_encoding: spec.schema_encoding,
+            schema: spec.schema,
+        }
+        .to_json()?;
+        let slot = Arc::new(Slot { id, topic: spec.topic.to_string(), watchers: AtomicUsize::new(0) });
+        let _ = self.announcements.send(Announcement::Add(slot.clone(), entry));
+        Ok(LiveChannel(slot))
     }
 
-    /// Offers one message (its JSON bytes) with its log time, ns since the Unix epoch. Never
-    /// blocks: see [`Offered`].
+    /// Unadvertises a channel: clients are told it is gone and their subscriptions to it end.
+    pub fn remove(&self, channel: &LiveChannel) {
+        let _ = self.announcements.send(Announcement::Remove(channel.0.id));
+    }
+
+    /// Offers one message (its bytes, in the channel's encoding) with its log time, ns since the
+    /// Unix epoch. Never blocks: see [`Offered`].
     pub fn offer(&self, channel: &LiveChannel, log_time_ns: u64, payload: &[u8]) -> Offered {
         let s = &self.shared;
         s.offered.fetch_add(1, Ordering::Relaxed);
-        if !channel.0.raw.get().is_some_and(|raw| raw.has_sinks()) {
+        s.newest_log_time_ns.fetch_max(log_time_ns, Ordering::Relaxed);
+        if channel.0.watchers.load(Ordering::Relaxed) == 0 {
             s.unwatched.fetch_add(1, Ordering::Relaxed);
             return Offered::Unwatched;
         }
-        let item = Item { slot: channel.0.clone(), log_time_ns, payload: payload.to_vec() };
+        let item = Item { slot: channel.0.clone(), log_time_ns, payload: Arc::from(payload) };
         match self.data.try_send(item) {
             Ok(()) => Offered::Queued,
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
                 s.dropped.fetch_add(1, Ordering::Relaxed);
                 Offered::Dropped
             }
-        }
-    }
-}
-
-/// The server side of the queue: creates each announced channel as it comes; while a client is
-/// connected, every `period` (and at once when stopping) hands over at most `batch` queued
-/// messages, so a producer faster than the server cannot hold it. With no client nothing can be
-/// queued (nothing is watched), so it sleeps until one connects: no wake-ups beside the loops.
-async fn bridge(
-    shared: Arc<Shared>,
-    context: Arc<Context>,
-    mut registrations: tokio::sync::mpsc::UnboundedReceiver<Registration>,
-    data: Receiver<Item>,
-    period: Duration,
-    batch: usize,
-) {
-    let register = |r: Registration| {
-        let built = ChannelBuilder::new(r.slot.topic.clone())
-            .context(&context)
-            .message_encoding("json")
-            .schema(Schema::new(r.schema_name, "jsonschema", r.schema))
-            .build_raw();
-        if let Ok(raw) = built {
-            let _ = r.slot.raw.set(raw);
-        }
-    };
-    let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    loop {
-        let idle = shared.clients_now.load(Ordering::Relaxed) == 0;
-        let ticked = tokio::select! {
-            _ = tick.tick(), if !idle => true,
-            Some(r) = registrations.recv() => {
-                register(r);
-                false
-            }
-            () = shared.wake.notified() => false,
-        };
-        // Read before draining: whatever was offered before stop() is handed over below.
-        let stopping = shared.stop.load(Ordering::Acquire);
-        if !ticked && !stopping {
-            continue;
-        }
-        while let Ok(r) = registrations.try_recv() {
-            register(r);
-        }
-        for item in data.try_iter().take(if stopping { usize::MAX } else { batch }) {
-            match item.slot.raw.get() {
-                Some(raw) if raw.has_sinks() => {
-                    raw.log_with_meta(&item.payload, PartialMetadata::with_log_time(item.log_time_ns));
-                    shared.sent.fetch_add(1, Ordering::Relaxed);
-                }
-                // The last subscriber left while it was queued.
-                _ => {
-                    shared.unwatched.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-        }
-        if stopping {
-            // Offers from now on find the queue closed and count as dropped.
-            return;
         }
     }
 }
