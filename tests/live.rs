@@ -1,17 +1,20 @@
-//! The live view end to end (`rig run --live`): a client connected during a run gets the log's
-//! very bytes on the topics it subscribed to, and the loops keep their timing. Timing is only
-//! compared with a run without the view, with room for run-to-run noise on a loaded 2-core VM.
+//! The live view end to end (`rig run --live`): clients connected during a run, one offering
+//! `foxglove.sdk.v1` (rig-live's own client) and one offering `foxglove.websocket.v1`
+//! (`@foxglove/ws-protocol`'s `FoxgloveClient` under Node, as Lichtblick does), get the log's very
+//! bytes on the topics they subscribed to and time messages that follow the run; a client
+//! offering neither is refused saying what to offer; and the loops keep their timing. Timing is
+//! only compared with a run without the view, with room for run-to-run noise on a loaded 2-core
+//! VM. Nothing here decodes a payload: bytes equal to the log's decode as the log's do.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::BufRead;
 use std::net::SocketAddr;
-use std::path::Path;
-use std::process::{Command, Stdio};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use rig_contract::msg::{PlantState, RotorCommand};
-use rig_live::client::{Event, LiveClient};
+use rig_live::client::{Event, LiveClient, LiveClientError};
 use rig_metrics::Summary;
 use rig_metrics::timing::TimingSummary;
 
@@ -25,29 +28,163 @@ fn timing(dir: &Path) -> TimingSummary {
     Summary::from_json(&text).expect("a summary").timing.expect("timing")
 }
 
-/// What a client saw of one live run.
-struct Watched {
-    /// Schema name and text of each watched topic, as advertised.
-    advertised: BTreeMap<String, (String, String)>,
+/// How a channel was declared: message encoding, schema name, schema encoding, schema bytes.
+type Declared = (String, String, String, Vec<u8>);
+
+/// What one client saw of a live run.
+#[derive(Default)]
+struct Seen {
+    /// The subprotocol the server chose for it.
+    subprotocol: String,
+    /// Each watched topic as advertised.
+    advertised: BTreeMap<String, Declared>,
     /// Messages received: topic, log time, bytes.
     messages: Vec<(String, u64, Vec<u8>)>,
+    /// Time messages received, in order.
+    times: Vec<u64>,
+}
+
+/// What the clients saw of one live run.
+struct Watched {
+    /// rig-live's client, offering `foxglove.sdk.v1`.
+    sdk: Seen,
+    /// `@foxglove/ws-protocol`'s client, offering `foxglove.websocket.v1` (when asked for).
+    websocket: Option<Seen>,
+    /// What the server answered a client offering no subprotocol.
+    refusal: String,
     stderr: String,
     success: bool,
 }
 
-/// Runs `rig run ARGS --live 127.0.0.1:0`, connects to the address the recorder prints, subscribes
-/// to [`WATCHED`] as they are advertised, and reads until the server closes at the run's end.
-fn run_watched(args: &[&str]) -> Watched {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_rig"))
+/// The Node client (`tests/live-node`), installed from its lock file into a folder under
+/// `target/` the first time: `@foxglove/ws-protocol` 0.8.0 and `ws` 8.18.3.
+fn node_client() -> PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/live-node");
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("live-node");
+    std::fs::create_dir_all(&dir).unwrap();
+    let lock = std::fs::read(src.join("package-lock.json")).unwrap();
+    let installed = std::fs::read(dir.join("package-lock.json")).ok() == Some(lock)
+        && dir.join("node_modules/@foxglove/ws-protocol/package.json").exists();
+    for f in ["package.json", "package-lock.json", "watch.js"] {
+        std::fs::copy(src.join(f), dir.join(f)).unwrap();
+    }
+    if !installed {
+        let out = Command::new("npm")
+            .args(["ci", "--no-audit", "--no-fund", "--ignore-scripts"])
+            .current_dir(&dir)
+            .output()
+            .expect("npm runs (Node 20 or later is needed)");
+        assert!(out.status.success(), "npm ci in {}: {}", dir.display(), String::from_utf8_lossy(&out.stderr));
+    }
+    dir.join("watch.js")
+}
+
+/// Kills the child if the test fails before it ended.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn unhex(s: &str) -> Vec<u8> {
+    (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).expect("hex")).collect()
+}
+
+/// Starts the Node client on `addr`, watching [`WATCHED`]; a thread gathers what it prints.
+fn watch_with_node(addr: SocketAddr) -> (Reaped, std::thread::JoinHandle<(Seen, Vec<String>)>) {
+    let script = node_client();
+    let mut child = Command::new("node")
+        .arg(&script)
+        .arg(format!("ws://{addr}"))
+        .args(WATCHED)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("node runs");
+    let stdout = child.stdout.take().unwrap();
+    let gather = std::thread::spawn(move || {
+        let mut seen = Seen::default();
+        let mut notes = vec![];
+        for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+            let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("{e}: {line}"));
+            let s = |k: &str| v[k].as_str().unwrap_or_default().to_string();
+            let ns = |k: &str| s(k).parse::<u64>().unwrap_or_else(|e| panic!("{k}: {e}: {line}"));
+            match v["event"].as_str() {
+                Some("open") => seen.subprotocol = s("protocol"),
+                Some("advertise") if WATCHED.contains(&s("topic").as_str()) => {
+                    let declared = (s("encoding"), s("schemaName"), s("schemaEncoding"), unhex(&s("schema")));
+                    seen.advertised.insert(s("topic"), declared);
+                }
+                Some("message") => seen.messages.push((s("topic"), ns("logTime"), unhex(&s("data")))),
+                Some("time") => seen.times.push(ns("time")),
+                Some("error" | "status" | "close") => notes.push(line),
+                _ => {}
+            }
+        }
+        (seen, notes)
+    });
+    (Reaped(child), gather)
+}
+
+/// rig-live's client on `addr`: subscribes to [`WATCHED`] as they are advertised, reads until
+/// the server closes at the run's end.
+fn watch_with_sdk_client(addr: SocketAddr, notes: &mut Vec<String>) -> Seen {
+    let mut seen = Seen::default();
+    let mut client = LiveClient::connect(addr, Duration::from_millis(100)).expect("the live view accepts a client");
+    seen.subprotocol = client.subprotocol().to_string();
+    let mut subscribed = BTreeSet::new();
+    let until = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < until {
+        let event = match client.read() {
+            Ok(e) => e,
+            // The recorder ends with the run: whatever ended the connection, it is over.
+            Err(e) => {
+                notes.push(format!("(test client: {e})"));
+                break;
+            }
+        };
+        match event {
+            Event::Advertise(channels) => {
+                let ours: Vec<_> = channels.iter().filter(|c| WATCHED.contains(&c.topic.as_str())).collect();
+                for c in &ours {
+                    let declared =
+                        (c.encoding.clone(), c.schema_name.clone(), c.schema_encoding.clone(), c.schema.clone());
+                    seen.advertised.insert(c.topic.clone(), declared);
+                    subscribed.insert(c.id);
+                }
+                client.subscribe(&ours.iter().map(|c| c.id).collect::<Vec<_>>()).unwrap();
+            }
+            Event::Message { channel, log_time_ns, payload } => {
+                assert!(subscribed.contains(&channel), "a message of channel {channel}, never subscribed");
+                let topic = client.channels()[&channel].topic.clone();
+                seen.messages.push((topic, log_time_ns, payload));
+            }
+            Event::Time(t) => seen.times.push(t),
+            Event::Closed => break,
+            _ => {}
+        }
+    }
+    seen
+}
+
+/// Runs `rig run ARGS --live 127.0.0.1:0`; on the address the recorder prints, a client offering
+/// nothing is refused, then rig-live's client (and the Node one if `with_node`) watch until the
+/// server closes at the run's end.
+fn run_watched(args: &[&str], with_node: bool) -> Watched {
+    let child = Command::new(env!("CARGO_BIN_EXE_rig"))
         .args(args)
         .args(["--live", "127.0.0.1:0"])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .expect("rig runs");
+    let mut child = Reaped(child);
     // Every stderr line, to find the address and to show on failure.
     let (tx, rx) = mpsc::channel::<String>();
-    let stderr = child.stderr.take().unwrap();
+    let stderr = child.0.stderr.take().unwrap();
     let reader = std::thread::spawn(move || {
         for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
             let _ = tx.send(line);
@@ -69,68 +206,73 @@ fn run_watched(args: &[&str]) -> Watched {
             Err(mpsc::RecvTimeoutError::Timeout) => {}
         }
     };
-    let mut advertised = BTreeMap::new();
-    let mut messages = vec![];
-    if let Some(addr) = addr {
-        let mut client = LiveClient::connect(addr, Duration::from_millis(100)).expect("the live view accepts a client");
-        let mut subscribed = BTreeSet::new();
-        let until = Instant::now() + Duration::from_secs(120);
-        while Instant::now() < until {
-            let event = match client.read() {
-                Ok(e) => e,
-                // The recorder ends with the run: whatever ended the connection, it is over.
-                Err(e) => {
-                    lines.push(format!("(test client: {e})"));
-                    break;
-                }
-            };
-            match event {
-                Event::Advertise(channels) => {
-                    let ours: Vec<_> = channels.iter().filter(|c| WATCHED.contains(&c.topic.as_str())).collect();
-                    for c in &ours {
-                        advertised.insert(c.topic.clone(), (c.schema_name.clone(), c.schema.clone()));
-                        subscribed.insert(c.id);
-                    }
-                    client.subscribe(&ours.iter().map(|c| c.id).collect::<Vec<_>>()).unwrap();
-                }
-                Event::Message { channel, log_time_ns, payload } => {
-                    assert!(subscribed.contains(&channel), "a message of channel {channel}, never subscribed");
-                    let topic = client.channels()[&channel].topic.clone();
-                    messages.push((topic, log_time_ns, payload));
-                }
-                Event::Closed => break,
-                _ => {}
-            }
-        }
-    }
-    let status = child.wait().expect("rig ends");
+    let addr = addr.unwrap_or_else(|| panic!("no live view address printed:\n{}", lines.join("\n")));
+    let refusal = match LiveClient::connect_offering(addr, Duration::from_millis(100), &[]) {
+        Err(e @ LiveClientError::Refused { .. }) => e.to_string(),
+        Err(e) => panic!("a client offering no subprotocol: {e}"),
+        Ok(_) => panic!("a client offering no subprotocol was served"),
+    };
+    let node = with_node.then(|| watch_with_node(addr));
+    let sdk = watch_with_sdk_client(addr, &mut lines);
+    let websocket = node.map(|(mut node, gather)| {
+        let _ = node.0.wait();
+        let (seen, notes) = gather.join().unwrap();
+        lines.extend(notes.into_iter().map(|n| format!("(node client: {n})")));
+        seen
+    });
+    let status = child.0.wait().expect("rig ends");
     reader.join().unwrap();
     lines.extend(rx.try_iter());
-    Watched { advertised, messages, stderr: lines.join("\n"), success: status.success() }
+    Watched { sdk, websocket, refusal, stderr: lines.join("\n"), success: status.success() }
 }
 
-/// A topic in the log: each message by its sequence (log time and bytes), and the schema's name
-/// and text.
+/// A topic in the log: each message's log time and bytes, and how its channel is declared.
 struct Logged {
-    messages: BTreeMap<u64, (u64, Vec<u8>)>,
-    schema: (String, String),
+    messages: BTreeSet<(u64, Vec<u8>)>,
+    declared: Declared,
 }
 
 fn logged(dir: &Path, topic: &str) -> Logged {
     let bytes = std::fs::read(dir.join("run.mcap")).expect("run.mcap");
-    let mut out = BTreeMap::new();
-    let mut schema = None;
+    let mut messages = BTreeSet::new();
+    let mut declared = None;
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         if m.channel.topic != topic {
             continue;
         }
         let s = m.channel.schema.as_ref().expect("a schema");
-        schema = Some((s.name.clone(), String::from_utf8(s.data.to_vec()).unwrap()));
-        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-        out.insert(v["header"]["seq"].as_u64().expect("header.seq"), (m.log_time, m.data.to_vec()));
+        declared = Some((m.channel.message_encoding.clone(), s.name.clone(), s.encoding.clone(), s.data.to_vec()));
+        messages.insert((m.log_time, m.data.to_vec()));
     }
-    Logged { messages: out, schema: schema.unwrap_or_else(|| panic!("no {topic} in the log")) }
+    Logged { messages, declared: declared.unwrap_or_else(|| panic!("no {topic} in the log")) }
+}
+
+/// The client got every watched topic advertised as the log declares it, at least `min` of
+/// its messages each, every one the log's bytes at the log's time, and time messages that only
+/// move forward, within the run's log times.
+fn assert_saw_the_log(who: &str, seen: &Seen, dir: &Path, min: usize, stderr: &str) {
+    let mut first_last = (u64::MAX, 0);
+    for topic in WATCHED {
+        let Logged { messages: log, declared } = logged(dir, topic);
+        assert_eq!(seen.advertised.get(topic), Some(&declared), "{who}: {topic} is advertised as the log declares it");
+        let got: Vec<_> = seen.messages.iter().filter(|(t, ..)| t == topic).collect();
+        assert!(got.len() >= min, "{who}, {topic}: only {} live messages of {} logged\n{stderr}", got.len(), log.len());
+        for (_, log_time, payload) in &got {
+            assert!(
+                log.contains(&(*log_time, payload.clone())),
+                "{who}: a {topic} message at {log_time} is not the log's"
+            );
+        }
+        let (lo, hi) = (log.first().unwrap().0, log.last().unwrap().0);
+        first_last = (first_last.0.min(lo), first_last.1.max(hi));
+    }
+    assert!(seen.times.len() >= 10, "{who}: {} time messages\n{stderr}", seen.times.len());
+    assert!(seen.times.windows(2).all(|w| w[0] < w[1]), "{who}: the clock went back");
+    // The clock is the newest log time of any topic: within a second of the watched ones'.
+    let run = first_last.0 - 1_000_000_000..=first_last.1 + 1_000_000_000;
+    let outside = seen.times.iter().find(|t| !run.contains(*t));
+    assert!(outside.is_none(), "{who}: time {outside:?} outside the run's log times {run:?}");
 }
 
 fn miss_share(t: &TimingSummary) -> f64 {
@@ -150,8 +292,8 @@ fn figures(what: &str, t: &TimingSummary) -> String {
         100.0 * miss_share(t),
         t.messages_lost_total,
         t.live.as_ref().map_or(String::new(), |l| format!(
-            "; live: {} offered, {} sent, {} dropped, {} unwatched, {} client(s), {}",
-            l.offered, l.sent, l.dropped, l.unwatched, l.clients_seen, l.threads
+            "; live: {} offered, {} sent, {} lagged, {} dropped, {} unwatched, {} client(s), {}",
+            l.offered, l.sent, l.lagged, l.dropped, l.unwatched, l.clients_seen, l.threads
         ))
     )
 }
@@ -166,35 +308,33 @@ fn a_live_client_gets_the_logs_bytes_while_the_loops_keep_their_timing() {
     let off_t = timing(&off);
     assert!(off_t.live.is_none(), "no live figures without --live");
 
-    // WHEN the same run serves the live view to a client subscribed to the state and the commands
+    // WHEN the same run serves the live view to two clients subscribed to the state and the
+    // commands, one per subprotocol
     let on = fresh_dir("live-on");
-    let w = run_watched(&["run", "--duration", "3", "--out", on.to_str().unwrap()]);
+    let w = run_watched(&["run", "--duration", "3", "--out", on.to_str().unwrap()], true);
     assert!(w.success, "{}", w.stderr);
     let on_t = timing(&on);
-    println!("{}\n{}", figures("without live", &off_t), figures("live + client", &on_t));
+    println!("{}\n{}", figures("without live", &off_t), figures("live + 2 clients", &on_t));
 
-    // THEN the client got both topics, each message the very bytes and log time of the log's
-    for topic in WATCHED {
-        let Logged { messages: log, schema } = logged(&on, topic);
-        assert_eq!(w.advertised.get(topic), Some(&schema), "{topic} is advertised with the log's schema");
-        let got: Vec<_> = w.messages.iter().filter(|(t, ..)| t == topic).collect();
-        assert!(got.len() >= 100, "{topic}: only {} live messages of {} logged\n{}", got.len(), log.len(), w.stderr);
-        for (_, log_time, payload) in &got {
-            let v: serde_json::Value = serde_json::from_slice(payload).expect("JSON");
-            let seq = v["header"]["seq"].as_u64().expect("header.seq");
-            assert_eq!(log.get(&seq), Some(&(*log_time, payload.clone())), "{topic} #{seq} differs from the log");
-        }
-        // And it decodes as the message it is.
-        let (_, _, first) = got[0];
-        let decoded = match topic {
-            "/plant/state" => serde_json::from_slice::<PlantState>(first).map(|_| ()),
-            _ => serde_json::from_slice::<RotorCommand>(first).map(|_| ()),
-        };
-        assert!(decoded.is_ok(), "{topic}: {decoded:?}");
-    }
+    // THEN a client offering no subprotocol was refused, told what to offer
+    assert!(w.refusal.contains("HTTP 400") && w.refusal.contains("foxglove.websocket.v1"), "{}", w.refusal);
+    // AND each client got both topics, each message the very bytes and log time of the log's
+    assert_eq!(w.sdk.subprotocol, "foxglove.sdk.v1");
+    assert_saw_the_log("the sdk.v1 client", &w.sdk, &on, 100, &w.stderr);
+    let node = w.websocket.as_ref().expect("the Node client ran");
+    assert_eq!(node.subprotocol, "foxglove.websocket.v1", "{}", w.stderr);
+    assert_saw_the_log("@foxglove/ws-protocol's FoxgloveClient", node, &on, 100, &w.stderr);
+    println!(
+        "sdk.v1 client: {} messages, {} time messages; websocket.v1 client: {} messages, {} time messages",
+        w.sdk.messages.len(),
+        w.sdk.times.len(),
+        node.messages.len(),
+        node.times.len()
+    );
     let live = on_t.live.clone().expect("live figures in the summary");
-    assert_eq!(live.clients_seen, 1);
-    assert!(live.sent as usize >= w.messages.len(), "{live:?}");
+    assert_eq!(live.clients_seen, 2, "{live:?}");
+    assert_eq!(live.clients_dropped, 0, "{live:?}");
+    assert!(live.sent as usize >= w.sdk.messages.len().max(node.messages.len()), "{live:?}");
     assert_eq!(live.offered, live.unwatched + live.dropped + live.sent, "{live:?}");
     // Off the loops' core: the server's threads ran on the recorder's core (0) only.
     assert!(live.threads.contains("on cores [0], SCHED_OTHER"), "{}", live.threads);
@@ -220,22 +360,20 @@ fn lockstep_without_a_log_file_still_serves_the_live_view() {
     std::fs::write(&scenario, format!("{src}\n[rig]\nmode = \"lockstep\"\nlog = false\n")).unwrap();
     let out_dir = dir.join("run");
     // WHEN a client watches (5 s of sim time: over a second of wall time, ample to subscribe)
-    let w = run_watched(&["run", scenario.to_str().unwrap(), "--duration", "5", "--out", out_dir.to_str().unwrap()]);
+    let w =
+        run_watched(&["run", scenario.to_str().unwrap(), "--duration", "5", "--out", out_dir.to_str().unwrap()], false);
     assert!(w.success, "{}", w.stderr);
-    // THEN it got states and commands of sim time, though no file was written
+    // THEN it got states and commands in sim-time order, though no file was written
     assert!(!out_dir.join("run.mcap").exists());
     let live = timing(&out_dir).live.expect("live figures");
-    println!("lockstep, no log file: {} live messages received; {live:?}", w.messages.len());
+    println!("lockstep, no log file: {} live messages received; {live:?}", w.sdk.messages.len());
     for topic in WATCHED {
-        assert!(w.messages.iter().any(|(t, ..)| t == topic), "no {topic}\n{}", w.stderr);
+        let times: Vec<u64> = w.sdk.messages.iter().filter(|(t, ..)| t == topic).map(|(_, t, _)| *t).collect();
+        assert!(!times.is_empty(), "no {topic}\n{}", w.stderr);
+        // Lockstep stamps run start + sim time: one step apart, never back.
+        assert!(times.windows(2).all(|t| t[0] < t[1]), "{topic} in sim-time order");
     }
-    let states: Vec<PlantState> = w
-        .messages
-        .iter()
-        .filter(|(t, ..)| t == "/plant/state")
-        .map(|(_, _, p)| serde_json::from_slice(p).expect("a PlantState"))
-        .collect();
-    assert!(states.windows(2).all(|s| s[0].header.sim_time_ns < s[1].header.sim_time_ns), "in sim-time order");
+    assert!(!w.sdk.times.is_empty(), "time messages in lockstep too");
     assert_eq!(live.clients_seen, 1);
     assert_eq!(live.offered, live.unwatched + live.dropped + live.sent, "{live:?}");
 }

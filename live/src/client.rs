@@ -225,9 +225,9 @@ impl LiveClient {
                             let id = c["id"].as_u64().ok_or_else(|| protocol(format!("a channel without id: {c}")))?;
                             let schema_encoding = s("schemaEncoding");
                             let schema = if matches!(schema_encoding.as_str(), "protobuf" | "flatbuffer") {
-                                base64::engine::general_purpose::STANDARD
-                                    .decode(s("schema"))
-                                    .map_err(|e| protocol(format!("a {schema_encoding} schema that is not base64 ({e}): {c}")))?
+                                base64::engine::general_purpose::STANDARD.decode(s("schema")).map_err(|e| {
+                                    protocol(format!("a {schema_encoding} schema that is not base64 ({e}): {c}"))
+                                })?
                             } else {
                                 s("schema").into_bytes()
                             };

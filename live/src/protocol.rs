@@ -192,9 +192,7 @@ pub enum Request {
 pub fn parse_request(text: &str) -> Result<Request, String> {
     let v: Value = serde_json::from_str(text).map_err(|e| format!("a client message that is not JSON ({e})"))?;
     let op = v["op"].as_str().ok_or("a client message without \"op\"")?;
-    let list = |key: &str| {
-        v[key].as_array().ok_or_else(|| format!("\"{op}\" without the list \"{key}\""))
-    };
+    let list = |key: &str| v[key].as_array().ok_or_else(|| format!("\"{op}\" without the list \"{key}\""));
     match op {
         "subscribe" => list("subscriptions")?
             .iter()

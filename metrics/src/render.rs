@@ -133,8 +133,17 @@ fn timing(o: &mut String, t: &TimingSummary) {
     if let Some(l) = &t.live {
         let _ = writeln!(
             o,
-            "live view ws://{}: {} client(s) seen; of {} messages offered, {} sent, {} dropped (queue of {} full), {} unwatched (no client subscribed); {}",
-            l.address, l.clients_seen, l.offered, l.sent, l.dropped, l.queue_capacity, l.unwatched, l.threads
+            "live view ws://{}: {} client(s) seen, {} dropped as too slow or not speaking the protocol; of {} messages offered, {} sent ({} copies lost to slow clients), {} dropped (queue of {} full), {} unwatched (no client subscribed); {}",
+            l.address,
+            l.clients_seen,
+            l.clients_dropped,
+            l.offered,
+            l.sent,
+            l.lagged,
+            l.dropped,
+            l.queue_capacity,
+            l.unwatched,
+            l.threads
         );
     }
     for (role, setting) in &t.realtime_settings {

@@ -170,6 +170,9 @@ pub struct LiveSummary {
     pub queue_capacity: u64,
     /// Clients that connected.
     pub clients_seen: u64,
+    /// Clients it dropped: they stalled past its limit or sent what is not the protocol.
+    #[serde(default)]
+    pub clients_dropped: u64,
     /// Messages the recorder offered it (every message it logged).
     pub offered: u64,
     /// Left because no client was subscribed to their topic.
@@ -178,6 +181,9 @@ pub struct LiveSummary {
     pub dropped: u64,
     /// Handed to the server for the subscribed clients.
     pub sent: u64,
+    /// Copies of sent messages a slow client's full backlog could not take (lost for it alone).
+    #[serde(default)]
+    pub lagged: u64,
     /// Where its threads ran, as the kernel reported them (`2 threads, cores [0], SCHED_OTHER`).
     pub threads: String,
 }

@@ -1,6 +1,7 @@
 //! The recorder's live view (`rig run --live ADDR`): `rig-live`'s server, on the recorder's core
 //! at SCHED_OTHER, fed by the recorder's [`McapSink`](rig_recorder::McapSink) with every channel
-//! and message the log gets (docs/decisions/0012-live-view.md).
+//! (its encodings and schema as the log declares them) and message the log gets
+//! (docs/decisions/0012-live-view.md, 0020-live-protocols.md).
 
 use std::net::SocketAddr;
 
@@ -47,10 +48,12 @@ impl LiveView {
             address,
             queue_capacity: QUEUE_CAPACITY as u64,
             clients_seen: s.clients_seen,
+            clients_dropped: s.clients_dropped,
             offered: s.offered,
             unwatched: s.unwatched,
             dropped: s.dropped,
             sent: s.sent,
+            lagged: s.lagged,
             threads,
         }
     }
@@ -94,7 +97,7 @@ fn explain(e: &LiveStartError) -> String {
             std::io::ErrorKind::PermissionDenied => "ports below 1024 need root: choose a port above 1024",
             _ => "choose another address with `--live HOST:PORT`",
         },
-        _ => "the run needs no live view: run it without --live",
+        LiveStartError::Runtime(_) => "the run needs no live view: run it without --live",
     };
     format!("{e}; {hint}")
 }
@@ -127,7 +130,21 @@ impl rig_recorder::live::LiveTap for Feed {
         if self.channels.len() <= i {
             self.channels.resize(i + 1, None);
         }
-        self.channels[i] = Some(self.tap.channel(info.topic, info.schema_name, info.schema));
+        let spec = rig_live::ChannelSpec {
+            topic: info.topic,
+            message_encoding: info.message_encoding,
+            schema_name: info.schema_name,
+            schema_encoding: info.schema_encoding,
+            schema: info.schema,
+        };
+        // A channel the protocol cannot carry is left out of the view, said once; the log keeps it.
+        self.channels[i] = match self.tap.channel(&spec) {
+            Ok(channel) => Some(channel),
+            Err(e) => {
+                eprintln!("rig recorder: {e}; the log has it");
+                None
+            }
+        };
     }
 
     fn offer(&mut self, id: u16, log_time_ns: u64, payload: &[u8]) {
