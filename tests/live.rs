@@ -94,10 +94,9 @@ fn unhex(s: &str) -> Vec<u8> {
 }
 
 /// Starts the Node client on `addr`, watching [`WATCHED`]; a thread gathers what it prints.
-fn watch_with_node(addr: SocketAddr) -> (Reaped, std::thread::JoinHandle<(Seen, Vec<String>)>) {
-    let script = node_client();
+fn watch_with_node(script: &Path, addr: SocketAddr) -> (Reaped, std::thread::JoinHandle<(Seen, Vec<String>)>) {
     let mut child = Command::new("node")
-        .arg(&script)
+        .arg(script)
         .arg(format!("ws://{addr}"))
         .args(WATCHED)
         .stdout(Stdio::piped())
@@ -174,6 +173,8 @@ fn watch_with_sdk_client(addr: SocketAddr, notes: &mut Vec<String>) -> Seen {
 /// nothing is refused, then rig-live's client (and the Node one if `with_node`) watch until the
 /// server closes at the run's end.
 fn run_watched(args: &[&str], with_node: bool) -> Watched {
+    // Installed before the run starts: a first install takes longer than a short run.
+    let node_script = with_node.then(node_client);
     let child = Command::new(env!("CARGO_BIN_EXE_rig"))
         .args(args)
         .args(["--live", "127.0.0.1:0"])
@@ -212,7 +213,7 @@ fn run_watched(args: &[&str], with_node: bool) -> Watched {
         Err(e) => panic!("a client offering no subprotocol: {e}"),
         Ok(_) => panic!("a client offering no subprotocol was served"),
     };
-    let node = with_node.then(|| watch_with_node(addr));
+    let node = node_script.map(|script| watch_with_node(&script, addr));
     let sdk = watch_with_sdk_client(addr, &mut lines);
     let websocket = node.map(|(mut node, gather)| {
         let _ = node.0.wait();
