@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use rig_analysis::report;
+use rig_analysis::{plots, report};
 use rig_contract::msg::Role;
 use rig_contract::scenario::RunMode;
 use rig_contract::scenario::Scenario;
@@ -194,7 +194,7 @@ fn report_log(
     if let Some(json) = json {
         std::fs::write(json, r.to_json()? + "\n").with_context(|| format!("cannot write {}", json.display()))?;
     }
-    print_plots(&log);
+    print_plots(report::plots(&log));
     Ok(ExitCode::SUCCESS)
 }
 
@@ -217,10 +217,9 @@ fn recover_log(input: &Path, output: Option<PathBuf>) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Draws the report's plots next to a log and says where they are (a failure is a warning: the
-/// run and its log are already safe).
-fn print_plots(log: &std::path::Path) {
-    match report::plots(log) {
+/// Says where the plots are (a failure is a warning: the run and its log are already safe).
+fn print_plots(drawn: Result<Vec<PathBuf>>) {
+    match drawn {
         Ok(files) => {
             let names: Vec<String> =
                 files.iter().filter_map(|f| f.file_name()).map(|f| f.to_string_lossy().into_owned()).collect();
@@ -281,9 +280,8 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
     for f in &report.failures {
         eprintln!("rig: {f}");
     }
-    let log = report.out_dir.join("run.mcap");
-    if log.is_file() && report.summary.is_some() {
-        print_plots(&log);
+    if !report.plots.is_empty() {
+        print_plots(Ok(report.plots.clone()));
     }
     println!("run folder: {}", report.out_dir.display());
     let code = report.exit_code();
@@ -375,14 +373,18 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
 
     let started = Instant::now();
     let mut builder = SummaryBuilder::new(&scenario);
-    let (outcome, log_path) = if args.no_log {
+    // With a log, the plots: drawn from what the flight hands them, on threads of their own while
+    // the log is finished and the summary written, instead of from the log read back.
+    let (outcome, logged) = if args.no_log {
         (fly(&scenario, replay.take(), &mut builder), None)
     } else {
         let path = out_dir.join("run.mcap");
         let file = std::fs::File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
-        let outcome = fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file))
-            .map_err(|e| log_write_error(e, &path))?;
-        (outcome, Some(path))
+        let drawer = plots::Drawer::start(out_dir.clone(), report::pitch_slope(&scenario))?;
+        let outcome =
+            fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file), Some(&drawer))
+                .map_err(|e| log_write_error(e, &path))?;
+        (outcome, Some((path, drawer)))
     };
     let elapsed = started.elapsed().as_secs_f64();
     let replay_ended = outcome.schedule_ended.as_ref().map(|why| {
@@ -404,9 +406,9 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         eprintln!("rig: {note}");
     }
     let verdicts_failed = judge(&scenario, &summary, &args.verdicts)?;
-    if let Some(p) = log_path {
+    if let Some((p, drawer)) = logged {
         println!("log: {}", p.display());
-        print_plots(&p);
+        print_plots(drawer.finish());
     }
     println!("summary: {}", json_path.display());
     Ok(if verdicts_failed {
@@ -419,19 +421,26 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
 }
 
 /// Flies with a log written to `w`: the same channels and schemas as a rig run, on sim time from
-/// now. The first write that failed is the error (not a later write the writer then refused).
+/// now; the plots' data goes to `drawer` as the flight ends, before the log is finished. The first
+/// write that failed is the error (not a later write the writer then refused).
 fn fly_logged<W: std::io::Write>(
     scenario: &Scenario,
     schedule: Option<report::Replay>,
     builder: &mut SummaryBuilder,
     w: W,
+    drawer: Option<&plots::Drawer>,
 ) -> Result<rig_sim::Outcome, rig_recorder::RecordError> {
     let start_utc_ns =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
     let mut log = McapSink::new(w, TimeBase::Sim { start_utc_ns })?;
     log.metadata(report::RUN_METADATA, report::run_metadata(scenario, "sim", "sim"))?;
     log.metadata(report::NOISE_METADATA, report::noise_metadata(scenario))?;
-    let outcome = fly(scenario, schedule, &mut rig_contract::sink::Tee(builder, &mut log));
+    let mut data = plots::PlotData::default();
+    let taken = &mut rig_contract::sink::Tee(builder, &mut data);
+    let outcome = fly(scenario, schedule, &mut rig_contract::sink::Tee(taken, &mut log));
+    if let Some(d) = drawer {
+        d.begin(data);
+    }
     if let Some(e) = log.take_error() {
         return Err(e);
     }
@@ -883,11 +892,11 @@ mod tests {
         // The whole log's size (it varies by a few bytes: host name, wall times), then room on
         // the disk at the header, in the first chunks, halfway and near the end.
         let mut whole = vec![];
-        fly_logged(&s, None, &mut SummaryBuilder::new(&s), &mut whole).unwrap();
+        fly_logged(&s, None, &mut SummaryBuilder::new(&s), &mut whole, None).unwrap();
         let n = whole.len();
         for room in [0, 4096, n / 2, n * 9 / 10] {
             let mut builder = SummaryBuilder::new(&s);
-            let e = fly_logged(&s, None, &mut builder, FullAfter { room }).expect_err("the disk is full");
+            let e = fly_logged(&s, None, &mut builder, FullAfter { room }, None).expect_err("the disk is full");
             let text = format!("{:#}", log_write_error(e, Path::new("runs/x/run.mcap")));
             assert!(text.contains("runs/x/run.mcap") && text.contains("ENOSPC"), "{room}: {text}");
             assert!(!text.contains("attempted another write"), "{room}: {text}");

@@ -11,6 +11,7 @@ mod hostile;
 mod live;
 mod log;
 mod noise;
+mod plots;
 mod plugins;
 mod remote;
 mod rig;

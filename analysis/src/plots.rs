@@ -1,10 +1,15 @@
-//! The report's PNG plots, drawn from a run's log. Fonts: DejaVu Sans is bundled (`fonts/`), so
-//! the plots render on a machine without font packages.
+//! The report's PNG plots, drawn from a run's messages: read back from its log (`rig report`), or
+//! taken while the run flies (`rig sim`, the recorder), so a run's plots need no second pass over
+//! its log. Each plot is drawn into memory and written as a PNG on a thread of its own, as many at
+//! once as there are cores. Fonts: DejaVu Sans is bundled (`fonts/`), so the plots render on a
+//! machine without font packages.
 
 use std::path::{Path, PathBuf};
 use std::sync::Once;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
-use anyhow::{Result, anyhow};
+use anyhow::{Context, Result, anyhow};
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use rig_contract::msg::*;
 use rig_contract::sink::MessageSink;
@@ -56,7 +61,7 @@ fn bounds(lines: &[Line]) -> ((f64, f64), (f64, f64)) {
 }
 
 fn line_chart(
-    path: &Path,
+    root: &Root,
     title: &str,
     x_desc: &str,
     y_desc: &str,
@@ -64,13 +69,13 @@ fn line_chart(
     shade: &[(f64, f64)],
     hlines: &[f64],
 ) -> Result<()> {
-    line_chart_marked(path, title, x_desc, y_desc, lines, shade, hlines, &[])
+    line_chart_marked(root, title, x_desc, y_desc, lines, shade, hlines, &[])
 }
 
 /// A line chart with the times of scenario events (`marks`, s) drawn as grey vertical lines.
 #[allow(clippy::too_many_arguments)]
 fn line_chart_marked(
-    path: &Path,
+    root: &Root,
     title: &str,
     x_desc: &str,
     y_desc: &str,
@@ -79,15 +84,12 @@ fn line_chart_marked(
     hlines: &[f64],
     marks: &[f64],
 ) -> Result<()> {
-    fonts();
-    let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let ((x0, x1), (mut y0, mut y1)) = bounds(lines);
     for h in hlines {
         y0 = y0.min(*h);
         y1 = y1.max(*h);
     }
-    let mut chart = ChartBuilder::on(&root)
+    let mut chart = ChartBuilder::on(root)
         .caption(title, ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(40)
@@ -133,7 +135,6 @@ fn line_chart_marked(
         .border_style(BLACK)
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
-    root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
 
@@ -280,9 +281,6 @@ impl PlotData {
                 rig_recorder::encode::deliver(&m, &mut d).map_err(|e| anyhow!(e))?;
             }
         }
-        if let (Some(s), Some(last)) = (d.shade_from, d.last_command_s) {
-            d.push_shade(s, last);
-        }
         Ok(d)
     }
 
@@ -365,42 +363,197 @@ impl PlotData {
     }
 }
 
-/// Draws every plot the log's data allows into `dir`; returns the files written.
-pub fn draw(data: &PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathBuf>> {
-    let mut out = Outputs { dir, files: vec![] };
+/// Every plot [`draw`] may write, in the order it lists them.
+pub const FILE_NAMES: [&str; 10] = [
+    "position.png",
+    "attitude.png",
+    "estimation_attitude.png",
+    "estimation_position.png",
+    "rotors.png",
+    "phase_pitch.png",
+    "wake_latency.png",
+    "compute_time.png",
+    "sensor_to_actuator.png",
+    "spectrum.png",
+];
+
+/// The area a plot is drawn on: an RGB buffer of [`SIZE`].
+type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+/// Every plot's size in pixels.
+const SIZE: (u32, u32) = (1200, 600);
+
+/// One plot to draw: its file and how to draw it.
+struct Plot<'a> {
+    name: &'static str,
+    draw: Box<dyn Fn(&Root) -> Result<()> + Send + Sync + 'a>,
+}
+
+impl<'a> Plot<'a> {
+    fn new(name: &'static str, draw: impl Fn(&Root) -> Result<()> + Send + Sync + 'a) -> Self {
+        Self { name, draw: Box::new(draw) }
+    }
+}
+
+/// Draws every plot the run's data allows into `dir`, on as many threads as there are cores (at
+/// most one per plot); returns the files written, in a fixed order.
+pub fn draw(mut data: PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathBuf>> {
+    // A run that ended with a rotor at its bound: shade up to its last command.
+    if let (Some(s), Some(last)) = (data.shade_from.take(), data.last_command_s) {
+        data.push_shade(s, last);
+    }
+    let plots = plan(&data, pitch_slope);
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, plots.len().max(1));
+    // Workers take the next plot until none is left: the slow plots do not wait on each other.
+    let next = AtomicUsize::new(0);
+    let mut done: Vec<(usize, Result<()>)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = vec![];
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(plot) = plots.get(i) else { break done };
+                        let path = dir.join(plot.name);
+                        done.push((i, render(&path, &plot.draw).with_context(|| format!("cannot draw {}", path.display()))));
+                    }
+                })
+            })
+            .collect();
+        workers.into_iter().flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p))).collect()
+    });
+    done.sort_by_key(|(i, _)| *i);
+    for (_, r) in done {
+        r?;
+    }
+    Ok(plots.iter().map(|p| dir.join(p.name)).collect())
+}
+
+/// Plots drawn on a thread started ahead of the run: it keeps the cores and the scheduling of the
+/// thread that started it, so a process that then places itself on one core at a realtime priority
+/// (the recorder) still draws on every core at normal priority; it draws once given the run's data,
+/// while the caller finishes the run's log.
+pub struct Drawer {
+    data: std::sync::mpsc::SyncSender<PlotData>,
+    thread: std::thread::JoinHandle<Result<Vec<PathBuf>>>,
+}
+
+impl Drawer {
+    /// Starts the thread that will draw into `dir`, with the phase portrait's sliding line of slope
+    /// `pitch_slope` (see [`crate::report::pitch_slope`]).
+    pub fn start(dir: PathBuf, pitch_slope: Option<f64>) -> Result<Self> {
+        let (data, taken) = std::sync::mpsc::sync_channel(1);
+        let thread = std::thread::Builder::new()
+            .name("plots".into())
+            .spawn(move || match taken.recv() {
+                Ok(d) => draw(d, &dir, pitch_slope),
+                // The run ended without handing its data over (it failed): nothing to draw.
+                Err(_) => Ok(vec![]),
+            })
+            .context("cannot start the thread that draws the plots")?;
+        Ok(Self { data, thread })
+    }
+
+    /// Hands the run's data over: drawing starts now.
+    pub fn begin(&self, data: PlotData) {
+        // Only a drawing thread that already ended refuses it; `finish` says why.
+        let _ = self.data.send(data);
+    }
+
+    /// Waits for the plots; the files drawn (none when no data was handed over).
+    pub fn finish(self) -> Result<Vec<PathBuf>> {
+        drop(self.data);
+        self.thread.join().map_err(|_| anyhow!("the thread drawing the plots panicked"))?
+    }
+}
+
+/// Draws one plot into memory and writes it as a PNG at `path`.
+fn render(path: &Path, draw: &dyn Fn(&Root) -> Result<()>) -> Result<()> {
+    fonts();
+    let mut rgb = vec![0u8; SIZE.0 as usize * SIZE.1 as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        draw(&root)?;
+        root.present().map_err(|e| anyhow!("{e}"))?;
+    }
+    write_png(path, &rgb)
+}
+
+/// Writes an RGB buffer of [`SIZE`] as a PNG. Fast compression, one filter: the plots are mostly
+/// flat colour, so this costs a few percent of file size against the encoder's adaptive default
+/// and takes a fraction of its time (lossless either way: the pixels are the same).
+fn write_png(path: &Path, rgb: &[u8]) -> Result<()> {
+    let file = std::fs::File::create(path)?;
+    let mut png = png::Encoder::new(std::io::BufWriter::new(file), SIZE.0, SIZE.1);
+    png.set_color(png::ColorType::Rgb);
+    png.set_depth(png::BitDepth::Eight);
+    png.set_compression(png::Compression::Fast);
+    png.set_filter(png::FilterType::Sub);
+    png.set_adaptive_filter(png::AdaptiveFilterType::NonAdaptive);
+    let mut writer = png.write_header()?;
+    writer.write_image_data(rgb)?;
+    writer.finish()?;
+    Ok(())
+}
+
+/// The plots the data allows, in the order [`draw`] lists their files.
+fn plan(d: &PlotData, pitch_slope: Option<f64>) -> Vec<Plot<'_>> {
     // Scenario events ([[events]]) as vertical lines on the time plots.
-    let ev = if data.marks.is_empty() { "" } else { " (grey: scenario events)" };
-    draw_tracking(data, &mut out, ev)?;
+    let ev = if d.marks.is_empty() { "" } else { " (grey: scenario events)" };
+    let mut plots = vec![
+        Plot::new("position.png", move |root| {
+            let position = tracking(["x", "y", "z"], &d.position, &d.position_ref);
+            let title = format!("Position vs reference{ev}");
+            line_chart_marked(root, &title, "t (s)", "m", &position, &[], &[], &d.marks)
+        }),
+        Plot::new("attitude.png", move |root| {
+            let attitude = tracking(["roll", "pitch", "yaw"], &d.euler, &d.euler_ref);
+            let title = format!("Euler angles vs references{ev}");
+            line_chart_marked(root, &title, "t (s)", "rad", &attitude, &[], &[], &d.marks)
+        }),
+    ];
     // `[sensors]`: the estimator's error against the truth, paired by the state's sequence number.
-    if data.has_estimates() {
-        draw_estimation(data, &mut out, ev)?;
+    if d.has_estimates() {
+        let error = |names: [&str; 3], series: &[Thinned; 3]| -> Vec<Line> {
+            (0..3).map(|i| series[i].line(names[i], COLORS[i], false)).collect()
+        };
+        plots.push(Plot::new("estimation_attitude.png", move |root| {
+            let att = error(["roll", "pitch", "yaw"], &d.estimation_attitude);
+            let title = format!("Attitude estimate minus truth{ev}");
+            line_chart_marked(root, &title, "t (s)", "mrad", &att, &[], &[], &d.marks)
+        }));
+        plots.push(Plot::new("estimation_position.png", move |root| {
+            let pos = error(["x", "y", "z"], &d.estimation_position);
+            let title = format!("Position estimate minus truth{ev}");
+            line_chart_marked(root, &title, "t (s)", "mm", &pos, &[], &[], &d.marks)
+        }));
     }
-    if data.rotors_spin {
-        draw_rotors(data, &mut out, ev)?;
+    if d.rotors_spin {
+        plots.push(Plot::new("rotors.png", move |root| {
+            let lines: Vec<Line> =
+                (0..4).map(|i| d.rotors[i].line(format!("rotor {}", i + 1), COLORS[i], false)).collect();
+            line_chart_marked(
+                root,
+                &format!("Rotor speeds (saturation shaded; bounds 0 and 7000 RPM){ev}"),
+                "t (s)",
+                "RPM",
+                &lines,
+                &d.shade,
+                &[0.0, 7000.0],
+                &d.marks,
+            )
+        }));
     }
-    if data.attitude_samples > 0 {
-        draw_phase(data, &mut out, pitch_slope)?;
+    if d.attitude_samples > 0 {
+        plots.push(Plot::new("phase_pitch.png", move |root| draw_phase(d, root, pitch_slope)));
     }
-    draw_timing(data, &mut out)?;
+    plan_timing(d, &mut plots);
     // Spectra: rotor 1's command and the pitch sliding surface, at the attitude rate.
-    if data.attitude_samples >= 256 {
-        draw_spectra(data, &mut out)?;
+    if d.attitude_samples >= 256 && d.spectra.iter().any(has_spectrum) {
+        plots.push(Plot::new("spectrum.png", move |root| draw_spectra(d, root)));
     }
-    Ok(out.files)
-}
-
-/// The files [`draw`] writes, in the order it writes them.
-struct Outputs<'a> {
-    dir: &'a Path,
-    files: Vec<PathBuf>,
-}
-
-impl Outputs<'_> {
-    fn path(&mut self, name: &str) -> PathBuf {
-        let p = self.dir.join(name);
-        self.files.push(p.clone());
-        p
-    }
+    plots
 }
 
 /// Each measured series beside its reference, dashed.
@@ -415,42 +568,7 @@ fn tracking(names: [&str; 3], measured: &[Thinned; 3], reference: &[Thinned; 3])
         .collect()
 }
 
-fn draw_tracking(d: &PlotData, out: &mut Outputs, ev: &str) -> Result<()> {
-    let position = tracking(["x", "y", "z"], &d.position, &d.position_ref);
-    let title = format!("Position vs reference{ev}");
-    line_chart_marked(&out.path("position.png"), &title, "t (s)", "m", &position, &[], &[], &d.marks)?;
-    let attitude = tracking(["roll", "pitch", "yaw"], &d.euler, &d.euler_ref);
-    let title = format!("Euler angles vs references{ev}");
-    line_chart_marked(&out.path("attitude.png"), &title, "t (s)", "rad", &attitude, &[], &[], &d.marks)
-}
-
-fn draw_estimation(d: &PlotData, out: &mut Outputs, ev: &str) -> Result<()> {
-    let error = |names: [&str; 3], series: &[Thinned; 3]| -> Vec<Line> {
-        (0..3).map(|i| series[i].line(names[i], COLORS[i], false)).collect()
-    };
-    let att = error(["roll", "pitch", "yaw"], &d.estimation_attitude);
-    let title = format!("Attitude estimate minus truth{ev}");
-    line_chart_marked(&out.path("estimation_attitude.png"), &title, "t (s)", "mrad", &att, &[], &[], &d.marks)?;
-    let pos = error(["x", "y", "z"], &d.estimation_position);
-    let title = format!("Position estimate minus truth{ev}");
-    line_chart_marked(&out.path("estimation_position.png"), &title, "t (s)", "mm", &pos, &[], &[], &d.marks)
-}
-
-fn draw_rotors(d: &PlotData, out: &mut Outputs, ev: &str) -> Result<()> {
-    let lines: Vec<Line> = (0..4).map(|i| d.rotors[i].line(format!("rotor {}", i + 1), COLORS[i], false)).collect();
-    line_chart_marked(
-        &out.path("rotors.png"),
-        &format!("Rotor speeds (saturation shaded; bounds 0 and 7000 RPM){ev}"),
-        "t (s)",
-        "RPM",
-        &lines,
-        &d.shade,
-        &[0.0, 7000.0],
-        &d.marks,
-    )
-}
-
-fn draw_phase(d: &PlotData, out: &mut Outputs, pitch_slope: Option<f64>) -> Result<()> {
+fn draw_phase(d: &PlotData, root: &Root, pitch_slope: Option<f64>) -> Result<()> {
     let mut lines = vec![d.phase.line("pitch (e, e_dot)", COLORS[0], false)];
     if let Some(a) = pitch_slope {
         let ((e0, e1), _) = bounds(&lines);
@@ -461,54 +579,56 @@ fn draw_phase(d: &PlotData, out: &mut Outputs, pitch_slope: Option<f64>) -> Resu
             reference: true,
         });
     }
-    line_chart(&out.path("phase_pitch.png"), "Phase portrait, pitch", "e (rad)", "e_dot (rad/s)", &lines, &[], &[])
+    line_chart(root, "Phase portrait, pitch", "e (rad)", "e_dot (rad/s)", &lines, &[], &[])
 }
 
 /// Rig runs: each process's wake latency and compute time, and the sensor-to-actuator latency.
-fn draw_timing(d: &PlotData, out: &mut Outputs) -> Result<()> {
-    let timed: Vec<(&str, &TimingBins)> =
-        TIMED_ROLES.iter().zip(&d.timings).filter(|(_, b)| b.cycles > 0).map(|(r, b)| (r.name(), b)).collect();
-    if timed.is_empty() {
-        return Ok(());
+fn plan_timing<'a>(d: &'a PlotData, plots: &mut Vec<Plot<'a>>) {
+    if d.timings.iter().all(|b| b.cycles == 0) {
+        return;
     }
-    let wake: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.wake)).collect();
-    log_histogram(&out.path("wake_latency.png"), "Wake latency per process (log scales)", "wake latency (us)", &wake)?;
-    let compute: Vec<(&str, &LogBins)> = timed.iter().map(|(n, b)| (*n, &b.compute)).collect();
-    log_histogram(
-        &out.path("compute_time.png"),
-        "Compute time per process (log scales)",
-        "compute time (us)",
-        &compute,
-    )?;
-    let lines = vec![d.sensor_to_actuator.line("sensor to actuator", COLORS[0], false)];
-    line_chart(&out.path("sensor_to_actuator.png"), "Sensor-to-actuator latency", "t (s)", "us", &lines, &[], &[])
+    let timed = move || TIMED_ROLES.iter().zip(&d.timings).filter(|(_, b)| b.cycles > 0).map(|(r, b)| (r.name(), b));
+    plots.push(Plot::new("wake_latency.png", move |root| {
+        let wake: Vec<(&str, &LogBins)> = timed().map(|(n, b)| (n, &b.wake)).collect();
+        log_histogram(root, "Wake latency per process (log scales)", "wake latency (us)", &wake)
+    }));
+    plots.push(Plot::new("compute_time.png", move |root| {
+        let compute: Vec<(&str, &LogBins)> = timed().map(|(n, b)| (n, &b.compute)).collect();
+        log_histogram(root, "Compute time per process (log scales)", "compute time (us)", &compute)
+    }));
+    plots.push(Plot::new("sensor_to_actuator.png", move |root| {
+        let lines = vec![d.sensor_to_actuator.line("sensor to actuator", COLORS[0], false)];
+        line_chart(root, "Sensor-to-actuator latency", "t (s)", "us", &lines, &[], &[])
+    }));
 }
 
-fn draw_spectra(d: &PlotData, out: &mut Outputs) -> Result<()> {
+/// A series a spectrum can be drawn of: enough samples, not constant (the reduced plants have no
+/// rotors).
+fn has_spectrum(tail: &Tail) -> bool {
+    let v = &tail.0;
+    v.len() >= 256 && v.iter().any(|x| *x != v[0])
+}
+
+fn draw_spectra(d: &PlotData, root: &Root) -> Result<()> {
     let rate = match d.attitude_times[..] {
         [a, b, ..] => 1e9 / (b.saturating_sub(a).max(1) as f64),
         _ => 1000.0,
     };
     let names = ["rotor 1 command (RPM)", "pitch command u", "pitch sliding surface s"];
-    // A constant series has no spectrum (the reduced plants have no rotors).
     let lines: Vec<Line> = names
         .iter()
         .zip(&d.spectra)
-        .map(|(name, tail)| (name, tail.0.iter().copied().collect::<Vec<f64>>()))
-        .filter(|(_, v)| v.len() >= 256 && v.iter().any(|x| *x != v[0]))
+        .filter(|(_, tail)| has_spectrum(tail))
         .enumerate()
-        .map(|(i, (name, v))| Line {
+        .map(|(i, (name, tail))| Line {
             label: name.to_string(),
-            points: spectrum(&v, rate),
+            points: spectrum(&tail.0.iter().copied().collect::<Vec<f64>>(), rate),
             color: COLORS[i],
             reference: false,
         })
         .collect();
-    if lines.is_empty() {
-        return Ok(());
-    }
     line_chart(
-        &out.path("spectrum.png"),
+        root,
         &format!("Amplitude spectra (normalised; Nyquist {:.0} Hz: chattering shows at the right)", rate / 2.0),
         "frequency (Hz)",
         "log10 amplitude / peak",
@@ -538,12 +658,9 @@ fn spectrum(x: &[f64], rate_hz: f64) -> Vec<(f64, f64)> {
 }
 
 /// A histogram per series on log-spaced bins from 1 us to 100 ms, counts on a log axis.
-fn log_histogram(path: &Path, title: &str, x_desc: &str, series: &[(&str, &LogBins)]) -> Result<()> {
-    fonts();
-    let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+fn log_histogram(root: &Root, title: &str, x_desc: &str, series: &[(&str, &LogBins)]) -> Result<()> {
     let bins: Vec<f64> = (0..=50).map(LogBins::edge).collect();
-    let mut chart = ChartBuilder::on(&root)
+    let mut chart = ChartBuilder::on(root)
         .caption(title, ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(40)
@@ -575,7 +692,6 @@ fn log_histogram(path: &Path, title: &str, x_desc: &str, series: &[(&str, &LogBi
         .border_style(BLACK)
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
-    root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
 
@@ -583,10 +699,12 @@ fn log_histogram(path: &Path, title: &str, x_desc: &str, series: &[(&str, &LogBi
 pub(crate) fn compare(runs: &[(String, Thinned, Thinned)], dir: &Path) -> Result<()> {
     let pos: Vec<Line> =
         runs.iter().enumerate().map(|(i, (n, x, _))| x.line(n.clone(), COLORS[i % COLORS.len()], false)).collect();
-    line_chart(&dir.join("compare_x.png"), "x position, runs overlaid", "t (s)", "m", &pos, &[], &[])?;
+    render(&dir.join("compare_x.png"), &|root| line_chart(root, "x position, runs overlaid", "t (s)", "m", &pos, &[], &[]))?;
     let err: Vec<Line> =
         runs.iter().enumerate().map(|(i, (n, _, e))| e.line(n.clone(), COLORS[i % COLORS.len()], false)).collect();
-    line_chart(&dir.join("compare_pitch_error.png"), "Pitch error e, runs overlaid", "t (s)", "rad", &err, &[], &[])
+    render(&dir.join("compare_pitch_error.png"), &|root| {
+        line_chart(root, "Pitch error e, runs overlaid", "t (s)", "rad", &err, &[], &[])
+    })
 }
 
 /// The plots take what they draw of a run's messages.
@@ -674,6 +792,45 @@ mod tests {
         assert!(d.shade.len() <= MAX_SHADES);
         assert_eq!(d.shade[0].0, 0.0);
         assert_eq!(d.shade.last().unwrap().1, 3.0 * MAX_SHADES as f64 - 0.5);
+    }
+
+    /// Data for every plot: states and their estimates, references, spinning rotors, the
+    /// attitude loop's internals (a pitch surface that moves), and each loop's timing.
+    fn every_plots_data() -> PlotData {
+        let mut d = PlotData::default();
+        for k in 0..1000u64 {
+            let h = Header { seq: k, sim_time_ns: k * 1_000_000, mono_time_ns: 0 };
+            let x = (k as f64 * 0.01).sin();
+            d.plant_state(&PlantState { header: h, position_m: [x, 0.0, 10.0], ..Default::default() });
+            d.estimated_state(&PlantState { header: h, position_m: [x + 1e-3, 0.0, 10.0], ..Default::default() });
+            d.reference(&Reference { header: h, position_m: [0.5, 0.0, 10.0], ..Default::default() });
+            d.attitude_setpoint(&AttitudeSetpoint { header: h, ..Default::default() });
+            let rpm = 4000.0 + 3000.0 * x;
+            d.rotor_command(&RotorCommand { header: h, rotor_rpm: [rpm; 4], ..Default::default() });
+            let mut a = AttitudeInternals { header: h, ..Default::default() };
+            (a.pitch.e, a.pitch.e_dot, a.pitch.u, a.pitch.s) = (x, x.cos(), x, 6.0 * x);
+            d.attitude_internals(&a);
+            d.actuation(&Actuation { header: h, latency_ns: 1000 + k, ..Default::default() });
+            for role in TIMED_ROLES {
+                d.loop_timing(&LoopTiming { header: h, role: role as u32, wake_latency_ns: 5000 + k, ..Default::default() });
+            }
+        }
+        d
+    }
+
+    #[test]
+    fn every_plot_is_drawn_in_the_listed_order_at_its_size() {
+        let dir = std::env::temp_dir().join(format!("rig-plots-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let files = draw(every_plots_data(), &dir, Some(6.0)).unwrap();
+        let names: Vec<String> = files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
+        assert_eq!(names, FILE_NAMES);
+        for f in &files {
+            let png = png::Decoder::new(std::fs::File::open(f).unwrap()).read_info().unwrap();
+            let info = png.info();
+            assert_eq!((info.width, info.height, info.color_type), (SIZE.0, SIZE.1, png::ColorType::Rgb), "{f:?}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -314,7 +314,7 @@ pub fn plots(path: &Path) -> Result<Vec<std::path::PathBuf>> {
     // Damage is the report's to tell; the plots show what could be read.
     messages.finish()?;
     let dir = path.parent().unwrap_or(Path::new("."));
-    crate::plots::draw(&data, dir, slope).with_context(|| format!("cannot draw the plots into {}", dir.display()))
+    crate::plots::draw(data, dir, slope).with_context(|| format!("cannot draw the plots into {}", dir.display()))
 }
 
 /// What `rig recover` wrote.

@@ -53,6 +53,8 @@ pub struct RunReport {
     pub interrupted: bool,
     pub run_id: String,
     pub out_dir: PathBuf,
+    /// The plots the recorder drew into the run folder as it finished the log, in their order.
+    pub plots: Vec<PathBuf>,
 }
 
 impl RunReport {
@@ -151,6 +153,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         interrupted: false,
         run_id: run_id.clone(),
         out_dir: req.out_dir.clone(),
+        plots: vec![],
     };
     let started = start_processes(req, &folder, &run_id, &mut sup, &mut bus, startup)
         .and_then(|()| start_noise(req, &noise, &folder.scenario_path, &mut bus, startup))
@@ -164,6 +167,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     };
     let loop_s = supervise(s, &mut sup, noise_proc.as_mut(), &mut bus, &mut report);
     stop_processes(req, &mut sup, noise_proc.as_mut(), &mut bus, &mut report);
+    report.plots = plot_files(&req.out_dir).filter(|p| p.is_file()).collect();
     // `--baseline`: the floor after the flight, with every process stopped; into the log and summary.
     if let Some(before) = &baseline_before
         && !report.interrupted
@@ -253,7 +257,16 @@ fn write_run_folder(req: &RunRequest) -> Result<RunFolder> {
     let scenario_path = req.out_dir.join("scenario.toml");
     std::fs::write(&scenario_path, scenario.to_toml())
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;
+    // An earlier run's plots (`--force`): the plots listed after this run are this run's.
+    for plot in plot_files(&req.out_dir).filter(|p| p.is_file()) {
+        std::fs::remove_file(&plot).with_context(|| format!("cannot remove an earlier run's plot {}", plot.display()))?;
+    }
     Ok(RunFolder { scenario, scenario_path, external })
+}
+
+/// Every plot the recorder may draw into `dir`, in the order it lists them.
+fn plot_files(dir: &Path) -> impl Iterator<Item = PathBuf> + '_ {
+    rig_analysis::plots::FILE_NAMES.iter().map(|name| dir.join(name))
 }
 
 /// What dead rig processes of earlier runs left in iceoryx2's files.

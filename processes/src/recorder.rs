@@ -124,6 +124,8 @@ struct Sinks {
     progress: Progress,
     event_gaps: HashMap<Option<Role>, rig_metrics::timing::GapCounter>,
     rejected: std::collections::BTreeMap<String, u64>,
+    /// With a log: what the plots draw, taken as the messages come (no reading the log back).
+    plots: Option<rig_analysis::plots::PlotData>,
 }
 
 impl Sinks {
@@ -147,6 +149,9 @@ impl Sinks {
         }
         topic.deliver(m, &mut Tee(&mut self.summary, &mut self.timing));
         topic.deliver(m, &mut self.progress);
+        if let Some(p) = &mut self.plots {
+            topic.deliver(m, p);
+        }
     }
 
     /// A message with a non-finite value: never logged or summarised; counted and reported.
@@ -257,6 +262,12 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     } else {
         Box::new(std::io::sink())
     };
+    // Before the placement too: the plots are drawn on every core at normal priority.
+    let drawer = if logging {
+        Some(rig_analysis::plots::Drawer::start(args.out.clone(), rig_analysis::report::pitch_slope(&ctx.scenario))?)
+    } else {
+        None
+    };
     let channels = topic::each_recorded(Subscribe(&ctx.bus)).into_iter().collect::<Result<Vec<_>, _>>()?;
     let acks: Pub<StepAck> = ctx.bus.publisher(&topic::STEP_ACK)?;
     let start = ctx.ready_and_wait_start()?;
@@ -280,6 +291,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         progress: Progress { lockstep, ..Default::default() },
         event_gaps: HashMap::new(),
         rejected: Default::default(),
+        plots: drawer.as_ref().map(|_| Default::default()),
     };
     start_log(&mut sinks, &s, lockstep, ctx.bus.run_id())?;
     let t = s.timing();
@@ -325,7 +337,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
             break;
         }
     }
-    finish(sinks, &args.out, t.step_ns, lockstep, logging, live)
+    finish(sinks, &args.out, t.step_ns, lockstep, drawer, live)
 }
 
 /// The log's metadata records and the timing builder's loop periods, before the first message.
@@ -342,16 +354,19 @@ fn start_log(sinks: &mut Sinks, s: &Scenario, lockstep: bool, run_id: &str) -> R
     Ok(())
 }
 
-/// Writes `summary.json` and finishes the log with its end records.
+/// Writes `summary.json` and finishes the log with its end records, while the plots are drawn.
 fn finish(
     sinks: Sinks,
     out: &std::path::Path,
     step_ns: u64,
     lockstep: bool,
-    logging: bool,
+    drawer: Option<rig_analysis::plots::Drawer>,
     live: Option<crate::live_view::LiveView>,
 ) -> Result<()> {
-    let Sinks { mut mcap, summary, timing, progress, rejected, .. } = sinks;
+    let Sinks { mut mcap, summary, timing, progress, rejected, plots, .. } = sinks;
+    if let (Some(d), Some(data)) = (&drawer, plots) {
+        d.begin(data);
+    }
     let end_ns = progress.last_state.map_or(0, |st| st.header.sim_time_ns);
     let end = RunEnd {
         end_ns,
@@ -372,8 +387,12 @@ fn finish(
         summary.timing.as_ref().map(|t| t.realtime_settings.clone().into_iter().collect()).unwrap_or_default();
     mcap.metadata("rig.realtime", settings)?;
     let written = mcap.finish()?;
-    if logging {
+    if let Some(d) = drawer {
         eprintln!("rig recorder: {written} messages in {}", out.join("run.mcap").display());
+        // The run and its log are safe: a plot that cannot be drawn is a warning.
+        if let Err(e) = d.finish() {
+            eprintln!("rig recorder: warning: {e:#}");
+        }
     }
     Ok(())
 }
