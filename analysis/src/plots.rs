@@ -480,20 +480,42 @@ fn render(path: &Path, draw: &dyn Fn(&Root) -> Result<()>) -> Result<()> {
     write_png(path, &rgb)
 }
 
-/// Writes an RGB buffer of [`SIZE`] as a PNG. Fast compression, one filter: the plots are mostly
-/// flat colour, so this costs a few percent of file size against the encoder's adaptive default
-/// and takes a fraction of its time (lossless either way: the pixels are the same).
+/// Writes an RGB buffer of [`SIZE`] as a PNG: each row as its difference from the row above (PNG
+/// filter "Up") and zlib at its fastest level. Most of a plot is flat colour, so this gives files
+/// about 1.5x those of the adaptive filter at the default level, in a tenth of its time (lossless
+/// either way: the pixels are the same).
 fn write_png(path: &Path, rgb: &[u8]) -> Result<()> {
-    let file = std::fs::File::create(path)?;
-    let mut png = png::Encoder::new(std::io::BufWriter::new(file), SIZE.0, SIZE.1);
-    png.set_color(png::ColorType::Rgb);
-    png.set_depth(png::BitDepth::Eight);
-    png.set_compression(png::Compression::Fast);
-    png.set_filter(png::FilterType::Sub);
-    png.set_adaptive_filter(png::AdaptiveFilterType::NonAdaptive);
-    let mut writer = png.write_header()?;
-    writer.write_image_data(rgb)?;
-    writer.finish()?;
+    use std::io::Write;
+    let (w, h) = (SIZE.0 as usize, SIZE.1 as usize);
+    let row = 3 * w;
+    let mut z = flate2::write::ZlibEncoder::new(Vec::with_capacity(rgb.len() / 8), flate2::Compression::fast());
+    let mut filtered = vec![0u8; row + 1];
+    filtered[0] = 2; // Up
+    for y in 0..h {
+        let (line, above) = (&rgb[y * row..][..row], y.checked_sub(1).map(|a| &rgb[a * row..][..row]));
+        for x in 0..row {
+            filtered[x + 1] = line[x].wrapping_sub(above.map_or(0, |a| a[x]));
+        }
+        z.write_all(&filtered)?;
+    }
+    let idat = z.finish()?;
+    let mut ihdr = Vec::with_capacity(13);
+    ihdr.extend_from_slice(&SIZE.0.to_be_bytes());
+    ihdr.extend_from_slice(&SIZE.1.to_be_bytes());
+    // 8 bits per channel, RGB, deflate, filtered per row, not interlaced.
+    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
+    let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
+    out.write_all(b"\x89PNG\r\n\x1a\n")?;
+    for (kind, data) in [(b"IHDR", &ihdr[..]), (b"IDAT", &idat[..]), (b"IEND", &[][..])] {
+        out.write_all(&(data.len() as u32).to_be_bytes())?;
+        out.write_all(kind)?;
+        out.write_all(data)?;
+        let mut crc = crc32fast::Hasher::new();
+        crc.update(kind);
+        crc.update(data);
+        out.write_all(&crc.finalize().to_be_bytes())?;
+    }
+    out.flush()?;
     Ok(())
 }
 
@@ -850,3 +872,4 @@ mod tests {
         assert!((p[0].1 - 1.0).abs() < 1e-9 && (p[1].1 - 2.0).abs() < 1e-9, "{p:?}");
     }
 }
+

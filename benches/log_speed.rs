@@ -1,0 +1,158 @@
+//! `cargo bench --bench log_speed`: what a log costs a run, as the user runs it, figures only.
+//! Whole commands of the built `rig` (the default scenario, each run in a folder of its own), in
+//! alternating blocks so every kind sees the same machine:
+//!
+//! - `rig sim` against `rig sim --no-log` (target: <= 3.5x);
+//! - `rig run --mode lockstep` (10 s) against the same run with `[rig] log = false` (target:
+//!   <= 1.5x); the logged commands include drawing their plots, as a user waits for them;
+//! - `rig report LOG` of a sim log (the summary and the plots from the log read back);
+//!
+//! and, in this process, the default set of plots alone from a flight's data (target: <= 0.25 s on
+//! the machine's cores) and the recorder's encode + MCAP write on 100k `PlantState`s and
+//! `RotorCommand`s, interleaved (target: >= 1,000,000 msg/s). Medians, ranges (min to max) and
+//! the ratios. `BLOCKS` sets the number of alternating blocks (default 5); `RIG_BIN` measures
+//! another build of `rig` (an older revision, for before-and-after figures).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use rig_analysis::{plots, report};
+use rig_contract::msg::*;
+use rig_contract::scenario::Scenario;
+use rig_contract::sink::MessageSink;
+use rig_recorder::{McapSink, TimeBase};
+
+const DEFAULT: &str = include_str!("../scenarios/default.toml");
+
+/// Median, min and max of some wall times, s.
+struct Spread {
+    median: f64,
+    min: f64,
+    max: f64,
+}
+
+fn spread(mut xs: Vec<f64>) -> Spread {
+    xs.sort_by(f64::total_cmp);
+    Spread { median: xs[xs.len() / 2], min: xs[0], max: xs[xs.len() - 1] }
+}
+
+/// Runs one whole command; its wall time, s. A failed command stops the benchmark: its figure
+/// would be meaningless.
+fn timed(bin: &Path, args: &[&str]) -> f64 {
+    let started = Instant::now();
+    let out = Command::new(bin).args(args).stdout(Stdio::null()).stderr(Stdio::piped()).output();
+    let wall = started.elapsed().as_secs_f64();
+    match out {
+        Ok(o) if o.status.success() => wall,
+        Ok(o) => panic!("{} {} failed: {}", bin.display(), args.join(" "), String::from_utf8_lossy(&o.stderr)),
+        Err(e) => panic!("cannot run {}: {e}", bin.display()),
+    }
+}
+
+/// The default scenario, written to `dir` with `[rig] log` as given.
+fn scenario_file(dir: &Path, log: bool) -> PathBuf {
+    let mut s = Scenario::from_toml(DEFAULT, "default").expect("the default scenario");
+    s.rig.log = log;
+    let path = dir.join(format!("default-log-{log}.toml"));
+    std::fs::write(&path, s.to_toml()).expect("a scenario file");
+    path
+}
+
+/// The default set of plots drawn from a flight's data, s (the flight itself not counted).
+fn plots_alone(dir: &Path) -> f64 {
+    let s = Scenario::from_toml(DEFAULT, "default").expect("the default scenario");
+    let mut data = plots::PlotData::default();
+    rig_sim::Simulation::new(&s).run(&mut data);
+    let started = Instant::now();
+    let files = plots::draw(data, dir, report::pitch_slope(&s)).expect("the plots");
+    let wall = started.elapsed().as_secs_f64();
+    assert!(files.len() >= 5, "{files:?}");
+    wall
+}
+
+/// The recorder's encode + MCAP write (zstd chunks) of 100k messages, messages per second.
+fn encode_rate() -> f64 {
+    let n = 100_000u64;
+    let mut sink =
+        McapSink::new(Vec::with_capacity(64 << 20), TimeBase::Sim { start_utc_ns: 1_700_000_000_000_000_000 }).unwrap();
+    let t = Instant::now();
+    for i in 0..n / 2 {
+        let h = Header { seq: i, sim_time_ns: i * 1_000_000, mono_time_ns: 0 };
+        sink.plant_state(&PlantState {
+            header: h,
+            position_m: [i as f64 * 1e-3, 0.1, 10.0],
+            attitude_wxyz: [1.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        });
+        sink.rotor_command(&RotorCommand { header: h, rotor_rpm: [6000.0 + i as f64 * 1e-3; 4], ..Default::default() });
+    }
+    let written = sink.messages_written();
+    std::hint::black_box(sink.finish().unwrap());
+    written as f64 / t.elapsed().as_secs_f64()
+}
+
+fn row(what: &str, s: &Spread) {
+    println!("{what:<44} median {:>7.3} s  (min {:.3}, max {:.3})", s.median, s.min, s.max);
+}
+
+fn ratio(what: &str, x: f64, target: &str) {
+    println!("{what:<44} {x:>7.2}  (target {target})");
+}
+
+fn main() {
+    if std::env::args().any(|a| a == "--list") {
+        return;
+    }
+    let bin = std::env::var_os("RIG_BIN").map_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_rig")), PathBuf::from);
+    let blocks: usize = std::env::var("BLOCKS").ok().and_then(|b| b.parse().ok()).unwrap_or(5).max(1);
+    let dir = std::env::temp_dir().join(format!("rig-bench-log-speed-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("a temporary folder");
+    let (logged, unlogged) = (scenario_file(&dir, true), scenario_file(&dir, false));
+    let (logged, unlogged) = (logged.to_str().unwrap(), unlogged.to_str().unwrap());
+    println!("rig: {} ({blocks} alternating blocks, {} cores)", bin.display(), rig_cores());
+
+    let (mut sim, mut sim_no_log, mut lockstep, mut lockstep_no_log, mut report_log, mut plots, mut encode) =
+        (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+    for b in 0..blocks {
+        let out = |kind: &str| dir.join(format!("{kind}-{b}")).to_str().unwrap().to_string();
+        sim_no_log.push(timed(&bin, &["sim", "--no-log", "--out", &out("sim-no-log")]));
+        let sim_out = out("sim");
+        sim.push(timed(&bin, &["sim", "--out", &sim_out]));
+        lockstep_no_log.push(timed(&bin, &["run", unlogged, "--mode", "lockstep", "--out", &out("lockstep-no-log")]));
+        lockstep.push(timed(&bin, &["run", logged, "--mode", "lockstep", "--out", &out("lockstep")]));
+        let log = Path::new(&sim_out).join("run.mcap");
+        report_log.push(timed(&bin, &["report", log.to_str().unwrap()]));
+        let plots_dir = dir.join(format!("plots-{b}"));
+        std::fs::create_dir_all(&plots_dir).expect("a plots folder");
+        plots.push(plots_alone(&plots_dir));
+        encode.push(encode_rate());
+    }
+    let (sim, sim_no_log) = (spread(sim), spread(sim_no_log));
+    let (lockstep, lockstep_no_log) = (spread(lockstep), spread(lockstep_no_log));
+    let (report_log, plots) = (spread(report_log), spread(plots));
+    row("rig sim --no-log", &sim_no_log);
+    row("rig sim (log, plots)", &sim);
+    row("rig run --mode lockstep, [rig] log = false", &lockstep_no_log);
+    row("rig run --mode lockstep (log, plots)", &lockstep);
+    row("rig report LOG (sim log read back, plots)", &report_log);
+    row("default plots alone, from a flight's data", &plots);
+    encode.sort_by(f64::total_cmp);
+    println!(
+        "{:<44} median {:>9.0} msg/s  (min {:.0}, max {:.0}; 100k PlantState + RotorCommand)",
+        "recorder encode + MCAP write",
+        encode[encode.len() / 2],
+        encode[0],
+        encode[encode.len() - 1]
+    );
+    ratio("ratio: rig sim / rig sim --no-log", sim.median / sim_no_log.median, "<= 3.5");
+    ratio("ratio: lockstep logged / lockstep unlogged", lockstep.median / lockstep_no_log.median, "<= 1.5");
+    println!("{:<44} {:>7.3} s  (target <= 0.25 s)", "plots alone", plots.median);
+    println!("{:<44} {:>7.2} M msg/s  (target >= 1)", "encoder throughput", encode[encode.len() / 2] / 1e6);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The cores this process may run on (the plots draw on as many).
+fn rig_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
