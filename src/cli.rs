@@ -381,9 +381,8 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         let path = out_dir.join("run.mcap");
         let file = std::fs::File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
         let drawer = plots::Drawer::start(out_dir.clone(), report::pitch_slope(&scenario))?;
-        let outcome =
-            fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file), Some(&drawer))
-                .map_err(|e| log_write_error(e, &path))?;
+        let outcome = fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file), Some(&drawer))
+            .map_err(|e| log_write_error(e, &path))?;
         (outcome, Some((path, drawer)))
     };
     let elapsed = started.elapsed().as_secs_f64();

@@ -415,7 +415,10 @@ pub fn draw(mut data: PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<
                         let i = next.fetch_add(1, Ordering::Relaxed);
                         let Some(plot) = plots.get(i) else { break done };
                         let path = dir.join(plot.name);
-                        done.push((i, render(&path, &plot.draw).with_context(|| format!("cannot draw {}", path.display()))));
+                        done.push((
+                            i,
+                            render(&path, &plot.draw).with_context(|| format!("cannot draw {}", path.display())),
+                        ));
                     }
                 })
             })
@@ -721,7 +724,9 @@ fn log_histogram(root: &Root, title: &str, x_desc: &str, series: &[(&str, &LogBi
 pub(crate) fn compare(runs: &[(String, Thinned, Thinned)], dir: &Path) -> Result<()> {
     let pos: Vec<Line> =
         runs.iter().enumerate().map(|(i, (n, x, _))| x.line(n.clone(), COLORS[i % COLORS.len()], false)).collect();
-    render(&dir.join("compare_x.png"), &|root| line_chart(root, "x position, runs overlaid", "t (s)", "m", &pos, &[], &[]))?;
+    render(&dir.join("compare_x.png"), &|root| {
+        line_chart(root, "x position, runs overlaid", "t (s)", "m", &pos, &[], &[])
+    })?;
     let err: Vec<Line> =
         runs.iter().enumerate().map(|(i, (n, _, e))| e.line(n.clone(), COLORS[i % COLORS.len()], false)).collect();
     render(&dir.join("compare_pitch_error.png"), &|root| {
@@ -834,7 +839,12 @@ mod tests {
             d.attitude_internals(&a);
             d.actuation(&Actuation { header: h, latency_ns: 1000 + k, ..Default::default() });
             for role in TIMED_ROLES {
-                d.loop_timing(&LoopTiming { header: h, role: role as u32, wake_latency_ns: 5000 + k, ..Default::default() });
+                d.loop_timing(&LoopTiming {
+                    header: h,
+                    role: role as u32,
+                    wake_latency_ns: 5000 + k,
+                    ..Default::default()
+                });
             }
         }
         d
@@ -872,4 +882,3 @@ mod tests {
         assert!((p[0].1 - 1.0).abs() < 1e-9 && (p[1].1 - 2.0).abs() < 1e-9, "{p:?}");
     }
 }
-

@@ -259,7 +259,8 @@ fn write_run_folder(req: &RunRequest) -> Result<RunFolder> {
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;
     // An earlier run's plots (`--force`): the plots listed after this run are this run's.
     for plot in plot_files(&req.out_dir).filter(|p| p.is_file()) {
-        std::fs::remove_file(&plot).with_context(|| format!("cannot remove an earlier run's plot {}", plot.display()))?;
+        std::fs::remove_file(&plot)
+            .with_context(|| format!("cannot remove an earlier run's plot {}", plot.display()))?;
     }
     Ok(RunFolder { scenario, scenario_path, external })
 }
