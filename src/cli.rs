@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use rig_analysis::report;
+use rig_analysis::{plots, report};
 use rig_contract::msg::Role;
 use rig_contract::scenario::RunMode;
 use rig_contract::scenario::Scenario;
@@ -194,7 +194,7 @@ fn report_log(
     if let Some(json) = json {
         std::fs::write(json, r.to_json()? + "\n").with_context(|| format!("cannot write {}", json.display()))?;
     }
-    print_plots(&log);
+    print_plots(report::plots(&log));
     Ok(ExitCode::SUCCESS)
 }
 
@@ -217,10 +217,9 @@ fn recover_log(input: &Path, output: Option<PathBuf>) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Draws the report's plots next to a log and says where they are (a failure is a warning: the
-/// run and its log are already safe).
-fn print_plots(log: &std::path::Path) {
-    match report::plots(log) {
+/// Says where the plots are (a failure is a warning: the run and its log are already safe).
+fn print_plots(drawn: Result<Vec<PathBuf>>) {
+    match drawn {
         Ok(files) => {
             let names: Vec<String> =
                 files.iter().filter_map(|f| f.file_name()).map(|f| f.to_string_lossy().into_owned()).collect();
@@ -281,9 +280,8 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
     for f in &report.failures {
         eprintln!("rig: {f}");
     }
-    let log = report.out_dir.join("run.mcap");
-    if log.is_file() && report.summary.is_some() {
-        print_plots(&log);
+    if !report.plots.is_empty() {
+        print_plots(Ok(report.plots.clone()));
     }
     println!("run folder: {}", report.out_dir.display());
     let code = report.exit_code();
@@ -375,14 +373,18 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
 
     let started = Instant::now();
     let mut builder = SummaryBuilder::new(&scenario);
-    let (outcome, log) = if args.no_log {
+    // With a log, the plots: drawn from what the flight hands them, on threads of their own while
+    // the log is finished and the summary written, instead of from the log read back.
+    let (outcome, logged) = if args.no_log {
         (fly(&scenario, replay.take(), &mut builder), None)
     } else {
         let path = out_dir.join("run.mcap");
         let file = std::fs::File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
-        let (outcome, log) = fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file))
-            .map_err(|e| log_write_error(e, &path))?;
-        (outcome, Some((log, path)))
+        let drawer = plots::Drawer::start(out_dir.clone(), report::pitch_slope(&scenario))?;
+        let (outcome, log) =
+            fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file), Some(&drawer))
+                .map_err(|e| log_write_error(e, &path))?;
+        (outcome, Some((log, path, drawer)))
     };
     let replay_ended = outcome.schedule_ended.as_ref().map(|why| {
         format!(
@@ -396,11 +398,11 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     summary.wall = Some(Wall { elapsed_s: elapsed, real_time_factor: summary.duration_s / elapsed.max(1e-12) });
 
     let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")? + "\n";
-    let log_path = match log {
-        Some((log, path)) => {
+    let logged = match logged {
+        Some((log, path, drawer)) => {
             let files = rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json };
             log.finish_run(&files).map_err(|e| log_write_error(e, &path))?;
-            Some(path)
+            Some((path, drawer))
         }
         None => None,
     };
@@ -411,9 +413,9 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         eprintln!("rig: {note}");
     }
     let verdicts_failed = judge(&scenario, &summary, &args.verdicts)?;
-    if let Some(p) = log_path {
+    if let Some((p, drawer)) = logged {
         println!("log: {}", p.display());
-        print_plots(&p);
+        print_plots(drawer.finish());
     }
     println!("summary: {}", json_path.display());
     Ok(if verdicts_failed {
@@ -426,13 +428,15 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
 }
 
 /// Flies with a log written to `w`: the same channels and schemas as a rig run, on sim time from
-/// now; the log is left open for the run's files ([`McapSink::finish_run`]). The first write that
-/// failed is the error (not a later write the writer then refused).
+/// now; the plots' data goes to `drawer` as the flight ends; the log is left open for the run's
+/// files ([`McapSink::finish_run`]). The first write that failed is the error (not a later write
+/// the writer then refused).
 fn fly_logged<W: std::io::Write>(
     scenario: &Scenario,
     schedule: Option<report::Replay>,
     builder: &mut SummaryBuilder,
     w: W,
+    drawer: Option<&plots::Drawer>,
 ) -> Result<(rig_sim::Outcome, McapSink<W>), rig_recorder::RecordError> {
     let start_utc_ns =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
@@ -442,7 +446,12 @@ fn fly_logged<W: std::io::Write>(
     log.metadata(report::NOISE_METADATA, report::noise_metadata(scenario))?;
     // The run's log panel says what flew, as a rig run's events do.
     log.log(2, &format!("rig sim: scenario `{}`, {} s", scenario.name, scenario.duration_s))?;
-    let outcome = fly(scenario, schedule, &mut rig_contract::sink::Tee(builder, &mut log));
+    let mut data = plots::PlotData::default();
+    let taken = &mut rig_contract::sink::Tee(builder, &mut data);
+    let outcome = fly(scenario, schedule, &mut rig_contract::sink::Tee(taken, &mut log));
+    if let Some(d) = drawer {
+        d.begin(data);
+    }
     if let Some(e) = log.take_error() {
         return Err(e);
     }
@@ -889,7 +898,7 @@ mod tests {
 
     /// The whole of `rig sim`'s logging, the run's files included.
     fn log_run<W: std::io::Write>(s: &Scenario, w: W) -> Result<(), rig_recorder::RecordError> {
-        let (_, log) = fly_logged(s, None, &mut SummaryBuilder::new(s), w)?;
+        let (_, log) = fly_logged(s, None, &mut SummaryBuilder::new(s), w, None)?;
         log.finish_run(&rig_recorder::RunFiles { scenario: &s.to_toml(), summary: "{}" }).map(|_| ())
     }
 
