@@ -55,6 +55,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             report_log(log, json.as_deref(), &compare, out, allow_partial)
         }
         Command::Recover { input, output } => recover_log(&input, output),
+        Command::Layout { log, scenario, output } => write_layout(&log, scenario.as_deref(), output),
         Command::Noise(a) => {
             rig_processes::noise::main(&load(a.scenario.as_deref())?, &a)?;
             Ok(ExitCode::SUCCESS)
@@ -195,6 +196,23 @@ fn report_log(
         std::fs::write(json, r.to_json()? + "\n").with_context(|| format!("cannot write {}", json.display()))?;
     }
     print_plots(&log);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `rig layout`: the Foxglove / Lichtblick layout of a log (its channels, its scenario's rotor
+/// bounds), written beside it unless `-o`.
+fn write_layout(log: &Path, scenario: Option<&Path>, output: Option<PathBuf>) -> Result<ExitCode> {
+    let scenario = scenario.map(|p| load(Some(p))).transpose()?;
+    let layout = rig_analysis::layout::for_log(log, scenario)?;
+    let output =
+        output.unwrap_or_else(|| log.parent().unwrap_or(Path::new(".")).join(rig_analysis::layout::LAYOUT_FILE));
+    std::fs::write(&output, serde_json::to_string_pretty(&layout)? + "\n")
+        .with_context(|| format!("cannot write the layout to {}", output.display()))?;
+    println!(
+        "layout of {} written to {} (import it in Foxglove or Lichtblick: docs/foxglove.md)",
+        log.display(),
+        output.display()
+    );
     Ok(ExitCode::SUCCESS)
 }
 
@@ -577,6 +595,18 @@ enum Command {
         /// The unfinished or damaged run.mcap.
         input: PathBuf,
         /// Where to write it (default: <input>.recovered.mcap).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
+    /// Write the Foxglove / Lichtblick layout of a log: panels for the topics it has, the rotor
+    /// bounds of its scenario (runs write theirs as layout.json in their folder).
+    Layout {
+        /// The run's run.mcap.
+        log: PathBuf,
+        /// The scenario (default: the one the log carries).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Where to write it (default: layout.json beside the log).
         #[arg(short, long)]
         output: Option<PathBuf>,
     },

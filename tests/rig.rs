@@ -113,22 +113,22 @@ fn realtime_run_tracks_its_reference_and_records_timing() {
     assert!(t.processes["attitude-ctl"].cycles >= 3000, "a 1 kHz loop over 4 s");
     assert!(t.sensor_to_actuator.count > 0);
     assert!(t.realtime_settings.contains_key("attitude-ctl"));
-    // Every topic and message path of the shipped Foxglove layout exists in this log.
+    // Every topic and message path of the run's Foxglove layout exists in this log.
     layout_paths_resolve(&dir.join("run.mcap"));
 }
 
-/// Checks `layouts/rig.json` against a recorded log: each path's topic is a channel and the
-/// field path resolves in its first message.
+/// Checks the layout `rig layout` makes for a recorded log against it: each path's topic is a
+/// channel and the field path resolves in its first message (numbers are reference lines).
 fn layout_paths_resolve(log_path: &Path) {
-    let layout: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("layouts/rig.json")).unwrap(),
-    )
-    .unwrap();
+    let layout = rig_analysis::layout::for_log(log_path, None).unwrap();
     let log = rig_recorder::read::read(&std::fs::read(log_path).unwrap()).unwrap();
     let mut paths = vec![];
     for (_, cfg) in layout["configById"].as_object().unwrap() {
         for p in cfg["paths"].as_array().into_iter().flatten() {
-            paths.push(p["value"].as_str().unwrap().to_string());
+            let value = p["value"].as_str().unwrap();
+            if value.parse::<f64>().is_err() {
+                paths.push(value.to_string());
+            }
         }
         if let Some(x) = cfg["xAxisPath"]["value"].as_str() {
             paths.push(x.to_string());

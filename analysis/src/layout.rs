@@ -1,0 +1,726 @@
+//! The Foxglove / Lichtblick layout of a run: which panels a user sees when opening its log.
+//!
+//! [`for_run`] builds it from the run's scenario and the log's channels, so a panel exists only
+//! for topics the log has (no `/timing/*` plots for a `rig sim` log, sensor plots only with
+//! `[sensors]`, no rotor plots for the reduced plants) and the rotor plots carry this scenario's
+//! bounds. The run writes it as `layout.json` beside `run.mcap` (and attaches it); [`for_log`]
+//! rebuilds it from a log alone (`rig layout`). `layouts/` in the repository holds the general
+//! ones, made by the same function (a test keeps them equal).
+//!
+//! What both viewers read (checked in Lichtblick 1.28.1, whose panels Foxglove's share):
+//! - a panel's title from `foxglovePanelTitle` (Foxglove) and `lichtblickPanelTitle` (Lichtblick);
+//! - plots on the log time (`timestampMethod: receiveTime`, which for an MCAP file is each
+//!   message's `log_time`), fields by their Rust names (`/plant/state.position_m[0]`);
+//! - a numeric "message path" (`"7000"`) as a horizontal reference line, and `minYValue` /
+//!   `maxYValue` as the y range: the rotor bounds use both;
+//! - an x-axis path (`xAxisVal: custom`) pairing values of one message with another of the same
+//!   message (the phase portrait), so both series have the same number of points;
+//! - the 3D panel following `base_link`; transforms (`/tf`, `/tf_static`) are read by schema,
+//!   scenes and poses only when their topic is listed visible.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use rig_contract::catalogue::Topic;
+use rig_contract::scenario::{PlantConfig, Scenario};
+use rig_contract::topic;
+use serde_json::{Map, Value, json};
+
+use crate::report;
+
+/// The file name of a run's layout, in its folder and as the log's attachment.
+pub const LAYOUT_FILE: &str = "layout.json";
+
+/// Schema of the 3D scene (the vehicle drawn), shown in the 3D panel.
+const SCENE_SCHEMA: &str = "foxglove.SceneUpdate";
+/// Schema of the vehicle's pose, shown in the 3D panel as an arrow.
+const POSE_SCHEMA: &str = "foxglove.PoseInFrame";
+/// Schemas whose topics carry the frame tree the 3D panel needs.
+const TRANSFORM_SCHEMAS: [&str; 2] = ["foxglove.FrameTransform", "foxglove.FrameTransforms"];
+/// Schema of the run's log lines (the Log panel).
+const LOG_SCHEMA: &str = "foxglove.Log";
+
+/// Colours of the bound lines: the plots' series take the viewer's palette.
+const BOUND_COLOUR: &str = "#d62728";
+
+/// The layout for a run of `scenario` whose log has `channels` (`(topic, schema name)`, topics as
+/// logged: `/plant/state`).
+pub fn for_run(scenario: &Scenario, channels: &[(String, String)]) -> Value {
+    let log = Channels(channels);
+    let mut panels = Panels::default();
+    flight_panels(scenario, &log, &mut panels);
+    sensor_panels(scenario, &log, &mut panels);
+    timing_panels(&log, &mut panels);
+    let view = scene_panel(&log);
+    let log_panel = log_panel(&log);
+
+    let mut config = panels.config;
+    let flight = grid(&panels.flight, 2);
+    let mut right = vec![];
+    if let Some(view) = view {
+        config.insert("3D!vehicle".into(), view);
+        right.push(("3D!vehicle".into(), 45.0));
+    }
+    if let Some(timing) = grid(&panels.timing, 2) {
+        right.push((timing, 35.0));
+    }
+    config.insert("RosOut!log".into(), log_panel);
+    right.push(("RosOut!log".into(), 20.0));
+    let right = weighted("column", right);
+    let layout = match flight {
+        Some(flight) => split("row", flight, right, 60.0),
+        None => right,
+    };
+    json!({
+        "configById": config,
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": { "speed": 1.0 },
+        "layout": layout,
+    })
+}
+
+/// The layout of the log at `path`: its channels from the summary (or, in a log whose recorder
+/// did not finish it, from reading it through), its scenario from its `rig.run` metadata unless
+/// `scenario` is given.
+pub fn for_log(path: &Path, scenario: Option<Scenario>) -> Result<Value> {
+    let log = report::open_log(path)?;
+    let scenario = match scenario {
+        Some(s) => s,
+        None => report::logged_scenario(&log, path).with_context(|| {
+            format!("{}: no scenario for its layout (give one with --scenario FILE)", path.display())
+        })?,
+    };
+    let mut messages = log.messages();
+    if log.outline().summary.is_none() {
+        // Channels are defined as the messages come: read it all.
+        messages.by_ref().for_each(drop);
+    }
+    let mut channels: Vec<(String, String)> =
+        messages.channels().map(|c| (c.topic.clone(), c.schema_name.clone())).collect();
+    channels.sort();
+    Ok(for_run(&scenario, &channels))
+}
+
+/// The log's channels.
+struct Channels<'a>(&'a [(String, String)]);
+
+impl Channels<'_> {
+    /// The logged name of `topic` (`/plant/state`), if the log has it.
+    fn topic<T>(&self, topic: Topic<T>) -> Option<String> {
+        let name = format!("/{}", topic.name());
+        self.0.iter().any(|(t, _)| *t == name).then_some(name)
+    }
+
+    /// Topics whose schema is one of `schemas`, in the log's order.
+    fn with_schema(&self, schemas: &[&str]) -> Vec<&str> {
+        self.0.iter().filter(|(_, s)| schemas.contains(&s.as_str())).map(|(t, _)| t.as_str()).collect()
+    }
+}
+
+/// Panels made so far: their configurations, and their ids by where they go.
+#[derive(Default)]
+struct Panels {
+    config: Map<String, Value>,
+    /// The flight: states, references, rotors, surfaces, sensors.
+    flight: Vec<String>,
+    /// The loops' timing (realtime logs).
+    timing: Vec<String>,
+}
+
+impl Panels {
+    /// Adds a plot with `series` (none: no panel, its topics are not in the log).
+    fn plot(&mut self, timing: bool, id: &str, plot: Plot) {
+        if plot.paths.iter().all(|p| p.reference) {
+            return;
+        }
+        let id = format!("Plot!{id}");
+        self.config.insert(id.clone(), plot.into_json());
+        let place = if timing { &mut self.timing } else { &mut self.flight };
+        place.push(id);
+    }
+}
+
+/// One series of a plot: a message path, or a constant (a reference line).
+struct Series {
+    value: String,
+    label: String,
+    reference: bool,
+}
+
+/// A Plot panel's configuration, built up.
+struct Plot {
+    title: String,
+    paths: Vec<Series>,
+    /// `[min, max]` of the y axis, when it is fixed.
+    y_range: Option<[f64; 2]>,
+    /// The x-axis path of an XY plot (values of the same message as the series).
+    x_path: Option<String>,
+}
+
+impl Plot {
+    fn new(title: impl Into<String>) -> Self {
+        Self { title: title.into(), paths: vec![], y_range: None, x_path: None }
+    }
+
+    /// Adds `field` of `topic` (`position_m[0]`) when the log has the topic.
+    fn series(mut self, topic: &Option<String>, field: &str, label: impl Into<String>) -> Self {
+        if let Some(topic) = topic {
+            self.paths.push(Series { value: format!("{topic}.{field}"), label: label.into(), reference: false });
+        }
+        self
+    }
+
+    /// A horizontal line at `value`.
+    fn reference_line(mut self, value: f64, label: impl Into<String>) -> Self {
+        self.paths.push(Series { value: format!("{value}"), label: label.into(), reference: true });
+        self
+    }
+
+    fn into_json(self) -> Value {
+        let paths: Vec<Value> = self
+            .paths
+            .into_iter()
+            .map(|p| {
+                let mut v = json!({
+                    "value": p.value,
+                    "enabled": true,
+                    "timestampMethod": "receiveTime",
+                    "label": p.label,
+                });
+                if p.reference {
+                    v["color"] = BOUND_COLOUR.into();
+                }
+                v
+            })
+            .collect();
+        let mut v = json!({
+            "foxglovePanelTitle": self.title,
+            "lichtblickPanelTitle": self.title,
+            "paths": paths,
+            "showLegend": true,
+            "legendDisplay": "floating",
+            "showXAxisLabels": true,
+            "showYAxisLabels": true,
+            "isSynced": true,
+            "xAxisVal": "timestamp",
+        });
+        if let Some([min, max]) = self.y_range {
+            v["minYValue"] = min.into();
+            v["maxYValue"] = max.into();
+        }
+        if let Some(x) = self.x_path {
+            v["xAxisVal"] = "custom".into();
+            v["xAxisPath"] = json!({ "value": x, "enabled": true });
+            // An XY plot of the whole run: not synced to the time plots' x range.
+            v["isSynced"] = false.into();
+        }
+        v
+    }
+}
+
+const XYZ: [&str; 3] = ["x", "y", "z"];
+const AXES: [&str; 3] = ["roll", "pitch", "yaw"];
+
+/// States against references, rotors, sliding surfaces and the phase portrait, as the plant
+/// kind has them.
+fn flight_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
+    let state = log.topic(topic::PLANT_STATE);
+    let reference = log.topic(topic::REFERENCE);
+    let setpoint = log.topic(topic::ATTITUDE_SETPOINT);
+    let attitude = log.topic(topic::ATTITUDE_INTERNALS);
+    let position = log.topic(topic::POSITION_INTERNALS);
+    match &s.plant {
+        PlantConfig::Quadrotor(plant) => {
+            let mut p = Plot::new("Position vs reference (m)");
+            for (i, axis) in XYZ.iter().enumerate() {
+                p = p.series(&state, &format!("position_m[{i}]"), *axis).series(
+                    &reference,
+                    &format!("position_m[{i}]"),
+                    format!("{axis} ref"),
+                );
+            }
+            panels.plot(false, "position", p);
+            let mut p = Plot::new("Euler angles vs setpoints (rad)");
+            for (i, axis) in AXES.iter().enumerate() {
+                p = p.series(&state, &format!("euler_rad[{i}]"), *axis).series(
+                    &setpoint,
+                    &format!("euler_ref_rad[{i}]"),
+                    format!("{axis} setpoint"),
+                );
+            }
+            panels.plot(false, "euler", p);
+            rotor_panels(s.nominal_or_thesis().rotor_max_rpm, plant.rotor_max_rpm, log, panels);
+            let mut p = Plot::new("Sliding surfaces s");
+            for axis in AXES {
+                p = p.series(&attitude, &format!("{axis}.s"), axis);
+            }
+            for axis in XYZ {
+                p = p.series(&position, &format!("{axis}.s"), axis);
+            }
+            panels.plot(false, "surfaces", p);
+            phase_portrait("pitch", &attitude, panels);
+        }
+        PlantConfig::SingleAxis(plant) => {
+            let (axis, i) = (plant.axis.name(), plant.axis.index());
+            let p = Plot::new(format!("{axis} vs setpoint (rad)"))
+                .series(&state, &format!("euler_rad[{i}]"), axis)
+                .series(&setpoint, &format!("euler_ref_rad[{i}]"), format!("{axis} setpoint"));
+            panels.plot(false, "angle", p);
+            control_panels(axis, &attitude, panels);
+        }
+        PlantConfig::Example(_) => {
+            // The example's x is the state's position_m[0]; its scalar reference the reference's;
+            // its law's internals fill the first axis slot (`roll`).
+            let p = Plot::new("x vs reference").series(&state, "position_m[0]", "x").series(
+                &reference,
+                "position_m[0]",
+                "x ref",
+            );
+            panels.plot(false, "x", p);
+            control_panels("roll", &attitude, panels);
+        }
+    }
+}
+
+/// A reduced plant's law on its one coordinate: surface, input, phase portrait.
+fn control_panels(axis: &str, attitude: &Option<String>, panels: &mut Panels) {
+    let p = Plot::new("Sliding surface s and control input u").series(attitude, &format!("{axis}.s"), "s").series(
+        attitude,
+        &format!("{axis}.u"),
+        "u",
+    );
+    panels.plot(false, "control", p);
+    phase_portrait(axis, attitude, panels);
+}
+
+/// The error's rate against the error, both from one `attitude/internals` message.
+fn phase_portrait(axis: &str, attitude: &Option<String>, panels: &mut Panels) {
+    let mut p = Plot::new(format!("Phase portrait, {axis} (e_dot vs e)")).series(
+        attitude,
+        &format!("{axis}.e_dot"),
+        format!("{axis} e_dot (rad/s)"),
+    );
+    p.x_path = attitude.as_ref().map(|t| format!("{t}.{axis}.e"));
+    panels.plot(false, "phase", p);
+}
+
+/// Rotor speeds as applied and as demanded, with the bounds: the lower 0, the upper the
+/// controller's mixer clamps to (`[nominal] rotor_max_rpm`) and the plant's own when it differs.
+fn rotor_panels(command_max_rpm: f64, plant_max_rpm: f64, log: &Channels, panels: &mut Panels) {
+    let command = log.topic(topic::ROTOR_COMMAND);
+    let bounds = |mut p: Plot| {
+        p = p
+            .reference_line(0.0, "lower bound 0")
+            .reference_line(command_max_rpm, format!("upper bound {command_max_rpm}"));
+        if plant_max_rpm != command_max_rpm {
+            p = p.reference_line(plant_max_rpm, format!("plant's bound {plant_max_rpm}"));
+        }
+        p
+    };
+    let top = command_max_rpm.max(plant_max_rpm);
+    let mut p = Plot::new(format!("Rotor speeds (RPM, bounds 0 and {command_max_rpm})"));
+    for i in 0..4 {
+        p = p.series(&command, &format!("rotor_rpm[{i}]"), format!("rotor {}", i + 1));
+    }
+    // The bounds a little inside the panel's edges: a rotor at a bound runs along the red line.
+    p.y_range = Some([-0.05 * top, 1.05 * top]);
+    panels.plot(false, "rotors", bounds(p));
+    let mut p = Plot::new("Rotor demand before the clamp (RPM)");
+    for i in 0..4 {
+        p = p.series(&command, &format!("rotor_rpm_unclamped[{i}]"), format!("rotor {} demand", i + 1));
+    }
+    panels.plot(false, "rotor_demand", bounds(p));
+}
+
+/// The estimate the loops fly on against the truth, and the sensors' readings (`[sensors]`).
+fn sensor_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
+    if s.sensors.is_none() {
+        return;
+    }
+    let state = log.topic(topic::PLANT_STATE);
+    let estimate = log.topic(topic::ESTIMATED_STATE);
+    let imu = log.topic(topic::IMU);
+    let fix = log.topic(topic::POSITION_FIX);
+    let quadrotor = matches!(s.plant, PlantConfig::Quadrotor(_));
+    let angles: Vec<usize> = match &s.plant {
+        PlantConfig::Quadrotor(_) => vec![0, 1, 2],
+        PlantConfig::SingleAxis(p) => vec![p.axis.index()],
+        PlantConfig::Example(_) => vec![],
+    };
+    let mut p = Plot::new("Attitude estimate vs truth (rad)");
+    for &i in &angles {
+        p = p.series(&state, &format!("euler_rad[{i}]"), AXES[i]).series(
+            &estimate,
+            &format!("euler_rad[{i}]"),
+            format!("{} estimate", AXES[i]),
+        );
+    }
+    if estimate.is_some() {
+        panels.plot(false, "attitude_estimate", p);
+    }
+    let mut p = Plot::new("Body rates: gyro vs truth (rad/s)");
+    for &i in &angles {
+        p = p.series(&state, &format!("body_rate_rad_s[{i}]"), AXES[i]).series(
+            &imu,
+            &format!("gyro_rad_s[{i}]"),
+            format!("{} gyro", AXES[i]),
+        );
+    }
+    if imu.is_some() {
+        panels.plot(false, "gyro", p);
+    }
+    let axes = if quadrotor { 3 } else { 1 };
+    let mut p = Plot::new("Position: fix and estimate vs truth (m)");
+    for (i, axis) in XYZ.iter().enumerate().take(axes) {
+        p = p
+            .series(&state, &format!("position_m[{i}]"), *axis)
+            .series(&estimate, &format!("position_m[{i}]"), format!("{axis} estimate"))
+            .series(&fix, &format!("position_m[{i}]"), format!("{axis} fix"));
+    }
+    if quadrotor && (fix.is_some() || estimate.is_some()) {
+        panels.plot(false, "position_estimate", p);
+    }
+}
+
+/// The loops' timing, one series per process that logged `timing/<process>` (realtime logs).
+fn timing_panels(log: &Channels, panels: &mut Panels) {
+    let prefix = format!("/{}/", topic::TIMING.base());
+    let processes: Vec<(Option<String>, &str)> =
+        log.0.iter().filter_map(|(t, _)| t.strip_prefix(&prefix).map(|role| (Some(t.clone()), role))).collect();
+    if processes.is_empty() {
+        return;
+    }
+    let plot = |title: &str, field: &str| {
+        processes.iter().fold(Plot::new(title), |p, (topic, role)| p.series(topic, field, *role))
+    };
+    panels.plot(true, "wake_latency", plot("Wake latency (ns)", "wake_latency_ns"));
+    panels.plot(true, "compute", plot("Compute time (ns)", "compute_ns"));
+    panels.plot(true, "slack", plot("Slack to the deadline (ns)", "slack_ns"));
+    panels.plot(true, "misses", plot("Deadline misses (total)", "misses_total"));
+    let actuation = log.topic(topic::PLANT_ACTUATION);
+    panels.plot(
+        true,
+        "actuation_latency",
+        Plot::new("Sensor-to-actuator latency (ns)").series(&actuation, "latency_ns", "state to command in effect"),
+    );
+}
+
+/// The 3D panel following the vehicle, when the log has its frame tree.
+fn scene_panel(log: &Channels) -> Option<Value> {
+    log.with_schema(&TRANSFORM_SCHEMAS).first()?;
+    let mut topics = Map::new();
+    for t in log.with_schema(&[SCENE_SCHEMA, POSE_SCHEMA]) {
+        topics.insert(t.to_string(), json!({ "visible": true }));
+    }
+    let title = "Vehicle (3D, following base_link)";
+    Some(json!({
+        "foxglovePanelTitle": title,
+        "lichtblickPanelTitle": title,
+        "followMode": "follow-pose",
+        "followTf": rig_recorder::encode::VEHICLE_FRAME,
+        "scene": {},
+        "transforms": {},
+        "topics": topics,
+        "layers": {
+            "grid": {
+                "visible": true,
+                "frameLocked": true,
+                "label": "Grid",
+                "instanceId": "grid",
+                "layerId": "foxglove.Grid",
+                "size": 20,
+                "divisions": 20,
+                "position": [0, 0, 0],
+                "rotation": [0, 0, 0],
+                "order": 1,
+            }
+        },
+        "cameraState": {
+            "distance": 3,
+            "perspective": true,
+            "phi": 60,
+            "thetaOffset": 45,
+            "targetOffset": [0, 0, 0],
+            "target": [0, 0, 0],
+            "targetOrientation": [0, 0, 0, 1],
+            "fovy": 45,
+            "near": 0.05,
+            "far": 5000,
+        },
+    }))
+}
+
+/// The Log panel: the run's events and the recorder's notes. Always there (a run without events
+/// shows an empty log, which is what happened); on the log's `foxglove.Log` topic.
+fn log_panel(log: &Channels) -> Value {
+    let topic = log.with_schema(&[LOG_SCHEMA]).first().copied().unwrap_or(rig_recorder::encode::LOG_TOPIC);
+    let title = "Run log (events)";
+    json!({
+        "foxglovePanelTitle": title,
+        "lichtblickPanelTitle": title,
+        "searchTerms": [],
+        "minLogLevel": 1,
+        "topicToRender": topic,
+    })
+}
+
+/// `first` and `second` side by side (`row`) or stacked (`column`), `first` taking `percent`.
+fn split(direction: &str, first: Value, second: Value, percent: f64) -> Value {
+    json!({ "direction": direction, "first": first, "second": second, "splitPercentage": percent })
+}
+
+/// `items` (a panel id or a subtree, with its weight) one after another in `direction`.
+fn weighted(direction: &str, mut items: Vec<(Value, f64)>) -> Value {
+    let (first, weight) = items.remove(0);
+    if items.is_empty() {
+        return first;
+    }
+    let rest: f64 = items.iter().map(|(_, w)| w).sum();
+    let percent = (100.0 * weight / (weight + rest)).round();
+    split(direction, first, weighted(direction, items), percent)
+}
+
+/// `ids` in rows of `columns` panels, each the same size (`None` for no panels).
+fn grid(ids: &[String], columns: usize) -> Option<Value> {
+    let rows: Vec<(Value, f64)> = ids
+        .chunks(columns)
+        .map(|row| (weighted("row", row.iter().map(|id| (Value::from(id.as_str()), 1.0)).collect()), 1.0))
+        .collect();
+    (!rows.is_empty()).then(|| weighted("column", rows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_contract::catalogue::{Message, TopicVisitor};
+    use rig_contract::msg::Role;
+
+    fn scenario(file: &str) -> Scenario {
+        let path = format!("{}/../scenarios/{file}", env!("CARGO_MANIFEST_DIR"));
+        Scenario::load(Path::new(&path)).unwrap()
+    }
+
+    struct SchemaName;
+    impl TopicVisitor for SchemaName {
+        type Output = &'static str;
+        fn visit<T: Message>(self, _: Topic<T>) -> &'static str {
+            T::SCHEMA_NAME
+        }
+    }
+
+    /// The channels a log of `s` has: every recorded topic its processes publish (the timing
+    /// of each process in realtime), the sensors' with `[sensors]`, and the Foxglove topics.
+    fn channels_of_a_run(s: &Scenario, realtime: bool) -> Vec<(String, String)> {
+        let mut topics = vec![];
+        for name in topic::RECORDED {
+            match name.strip_suffix("/<role>") {
+                // Every process logs its cycles and machine figures in realtime only.
+                Some(family) if realtime => {
+                    topics.extend(
+                        [Role::Plant, Role::Attitude, Role::Position, Role::Recorder]
+                            .map(|r| format!("{family}/{}", r.name())),
+                    );
+                }
+                Some(_) => {}
+                None => topics.push(name.to_string()),
+            }
+        }
+        let sensors = [topic::ESTIMATED_STATE.name(), topic::IMU.name(), topic::POSITION_FIX.name()];
+        let other = [topic::CLOCK_OFFSET.name()];
+        topics.retain(|t| (s.sensors.is_some() || !sensors.contains(t)) && !other.contains(t));
+        let mut channels: Vec<(String, String)> =
+            topics.iter().map(|t| (format!("/{t}"), topic::visit(t, SchemaName).unwrap().to_string())).collect();
+        for (t, schema) in [
+            ("/tf", "foxglove.FrameTransform"),
+            ("/tf_static", "foxglove.FrameTransforms"),
+            ("/pose", POSE_SCHEMA),
+            ("/scene", SCENE_SCHEMA),
+            ("/log", LOG_SCHEMA),
+        ] {
+            channels.push((t.into(), schema.into()));
+        }
+        channels
+    }
+
+    /// Every panel of a layout: `(id, config)`.
+    fn panels(layout: &Value) -> Vec<(&String, &Value)> {
+        layout["configById"].as_object().unwrap().iter().collect()
+    }
+
+    /// The topics a layout's panels read (plot paths, the x-axis path, 3D topics, the Log panel).
+    fn topics_read(layout: &Value) -> Vec<String> {
+        let mut topics = vec![];
+        for (_, p) in panels(layout) {
+            let paths = p["paths"].as_array().into_iter().flatten().chain(p.get("xAxisPath"));
+            for v in paths.filter_map(|p| p["value"].as_str()) {
+                if v.parse::<f64>().is_err() {
+                    topics.push(v.split('.').next().unwrap().to_string());
+                }
+            }
+            topics.extend(p["topics"].as_object().into_iter().flat_map(|t| t.keys().cloned()));
+            topics.extend(p["topicToRender"].as_str().map(String::from));
+        }
+        topics
+    }
+
+    /// Panel ids the mosaic places.
+    fn placed(node: &Value, out: &mut Vec<String>) {
+        match node {
+            Value::String(id) => out.push(id.clone()),
+            Value::Object(o) => {
+                placed(&o["first"], out);
+                placed(&o["second"], out);
+            }
+            _ => panic!("a mosaic node is a panel id or a split: {node}"),
+        }
+    }
+
+    #[test]
+    fn every_panel_has_both_titles_and_is_placed() {
+        for (file, realtime) in [("default.toml", true), ("default.toml", false), ("sensors-mocap.toml", true)] {
+            let s = scenario(file);
+            let layout = for_run(&s, &channels_of_a_run(&s, realtime));
+            let mut ids = vec![];
+            placed(&layout["layout"], &mut ids);
+            let mut configured: Vec<String> = panels(&layout).iter().map(|(id, _)| id.to_string()).collect();
+            ids.sort();
+            configured.sort();
+            assert_eq!(ids, configured, "{file}: every configured panel is placed once");
+            for (id, p) in panels(&layout) {
+                let title = p["foxglovePanelTitle"].as_str().unwrap_or_else(|| panic!("{id}: no foxglovePanelTitle"));
+                assert!(!title.is_empty());
+                assert_eq!(p["lichtblickPanelTitle"].as_str(), Some(title), "{id}");
+                assert!(p.get("title").is_none(), "{id}: `title` is read by neither viewer");
+            }
+        }
+    }
+
+    #[test]
+    fn no_panel_reads_a_topic_the_log_lacks() {
+        let cases = [
+            ("default.toml", true),
+            ("default.toml", false),
+            ("sensors-mocap.toml", false),
+            ("sensors-gps.toml", true),
+            ("ch4-sign-exact.toml", false),
+            ("example-table-4.1-pid.toml", false),
+        ];
+        for (file, realtime) in cases {
+            let s = scenario(file);
+            let channels = channels_of_a_run(&s, realtime);
+            let layout = for_run(&s, &channels);
+            for t in topics_read(&layout) {
+                assert!(channels.iter().any(|(c, _)| *c == t), "{file} (realtime {realtime}): a panel reads {t}");
+            }
+            // Fewer channels, fewer panels: a log with the state alone gets its plot and the log.
+            let few = [("/plant/state".to_string(), "rig.PlantState".to_string())];
+            let layout = for_run(&s, &few);
+            for t in topics_read(&layout) {
+                assert!(t == "/plant/state" || t == "/log", "{file}: reads {t} from a log with only /plant/state");
+            }
+        }
+    }
+
+    #[test]
+    fn timing_and_sensor_panels_only_where_the_log_has_them() {
+        let s = scenario("default.toml");
+        let has = |layout: &Value, id: &str| layout["configById"].get(id).is_some();
+        let realtime = for_run(&s, &channels_of_a_run(&s, true));
+        let sim = for_run(&s, &channels_of_a_run(&s, false));
+        assert!(has(&realtime, "Plot!wake_latency") && has(&realtime, "Plot!misses"));
+        assert!(!has(&sim, "Plot!wake_latency") && !has(&sim, "Plot!misses"));
+        assert!(!has(&realtime, "Plot!attitude_estimate"));
+        let paths = realtime["configById"]["Plot!wake_latency"]["paths"].as_array().unwrap().len();
+        assert_eq!(paths, 4, "one series per process with timing");
+        let sensors = scenario("sensors-mocap.toml");
+        let layout = for_run(&sensors, &channels_of_a_run(&sensors, false));
+        assert!(has(&layout, "Plot!attitude_estimate") && has(&layout, "Plot!position_estimate"));
+        // The reduced plants: no rotors, no position; their own coordinate.
+        let single = scenario("ch4-sign-exact.toml");
+        let layout = for_run(&single, &channels_of_a_run(&single, false));
+        assert!(!has(&layout, "Plot!rotors") && !has(&layout, "Plot!position") && has(&layout, "Plot!angle"));
+        let example = scenario("example-table-4.1-pid.toml");
+        let layout = for_run(&example, &channels_of_a_run(&example, false));
+        assert!(!has(&layout, "Plot!rotors") && has(&layout, "Plot!x") && has(&layout, "Plot!phase"));
+    }
+
+    /// The rotor plots' bound lines and y range.
+    fn rotor_bounds(layout: &Value) -> (Vec<f64>, f64) {
+        let p = &layout["configById"]["Plot!rotors"];
+        let lines = p["paths"].as_array().unwrap().iter().filter_map(|p| p["value"].as_str()?.parse().ok()).collect();
+        (lines, p["maxYValue"].as_f64().unwrap())
+    }
+
+    #[test]
+    fn rotor_bounds_follow_the_scenario() {
+        let default = scenario("default.toml");
+        let mut lower = default.clone();
+        if let Some(n) = lower.nominal.as_mut() {
+            n.rotor_max_rpm = 5000.0;
+        }
+        let (lines, top) = rotor_bounds(&for_run(&default, &channels_of_a_run(&default, false)));
+        assert_eq!(lines, [0.0, 7000.0]);
+        let (lower_lines, lower_top) = rotor_bounds(&for_run(&lower, &channels_of_a_run(&lower, false)));
+        assert_eq!(lower_lines, [0.0, 5000.0, 7000.0], "the mixer's bound, and the plant's beside it");
+        assert!(top > 7000.0 && (lower_top - top).abs() < 1e-9, "the range holds both bounds");
+        assert_ne!(lines, lower_lines);
+    }
+
+    #[test]
+    fn the_phase_portrait_pairs_fields_of_one_message() {
+        let s = scenario("default.toml");
+        let layout = for_run(&s, &channels_of_a_run(&s, false));
+        let p = &layout["configById"]["Plot!phase"];
+        assert_eq!(p["xAxisVal"], "custom");
+        let x = p["xAxisPath"]["value"].as_str().unwrap();
+        for y in p["paths"].as_array().unwrap() {
+            let y = y["value"].as_str().unwrap();
+            assert_eq!(x.split('.').next(), y.split('.').next(), "x {x} and y {y} from one topic");
+        }
+    }
+
+    #[test]
+    fn the_layout_parses_back_and_the_3d_panel_follows_the_vehicle() {
+        let s = scenario("default.toml");
+        let text = serde_json::to_string_pretty(&for_run(&s, &channels_of_a_run(&s, true))).unwrap();
+        let layout: Value = serde_json::from_str(&text).unwrap();
+        let view = &layout["configById"]["3D!vehicle"];
+        assert_eq!(view["followTf"], "base_link");
+        assert_eq!(view["followMode"], "follow-pose");
+        assert_eq!(view["topics"]["/scene"]["visible"], true);
+        assert_eq!(layout["configById"]["RosOut!log"]["topicToRender"], "/log");
+        for (_, p) in panels(&layout) {
+            for path in p["paths"].as_array().into_iter().flatten() {
+                assert_eq!(path["timestampMethod"], "receiveTime", "plots on the log time");
+            }
+        }
+    }
+
+    /// The general layouts in `layouts/`: the default scenario's realtime and sim logs.
+    fn general_layouts() -> Vec<(&'static str, Value)> {
+        let s = scenario("default.toml");
+        vec![
+            ("rig.json", for_run(&s, &channels_of_a_run(&s, true))),
+            ("rig-sim.json", for_run(&s, &channels_of_a_run(&s, false))),
+        ]
+    }
+
+    /// Fails when `layouts/` drifts from [`for_run`]; `RIG_WRITE_LAYOUTS=1` rewrites the files.
+    #[test]
+    fn the_committed_layouts_are_what_for_run_makes() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../layouts");
+        for (file, layout) in general_layouts() {
+            let path = dir.join(file);
+            let text = serde_json::to_string_pretty(&layout).unwrap() + "\n";
+            if std::env::var_os("RIG_WRITE_LAYOUTS").is_some() {
+                std::fs::write(&path, &text).unwrap();
+            }
+            let committed = std::fs::read_to_string(&path).unwrap_or_default();
+            assert!(
+                committed == text,
+                "layouts/{file} differs from layout::for_run: rewrite it with `RIG_WRITE_LAYOUTS=1 cargo test -p rig-analysis layout`"
+            );
+        }
+    }
+}

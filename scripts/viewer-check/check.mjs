@@ -1,0 +1,271 @@
+// Opens a rig run (or a live run) in a Lichtblick web build in headless Chromium, takes
+// screenshots of the whole layout and of each panel alone, and prints what the app says
+// (alerts, notifications, panel errors, console errors). Started by scripts/viewer-check.sh.
+//
+// Usage: node check.mjs --app DIR --layout FILE --out DIR (--run DIR | --live ws://HOST:PORT)
+//        [--at FRACTION] [--wait S]
+// Everything is served from one HTTP server on 127.0.0.1 that answers Range requests and sends
+// CORS headers (the app's remote-file source reads the MCAP file by ranges).
+
+import fs from "node:fs";
+import http from "node:http";
+import path from "node:path";
+import { chromium } from "playwright-core";
+
+function parseArgs(argv) {
+  const args = { at: 0.5, wait: 20 };
+  for (let i = 0; i < argv.length; i += 2) {
+    const key = argv[i].replace(/^--/, "");
+    if (argv[i + 1] === undefined) {
+      throw new Error(`${argv[i]} needs a value`);
+    }
+    args[key] = argv[i + 1];
+  }
+  for (const need of ["app", "layout", "out"]) {
+    if (!args[need]) {
+      throw new Error(`--${need} is required`);
+    }
+  }
+  if (!args.run === !args.live) {
+    throw new Error("give either --run DIR (a run folder with run.mcap) or --live ws://127.0.0.1:PORT");
+  }
+  args.at = Number(args.at);
+  args.wait = Number(args.wait);
+  return args;
+}
+
+const TYPES = {
+  ".html": "text/html",
+  ".js": "text/javascript",
+  ".css": "text/css",
+  ".json": "application/json",
+  ".wasm": "application/wasm",
+  ".svg": "image/svg+xml",
+  ".png": "image/png",
+  ".woff2": "font/woff2",
+  ".ttf": "font/ttf",
+};
+
+/// Serves `routes` (URL prefix -> folder) and `documents` (URL -> JSON text) on 127.0.0.1.
+function serve(routes, documents) {
+  const server = http.createServer((req, res) => {
+    res.setHeader("Access-Control-Allow-Origin", "*");
+    res.setHeader("Access-Control-Allow-Headers", "Range");
+    res.setHeader("Access-Control-Expose-Headers", "Accept-Ranges, Content-Range, Content-Length");
+    if (req.method === "OPTIONS") {
+      res.writeHead(204).end();
+      return;
+    }
+    const url = decodeURIComponent(new URL(req.url, "http://127.0.0.1").pathname);
+    if (documents.has(url)) {
+      res.writeHead(200, { "Content-Type": "application/json" }).end(documents.get(url));
+      return;
+    }
+    const [prefix, dir] = Object.entries(routes).find(([p]) => url.startsWith(p)) ?? [];
+    if (!dir) {
+      res.writeHead(404).end();
+      return;
+    }
+    let file = path.join(dir, url.slice(prefix.length));
+    if (!file.startsWith(dir)) {
+      res.writeHead(403).end();
+      return;
+    }
+    if (fs.existsSync(file) && fs.statSync(file).isDirectory()) {
+      file = path.join(file, "index.html");
+    }
+    if (!fs.existsSync(file)) {
+      res.writeHead(404).end();
+      return;
+    }
+    const size = fs.statSync(file).size;
+    const headers = {
+      "Content-Type": TYPES[path.extname(file)] ?? "application/octet-stream",
+      "Accept-Ranges": "bytes",
+      "Cache-Control": "no-store",
+    };
+    const range = /^bytes=(\d*)-(\d*)$/.exec(req.headers.range ?? "");
+    if (range) {
+      const start = range[1] === "" ? Math.max(0, size - Number(range[2])) : Number(range[1]);
+      const end = range[1] !== "" && range[2] !== "" ? Math.min(Number(range[2]), size - 1) : size - 1;
+      if (start > end || start >= size) {
+        res.writeHead(416, { "Content-Range": `bytes */${size}` }).end();
+        return;
+      }
+      res.writeHead(206, { ...headers, "Content-Range": `bytes ${start}-${end}/${size}`, "Content-Length": end - start + 1 });
+      fs.createReadStream(file, { start, end }).pipe(res);
+      return;
+    }
+    res.writeHead(200, { ...headers, "Content-Length": size });
+    fs.createReadStream(file).pipe(res);
+  });
+  return new Promise((resolve) => server.listen(0, "127.0.0.1", () => resolve(server)));
+}
+
+/// `[start, end]` log times (ns, BigInt) from an MCAP file's Statistics record, if it has one.
+function logTimeRange(file) {
+  const fd = fs.openSync(file, "r");
+  try {
+    const size = fs.fstatSync(fd).size;
+    const tail = Buffer.alloc(8 + 1 + 8 + 20);
+    fs.readSync(fd, tail, 0, tail.length, size - tail.length);
+    if (tail.subarray(tail.length - 8).toString("latin1") !== "\x89MCAP0\r\n" || tail[0] !== 0x02) {
+      return undefined;
+    }
+    const summaryStart = tail.readBigUInt64LE(9);
+    if (summaryStart === 0n) {
+      return undefined;
+    }
+    const summary = Buffer.alloc(size - tail.length - Number(summaryStart));
+    fs.readSync(fd, summary, 0, summary.length, Number(summaryStart));
+    for (let at = 0; at + 9 <= summary.length; ) {
+      const op = summary[at];
+      const len = Number(summary.readBigUInt64LE(at + 1));
+      if (op === 0x0b) {
+        const body = at + 9;
+        return [summary.readBigUInt64LE(body + 26), summary.readBigUInt64LE(body + 34)];
+      }
+      at += 9 + len;
+    }
+    return undefined;
+  } finally {
+    fs.closeSync(fd);
+  }
+}
+
+/// A layout with `id` alone in it (the panel fullscreen, without the app's own fullscreen).
+function alone(layout, id) {
+  return JSON.stringify({ ...layout, configById: { [id]: layout.configById[id] }, layout: id });
+}
+
+/// Lines of the page's text that read as a problem.
+const PROBLEM = /error|mismatch|not found|no coordinate frames|detected|failed|unable|invalid|missing/i;
+
+/// What the app says on this page: problem lines shown in the panels, and the content of the
+/// Alerts tab (the lines it adds to the page), with a screenshot of it open when `alertsShot`.
+async function appMessages(page, alertsShot) {
+  const lines = async () =>
+    (await page.evaluate(() => document.body.innerText)).split("\n").map((l) => l.trim()).filter((l) => l !== "");
+  const before = await lines();
+  const problems = before.filter((l) => PROBLEM.test(l));
+  let alerts = [];
+  const tab = page.getByText(/^Alerts/).first();
+  if ((await tab.count()) > 0) {
+    await tab.click();
+    await page.waitForTimeout(1000);
+    const seen = new Set(before);
+    alerts = (await lines()).filter((l) => !seen.has(l));
+    if (alertsShot) {
+      await page.screenshot({ path: alertsShot, timeout: 180000 });
+    }
+  }
+  return { problems: [...new Set(problems)], alerts };
+}
+
+async function open(browser, url, wait, shot, alertsShot, log) {
+  const context = await browser.newContext({ viewport: { width: 1920, height: 1080 } });
+  const page = await context.newPage();
+  const consoleErrors = [];
+  page.on("console", (m) => {
+    if (m.type() === "error") {
+      consoleErrors.push(m.text().slice(0, 300));
+    }
+  });
+  page.on("pageerror", (e) => consoleErrors.push(`page error: ${e.message.slice(0, 300)}`));
+  await page.goto(url, { waitUntil: "load" });
+  await page.waitForTimeout(wait * 1000);
+  // SwiftShader draws the 3D panel on the CPU: a loaded machine takes a while per frame.
+  await page.screenshot({ path: shot, timeout: 180000 });
+  const said = await appMessages(page, alertsShot);
+  await context.close();
+  log(said, consoleErrors);
+}
+
+async function main() {
+  const args = parseArgs(process.argv.slice(2));
+  const app = path.resolve(args.app);
+  if (!fs.existsSync(path.join(app, "index.html"))) {
+    throw new Error(`${app} has no index.html: give --app the folder of a built Lichtblick web app`);
+  }
+  const layout = JSON.parse(fs.readFileSync(args.layout, "utf8"));
+  fs.mkdirSync(args.out, { recursive: true });
+  const documents = new Map();
+  const ids = Object.keys(layout.configById);
+  documents.set("/layout/all.json", JSON.stringify(layout));
+  for (const id of ids) {
+    documents.set(`/layout/${encodeURIComponent(id)}.json`, alone(layout, id));
+  }
+  const routes = { "/": app };
+  if (args.run) {
+    routes["/run/"] = path.resolve(args.run);
+  }
+  // Longest prefix first.
+  const sorted = Object.fromEntries(Object.entries(routes).sort((a, b) => b[0].length - a[0].length));
+  const server = await serve(sorted, documents);
+  const base = `http://127.0.0.1:${server.address().port}`;
+
+  let source;
+  if (args.run) {
+    const mcap = path.join(args.run, "run.mcap");
+    if (!fs.existsSync(mcap)) {
+      throw new Error(`${args.run} has no run.mcap`);
+    }
+    source = `ds=remote-file&ds.url=${encodeURIComponent(`${base}/run/run.mcap`)}`;
+    const range = logTimeRange(mcap);
+    if (range) {
+      const t = range[0] + BigInt(Math.round(Number(range[1] - range[0]) * args.at));
+      const sec = t / 1000000000n;
+      const nsec = String(t % 1000000000n).padStart(9, "0");
+      source += `&time=${sec}.${nsec}`;
+      console.log(`log from ${range[0]} to ${range[1]} ns; opened at ${sec}.${nsec} (${args.at} of the way)`);
+    } else {
+      console.log("the log has no statistics record: opened at its start");
+    }
+  } else {
+    source = `ds=foxglove-websocket&ds.url=${encodeURIComponent(args.live)}`;
+  }
+
+  const browser = await chromium.launch({
+    executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
+    headless: true,
+    args: [
+      "--use-angle=swiftshader",
+      "--enable-unsafe-swiftshader",
+      "--ignore-gpu-blocklist",
+      "--no-sandbox",
+      "--disable-dev-shm-usage",
+    ],
+  });
+  const report = (name) => (said, consoleErrors) => {
+    console.log(`\n== ${name}`);
+    for (const l of said.alerts) console.log(`  alert: ${l}`);
+    for (const l of said.problems) console.log(`  shown: ${l}`);
+    for (const l of [...new Set(consoleErrors)].slice(0, 8)) console.log(`  console: ${l}`);
+  };
+  try {
+    const url = (doc) => `${base}/?${source}&layoutUrl=${encodeURIComponent(`${base}${doc}`)}`;
+    const all = url("/layout/all.json");
+    await open(browser, all, args.wait, path.join(args.out, "layout.png"), path.join(args.out, "alerts.png"), report("whole layout"));
+    for (const id of ids) {
+      const file = `${id.replace(/[^A-Za-z0-9_-]+/g, "_")}.png`;
+      const title = layout.configById[id].lichtblickPanelTitle ?? id;
+      await open(
+        browser,
+        url(`/layout/${encodeURIComponent(id)}.json`),
+        args.wait,
+        path.join(args.out, file),
+        undefined,
+        report(`${id} "${title}" -> ${file}`),
+      );
+    }
+  } finally {
+    await browser.close();
+    server.close();
+  }
+  console.log(`\nscreenshots in ${args.out}`);
+}
+
+main().catch((e) => {
+  console.error(`viewer-check: ${e.message}`);
+  process.exit(2);
+});
