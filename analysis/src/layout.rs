@@ -14,7 +14,11 @@
 //! - a numeric "message path" (`"7000"`) as a horizontal reference line, and `minYValue` /
 //!   `maxYValue` as the y range: the rotor bounds use both;
 //! - an x-axis path (`xAxisVal: custom`) pairing values of one message with another of the same
-//!   message (the phase portrait), so both series have the same number of points;
+//!   message (the phase portrait), so both series have the same number of points. Lichtblick
+//!   1.28.1 draws no such plot from a file: its XY builder gives the x topic's messages to the x
+//!   axis only (`CustomDatasetsBuilder.handleMessageRange` returns early), so a y series on the
+//!   same topic stays empty ("Mismatch in the number of elements"); Foxglove's XY plots read
+//!   fields of one message;
 //! - the 3D panel following `base_link`; transforms (`/tf`, `/tf_static`) are read by schema,
 //!   scenes and poses only when their topic is listed visible.
 

@@ -174,6 +174,9 @@ async function open(browser, url, wait, shot, alertsShot, log) {
   page.on("pageerror", (e) => consoleErrors.push(`page error: ${e.message.slice(0, 300)}`));
   await page.goto(url, { waitUntil: "load" });
   await page.waitForTimeout(wait * 1000);
+  // A tiled plot in a headless window repaints once its panel is resized.
+  await page.setViewportSize({ width: 1900, height: 1070 });
+  await page.waitForTimeout(3000);
   // SwiftShader draws the 3D panel on the CPU: a loaded machine takes a while per frame.
   await page.screenshot({ path: shot, timeout: 180000 });
   const said = await appMessages(page, alertsShot);
@@ -190,7 +193,8 @@ async function main() {
   const layout = JSON.parse(fs.readFileSync(args.layout, "utf8"));
   fs.mkdirSync(args.out, { recursive: true });
   const documents = new Map();
-  const ids = Object.keys(layout.configById);
+  // A live run goes on while the pages load: the whole layout, then the 3D and Log panels alone.
+  const ids = Object.keys(layout.configById).filter((id) => !args.live || /^(3D|RosOut)!/.test(id));
   documents.set("/layout/all.json", JSON.stringify(layout));
   for (const id of ids) {
     documents.set(`/layout/${encodeURIComponent(id)}.json`, alone(layout, id));
