@@ -418,7 +418,8 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")? + "\n";
     let logged = match logged {
         Some((log, path, drawer)) => {
-            let files = rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json };
+            let layout = run_layout(&scenario, log.channels(), &out_dir)?;
+            let files = rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json, layout: &layout };
             log.finish_run(&files).map_err(|e| log_write_error(e, &path))?;
             Some((path, drawer))
         }
@@ -443,6 +444,14 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// The run's layout, written into its folder: for the channels the log has.
+fn run_layout(scenario: &Scenario, channels: &[(String, String)], out_dir: &Path) -> Result<String> {
+    let text = serde_json::to_string_pretty(&rig_analysis::layout::for_run(scenario, channels))? + "\n";
+    let path = out_dir.join(rig_analysis::layout::LAYOUT_FILE);
+    std::fs::write(&path, &text).with_context(|| format!("cannot write the layout {}", path.display()))?;
+    Ok(text)
 }
 
 /// Flies with a log written to `w`: the same channels and schemas as a rig run, on sim time from
@@ -929,7 +938,7 @@ mod tests {
     /// The whole of `rig sim`'s logging, the run's files included.
     fn log_run<W: std::io::Write>(s: &Scenario, w: W) -> Result<(), rig_recorder::RecordError> {
         let (_, log) = fly_logged(s, None, &mut SummaryBuilder::new(s), w, None)?;
-        log.finish_run(&rig_recorder::RunFiles { scenario: &s.to_toml(), summary: "{}" }).map(|_| ())
+        log.finish_run(&rig_recorder::RunFiles { scenario: &s.to_toml(), summary: "{}", layout: "{}" }).map(|_| ())
     }
 
     #[test]

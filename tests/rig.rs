@@ -148,7 +148,10 @@ fn layout_paths_resolve(log_path: &Path) {
             .iter()
             .find(|m| m.topic == topic)
             .unwrap_or_else(|| panic!("layout topic {topic} is not in the log"));
-        let mut v: serde_json::Value = serde_json::from_slice(&msg.data).unwrap();
+        if field.is_empty() {
+            continue;
+        }
+        let mut v = rig_message_as_json(msg).unwrap_or_else(|| panic!("{p}: not a rig topic"));
         for part in field.split('.').filter(|s| !s.is_empty()) {
             let (name, index) = match part.split_once('[') {
                 Some((n, i)) => (n, Some(i.trim_end_matches(']').parse::<usize>().unwrap())),
@@ -159,10 +162,23 @@ fn layout_paths_resolve(log_path: &Path) {
                 v = v.get(i).unwrap_or_else(|| panic!("{p}: no index {i}")).clone();
             }
         }
-        if !field.is_empty() {
-            assert!(v.is_number(), "{p} is not a number: {v}");
+        assert!(v.is_number(), "{p} is not a number: {v}");
+    }
+}
+
+/// A logged rig message decoded by its catalogue type, as its fields' JSON (the names message
+/// paths use).
+fn rig_message_as_json(m: &rig_recorder::read::Logged) -> Option<serde_json::Value> {
+    use rig_contract::catalogue::{Message, Topic, TopicVisitor};
+    struct AsJson<'a>(&'a rig_recorder::read::Logged);
+    impl TopicVisitor for AsJson<'_> {
+        type Output = serde_json::Value;
+        fn visit<T: Message>(self, _: Topic<T>) -> serde_json::Value {
+            let msg: T = rig_recorder::encode::decode(self.0).unwrap();
+            serde_json::to_value(msg).unwrap()
         }
     }
+    rig_contract::topic::visit(&m.topic, AsJson(m))
 }
 
 #[test]

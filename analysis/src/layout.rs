@@ -422,7 +422,7 @@ fn scene_panel(log: &Channels) -> Option<Value> {
         "foxglovePanelTitle": title,
         "lichtblickPanelTitle": title,
         "followMode": "follow-pose",
-        "followTf": rig_recorder::encode::VEHICLE_FRAME,
+        "followTf": rig_recorder::scene::VEHICLE_FRAME,
         "scene": {},
         "transforms": {},
         "topics": topics,
@@ -536,10 +536,10 @@ mod tests {
         let mut channels: Vec<(String, String)> =
             topics.iter().map(|t| (format!("/{t}"), topic::visit(t, SchemaName).unwrap().to_string())).collect();
         for (t, schema) in [
-            ("/tf", "foxglove.FrameTransform"),
-            ("/tf_static", "foxglove.FrameTransforms"),
-            ("/pose", POSE_SCHEMA),
-            ("/scene", SCENE_SCHEMA),
+            (rig_recorder::scene::TF_TOPIC, "foxglove.FrameTransform"),
+            (rig_recorder::scene::TF_STATIC_TOPIC, "foxglove.FrameTransforms"),
+            (rig_recorder::scene::POSE_TOPIC, POSE_SCHEMA),
+            (rig_recorder::scene::SCENE_TOPIC, SCENE_SCHEMA),
             ("/log", LOG_SCHEMA),
         ] {
             channels.push((t.into(), schema.into()));

@@ -388,7 +388,11 @@ fn finish(
     let settings =
         summary.timing.as_ref().map(|t| t.realtime_settings.clone().into_iter().collect()).unwrap_or_default();
     mcap.metadata("rig.realtime", settings)?;
-    let written = mcap.finish_run(&rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json })?;
+    let layout = serde_json::to_string_pretty(&rig_analysis::layout::for_run(scenario, mcap.channels()))? + "\n";
+    let layout_path = out.join(rig_analysis::layout::LAYOUT_FILE);
+    std::fs::write(&layout_path, &layout).with_context(|| format!("cannot write {}", layout_path.display()))?;
+    let files = rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json, layout: &layout };
+    let written = mcap.finish_run(&files)?;
     if let Some(d) = drawer {
         eprintln!("rig recorder: {written} messages in {}", out.join("run.mcap").display());
         // The run and its log are safe: a plot that cannot be drawn is a warning.

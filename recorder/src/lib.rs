@@ -110,6 +110,8 @@ pub const LAYOUT_ATTACHMENT: &str = "layout.json";
 pub struct RunFiles<'a> {
     pub scenario: &'a str,
     pub summary: &'a str,
+    /// The run's layout (`rig_analysis::layout::for_run` of [`McapSink::channels`]).
+    pub layout: &'a str,
 }
 
 /// Writes messages to MCAP.
@@ -423,6 +425,7 @@ impl<W: Write> McapSink<W> {
         let t = self.last_time_ns;
         self.attach(SCENARIO_ATTACHMENT, "application/toml", t, files.scenario.as_bytes())?;
         self.attach(SUMMARY_ATTACHMENT, "application/json", t, files.summary.as_bytes())?;
+        self.attach(LAYOUT_ATTACHMENT, "application/json", t, files.layout.as_bytes())?;
         self.finish()
     }
 
