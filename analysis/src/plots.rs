@@ -383,10 +383,13 @@ type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 /// Every plot's size in pixels.
 const SIZE: (u32, u32) = (1200, 600);
 
+/// How one plot is drawn, on any thread.
+type DrawFn<'a> = Box<dyn Fn(&Root) -> Result<()> + Send + Sync + 'a>;
+
 /// One plot to draw: its file and how to draw it.
 struct Plot<'a> {
     name: &'static str,
-    draw: Box<dyn Fn(&Root) -> Result<()> + Send + Sync + 'a>,
+    draw: DrawFn<'a>,
 }
 
 impl<'a> Plot<'a> {
