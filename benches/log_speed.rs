@@ -96,8 +96,8 @@ fn row(what: &str, s: &Spread) {
     println!("{what:<44} median {:>7.3} s  (min {:.3}, max {:.3})", s.median, s.min, s.max);
 }
 
-fn ratio(what: &str, x: f64, target: &str) {
-    println!("{what:<44} {x:>7.2}  (target {target})");
+fn ratio(what: &str, r: &Spread, target: &str) {
+    println!("{what:<44} median {:>5.2}  (min {:.2}, max {:.2} per block; target {target})", r.median, r.min, r.max);
 }
 
 fn main() {
@@ -128,6 +128,9 @@ fn main() {
         plots.push(plots_alone(&plots_dir));
         encode.push(encode_rate());
     }
+    // Each block's ratio: the two commands ran back to back on the same machine.
+    let per_block = |a: &[f64], b: &[f64]| spread(a.iter().zip(b).map(|(x, y)| x / y).collect());
+    let (sim_ratio, lockstep_ratio) = (per_block(&sim, &sim_no_log), per_block(&lockstep, &lockstep_no_log));
     let (sim, sim_no_log) = (spread(sim), spread(sim_no_log));
     let (lockstep, lockstep_no_log) = (spread(lockstep), spread(lockstep_no_log));
     let (report_log, plots) = (spread(report_log), spread(plots));
@@ -145,8 +148,8 @@ fn main() {
         encode[0],
         encode[encode.len() - 1]
     );
-    ratio("ratio: rig sim / rig sim --no-log", sim.median / sim_no_log.median, "<= 3.5");
-    ratio("ratio: lockstep logged / lockstep unlogged", lockstep.median / lockstep_no_log.median, "<= 1.5");
+    ratio("ratio: rig sim / rig sim --no-log", &sim_ratio, "<= 3.5");
+    ratio("ratio: lockstep logged / lockstep unlogged", &lockstep_ratio, "<= 1.5");
     println!("{:<44} {:>7.3} s  (target <= 0.25 s)", "plots alone", plots.median);
     println!("{:<44} {:>7.2} M msg/s  (target >= 1)", "encoder throughput", encode[encode.len() / 2] / 1e6);
     let _ = std::fs::remove_dir_all(&dir);

@@ -61,9 +61,11 @@ fn a_lockstep_runs_plots_come_from_its_recorder_and_equal_the_reports() {
     let out = rig(&["run", "--mode", "lockstep", "--duration", "2", "--out", dir.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let names = listed(&out.stdout);
-    for n in ["position.png", "rotors.png", "wake_latency.png", "compute_time.png", "sensor_to_actuator.png"] {
+    for n in ["position.png", "attitude.png", "rotors.png", "phase_pitch.png", "spectrum.png"] {
         assert!(names.iter().any(|m| m == n), "{n} not in {names:?}");
     }
+    // Lockstep logs no loop timing: no timing plots.
+    assert!(!names.iter().any(|m| m == "wake_latency.png"), "{names:?}");
     assert!(!dir.join("estimation_position.png").exists(), "an earlier run's plot stayed");
     let drawn = read_plots(&dir, &names);
     report_redraws_the_same(&dir, &drawn, &names);

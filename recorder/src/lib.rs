@@ -68,6 +68,8 @@ struct Channel {
     id: u16,
     /// Messages written so far: the next one's MCAP sequence.
     written: u32,
+    /// The newest reorder key of its messages.
+    sort_key_ns: u64,
 }
 
 /// A channel of a rig topic, found by its key without building the topic's name.
@@ -86,9 +88,11 @@ struct DerivedChannel {
 /// A realtime message held until every message stamped before it has had time to arrive.
 #[derive(PartialEq, Eq, PartialOrd, Ord)]
 struct Held {
-    time_ns: u64,
-    /// Arrival order: equal times keep it.
+    /// The time it is written in order of: its own, or its channel's previous message's if later.
+    key_ns: u64,
+    /// Arrival order: equal keys keep it.
     order: u64,
+    time_ns: u64,
     channel: usize,
     data: Vec<u8>,
 }
@@ -238,7 +242,9 @@ impl<W: Write> McapSink<W> {
 
     /// Writes `self.buf` at `time_ns` on channel `channel` (an index): now, or through the
     /// reorder window ([`Self::with_reorder`]). The live view gets it now.
-    fn put(&mut self, channel: usize, time_ns: u64) -> Result<(), RecordError> {
+    /// `one_producer`: the channel's messages keep their order even if a stamp goes back (a loop
+    /// that read an older state); messages of several producers (events) go in time order.
+    fn put(&mut self, channel: usize, time_ns: u64, one_producer: bool) -> Result<(), RecordError> {
         if let Some(tap) = &mut self.live {
             tap.offer(self.channels_by_index[channel].id, time_ns, &self.buf);
         }
@@ -248,7 +254,10 @@ impl<W: Write> McapSink<W> {
             return Self::write_now(&mut self.writer, &mut self.channels_by_index[channel], time_ns, &self.buf);
         }
         self.held_order += 1;
-        let held = Held { time_ns, order: self.held_order, channel, data: self.buf.clone() };
+        let c = &mut self.channels_by_index[channel];
+        let key_ns = if one_producer { c.sort_key_ns.max(time_ns) } else { time_ns };
+        c.sort_key_ns = key_ns;
+        let held = Held { key_ns, order: self.held_order, time_ns, channel, data: self.buf.clone() };
         self.held.push(std::cmp::Reverse(held));
         if let TimeBase::Sim { .. } = self.time {
             // Lockstep: the newest sim time is how far the run has come.
@@ -276,7 +285,7 @@ impl<W: Write> McapSink<W> {
 
     /// Writes the held messages stamped before `until_ns`, in time order.
     fn release(&mut self, until_ns: u64) -> Result<(), RecordError> {
-        while self.held.peek().is_some_and(|h| h.0.time_ns < until_ns) {
+        while self.held.peek().is_some_and(|h| h.0.key_ns < until_ns) {
             let std::cmp::Reverse(h) = self.held.pop().expect("peeked");
             Self::write_now(&mut self.writer, &mut self.channels_by_index[h.channel], h.time_ns, &h.data)?;
         }
@@ -301,7 +310,7 @@ impl<W: Write> McapSink<W> {
                     }
                 };
                 let id = self.create_channel(&name, T::SCHEMA_NAME, "protobuf", &schema, message_encoding)?;
-                self.channels_by_index.push(Channel { id, written: 0 });
+                self.channels_by_index.push(Channel { id, written: 0, sort_key_ns: 0 });
                 self.rig.push(RigChannel { key, channel: self.channels_by_index.len() - 1 });
                 self.rig.len() - 1
             }
@@ -311,7 +320,8 @@ impl<W: Write> McapSink<W> {
             Encoding::Protobuf => proto::encode(msg, &mut self.buf)
                 .map_err(|e| RecordError::Encode { topic: topic.name(), reason: e.to_string() })?,
         }
-        self.put(self.rig[i].channel, time_ns)?;
+        let one_producer = topic.sequence() == rig_contract::catalogue::Sequence::PerTopic;
+        self.put(self.rig[i].channel, time_ns, one_producer)?;
         if let Some(scene) = &mut self.scene {
             if !self.scene_started {
                 self.scene_started = true;
@@ -367,14 +377,15 @@ impl<W: Write> McapSink<W> {
                     data: Cow::Borrowed(&[]),
                 });
                 let id = self.create_channel(topic, &schema.name, &schema.encoding, &schema.data, &encoding)?;
-                self.channels_by_index.push(Channel { id, written: 0 });
+                self.channels_by_index.push(Channel { id, written: 0, sort_key_ns: 0 });
                 self.derived.push(DerivedChannel { topic, channel: self.channels_by_index.len() - 1 });
                 self.derived.len() - 1
             }
         };
         self.buf.clear();
         encode(&mut self.buf).map_err(|reason| RecordError::Encode { topic: topic.to_string(), reason })?;
-        self.put(self.derived[i].channel, time_ns)
+        // Derived channels follow their sources' times (`/log` has every producer's events).
+        self.put(self.derived[i].channel, time_ns, false)
     }
 
     /// Writes the 3D view's messages the scene has made.
