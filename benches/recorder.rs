@@ -85,6 +85,20 @@ fn main() {
         "protobuf PlantState ({bytes} bytes): encode median {:.0} msg/s ({:.0}-{:.0}), decode median {:.0} msg/s ({:.0}-{:.0})",
         enc[2], enc[0], enc[4], dec[2], dec[0], dec[4]
     );
+    // What the JSON of encoding version 1 cost on the same states (serde_json, as it wrote them).
+    let mut json = vec![];
+    let mut json_bytes = 0;
+    for _ in 0..5 {
+        let t = Instant::now();
+        let all: Vec<Vec<u8>> = states.iter().map(|s| serde_json::to_vec(s).unwrap()).collect();
+        json.push(n as f64 / t.elapsed().as_secs_f64());
+        json_bytes = all.iter().map(Vec::len).sum::<usize>() / all.len();
+    }
+    json.sort_by(f64::total_cmp);
+    println!(
+        "JSON PlantState ({json_bytes} bytes), for comparison: encode median {:.0} msg/s ({:.0}-{:.0})",
+        json[2], json[0], json[4]
+    );
 
     // Bytes per minute of flight: the default scenario for 60 s in rig sim.
     let mut s = Scenario::from_toml(include_str!("../scenarios/default.toml"), "default").unwrap();

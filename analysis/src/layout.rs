@@ -424,7 +424,8 @@ fn scene_panel(log: &Channels) -> Option<Value> {
         "followMode": "follow-pose",
         "followTf": rig_recorder::scene::VEHICLE_FRAME,
         "scene": {},
-        "transforms": {},
+        // Frame names would cover the vehicle (the rotor frames sit on its arms).
+        "transforms": { "showLabel": false },
         "topics": topics,
         "layers": {
             "grid": {

@@ -155,6 +155,10 @@ impl<W: Write> McapSink<W> {
             .library(concat!("rig ", env!("CARGO_PKG_VERSION")))
             .disable_seeking(true)
             .chunk_size(Some(1 << 20))
+            // zstd in the writer's own thread: its worker threads measured slower here (409k
+            // against 563k msg/s on 2 cores, `cargo bench --bench recorder`), and a recorder's
+            // workers would inherit its core and priority.
+            .compression_threads(0)
             .create(NoSeek::new(w))?;
         let mut sink = Self {
             writer,
