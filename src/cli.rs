@@ -235,6 +235,14 @@ fn recover_log(input: &Path, output: Option<PathBuf>) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Says where the run's layout is, when it wrote one (a viewer imports it: docs/foxglove.md).
+fn print_layout(out_dir: &Path) {
+    let path = out_dir.join(rig_analysis::layout::LAYOUT_FILE);
+    if path.is_file() {
+        println!("layout: {} (import it in Foxglove or Lichtblick: docs/foxglove.md)", path.display());
+    }
+}
+
 /// Says where the plots are (a failure is a warning: the run and its log are already safe).
 fn print_plots(drawn: Result<Vec<PathBuf>>) {
     match drawn {
@@ -298,6 +306,7 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
     for f in &report.failures {
         eprintln!("rig: {f}");
     }
+    print_layout(&report.out_dir);
     if !report.plots.is_empty() {
         print_plots(Ok(report.plots.clone()));
     }
@@ -434,6 +443,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     let verdicts_failed = judge(&scenario, &summary, &args.verdicts)?;
     if let Some((p, drawer)) = logged {
         println!("log: {}", p.display());
+        print_layout(&out_dir);
         print_plots(drawer.finish());
     }
     println!("summary: {}", json_path.display());

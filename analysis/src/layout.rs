@@ -13,12 +13,12 @@
 //!   message's `log_time`), fields by their Rust names (`/plant/state.position_m[0]`);
 //! - a numeric "message path" (`"7000"`) as a horizontal reference line, and `minYValue` /
 //!   `maxYValue` as the y range: the rotor bounds use both;
-//! - an x-axis path (`xAxisVal: custom`) pairing values of one message with another of the same
-//!   message (the phase portrait), so both series have the same number of points. Lichtblick
-//!   1.28.1 draws no such plot from a file: its XY builder gives the x topic's messages to the x
-//!   axis only (`CustomDatasetsBuilder.handleMessageRange` returns early), so a y series on the
-//!   same topic stays empty ("Mismatch in the number of elements"); Foxglove's XY plots read
-//!   fields of one message;
+//! - an x-axis path (`xAxisVal: custom`) whose values pair, message by message, with the series'
+//!   (the phase portrait). Lichtblick 1.28.1 draws no such plot from a file when x and y share a
+//!   topic: its XY builder gives the x topic's messages to the x axis only
+//!   (`CustomDatasetsBuilder.handleMessageRange` returns early), so the y series stays empty
+//!   ("Mismatch in the number of elements"). So x comes from the recorder's
+//!   `/viewer/attitude_error`, one message per `/attitude/internals` message;
 //! - the 3D panel following `base_link`; transforms (`/tf`, `/tf_static`) are read by schema,
 //!   scenes and poses only when their topic is listed visible.
 
@@ -28,6 +28,7 @@ use anyhow::{Context, Result};
 use rig_contract::catalogue::Topic;
 use rig_contract::scenario::{PlantConfig, Scenario};
 use rig_contract::topic;
+use rig_recorder::encode::ATTITUDE_ERROR_TOPIC;
 use serde_json::{Map, Value, json};
 
 use crate::report;
@@ -114,6 +115,11 @@ impl Channels<'_> {
     fn topic<T>(&self, topic: Topic<T>) -> Option<String> {
         let name = format!("/{}", topic.name());
         self.0.iter().any(|(t, _)| *t == name).then_some(name)
+    }
+
+    /// `name` (a derived topic, `/viewer/attitude_error`), if the log has it.
+    fn named(&self, name: &str) -> Option<String> {
+        self.0.iter().any(|(t, _)| t == name).then(|| name.to_string())
     }
 
     /// Topics whose schema is one of `schemas`, in the log's order.
@@ -263,7 +269,7 @@ fn flight_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
                 p = p.series(&position, &format!("{axis}.s"), axis);
             }
             panels.plot(false, "surfaces", p);
-            phase_portrait("pitch", &attitude, panels);
+            phase_portrait("pitch", &attitude, log, panels);
         }
         PlantConfig::SingleAxis(plant) => {
             let (axis, i) = (plant.axis.name(), plant.axis.index());
@@ -271,7 +277,7 @@ fn flight_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
                 .series(&state, &format!("euler_rad[{i}]"), axis)
                 .series(&setpoint, &format!("euler_ref_rad[{i}]"), format!("{axis} setpoint"));
             panels.plot(false, "angle", p);
-            control_panels(axis, &attitude, panels);
+            control_panels(axis, &attitude, log, panels);
         }
         PlantConfig::Example(_) => {
             // The example's x is the state's position_m[0]; its scalar reference the reference's;
@@ -282,30 +288,41 @@ fn flight_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
                 "x ref",
             );
             panels.plot(false, "x", p);
-            control_panels("roll", &attitude, panels);
+            control_panels("roll", &attitude, log, panels);
         }
     }
 }
 
 /// A reduced plant's law on its one coordinate: surface, input, phase portrait.
-fn control_panels(axis: &str, attitude: &Option<String>, panels: &mut Panels) {
+fn control_panels(axis: &str, attitude: &Option<String>, log: &Channels, panels: &mut Panels) {
     let p = Plot::new("Sliding surface s and control input u").series(attitude, &format!("{axis}.s"), "s").series(
         attitude,
         &format!("{axis}.u"),
         "u",
     );
     panels.plot(false, "control", p);
-    phase_portrait(axis, attitude, panels);
+    phase_portrait(axis, attitude, log, panels);
 }
 
-/// The error's rate against the error, both from one `attitude/internals` message.
-fn phase_portrait(axis: &str, attitude: &Option<String>, panels: &mut Panels) {
+/// The error's rate against the error: `e_dot` from `/attitude/internals`, `e` from the
+/// recorder's `/viewer/attitude_error` (one message per internals message, so the two series pair
+/// message by message; Lichtblick draws no XY plot whose x and y share a topic). A log from before
+/// that topic pairs fields of one message, which Foxglove draws.
+fn phase_portrait(axis: &str, attitude: &Option<String>, log: &Channels, panels: &mut Panels) {
     let mut p = Plot::new(format!("Phase portrait, {axis} (e_dot vs e)")).series(
         attitude,
         &format!("{axis}.e_dot"),
         format!("{axis} e_dot (rad/s)"),
     );
-    p.x_path = attitude.as_ref().map(|t| format!("{t}.{axis}.e"));
+    let component = match axis {
+        "roll" => "x",
+        "pitch" => "y",
+        _ => "z",
+    };
+    p.x_path = match log.named(ATTITUDE_ERROR_TOPIC) {
+        Some(errors) if attitude.is_some() => Some(format!("{errors}.{component}")),
+        _ => attitude.as_ref().map(|t| format!("{t}.{axis}.e")),
+    };
     panels.plot(false, "phase", p);
 }
 
@@ -542,6 +559,7 @@ mod tests {
             (rig_recorder::scene::POSE_TOPIC, POSE_SCHEMA),
             (rig_recorder::scene::SCENE_TOPIC, SCENE_SCHEMA),
             ("/log", LOG_SCHEMA),
+            (ATTITUDE_ERROR_TOPIC, "foxglove.Vector3"),
         ] {
             channels.push((t.into(), schema.into()));
         }
@@ -673,16 +691,22 @@ mod tests {
     }
 
     #[test]
-    fn the_phase_portrait_pairs_fields_of_one_message() {
+    fn the_phase_portrait_takes_x_and_y_from_two_topics_of_equal_counts() {
         let s = scenario("default.toml");
-        let layout = for_run(&s, &channels_of_a_run(&s, false));
-        let p = &layout["configById"]["Plot!phase"];
+        let mut channels = channels_of_a_run(&s, false);
+        let p = for_run(&s, &channels)["configById"]["Plot!phase"].clone();
         assert_eq!(p["xAxisVal"], "custom");
-        let x = p["xAxisPath"]["value"].as_str().unwrap();
-        for y in p["paths"].as_array().unwrap() {
-            let y = y["value"].as_str().unwrap();
-            assert_eq!(x.split('.').next(), y.split('.').next(), "x {x} and y {y} from one topic");
-        }
+        assert_eq!(p["xAxisPath"]["value"], "/viewer/attitude_error.y", "pitch's e, one message per internals");
+        let y: Vec<&str> = p["paths"].as_array().unwrap().iter().map(|y| y["value"].as_str().unwrap()).collect();
+        assert_eq!(y, ["/attitude/internals.pitch.e_dot"]);
+        // A log from before the derived topic: x and y from fields of one message.
+        channels.retain(|(t, _)| t != ATTITUDE_ERROR_TOPIC);
+        let p = &for_run(&s, &channels)["configById"]["Plot!phase"];
+        assert_eq!(p["xAxisPath"]["value"], "/attitude/internals.pitch.e");
+        // The example plant's law fills the roll slot: x is the roll component.
+        let example = scenario("example-table-4.1-pid.toml");
+        let p = &for_run(&example, &channels_of_a_run(&example, false))["configById"]["Plot!phase"];
+        assert_eq!(p["xAxisPath"]["value"], "/viewer/attitude_error.x");
     }
 
     #[test]

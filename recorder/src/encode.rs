@@ -19,6 +19,17 @@ pub const ENCODING_VERSION: u32 = 2;
 /// Topic of the run's log (foxglove.Log).
 pub const LOG_TOPIC: &str = "/log";
 
+/// The attitude errors `e` (roll, pitch, yaw as x, y, z; `foxglove.Vector3`), one message per
+/// `/attitude/internals` message at its time: the phase portraits' x axis. A topic of its own
+/// because Lichtblick's XY plot takes x and y from the same topic only for the x axis (the y
+/// series stays empty); from two topics with equal counts it pairs them message by message.
+pub const ATTITUDE_ERROR_TOPIC: &str = "/viewer/attitude_error";
+
+/// The phase portraits' x-axis message of an attitude loop's internals.
+pub fn attitude_error(i: &rig_contract::msg::AttitudeInternals) -> foxglove::schemas::Vector3 {
+    foxglove::schemas::Vector3 { x: i.roll.e, y: i.pitch.e, z: i.yaw.e }
+}
+
 /// A Foxglove timestamp of a time in ns (seconds past 2106 saturate).
 pub fn timestamp(ns: u64) -> foxglove::schemas::Timestamp {
     let sec = u32::try_from(ns / 1_000_000_000).unwrap_or(u32::MAX);

@@ -337,6 +337,11 @@ impl<W: Write> McapSink<W> {
             }
         }
         let any = msg as &dyn std::any::Any;
+        if let Some(internals) = any.downcast_ref::<AttitudeInternals>()
+            && topic.is(&rig_contract::topic::ATTITUDE_INTERNALS)
+        {
+            self.write_foxglove(encode::ATTITUDE_ERROR_TOPIC, time_ns, &encode::attitude_error(internals))?;
+        }
         if let Some(event) = any.downcast_ref::<RunEvent>() {
             let name = rig_contract::msg::Role::from_u32(event.role).map_or("rig", |r| r.name());
             self.write_foxglove(
