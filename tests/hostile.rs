@@ -181,10 +181,10 @@ fn a_sweep_too_large_to_hold_is_refused_before_it_allocates() {
     let base = scenario_path("default");
     // (sweep file's extra lines, what the error names)
     let cases = [
-        ("seeds = 1000000000\n", "seeds: 1000000000 is more than the 10000 runs"),
+        ("seeds = 1000000000\n", "seeds: 1000000000 is more than the 100000 runs"),
         ("[uncertainty]\nmonte_carlo = { draws = 4000000000 }\n", "uncertainty.monte_carlo.draws: 4000000000"),
-        ("seeds = 100\n[uncertainty]\nmonte_carlo = { draws = 101 }\n", "the matrix has 10100 runs"),
-        ("seeds = 10000\n[uncertainty]\ncorners = [\"base\", \"light\"]\n", "the matrix has 20000 runs"),
+        ("seeds = 1000\n[uncertainty]\nmonte_carlo = { draws = 101 }\n", "the matrix has 101000 runs"),
+        ("seeds = 60000\n[uncertainty]\ncorners = [\"base\", \"light\"]\n", "the matrix has 120000 runs"),
     ];
     for (i, (extra, says)) in cases.into_iter().enumerate() {
         let file = d.join(format!("s{i}.toml"));

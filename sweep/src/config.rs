@@ -41,8 +41,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 /// The most runs one sweep may have (seeds x uncertainty cases x every axis's values): its cells
-/// are kept, a scenario each, while it runs.
-pub const MAX_RUNS: u64 = 10_000;
+/// are kept, a scenario each, while it runs (about 6 KB a cell: 100,000 cells hold about 0.6 GB
+/// and expand in about 3 s; a Monte Carlo study of tens of thousands of runs fits, split in shards).
+pub const MAX_RUNS: u64 = 100_000;
 
 /// A whole sweep file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -299,6 +300,12 @@ impl SweepFile {
         let n = self.uncertainty.corners.len() as u64
             + self.uncertainty.monte_carlo.as_ref().map_or(0, |m| u64::from(m.draws));
         n.max(1)
+    }
+
+    /// How many runs the matrix has; call on a checked file.
+    pub fn run_count(&self) -> usize {
+        let per: u64 = self.axis.iter().map(|a| a.values.len() as u64).product();
+        (per * self.case_count() * self.seeds.count()) as usize
     }
 
     /// Refuses a matrix of more than [`MAX_RUNS`] runs before anything is allocated for it,

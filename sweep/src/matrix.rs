@@ -17,11 +17,70 @@ const UNCERTAINTY_STREAM: u64 = 0x600;
 pub struct Cell {
     /// Position in the matrix (0-based), stable for a given sweep file.
     pub index: usize,
+    /// Its file and folder name (`cells/NAME.toml`, `runs/NAME`): the index zero-padded to the
+    /// sweep's [`name_width`], so names sort in cell order.
+    pub name: String,
     /// The value chosen on each axis (index into the axis's values).
     pub values: Vec<usize>,
     pub uncertainty: usize,
     pub seed: u64,
     pub scenario: Scenario,
+}
+
+impl Cell {
+    pub fn place(&self) -> Place {
+        Place { index: self.index, values: self.values.clone(), uncertainty: self.uncertainty, seed: self.seed }
+    }
+}
+
+/// Where a cell sits in the matrix: all that its row of `runs.csv` and its group of the table
+/// need (a merge knows it from the sweep alone, without the cells' scenarios).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Place {
+    pub index: usize,
+    pub values: Vec<usize>,
+    pub uncertainty: usize,
+    pub seed: u64,
+}
+
+/// Digits of a cell's name in a sweep of `cells` cells: four, or as many as the largest index
+/// has (`cells/10000.toml` in a sweep of 10,001), so that names sort in cell order at any size.
+pub fn name_width(cells: usize) -> usize {
+    cells.saturating_sub(1).max(1).to_string().len().max(4)
+}
+
+/// The name of cell `index` at `width` digits.
+pub fn cell_name(index: usize, width: usize) -> String {
+    format!("{index:0width$}")
+}
+
+/// Every cell's place, in cell order: the same order [`expand`] makes them in (the first axis
+/// slowest, then the axes in order, the uncertainty case, the seed fastest).
+pub fn places(f: &SweepFile) -> Vec<Place> {
+    let sizes: Vec<usize> = f.axis.iter().map(|a| a.values.len()).collect();
+    let (cases, seeds) = (f.case_count() as usize, f.seeds.list());
+    let combos: usize = sizes.iter().product();
+    let mut out = Vec::with_capacity(combos * cases * seeds.len());
+    for combo in 0..combos {
+        let values = combo_values(&sizes, combo);
+        for uncertainty in 0..cases {
+            for &seed in &seeds {
+                out.push(Place { index: out.len(), values: values.clone(), uncertainty, seed });
+            }
+        }
+    }
+    out
+}
+
+/// Combination `combo`'s value on each axis: mixed radix, the first axis slowest.
+fn combo_values(sizes: &[usize], combo: usize) -> Vec<usize> {
+    let mut values = vec![0; sizes.len()];
+    let mut rest = combo;
+    for (i, n) in sizes.iter().enumerate().rev() {
+        values[i] = rest % n;
+        rest /= n;
+    }
+    values
 }
 
 /// An uncertainty case: what the true plant is.
@@ -138,15 +197,11 @@ pub fn expand(f: &SweepFile, file: &Path) -> Result<Vec<Cell>> {
     let seeds = f.seeds.list();
     let sizes: Vec<usize> = f.axis.iter().map(|a| a.values.len()).collect();
     let combos: usize = sizes.iter().product();
-    let mut cells = Vec::with_capacity(combos * cases.len() * seeds.len());
+    let total = combos * cases.len() * seeds.len();
+    let width = name_width(total);
+    let mut cells = Vec::with_capacity(total);
     for combo in 0..combos {
-        // Mixed radix, the first axis slowest.
-        let mut values = vec![0; sizes.len()];
-        let mut rest = combo;
-        for (i, n) in sizes.iter().enumerate().rev() {
-            values[i] = rest % n;
-            rest /= n;
-        }
+        let values = combo_values(&sizes, combo);
         let mut t = base.clone();
         let mut label = vec![];
         for (ai, vi) in values.iter().enumerate() {
@@ -186,12 +241,20 @@ pub fn expand(f: &SweepFile, file: &Path) -> Result<Vec<Cell>> {
                 if let Some(p) = &case.plant {
                     p.apply(&mut s).with_context(|| format!("{origin}, uncertainty `{}`", case.name))?;
                 }
-                s.name = format!("{}-{:04}", f.name, cells.len());
+                let name = cell_name(cells.len(), width);
+                s.name = format!("{}-{name}", f.name);
                 s.validate().map_err(|errs| {
                     let list: Vec<String> = errs.iter().map(|e| format!("{}: {}", e.path, e.message)).collect();
                     anyhow!("{origin}, uncertainty `{}`: {}", case.name, list.join("; "))
                 })?;
-                cells.push(Cell { index: cells.len(), values: values.clone(), uncertainty: ui, seed, scenario: s });
+                cells.push(Cell {
+                    index: cells.len(),
+                    name,
+                    values: values.clone(),
+                    uncertainty: ui,
+                    seed,
+                    scenario: s,
+                });
             }
         }
     }
@@ -201,6 +264,23 @@ pub fn expand(f: &SweepFile, file: &Path) -> Result<Vec<Cell>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn names_keep_their_order_past_four_digits() {
+        assert_eq!((name_width(0), name_width(1), name_width(10_000)), (4, 4, 4));
+        assert_eq!((name_width(10_001), name_width(100_000), name_width(100_001)), (5, 5, 6));
+        for n in [1, 9_999, 10_000, 10_001, 123_457] {
+            let w = name_width(n);
+            let names: Vec<String> = [0, 1, 9, 9_999.min(n - 1), n / 2, n - 1].map(|i| cell_name(i, w)).to_vec();
+            let mut sorted = names.clone();
+            sorted.sort();
+            assert_eq!(names.iter().map(|s| s.len()).collect::<std::collections::BTreeSet<_>>().len(), 1, "{names:?}");
+            assert!(sorted.windows(2).all(|p| p[0] <= p[1]));
+            let mut by_index = names.clone();
+            by_index.sort_by_key(|s| s.parse::<usize>().unwrap());
+            assert_eq!(sorted, by_index, "{n}");
+        }
+    }
 
     #[test]
     fn draws_stay_in_the_box_and_repeat() {
