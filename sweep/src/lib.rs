@@ -6,11 +6,14 @@
 //! [`run::fly_all`] flies them (in parallel where the mode allows) with a progress bar; [`report`]
 //! writes one CSV row per run, a table per combination (CSV and Markdown, with where each series
 //! first diverges) and plots of every figure against the x axis, one curve per series.
+//! [`shards`] splits a sweep into shards run apart (`--shard K/N`, a job array's tasks) and
+//! merges them into the files the whole sweep writes.
 
 pub mod config;
 pub mod matrix;
 pub mod report;
 pub mod run;
+pub mod shards;
 
 use std::path::{Path, PathBuf};
 
@@ -51,8 +54,18 @@ pub struct SweepOutcome {
     pub checks: Vec<(String, Vec<rig_metrics::verdict::Check>)>,
 }
 
-/// Runs the sweep in `file`.
-pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync)) -> Result<SweepOutcome> {
+/// A sweep file read, with the command line's overrides applied, and its cells.
+#[derive(Debug)]
+pub struct Prepared {
+    pub file: SweepFile,
+    pub cells: Vec<matrix::Cell>,
+    pub cases: Vec<matrix::Case>,
+    /// Runs in flight at once.
+    pub jobs: usize,
+}
+
+/// Reads the sweep in `file`, applies `opts`' overrides and expands its matrix.
+pub fn prepare(file: &Path, opts: &SweepOptions) -> Result<Prepared> {
     let mut f = SweepFile::load(file)?;
     if let Some(m) = opts.mode {
         f.mode = m;
@@ -72,15 +85,57 @@ pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync))
         _ => asked,
     }
     .min(cells.len().max(1));
+    Ok(Prepared { file: f, cells, cases, jobs })
+}
+
+/// Writes each cell's scenario as `dir/cells/NAME.toml`, so any run can be flown again alone
+/// (`rig sim cells/0007.toml`).
+pub fn write_cells<'a>(dir: &Path, cells: impl IntoIterator<Item = (&'a str, &'a [u8])>) -> Result<()> {
+    let cell_dir = dir.join("cells");
+    std::fs::create_dir_all(&cell_dir).with_context(|| format!("cannot create {}", cell_dir.display()))?;
+    for (name, toml) in cells {
+        let p = cell_dir.join(format!("{name}.toml"));
+        std::fs::write(&p, toml).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    Ok(())
+}
+
+/// `runs.csv`, `table.csv`, `table.md` and the plots of the runs made, into `dir`: what a sweep
+/// and a merge of its shards both write (the same function, so the files are the same). Returns
+/// the Markdown table and the files written.
+pub fn write_outputs(
+    dir: &Path,
+    f: &SweepFile,
+    cases: &[matrix::Case],
+    places: &[matrix::Place],
+    results: &[run::CellResult],
+) -> Result<(String, Vec<PathBuf>)> {
+    let mut files = vec![dir.join("runs.csv"), dir.join("table.csv"), dir.join("table.md")];
+    report::write_runs_csv(f, places, cases, results, &files[0])?;
+    let groups = report::groups(places, results);
+    let per_group = cases.len() * f.seeds.list().len();
+    let table_md = report::write_tables(f, &groups, per_group, dir)?;
+    files.extend(report::write_plots(f, &groups, dir)?);
+    Ok((table_md, files))
+}
+
+/// Runs the sweep in `file`.
+pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync)) -> Result<SweepOutcome> {
+    // Its runs.csv would sit beside shards a merge is meant to assemble (and the merge refuse it).
+    if let Some(k) = shards::layout::shard_folders(&opts.out_dir).first() {
+        anyhow::bail!(
+            "{} holds shards of a sharded sweep ({}): merge them with `rig sweep-merge {}`, or choose another --out",
+            opts.out_dir.display(),
+            k.display(),
+            opts.out_dir.display()
+        );
+    }
+    let Prepared { file: f, cells, cases, jobs } = prepare(file, opts)?;
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("cannot create the sweep folder {}", opts.out_dir.display()))?;
-    // Every cell's scenario, so any run can be flown again alone (`rig sim cells/0007.toml`).
-    let cell_dir = opts.out_dir.join("cells");
-    std::fs::create_dir_all(&cell_dir).with_context(|| format!("cannot create {}", cell_dir.display()))?;
-    for c in &cells {
-        let p = cell_dir.join(format!("{:04}.toml", c.index));
-        std::fs::write(&p, c.scenario.to_toml()).with_context(|| format!("cannot write {}", p.display()))?;
-    }
+    let tomls: Vec<String> = cells.iter().map(|c| c.scenario.to_toml()).collect();
+    write_cells(&opts.out_dir, cells.iter().zip(&tomls).map(|(c, t)| (c.name.as_str(), t.as_bytes())))?;
+    drop(tomls);
     eprintln!(
         "rig sweep: {} runs ({} combinations x {} uncertainty cases x {} seeds), mode {}, {jobs} at a time",
         cells.len(),
@@ -93,43 +148,58 @@ pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync))
     let runs_dir = opts.out_dir.join("runs");
     let results = run::fly_all(&cells, f.mode, jobs, &f.track, &runs_dir, stop);
     let elapsed_s = started.elapsed().as_secs_f64();
+    let expected = cells.len();
     // An interrupted sweep reports the runs it made.
     let done: Vec<(matrix::Cell, run::CellResult)> =
         cells.into_iter().zip(results).filter_map(|(c, r)| r.map(|r| (c, r))).collect();
-    let aborted = done.iter().filter(|(_, r)| r.status == run::Status::Interrupted).count();
-    let interrupted = aborted > 0
-        || done.len() < cases.len() * f.seeds.list().len() * f.axis.iter().map(|a| a.values.len()).product::<usize>();
     let (cells, results): (Vec<_>, Vec<_>) = done.into_iter().unzip();
-    let mut files = vec![opts.out_dir.join("runs.csv"), opts.out_dir.join("table.csv"), opts.out_dir.join("table.md")];
-    report::write_runs_csv(&f, &cells, &cases, &results, &files[0])?;
-    let groups = report::groups(&cells, &results);
-    let per_group = cases.len() * f.seeds.list().len();
-    let table_md = report::write_tables(&f, &groups, per_group, &opts.out_dir)?;
-    files.extend(report::write_plots(&f, &groups, &opts.out_dir)?);
-    let checks: Vec<(String, Vec<rig_metrics::verdict::Check>)> = cells
+    let places: Vec<matrix::Place> = cells.iter().map(matrix::Cell::place).collect();
+    let (table_md, files) = write_outputs(&opts.out_dir, &f, &cases, &places, &results)?;
+    Ok(outcome(&f, &cases, &places, results, expected, elapsed_s, jobs, table_md, files))
+}
+
+/// What the runs made say, for the command to print.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn outcome(
+    f: &SweepFile,
+    cases: &[matrix::Case],
+    places: &[matrix::Place],
+    results: Vec<run::CellResult>,
+    expected: usize,
+    elapsed_s: f64,
+    jobs: usize,
+    table_md: String,
+    files: Vec<PathBuf>,
+) -> SweepOutcome {
+    let aborted = results.iter().filter(|r| r.status == run::Status::Interrupted).count();
+    let width = matrix::name_width(f.run_count());
+    let checks: Vec<(String, Vec<rig_metrics::verdict::Check>)> = places
         .iter()
         .zip(&results)
         .filter(|(_, r)| !r.checks.is_empty())
-        .map(|(c, r)| (format!("{} run {:04} ({})", f.name, c.index, label(&f, c, &cases)), r.checks.clone()))
+        .map(|(c, r)| {
+            let name = matrix::cell_name(c.index, width);
+            (format!("{} run {name} ({})", f.name, label(f, c, cases)), r.checks.clone())
+        })
         .collect();
-    Ok(SweepOutcome {
+    SweepOutcome {
         verdicts_failed: results.iter().filter(|r| !r.failed_verdicts().is_empty()).count(),
         checks,
         runs: results.len(),
         failed: results.iter().filter(|r| r.status == run::Status::Failed).count(),
         diverged: results.iter().filter(|r| r.status == run::Status::Diverged).count(),
-        interrupted,
+        interrupted: aborted > 0 || results.len() < expected,
         aborted,
         elapsed_s,
         throughput: results.len() as f64 / elapsed_s.max(1e-9),
         jobs,
         table_md,
         files,
-    })
+    }
 }
 
 /// A run's axis values, uncertainty case and seed, as people read them.
-fn label(f: &SweepFile, c: &matrix::Cell, cases: &[matrix::Case]) -> String {
+fn label(f: &SweepFile, c: &matrix::Place, cases: &[matrix::Case]) -> String {
     let mut parts: Vec<String> =
         c.values.iter().enumerate().map(|(a, v)| format!("{}={}", f.axis[a].name, f.axis[a].values[*v].name)).collect();
     parts.push(format!("uncertainty={}", cases[c.uncertainty].name));

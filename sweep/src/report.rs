@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use plotters::prelude::*;
 
 use crate::config::SweepFile;
-use crate::matrix::{Case, Cell};
+use crate::matrix::{Case, Place};
 use crate::run::{CellResult, Status};
 
 /// Mean and worst of one figure over the runs of a group that did not fail or diverge.
@@ -70,7 +70,7 @@ fn figure(g: &Group, name: &str) -> f64 {
 }
 
 /// Groups results by axis values (cell order kept).
-pub fn groups(cells: &[Cell], results: &[CellResult]) -> Vec<Group> {
+pub fn groups(cells: &[Place], results: &[CellResult]) -> Vec<Group> {
     let mut by: BTreeMap<Vec<usize>, Vec<&CellResult>> = BTreeMap::new();
     for (c, r) in cells.iter().zip(results) {
         by.entry(c.values.clone()).or_default().push(r);
@@ -109,7 +109,7 @@ fn csv_err(e: csv::Error) -> anyhow::Error {
 /// `runs.csv`: every run, one row.
 pub fn write_runs_csv(
     f: &SweepFile,
-    cells: &[Cell],
+    cells: &[Place],
     cases: &[Case],
     results: &[CellResult],
     path: &Path,
@@ -186,7 +186,17 @@ fn percent(x: f64) -> String {
 
 /// `table.csv` and the Markdown table (returned, and written to `table.md`).
 pub fn write_tables(f: &SweepFile, groups: &[Group], runs_per_group: usize, dir: &Path) -> Result<String> {
-    let mut w = csv::Writer::from_path(dir.join("table.csv")).map_err(csv_err)?;
+    let (csv, md) = tables(f, groups, runs_per_group)?;
+    for (name, bytes) in [("table.csv", csv.as_slice()), ("table.md", md.as_bytes())] {
+        let p = dir.join(name);
+        std::fs::write(&p, bytes).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    Ok(md)
+}
+
+/// The text of `table.csv` and of `table.md`.
+pub fn tables(f: &SweepFile, groups: &[Group], runs_per_group: usize) -> Result<(Vec<u8>, String)> {
+    let mut w = csv::Writer::from_writer(vec![]);
     let mut head: Vec<String> = f.axis.iter().map(|a| a.name.clone()).collect();
     let cols = [
         "runs",
@@ -253,11 +263,9 @@ pub fn write_tables(f: &SweepFile, groups: &[Group], runs_per_group: usize, dir:
             percent(g.miss_share.mean)
         );
     }
-    w.flush()?;
+    let csv = w.into_inner().map_err(|e| anyhow::anyhow!("cannot write table.csv: {}", e.error()))?;
     md.push_str(&first_divergence(f, groups));
-    std::fs::write(dir.join("table.md"), &md)
-        .with_context(|| format!("cannot write {}", dir.join("table.md").display()))?;
-    Ok(md)
+    Ok((csv, md))
 }
 
 /// The facets of the plots: every combination of the axes that are neither x nor series.

@@ -141,7 +141,7 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
         SweepMode::Lockstep | SweepMode::Realtime => {
             let req = RunRequest {
                 scenario: cell.scenario.clone(),
-                out_dir: runs_dir.join(format!("{:04}", cell.index)),
+                out_dir: runs_dir.join(&cell.name),
                 json: None,
                 run_id: None,
                 process_bin: None,
@@ -208,6 +208,19 @@ pub fn fly_all(
     runs_dir: &Path,
     stop: &(dyn Fn() -> bool + Sync),
 ) -> Vec<Option<CellResult>> {
+    fly_all_with(cells, mode, jobs, track, runs_dir, stop, &|_| {})
+}
+
+/// [`fly_all`], calling `on_done` with each result as it comes (a shard counts its progress).
+pub fn fly_all_with(
+    cells: &[Cell],
+    mode: SweepMode,
+    jobs: usize,
+    track: &str,
+    runs_dir: &Path,
+    stop: &(dyn Fn() -> bool + Sync),
+    on_done: &(dyn Fn(&CellResult) + Sync),
+) -> Vec<Option<CellResult>> {
     let bar = ProgressBar::new(cells.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed} elapsed, about {eta} left {msg}")
@@ -229,8 +242,9 @@ pub fn fly_all(
                     let Some(cell) = cells.get(i) else { break };
                     let r = fly(cell, mode, track, runs_dir);
                     if r.status == Status::Failed {
-                        bar.println(format!("run {i} failed: {}", r.error.as_deref().unwrap_or("?")));
+                        bar.println(format!("run {} failed: {}", cell.index, r.error.as_deref().unwrap_or("?")));
                     }
+                    on_done(&r);
                     results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(r);
                     let n = done.fetch_add(1, Ordering::Relaxed) + 1;
                     bar.inc(1);
