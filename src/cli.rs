@@ -74,6 +74,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Sweep(a) => sweep(a),
+        Command::SweepMerge { dir } => sweep_merge(&dir),
         Command::Doctor => {
             print!("{}", rig_machine::doctor::report());
             Ok(ExitCode::SUCCESS)
@@ -654,6 +655,13 @@ enum Command {
     /// Fly a matrix of runs (controllers x noise levels x uncertainty cases x seeds) and write its
     /// table and plots.
     Sweep(SweepArgs),
+    /// Merge the shards of a sharded sweep (`rig sweep FILE --shard K/N --out DIR`) into DIR: the
+    /// latest complete attempt of each, checked to be the whole sweep once; writes what the
+    /// unsharded sweep writes, or names what is missing and writes nothing.
+    SweepMerge {
+        /// The sweep folder the shards wrote into (their --out).
+        dir: PathBuf,
+    },
     /// Check scenario files without running them.
     Check {
         /// Scenario files.
@@ -804,6 +812,18 @@ struct SweepArgs {
     /// Write every run's verdicts as JUnit XML here (a test suite per run).
     #[arg(long, value_name = "FILE.xml")]
     junit: Option<PathBuf>,
+    /// Fly only shard K of N (cells K, K+N, K+2N, ...) into DIR/shards/K-of-N/attempt-A/ (needs
+    /// --out DIR, shared by all shards); `rig sweep-merge DIR` assembles the sweep.
+    #[arg(long, value_name = "K/N", value_parser = parse_shard)]
+    shard: Option<rig_sweep::shards::ShardSpec>,
+    /// With --shard: rig runs (lockstep, realtime) write their folders under this folder
+    /// (node-local storage), copied into the shard's runs/ at the end.
+    #[arg(long, value_name = "DIR")]
+    scratch: Option<PathBuf>,
+}
+
+fn parse_shard(s: &str) -> Result<rig_sweep::shards::ShardSpec, String> {
+    s.parse()
 }
 
 fn parse_sweep_mode(s: &str) -> Result<rig_sweep::SweepMode, String> {
@@ -816,6 +836,14 @@ fn parse_sweep_mode(s: &str) -> Result<rig_sweep::SweepMode, String> {
 }
 
 fn sweep(a: SweepArgs) -> Result<ExitCode> {
+    if let Some(spec) = a.shard {
+        return sweep_shard(a, spec);
+    }
+    if a.scratch.is_some() {
+        anyhow::bail!(
+            "--scratch goes with --shard (a shard's rig runs on node-local storage); a sweep writes its runs into --out"
+        );
+    }
     let name = rig_sweep::SweepFile::load(&a.sweep)?.name;
     let out_dir = run_folder(a.out.as_deref(), a.force, &format!("sweep-{name}"))?;
     let opts = rig_sweep::SweepOptions { out_dir: out_dir.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
@@ -858,7 +886,83 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
             .with_context(|| format!("cannot write {}", path.display()))?;
         println!("junit: {}", path.display());
     }
-    Ok(if o.interrupted {
+    Ok(sweep_exit(&o))
+}
+
+/// `rig sweep FILE --shard K/N --out DIR`: one shard's runs, its own share of the table.
+fn sweep_shard(a: SweepArgs, spec: rig_sweep::shards::ShardSpec) -> Result<ExitCode> {
+    let Some(out) = a.out.clone() else {
+        anyhow::bail!(
+            "--shard {}/{} needs --out DIR: every shard of a sweep writes into the same DIR (DIR/shards/K-of-N/), \
+             where `rig sweep-merge DIR` finds them; a default folder would be a new one per shard",
+            spec.k,
+            spec.n
+        );
+    };
+    if a.force {
+        anyhow::bail!(
+            "--force does nothing with --shard: a shard never writes over one (a re-run is a new attempt folder)"
+        );
+    }
+    let name = rig_sweep::SweepFile::load(&a.sweep)?.name;
+    let opts = rig_sweep::SweepOptions { out_dir: out.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
+    rig_runtime::signal::install();
+    rig_runtime::signal::stop_after(2);
+    say_when_interrupted();
+    let s = rig_sweep::shards::run_shard(&a.sweep, &opts, spec, a.scratch.as_deref(), &|| {
+        rig_runtime::signal::signals_received() > 0
+    })?;
+    let o = &s.sweep;
+    print!("{}", o.table_md);
+    println!(
+        "\nshard {spec} (attempt {}): {} of the sweep's {} runs in {:.1} s ({:.2} runs/s, {} at a time): {} diverged, {} failed{}",
+        s.attempt,
+        o.runs,
+        s.total_cells,
+        o.elapsed_s,
+        o.throughput,
+        o.jobs,
+        o.diverged,
+        o.failed,
+        if o.interrupted { "; interrupted: this attempt is incomplete, run the shard again" } else { "" }
+    );
+    println!("wrote {}", s.attempt_dir.display());
+    println!("merge the shards, once all {} are done: rig sweep-merge {}", spec.n, out.display());
+    if let Some(path) = &a.junit {
+        std::fs::write(path, rig_metrics::verdict::junit(&format!("rig sweep {name} shard {spec}"), &o.checks))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("junit: {}", path.display());
+    }
+    Ok(sweep_exit(o))
+}
+
+/// `rig sweep-merge DIR`.
+fn sweep_merge(dir: &Path) -> Result<ExitCode> {
+    let m = rig_sweep::shards::merge(dir)?;
+    for n in &m.notes {
+        eprintln!("rig sweep-merge: {n}");
+    }
+    let o = &m.sweep;
+    print!("{}", o.table_md);
+    println!(
+        "\nmerged {} runs of sweep `{}` from {} shards: {} diverged, {} failed",
+        o.runs, m.record.sweep, m.shards, o.diverged, o.failed
+    );
+    for r in &m.failed_runs {
+        println!("run {} (shard {}) failed: {}", r.name, r.shard, r.error);
+    }
+    for f in &o.files {
+        println!("wrote {}", f.display());
+    }
+    if !o.checks.is_empty() {
+        println!("verdicts: {} of {} runs failed one (column verdicts_failed of runs.csv)", o.verdicts_failed, o.runs);
+    }
+    // Failed runs are rows of the merged sweep, not a failed merge: the shards said so already.
+    Ok(ExitCode::SUCCESS)
+}
+
+fn sweep_exit(o: &rig_sweep::SweepOutcome) -> ExitCode {
+    if o.interrupted {
         ExitCode::from(130)
     } else if o.failed > 0 {
         ExitCode::from(3)
@@ -866,7 +970,7 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
         ExitCode::from(VERDICT_FAILED)
     } else {
         ExitCode::SUCCESS
-    })
+    }
 }
 
 /// Says, when it happens, what the first and the second Ctrl-C of a sweep do.
