@@ -10,7 +10,7 @@ fn dir(tag: &str) -> std::path::PathBuf {
 }
 
 /// 2 controllers x 2 noise levels x 2 uncertainty cases x 2 seeds, 1 s each.
-fn small_sweep(d: &Path, extra: &str) -> PathBuf {
+pub fn small_sweep(d: &Path, extra: &str) -> PathBuf {
     let base = scenario_path("default");
     let pid = scenario_path("pid-table-7.3-worst");
     let src = format!(
@@ -47,7 +47,7 @@ delay = {{ exponential = {{ mean_us = 1500 }} }}
     p
 }
 
-fn csv_rows(p: &Path) -> Vec<Vec<String>> {
+pub fn csv_rows(p: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     text.lines().map(|l| l.split(',').map(String::from).collect()).collect()
 }
@@ -175,5 +175,10 @@ fn the_shipped_sweeps_expand() {
         let cells = rig_sweep::matrix::expand(&f, &file).unwrap_or_else(|e| panic!("{name}: {e:#}"));
         let per: usize = f.axis.iter().map(|a| a.values.len()).product();
         assert_eq!(cells.len(), per * rig_sweep::matrix::cases(&f).len() * f.seeds.list().len(), "{name}");
+        // A merge knows every cell's place from the sweep alone, and keeps the sweep as TOML.
+        let places: Vec<rig_sweep::matrix::Place> = cells.iter().map(|c| c.place()).collect();
+        assert_eq!(places, rig_sweep::matrix::places(&f), "{name}");
+        // (It checks that the TOML reads back as the same sweep.)
+        rig_sweep::shards::sweep_toml(&f).unwrap_or_else(|e| panic!("{name}: {e:#}"));
     }
 }
