@@ -41,8 +41,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 /// The most runs one sweep may have (seeds x uncertainty cases x every axis's values): its cells
-/// are kept, a scenario each, while it runs (about 6 KB a cell: 100,000 cells hold about 0.6 GB
-/// and expand in about 3 s; a Monte Carlo study of tens of thousands of runs fits, split in shards).
+/// are kept, a scenario each, while it runs (about 3.5 KB a cell: 10,200 cells expand in 0.8 s to
+/// 37 MB resident on the 2-core VM, so 100,000 in about 8 s to about 0.35 GB; a Monte Carlo study
+/// of tens of thousands of runs fits, split in shards).
 pub const MAX_RUNS: u64 = 100_000;
 
 /// A whole sweep file.
