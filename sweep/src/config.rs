@@ -41,8 +41,10 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 /// The most runs one sweep may have (seeds x uncertainty cases x every axis's values): its cells
-/// are kept, a scenario each, while it runs.
-pub const MAX_RUNS: u64 = 10_000;
+/// are kept, a scenario each, while it runs (about 3.5 KB a cell: 10,200 cells expand in 0.8 s to
+/// 37 MB resident on the 2-core VM, so 100,000 in about 8 s to about 0.35 GB; a Monte Carlo study
+/// of tens of thousands of runs fits, split in shards).
+pub const MAX_RUNS: u64 = 100_000;
 
 /// A whole sweep file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -299,6 +301,12 @@ impl SweepFile {
         let n = self.uncertainty.corners.len() as u64
             + self.uncertainty.monte_carlo.as_ref().map_or(0, |m| u64::from(m.draws));
         n.max(1)
+    }
+
+    /// How many runs the matrix has; call on a checked file.
+    pub fn run_count(&self) -> usize {
+        let per: u64 = self.axis.iter().map(|a| a.values.len() as u64).product();
+        (per * self.case_count() * self.seeds.count()) as usize
     }
 
     /// Refuses a matrix of more than [`MAX_RUNS`] runs before anything is allocated for it,
