@@ -11,6 +11,7 @@ pub mod config;
 pub mod matrix;
 pub mod report;
 pub mod run;
+pub mod slurm;
 
 use std::path::{Path, PathBuf};
 
