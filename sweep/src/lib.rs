@@ -7,13 +7,15 @@
 //! writes one CSV row per run, a table per combination (CSV and Markdown, with where each series
 //! first diverges) and plots of every figure against the x axis, one curve per series.
 //! [`shards`] splits a sweep into shards run apart (`--shard K/N`, a job array's tasks) and
-//! merges them into the files the whole sweep writes.
+//! merges them into the files the whole sweep writes; [`slurm`] runs the shards as a Slurm job
+//! array with a merge job after it.
 
 pub mod config;
 pub mod matrix;
 pub mod report;
 pub mod run;
 pub mod shards;
+pub mod slurm;
 
 use std::path::{Path, PathBuf};
 
