@@ -800,9 +800,13 @@ fn parse_mode(s: &str) -> Result<RunMode, String> {
 }
 
 #[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 struct SweepArgs {
-    /// The sweep file (TOML): see `sweeps/` and README#sweeps.
-    sweep: PathBuf,
+    #[command(subcommand)]
+    action: Option<SweepAction>,
+    /// The sweep file (TOML): see `sweeps/` and README#sweeps (a file named `status`: `./status`).
+    #[arg(required = true)]
+    sweep: Option<PathBuf>,
     /// Output folder (default: runs/<UTC time>-sweep-<name>, a new one for every sweep); refused
     /// when it holds a sweep or a run already, unless --force.
     #[arg(long)]
@@ -830,6 +834,49 @@ struct SweepArgs {
     /// (node-local storage), copied into the shard's runs/ at the end.
     #[arg(long, value_name = "DIR")]
     scratch: Option<PathBuf>,
+    /// Run the sweep as a Slurm job array, one task per shard, and a merge job after it (needs
+    /// --out on storage every node sees; docs/slurm.md).
+    #[arg(long, requires = "shards")]
+    slurm: bool,
+    /// With --slurm: shards (array tasks).
+    #[arg(long, value_name = "N")]
+    shards: Option<usize>,
+    /// With --slurm: array tasks running at once (`%M`; default: all).
+    #[arg(long, value_name = "M")]
+    max_parallel: Option<usize>,
+    /// With --slurm: the partition (`#SBATCH --partition`).
+    #[arg(long)]
+    partition: Option<String>,
+    /// With --slurm: the account (`#SBATCH --account`).
+    #[arg(long)]
+    account: Option<String>,
+    /// With --slurm: each task's time limit, as sbatch takes it (`30`, `1:30:00`, `2-12`).
+    #[arg(long, value_name = "LIMIT")]
+    time: Option<String>,
+    /// With --slurm: CPUs per task (sim, lockstep; default: one per run in flight).
+    #[arg(long, value_name = "C")]
+    cpus_per_task: Option<usize>,
+    /// With --slurm: another `#SBATCH` line for both jobs (`--sbatch=--qos=long`); repeatable.
+    #[arg(long = "sbatch", value_name = "LINE")]
+    sbatch: Vec<String>,
+    /// With --slurm: write and print the batch scripts, submit nothing.
+    #[arg(long, requires = "slurm")]
+    dry_run: bool,
+}
+
+#[derive(clap::Subcommand)]
+enum SweepAction {
+    /// Each shard of a sharded sweep done, running, pending, failed or missing, from its folder
+    /// and (after --slurm) from squeue/scontrol.
+    Status {
+        /// The sweep folder (the shards' --out).
+        dir: PathBuf,
+    },
+}
+
+/// The sweep file (clap requires it unless `status` was given).
+fn sweep_file(a: &SweepArgs) -> Result<&Path> {
+    a.sweep.as_deref().context("give the sweep file: rig sweep FILE.toml")
 }
 
 fn parse_shard(s: &str) -> Result<rig_sweep::shards::ShardSpec, String> {
@@ -846,6 +893,26 @@ fn parse_sweep_mode(s: &str) -> Result<rig_sweep::SweepMode, String> {
 }
 
 fn sweep(a: SweepArgs) -> Result<ExitCode> {
+    if let Some(SweepAction::Status { dir }) = &a.action {
+        let s = rig_sweep::status::status(dir, &rig_sweep::slurm::Client::default())?;
+        print!("{}", rig_sweep::status::render(dir, &s));
+        return Ok(ExitCode::SUCCESS);
+    }
+    let slurm_only = [
+        ("--shards", a.shards.is_some()),
+        ("--max-parallel", a.max_parallel.is_some()),
+        ("--partition", a.partition.is_some()),
+        ("--account", a.account.is_some()),
+        ("--time", a.time.is_some()),
+        ("--cpus-per-task", a.cpus_per_task.is_some()),
+        ("--sbatch", !a.sbatch.is_empty()),
+    ];
+    if a.slurm {
+        return sweep_slurm(a);
+    }
+    if let Some((flag, _)) = slurm_only.iter().find(|(_, given)| *given) {
+        anyhow::bail!("{flag} goes with --slurm (a sweep submitted as a Slurm job array)");
+    }
     if let Some(spec) = a.shard {
         return sweep_shard(a, spec);
     }
@@ -854,14 +921,14 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
             "--scratch goes with --shard (a shard's rig runs on node-local storage); a sweep writes its runs into --out"
         );
     }
-    let name = rig_sweep::SweepFile::load(&a.sweep)?.name;
+    let name = rig_sweep::SweepFile::load(sweep_file(&a)?)?.name;
     let out_dir = run_folder(a.out.as_deref(), a.force, &format!("sweep-{name}"))?;
     let opts = rig_sweep::SweepOptions { out_dir: out_dir.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
     // The first Ctrl-C starts no new run and lets those in flight finish; the second stops them.
     rig_runtime::signal::install();
     rig_runtime::signal::stop_after(2);
     say_when_interrupted();
-    let o = rig_sweep::sweep(&a.sweep, &opts, &|| rig_runtime::signal::signals_received() > 0)?;
+    let o = rig_sweep::sweep(sweep_file(&a)?, &opts, &|| rig_runtime::signal::signals_received() > 0)?;
     print!("{}", o.table_md);
     println!(
         "\n{} runs in {:.1} s ({:.2} runs/s, {} at a time): {} diverged, {} failed{}",
@@ -899,6 +966,56 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
     Ok(sweep_exit(&o))
 }
 
+/// `rig sweep FILE --slurm --shards N --out DIR`: the job array and its merge job, submitted (or
+/// printed with --dry-run).
+fn sweep_slurm(a: SweepArgs) -> Result<ExitCode> {
+    let file = sweep_file(&a)?;
+    let Some(out) = a.out.as_deref() else {
+        anyhow::bail!(
+            "--slurm needs --out DIR on storage every node sees (the tasks write their shards there, the merge job reads them)"
+        );
+    };
+    if a.shard.is_some() || a.scratch.is_some() {
+        anyhow::bail!("--shard and --scratch are the array tasks' own: --slurm writes them into the batch script");
+    }
+    let shards = a.shards.unwrap_or(1);
+    let opts = rig_sweep::slurm::SlurmOptions {
+        shards,
+        max_parallel: a.max_parallel.unwrap_or(shards),
+        partition: a.partition.clone(),
+        account: a.account.clone(),
+        time_limit: a.time.clone(),
+        extra_sbatch: a.sbatch.clone(),
+        dry_run: a.dry_run,
+        mode: a.mode,
+        jobs: a.jobs,
+        duration_s: a.duration,
+        cpus_per_task: a.cpus_per_task,
+    };
+    let rig = std::env::current_exe().context("cannot tell which executable this is (the tasks must run it)")?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create the sweep folder {}", out.display()))?;
+    let plan = rig_sweep::slurm::Plan::new(&opts, file, out, &rig)?;
+    if a.dry_run {
+        let (array, merge) = rig_sweep::slurm::write_files(&plan)?;
+        for p in [&array, &merge] {
+            println!("# {}", p.display());
+            print!("{}", std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?);
+            println!();
+        }
+        println!("not submitted (--dry-run): sbatch --parsable {}", array.display());
+        println!("then: sbatch --parsable --dependency=afterany:<array job id> {}", merge.display());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let jobs = rig_sweep::slurm::submit(&rig_sweep::slurm::Client::default(), &plan)?;
+    println!(
+        "submitted `{}`: {} runs as array job {} ({} tasks, {} at once), merge job {} after it",
+        plan.name, plan.runs, jobs.array_job_id, plan.shards, plan.max_parallel, jobs.merge_job_id
+    );
+    println!("status: rig sweep status {}", plan.out.display());
+    println!("scripts and Slurm's logs: {}", rig_sweep::slurm::slurm_dir(&plan.out).display());
+    Ok(ExitCode::SUCCESS)
+}
+
 /// `rig sweep FILE --shard K/N --out DIR`: one shard's runs, its own share of the table.
 fn sweep_shard(a: SweepArgs, spec: rig_sweep::shards::ShardSpec) -> Result<ExitCode> {
     let Some(out) = a.out.clone() else {
@@ -914,12 +1031,12 @@ fn sweep_shard(a: SweepArgs, spec: rig_sweep::shards::ShardSpec) -> Result<ExitC
             "--force does nothing with --shard: a shard never writes over one (a re-run is a new attempt folder)"
         );
     }
-    let name = rig_sweep::SweepFile::load(&a.sweep)?.name;
+    let name = rig_sweep::SweepFile::load(sweep_file(&a)?)?.name;
     let opts = rig_sweep::SweepOptions { out_dir: out.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
     rig_runtime::signal::install();
     rig_runtime::signal::stop_after(2);
     say_when_interrupted();
-    let s = rig_sweep::shards::run_shard(&a.sweep, &opts, spec, a.scratch.as_deref(), &|| {
+    let s = rig_sweep::shards::run_shard(sweep_file(&a)?, &opts, spec, a.scratch.as_deref(), &|| {
         rig_runtime::signal::signals_received() > 0
     })?;
     let o = &s.sweep;

@@ -16,6 +16,7 @@ pub mod report;
 pub mod run;
 pub mod shards;
 pub mod slurm;
+pub mod status;
 
 use std::path::{Path, PathBuf};
 
