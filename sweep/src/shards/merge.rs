@@ -199,7 +199,9 @@ fn check(dir: &Path) -> Result<Result<Checked, Vec<String>>> {
         }
     }
     let entries = layout::scan(dir)?;
-    let mut folders: Vec<(ShardSpec, PathBuf, Vec<(u32, PathBuf)>)> = vec![];
+    // (shard, its folder, its attempts)
+    type Folder = (ShardSpec, PathBuf, Vec<(u32, PathBuf)>);
+    let mut folders: Vec<Folder> = vec![];
     for e in entries {
         match e {
             Entry::Foreign(p) => {
