@@ -19,6 +19,7 @@ mod rig;
 mod scenario_errors;
 mod schedule;
 mod sensors;
+mod slurm;
 mod sweep;
 mod thesis;
 mod verdicts;
