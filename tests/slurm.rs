@@ -175,7 +175,7 @@ fn an_array_of_shards_runs_two_at_a_time_and_its_merge_job_after_it() {
 }
 
 #[test]
-#[ignore = "fails here: the cancelled task stays COMPLETING until UnkillableStepTimeout (\"Kill task failed\"), see the report of branch i15-slurm"]
+#[ignore = "fails on this machine: the cancelled task's step stays COMPLETING (\"JOB NOT ENDING WITH SIGNALS\") until UnkillableStepTimeout, so the merge waits; to be diagnosed"]
 fn a_cancelled_task_is_reported_and_the_merge_job_still_runs() {
     let cluster = Cluster::start();
     let (rig, file, out) = setup("cancel", Some(2));
@@ -183,9 +183,11 @@ fn a_cancelled_task_is_reported_and_the_merge_job_still_runs() {
     let plan = Plan::new(&opts, &file, &out, &rig).unwrap();
     let client = cluster.client();
     let jobs = slurm::submit(&client, &plan).unwrap_or_else(|e| panic!("{e:#}"));
+    // Its process started, not only its state (Slurm says RUNNING from the allocation on).
     cluster.wait_until("task 2 running", Duration::from_secs(30), || {
         let s = slurm::query(&client, &jobs).unwrap();
-        (s.tasks[2].state.eq(&State::Running).then_some(()), format!("{:?}", states(&s)))
+        let up = s.tasks[2].state == State::Running && attempt(&out, 2, 4).join("started").is_file();
+        (up.then_some(()), format!("{:?}", states(&s)))
     });
     cluster.run("scancel", &[&format!("{}_2", jobs.array_job_id)]);
     let s = wait_for_the_end(&cluster, &jobs, Duration::from_secs(60));
@@ -201,7 +203,8 @@ fn a_cancelled_task_is_reported_and_the_merge_job_still_runs() {
     let jobs = slurm::submit(&client, &plan).unwrap();
     cluster.wait_until("task 0 running", Duration::from_secs(30), || {
         let s = slurm::query(&client, &jobs).unwrap();
-        (s.tasks[0].state.eq(&State::Running).then_some(()), format!("{:?}", states(&s)))
+        let up = s.tasks[0].state == State::Running && attempt(&out, 0, 2).join("started").is_file();
+        (up.then_some(()), format!("{:?}", states(&s)))
     });
     cluster.run("scancel", &[&format!("{}_1", jobs.array_job_id)]);
     let s = slurm::query(&client, &jobs).unwrap();
