@@ -20,6 +20,7 @@ mod scenario_errors;
 mod schedule;
 mod sensors;
 mod shards;
+mod slurm;
 mod sweep;
 mod thesis;
 mod verdicts;
