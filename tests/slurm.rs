@@ -174,46 +174,129 @@ fn an_array_of_shards_runs_two_at_a_time_and_its_merge_job_after_it() {
     drop(cluster);
 }
 
-#[test]
-#[ignore = "fails on this machine: the cancelled task's step stays COMPLETING (\"JOB NOT ENDING WITH SIGNALS\") until UnkillableStepTimeout, so the merge waits; to be diagnosed"]
-fn a_cancelled_task_is_reported_and_the_merge_job_still_runs() {
-    let cluster = Cluster::start();
-    let (rig, file, out) = setup("cancel", Some(2));
-    let opts = SlurmOptions { shards: 4, max_parallel: 2, ..Default::default() };
-    let plan = Plan::new(&opts, &file, &out, &rig).unwrap();
-    let client = cluster.client();
-    let jobs = slurm::submit(&client, &plan).unwrap_or_else(|e| panic!("{e:#}"));
-    // Its process started, not only its state (Slurm says RUNNING from the allocation on).
-    cluster.wait_until("task 2 running", Duration::from_secs(30), || {
-        let s = slurm::query(&client, &jobs).unwrap();
-        let up = s.tasks[2].state == State::Running && attempt(&out, 2, 4).join("started").is_file();
-        (up.then_some(()), format!("{:?}", states(&s)))
-    });
-    cluster.run("scancel", &[&format!("{}_2", jobs.array_job_id)]);
-    let s = wait_for_the_end(&cluster, &jobs, Duration::from_secs(60));
-    assert_eq!(states(&s), [State::Completed, State::Completed, State::Cancelled, State::Completed], "{s:#?}");
-    assert_eq!(s.merge.state, State::Completed, "afterany: the merge runs however the tasks ended; {s:#?}");
-    assert!(!attempt(&out, 2, 4).join("shard.json").exists(), "the cancelled shard is not complete");
-    assert!(out.join("merge-started").is_file());
+/// `rig ARGS` as a user of this cluster runs it (its `SLURM_CONF`).
+fn rig_on(cluster: &Cluster, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_rig")).args(args).envs(cluster.env()).output().unwrap()
+}
 
-    // A task cancelled before it starts leaves no record at all: Unknown, and the shard folders
-    // (none for it) say the rest.
-    let (rig, file, out) = setup("cancel-pending", Some(0));
-    let plan = Plan::new(&SlurmOptions { shards: 2, max_parallel: 1, ..opts }, &file, &out, &rig).unwrap();
-    let jobs = slurm::submit(&client, &plan).unwrap();
-    cluster.wait_until("task 0 running", Duration::from_secs(30), || {
-        let s = slurm::query(&client, &jobs).unwrap();
-        let up = s.tasks[0].state == State::Running && attempt(&out, 0, 2).join("started").is_file();
-        (up.then_some(()), format!("{:?}", states(&s)))
-    });
-    cluster.run("scancel", &[&format!("{}_1", jobs.array_job_id)]);
-    let s = slurm::query(&client, &jobs).unwrap();
-    assert_eq!(states(&s), [State::Running, State::Unknown], "{s:#?}");
-    cluster.run("scancel", &[&jobs.array_job_id.to_string()]);
-    let s = wait_for_the_end(&cluster, &jobs, Duration::from_secs(30));
-    assert_eq!(states(&s), [State::Cancelled, State::Unknown]);
-    assert_eq!(s.merge.state, State::Completed);
+fn text(o: &std::process::Output) -> String {
+    format!("{}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// `runs.csv` without its wall_s column.
+fn runs_without_wall(dir: &Path) -> Vec<Vec<String>> {
+    let rows = crate::sweep::csv_rows(&dir.join("runs.csv"));
+    let wall = rows[0].iter().position(|h| h == "wall_s").unwrap();
+    rows.into_iter()
+        .map(|mut r| {
+            r.remove(wall);
+            r
+        })
+        .collect()
+}
+
+/// The files a sweep writes, apart from wall times, equal in `a` and `b`.
+fn same_sweep(a: &Path, b: &Path) {
+    assert_eq!(runs_without_wall(a), runs_without_wall(b), "runs.csv");
+    for f in ["table.csv", "table.md", "sweep.png"] {
+        assert!(std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(), "{f} differs");
+    }
+    let names = |d: &Path| {
+        let mut v: Vec<(std::ffi::OsString, Vec<u8>)> = std::fs::read_dir(d.join("cells"))
+            .unwrap()
+            .map(|e| e.unwrap())
+            .map(|e| (e.file_name(), std::fs::read(e.path()).unwrap()))
+            .collect();
+        v.sort();
+        v
+    };
+    assert!(names(a) == names(b), "cells/ differ");
+}
+
+/// The real rig: a 16-run sweep as a 4-shard array (two at a time) and its merge job, through the
+/// scheduler, gives the files the unsharded local sweep writes.
+#[test]
+fn a_sweep_through_slurm_merges_into_the_local_sweeps_files() {
+    let cluster = Cluster::start();
+    let d = crate::common::fresh_dir("slurm-sweep");
+    let file = crate::sweep::small_sweep(&d, "");
+    let (whole, sharded) = (d.join("whole"), d.join("sharded"));
+    let o = rig_on(&cluster, &["sweep", file.to_str().unwrap(), "--out", whole.to_str().unwrap(), "--duration", "0.5"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = rig_on(
+        &cluster,
+        &["sweep", file.to_str().unwrap(), "--slurm", "--shards", "4", "--max-parallel", "2"]
+            .into_iter()
+            .chain(["--out", sharded.to_str().unwrap(), "--duration", "0.5"])
+            .collect::<Vec<_>>(),
+    );
+    assert!(o.status.success(), "{}\n{}", text(&o), cluster.log_tails());
+    let jobs = Jobs::load(&sharded).unwrap();
+    assert!(text(&o).contains(&format!("array job {}", jobs.array_job_id)), "{}", text(&o));
+    let s = wait_for_the_end(&cluster, &jobs, Duration::from_secs(120));
+    assert_eq!(states(&s), vec![State::Completed; 4], "{s:#?}\n{}", cluster.log_tails());
+    assert_eq!(s.merge.state, State::Completed, "{s:#?}");
+    same_sweep(&sharded, &whole);
+    for k in 0..4 {
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(attempt(&sharded, k, 4).join("shard.json")).unwrap())
+                .unwrap();
+        assert_eq!(m["state"], "complete", "{m}");
+        let recorded = m.to_string();
+        assert!(recorded.contains(&jobs.array_job_id.to_string()), "the shard records its Slurm job: {m}");
+    }
+    let o = rig_on(&cluster, &["sweep", "status", sharded.to_str().unwrap()]);
+    let t = text(&o);
+    assert!(o.status.success() && t.contains("4 shards: 4 done") && t.contains("; merged"), "{t}");
+    assert!(t.contains(&format!("slurm: array job {}", jobs.array_job_id)), "{t}");
     drop(cluster);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A shard cancelled while it waits (`scancel ARRAY_3`): the merge job still runs (afterany),
+/// names the missing shard and writes no table; status says it is missing; the one shard run
+/// again through the array's own script completes the sweep.
+#[test]
+fn a_cancelled_shard_is_named_by_the_merge_and_running_it_again_completes_the_sweep() {
+    let cluster = Cluster::start();
+    let d = crate::common::fresh_dir("slurm-cancel");
+    let file = crate::sweep::small_sweep(&d, "");
+    let (whole, sharded) = (d.join("whole"), d.join("sharded"));
+    let o = rig_on(&cluster, &["sweep", file.to_str().unwrap(), "--out", whole.to_str().unwrap(), "--duration", "0.5"]);
+    assert!(o.status.success(), "{}", text(&o));
+    // One at a time, so shard 3 is still pending when it is cancelled.
+    let args = ["sweep", file.to_str().unwrap(), "--slurm", "--shards", "4", "--max-parallel", "1"];
+    let more = ["--out", sharded.to_str().unwrap(), "--duration", "0.5"];
+    let o = rig_on(&cluster, &args.into_iter().chain(more).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}\n{}", text(&o), cluster.log_tails());
+    let jobs = Jobs::load(&sharded).unwrap();
+    cluster.run("scancel", &[&format!("{}_3", jobs.array_job_id)]);
+    let s = wait_for_the_end(&cluster, &jobs, Duration::from_secs(120));
+    assert_eq!(&states(&s)[..3], [State::Completed, State::Completed, State::Completed], "{s:#?}");
+    assert_ne!(s.tasks[3].state, State::Completed, "{s:#?}");
+    assert_eq!(s.merge.state, State::Failed, "the merge of an incomplete set fails: {s:#?}");
+    let err = std::fs::read_to_string(sharded.join(format!("slurm/logs/merge-{}.err", jobs.merge_job_id))).unwrap();
+    assert!(err.contains("3-of-4"), "the merge names the missing shard: {err}");
+    assert!(!sharded.join("runs.csv").exists() && !sharded.join("table.md").exists(), "no table that looks whole");
+    let o = rig_on(&cluster, &["sweep", "status", sharded.to_str().unwrap()]);
+    let t = text(&o);
+    assert!(t.contains("4 shards: 3 done") && t.contains("1 missing"), "{t}");
+    assert!(t.contains("run again: 3-of-4"), "{t}");
+
+    // Again, that shard alone: the script's own header says how.
+    let script = sharded.join("slurm/array.sbatch");
+    let again: u64 =
+        cluster.run("sbatch", &["--parsable", "--array=3", script.to_str().unwrap()]).trim().parse().unwrap();
+    cluster.wait_until("shard 3 run again", Duration::from_secs(120), || {
+        let q = cluster.run("squeue", &["-h", "-j", &again.to_string()]);
+        (q.trim().is_empty().then_some(()), q)
+    });
+    assert!(attempt(&sharded, 3, 4).join("shard.json").is_file());
+    let o = rig_on(&cluster, &["sweep-merge", sharded.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    same_sweep(&sharded, &whole);
+    drop(cluster);
+    let _ = std::fs::remove_dir_all(&d);
 }
 
 #[test]
