@@ -857,7 +857,7 @@ struct SweepArgs {
     #[arg(long, value_name = "C")]
     cpus_per_task: Option<usize>,
     /// With --slurm: another `#SBATCH` line for both jobs (`--sbatch=--qos=long`); repeatable.
-    #[arg(long = "sbatch", value_name = "LINE")]
+    #[arg(long = "sbatch", value_name = "LINE", allow_hyphen_values = true)]
     sbatch: Vec<String>,
     /// With --slurm: write and print the batch scripts, submit nothing.
     #[arg(long, requires = "slurm")]
