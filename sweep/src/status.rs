@@ -73,6 +73,9 @@ impl SweepStatus {
 /// Reads `dir`'s shards and, when it was submitted with `--slurm`, asks the scheduler through
 /// `client`.
 pub fn status(dir: &Path, client: &slurm::Client) -> Result<SweepStatus> {
+    if !dir.is_dir() {
+        anyhow::bail!("{} is not a folder: give the sweep folder (the shards' --out)", dir.display());
+    }
     let survey = survey(dir)?;
     let jobs_file = slurm::slurm_dir(dir).join("jobs.json");
     let jobs = if jobs_file.exists() { Some(slurm::Jobs::load(dir)?) } else { None };
