@@ -151,6 +151,13 @@ fn layout_paths_resolve(log_path: &Path) {
         if field.is_empty() {
             continue;
         }
+        if topic == rig_recorder::encode::ATTITUDE_ERROR_TOPIC {
+            // The recorder's foxglove.Vector3, one per internals message: the phase portrait's x.
+            assert!(["x", "y", "z"].contains(&field), "{p}");
+            let count = |t: &str| log.messages.iter().filter(|m| m.topic == t).count();
+            assert_eq!(count(topic), count("/attitude/internals"), "{p}: one per /attitude/internals message");
+            continue;
+        }
         let mut v = rig_message_as_json(msg).unwrap_or_else(|| panic!("{p}: not a rig topic"));
         for part in field.split('.').filter(|s| !s.is_empty()) {
             let (name, index) = match part.split_once('[') {

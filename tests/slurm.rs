@@ -100,6 +100,9 @@ fn wait_for_the_end(cluster: &Cluster, jobs: &Jobs, timeout: Duration) -> Status
 
 #[test]
 fn an_array_of_shards_runs_two_at_a_time_and_its_merge_job_after_it() {
+    // Not beside the tests that time rig runs or kill them while they start: four daemons, and
+    // the packages' install on a fresh machine, load the cores.
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let cluster = Cluster::start();
     eprintln!("slurm: the cluster started in {:.2} s", cluster.started_in.as_secs_f64());
     let listening = cluster.listening();
@@ -217,6 +220,9 @@ fn same_sweep(a: &Path, b: &Path) {
 /// scheduler, gives the files the unsharded local sweep writes.
 #[test]
 fn a_sweep_through_slurm_merges_into_the_local_sweeps_files() {
+    // Not beside the tests that time rig runs or kill them while they start: four daemons, and
+    // the packages' install on a fresh machine, load the cores.
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let cluster = Cluster::start();
     let d = crate::common::fresh_dir("slurm-sweep");
     let file = crate::sweep::small_sweep(&d, "");
@@ -258,6 +264,9 @@ fn a_sweep_through_slurm_merges_into_the_local_sweeps_files() {
 /// again through the array's own script completes the sweep.
 #[test]
 fn a_cancelled_shard_is_named_by_the_merge_and_running_it_again_completes_the_sweep() {
+    // Not beside the tests that time rig runs or kill them while they start: four daemons, and
+    // the packages' install on a fresh machine, load the cores.
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let cluster = Cluster::start();
     let d = crate::common::fresh_dir("slurm-cancel");
     let file = crate::sweep::small_sweep(&d, "");
@@ -301,6 +310,9 @@ fn a_cancelled_shard_is_named_by_the_merge_and_running_it_again_completes_the_sw
 
 #[test]
 fn a_realtime_array_takes_the_node_and_flies_into_node_local_scratch() {
+    // Not beside the tests that time rig runs or kill them while they start: four daemons, and
+    // the packages' install on a fresh machine, load the cores.
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let cluster = Cluster::start();
     let (rig, file, out) = setup("realtime", None);
     let opts = SlurmOptions {
@@ -340,6 +352,9 @@ fn a_realtime_array_takes_the_node_and_flies_into_node_local_scratch() {
 
 #[test]
 fn no_daemon_or_job_process_outlives_the_cluster() {
+    // Not beside the tests that time rig runs or kill them while they start: four daemons, and
+    // the packages' install on a fresh machine, load the cores.
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let cluster = Cluster::start();
     let (rig, file, out) = setup("strays", Some(0));
     let plan =
