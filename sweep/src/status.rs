@@ -233,21 +233,12 @@ mod tests {
 
     fn shard(state: Files, attempt: Option<AttemptState>) -> ShardStatus {
         ShardStatus {
-            spec: ShardSpec { k: 0, n: 2 },
             attempt: attempt.map(|_| 1),
             attempts: usize::from(attempt.is_some()),
             state,
             attempt_state: attempt,
             complete_attempt: (state == Files::Complete).then_some(1),
-            done: None,
-            of: None,
-            host: None,
-            started_utc: None,
-            ended_utc: None,
-            updated_utc: None,
-            failed_runs: vec![],
-            error: None,
-            folder: None,
+            ..ShardStatus::none(ShardSpec { k: 0, n: 2 })
         }
     }
 

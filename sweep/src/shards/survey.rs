@@ -52,6 +52,29 @@ pub struct ShardStatus {
     pub folder: Option<PathBuf>,
 }
 
+impl ShardStatus {
+    /// Shard `spec` with no attempt: nothing known yet.
+    pub fn none(spec: ShardSpec) -> Self {
+        ShardStatus {
+            spec,
+            attempt: None,
+            attempts: 0,
+            state: State::None,
+            attempt_state: None,
+            complete_attempt: None,
+            done: None,
+            of: None,
+            host: None,
+            started_utc: None,
+            ended_utc: None,
+            updated_utc: None,
+            failed_runs: vec![],
+            error: None,
+            folder: None,
+        }
+    }
+}
+
 /// The sweep folder's shards.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Survey {
@@ -116,23 +139,7 @@ pub fn survey(dir: &Path) -> Result<Survey> {
 
 fn status(dir: &Path, spec: ShardSpec, mut attempts: Vec<(u32, PathBuf)>, problems: &mut Vec<String>) -> ShardStatus {
     attempts.sort_by_key(|(a, _)| *a);
-    let mut s = ShardStatus {
-        spec,
-        attempt: None,
-        attempts: attempts.len(),
-        state: State::None,
-        attempt_state: None,
-        complete_attempt: None,
-        done: None,
-        of: None,
-        host: None,
-        started_utc: None,
-        ended_utc: None,
-        updated_utc: None,
-        failed_runs: vec![],
-        error: None,
-        folder: None,
-    };
+    let mut s = ShardStatus { attempts: attempts.len(), ..ShardStatus::none(spec) };
     let manifests: Vec<(u32, PathBuf, Result<Manifest>)> = attempts
         .into_iter()
         .map(|(a, p)| (a, p.clone(), super::read_json::<Manifest>(&p.join("shard.json"))))
