@@ -269,13 +269,13 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
     if let Some(d) = args.duration {
         scenario.duration_s = d;
     }
+    external_overrides(&mut scenario, &args)?;
     // Overrides are validated like the file.
     let origin = args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
     let scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with command-line overrides)"))?;
     if args.baseline {
         seconds_arg("--baseline-seconds (seconds per part)", args.baseline_seconds, MAX_BASELINE_SECONDS)?;
     }
-    seconds_arg("--external-timeout", args.external_timeout, MAX_EXTERNAL_TIMEOUT_S)?;
     let out_existed = args.out.as_ref().is_some_and(|o| o.exists());
     let out_dir = run_folder(args.out.as_deref(), args.force, &scenario.name)?;
     let fresh_folder = |dir: &Path| !out_existed && std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_none());
@@ -287,8 +287,6 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
         process_bin: args.process_bin.clone(),
         verbose: true,
         baseline_seconds: args.baseline.then_some(args.baseline_seconds),
-        external: args.external.clone(),
-        external_timeout: std::time::Duration::from_secs_f64(args.external_timeout),
         remote: args.remote,
         live: args.live,
     };
@@ -318,8 +316,52 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
 
 /// The longest part of a baseline block, s (`--seconds`, `--baseline-seconds`): an hour.
 const MAX_BASELINE_SECONDS: f64 = 3600.0;
-/// The longest wait for external processes (`--external-timeout`), s: a day.
-const MAX_EXTERNAL_TIMEOUT_S: f64 = 86_400.0;
+/// `--external LOOP`, `--external-cmd PROGRAM ARGS...` and `--external-timeout S` into the
+/// scenario's `[external]` (where a sweep or a scenario file puts them too).
+fn external_overrides(scenario: &mut Scenario, args: &RunArgs) -> Result<()> {
+    use rig_contract::scenario::{ExternalLoop, ExternalRole};
+    if args.external.is_empty() && args.external_cmd.is_empty() && args.external_timeout.is_none() {
+        return Ok(());
+    }
+    let ext = scenario.external.get_or_insert_with(Default::default);
+    for role in &args.external {
+        let slot = match role {
+            Role::Attitude => &mut ext.attitude,
+            _ => &mut ext.position,
+        };
+        slot.get_or_insert_with(ExternalLoop::default);
+    }
+    if !args.external_cmd.is_empty() {
+        let named: Vec<ExternalRole> = ext.loops().map(|(r, _)| r).collect();
+        let which = match (args.external.as_slice(), named.as_slice()) {
+            ([one], _) => {
+                if *one == Role::Attitude {
+                    ExternalRole::Attitude
+                } else {
+                    ExternalRole::Position
+                }
+            }
+            ([], [one]) => *one,
+            ([], []) => anyhow::bail!("--external-cmd: say which loop it flies with --external attitude (or position)"),
+            _ => anyhow::bail!(
+                "--external-cmd: two loops are external; give each its command in the scenario's \
+                 [external.attitude] and [external.position] command = [...]"
+            ),
+        };
+        let slot = match which {
+            ExternalRole::Attitude => &mut ext.attitude,
+            ExternalRole::Position => &mut ext.position,
+        };
+        slot.get_or_insert_with(ExternalLoop::default).command = args.external_cmd.clone();
+    }
+    if let Some(t) = args.external_timeout {
+        ext.timeout_s = seconds_arg("--external-timeout", t, rig_contract::scenario::MAX_EXTERNAL_TIMEOUT_S)?;
+    }
+    if ext.attitude.is_none() && ext.position.is_none() {
+        anyhow::bail!("--external-timeout: no loop is external (add --external attitude or position)");
+    }
+    Ok(())
+}
 
 /// A number of seconds from the command line: finite, > 0 and at most `max`.
 fn seconds_arg(flag: &str, x: f64, max: f64) -> Result<f64> {
@@ -392,6 +434,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
             args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
         scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with --duration {d})"))?;
     }
+    rig_sim::refuse_external(&scenario).map_err(|e| anyhow::anyhow!("{}: {e}", scenario.name))?;
     if let Some(note) = rig_processes::noise::ignored_note(&scenario, "rig sim") {
         eprintln!("rig: note: {note}");
     }
@@ -713,9 +756,16 @@ struct RunArgs {
     /// id and scenario (docs/contract.md); repeatable.
     #[arg(long, value_parser = parse_external, value_name = "LOOP")]
     external: Vec<Role>,
-    /// How long to wait for the external processes to join, s.
-    #[arg(long, default_value_t = 120.0, value_name = "S")]
-    external_timeout: f64,
+    /// Start the external loop's process yourself no more: the rig starts PROGRAM ARGS... (an
+    /// argv, no shell) with `--run-id ID --scenario FILE` appended and RIG_RUN_ID / RIG_SCENARIO
+    /// set, on the loop's core and priority, keeps its output in RUN_DIR/external-<loop>.log and
+    /// supervises it. Must come last: everything after it is the command.
+    #[arg(long, num_args = 1.., allow_hyphen_values = true, value_name = "PROGRAM ARGS")]
+    external_cmd: Vec<String>,
+    /// How long to wait for an external process, s: to join, and in lockstep for each answer
+    /// (default: the scenario's `[external] timeout_s`, 120).
+    #[arg(long, value_name = "S")]
+    external_timeout: Option<f64>,
     /// Leave this loop (`attitude`) to another host, which joins with `rig join`: the run starts
     /// everything else plus a bridge on the scenario's `[remote] listen` endpoint and waits.
     #[arg(long, value_parser = parse_remote, value_name = "LOOP")]
@@ -1192,8 +1242,8 @@ mod tests {
     fn the_bare_command_is_rig_run_with_its_documented_defaults() {
         // Regression (issue 12's session): `rig` alone refused its own default timeout.
         let a = RunArgs::defaults();
-        assert_eq!(a.external_timeout, 120.0);
-        assert!(seconds_arg("--external-timeout", a.external_timeout, MAX_EXTERNAL_TIMEOUT_S).is_ok());
+        assert_eq!(a.external_timeout, None);
+        assert!(a.external_cmd.is_empty());
         assert!(a.scenario.is_none() && a.mode.is_none() && a.out.is_none() && !a.force && !a.baseline);
     }
 }

@@ -5,6 +5,7 @@ mod common;
 mod damaged_logs;
 mod determinism;
 mod events;
+mod external;
 mod failsafe;
 mod faults;
 mod hostile;

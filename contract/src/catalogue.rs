@@ -437,6 +437,7 @@ catalogue! {
         RunControl {}
         Ready { producer }
         StepAck {}
+        LoopRelease {}
         ClockOffset {}
     }
     // The topics the recorder logs, in its drain order (causes before effects): name, the roles
@@ -486,6 +487,10 @@ catalogue! {
         READY: Ready = "run/ready", by [Plant, Attitude, Position, Recorder];
         /// [`StepAck`], from the recorder to the plant (lockstep).
         STEP_ACK: StepAck = "run/step_ack", by [Recorder];
+        /// [`LoopRelease`], from the plant to the attitude loop, one per release (lockstep).
+        ATTITUDE_RELEASE: LoopRelease = "attitude/release", by [Plant];
+        /// [`LoopRelease`], from the plant to the position loop, one per release (lockstep).
+        POSITION_RELEASE: LoopRelease = "position/release", by [Plant];
     }
 }
 

@@ -531,6 +531,45 @@ pub struct StepAck {
     pub state_seq: u64,
 }
 
+/// Bits of [`LoopRelease::flags`].
+pub mod release_flags {
+    /// The run's schedule has no more releases for this loop: stop computing (and exit on STOP).
+    pub const END: u32 = 1 << 0;
+}
+
+/// Lockstep: the plant tells a loop to run once, one message per release of the explicit
+/// schedule, in order (docs/contract.md section 7). An external loop follows these instead of a
+/// schedule of its own, so injected timing faults reach it without its knowing them: a dropped
+/// cycle is a release whose output does not take effect, a delayed one a later `step`, a stale
+/// input an older `state_seq`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("rig::LoopRelease")]
+pub struct LoopRelease {
+    /// `seq` counts this loop's releases from 0; `sim_time_ns` is `step`'s sim time.
+    pub header: Header,
+    /// The `header.seq` the loop's output must carry (its commands or setpoints count from 0,
+    /// one per release); [`NO_SEQ`] on the [`release_flags::END`] message.
+    pub answer_seq: u64,
+    /// `header.seq` of the state to read, on the loop's state topic (`plant/state`, or
+    /// `estimator/state` with `[sensors]`); published before this release.
+    pub state_seq: u64,
+    /// Attitude loop: `header.seq` of the setpoint in effect ([`NO_SEQ`]: none yet, hold level at
+    /// hover thrust). [`NO_SEQ`] for the position loop.
+    pub setpoint_seq: u64,
+    /// The plant step at which the loop runs.
+    pub step: u64,
+    /// The plant step of the state it reads (`step` unless the input is stale).
+    pub input_step: u64,
+    /// The plant step at which the output takes effect; [`NO_SEQ`]: dropped by an injected fault
+    /// (answer it all the same: the plant counts answers, not effects).
+    pub effect_step: u64,
+    /// [`release_flags`].
+    pub flags: u32,
+    /// [`Role`] as u32: the loop released.
+    pub role: u32,
+}
+
 /// Sentinel for "no such sequence number yet".
 pub const NO_SEQ: u64 = u64::MAX;
 

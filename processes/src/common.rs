@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use rig_contract::msg::*;
-use rig_contract::scenario::Scenario;
+use rig_contract::scenario::{ExternalRole, Scenario};
 use rig_contract::topic;
 use rig_runtime::bus::{Bus, Pub, SharedPub, Sub};
 use rig_runtime::clock::monotonic_ns;
@@ -181,6 +181,16 @@ impl Ctx {
     pub fn release_grid(&self, first_release_ns: u64, period_ns: u64) -> Periodic {
         let p = &self.placement;
         Periodic::new(first_release_ns, period_ns, p.deadline_ns.unwrap_or(period_ns), p.wake, p.miss)
+    }
+}
+
+/// How long a lockstep process waits for the output of the loop `peer`, and what it calls that
+/// output when it does not come: an external loop gets `[external] timeout_s` (a process the user
+/// wrote may be slow, a Python one starts slowly) and is named as external.
+pub fn lockstep_wait(s: &Scenario, peer: ExternalRole, what: &str) -> (Duration, String) {
+    match s.external.as_ref().filter(|e| e.get(peer).is_some()) {
+        Some(e) => (Duration::from_secs_f64(e.timeout_s), format!("{what} from the external {} loop", peer.key())),
+        None => (Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4), what.to_string()),
     }
 }
 

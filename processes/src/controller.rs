@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use rig_contract::msg::*;
-use rig_contract::scenario::{RunMode, Trigger};
+use rig_contract::scenario::{ExternalRole, RunMode, Trigger};
 use rig_contract::topic;
 use rig_runtime::bus::{LATEST_BUFFER, MAX_BUFFER, Pub, Sub};
 use rig_runtime::clock::{Monotonic, monotonic_ns};
@@ -18,7 +18,7 @@ use rig_runtime::cycle::{self, Input, PeriodicTask, RealtimeLoop, Step, Stepped}
 use rig_sim::nodes::{AttitudeNode, AttitudeOut, PositionNode, PositionOut};
 use rig_sim::schedule::{FaultSchedule, LoopId, Release, Schedule};
 
-use crate::common::{Ctx, ProcessArgs};
+use crate::common::{Ctx, ProcessArgs, lockstep_wait};
 use crate::inject::PlannedFaults;
 use crate::plant::Inbox;
 
@@ -153,6 +153,7 @@ fn attitude_lockstep(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
     let publish_every = t.plant_period_ns / t.step_ns;
     let mut states = StateHistory::new(&schedule, publish_every);
     let mut setpoints = Inbox::new(&ports.setpoints);
+    let (setpoint_timeout, setpoint_what) = lockstep_wait(&s, ExternalRole::Position, "attitude setpoint");
     let mut next_setpoint = 0;
     let mut k = 0;
     while k < steps {
@@ -171,7 +172,8 @@ fn attitude_lockstep(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
             match r.loop_id {
                 LoopId::Position => {
                     let want = next_setpoint;
-                    let Some(sp) = setpoints.wait_for(ctx, timeout, |sp| sp.header.seq == want, "attitude setpoint")?
+                    let Some(sp) =
+                        setpoints.wait_for(ctx, setpoint_timeout, |sp| sp.header.seq == want, &setpoint_what)?
                     else {
                         break;
                     };

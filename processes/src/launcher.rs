@@ -11,7 +11,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, bail};
 use rig_contract::msg::*;
-use rig_contract::scenario::{RunMode, Scenario};
+use rig_contract::scenario::{ExternalRole, RunMode, Scenario};
 use rig_contract::topic;
 use rig_metrics::Summary;
 use rig_runtime::bus::{Bus, Pub, Sub};
@@ -34,10 +34,6 @@ pub struct RunRequest {
     /// `--baseline`: measure the machine's floor in a block of this many seconds per part before
     /// the flight and another after it (see [`crate::baseline`]).
     pub baseline_seconds: Option<f64>,
-    /// Roles left to processes the user starts (`--external attitude`): the launcher starts
-    /// everything else and waits up to `external_timeout` for them to join (docs/contract.md).
-    pub external: Vec<Role>,
-    pub external_timeout: Duration,
     /// `--remote attitude`: a role another host runs (`rig join`), through a bridge this run starts.
     pub remote: Option<Role>,
     /// `--live ADDR`: the recorder serves the live view (Foxglove WebSocket) there.
@@ -135,6 +131,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     clean_stale_resources(req.verbose);
     let run_id = req.run_id.clone().unwrap_or_else(new_run_id);
     let mut bus = LauncherBus::open(&run_id, folder.external.clone())?;
+    bus.names = folder.external.iter().map(|&r| (r, who(s, r, &req.out_dir))).collect();
     if req.verbose {
         eprintln!("rig: run {run_id} ({:?}) in {}", s.rig.mode, req.out_dir.display());
     }
@@ -165,7 +162,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
             return Err(e);
         }
     };
-    let loop_s = supervise(s, &mut sup, noise_proc.as_mut(), &mut bus, &mut report);
+    let loop_s = supervise(s, &req.out_dir, &mut sup, noise_proc.as_mut(), &mut bus, &mut report);
     stop_processes(req, &mut sup, noise_proc.as_mut(), &mut bus, &mut report);
     report.plots = plot_files(&req.out_dir).filter(|p| p.is_file()).collect();
     // `--baseline`: the floor after the flight, with every process stopped; into the log and summary.
@@ -231,7 +228,17 @@ fn write_run_folder(req: &RunRequest) -> Result<RunFolder> {
     std::fs::create_dir_all(&req.out_dir)
         .with_context(|| format!("cannot create the run folder {}", req.out_dir.display()))?;
     let mut scenario = req.scenario.clone();
-    let mut external = req.external.clone();
+    // The scenario's `[external]` loops (`--external` writes them there), and the remote one.
+    let mut external: Vec<Role> =
+        scenario.external.iter().flat_map(|e| e.loops()).map(|(r, _)| external_role(r)).collect();
+    for (role, _) in scenario.external.iter().flat_map(|e| e.loops()) {
+        let key = role.key();
+        if scenario.rig.mode == RunMode::Realtime && !loop_faults(&scenario, role).is_empty() {
+            eprintln!(
+                "rig: note: [noise.{key}] injects faults into the rig's own {key} cycle; the external {key} loop                  runs its own cycle in realtime, so they do not apply (a lockstep run applies them through its releases)"
+            );
+        }
+    }
     if let Some(role) = req.remote {
         if scenario.rig.mode != RunMode::Realtime {
             bail!("--remote runs in realtime only: a lockstep run cannot wait on another host's link");
@@ -250,9 +257,10 @@ fn write_run_folder(req: &RunRequest) -> Result<RunFolder> {
                 remote.listen
             );
         }
-        if !external.contains(&role) {
-            external.push(role);
+        if external.contains(&role) {
+            bail!("the {} loop cannot be both external ([external]) and remote (--remote)", role.name());
         }
+        external.push(role);
     }
     let scenario_path = req.out_dir.join("scenario.toml");
     std::fs::write(&scenario_path, scenario.to_toml())
@@ -291,6 +299,8 @@ struct LauncherBus {
     ready_roles: BTreeSet<u32>,
     /// Roles left to processes the user starts or another host runs (a late one is a hint).
     external: Vec<Role>,
+    /// What the external loops the launcher starts are called when they fail.
+    names: Vec<(Role, String)>,
     // The ports' node: it must outlive them.
     _bus: Bus,
 }
@@ -305,6 +315,7 @@ impl LauncherBus {
             event_seq: 0,
             ready_roles: BTreeSet::new(),
             external,
+            names: vec![],
             _bus: bus,
         })
     }
@@ -324,7 +335,9 @@ impl LauncherBus {
                 self.ready_roles.insert(m.role);
             })?;
             if let Some((role, status)) = sup.poll().into_iter().next() {
-                bail!("{} exited before the run started: {}", role.name(), describe(status));
+                let name =
+                    self.names.iter().find(|(r, _)| *r == role).map_or(role.name().to_string(), |(_, n)| n.clone());
+                bail!("{name} exited before the run started: {}", describe(status));
             }
             if signal::stop_requested() {
                 bail!("interrupted while starting");
@@ -409,20 +422,122 @@ fn start_processes(
         return bus.wait_ready(&[role], sup, Duration::from_secs(r.join_timeout_s));
     }
     bus.wait_ready(&ours, sup, startup)?;
-    if !external.is_empty() {
-        for role in external {
+    let Some(ext) = &folder.scenario.external else { return Ok(()) };
+    for (r, l) in ext.loops() {
+        let role = external_role(r);
+        if l.command.is_empty() {
             // Printed whether verbose or not: the user has to act on it.
             eprintln!(
                 "rig: waiting up to {} s for the external {} process: start it with --run-id {run_id} --scenario {}",
-                req.external_timeout.as_secs(),
+                ext.timeout_s,
                 role.name(),
                 scenario_path.display()
             );
             bus.event(event_kind::STARTED, 1, &format!("{} is external: waiting for it to join", role.name()));
+        } else {
+            let what = spawn_external(req, folder, run_id, sup, r, &l.command)?;
+            if req.verbose {
+                eprintln!("rig: {what}");
+            }
+            bus.event(event_kind::STARTED, 1, &what);
         }
-        bus.wait_ready(external, sup, req.external_timeout)?;
     }
-    Ok(())
+    bus.wait_ready(external, sup, Duration::from_secs_f64(ext.timeout_s))
+}
+
+/// The rig's role of an external loop.
+fn external_role(r: ExternalRole) -> Role {
+    match r {
+        ExternalRole::Attitude => Role::Attitude,
+        ExternalRole::Position => Role::Position,
+    }
+}
+
+fn loop_faults(s: &Scenario, r: ExternalRole) -> &rig_contract::scenario::noise::LoopFaults {
+    match r {
+        ExternalRole::Attitude => &s.noise.attitude,
+        ExternalRole::Position => &s.noise.position,
+    }
+}
+
+/// Where an external loop's output goes: `RUN_DIR/external-<loop>.log`.
+pub fn external_log(out_dir: &Path, r: ExternalRole) -> PathBuf {
+    out_dir.join(format!("external-{}.log", r.key()))
+}
+
+/// Starts the `[external] <loop> command` as the loop's process (argv, no shell): the run's id and
+/// scenario appended and in its environment, the loop's core and priority applied from its first
+/// instruction, its output kept in the run folder, supervised like the rig's own. Returns what it
+/// says of it (pid, placement as the kernel has it).
+fn spawn_external(
+    req: &RunRequest,
+    folder: &RunFolder,
+    run_id: &str,
+    sup: &mut Supervisor,
+    r: ExternalRole,
+    command: &[String],
+) -> Result<String> {
+    let role = external_role(r);
+    let log_path = external_log(&req.out_dir, r);
+    let log = std::fs::File::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
+    let mut cmd = Command::new(&command[0]);
+    cmd.args(&command[1..])
+        .arg("--run-id")
+        .arg(run_id)
+        .arg("--scenario")
+        .arg(&folder.scenario_path)
+        .env("RIG_RUN_ID", run_id)
+        .env("RIG_SCENARIO", &folder.scenario_path)
+        .stdin(std::process::Stdio::null())
+        .stdout(log.try_clone().with_context(|| format!("cannot write {}", log_path.display()))?)
+        .stderr(log);
+    let placement = rig_runtime::placement::resolve(&folder.scenario, role, rig_runtime::placement::cores());
+    rig_runtime::rt::apply_to_child(&mut cmd, &placement.rt);
+    let pid = sup.spawn(role, cmd).with_context(|| {
+        format!(
+            "cannot start the external {} loop's command `{}` ([external.{}] command, or --external-cmd)",
+            r.key(),
+            command[0],
+            r.key()
+        )
+    })?;
+    let granted = rig_runtime::rt::in_effect_of(pid);
+    if let Some(p) = placement.rt.fifo_priority
+        && granted.policy != "SCHED_FIFO"
+    {
+        eprintln!(
+            "rig: warning: the external {} loop runs under {} (SCHED_FIFO {p} needs root or CAP_SYS_NICE)",
+            r.key(),
+            granted.policy
+        );
+    }
+    Ok(format!(
+        "started the external {} loop `{}` (pid {pid}; {} priority {} on cores {:?}; output in {})",
+        r.key(),
+        command.join(" "),
+        granted.policy,
+        granted.priority,
+        granted.cores,
+        log_path.display()
+    ))
+}
+
+/// What a role is called in what the run says of its exit: an external loop by its command.
+fn who(s: &Scenario, role: Role, out_dir: &Path) -> String {
+    let r = match role {
+        Role::Attitude => ExternalRole::Attitude,
+        Role::Position => ExternalRole::Position,
+        _ => return role.name().to_string(),
+    };
+    match s.external.as_ref().and_then(|e| e.get(r)) {
+        Some(l) if !l.command.is_empty() => format!(
+            "the external {} loop (`{}`, output in {})",
+            r.key(),
+            l.command.join(" "),
+            external_log(out_dir, r).display()
+        ),
+        _ => role.name().to_string(),
+    }
 }
 
 /// CPU noise once the rig is ready: its burners placed (what they said logged), not yet burning.
@@ -481,6 +596,7 @@ fn start_run(
 /// time of the flight when the plant ended it.
 fn supervise(
     s: &Scenario,
+    out_dir: &Path,
     sup: &mut Supervisor,
     mut noise_proc: Option<&mut NoiseProcess>,
     bus: &mut LauncherBus,
@@ -504,7 +620,7 @@ fn supervise(
             if role == Role::Plant && status.success() {
                 plant_done = true;
             } else {
-                let what = format!("{} exited: {}", role.name(), describe(status));
+                let what = format!("{} exited: {}", who(s, role, out_dir), describe(status));
                 eprintln!("rig: {what}");
                 bus.event(event_kind::PROCESS_EXIT, 3, &what);
                 report.failures.push(what);

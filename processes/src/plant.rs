@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use rig_contract::msg::*;
-use rig_contract::scenario::{PlantConfig, RunMode};
+use rig_contract::scenario::{ExternalRole, RunMode};
 use rig_contract::topic;
 use rig_runtime::bus::{LATEST_BUFFER, Pub, Sub};
 use rig_runtime::clock::{Monotonic, monotonic_ns};
@@ -15,9 +15,10 @@ use rig_runtime::cycle::{Input, Next, PeriodicTask, RealtimeLoop, Step, Stepped}
 use rig_sensors::SensorMessage;
 use rig_sim::monitor::DivergenceMonitor;
 use rig_sim::nodes::PlantNode;
+use rig_sim::release::Releaser;
 use rig_sim::schedule::{FaultSchedule, LoopId, Release, Schedule};
 
-use crate::common::{Ctx, ProcessArgs};
+use crate::common::{Ctx, ProcessArgs, lockstep_wait};
 
 struct Ports {
     state: Pub<PlantState>,
@@ -27,6 +28,19 @@ struct Ports {
     commands: Sub<RotorCommand>,
     references: Sub<Reference>,
     acks: Sub<StepAck>,
+    /// Lockstep: each loop's releases, told (`attitude/release`, `position/release`).
+    releases: Option<Releases>,
+}
+
+struct Releases {
+    attitude: Pub<LoopRelease>,
+    position: Pub<LoopRelease>,
+}
+
+impl Releases {
+    fn publish(&self, r: &LoopRelease) -> Result<()> {
+        Ok(if r.role == Role::Attitude as u32 { self.attitude.publish(r) } else { self.position.publish(r) }?)
+    }
 }
 
 struct SensorPorts {
@@ -79,6 +93,13 @@ pub fn main(args: ProcessArgs) -> Result<()> {
         commands: ctx.bus.subscriber(&topic::ROTOR_COMMAND, LATEST_BUFFER)?,
         references: ctx.bus.subscriber(&topic::REFERENCE, LATEST_BUFFER)?,
         acks: ctx.bus.subscriber(&topic::STEP_ACK, LATEST_BUFFER)?,
+        releases: match ctx.scenario.rig.mode {
+            RunMode::Lockstep => Some(Releases {
+                attitude: ctx.bus.publisher(&topic::ATTITUDE_RELEASE)?,
+                position: ctx.bus.publisher(&topic::POSITION_RELEASE)?,
+            }),
+            RunMode::Realtime => None,
+        },
     };
     let start = ctx.ready_and_wait_start()?;
     match ctx.scenario.rig.mode {
@@ -196,8 +217,10 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
     let steps = t.duration_ns / t.step_ns;
     let publish_every = t.plant_period_ns / t.step_ns;
     let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
+    let (command_timeout, command_what) = lockstep_wait(&s, ExternalRole::Attitude, "rotor command");
     let mut releases: Vec<Release> = Vec::new();
-    let _ = matches!(s.plant, PlantConfig::Quadrotor(_));
+    let mut releaser = Releaser::new(t.step_ns, publish_every);
+    let told = ports.releases.as_ref().expect("lockstep ports");
     let mut next_command = 0;
     let mut commands = Inbox::new(&ports.commands);
     let mut k = 0;
@@ -217,11 +240,17 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
         for j in k..k + publish_every {
             schedule.releases(j, &mut releases);
         }
+        // Each loop told its releases (the rig's own loops compute the same ones; an external
+        // loop follows these).
+        for r in &releases {
+            told.publish(&releaser.tell(r, monotonic_ns()))?;
+        }
         // The attitude loop's commands of this plant period, in release order (commands are
         // numbered from 0, one per release: faults may drop releases or move them in the period).
         for r in releases.iter().filter(|r| r.loop_id == LoopId::Attitude) {
             let want = next_command;
-            let Some(cmd) = commands.wait_for(ctx, timeout, |c| c.header.seq == want, "rotor command")? else {
+            let what = format!("{command_what} (answer {want} to release {want}, step {})", r.step);
+            let Some(cmd) = commands.wait_for(ctx, command_timeout, |c| c.header.seq == want, &what)? else {
                 break;
             };
             next_command += 1;
@@ -246,6 +275,9 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
         log_scenario_events(ctx, &mut node);
         k += publish_every;
     }
+    // No more releases: an external loop stops computing (the launcher's STOP ends it).
+    told.publish(&releaser.end(LoopId::Attitude, k, monotonic_ns()))?;
+    told.publish(&releaser.end(LoopId::Position, k, monotonic_ns()))?;
     // At the sim time it stops: a lockstep log's times are sim times.
     ctx.event_at(event_kind::STOPPING, 1, "plant stopping (lockstep)", k * t.step_ns);
     Ok(())

@@ -118,15 +118,7 @@ pub fn in_effect() -> InEffect {
         libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param);
         (policy, param.sched_priority)
     };
-    let policy = match policy {
-        libc::SCHED_FIFO => "SCHED_FIFO",
-        libc::SCHED_RR => "SCHED_RR",
-        libc::SCHED_OTHER => "SCHED_OTHER",
-        libc::SCHED_BATCH => "SCHED_BATCH",
-        libc::SCHED_IDLE => "SCHED_IDLE",
-        _ => "unknown",
-    }
-    .to_string();
+    let policy = policy_name(policy).to_string();
     let cores = unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0 {
@@ -142,6 +134,61 @@ pub fn in_effect() -> InEffect {
         })
         .unwrap_or(0);
     InEffect { policy, priority, cores, locked_kib }
+}
+
+/// Makes the process `cmd` starts take `req`'s core and SCHED_FIFO priority from its first
+/// instruction (a program that is not the rig's, an external loop, cannot apply them itself; its
+/// threads inherit them). Memory locking does not survive exec and is not asked. Refusals are
+/// silent here: [`in_effect_of`] on the child says what the kernel granted.
+pub fn apply_to_child(cmd: &mut std::process::Command, req: &RtRequest) {
+    use std::os::unix::process::CommandExt;
+    let core = req.core.filter(|&c| c < online_cores());
+    let priority = req.fifo_priority.map(|p| i32::from(p.clamp(1, 99)));
+    // SAFETY: only async-signal-safe syscalls between fork and exec.
+    unsafe {
+        cmd.pre_exec(move || {
+            if let Some(c) = core {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(c, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+            }
+            if let Some(p) = priority {
+                let param = libc::sched_param { sched_priority: p };
+                libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
+            }
+            Ok(())
+        });
+    }
+}
+
+/// What the kernel reports for process `pid`'s main thread: policy, priority and cores.
+pub fn in_effect_of(pid: u32) -> InEffect {
+    let pid = pid as libc::pid_t;
+    // SAFETY: plain queries of another process; failures leave the defaults.
+    let (policy, priority, cores) = unsafe {
+        let policy = libc::sched_getscheduler(pid);
+        let mut param = libc::sched_param { sched_priority: 0 };
+        libc::sched_getparam(pid, &mut param);
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        let cores = if libc::sched_getaffinity(pid, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0 {
+            (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect()
+        } else {
+            vec![]
+        };
+        (policy, param.sched_priority, cores)
+    };
+    InEffect { policy: policy_name(policy).to_string(), priority, cores, locked_kib: 0 }
+}
+
+fn policy_name(policy: i32) -> &'static str {
+    match policy {
+        libc::SCHED_FIFO => "SCHED_FIFO",
+        libc::SCHED_RR => "SCHED_RR",
+        libc::SCHED_OTHER => "SCHED_OTHER",
+        libc::SCHED_BATCH => "SCHED_BATCH",
+        libc::SCHED_IDLE => "SCHED_IDLE",
+        _ => "unknown",
+    }
 }
 
 fn rlimit(resource: libc::__rlimit_resource_t) -> Option<u64> {

@@ -20,6 +20,7 @@ pub mod failsafe;
 pub mod faults;
 pub mod monitor;
 pub mod nodes;
+pub mod release;
 pub mod replay;
 pub mod schedule;
 
@@ -45,6 +46,19 @@ pub fn check_plugins(s: &Scenario) -> Result<(), String> {
         position_ctl::plugin::check(&stage.scenario).map_err(at)?;
     }
     Ok(())
+}
+
+/// `rig sim` (and a sweep in `sim` mode) flies every loop in one process on the schedule: a loop
+/// that another process flies (`[external]`) cannot be in it. The reason, when the scenario has one.
+pub fn refuse_external(s: &Scenario) -> Result<(), String> {
+    match s.external.as_ref().and_then(|e| e.loops().next()) {
+        Some((role, _)) => Err(format!(
+            "[external] {} loop: `rig sim` flies every loop inside one process and cannot wait on another one; \
+             fly an external loop with `rig run --mode lockstep` (deterministic, the same schedule) or realtime",
+            role.key()
+        )),
+        None => Ok(()),
+    }
 }
 
 /// Why a run stopped early.

@@ -373,9 +373,16 @@ impl AttitudeNode {
             hover_thrust_n: n.mass_kg * n.gravity_m_s2,
             quadrotor: matches!(s.plant, PlantConfig::Quadrotor(_)),
             dt_s: ns_to_s(t.attitude_period_ns),
+            // Until the first setpoint: level at hover thrust, as the contract asks of every
+            // attitude loop (docs/contract.md section 5), so an external one can match it.
             setpoint: AttitudeSetpoint {
                 header: Header { seq: NO_SEQ, ..Default::default() },
                 source_state_seq: NO_SEQ,
+                thrust_vertical_n: if matches!(s.plant, PlantConfig::Quadrotor(_)) {
+                    n.mass_kg * n.gravity_m_s2
+                } else {
+                    0.0
+                },
                 ..Default::default()
             },
             pending: VecDeque::new(),

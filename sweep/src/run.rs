@@ -147,8 +147,6 @@ pub fn fly(cell: &Cell, mode: SweepMode, track: &str, runs_dir: &Path) -> CellRe
                 process_bin: None,
                 verbose: false,
                 baseline_seconds: None,
-                external: vec![],
-                external_timeout: std::time::Duration::ZERO,
                 remote: None,
                 live: None,
             };

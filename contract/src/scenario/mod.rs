@@ -30,6 +30,7 @@ use verdict::{GoldenConfig, Verdict};
 mod disturbance;
 mod error;
 pub mod events;
+mod external;
 mod laws;
 pub mod noise;
 mod plant;
@@ -43,6 +44,7 @@ pub mod verdict;
 pub use disturbance::*;
 pub use error::*;
 pub use events::ControllerStage;
+pub use external::*;
 pub use laws::*;
 pub use plant::*;
 pub use reference::*;
@@ -96,6 +98,9 @@ pub struct Scenario {
     /// A role on another host (`rig run --remote attitude`): the bridge's endpoint and peers.
     #[serde(default)]
     pub remote: Option<RemoteConfig>,
+    /// Loops flown by processes that are not the rig's (`rig run --external`, docs/contract.md).
+    #[serde(default)]
+    pub external: Option<ExternalConfig>,
     /// What the loops measure (see [`sensors`]); absent: they read the true state.
     #[serde(default)]
     pub sensors: Option<sensors::SensorsConfig>,

@@ -89,6 +89,7 @@ impl Scenario {
         if let Some(r) = &self.remote {
             r.validate(&mut v);
         }
+        self.check_external(&mut v);
         if let Some(c) = &self.sensors {
             v.check(quad, "sensors", || "sensors are modelled on the quadrotor plant only".into());
             c.validate(self.plant.timing().step_ns, &mut v);

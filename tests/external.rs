@@ -1,0 +1,270 @@
+//! External loops (docs/contract.md): a process that is not the rig's flies a loop, started by
+//! the user or by the rig (`--external-cmd`), in realtime and in lockstep, where the plant tells
+//! it each release. The Rust example (examples/external-attitude) is the process here; the Python
+//! one has its own tests (tests/python_attitude.rs).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rig_contract::msg::*;
+use rig_contract::topic;
+
+use crate::common::*;
+use crate::rig::{ONE_RIG_AT_A_TIME, pids_with};
+
+/// examples/external-attitude, built with the workspace into the same folder as rig.
+fn example() -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_BIN_EXE_rig")).with_file_name("external-attitude");
+    assert!(p.exists(), "{} is not built: `cargo test --workspace` builds it", p.display());
+    p
+}
+
+fn with_faults(dir: &Path, extra: &str) -> PathBuf {
+    let src = std::fs::read_to_string(scenario_path("default")).unwrap();
+    let path = dir.join("scenario.in.toml");
+    std::fs::write(&path, format!("{src}\n{extra}")).unwrap();
+    path
+}
+
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Injected faults in both loops: drops, stale inputs, delays that move effects.
+const FAULTS: &str = r#"
+[noise.attitude.drop]
+pattern = { probability = 0.05 }
+[noise.attitude.stale_input]
+cycles = 2
+pattern = { bursts = { mean_gap_ms = 150, mean_length_ms = 30 } }
+[noise.attitude.compute_delay]
+delay = { exponential = { mean_us = 300 } }
+pattern = { probability = 0.3 }
+[noise.position.compute_delay]
+delay = { exponential = { mean_us = 4000 } }
+pattern = { probability = 0.3 }
+"#;
+
+#[test]
+fn an_external_attitude_loop_in_lockstep_flies_the_built_in_flight_bit_for_bit() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = fresh_dir("external-lockstep");
+    let scenario = with_faults(&dir, FAULTS);
+    let scenario = scenario.to_str().unwrap();
+    let (own, ext) = (dir.join("own"), dir.join("ext"));
+    let base = ["run", scenario, "--mode", "lockstep", "--duration", "2", "--out"];
+    let out = rig(&[&base[..], &[own.to_str().unwrap()]].concat());
+    assert!(out.status.success(), "{}", stderr(&out));
+    let example = example();
+    let out = rig(&[
+        &base[..],
+        &[ext.to_str().unwrap(), "--external", "attitude", "--external-timeout", "30", "--external-cmd"],
+        &[example.to_str().unwrap()],
+    ]
+    .concat());
+    let err = stderr(&out);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("started the external attitude loop"), "{err}");
+    // Its output is kept in the run folder.
+    let said = std::fs::read_to_string(ext.join("external-attitude.log")).unwrap();
+    assert!(said.contains("joined run") && said.contains("answers"), "{said}");
+
+    // The same states and the same commands, bit for bit, faults and all.
+    let states = |d: &Path| -> Vec<PlantState> {
+        rig_recorder::read_topic(&std::fs::read(d.join("run.mcap")).unwrap(), &topic::PLANT_STATE).unwrap()
+    };
+    // (Wall-clock stamps aside: lockstep runs share everything else.)
+    let unstamped = |xs: Vec<PlantState>| -> Vec<PlantState> {
+        xs.into_iter()
+            .map(|mut x| {
+                x.header.mono_time_ns = 0;
+                x
+            })
+            .collect()
+    };
+    let (a, b) = (unstamped(states(&own)), unstamped(states(&ext)));
+    assert_eq!(a.len(), 2001);
+    if let Some(i) = (0..a.len()).find(|&i| bits(&a[i..=i]) != bits(&b[i..=i])) {
+        let c = |d: &Path| -> Vec<RotorCommand> {
+            rig_recorder::read_topic(&std::fs::read(d.join("run.mcap")).unwrap(), &topic::ROTOR_COMMAND).unwrap()
+        };
+        let (x, y) = (c(&own), c(&ext));
+        let j = x.iter().zip(&y).position(|(p, q)| {
+            p.rotor_rpm != q.rotor_rpm || p.source_state_seq != q.source_state_seq || p.setpoint_seq != q.setpoint_seq
+        });
+        panic!(
+            "state {i} differs: {:?}\nvs {:?}\nfirst command diff {j:?}: {:?}\nvs {:?}",
+            a[i],
+            b[i],
+            j.map(|j| x[j]),
+            j.map(|j| y[j])
+        );
+    }
+    let commands = |d: &Path| -> Vec<[f64; 4]> {
+        let c: Vec<RotorCommand> =
+            rig_recorder::read_topic(&std::fs::read(d.join("run.mcap")).unwrap(), &topic::ROTOR_COMMAND).unwrap();
+        c.iter().map(|c| c.rotor_rpm).collect()
+    };
+    let (ca, cb) = (commands(&own), commands(&ext));
+    assert!(ca.len() > 1800 && ca.len() < 2000, "{} commands: the drops took some", ca.len());
+    assert_eq!(
+        ca.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>(),
+        cb.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Starts a long lockstep run with the example as its external loop; returns the launcher and
+/// the example's pid once it joined.
+fn long_run_with_the_example(dir: &Path, timeout_s: &str) -> (std::process::Child, i32) {
+    let example = example();
+    let launcher = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .args(["run", "--mode", "lockstep", "--duration", "600", "--out"])
+        .arg(dir)
+        .args(["--external", "attitude", "--external-timeout", timeout_s, "--external-cmd"])
+        .arg(&example)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        let said = std::fs::read_to_string(dir.join("external-attitude.log")).unwrap_or_default();
+        let pids = pids_with(&[example.to_str().unwrap(), "--run-id", dir.to_str().unwrap()]);
+        if said.contains("joined run") && pids.len() == 1 {
+            // Flying: a second in.
+            std::thread::sleep(Duration::from_secs(1));
+            return (launcher, pids[0]);
+        }
+        assert!(Instant::now() < until, "the external loop did not join: {said}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn finish(mut launcher: std::process::Child, within: Duration) -> (Option<i32>, String, Duration) {
+    let t = Instant::now();
+    let mut err = String::new();
+    let mut pipe = launcher.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        std::io::Read::read_to_string(&mut pipe, &mut err).unwrap();
+        err
+    });
+    loop {
+        if let Some(st) = launcher.try_wait().unwrap() {
+            return (st.code(), reader.join().unwrap(), t.elapsed());
+        }
+        if t.elapsed() > within {
+            let _ = launcher.kill();
+            panic!("the run did not end within {within:?}: {}", reader.join().unwrap());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn an_external_loop_that_dies_mid_run_is_named_at_once() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = fresh_dir("external-dies");
+    let (launcher, pid) = long_run_with_the_example(&dir.join("run"), "120");
+    // SAFETY: a child of the launcher this test started.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    // Named by the supervision, not after the 120 s answer timeout.
+    let (code, err, took) = finish(launcher, Duration::from_secs(60));
+    assert_eq!(code, Some(3), "{err}");
+    assert!(
+        err.contains("the external attitude loop (`")
+            && err.contains("external-attitude.log")
+            && err.contains("SIGKILL"),
+        "{err}"
+    );
+    assert!(took < Duration::from_secs(30), "{took:?}");
+    // What was recorded stays: the log and the process's output.
+    assert!(dir.join("run").join("run.mcap").exists());
+    assert!(dir.join("run").join("external-attitude.log").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_external_loop_that_stalls_in_lockstep_fails_the_run_after_its_timeout() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = fresh_dir("external-stalls");
+    let (launcher, pid) = long_run_with_the_example(&dir.join("run"), "2");
+    // SAFETY: as above; stopped, not killed: alive and silent.
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    let (code, err, took) = finish(launcher, Duration::from_secs(60));
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    assert_eq!(code, Some(3), "{err}");
+    assert!(err.contains("no rotor command from the external attitude loop") && err.contains("within 2 s"), "{err}");
+    assert!(took < Duration::from_secs(30), "{took:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_command_that_cannot_start_or_exits_before_joining_is_named() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = fresh_dir("external-bad-cmd");
+    let o = dir.join("a");
+    let out = rig(&[
+        "run",
+        "--mode",
+        "lockstep",
+        "--out",
+        o.to_str().unwrap(),
+        "--external",
+        "attitude",
+        "--external-cmd",
+        "/nonexistent/controller",
+        "--gain",
+        "2",
+    ]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("cannot start the external attitude loop's command `/nonexistent/controller`"), "{err}");
+    let o = dir.join("b");
+    let out = rig(&["run", "--out", o.to_str().unwrap(), "--external", "attitude", "--external-cmd", "/bin/false"]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("the external attitude loop (`/bin/false")
+            && err.contains("exited before the run started: exit code 1"),
+        "{err}"
+    );
+    // Without saying which loop.
+    let out = rig(&["run", "--out", o.to_str().unwrap(), "--external-cmd", "/bin/true"]);
+    assert!(stderr(&out).contains("--external attitude"), "{}", stderr(&out));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn what_an_external_loop_cannot_do_is_refused_with_the_reason() {
+    let dir = fresh_dir("external-refused");
+    // `rig sim` flies every loop itself.
+    let p = with_faults(&dir, "[external.attitude]\ncommand = [\"./my-controller\"]\n");
+    let out = rig(&["sim", p.to_str().unwrap(), "--out", dir.join("sim").to_str().unwrap()]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("[external] attitude loop") && err.contains("rig run --mode lockstep"), "{err}");
+    // A controller event changes a law the rig does not run.
+    let p = with_faults(
+        &dir,
+        "[external.attitude]\n[[events]]\nat_s = 1.0\ncontroller = { set = { \"attitude.law.ch7.roll.k1\" = 12.0 } }\n",
+    );
+    let out = rig(&["check", p.to_str().unwrap()]);
+    let err = format!("{}{}", String::from_utf8_lossy(&out.stdout), stderr(&out));
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("events.0.controller") && err.contains("that loop is external"), "{err}");
+    // Plant-side events and sensors stay allowed.
+    let p = with_faults(
+        &dir,
+        "[external.attitude]\n[[events]]\nat_s = 1.0\ngust = { peak_m_s2 = [1.0, 0.0, 0.0], duration_s = 0.5 }\n",
+    );
+    let out = rig(&["check", p.to_str().unwrap()]);
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), stderr(&out));
+    // An unknown field of [external] is refused like any other.
+    let p = with_faults(&dir, "[external.attitude]\ncmd = [\"x\"]\n");
+    let out = rig(&["check", p.to_str().unwrap()]);
+    let err = format!("{}{}", String::from_utf8_lossy(&out.stdout), stderr(&out));
+    assert!(!out.status.success() && err.contains("cmd"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
