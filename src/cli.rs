@@ -89,6 +89,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
 fn check_files(paths: &[PathBuf]) -> ExitCode {
     let mut failed = 0;
     for path in paths {
+        if rig_sweep::is_sweep_file(path) {
+            match check_sweep(path) {
+                Ok(()) => {}
+                Err(e) => {
+                    eprintln!("rig: {e:#}");
+                    failed += 1;
+                }
+            }
+            continue;
+        }
         match load(Some(path)) {
             Ok(s) => {
                 for w in rig_runtime::placement::core_warnings(&s, rig_runtime::rt::online_cores()) {
@@ -130,6 +140,47 @@ fn load(path: Option<&Path>) -> Result<Scenario> {
     };
     check_plugins(&s, &path.map_or("<built-in default scenario>".to_string(), |p| p.display().to_string()))?;
     Ok(s)
+}
+
+/// `rig check SWEEP.toml`: the whole matrix expanded and every cell validated as the sweep would,
+/// then what it would run: the cells, the mode, and each external loop's command with its cells.
+fn check_sweep(path: &Path) -> Result<()> {
+    let opts = rig_sweep::SweepOptions { out_dir: PathBuf::new(), jobs: None, mode: None, duration_s: None };
+    let p = rig_sweep::prepare(path, &opts)?;
+    println!("{}: ok (sweep `{}`: {} runs, {} mode)", path.display(), p.file.name, p.cells.len(), p.file.mode.name());
+    let mut commands: Vec<(String, Vec<&str>)> = vec![];
+    for c in &p.cells {
+        for (role, l) in c.scenario.external.iter().flat_map(|e| e.loops()) {
+            let line = format!("external {} loop: {}", role.key(), shell_words(&l.command));
+            match commands.iter_mut().find(|(l, _)| *l == line) {
+                Some((_, cells)) => cells.push(&c.name),
+                None => commands.push((line, vec![&c.name])),
+            }
+        }
+    }
+    for (line, cells) in &commands {
+        let span = match cells.as_slice() {
+            [one] => one.to_string(),
+            [first, .., last] => format!("{} cells, {first} to {last}", cells.len()),
+            [] => unreachable!("a command comes with its cell"),
+        };
+        println!("  {line} ({span})");
+    }
+    Ok(())
+}
+
+/// An argv as a user would type it (each word quoted when it needs it).
+fn shell_words(argv: &[String]) -> String {
+    argv.iter()
+        .map(|a| {
+            if !a.is_empty() && a.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c)) {
+                a.clone()
+            } else {
+                format!("'{}'", a.replace('\'', "'\\''"))
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// A plugin law must be registered in this binary and accept its parameters.

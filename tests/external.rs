@@ -268,3 +268,67 @@ fn what_an_external_loop_cannot_do_is_refused_with_the_reason() {
     assert!(!out.status.success() && err.contains("cmd"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_sweep_puts_an_external_loop_through_the_same_noise_matrix() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = fresh_dir("external-sweep");
+    let file = dir.join("ext.toml");
+    let sweep = format!(
+        r#"name = "ext"
+base = "{}"
+mode = "lockstep"
+duration_s = 1.0
+
+[[axis]]
+name = "controller"
+[[axis.values]]
+name = "built-in"
+[[axis.values]]
+name = "external"
+set = {{ "external.attitude.command" = ["{}"] }}
+
+[[axis]]
+name = "noise"
+[[axis.values]]
+name = "none"
+[[axis.values]]
+name = "drops"
+set = {{ "noise.attitude.drop.pattern" = {{ probability = 0.1 }} }}
+"#,
+        scenario_path("default").display(),
+        example().display()
+    );
+    std::fs::write(&file, sweep).unwrap();
+    let f = file.to_str().unwrap();
+    // `rig check` of the sweep shows what each cell starts.
+    let out = rig(&["check", f]);
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{said}{}", stderr(&out));
+    assert!(
+        said.contains("4 runs, lockstep mode")
+            && said.contains("external attitude loop: ")
+            && said.contains("(2 cells, 0002 to 0003)"),
+        "{said}"
+    );
+    // `sim` mode cannot have it, and says why.
+    let out = rig(&["sweep", f, "--mode", "sim", "--out", dir.join("sim").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("controller=external") && stderr(&out).contains("mode = \"lockstep\""),
+        "{}",
+        stderr(&out)
+    );
+    // In lockstep the external law flies the built-in's flights, faults included, bit for bit.
+    let o = dir.join("out");
+    let out = rig(&["sweep", f, "--out", o.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let csv = std::fs::read_to_string(o.join("runs.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 4, "{csv}");
+    let figures = |r: &[&str]| r[7..14].join(",");
+    assert_eq!(figures(&rows[0]), figures(&rows[2]), "{csv}");
+    assert_eq!(figures(&rows[1]), figures(&rows[3]), "{csv}");
+    assert_ne!(figures(&rows[0]), figures(&rows[1]), "the drops changed nothing: {csv}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

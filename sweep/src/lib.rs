@@ -67,6 +67,15 @@ pub struct Prepared {
     pub jobs: usize,
 }
 
+/// Whether `path` holds a sweep rather than a scenario: a `base` scenario or `[[axis]]` entries,
+/// which no scenario has (`rig check` takes both).
+pub fn is_sweep_file(path: &Path) -> bool {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .is_some_and(|t| t.contains_key("base") || t.contains_key("axis"))
+}
+
 /// Reads the sweep in `file`, applies `opts`' overrides and expands its matrix.
 pub fn prepare(file: &Path, opts: &SweepOptions) -> Result<Prepared> {
     let mut f = SweepFile::load(file)?;

@@ -229,6 +229,7 @@ pub fn expand(f: &SweepFile, file: &Path) -> Result<Vec<Cell>> {
             e
         })?;
         rig_sim::check_plugins(&scenario).map_err(|e| anyhow!("{origin}: {e}"))?;
+        check_external(&scenario, f.mode).map_err(|e| anyhow!("{origin}: {e}"))?;
         for (ui, case) in cases.iter().enumerate() {
             for &seed in &seeds {
                 let mut s = scenario.clone();
@@ -259,6 +260,26 @@ pub fn expand(f: &SweepFile, file: &Path) -> Result<Vec<Cell>> {
         }
     }
     Ok(cells)
+}
+
+/// A cell with an external loop: not in `sim` mode (one process flies every loop there), and
+/// with the command that starts it (a sweep starts each run itself; nobody is there to start it).
+fn check_external(s: &Scenario, mode: SweepMode) -> Result<(), String> {
+    if mode == SweepMode::Sim {
+        rig_sim::refuse_external(s)
+            .map_err(|e| format!("{e} (set the sweep's mode = \"lockstep\" or \"realtime\")"))?;
+    }
+    for (role, l) in s.external.iter().flat_map(|e| e.loops()) {
+        if l.command.is_empty() {
+            return Err(format!(
+                "[external] {} loop without a command: a sweep starts every run itself, so it needs the program \
+                 to start (external.{}.command = [\"PROGRAM\", \"ARG\", ...])",
+                role.key(),
+                role.key()
+            ));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
