@@ -126,6 +126,23 @@ fn timing(o: &mut String, t: &TimingSummary) {
         }
     }
     let _ = writeln!(o, "sensor-to-actuator latency {}", pct(&t.sensor_to_actuator));
+    if let Some(c) = &t.attitude_commands {
+        let _ = writeln!(o, "attitude commands ({}): state to command {}", c.by, pct(&c.response));
+        match c.deadline_us {
+            Some(d) => {
+                let _ = writeln!(
+                    o,
+                    "  {} took effect after release + deadline ({d:.0} us after their state){}",
+                    c.deadline_misses,
+                    if c.unstamped > 0 { format!("; {} without a usable stamp", c.unstamped) } else { String::new() }
+                );
+            }
+            None if c.unstamped > 0 => {
+                let _ = writeln!(o, "  {} without a usable stamp", c.unstamped);
+            }
+            None => {}
+        }
+    }
     let _ = writeln!(o, "messages lost: {}", t.messages_lost_total);
     for (topic, n) in &t.messages_rejected {
         let _ = writeln!(o, "non-finite messages rejected on {topic}: {n}");

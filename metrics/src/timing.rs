@@ -159,6 +159,30 @@ pub struct TimingSummary {
     /// `rig run --live`: the live view's figures (`null` otherwise; absent in older summaries).
     #[serde(default)]
     pub live: Option<LiveSummary>,
+    /// The attitude loop's commands as the rig sees them, whoever runs the loop (the rig's own
+    /// process or an external one): what a loop written in another language costs (absent in
+    /// older summaries).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub attitude_commands: Option<CommandTiming>,
+}
+
+/// The attitude loop's commands, timed on CLOCK_MONOTONIC against the states they answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct CommandTiming {
+    /// Who ran the loop: `attitude-ctl` (the rig's) or `external: PROGRAM ARGS`.
+    pub by: String,
+    /// Each command's time stamp minus its source state's (the plant's stamp at publication):
+    /// the loop's reaction from the state's appearance to its command, queueing and wake-up
+    /// included (lockstep: the wall time of each answer).
+    pub response: Percentiles,
+    /// Commands with no usable stamp (0, or before their state's): not in `response`.
+    pub unstamped: u64,
+    /// Realtime: the loop's deadline counted from its release for the state (the state's stamp
+    /// plus the loop's phase), us; `None` in lockstep, where nothing is late by construction.
+    pub deadline_us: Option<f64>,
+    /// Realtime: commands that took effect at the plant later than their release plus the
+    /// deadline (the plant's own clock, so a loop's stamps cannot hide them).
+    pub deadline_misses: u64,
 }
 
 /// What the live view (`rig run --live`) did. `offered = unwatched + dropped + sent`.
@@ -245,6 +269,18 @@ pub struct TimingBuilder {
     warnings: Vec<String>,
     /// Warnings past [`MAX_WARNINGS`]: counted, not kept (each is in the log's `run/events`).
     more_warnings: u64,
+    commands: Option<CommandsSeen>,
+}
+
+/// The attitude loop's commands so far (see [`CommandTiming`]).
+#[derive(Default)]
+struct CommandsSeen {
+    by: String,
+    response: NsHistogram,
+    unstamped: u64,
+    /// Release offset plus deadline, ns (realtime).
+    late_after_ns: Option<u64>,
+    misses: u64,
 }
 
 /// Warnings a summary lists; a run raising more (a warning per stall, say) keeps memory flat.
@@ -316,6 +352,28 @@ impl TimingBuilder {
     pub fn actuation(&mut self, m: &Actuation) {
         if m.effect_step != u64::MAX {
             self.latency.record(m.latency_ns);
+            if let Some(c) = &mut self.commands
+                && c.late_after_ns.is_some_and(|d| m.latency_ns > d)
+            {
+                c.misses += 1;
+            }
+        }
+    }
+
+    /// Times the attitude loop's commands from now on: `by` names who runs it; `late_after_ns`
+    /// (realtime) is the loop's phase plus its deadline, past which a command taking effect
+    /// after its state is a deadline miss.
+    pub fn time_commands(&mut self, by: &str, late_after_ns: Option<u64>) {
+        self.commands = Some(CommandsSeen { by: by.to_string(), late_after_ns, ..Default::default() });
+    }
+
+    pub fn rotor_command(&mut self, m: &RotorCommand) {
+        let Some(c) = &mut self.commands else { return };
+        let (made, state) = (m.header.mono_time_ns, m.source_state_mono_time_ns);
+        if made > 0 && state > 0 && made >= state {
+            c.response.record(made - state);
+        } else {
+            c.unstamped += 1;
         }
     }
 
@@ -387,6 +445,13 @@ impl TimingBuilder {
                 w
             },
             live: None,
+            attitude_commands: self.commands.as_ref().map(|c| CommandTiming {
+                by: c.by.clone(),
+                response: c.response.percentiles(),
+                unstamped: c.unstamped,
+                deadline_us: c.late_after_ns.map(|d| d as f64 * 1e-3),
+                deadline_misses: c.misses,
+            }),
         }
     }
 }
@@ -402,6 +467,9 @@ impl rig_contract::sink::MessageSink for TimingBuilder {
     }
     fn actuation(&mut self, m: &Actuation) {
         TimingBuilder::actuation(self, m);
+    }
+    fn rotor_command(&mut self, m: &RotorCommand) {
+        TimingBuilder::rotor_command(self, m);
     }
     fn run_event(&mut self, m: &RunEvent) {
         TimingBuilder::run_event(self, m);

@@ -353,6 +353,15 @@ fn start_log(sinks: &mut Sinks, s: &Scenario, lockstep: bool, run_id: &str) -> R
     if let Some(p) = t.position_period_ns {
         sinks.timing.set_period(Role::Position, p);
     }
+    // The attitude loop's commands, whoever runs it; realtime: late past its release + deadline.
+    let by = match s.external.as_ref().and_then(|e| e.attitude.as_ref()) {
+        Some(l) if l.command.is_empty() => "external".to_string(),
+        Some(l) => format!("external: {}", l.command.join(" ")),
+        None => Role::Attitude.name().to_string(),
+    };
+    let place = rig_runtime::placement::resolve(s, Role::Attitude, rig_runtime::placement::cores());
+    let late_after = (!lockstep).then(|| place.phase_ns + place.deadline_ns.unwrap_or(t.attitude_period_ns));
+    sinks.timing.time_commands(&by, late_after);
     Ok(())
 }
 
