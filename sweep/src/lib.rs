@@ -70,7 +70,8 @@ pub struct Prepared {
 /// Whether `path` holds a sweep rather than a scenario: a `base` scenario or `[[axis]]` entries,
 /// which no scenario has (`rig check` takes both).
 pub fn is_sweep_file(path: &Path) -> bool {
-    std::fs::read_to_string(path)
+    // The bounded reader: a FIFO or a device in place of a file is refused, never waited on.
+    rig_contract::files::read_text(path)
         .ok()
         .and_then(|t| t.parse::<toml::Table>().ok())
         .is_some_and(|t| t.contains_key("base") || t.contains_key("axis"))
