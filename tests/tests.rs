@@ -13,6 +13,7 @@ mod log;
 mod noise;
 mod plots;
 mod plugins;
+mod python_attitude;
 mod readers;
 mod remote;
 mod rig;

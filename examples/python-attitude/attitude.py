@@ -191,11 +191,12 @@ def hover_setpoint(scenario):
     return sp
 
 
-def compute(law, x, sp, seq):
+def compute(law, x, sp, seq, always=False):
     """The law on state x and setpoint sp: (internals, command), both numbered seq; None when an
-    output is not finite (the plant would refuse it)."""
+    output is not finite (the plant would refuse it) unless `always` (lockstep: the plant refuses
+    and counts it, and the answer keeps the run going)."""
     out = law.update(x.euler_rad, x.body_rate_rad_s, sp.euler_ref_rad, sp.euler_rate_ref_rad_s, sp.thrust_vertical_n)
-    if not out.finite():
+    if not always and not out.finite():
         return None
     header = rc.Header(seq, x.header.sim_time_ns, now_ns())
     internals = rc.AttitudeInternals(header=header, source_state_seq=x.header.seq, thrust_n=out.thrust_n,
@@ -349,10 +350,7 @@ class Loop:
                 sp = self.take(self.setpoints, setpoints, r.setpoint_seq, "setpoint", r)
                 if sp is None:
                     return
-            pair = compute(self.law, x, sp, r.answer_seq)
-            if pair is None:
-                raise Fatal(f"release {r.header.seq}: the law's output on state {r.state_seq} is not finite")
-            self.publish(pair)
+            self.publish(compute(self.law, x, sp, r.answer_seq, always=True))
         # END: nothing more to compute; exit on STOP.
         while not self.stop_requested and not self.control_says_stop():
             self.control.wait(0.05)

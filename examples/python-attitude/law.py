@@ -180,3 +180,48 @@ class Ch7Law:
         out.thrust_n = thrust
         out.thrust_applied_n = float(applied[0])
         return out
+
+
+def _main(argv):
+    """``law.py SCENARIO IN.json OUT.json``: the law on each input of IN (a list of objects with
+    euler_rad, body_rate_rad_s, euler_ref_rad, euler_rate_ref_rad_s, thrust_vertical_n), every
+    output written to OUT; the Rust test compares them with attitude_ctl's."""
+    import json
+    import sys
+
+    if len(argv) != 3:
+        print("usage: law.py SCENARIO IN.json OUT.json", file=sys.stderr)
+        return 2
+    try:
+        law = Ch7Law(Scenario.load(argv[0]))
+    except ScenarioError as e:
+        print(f"law.py: {e}", file=sys.stderr)
+        return 2
+    with open(argv[1]) as f:
+        inputs = json.load(f)
+    outputs = []
+    for x in inputs:
+        o = law.update(x["euler_rad"], x["body_rate_rad_s"], x["euler_ref_rad"], x["euler_rate_ref_rad_s"],
+                       x["thrust_vertical_n"])
+        outputs.append({
+            "wrench_demand": o.wrench_demand.tolist(),
+            "rotor_rpm_unclamped": o.rotor_rpm_unclamped.tolist(),
+            "rotor_rpm": o.rotor_rpm.tolist(),
+            "saturated_mask": o.saturated_mask,
+            "e": o.e.tolist(),
+            "e_dot": o.e_dot.tolist(),
+            "s": o.s.tolist(),
+            "u": o.u.tolist(),
+            "u_applied": o.u_applied.tolist(),
+            "thrust_n": o.thrust_n,
+            "thrust_applied_n": o.thrust_applied_n,
+        })
+    with open(argv[2], "w") as f:
+        json.dump(outputs, f)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(_main(sys.argv[1:]))
