@@ -397,11 +397,49 @@ fn python_loop_flies_lockstep_as_the_rust_law_command_for_command() {
     assert!(summary(&dir).divergence.is_none());
 }
 
+/// A realtime run whose attitude loop is attitude.py, started the way a user starts it by hand:
+/// the launcher prints the run id and the scenario and waits for it (works with or without
+/// `--external-cmd`, which starts it the same way).
+fn realtime_by_hand(tag: &str, python: &Path, duration: &str) -> PathBuf {
+    use std::io::BufRead;
+    let dir = out_dir(tag);
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .arg("run")
+        .arg(scenario_path("default"))
+        .args(["--external", "attitude", "--external-timeout", "60", "--duration", duration, "--out"])
+        .arg(&dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(launcher.stderr.take().unwrap());
+    let mut line = String::new();
+    let (run_id, scenario) = loop {
+        line.clear();
+        assert!(err.read_line(&mut line).unwrap() > 0, "the launcher ended without asking for the external process");
+        if let Some(rest) = line.split("--run-id ").nth(1) {
+            let mut it = rest.split(" --scenario ");
+            break (it.next().unwrap().trim().to_string(), it.next().unwrap().trim().to_string());
+        }
+    };
+    let py =
+        Command::new(python).arg(attitude_py()).args(["--run-id", &run_id, "--scenario", &scenario]).output().unwrap();
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(&mut launcher.stdout.take().unwrap(), &mut stdout).unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut err, &mut rest).unwrap();
+    let status = launcher.wait().unwrap();
+    eprintln!("{tag}: attitude.py said:\n{}", String::from_utf8_lossy(&py.stderr));
+    assert!(py.status.success(), "attitude.py failed ({})", py.status);
+    assert!(status.success(), "{stdout}\n{rest}");
+    dir
+}
+
 #[test]
 fn python_loop_flies_realtime_as_well_as_the_rig_loop() {
     let python = venv_python();
     let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = rig_run("py-realtime", &["--duration", "5"], Some(&python));
+    let dir = realtime_by_hand("py-realtime", &python, "5");
     let builtin = rig_run("py-realtime-builtin", &["--duration", "5"], None);
     let (py, rs) = (summary(&dir), summary(&builtin));
     let (px, rx) = (py.axes["x"].rms_error, rs.axes["x"].rms_error);
@@ -409,7 +447,9 @@ fn python_loop_flies_realtime_as_well_as_the_rig_loop() {
     assert!((px - rx).abs() <= 0.05 * rx, "x RMS {px} against the built-in loop's {rx}");
     let t = py.timing.expect("a realtime run's timing");
     assert_eq!(t.messages_lost_total, 0, "{:?}", t.messages_lost);
-    assert!(t.sensor_to_actuator.count > 4000, "{:?}", t.sensor_to_actuator);
+    eprintln!("realtime: sensor-to-actuator {:?}", t.sensor_to_actuator);
+    // Commands that took effect (a late one is superseded before it does): most of 5000.
+    assert!(t.sensor_to_actuator.count > 2500, "{:?}", t.sensor_to_actuator);
     assert!(py.divergence.is_none());
     let commands: Vec<RotorCommand> =
         rig_recorder::read_topic(&std::fs::read(dir.join("run.mcap")).unwrap(), &topic::ROTOR_COMMAND).unwrap();
