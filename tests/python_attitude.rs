@@ -158,7 +158,6 @@ fn rust_layouts() -> serde_json::Map<String, serde_json::Value> {
         ),
         layout!(RunControl, "rig::RunControl", [header, command, layout_version, t0_mono_ns, t0_utc_ns]),
         layout!(Ready, "rig::Ready", [header, role, layout_version, pid]),
-        #[cfg(any())] // TEMP until main's LoopRelease is merged
         layout!(
             LoopRelease,
             "rig::LoopRelease",
@@ -189,7 +188,7 @@ fn python_message_layouts_equal_the_rust_ones() {
     let mut moved = layouts.clone();
     moved["rig::RotorCommand"]["fields"][5][1] = serde_json::json!(64);
     let mut resized = layouts.clone();
-    resized["rig::PlantState"]["size"] = serde_json::json!(200);
+    resized["rig::LoopRelease"]["size"] = serde_json::json!(88);
     let mut missing = layouts.clone();
     missing.remove("rig::Ready");
     for (what, bad) in [("a moved field", moved), ("a resized struct", resized), ("a missing type", missing)] {
