@@ -396,49 +396,12 @@ fn python_loop_flies_lockstep_as_the_rust_law_command_for_command() {
     assert!(summary(&dir).divergence.is_none());
 }
 
-/// A realtime run whose attitude loop is attitude.py, started the way a user starts it by hand:
-/// the launcher prints the run id and the scenario and waits for it (works with or without
-/// `--external-cmd`, which starts it the same way).
-fn realtime_by_hand(tag: &str, python: &Path, duration: &str) -> PathBuf {
-    use std::io::BufRead;
-    let dir = out_dir(tag);
-    let mut launcher = Command::new(env!("CARGO_BIN_EXE_rig"))
-        .arg("run")
-        .arg(scenario_path("default"))
-        .args(["--external", "attitude", "--external-timeout", "60", "--duration", duration, "--out"])
-        .arg(&dir)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut err = std::io::BufReader::new(launcher.stderr.take().unwrap());
-    let mut line = String::new();
-    let (run_id, scenario) = loop {
-        line.clear();
-        assert!(err.read_line(&mut line).unwrap() > 0, "the launcher ended without asking for the external process");
-        if let Some(rest) = line.split("--run-id ").nth(1) {
-            let mut it = rest.split(" --scenario ");
-            break (it.next().unwrap().trim().to_string(), it.next().unwrap().trim().to_string());
-        }
-    };
-    let py =
-        Command::new(python).arg(attitude_py()).args(["--run-id", &run_id, "--scenario", &scenario]).output().unwrap();
-    let mut stdout = String::new();
-    std::io::Read::read_to_string(&mut launcher.stdout.take().unwrap(), &mut stdout).unwrap();
-    let mut rest = String::new();
-    std::io::Read::read_to_string(&mut err, &mut rest).unwrap();
-    let status = launcher.wait().unwrap();
-    eprintln!("{tag}: attitude.py said:\n{}", String::from_utf8_lossy(&py.stderr));
-    assert!(py.status.success(), "attitude.py failed ({})", py.status);
-    assert!(status.success(), "{stdout}\n{rest}");
-    dir
-}
-
 #[test]
 fn python_loop_flies_realtime_as_well_as_the_rig_loop() {
     let python = venv_python();
     let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = realtime_by_hand("py-realtime", &python, "5");
+    // Started by the rig (--external-cmd): on the attitude loop's core and priority, as its own.
+    let dir = rig_run("py-realtime", &["--duration", "5"], Some(&python));
     let builtin = rig_run("py-realtime-builtin", &["--duration", "5"], None);
     let (py, rs) = (summary(&dir), summary(&builtin));
     let (px, rx) = (py.axes["x"].rms_error, rs.axes["x"].rms_error);
@@ -447,6 +410,11 @@ fn python_loop_flies_realtime_as_well_as_the_rig_loop() {
     let t = py.timing.expect("a realtime run's timing");
     assert_eq!(t.messages_lost_total, 0, "{:?}", t.messages_lost);
     eprintln!("realtime: sensor-to-actuator {:?}", t.sensor_to_actuator);
+    // The summary says who flew the loop, and times its commands as the rig sees them.
+    let c = t.attitude_commands.as_ref().expect("the attitude loop's command timing");
+    assert!(c.by.starts_with("external: ") && c.by.contains("attitude.py"), "{}", c.by);
+    assert!(c.response.count > 4500 && c.deadline_us.is_some(), "{c:?}");
+    eprintln!("realtime: state to command {:?}, {} late", c.response, c.deadline_misses);
     // Commands that took effect (a late one is superseded before it does): most of 5000.
     assert!(t.sensor_to_actuator.count > 2500, "{:?}", t.sensor_to_actuator);
     assert!(py.divergence.is_none());
