@@ -2,8 +2,9 @@
 //! simulation flies it, from the log's messages in log order, with a bounded look-ahead.
 //!
 //! Every command becomes an attitude release at the step of the state it was computed from (or
-//! after the release before it, or after the setpoint it used), taking effect at the step the
-//! plant recorded for it (never, for one the plant never applied); every setpoint becomes a
+//! at the release before it, a step after it when it uses a newer setpoint, or after the setpoint
+//! it used; never after the step it took effect), taking effect at the step the plant recorded
+//! for it (never, for one the plant never applied); every setpoint becomes a
 //! position release at its state's step, visible from the first command that used it. Position
 //! releases come first within a step. All of that is local in time: a command's effect comes a
 //! few steps after it ran, a setpoint's visibility from the next commands. So a release is built
@@ -123,7 +124,8 @@ pub struct ReplaySchedule<I> {
     setpoints: VecDeque<Setpoint>,
     /// Attitude releases built, by command sequence (for late actuations): the effect used.
     built_effects: Window,
-    last_attitude_run: Option<u64>,
+    /// The run step of the last command built, and the setpoint it used.
+    last_attitude_run: Option<(u64, u64)>,
     last_position_run: u64,
     /// `(setpoint seq, run)` each time the highest setpoint used by the commands so far rose.
     first_users: VecDeque<(u64, u64)>,
@@ -288,9 +290,15 @@ impl<I: Iterator<Item = Result<Recorded, String>>> ReplaySchedule<I> {
                 None
             }
         };
-        // Commands run in their order, each after the one before, no later than they took effect,
-        // and after the position release of the setpoint they used.
-        let mut run = self.last_attitude_run.map_or(c.input_step, |l| c.input_step.max(l + 1));
+        // Commands run in their order (never before the one before: the law's state and the
+        // commands' numbers follow that order), after the position release of the setpoint they
+        // used, and no later than they took effect. A command that uses a newer setpoint than the
+        // one before runs a step after it: that run step is what makes the setpoint visible, and
+        // the one before must not see it. Several commands on one setpoint may share a step (a
+        // late loop catching up on one state): spreading them a step apart could push one past
+        // the effect step of a later command, which would then run before them.
+        let floor = self.last_attitude_run.map(|(l, sp)| if c.setpoint_seq == sp { l } else { l + 1 });
+        let mut run = floor.map_or(c.input_step, |f| c.input_step.max(f));
         let source = match self.setpoint_sources.get(c.setpoint_seq) {
             Ok(s) => s,
             Err(()) => {
@@ -302,9 +310,17 @@ impl<I: Iterator<Item = Result<Recorded, String>>> ReplaySchedule<I> {
             run = run.max(sp_step);
         }
         if let Some(e) = effect_step {
+            if floor.is_some_and(|f| e < f) {
+                // Only when more setpoints changed in a row than steps separate the commands'
+                // state from this one's effect: no run step is both in order and in time.
+                self.fail(format!(
+                    "command #{} took effect at step {e}, before it can run after the commands before it",
+                    c.seq
+                ));
+            }
             run = run.min(e);
         }
-        self.last_attitude_run = Some(run);
+        self.last_attitude_run = Some((run, c.setpoint_seq));
         self.built_effects.insert(c.seq, effect_step.unwrap_or(u64::MAX), self.latest.unwrap_or(0));
         if c.setpoint_seq != NO_SEQ && self.first_users.back().is_none_or(|&(s, _)| c.setpoint_seq > s) {
             self.first_users.push_back((c.setpoint_seq, run));
@@ -455,17 +471,17 @@ mod tests {
         let setpoint_step: HashMap<u64, u64> =
             setpoints.iter().filter_map(|&(seq, src)| Some((seq, *state_step.get(&src)?))).collect();
         let mut attitude = vec![];
-        let mut last_run: Option<u64> = None;
+        let mut last_run: Option<(u64, u64)> = None;
         for &(seq, input_step, sp) in &commands {
             let effect_step = effect.get(&seq).copied();
-            let mut run = last_run.map_or(input_step, |l| input_step.max(l + 1));
+            let mut run = last_run.map_or(input_step, |(l, last_sp)| input_step.max(l + u64::from(sp != last_sp)));
             if let Some(s) = setpoint_step.get(&sp) {
                 run = run.max(*s);
             }
             if let Some(e) = effect_step {
                 run = run.min(e);
             }
-            last_run = Some(run);
+            last_run = Some((run, sp));
             attitude.push(Release { loop_id: LoopId::Attitude, step: run, input_step, effect_step });
         }
         let mut releases = vec![];
@@ -585,5 +601,149 @@ mod tests {
         let (got, end) = streamed(msgs, 500, 2000);
         assert!(got.is_empty());
         assert_eq!(end.unwrap(), (0, "the log has no rotor commands to replay".to_string()));
+    }
+
+    /// A realtime run as the processes fly it, in µs of wall time: the plant drains the commands
+    /// that arrived and publishes state `10 n` at `plant_at(n)` (1 ms periods of ten 0.1 ms steps,
+    /// late while it stalls), applying only the newest command drained; the attitude loop runs
+    /// late after a slow cycle (run late), on the newest state (or a stale one) and the newest
+    /// setpoint; the position loop makes setpoint `i` from state `100 i`. `cycle(c)` says what
+    /// cycle `c` of the attitude loop suffered: (dropped, stale cycles, compute delay in µs).
+    /// Returns the log (messages in the order they were published) and what the plant applied.
+    fn realtime_log(
+        duration_ms: u64,
+        plant_at: impl Fn(u64) -> u64,
+        cycle: impl Fn(u64) -> (bool, usize, u64),
+    ) -> (Vec<Recorded>, Vec<(u64, u64)>) {
+        // (wall µs, order at equal times, message)
+        let mut log: Vec<(u64, u8, Recorded)> = vec![];
+        let periods = duration_ms;
+        for n in 0..=periods {
+            log.push((plant_at(n), 0, Recorded::State { seq: n, step: 10 * n }));
+        }
+        // Setpoint i: computed at 10 ms i + 200 µs from state 100 i, out 30 µs later.
+        let setpoints: Vec<u64> = (0..periods / 10).map(|i| plant_at(10 * i).max(10_000 * i + 200) + 30).collect();
+        for (i, &at) in setpoints.iter().enumerate() {
+            let i = i as u64;
+            log.push((at, 2, Recorded::Setpoint { seq: i, source_state_seq: 10 * i, stamp_step: 100 * i }));
+        }
+        // The attitude loop: released at 1 ms c + 500 µs, 5 µs of compute plus the injected delay.
+        let mut commands = vec![]; // (arrival, seq, input step)
+        let (mut end, mut seq, mut seen) = (0, 0, vec![]);
+        for c in 0..periods {
+            let start = (1000 * c + 500).max(end);
+            let newest = (0..=periods).take_while(|&n| plant_at(n) <= start).last().unwrap();
+            seen.push(newest);
+            let (dropped, stale, delay) = cycle(c);
+            if dropped {
+                end = start;
+                continue;
+            }
+            let input = seen[seen.len().saturating_sub(1 + stale)];
+            let setpoint = setpoints.iter().rposition(|&at| at <= start).map_or(NO_SEQ, |i| i as u64);
+            end = start + 5 + delay;
+            if end >= plant_at(periods) {
+                break;
+            }
+            commands.push((end, seq));
+            log.push((end, 1, Recorded::Command { seq, input_step: 10 * input, setpoint_seq: setpoint }));
+            seq += 1;
+        }
+        // Each period applies the newest command that arrived since the period before.
+        let mut applied = vec![];
+        let mut next = 0;
+        for n in 0..periods {
+            let newest = commands[next..].iter().take_while(|&&(at, _)| at <= plant_at(n)).last().copied();
+            next += commands[next..].iter().take_while(|&&(at, _)| at <= plant_at(n)).count();
+            if let Some((_, seq)) = newest {
+                applied.push((seq, 10 * n));
+                log.push((plant_at(n), 1, Recorded::Actuation { cmd_seq: seq, effect_step: 10 * n }));
+            }
+        }
+        log.sort_by_key(|&(at, order, _)| (at, order));
+        (log.into_iter().map(|(_, _, m)| m).collect(), applied)
+    }
+
+    /// What a replay of `msgs` on the default scenario did: each command's input step and
+    /// setpoint, in the order computed, and (command, step) of each command the plant applied.
+    fn replayed(msgs: Vec<Recorded>, duration_s: f64) -> (Vec<(u64, u64, u64)>, Vec<(u64, u64)>) {
+        #[derive(Default)]
+        struct Out(Vec<(u64, u64, u64)>, Vec<(u64, u64)>);
+        impl MessageSink for Out {
+            fn rotor_command(&mut self, m: &RotorCommand) {
+                self.0.push((m.header.seq, m.source_state_sim_time_ns / 100_000, m.setpoint_seq));
+            }
+            fn actuation(&mut self, m: &Actuation) {
+                if m.effect_step != u64::MAX {
+                    self.1.push((m.cmd_seq, m.effect_step));
+                }
+            }
+        }
+        let mut s = Scenario::from_toml(include_str!("../../scenarios/default.toml"), "x").unwrap();
+        s.duration_s = duration_s;
+        let schedule = ReplaySchedule::with_look_ahead(msgs.into_iter().map(Ok), 500);
+        let mut out = Out::default();
+        let outcome = Simulation::with_schedule(&s, schedule).run(&mut out);
+        assert!(outcome.divergence.is_none(), "{outcome:?}");
+        (out.0, out.1)
+    }
+
+    /// The replay of a realtime log computes every command on the state and setpoint it was
+    /// computed on there, in the same order, and the plant applies the same commands at the same
+    /// steps.
+    fn assert_replays_exactly(msgs: &[Recorded], applied: &[(u64, u64)], duration_s: f64) {
+        let recorded: Vec<(u64, u64, u64)> = msgs
+            .iter()
+            .filter_map(|m| match *m {
+                Recorded::Command { seq, input_step, setpoint_seq } => Some((seq, input_step, setpoint_seq)),
+                _ => None,
+            })
+            .collect();
+        for every in [1, 7] {
+            let (commands, actuations) = replayed(drained(msgs, every), duration_s);
+            assert_eq!(commands.len(), recorded.len(), "drained every {every}");
+            for (got, want) in commands.iter().zip(&recorded) {
+                assert_eq!(got, want, "drained every {every}: command (seq, input step, setpoint)");
+            }
+            // The first difference, not two lists of hundreds.
+            let i =
+                actuations.iter().zip(applied).position(|(a, b)| a != b).unwrap_or(actuations.len().min(applied.len()));
+            assert_eq!(
+                actuations.get(i..(i + 3).min(actuations.len())),
+                applied.get(i..(i + 3).min(applied.len())),
+                "drained every {every}: (command applied, step) from the {i}th actuation"
+            );
+            assert_eq!(actuations.len(), applied.len(), "drained every {every}");
+        }
+    }
+
+    #[test]
+    fn commands_that_piled_up_in_one_plant_period_replay_as_the_plant_applied_them() {
+        // After a 14.3 ms cycle the attitude loop runs late: fourteen cycles in a row on the same
+        // state, all drained by one plant period, which applies only the last.
+        let (msgs, applied) =
+            realtime_log(400, |n| 1000 * n, |c| (false, 0, if c == 100 || c == 250 { 14_300 } else { 0 }));
+        assert!(applied.windows(2).any(|w| w[1].0 > w[0].0 + 10), "{applied:?}");
+        assert_replays_exactly(&msgs, &applied, 0.4);
+    }
+
+    #[test]
+    fn a_realtime_run_with_stalls_and_faults_replays_as_the_plant_applied_it() {
+        // Seeded faults as in tests/faults.rs (delays, stale bursts, drops), and a plant that
+        // stalls 13 ms once, then catches up period after period.
+        let mut x = 0x2545_f491_4f6c_dd1d_u64;
+        let faults: Vec<(bool, usize, u64)> = (0..600)
+            .map(|c| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let stale = if (c / 30) % 5 == 1 { 2 } else { 0 };
+                let delay = if x % 2 == 0 { (x >> 8) % 900 } else { 0 };
+                (x % 20 == 3, stale, if c == 420 { 11_700 } else { delay })
+            })
+            .collect();
+        let plant_at = |n: u64| if (300..=313).contains(&n) { 313_400 + 10 * (n - 300) } else { 1000 * n };
+        let (msgs, applied) = realtime_log(600, plant_at, |c| faults[c as usize]);
+        assert_replays_exactly(&msgs, &applied, 0.6);
     }
 }
