@@ -94,6 +94,10 @@ pub fn evaluate(summary: &Summary, verdicts: &[Verdict]) -> Vec<Check> {
 }
 
 fn evaluate_listed(summary: &Summary, verdicts: &[Verdict]) -> Vec<Check> {
+    // The summary as JSON only when a verdict reads it (a sweep evaluates every run).
+    if verdicts.is_empty() {
+        return vec![];
+    }
     let v = figures(summary);
     verdicts
         .iter()
