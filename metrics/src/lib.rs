@@ -225,6 +225,9 @@ pub struct SummaryBuilder {
     references: spill::Samples,
     // Rotor commands not yet in effect, and the one in effect.
     pending: VecDeque<(u64, u32)>,
+    /// Actuations (command, sim time) whose command has not arrived yet: a recorder drains its
+    /// topics in turn, so under load it may take a command's actuation before the command.
+    early_actuations: VecDeque<(u64, u64)>,
     mask_in_effect: u32,
     mask_since_ns: u64,
     any: Episode,
@@ -315,6 +318,7 @@ impl SummaryBuilder {
             states: spill::Samples::default(),
             references: spill::Samples::default(),
             pending: VecDeque::new(),
+            early_actuations: VecDeque::new(),
             mask_in_effect: 0,
             mask_since_ns: 0,
             any: Episode::default(),
@@ -355,6 +359,29 @@ impl SummaryBuilder {
         self.mask_since_ns = to_ns;
     }
 
+    /// Puts each actuation's command in effect, in the actuations' order, once both arrived
+    /// (whichever came first): the figures do not depend on how a recorder interleaved the two
+    /// topics. An actuation whose command is missing (a later command came) changes nothing.
+    fn match_actuations(&mut self) {
+        while let Some(&(cmd_seq, t_ns)) = self.early_actuations.front() {
+            while self.pending.front().is_some_and(|&(seq, _)| seq < cmd_seq) {
+                self.pending.pop_front();
+            }
+            match self.pending.front() {
+                // The command has not arrived yet.
+                None => return,
+                Some(&(seq, mask)) => {
+                    if seq == cmd_seq {
+                        self.pending.pop_front();
+                        self.advance_saturation(t_ns);
+                        self.mask_in_effect = mask;
+                    }
+                    self.early_actuations.pop_front();
+                }
+            }
+        }
+    }
+
     /// The summary; `wall` adds the wall-clock figures.
     pub fn finish(mut self, end: &RunEnd) -> Summary {
         self.advance_saturation(end.end_ns);
@@ -391,7 +418,8 @@ impl SummaryBuilder {
                 .map(|(n, z)| (n.to_string(), if duration_s > 0.0 { z.count as f64 / duration_s } else { 0.0 }))
                 .collect(),
         };
-        let axes = self.axes.iter().map(|(name, src)| (name.to_string(), self.axis(*src))).collect();
+        let srcs: Vec<Source> = self.axes.iter().map(|(_, src)| *src).collect();
+        let axes = self.axes.iter().zip(self.all_axes(&srcs)).map(|((name, _), m)| (name.to_string(), m)).collect();
         Summary {
             schema: SUMMARY_SCHEMA.to_string(),
             scenario: self.scenario,
@@ -419,8 +447,196 @@ impl SummaryBuilder {
         }
     }
 
+    /// Every state with, for each of `srcs`, the value and the reference sampled at or before it
+    /// (`None` for an axis whose reference is not finite there): one walk of the states for all
+    /// axes, pairing them as [`SummaryBuilder::tracking`] does for one.
+    fn each_tracked(&self, srcs: &[Source], mut f: impl FnMut(u64, &[Option<(f64, f64)>])) {
+        let mut refs = self.references.iter_from(0);
+        let mut current = refs.next();
+        let mut next = refs.next();
+        let mut at = vec![None; srcs.len()];
+        for (t, p, e) in self.states.iter_from(0) {
+            while next.is_some_and(|n| n.0 <= t) {
+                current = next;
+                next = refs.next();
+            }
+            let r = current.filter(|x| x.0 <= t);
+            for (v, src) in at.iter_mut().zip(srcs) {
+                let (y, reference) = match *src {
+                    Source::Position(i) => (p[i], r.map_or(f64::NAN, |x| x.1[i])),
+                    Source::Euler(i) => (e[i], r.map_or(f64::NAN, |x| x.2[i])),
+                };
+                *v = reference.is_finite().then_some((y, reference));
+            }
+            f(t, &at);
+        }
+    }
+
+    /// The step-response figures of the axes `srcs`, as [`SummaryBuilder::axis`] computes each,
+    /// bit for bit, in three walks over the run's samples (which may be on disk) for all axes
+    /// together instead of three per axis: each axis's sums are the same sums in the same order.
+    fn all_axes(&self, srcs: &[Source]) -> Vec<AxisMetrics> {
+        // The starting value of `Iterator::sum` for f64 (-0.0 or 0.0, by toolchain): kept, so a
+        // sum written as a loop has the very bits `sum()` had.
+        let zero = || std::iter::empty::<f64>().sum::<f64>();
+        #[derive(Clone, Copy)]
+        struct First {
+            n: usize,
+            sq: f64,
+            first: Option<(u64, f64, f64)>,
+            last: Option<(u64, f64, f64)>,
+            changes: usize,
+            start: usize,
+            at_start: Option<(u64, f64, f64)>,
+        }
+        let k = srcs.len();
+        // Walk 1: the error, the reference's changes, the last sample.
+        let mut w1 = vec![First { n: 0, sq: zero(), first: None, last: None, changes: 0, start: 0, at_start: None }; k];
+        self.each_tracked(srcs, |t, at| {
+            for (w, v) in w1.iter_mut().zip(at) {
+                let Some((y, r)) = *v else { continue };
+                let p = (t, y, r);
+                w.sq += (p.2 - p.1).powi(2);
+                if let Some(prev) = w.last
+                    && p.2 != prev.2
+                {
+                    w.changes += 1;
+                    (w.start, w.at_start) = (w.n, Some(p));
+                }
+                w.first.get_or_insert(p);
+                w.last = Some(p);
+                w.n += 1;
+            }
+        });
+        // The analysis window starts at the last change of the reference (a step response).
+        let windows: Vec<(usize, usize)> = w1
+            .iter()
+            .map(|w| {
+                let window_len = w.n - w.start.min(w.n);
+                (window_len, ((window_len as f64 * FINAL_WINDOW).ceil() as usize).clamp(1, window_len.max(1)))
+            })
+            .collect();
+        // Walk 2: the final value, the mean of each window's tail.
+        let mut sums = vec![zero(); k];
+        let mut index = vec![0usize; k];
+        self.each_tracked(srcs, |_, at| {
+            for a in 0..k {
+                let Some((y, _)) = at[a] else { continue };
+                let (window_len, tail) = windows[a];
+                if window_len > 0 && index[a] >= w1[a].n - tail {
+                    sums[a] += y;
+                }
+                index[a] += 1;
+            }
+        });
+        let mut out = vec![];
+        /// What walk 3 needs of an axis with a step response.
+        #[derive(Clone, Copy)]
+        struct Step {
+            t0: u64,
+            y0: f64,
+            change: f64,
+            dir: f64,
+            band: f64,
+            final_value: f64,
+            start: usize,
+        }
+        let mut steps: Vec<Option<Step>> = vec![None; k];
+        for a in 0..k {
+            let w = &w1[a];
+            let (window_len, tail) = windows[a];
+            let rms_error = if w.n == 0 { 0.0 } else { (w.sq / w.n as f64).sqrt() };
+            let final_reference = w.last.map_or(0.0, |p| p.2);
+            let window_start = w.at_start.or(w.first);
+            let end_t = w.last.map_or(0, |p| p.0);
+            let piecewise_constant = w.changes <= 20
+                && window_start.is_none_or(|p| {
+                    let t_first = w.first.map_or(0, |f| f.0);
+                    p.0 <= t_first + (end_t - t_first) / 2
+                });
+            let final_value = if window_len == 0 { 0.0 } else { sums[a] / tail as f64 };
+            out.push(AxisMetrics {
+                rise_time_s: None,
+                settling_time_s: None,
+                overshoot_pct: None,
+                final_value,
+                final_reference,
+                steady_state_error: final_reference - final_value,
+                rms_error,
+            });
+            let Some((t0, y0, r0)) = window_start.filter(|_| piecewise_constant && window_len >= 2) else { continue };
+            let change = final_value - y0;
+            // The demanded step: from where the axis was to where the reference then pointed. An
+            // axis whose reference never asked it to move (held yaw) has no step response.
+            let step_size = (r0 - y0).abs();
+            if step_size < 1e-6 || change.abs() < 1e-9 {
+                continue;
+            }
+            let (dir, band) = (change.signum(), SETTLING_BAND * change.abs());
+            steps[a] = Some(Step { t0, y0, change, dir, band, final_value, start: w.start });
+        }
+        if steps.iter().all(Option::is_none) {
+            return out;
+        }
+        // Walk 3: rise, settling and overshoot against the final value.
+        #[derive(Clone, Copy)]
+        struct Third {
+            t10: Option<u64>,
+            t90: Option<u64>,
+            /// After the last sample outside the band: `Some(None)` when that was the last sample.
+            settled_from: Option<Option<u64>>,
+            previous_outside: bool,
+            peak: f64,
+        }
+        let mut w3 = vec![Third { t10: None, t90: None, settled_from: None, previous_outside: false, peak: 0.0 }; k];
+        let mut index = vec![0usize; k];
+        self.each_tracked(srcs, |t, at| {
+            for a in 0..k {
+                let Some((y, _)) = at[a] else { continue };
+                let i = index[a];
+                index[a] += 1;
+                let Some(Step { y0, change, dir, band, final_value, start, .. }) = steps[a] else { continue };
+                if i < start {
+                    continue;
+                }
+                let w = &mut w3[a];
+                let progress = (y - y0) / change;
+                if w.t10.is_none() && progress >= 0.1 {
+                    w.t10 = Some(t);
+                }
+                if w.t90.is_none() && progress >= 0.9 {
+                    w.t90 = Some(t);
+                }
+                if w.previous_outside {
+                    w.settled_from = Some(Some(t));
+                }
+                w.previous_outside = (y - final_value).abs() > band;
+                if w.previous_outside {
+                    w.settled_from = Some(None);
+                }
+                w.peak = f64::max(w.peak, (y - final_value) * dir);
+            }
+        });
+        for a in 0..k {
+            let Some(Step { t0, change, .. }) = steps[a] else { continue };
+            let (w, m) = (&w3[a], &mut out[a]);
+            let end_t = w1[a].last.map_or(0, |p| p.0);
+            if let (Some(a), Some(b)) = (w.t10, w.t90) {
+                m.rise_time_s = Some(ns_to_s(b - a));
+            }
+            m.settling_time_s = Some(match w.settled_from {
+                Some(Some(t)) => ns_to_s(t - t0),
+                Some(None) => ns_to_s(end_t - t0),
+                None => 0.0,
+            });
+            m.overshoot_pct = Some(100.0 * w.peak / change.abs());
+        }
+        out
+    }
+
     /// Every state paired with the reference sampled at or before it (as the pointer walk over
     /// the references in arrival order finds it), without the states that have none: `(t, y, r)`.
+    #[cfg(test)]
     fn tracking(&self, src: Source) -> impl Iterator<Item = (u64, f64, f64)> + '_ {
         let pick = move |p: &[f64; 3], e: &[f64; 3]| match src {
             Source::Position(i) => p[i],
@@ -441,6 +657,8 @@ impl SummaryBuilder {
 
     /// The step-response figures of one axis, in three passes over the run's samples (which may
     /// be on disk): the same sums in the same order as over one in-memory vector, so the same bits.
+    /// The formulas as they were written one axis at a time: the oracle of [`SummaryBuilder::all_axes`].
+    #[cfg(test)]
     fn axis(&self, src: Source) -> AxisMetrics {
         // The starting value of `Iterator::sum` for f64 (-0.0 or 0.0, by toolchain): kept, so a
         // sum written as a loop has the very bits `sum()` had.
@@ -580,6 +798,7 @@ impl MessageSink for SummaryBuilder {
             self.pending.pop_front();
         }
         self.pending.push_back((m.header.seq, m.saturated_mask));
+        self.match_actuations();
         if let Some(prev) = self.prev_rpm {
             for i in 0..4 {
                 self.diff_sq[i] += (m.rotor_rpm[i] - prev[i]).powi(2);
@@ -593,16 +812,11 @@ impl MessageSink for SummaryBuilder {
             return;
         }
         self.failsafe.took_effect(m.header.sim_time_ns);
-        while let Some(&(seq, mask)) = self.pending.front() {
-            if seq > m.cmd_seq {
-                break;
-            }
-            self.pending.pop_front();
-            if seq == m.cmd_seq {
-                self.advance_saturation(m.header.sim_time_ns);
-                self.mask_in_effect = mask;
-            }
+        if self.early_actuations.len() == MAX_PENDING_COMMANDS {
+            self.early_actuations.pop_front();
         }
+        self.early_actuations.push_back((m.cmd_seq, m.header.sim_time_ns));
+        self.match_actuations();
     }
     fn attitude_internals(&mut self, m: &AttitudeInternals) {
         if m.header.sim_time_ns >= self.end_ns {
@@ -699,5 +913,137 @@ mod tests {
             z.push(s);
         }
         assert_eq!(z.count, 2);
+    }
+
+    /// Every figure of an axis as bits (`==` would take -0.0 for 0.0).
+    fn axis_bits(m: &AxisMetrics) -> [Option<u64>; 7] {
+        let b = |x: f64| Some(x.to_bits());
+        [
+            m.rise_time_s.map(f64::to_bits),
+            m.settling_time_s.map(f64::to_bits),
+            m.overshoot_pct.map(f64::to_bits),
+            b(m.final_value),
+            b(m.final_reference),
+            b(m.steady_state_error),
+            b(m.rms_error),
+        ]
+    }
+
+    #[test]
+    fn the_axes_in_three_walks_equal_each_axis_in_its_own_passes_bit_for_bit() {
+        let flown = |name: &str, src: &str, duration_s: f64| {
+            let mut s = Scenario::from_toml(src, name).unwrap();
+            s.duration_s = duration_s;
+            let mut b = SummaryBuilder::new(&s);
+            rig_sim::Simulation::new(&s).run(&mut b);
+            b
+        };
+        let cases = [
+            // The default step in x (spilled to disk past 16.4 s of states), a curved reference
+            // that moves every axis all the time, and a single-axis plant.
+            flown("default", include_str!("../../scenarios/default.toml"), 3.0),
+            flown("default", include_str!("../../scenarios/default.toml"), 17.0),
+            flown("figure-eight", include_str!("../../scenarios/agile-figure-eight.toml"), 4.0),
+            flown("ch5", include_str!("../../scenarios/ch5-sat-exact.toml"), 3.0),
+        ];
+        for (i, b) in cases.iter().enumerate() {
+            let srcs: Vec<Source> = b.axes.iter().map(|(_, s)| *s).collect();
+            let folded = b.all_axes(&srcs);
+            assert_eq!(folded.len(), srcs.len());
+            let mut stepped = 0;
+            for ((name, src), got) in b.axes.iter().zip(&folded) {
+                let want = b.axis(*src);
+                assert_eq!(axis_bits(got), axis_bits(&want), "case {i}, axis {name}: {got:?} against {want:?}");
+                stepped += usize::from(want.rise_time_s.is_some());
+            }
+            assert!(i == 2 || stepped > 0, "case {i}: no axis had a step response");
+        }
+        assert!(cases[1].states.len() > spill::MEMORY_SAMPLES as u64);
+    }
+
+    #[test]
+    fn an_actuation_taken_before_its_command_counts_as_in_order() {
+        let cmd = |seq: u64, mask: u32| RotorCommand {
+            header: Header { seq, sim_time_ns: seq * 1_000_000, ..Default::default() },
+            saturated_mask: mask,
+            ..Default::default()
+        };
+        let act = |seq: u64| Actuation {
+            header: Header { seq, sim_time_ns: (seq + 1) * 1_000_000, ..Default::default() },
+            cmd_seq: seq,
+            effect_step: (seq + 1) * 10,
+            ..Default::default()
+        };
+        let s = Scenario::from_toml(include_str!("../../scenarios/default.toml"), "x").unwrap();
+        let masks = [0, 1, 1, 0, 3, 0, 0, 2];
+        let run = |swap: &dyn Fn(u64) -> bool| {
+            let mut b = SummaryBuilder::new(&s);
+            for (i, &m) in masks.iter().enumerate() {
+                let i = i as u64;
+                // Command 5 never arrives (a lossy log); its actuation changes nothing.
+                if swap(i) {
+                    b.actuation(&act(i));
+                    if i != 5 {
+                        b.rotor_command(&cmd(i, m));
+                    }
+                } else {
+                    if i != 5 {
+                        b.rotor_command(&cmd(i, m));
+                    }
+                    b.actuation(&act(i));
+                }
+            }
+            b.finish(&RunEnd { end_ns: 10_000_000, steps: 100, ..Default::default() }).saturation
+        };
+        let in_order = run(&|_| false);
+        assert!(in_order.total_time_s > 0.0, "{in_order:?}");
+        assert_eq!(run(&|i| i % 2 == 1), in_order);
+        assert_eq!(run(&|_| true), in_order);
+    }
+
+    /// `cargo test --locked -p rig-metrics --lib axes_cost -- --ignored --nocapture`: the summary's
+    /// axes of a 10 s default run, per axis in its own passes against three walks for all, in
+    /// alternating blocks (medians and ranges of 15 blocks), at the 0.1 ms and the 1 ms step.
+    #[test]
+    #[ignore]
+    fn axes_cost() {
+        for step_ns in [100_000u64, 1_000_000] {
+            let src = include_str!("../../scenarios/default.toml")
+                .replace("step_ns = 100_000", &format!("step_ns = {step_ns}"));
+            let s = Scenario::from_toml(&src, "x").unwrap();
+            let mut b = SummaryBuilder::new(&s);
+            rig_sim::Simulation::new(&s).run(&mut b);
+            let srcs: Vec<Source> = b.axes.iter().map(|(_, s)| *s).collect();
+            let (mut old, mut new) = (vec![], vec![]);
+            for _ in 0..15 {
+                let t = std::time::Instant::now();
+                for _ in 0..5 {
+                    std::hint::black_box(srcs.iter().map(|x| b.axis(*x)).collect::<Vec<_>>());
+                }
+                old.push(t.elapsed().as_secs_f64() / 5.0 * 1e3);
+                let t = std::time::Instant::now();
+                for _ in 0..5 {
+                    std::hint::black_box(b.all_axes(&srcs));
+                }
+                new.push(t.elapsed().as_secs_f64() / 5.0 * 1e3);
+            }
+            let mut ratio: Vec<f64> = old.iter().zip(&new).map(|(o, n)| n / o).collect();
+            for v in [&mut old, &mut new, &mut ratio] {
+                v.sort_by(f64::total_cmp);
+            }
+            println!(
+                "step {step_ns} ns, {} states: per axis {:.3} ms [{:.3}, {:.3}], three walks {:.3} ms [{:.3}, {:.3}], ratio {:.3} [{:.3}, {:.3}]",
+                b.states.len(),
+                old[7],
+                old[0],
+                old[14],
+                new[7],
+                new[0],
+                new[14],
+                ratio[7],
+                ratio[0],
+                ratio[14]
+            );
+        }
     }
 }
