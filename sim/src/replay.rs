@@ -664,11 +664,14 @@ mod tests {
         (log.into_iter().map(|(_, _, m)| m).collect(), applied)
     }
 
+    /// A command as computed: (seq, input step, setpoint).
+    type Computed = (u64, u64, u64);
+
     /// What a replay of `msgs` on the default scenario did: each command's input step and
     /// setpoint, in the order computed, and (command, step) of each command the plant applied.
-    fn replayed(msgs: Vec<Recorded>, duration_s: f64) -> (Vec<(u64, u64, u64)>, Vec<(u64, u64)>) {
+    fn replayed(msgs: Vec<Recorded>, duration_s: f64) -> (Vec<Computed>, Vec<(u64, u64)>) {
         #[derive(Default)]
-        struct Out(Vec<(u64, u64, u64)>, Vec<(u64, u64)>);
+        struct Out(Vec<Computed>, Vec<(u64, u64)>);
         impl MessageSink for Out {
             fn rotor_command(&mut self, m: &RotorCommand) {
                 self.0.push((m.header.seq, m.source_state_sim_time_ns / 100_000, m.setpoint_seq));
@@ -738,7 +741,7 @@ mod tests {
                 x ^= x >> 7;
                 x ^= x << 17;
                 let stale = if (c / 30) % 5 == 1 { 2 } else { 0 };
-                let delay = if x % 2 == 0 { (x >> 8) % 900 } else { 0 };
+                let delay = if x.is_multiple_of(2) { (x >> 8) % 900 } else { 0 };
                 (x % 20 == 3, stale, if c == 420 { 11_700 } else { delay })
             })
             .collect();
