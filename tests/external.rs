@@ -117,9 +117,11 @@ fn an_external_attitude_loop_in_lockstep_flies_the_built_in_flight_bit_for_bit()
 
 /// Starts a long lockstep run with the example as its external loop; returns the launcher and
 /// the example's pid once it joined.
+// The child goes back to the caller, which waits for it (`finish`).
+#[allow(clippy::zombie_processes)]
 fn long_run_with_the_example(dir: &Path, timeout_s: &str) -> (std::process::Child, i32) {
     let example = example();
-    let launcher = Command::new(env!("CARGO_BIN_EXE_rig"))
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_rig"))
         .args(["run", "--mode", "lockstep", "--duration", "600", "--out"])
         .arg(dir)
         .args(["--external", "attitude", "--external-timeout", timeout_s, "--external-cmd"])
@@ -137,7 +139,11 @@ fn long_run_with_the_example(dir: &Path, timeout_s: &str) -> (std::process::Chil
             std::thread::sleep(Duration::from_secs(1));
             return (launcher, pids[0]);
         }
-        assert!(Instant::now() < until, "the external loop did not join: {said}");
+        if Instant::now() > until {
+            let _ = launcher.kill();
+            let _ = launcher.wait();
+            panic!("the external loop did not join: {said}");
+        }
         std::thread::sleep(Duration::from_millis(50));
     }
 }
