@@ -48,26 +48,36 @@ pattern = { probability = 0.3 }
 
 #[test]
 fn an_external_attitude_loop_in_lockstep_flies_the_built_in_flight_bit_for_bit() {
+    lockstep_equals_the_built_in_loop("attitude", &example());
+}
+
+#[test]
+fn an_external_position_loop_in_lockstep_flies_the_built_in_flight_bit_for_bit() {
+    lockstep_equals_the_built_in_loop("position", &example().with_file_name("external-position"));
+}
+
+/// The same scenario, faults in both loops, flown in lockstep by the rig's own loops and with
+/// `which` loop external (`program`): the same plant states and commands, bit for bit.
+fn lockstep_equals_the_built_in_loop(which: &str, program: &Path) {
     let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = fresh_dir("external-lockstep");
+    let dir = fresh_dir(&format!("external-lockstep-{which}"));
     let scenario = with_faults(&dir, FAULTS);
     let scenario = scenario.to_str().unwrap();
     let (own, ext) = (dir.join("own"), dir.join("ext"));
     let base = ["run", scenario, "--mode", "lockstep", "--duration", "2", "--out"];
     let out = rig(&[&base[..], &[own.to_str().unwrap()]].concat());
     assert!(out.status.success(), "{}", stderr(&out));
-    let example = example();
     let out = rig(&[
         &base[..],
-        &[ext.to_str().unwrap(), "--external", "attitude", "--external-timeout", "30", "--external-cmd"],
-        &[example.to_str().unwrap()],
+        &[ext.to_str().unwrap(), "--external", which, "--external-timeout", "30", "--external-cmd"],
+        &[program.to_str().unwrap()],
     ]
     .concat());
     let err = stderr(&out);
     assert!(out.status.success(), "{err}");
-    assert!(err.contains("started the external attitude loop"), "{err}");
+    assert!(err.contains(&format!("started the external {which} loop")), "{err}");
     // Its output is kept in the run folder.
-    let said = std::fs::read_to_string(ext.join("external-attitude.log")).unwrap();
+    let said = std::fs::read_to_string(ext.join(format!("external-{which}.log"))).unwrap();
     assert!(said.contains("joined run") && said.contains("answers"), "{said}");
 
     // The same states and the same commands, bit for bit, faults and all.
