@@ -48,20 +48,31 @@ pattern = { probability = 0.3 }
 
 #[test]
 fn an_external_attitude_loop_in_lockstep_flies_the_built_in_flight_bit_for_bit() {
-    lockstep_equals_the_built_in_loop("attitude", &example());
+    lockstep_equals_the_built_in_loop("attitude", &example(), FAULTS);
 }
 
 #[test]
 fn an_external_position_loop_in_lockstep_flies_the_built_in_flight_bit_for_bit() {
-    lockstep_equals_the_built_in_loop("position", &example().with_file_name("external-position"));
+    lockstep_equals_the_built_in_loop("position", &example().with_file_name("external-position"), FAULTS);
+}
+
+#[test]
+fn plant_side_events_and_sensors_apply_to_an_external_loop() {
+    // A gust on the timeline, and the loops flying on the estimator's state (`[sensors]`, the
+    // mocap scenario's): the external loop reads `estimator/state` and still flies the same flight.
+    let mocap = std::fs::read_to_string(scenario_path("sensors-mocap")).unwrap();
+    let sensors = &mocap[mocap.find("[sensors]").expect("a [sensors] section")..];
+    let extra =
+        format!("{sensors}\n[[events]]\nat_s = 0.5\ngust = {{ peak_m_s2 = [1.5, -1.0, 0.0], duration_s = 0.4 }}\n");
+    lockstep_equals_the_built_in_loop("attitude", &example(), &extra);
 }
 
 /// The same scenario, faults in both loops, flown in lockstep by the rig's own loops and with
 /// `which` loop external (`program`): the same plant states and commands, bit for bit.
-fn lockstep_equals_the_built_in_loop(which: &str, program: &Path) {
+fn lockstep_equals_the_built_in_loop(which: &str, program: &Path, extra: &str) {
     let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = fresh_dir(&format!("external-lockstep-{which}"));
-    let scenario = with_faults(&dir, FAULTS);
+    let dir = fresh_dir(&format!("external-lockstep-{which}-{}", extra.len()));
+    let scenario = with_faults(&dir, extra);
     let scenario = scenario.to_str().unwrap();
     let (own, ext) = (dir.join("own"), dir.join("ext"));
     let base = ["run", scenario, "--mode", "lockstep", "--duration", "2", "--out"];
@@ -117,7 +128,11 @@ fn lockstep_equals_the_built_in_loop(which: &str, program: &Path) {
         c.iter().map(|c| c.rotor_rpm).collect()
     };
     let (ca, cb) = (commands(&own), commands(&ext));
-    assert!(ca.len() > 1800 && ca.len() < 2000, "{} commands: the drops took some", ca.len());
+    if extra.contains("[noise.attitude.drop]") {
+        assert!(ca.len() > 1800 && ca.len() < 2000, "{} commands: the drops took some", ca.len());
+    } else {
+        assert_eq!(ca.len(), 2000);
+    }
     assert_eq!(
         ca.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>(),
         cb.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>()

@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use anyhow::Result;
+use anyhow::{Context as _, Result};
 use rig_contract::msg::*;
 use rig_contract::scenario::{ExternalRole, RunMode};
 use rig_contract::topic;
@@ -249,8 +249,10 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
         // numbered from 0, one per release: faults may drop releases or move them in the period).
         for r in releases.iter().filter(|r| r.loop_id == LoopId::Attitude) {
             let want = next_command;
-            let what = format!("{command_what} (answer {want} to release {want}, step {})", r.step);
-            let Some(cmd) = commands.wait_for(ctx, command_timeout, |c| c.header.seq == want, &what)? else {
+            let Some(cmd) = commands
+                .wait_for(ctx, command_timeout, |c| c.header.seq == want, &command_what)
+                .with_context(|| format!("answer {want} to release {want} (step {}) missing", r.step))?
+            else {
                 break;
             };
             next_command += 1;
