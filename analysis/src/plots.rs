@@ -378,7 +378,7 @@ pub const FILE_NAMES: [&str; 10] = [
 ];
 
 /// The area a plot is drawn on: an RGB buffer of [`SIZE`].
-type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+pub type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
 /// Every plot's size in pixels.
 const SIZE: (u32, u32) = (1200, 600);
@@ -475,24 +475,30 @@ impl Drawer {
 
 /// Draws one plot into memory and writes it as a PNG at `path`.
 fn render(path: &Path, draw: &dyn Fn(&Root) -> Result<()>) -> Result<()> {
+    render_sized(path, SIZE, draw)
+}
+
+/// Draws a `size` (width, height) plot into memory and writes it as a PNG at `path`, as the
+/// run's plots are written (what a sweep's plots use too).
+pub fn render_sized(path: &Path, size: (u32, u32), draw: &dyn Fn(&Root) -> Result<()>) -> Result<()> {
     fonts();
-    let mut rgb = vec![0u8; SIZE.0 as usize * SIZE.1 as usize * 3];
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
     {
-        let root = BitMapBackend::with_buffer(&mut rgb, SIZE).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
         root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
         draw(&root)?;
         root.present().map_err(|e| anyhow!("{e}"))?;
     }
-    write_png(path, &rgb)
+    write_png(path, size, &rgb)
 }
 
-/// Writes an RGB buffer of [`SIZE`] as a PNG: each row as its difference from the row above (PNG
+/// Writes an RGB buffer of `size` as a PNG: each row as its difference from the row above (PNG
 /// filter "Up") and zlib at its fastest level. Most of a plot is flat colour, so this gives files
 /// about 1.5x those of the adaptive filter at the default level, in a tenth of its time (lossless
 /// either way: the pixels are the same).
-fn write_png(path: &Path, rgb: &[u8]) -> Result<()> {
+fn write_png(path: &Path, size: (u32, u32), rgb: &[u8]) -> Result<()> {
     use std::io::Write;
-    let (w, h) = (SIZE.0 as usize, SIZE.1 as usize);
+    let (w, h) = (size.0 as usize, size.1 as usize);
     let row = 3 * w;
     let mut z = flate2::write::ZlibEncoder::new(Vec::with_capacity(rgb.len() / 8), flate2::Compression::fast());
     let mut filtered = vec![0u8; row + 1];
@@ -506,8 +512,8 @@ fn write_png(path: &Path, rgb: &[u8]) -> Result<()> {
     }
     let idat = z.finish()?;
     let mut ihdr = Vec::with_capacity(13);
-    ihdr.extend_from_slice(&SIZE.0.to_be_bytes());
-    ihdr.extend_from_slice(&SIZE.1.to_be_bytes());
+    ihdr.extend_from_slice(&size.0.to_be_bytes());
+    ihdr.extend_from_slice(&size.1.to_be_bytes());
     // 8 bits per channel, RGB, deflate, filtered per row, not interlaced.
     ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
     let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);

@@ -472,6 +472,39 @@ impl SummaryBuilder {
         }
     }
 
+    /// Calls `f(axis, t, y, r)` for every tracked sample of `srcs` in the states' order, as
+    /// [`SummaryBuilder::each_tracked`] pairs them. States in memory are walked as a slice, which
+    /// is about three times as fast as the spill-aware iterator.
+    fn walk(&self, srcs: &[Source], mut f: impl FnMut(usize, u64, f64, f64)) {
+        let (Some(states), Some(refs)) = (self.states.in_memory(), self.references.in_memory()) else {
+            return self.each_tracked(srcs, |t, at| {
+                for (a, v) in at.iter().enumerate() {
+                    if let Some((y, r)) = *v {
+                        f(a, t, y, r);
+                    }
+                }
+            });
+        };
+        // The pointer walk of `each_tracked`, on indices: `current` moves on while the next
+        // reference is at or before the state, and counts only if it is itself.
+        let mut current = 0;
+        for &(t, p, e) in states {
+            while current + 1 < refs.len() && refs[current + 1].0 <= t {
+                current += 1;
+            }
+            let Some((_, rp, re)) = refs.get(current).filter(|r| r.0 <= t) else { continue };
+            for (a, src) in srcs.iter().enumerate() {
+                let (y, r) = match *src {
+                    Source::Position(i) => (p[i], rp[i]),
+                    Source::Euler(i) => (e[i], re[i]),
+                };
+                if r.is_finite() {
+                    f(a, t, y, r);
+                }
+            }
+        }
+    }
+
     /// The step-response figures of the axes `srcs`, as [`SummaryBuilder::axis`] computes each,
     /// bit for bit, in three walks over the run's samples (which may be on disk) for all axes
     /// together instead of three per axis: each axis's sums are the same sums in the same order.
@@ -492,21 +525,26 @@ impl SummaryBuilder {
         let k = srcs.len();
         // Walk 1: the error, the reference's changes, the last sample.
         let mut w1 = vec![First { n: 0, sq: zero(), first: None, last: None, changes: 0, start: 0, at_start: None }; k];
-        self.each_tracked(srcs, |t, at| {
-            for (w, v) in w1.iter_mut().zip(at) {
-                let Some((y, r)) = *v else { continue };
-                let p = (t, y, r);
-                w.sq += (p.2 - p.1).powi(2);
-                if let Some(prev) = w.last
-                    && p.2 != prev.2
-                {
-                    w.changes += 1;
-                    (w.start, w.at_start) = (w.n, Some(p));
-                }
-                w.first.get_or_insert(p);
-                w.last = Some(p);
-                w.n += 1;
+        // In memory, each axis's last values in a ring long enough for any window's tail (at most
+        // FINAL_WINDOW of every state), so the final value needs no second walk: a few kB a run.
+        let ring_len = self.states.in_memory().map(|s| ((s.len() as f64 * FINAL_WINDOW).ceil() as usize).max(1));
+        let mut rings = vec![vec![0.0; ring_len.unwrap_or(0)]; k];
+        self.walk(srcs, |a, t, y, r| {
+            let w = &mut w1[a];
+            if let Some(len) = ring_len {
+                rings[a][w.n % len] = y;
             }
+            let p = (t, y, r);
+            w.sq += (p.2 - p.1).powi(2);
+            if let Some(prev) = w.last
+                && p.2 != prev.2
+            {
+                w.changes += 1;
+                (w.start, w.at_start) = (w.n, Some(p));
+            }
+            w.first.get_or_insert(p);
+            w.last = Some(p);
+            w.n += 1;
         });
         // The analysis window starts at the last change of the reference (a step response).
         let windows: Vec<(usize, usize)> = w1
@@ -516,19 +554,30 @@ impl SummaryBuilder {
                 (window_len, ((window_len as f64 * FINAL_WINDOW).ceil() as usize).clamp(1, window_len.max(1)))
             })
             .collect();
-        // Walk 2: the final value, the mean of each window's tail.
+        // Walk 2: the final value, the mean of each window's tail (from the rings in memory).
         let mut sums = vec![zero(); k];
-        let mut index = vec![0usize; k];
-        self.each_tracked(srcs, |_, at| {
-            for a in 0..k {
-                let Some((y, _)) = at[a] else { continue };
-                let (window_len, tail) = windows[a];
-                if window_len > 0 && index[a] >= w1[a].n - tail {
-                    sums[a] += y;
+        match ring_len {
+            Some(len) => {
+                for a in 0..k {
+                    let ((window_len, tail), n) = (windows[a], w1[a].n);
+                    if window_len > 0 {
+                        for i in n - tail..n {
+                            sums[a] += rings[a][i % len];
+                        }
+                    }
                 }
-                index[a] += 1;
             }
-        });
+            None => {
+                let mut index = vec![0usize; k];
+                self.walk(srcs, |a, _, y, _| {
+                    let (window_len, tail) = windows[a];
+                    if window_len > 0 && index[a] >= w1[a].n - tail {
+                        sums[a] += y;
+                    }
+                    index[a] += 1;
+                });
+            }
+        }
         let mut out = vec![];
         /// What walk 3 needs of an axis with a step response.
         #[derive(Clone, Copy)]
@@ -590,32 +639,33 @@ impl SummaryBuilder {
         }
         let mut w3 = vec![Third { t10: None, t90: None, settled_from: None, previous_outside: false, peak: 0.0 }; k];
         let mut index = vec![0usize; k];
-        self.each_tracked(srcs, |t, at| {
-            for a in 0..k {
-                let Some((y, _)) = at[a] else { continue };
-                let i = index[a];
-                index[a] += 1;
-                let Some(Step { y0, change, dir, band, final_value, start, .. }) = steps[a] else { continue };
-                if i < start {
-                    continue;
-                }
-                let w = &mut w3[a];
-                let progress = (y - y0) / change;
-                if w.t10.is_none() && progress >= 0.1 {
-                    w.t10 = Some(t);
-                }
-                if w.t90.is_none() && progress >= 0.9 {
-                    w.t90 = Some(t);
-                }
-                if w.previous_outside {
-                    w.settled_from = Some(Some(t));
-                }
-                w.previous_outside = (y - final_value).abs() > band;
-                if w.previous_outside {
-                    w.settled_from = Some(None);
-                }
-                w.peak = f64::max(w.peak, (y - final_value) * dir);
+        // Only the axes with a step response are walked (an axis's samples do not depend on the others).
+        let stepped: Vec<usize> = (0..k).filter(|&a| steps[a].is_some()).collect();
+        let stepped_srcs: Vec<Source> = stepped.iter().map(|&a| srcs[a]).collect();
+        self.walk(&stepped_srcs, |j, t, y, _| {
+            let a = stepped[j];
+            let i = index[a];
+            index[a] += 1;
+            let Some(Step { y0, change, dir, band, final_value, start, .. }) = steps[a] else { return };
+            if i < start {
+                return;
             }
+            let w = &mut w3[a];
+            let progress = (y - y0) / change;
+            if w.t10.is_none() && progress >= 0.1 {
+                w.t10 = Some(t);
+            }
+            if w.t90.is_none() && progress >= 0.9 {
+                w.t90 = Some(t);
+            }
+            if w.previous_outside {
+                w.settled_from = Some(Some(t));
+            }
+            w.previous_outside = (y - final_value).abs() > band;
+            if w.previous_outside {
+                w.settled_from = Some(None);
+            }
+            w.peak = f64::max(w.peak, (y - final_value) * dir);
         });
         for a in 0..k {
             let Some(Step { t0, change, .. }) = steps[a] else { continue };
@@ -1015,6 +1065,13 @@ mod tests {
             rig_sim::Simulation::new(&s).run(&mut b);
             let srcs: Vec<Source> = b.axes.iter().map(|(_, s)| *s).collect();
             let (mut old, mut new) = (vec![], vec![]);
+            let t = std::time::Instant::now();
+            for _ in 0..20 {
+                b.each_tracked(&srcs, |t, at| {
+                    std::hint::black_box((t, at));
+                });
+            }
+            println!("each_tracked {:.3} ms", t.elapsed().as_secs_f64() / 20.0 * 1e3);
             for _ in 0..15 {
                 let t = std::time::Instant::now();
                 for _ in 0..5 {

@@ -99,6 +99,11 @@ impl Samples {
         self.file.as_ref().map_or(0, |f| f.1) + self.memory.len() as u64
     }
 
+    /// Every sample, when none went to disk.
+    pub fn in_memory(&self) -> Option<&[Sample]> {
+        self.file.is_none().then_some(self.memory.as_slice())
+    }
+
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }

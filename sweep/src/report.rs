@@ -362,8 +362,19 @@ pub fn write_plots(f: &SweepFile, groups: &[Group], dir: &Path) -> Result<Vec<st
 }
 
 fn draw(f: &SweepFile, x: usize, series: Option<usize>, gs: &[&Group], title: &str, file: &Path) -> Result<()> {
-    let root = BitMapBackend::new(file, (1500, 900)).into_drawing_area();
-    root.fill(&WHITE)?;
+    // The run's PNG writer (fast zlib, one filter): the default encoder took most of a sweep's
+    // fixed cost at small runs.
+    rig_analysis::plots::render_sized(file, (1500, 900), &|root| panels(f, x, series, gs, title, root))
+}
+
+fn panels(
+    f: &SweepFile,
+    x: usize,
+    series: Option<usize>,
+    gs: &[&Group],
+    title: &str,
+    root: &rig_analysis::plots::Root,
+) -> Result<()> {
     let heading = format!("{}{}{}", f.name, if title.is_empty() { "" } else { ": " }, title);
     let root = root.titled(&heading, ("sans-serif", 22))?;
     let panels = root.split_evenly((2, 3));
@@ -416,6 +427,5 @@ fn draw(f: &SweepFile, x: usize, series: Option<usize>, gs: &[&Group], title: &s
                 .draw()?;
         }
     }
-    root.present()?;
     Ok(())
 }
