@@ -32,9 +32,9 @@ fn median_range(mut v: Vec<f64>) -> (f64, f64, f64) {
     (v[v.len() / 2], v[0], v[v.len() - 1])
 }
 
-/// One block of one step: the parts in ms per run (the per-sweep ones per sweep), and run::fly's
-/// own wall time per run.
-fn block(dir: &std::path::Path, file: &std::path::Path, f: &SweepFile) -> (Vec<(&'static str, f64)>, f64) {
+/// One block of one step: the parts in ms per run (the per-sweep ones per sweep), run::fly's
+/// own wall time per run, and the whole `rig sweep FILE --jobs 1` command's wall time per run.
+fn block(dir: &std::path::Path, file: &std::path::Path, f: &SweepFile) -> (Vec<(&'static str, f64)>, f64, f64) {
     let t = Instant::now();
     let cells = matrix::expand(f, file).expect("its cells");
     let n = cells.len() as f64;
@@ -84,6 +84,26 @@ fn block(dir: &std::path::Path, file: &std::path::Path, f: &SweepFile) -> (Vec<(
     std::hint::black_box(report::write_plots(f, &groups, &out).expect("plots"));
     let plots = t.elapsed().as_secs_f64();
     let whole = results.iter().map(|r| r.wall_s).sum::<f64>() / n;
+    // What a user runs: the whole command, its process, files and plots included.
+    let cmd_out = dir.join("command");
+    let _ = std::fs::remove_dir_all(&cmd_out);
+    let rig = std::env::var_os("RIG_BIN").map_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_rig")), PathBuf::from);
+    let t = Instant::now();
+    let status = std::process::Command::new(&rig)
+        .args([
+            "sweep".as_ref(),
+            file.as_os_str(),
+            "--jobs".as_ref(),
+            "1".as_ref(),
+            "--out".as_ref(),
+            cmd_out.as_os_str(),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .expect("rig sweep starts");
+    let command = t.elapsed().as_secs_f64() / n;
+    assert!(status.success(), "rig sweep {} failed: {status}", file.display());
     let ms = 1e3;
     (
         vec![
@@ -99,6 +119,7 @@ fn block(dir: &std::path::Path, file: &std::path::Path, f: &SweepFile) -> (Vec<(
             ("plots (per sweep)", plots * ms),
         ],
         whole * ms,
+        command * ms,
     )
 }
 
@@ -123,7 +144,7 @@ fn main() {
         })
         .collect();
     // blocks[step][block]
-    let mut blocks: Vec<Vec<(Vec<(&str, f64)>, f64)>> = vec![vec![]; steps.len()];
+    let mut blocks: Vec<Vec<(Vec<(&str, f64)>, f64, f64)>> = vec![vec![]; steps.len()];
     for _ in 0..BLOCKS {
         for (i, (file, f)) in files.iter().enumerate() {
             blocks[i].push(block(&dir, file, f));
@@ -143,7 +164,7 @@ fn main() {
         let share = |runs: f64| {
             median_range(
                 bs.iter()
-                    .map(|(parts, _)| {
+                    .map(|(parts, _, _)| {
                         let (mut total, mut flight) = (0.0, 0.0);
                         for (name, v) in parts {
                             let v = if name.ends_with("(per sweep)") { v / runs } else { *v };
@@ -163,6 +184,15 @@ fn main() {
         println!(
             "  everything but the plant and laws' flight: {m:.1} % [{lo:.1}, {hi:.1}] of a run in this {RUNS}-run sweep, \
              {m2:.1} % [{lo2:.1}, {hi2:.1}] in a {SHIPPED_RUNS}-run one; run::fly's own wall time {w:.3} ms [{wlo:.3}, {whi:.3}]"
+        );
+        // The whole command against the flights measured in the same block.
+        let flight = |b: &(Vec<(&str, f64)>, f64, f64)| {
+            b.0.iter().find(|(n, _)| *n == "flight, plant and laws").map_or(0.0, |x| x.1)
+        };
+        let (c, clo, chi) = median_range(bs.iter().map(|b| b.2).collect());
+        let (cs, cslo, cshi) = median_range(bs.iter().map(|b| 100.0 * (b.2 - flight(b)) / b.2).collect());
+        println!(
+            "  whole `rig sweep --jobs 1` command: {c:.3} ms [{clo:.3}, {chi:.3}] per run; everything but the flight {cs:.1} % [{cslo:.1}, {cshi:.1}]"
         );
     }
     let _ = std::fs::remove_dir_all(&dir);
