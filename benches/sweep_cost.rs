@@ -32,9 +32,24 @@ fn median_range(mut v: Vec<f64>) -> (f64, f64, f64) {
     (v[v.len() / 2], v[0], v[v.len() - 1])
 }
 
-/// One block of one step: the parts in ms per run (the per-sweep ones per sweep), run::fly's
-/// own wall time per run, and the whole `rig sweep FILE --jobs 1` command's wall time per run.
-fn block(dir: &std::path::Path, file: &std::path::Path, f: &SweepFile) -> (Vec<(&'static str, f64)>, f64, f64) {
+/// One block of one step.
+#[derive(Clone)]
+struct Block {
+    /// The parts, ms per run (the per-sweep ones per sweep).
+    parts: Vec<(&'static str, f64)>,
+    /// run::fly's own wall time, ms per run.
+    fly: f64,
+    /// The whole `rig sweep FILE --jobs 1` command's wall time, ms per run.
+    command: f64,
+}
+
+impl Block {
+    fn flight(&self) -> f64 {
+        self.parts.iter().find(|(n, _)| *n == "flight, plant and laws").map_or(0.0, |x| x.1)
+    }
+}
+
+fn block(dir: &std::path::Path, file: &std::path::Path, f: &SweepFile) -> Block {
     let t = Instant::now();
     let cells = matrix::expand(f, file).expect("its cells");
     let n = cells.len() as f64;
@@ -105,8 +120,8 @@ fn block(dir: &std::path::Path, file: &std::path::Path, f: &SweepFile) -> (Vec<(
     let command = t.elapsed().as_secs_f64() / n;
     assert!(status.success(), "rig sweep {} failed: {status}", file.display());
     let ms = 1e3;
-    (
-        vec![
+    Block {
+        parts: vec![
             ("expansion", expand * ms),
             ("set-up", setup / n * ms),
             ("flight, plant and laws", bare / n * ms),
@@ -118,9 +133,9 @@ fn block(dir: &std::path::Path, file: &std::path::Path, f: &SweepFile) -> (Vec<(
             ("tables (per sweep)", tables * ms),
             ("plots (per sweep)", plots * ms),
         ],
-        whole * ms,
-        command * ms,
-    )
+        fly: whole * ms,
+        command: command * ms,
+    }
 }
 
 fn main() {
@@ -144,7 +159,7 @@ fn main() {
         })
         .collect();
     // blocks[step][block]
-    let mut blocks: Vec<Vec<(Vec<(&str, f64)>, f64, f64)>> = vec![vec![]; steps.len()];
+    let mut blocks: Vec<Vec<Block>> = vec![vec![]; steps.len()];
     for _ in 0..BLOCKS {
         for (i, (file, f)) in files.iter().enumerate() {
             blocks[i].push(block(&dir, file, f));
@@ -154,9 +169,9 @@ fn main() {
         println!(
             "step {label}: {RUNS} runs of the default scenario a block, {BLOCKS} blocks; ms per run (per sweep where said), median [range]:"
         );
-        let names: Vec<&str> = bs[0].0.iter().map(|(n, _)| *n).collect();
+        let names: Vec<&str> = bs[0].parts.iter().map(|(n, _)| *n).collect();
         for (k, what) in names.iter().enumerate() {
-            let (m, lo, hi) = median_range(bs.iter().map(|b| b.0[k].1).collect());
+            let (m, lo, hi) = median_range(bs.iter().map(|b| b.parts[k].1).collect());
             println!("  {what:34} {m:8.3} [{lo:.3}, {hi:.3}]");
         }
         // The share of a run's time that is not its flight, in each block: per-sweep costs
@@ -164,7 +179,7 @@ fn main() {
         let share = |runs: f64| {
             median_range(
                 bs.iter()
-                    .map(|(parts, _, _)| {
+                    .map(|Block { parts, .. }| {
                         let (mut total, mut flight) = (0.0, 0.0);
                         for (name, v) in parts {
                             let v = if name.ends_with("(per sweep)") { v / runs } else { *v };
@@ -180,17 +195,14 @@ fn main() {
         };
         let (m, lo, hi) = share(RUNS as f64);
         let (m2, lo2, hi2) = share(SHIPPED_RUNS);
-        let (w, wlo, whi) = median_range(bs.iter().map(|b| b.1).collect());
+        let (w, wlo, whi) = median_range(bs.iter().map(|b| b.fly).collect());
         println!(
             "  everything but the plant and laws' flight: {m:.1} % [{lo:.1}, {hi:.1}] of a run in this {RUNS}-run sweep, \
              {m2:.1} % [{lo2:.1}, {hi2:.1}] in a {SHIPPED_RUNS}-run one; run::fly's own wall time {w:.3} ms [{wlo:.3}, {whi:.3}]"
         );
         // The whole command against the flights measured in the same block.
-        let flight = |b: &(Vec<(&str, f64)>, f64, f64)| {
-            b.0.iter().find(|(n, _)| *n == "flight, plant and laws").map_or(0.0, |x| x.1)
-        };
-        let (c, clo, chi) = median_range(bs.iter().map(|b| b.2).collect());
-        let (cs, cslo, cshi) = median_range(bs.iter().map(|b| 100.0 * (b.2 - flight(b)) / b.2).collect());
+        let (c, clo, chi) = median_range(bs.iter().map(|b| b.command).collect());
+        let (cs, cslo, cshi) = median_range(bs.iter().map(|b| 100.0 * (b.command - b.flight()) / b.command).collect());
         println!(
             "  whole `rig sweep --jobs 1` command: {c:.3} ms [{clo:.3}, {chi:.3}] per run; everything but the flight {cs:.1} % [{cslo:.1}, {cshi:.1}]"
         );
