@@ -563,7 +563,7 @@ fn run_layout(scenario: &Scenario, channels: &[(String, String)], out_dir: &Path
 /// now; the plots' data goes to `drawer` as the flight ends; the log is left open for the run's
 /// files ([`McapSink::finish_run`]). The first write that failed is the error (not a later write
 /// the writer then refused).
-fn fly_logged<W: std::io::Write>(
+fn fly_logged<W: std::io::Write + Send + 'static>(
     scenario: &Scenario,
     schedule: Option<report::Replay>,
     builder: &mut SummaryBuilder,
@@ -572,7 +572,9 @@ fn fly_logged<W: std::io::Write>(
 ) -> Result<(rig_sim::Outcome, McapSink<W>), rig_recorder::RecordError> {
     let start_utc_ns =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
-    let mut log = McapSink::new(w, TimeBase::Sim { start_utc_ns })?
+    // The MCAP framing and zstd in a thread beside the flight (the messages' own encoding stays
+    // here): most of a logged run's time was those two after each message.
+    let mut log = McapSink::with_writer_thread(w, TimeBase::Sim { start_utc_ns })?
         .with_scene(rig_recorder::scene::Scene::for_scenario(scenario));
     log.metadata(report::RUN_METADATA, report::run_metadata(scenario, "sim", "sim"))?;
     log.metadata(report::NOISE_METADATA, report::noise_metadata(scenario))?;
@@ -1267,8 +1269,22 @@ mod tests {
         }
     }
 
+    /// A disk with room for anything, counting what it was given.
+    #[derive(Clone, Default)]
+    struct Counting(std::sync::Arc<std::sync::atomic::AtomicUsize>);
+
+    impl std::io::Write for Counting {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.0.fetch_add(buf.len(), std::sync::atomic::Ordering::Relaxed);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
     /// The whole of `rig sim`'s logging, the run's files included.
-    fn log_run<W: std::io::Write>(s: &Scenario, w: W) -> Result<(), rig_recorder::RecordError> {
+    fn log_run<W: std::io::Write + Send + 'static>(s: &Scenario, w: W) -> Result<(), rig_recorder::RecordError> {
         let (_, log) = fly_logged(s, None, &mut SummaryBuilder::new(s), w, None)?;
         log.finish_run(&rig_recorder::RunFiles { scenario: &s.to_toml(), summary: "{}", layout: "{}" }).map(|_| ())
     }
@@ -1278,9 +1294,9 @@ mod tests {
         let s = Scenario::from_toml(&DEFAULT_SCENARIO.replace("duration_s = 10.0", "duration_s = 2.0"), "d").unwrap();
         // The whole log's size (it varies by a few bytes: host name, wall times), then room on
         // the disk at the header, in the first chunks, halfway and near the end.
-        let mut whole = vec![];
-        log_run(&s, &mut whole).unwrap();
-        let n = whole.len();
+        let whole = Counting::default();
+        log_run(&s, whole.clone()).unwrap();
+        let n = whole.0.load(std::sync::atomic::Ordering::Relaxed);
         for room in [0, 4096, n / 2, n * 9 / 10] {
             let e = log_run(&s, FullAfter { room }).expect_err("the disk is full");
             let text = format!("{:#}", log_write_error(e, Path::new("runs/x/run.mcap")));

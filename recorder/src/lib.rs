@@ -19,6 +19,7 @@ pub mod mcap_read;
 pub mod proto;
 pub mod read;
 pub mod scene;
+mod writer;
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -120,7 +121,7 @@ pub struct RunFiles<'a> {
 
 /// Writes messages to MCAP.
 pub struct McapSink<W: Write> {
-    writer: mcap::Writer<NoSeek<W>>,
+    out: writer::Out<W>,
     channels_by_index: Vec<Channel>,
     rig: Vec<RigChannel>,
     derived: Vec<DerivedChannel>,
@@ -147,9 +148,27 @@ pub struct McapSink<W: Write> {
 }
 
 impl<W: Write> McapSink<W> {
-    /// A sink writing to `w` (a file, or a `Vec<u8>` in tests).
+    /// A sink writing to `w` (a file, or a `Vec<u8>` in tests), in the caller's thread: the
+    /// recorder process, whose core and priority a thread of its own would share.
     pub fn new(w: W, time: TimeBase) -> Result<Self, RecordError> {
-        let writer = mcap::WriteOptions::new()
+        Ok(Self::with_out(writer::Out::Inline(Box::new(Self::open(w)?)), time))
+    }
+
+    /// A sink whose MCAP framing and zstd chunks run in a thread of their own, beside the caller
+    /// (`rig sim`, which flies and encodes meanwhile): the same file as [`McapSink::new`]'s.
+    /// Write errors come back at the next call that waits for that thread (a new channel,
+    /// [`McapSink::flush`], the finish).
+    pub fn with_writer_thread(w: W, time: TimeBase) -> Result<Self, RecordError>
+    where
+        W: Send + 'static,
+    {
+        Ok(Self::with_out(writer::Out::in_thread(Self::open(w)?)?, time))
+    }
+
+    /// The MCAP writer on `w`, its header already out: a full disk or an unwritable sink fails
+    /// here, before the run.
+    fn open(w: W) -> Result<mcap::Writer<NoSeek<W>>, RecordError> {
+        let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .profile("")
             .library(concat!("rig ", env!("CARGO_PKG_VERSION")))
@@ -160,8 +179,13 @@ impl<W: Write> McapSink<W> {
             // workers would inherit its core and priority.
             .compression_threads(0)
             .create(NoSeek::new(w))?;
-        let mut sink = Self {
-            writer,
+        writer.flush()?;
+        Ok(writer)
+    }
+
+    fn with_out(out: writer::Out<W>, time: TimeBase) -> Self {
+        Self {
+            out,
             channels_by_index: Vec::new(),
             rig: Vec::new(),
             derived: Vec::new(),
@@ -179,10 +203,7 @@ impl<W: Write> McapSink<W> {
             scene: None,
             scene_started: false,
             viewer_due: Vec::new(),
-        };
-        // Write the header out now: a full disk or an unwritable sink fails here, before the run.
-        sink.writer.flush()?;
-        Ok(sink)
+        }
     }
 
     /// Also hands every channel and message to `tap` (a live view). Set before the first message:
@@ -234,8 +255,7 @@ impl<W: Write> McapSink<W> {
         schema: &[u8],
         message_encoding: &str,
     ) -> Result<u16, RecordError> {
-        let schema_id = self.writer.add_schema(schema_name, schema_encoding, schema)?;
-        let id = self.writer.add_channel(schema_id, topic, message_encoding, &BTreeMap::new())?;
+        let id = self.out.add_channel(topic, schema_name, schema_encoding, schema, message_encoding)?;
         self.listed.push((topic.to_string(), schema_name.to_string()));
         if let Some(tap) = &mut self.live {
             let info = live::ChannelInfo { topic, message_encoding, schema_name, schema_encoding, schema };
@@ -255,7 +275,7 @@ impl<W: Write> McapSink<W> {
         self.written += 1;
         self.last_time_ns = self.last_time_ns.max(time_ns);
         if !self.reorder {
-            return Self::write_now(&mut self.writer, &mut self.channels_by_index[channel], time_ns, &self.buf);
+            return Self::write_now(&mut self.out, &mut self.channels_by_index[channel], time_ns, &self.buf);
         }
         self.held_order += 1;
         let c = &mut self.channels_by_index[channel];
@@ -271,7 +291,7 @@ impl<W: Write> McapSink<W> {
     }
 
     fn write_now(
-        writer: &mut mcap::Writer<NoSeek<W>>,
+        writer: &mut writer::Out<W>,
         channel: &mut Channel,
         time_ns: u64,
         data: &[u8],
@@ -282,7 +302,7 @@ impl<W: Write> McapSink<W> {
             log_time: time_ns,
             publish_time: time_ns,
         };
-        writer.write_to_known_channel(&header, data)?;
+        writer.write(&header, data)?;
         channel.written = channel.written.wrapping_add(1);
         Ok(())
     }
@@ -291,7 +311,7 @@ impl<W: Write> McapSink<W> {
     fn release(&mut self, until_ns: u64) -> Result<(), RecordError> {
         while self.held.peek().is_some_and(|h| h.0.key_ns < until_ns) {
             let std::cmp::Reverse(h) = self.held.pop().expect("peeked");
-            Self::write_now(&mut self.writer, &mut self.channels_by_index[h.channel], h.time_ns, &h.data)?;
+            Self::write_now(&mut self.out, &mut self.channels_by_index[h.channel], h.time_ns, &h.data)?;
         }
         Ok(())
     }
@@ -422,21 +442,13 @@ impl<W: Write> McapSink<W> {
 
     /// Writes file-level metadata (the scenario, the revision, the settings in effect).
     pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<(), RecordError> {
-        self.writer.write_metadata(&mcap::records::Metadata { name: name.to_string(), metadata: entries })?;
-        Ok(())
+        self.out.metadata(mcap::records::Metadata { name: name.to_string(), metadata: entries })
     }
 
     /// Attaches a file to the log (the scenario as run, the summary, the run's layout), stamped
     /// at `time_ns`, so one file carries the run.
     pub fn attach(&mut self, name: &str, media_type: &str, time_ns: u64, data: &[u8]) -> Result<(), RecordError> {
-        self.writer.attach(&mcap::Attachment {
-            log_time: time_ns,
-            create_time: time_ns,
-            name: name.to_string(),
-            media_type: media_type.to_string(),
-            data: Cow::Borrowed(data),
-        })?;
-        Ok(())
+        self.out.attach(name, media_type, time_ns, data)
     }
 
     /// Attaches the run's files and finishes the log: one file carries the run.
@@ -452,8 +464,7 @@ impl<W: Write> McapSink<W> {
     /// Closes the current chunk: everything written so far survives a crash (realtime messages
     /// still in the reorder window go out with a later chunk).
     pub fn flush(&mut self) -> Result<(), RecordError> {
-        self.writer.flush()?;
-        Ok(())
+        self.out.flush()
     }
 
     /// Finishes the file (summary and index).
@@ -462,7 +473,7 @@ impl<W: Write> McapSink<W> {
             return Err(e);
         }
         self.release(u64::MAX)?;
-        self.writer.finish()?;
+        self.out.finish()?;
         Ok(self.written)
     }
 
@@ -534,6 +545,91 @@ mod tests {
         for (a, b) in states.iter().zip(&back) {
             assert_eq!(a.position_m.map(f64::to_bits), b.position_m.map(f64::to_bits));
             assert_eq!(a.euler_rad.map(f64::to_bits), b.euler_rad.map(f64::to_bits));
+        }
+    }
+
+    /// A file shared with the test, that fills after `room` bytes (`usize::MAX`: never).
+    #[derive(Clone)]
+    struct Disk(std::sync::Arc<std::sync::Mutex<(Vec<u8>, usize)>>);
+
+    impl Disk {
+        fn with_room(room: usize) -> Self {
+            Self(std::sync::Arc::new(std::sync::Mutex::new((vec![], room))))
+        }
+        fn bytes(&self) -> Vec<u8> {
+            self.0.lock().unwrap().0.clone()
+        }
+    }
+
+    impl Write for Disk {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            let mut d = self.0.lock().unwrap();
+            if buf.len() > d.1 {
+                return Err(std::io::ErrorKind::StorageFull.into());
+            }
+            d.1 -= buf.len();
+            d.0.extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// Several channels (more messages than a batch holds, some after a flush), metadata, a log
+    /// line and attachments: what a run writes.
+    fn a_run(mut sink: McapSink<Disk>) -> Result<u64, RecordError> {
+        sink.metadata("rig.run", BTreeMap::from([("mode".to_string(), "sim".to_string())]))?;
+        for i in 0..20_000u64 {
+            let h = Header { seq: i, sim_time_ns: i * 100_000, mono_time_ns: 0 };
+            sink.plant_state(&PlantState { header: h, position_m: [i as f64 * 1e-3, 0.1, 10.0], ..Default::default() });
+            if i % 10 == 0 {
+                sink.rotor_command(&RotorCommand {
+                    header: h,
+                    rotor_rpm: [6000.0 + i as f64; 4],
+                    ..Default::default()
+                });
+            }
+            if i == 7_000 {
+                sink.log(2, "halfway")?;
+                sink.flush()?;
+            }
+        }
+        if let Some(e) = sink.take_error() {
+            return Err(e);
+        }
+        sink.finish_run(&RunFiles { scenario: "name = \"x\"", summary: "{}", layout: "{}" })
+    }
+
+    #[test]
+    fn the_writer_thread_writes_the_inline_writers_file() {
+        let time = TimeBase::Sim { start_utc_ns: 1_700_000_000_000_000_000 };
+        let (inline, threaded) = (Disk::with_room(usize::MAX), Disk::with_room(usize::MAX));
+        let n = a_run(McapSink::new(inline.clone(), time).unwrap()).unwrap();
+        assert_eq!(a_run(McapSink::with_writer_thread(threaded.clone(), time).unwrap()).unwrap(), n);
+        assert!(inline.bytes().len() > 2 * writer::BATCH_BYTES, "more than one batch went to the thread");
+        assert!(inline.bytes() == threaded.bytes(), "the same bytes");
+        assert_eq!(read_topic(&threaded.bytes(), &topic::PLANT_STATE).unwrap().len(), 20_000);
+    }
+
+    #[test]
+    fn a_full_disk_under_the_writer_thread_is_its_first_error_and_keeps_what_was_written() {
+        let time = TimeBase::Sim { start_utc_ns: 1_700_000_000_000_000_000 };
+        let whole = Disk::with_room(usize::MAX);
+        a_run(McapSink::new(whole.clone(), time).unwrap()).unwrap();
+        let whole = whole.bytes();
+        for room in [100, whole.len() / 3, whole.len() - 10] {
+            let disk = Disk::with_room(room);
+            let e = match McapSink::with_writer_thread(disk.clone(), time) {
+                Err(e) => e,
+                Ok(sink) => a_run(sink).expect_err("the disk is full"),
+            };
+            let io = std::iter::successors(Some(&e as &dyn std::error::Error), |e| e.source())
+                .find_map(|e| e.downcast_ref::<std::io::Error>())
+                .unwrap_or_else(|| panic!("{room}: not an I/O error: {e:?}"));
+            assert_eq!(io.kind(), std::io::ErrorKind::StorageFull, "{room}: {e}");
+            let kept = disk.bytes();
+            assert!(!kept.is_empty() && whole.starts_with(&kept), "{room}: what was written is the file's start");
         }
     }
 }
