@@ -71,11 +71,12 @@ fn plots_alone(dir: &Path) -> f64 {
     wall
 }
 
-/// The recorder's encode + MCAP write (zstd chunks) of 100k messages, messages per second.
-fn encode_rate() -> f64 {
+/// The recorder's encode + MCAP write (zstd chunks) of 100k messages, messages per second: in the
+/// caller's thread (the recorder process) or with the writer thread `rig sim` uses.
+fn encode_rate(in_thread: bool) -> f64 {
     let n = 100_000u64;
-    let mut sink =
-        McapSink::new(Vec::with_capacity(64 << 20), TimeBase::Sim { start_utc_ns: 1_700_000_000_000_000_000 }).unwrap();
+    let (out, time) = (Vec::with_capacity(64 << 20), TimeBase::Sim { start_utc_ns: 1_700_000_000_000_000_000 });
+    let mut sink = if in_thread { McapSink::with_writer_thread(out, time) } else { McapSink::new(out, time) }.unwrap();
     let t = Instant::now();
     for i in 0..n / 2 {
         let h = Header { seq: i, sim_time_ns: i * 1_000_000, mono_time_ns: 0 };
@@ -112,8 +113,9 @@ fn main() {
     let (logged, unlogged) = (logged.to_str().unwrap(), unlogged.to_str().unwrap());
     println!("rig: {} ({blocks} alternating blocks, {} cores)", bin.display(), rig_cores());
 
-    let (mut sim, mut sim_no_log, mut lockstep, mut lockstep_no_log, mut report_log, mut plots, mut encode) =
-        (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut sim, mut sim_no_log, mut lockstep, mut lockstep_no_log, mut report_log, mut plots) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut encode, mut encode_inline) = (vec![], vec![]);
     for b in 0..blocks {
         let out = |kind: &str| dir.join(format!("{kind}-{b}")).to_str().unwrap().to_string();
         sim_no_log.push(timed(&bin, &["sim", "--no-log", "--out", &out("sim-no-log")]));
@@ -126,7 +128,8 @@ fn main() {
         let plots_dir = dir.join(format!("plots-{b}"));
         std::fs::create_dir_all(&plots_dir).expect("a plots folder");
         plots.push(plots_alone(&plots_dir));
-        encode.push(encode_rate());
+        encode.push(encode_rate(true));
+        encode_inline.push(encode_rate(false));
     }
     // Each block's ratio: the two commands ran back to back on the same machine.
     let per_block = |a: &[f64], b: &[f64]| spread(a.iter().zip(b).map(|(x, y)| x / y).collect());
@@ -140,18 +143,22 @@ fn main() {
     row("rig run --mode lockstep (log, plots)", &lockstep);
     row("rig report LOG (sim log read back, plots)", &report_log);
     row("default plots alone, from a flight's data", &plots);
-    encode.sort_by(f64::total_cmp);
-    println!(
-        "{:<44} median {:>9.0} msg/s  (min {:.0}, max {:.0}; 100k PlantState + RotorCommand)",
-        "recorder encode + MCAP write",
-        encode[encode.len() / 2],
-        encode[0],
-        encode[encode.len() - 1]
-    );
+    for (what, e) in [
+        ("encode + write, writer thread (rig sim)", &mut encode),
+        ("encode + write, one thread (recorder)", &mut encode_inline),
+    ] {
+        e.sort_by(f64::total_cmp);
+        println!(
+            "{what:<44} median {:>9.0} msg/s  (min {:.0}, max {:.0}; 100k PlantState + RotorCommand)",
+            e[e.len() / 2],
+            e[0],
+            e[e.len() - 1]
+        );
+    }
     ratio("ratio: rig sim / rig sim --no-log", &sim_ratio, "<= 3.5");
     ratio("ratio: lockstep logged / lockstep unlogged", &lockstep_ratio, "<= 1.5");
     println!("{:<44} {:>7.3} s  (target <= 0.25 s)", "plots alone", plots.median);
-    println!("{:<44} {:>7.2} M msg/s  (target >= 1)", "encoder throughput", encode[encode.len() / 2] / 1e6);
+    println!("{:<44} {:>7.2} M msg/s  (target >= 1)", "encoder throughput (rig sim's)", encode[encode.len() / 2] / 1e6);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

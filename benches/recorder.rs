@@ -15,13 +15,17 @@ fn main() {
     if std::env::args().any(|a| a == "--list") {
         return;
     }
-    // Throughput: the rig's three busiest message kinds, interleaved.
+    // Throughput: the rig's three busiest message kinds, interleaved; the sink as the recorder
+    // process uses it (everything in the caller's thread) and as `rig sim` does (the MCAP framing
+    // and zstd in a writer thread), in alternating runs.
     let n = 200_000u64;
-    let mut rates = vec![];
-    for _ in 0..5 {
+    let (mut inline, mut threaded) = (vec![], vec![]);
+    for run in 0..10 {
+        let time = TimeBase::Sim { start_utc_ns: 1_700_000_000_000_000_000 };
+        let out = Vec::with_capacity(64 << 20);
+        let in_thread = run % 2 == 1;
         let mut sink =
-            McapSink::new(Vec::with_capacity(64 << 20), TimeBase::Sim { start_utc_ns: 1_700_000_000_000_000_000 })
-                .unwrap();
+            if in_thread { McapSink::with_writer_thread(out, time) } else { McapSink::new(out, time) }.unwrap();
         let t = Instant::now();
         for i in 0..n / 3 {
             let h = Header { seq: i, sim_time_ns: i * 1_000_000, mono_time_ns: 0 };
@@ -40,13 +44,19 @@ fn main() {
         }
         let written = sink.messages_written();
         black_box(sink.finish().unwrap());
-        rates.push(written as f64 / t.elapsed().as_secs_f64());
+        let rate = written as f64 / t.elapsed().as_secs_f64();
+        if in_thread { threaded.push(rate) } else { inline.push(rate) }
     }
-    rates.sort_by(f64::total_cmp);
-    println!(
-        "recorder encode + MCAP write: median {:.0} msg/s (min {:.0}, max {:.0}; 5 runs of {n} messages) (target >= 1M)",
-        rates[2], rates[0], rates[4]
-    );
+    for (what, rates) in [
+        ("in the caller's thread (the recorder process)", &mut inline),
+        ("with its writer thread (rig sim)", &mut threaded),
+    ] {
+        rates.sort_by(f64::total_cmp);
+        println!(
+            "recorder encode + MCAP write, {what}: median {:.0} msg/s (min {:.0}, max {:.0}; 5 runs of {n} messages) (target >= 1M)",
+            rates[2], rates[0], rates[4]
+        );
+    }
 
     // The protobuf encoder and decoder alone, on the biggest message.
     let states: Vec<PlantState> = (0..n)
