@@ -235,7 +235,7 @@ fn write_run_folder(req: &RunRequest) -> Result<RunFolder> {
         let key = role.key();
         if scenario.rig.mode == RunMode::Realtime && !loop_faults(&scenario, role).is_empty() {
             eprintln!(
-                "rig: note: [noise.{key}] injects faults into the rig's own {key} cycle; the external {key} loop                  runs its own cycle in realtime, so they do not apply (a lockstep run applies them through its releases)"
+                "rig: note: [noise.{key}] injects faults into the rig's own {key} cycle; the external {key} loop runs its own cycle in realtime, so they do not apply (a lockstep run applies them through its releases)"
             );
         }
     }
