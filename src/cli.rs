@@ -575,7 +575,8 @@ fn fly_logged<W: std::io::Write + Send + 'static>(
     // The MCAP framing and zstd in a thread beside the flight (the messages' own encoding stays
     // here): most of a logged run's time was those two after each message.
     let mut log = McapSink::with_writer_thread(w, TimeBase::Sim { start_utc_ns })?
-        .with_scene(rig_recorder::scene::Scene::for_scenario(scenario));
+        .with_scene(rig_recorder::scene::Scene::for_scenario(scenario))
+        .with_log(&scenario.log);
     log.metadata(report::RUN_METADATA, report::run_metadata(scenario, "sim", "sim"))?;
     log.metadata(report::NOISE_METADATA, report::noise_metadata(scenario))?;
     // The run's log panel says what flew, as a rig run's events do.

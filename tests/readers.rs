@@ -158,3 +158,62 @@ fn a_realtime_log_reads_with_python_readers_and_passes_the_doctor() {
     check_run(&dir, true);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A realtime log that `[log]` reduced (floats as `f32`, every topic at 200 Hz, decision 0026):
+/// the same readers decode it from its schemas, to the values rig reads; each channel says what
+/// was done to it; `rig report` gives the run's own summary (not one from the thinned samples);
+/// timing replay refuses it, naming the topics.
+#[test]
+fn a_reduced_realtime_log_reads_with_python_readers_and_reports_the_runs_own_summary() {
+    let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("reduced");
+    std::fs::create_dir_all(&dir).unwrap();
+    let scenario = dir.join("soak.toml");
+    let default = include_str!("../scenarios/default.toml");
+    std::fs::write(&scenario, format!("{default}\n[log]\nfloats = \"f32\"\nmax_rate_hz = 200\n")).unwrap();
+    let run = dir.join("run");
+    let out = rig(&["run", scenario.to_str().unwrap(), "--duration", "3", "--out", run.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let log = run.join("run.mcap");
+    let findings = doctor(&log);
+    assert!(findings.is_empty(), "doctor found:\n{}", findings.join("\n"));
+    let read = python_read(&log);
+    let channels = read["channels"].as_object().unwrap();
+    let count = |t: &str| channels[t]["messages"].as_u64().unwrap();
+    for (topic, c) in channels {
+        for field in ["sequence_backwards", "log_time_backwards", "publish_not_log", "missing_fields"] {
+            assert_eq!(c[field], 0, "{topic}: {field}");
+        }
+    }
+    // 200 Hz of 3 s: about 600 (the loops run a few cycles past the plant's last step), against
+    // 3,000 unthinned.
+    for topic in ["/plant/state", "/attitude/internals", "/attitude/rotor_command", "/timing/attitude-ctl"] {
+        assert!((595..=620).contains(&count(topic)), "{topic}: {}", count(topic));
+    }
+    assert!(count("/position/internals") >= 290, "a 100 Hz topic is under the cap: all of it");
+    assert_eq!(count("/viewer/attitude_error"), count("/attitude/internals"));
+    // Python decodes the floats to exactly what rig's decoder gives.
+    let states = rig_recorder::read::read(&std::fs::read(&log).unwrap()).unwrap();
+    let first: Vec<rig_contract::msg::PlantState> = states.decode(&rig_contract::topic::PLANT_STATE).unwrap();
+    let python: Vec<f64> = read["first_position_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(python, first[0].position_m.to_vec());
+    assert!(first.iter().all(|s| s.position_m.iter().all(|x| f64::from(*x as f32) == *x)), "f32 values");
+    // The run's summary, computed from every message, is what `rig report` says.
+    let json = dir.join("report.json");
+    let out = rig(&["report", log.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let strip = |t: &str| {
+        let mut v: Value = serde_json::from_str(t).unwrap();
+        v.as_object_mut().unwrap().remove("wall");
+        v
+    };
+    let summary = strip(&std::fs::read_to_string(run.join("summary.json")).unwrap());
+    assert_eq!(strip(&std::fs::read_to_string(&json).unwrap()), summary);
+    let cycles = summary["timing"]["processes"]["attitude-ctl"]["cycles"].as_u64();
+    assert!(cycles.is_some_and(|c| c >= 2_900), "the summary counts every cycle, not the log's: {cycles:?}");
+    let out = rig(&["sim", "--schedule-from", log.to_str().unwrap(), "--out", dir.join("replay").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("thins plant/state") && err.contains("a timing replay needs every one"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

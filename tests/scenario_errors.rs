@@ -276,3 +276,43 @@ fn check_refuses_a_peers_file_the_run_would_refuse() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_log_section_names_a_bad_topic_rate_or_field() {
+    let with = |log: &str| format!("{GOOD}\n[log]\n{log}\n");
+    let e = err(&with("topic_max_rate_hz = { \"plant/stat\" = 100 }"));
+    assert!(e.contains("log.topic_max_rate_hz.\"plant/stat\": no recorded topic is called `plant/stat`"), "{e}");
+    assert!(e.contains("plant/state"), "lists the topics: {e}");
+    let e = err(&with("topic_max_rate_hz = { \"timing/nobody\" = 100 }"));
+    assert!(e.contains("no recorded topic is called `timing/nobody`"), "{e}");
+    let e = err(&with("topic_max_rate_hz = { \"run/control\" = 100 }"));
+    assert!(e.contains("`run/control` is the run's plumbing"), "{e}");
+    let e = err(&with("topic_max_rate_hz = { \"run/events\" = 100 }"));
+    assert!(e.contains("events are never thinned"), "{e}");
+    for bad in ["0", "-5", "nan", "inf", "2e6"] {
+        let e = err(&with(&format!("max_rate_hz = {bad}")));
+        assert!(e.contains("log.max_rate_hz: must be within (0, 1000000] Hz"), "{bad}: {e}");
+        let e = err(&with(&format!("topic_max_rate_hz = {{ \"timing/plant\" = {bad} }}")));
+        assert!(e.contains("log.topic_max_rate_hz.\"timing/plant\": must be within"), "{bad}: {e}");
+    }
+    let e = err(&with("floats = \"f16\""));
+    assert!(e.contains("unknown variant `f16`"), "{e}");
+    let e = err(&with("max_rate = 100"));
+    assert!(e.contains("unknown field `max_rate`"), "{e}");
+}
+
+#[test]
+fn a_log_section_survives_the_scenario_as_run_and_is_absent_by_default() {
+    let s = Scenario::from_toml(GOOD, "default.toml").unwrap();
+    assert!(!s.to_toml().contains("[log"), "the default keeps the file as it was");
+    let src = format!(
+        "{GOOD}\n[log]\nfloats = \"f32\"\nmax_rate_hz = 200\ntopic_max_rate_hz = {{ \"timing/attitude-ctl\" = 1000 }}\n"
+    );
+    let s = Scenario::from_toml(&src, "soak.toml").unwrap();
+    let back = Scenario::from_toml(&s.to_toml(), "as run").unwrap();
+    assert_eq!(back.log, s.log);
+    assert_eq!(s.log.max_rate_of("/plant/state"), Some(200.0));
+    assert_eq!(s.log.max_rate_of("timing/attitude-ctl"), Some(1000.0), "a topic's own rate wins");
+    assert_eq!(s.log.max_rate_of("run/events"), None, "events are never thinned");
+    assert_eq!(s.log.interval_ns("plant/state"), Some(5_000_000));
+}

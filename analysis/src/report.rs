@@ -273,6 +273,9 @@ pub fn report(path: &Path) -> Result<Report> {
     if mode != "sim" {
         s.timing = Some(timing.finish());
     }
+    if let Some(recorded) = reduced_log_summary(&log, &scenario, path)? {
+        s = recorded;
+    }
     // `rig run --baseline`: each loop against the floor the log carries.
     if let Some(meta) = log.metadata().get(rig_metrics::baseline::BASELINE_METADATA)
         && let Some(floors) = rig_metrics::baseline::floors_from_metadata(meta)
@@ -282,6 +285,29 @@ pub fn report(path: &Path) -> Result<Report> {
         s.baseline = s.timing.as_ref().map(|t| rig_metrics::baseline::compare(&floors, t));
     }
     Ok(Report { summary: s, finished: log.finished(), read })
+}
+
+/// The summary of a log that `[log]` reduced: the one its run computed from every message and
+/// put in the file ([`rig_recorder::SUMMARY_METADATA`]); the file's samples would give other
+/// figures (a thinned topic's) or rounded ones. `None`: an unreduced log, or one reduced only
+/// in its floats that lost that record (its figures from the samples are good to `f32`).
+fn reduced_log_summary(log: &LogReader<FileSource>, scenario: &Scenario, path: &Path) -> Result<Option<Summary>> {
+    let cfg = &scenario.log;
+    if !cfg.reduces() {
+        return Ok(None);
+    }
+    match log.metadata().get(rig_recorder::SUMMARY_METADATA).and_then(|m| m.get("summary")) {
+        Some(text) => Summary::from_json(text).map(Some).ok_or_else(|| {
+            anyhow!("{}: its `{}` metadata is not a summary rig reads", path.display(), rig_recorder::SUMMARY_METADATA)
+        }),
+        None if cfg.max_rate_hz.is_some() || !cfg.topic_max_rate_hz.is_empty() => bail!(
+            "{}: its scenario's [log] thins topics, so figures from its samples would be wrong, and the log has no \
+             `{}` record (its recorder did not finish it); the run folder's summary.json has the run's figures",
+            path.display(),
+            rig_recorder::SUMMARY_METADATA
+        ),
+        None => Ok(None),
+    }
 }
 
 /// The pitch surface slope `a` of the scenario's inner law (for the phase portrait's sliding line).
@@ -427,13 +453,14 @@ fn write_log_to(
                     schema_name: String::new(),
                     schema_encoding: String::new(),
                     schema: vec![],
+                    metadata: BTreeMap::new(),
                 });
                 let schema = if c.schema_name.is_empty() {
                     0
                 } else {
                     w.add_schema(&c.schema_name, &c.schema_encoding, &c.schema).with_context(cannot)?
                 };
-                let id = w.add_channel(schema, &c.topic, &c.message_encoding, &BTreeMap::new()).with_context(cannot)?;
+                let id = w.add_channel(schema, &c.topic, &c.message_encoding, &c.metadata).with_context(cannot)?;
                 ids.insert(m.topic.clone(), id);
                 id
             }
@@ -617,6 +644,22 @@ pub fn recorded_schedule(path: &Path) -> Result<(Scenario, Replay)> {
     // The whole log is checked before anything flies: a replay must not fly a damaged schedule.
     let check = open_log(path)?;
     let scenario = logged_scenario(&check, path)?;
+    // What `recorded` reads: every message of each.
+    let schedule = [
+        topic::PLANT_STATE.name(),
+        topic::ROTOR_COMMAND.name(),
+        topic::PLANT_ACTUATION.name(),
+        topic::ATTITUDE_SETPOINT.name(),
+    ];
+    let thinned: Vec<String> = schedule.into_iter().filter(|t| scenario.log.max_rate_of(t).is_some()).collect();
+    if !thinned.is_empty() {
+        bail!(
+            "{}: its scenario's [log] thins {}: a timing replay needs every one of their messages; \
+             log the run without thinning them (`[log] topic_max_rate_hz` may thin the others)",
+            path.display(),
+            thinned.join(", ")
+        );
+    }
     let read = check.messages().finish()?;
     if read.state == LogState::Damaged {
         return Err(DamagedLog::new(path, &read).into());

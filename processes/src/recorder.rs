@@ -281,6 +281,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     };
     let mut mcap = McapSink::new(BufWriter::new(file), time)?
         .with_scene(rig_recorder::scene::Scene::for_scenario(&s))
+        .with_log(&s.log)
         .with_reorder();
     if let Some(view) = &live {
         mcap = mcap.with_live(view.tap());

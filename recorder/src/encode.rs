@@ -42,6 +42,8 @@ pub fn decode<T: Message>(m: &crate::read::Logged) -> Result<T, String> {
         MessageEncoding::Protobuf => {
             crate::proto::decode(&m.data).map_err(|e| format!("a `{}` message does not decode: {e}", m.topic))
         }
+        MessageEncoding::ProtobufSingleFloats => crate::proto::decode_with(&m.data, crate::proto::Floats::Single)
+            .map_err(|e| format!("a `{}` message does not decode: {e}", m.topic)),
         MessageEncoding::Json => {
             serde_json::from_slice(&m.data).map_err(|e| format!("a `{}` message does not decode: {e}", m.topic))
         }

@@ -12,6 +12,11 @@
 //! role's already moved onto this host's clock by its bridge), in `rig sim` and lockstep run start
 //! plus sim time. So a 1 kHz topic has 1 kHz distinct times, whenever the recorder drained it. The
 //! MCAP sequence counts each channel's messages from 0 (the payload keeps the producer's own).
+//!
+//! What the file keeps: every message bit for bit, unless the scenario's `[log]` thins topics or
+//! rounds floats ([`McapSink::with_log`], decision 0026); each reduced channel says so in its
+//! metadata ([`FLOATS_KEY`], [`MAX_RATE_KEY`]) and the run's summary goes in the file as
+//! metadata ([`SUMMARY_METADATA`]), since it can no longer be recomputed from the samples.
 
 pub mod encode;
 pub mod live;
@@ -62,7 +67,23 @@ impl TimeBase {
             }
         }
     }
+
+    /// The run's origin (UTC ns): where a thinned channel's intervals start.
+    fn origin_ns(&self) -> u64 {
+        match *self {
+            TimeBase::Sim { start_utc_ns } => start_utc_ns,
+            TimeBase::Monotonic { t0_utc_ns, .. } => t0_utc_ns,
+        }
+    }
 }
+
+/// Channel metadata key: `"f32"` when the channel's `f64` fields are protobuf `float`s.
+pub const FLOATS_KEY: &str = "rig.floats";
+/// Channel metadata key: the rate (Hz) a thinned channel was logged at, at most.
+pub const MAX_RATE_KEY: &str = "rig.max_rate_hz";
+/// Metadata record of a reduced log (`[log]`): `summary` holds the run's `summary.json`, computed
+/// from every message, which the file's thinned or rounded samples would not give again.
+pub const SUMMARY_METADATA: &str = "rig.summary";
 
 /// A channel the sink created, with what its messages need.
 struct Channel {
@@ -71,6 +92,28 @@ struct Channel {
     written: u32,
     /// The newest reorder key of its messages.
     sort_key_ns: u64,
+    /// Thinned (`[log] max_rate_hz`): one message per this many ns of log time.
+    interval_ns: Option<u64>,
+    /// The first interval (counted from the run's origin) a message may still be kept in.
+    next_interval: u64,
+}
+
+impl Channel {
+    fn new(id: u16, interval_ns: Option<u64>) -> Self {
+        Self { id, written: 0, sort_key_ns: 0, interval_ns, next_interval: 0 }
+    }
+
+    /// Whether a message at `since_origin_ns` is logged: always, or for a thinned channel the
+    /// first one in its interval.
+    fn keeps(&mut self, since_origin_ns: u64) -> bool {
+        let Some(interval) = self.interval_ns else { return true };
+        let n = since_origin_ns / interval;
+        if n < self.next_interval {
+            return false;
+        }
+        self.next_interval = n + 1;
+        true
+    }
 }
 
 /// A channel of a rig topic, found by its key without building the topic's name.
@@ -145,6 +188,9 @@ pub struct McapSink<W: Write> {
     scene: Option<scene::Scene>,
     scene_started: bool,
     viewer_due: Vec<(&'static str, scene::ViewerMessage)>,
+    /// What the file keeps (`[log]`).
+    log: rig_contract::scenario::LogConfig,
+    floats: proto::Floats,
 }
 
 impl<W: Write> McapSink<W> {
@@ -203,7 +249,18 @@ impl<W: Write> McapSink<W> {
             scene: None,
             scene_started: false,
             viewer_due: Vec::new(),
+            log: Default::default(),
+            floats: proto::Floats::Double,
         }
+    }
+
+    /// Keeps what the scenario's `[log]` says of each message (thinned topics, `f32` floats)
+    /// instead of every message bit for bit. Set before the first message. The live view gets
+    /// what the file gets.
+    pub fn with_log(mut self, log: &rig_contract::scenario::LogConfig) -> Self {
+        self.floats = log.floats.into();
+        self.log = log.clone();
+        self
     }
 
     /// Also hands every channel and message to `tap` (a live view). Set before the first message:
@@ -254,8 +311,9 @@ impl<W: Write> McapSink<W> {
         schema_encoding: &str,
         schema: &[u8],
         message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
     ) -> Result<u16, RecordError> {
-        let id = self.out.add_channel(topic, schema_name, schema_encoding, schema, message_encoding)?;
+        let id = self.out.add_channel(topic, schema_name, schema_encoding, schema, message_encoding, metadata)?;
         self.listed.push((topic.to_string(), schema_name.to_string()));
         if let Some(tap) = &mut self.live {
             let info = live::ChannelInfo { topic, message_encoding, schema_name, schema_encoding, schema };
@@ -330,22 +388,36 @@ impl<W: Write> McapSink<W> {
                     Encoding::Protobuf => {
                         let shape = proto::Shape::of_value(msg)
                             .map_err(|e| RecordError::Encode { topic: name.clone(), reason: e.to_string() })?;
-                        (proto::descriptor_set(&shape), "protobuf")
+                        (proto::descriptor_set_with(&shape, self.floats), "protobuf")
                     }
                 };
-                let id = self.create_channel(&name, T::SCHEMA_NAME, "protobuf", &schema, message_encoding)?;
-                self.channels_by_index.push(Channel { id, written: 0, sort_key_ns: 0 });
+                let interval_ns = self.log.interval_ns(&name);
+                let mut metadata = BTreeMap::new();
+                if self.floats == proto::Floats::Single {
+                    metadata.insert(FLOATS_KEY.to_string(), "f32".to_string());
+                }
+                if let Some(hz) = self.log.max_rate_of(&name) {
+                    metadata.insert(MAX_RATE_KEY.to_string(), hz.to_string());
+                }
+                let id =
+                    self.create_channel(&name, T::SCHEMA_NAME, "protobuf", &schema, message_encoding, &metadata)?;
+                self.channels_by_index.push(Channel::new(id, interval_ns));
                 self.rig.push(RigChannel { key, channel: self.channels_by_index.len() - 1 });
                 self.rig.len() - 1
             }
         };
-        self.buf.clear();
-        match T::ENCODING {
-            Encoding::Protobuf => proto::encode(msg, &mut self.buf)
-                .map_err(|e| RecordError::Encode { topic: topic.name(), reason: e.to_string() })?,
+        let channel = self.rig[i].channel;
+        let kept = self.channels_by_index[channel].keeps(time_ns.saturating_sub(self.time.origin_ns()));
+        if kept {
+            self.buf.clear();
+            match T::ENCODING {
+                Encoding::Protobuf => proto::encode_with(msg, &mut self.buf, self.floats)
+                    .map_err(|e| RecordError::Encode { topic: topic.name(), reason: e.to_string() })?,
+            }
+            let one_producer = topic.sequence() == rig_contract::catalogue::Sequence::PerTopic;
+            self.put(channel, time_ns, one_producer)?;
         }
-        let one_producer = topic.sequence() == rig_contract::catalogue::Sequence::PerTopic;
-        self.put(self.rig[i].channel, time_ns, one_producer)?;
+        // The 3D view draws from every message, whatever the file keeps of its topic.
         if let Some(scene) = &mut self.scene {
             if !self.scene_started {
                 self.scene_started = true;
@@ -355,6 +427,9 @@ impl<W: Write> McapSink<W> {
             if !self.viewer_due.is_empty() {
                 self.write_viewer(time_ns)?;
             }
+        }
+        if !kept {
+            return Ok(());
         }
         let any = msg as &dyn std::any::Any;
         if let Some(internals) = any.downcast_ref::<AttitudeInternals>()
@@ -405,8 +480,15 @@ impl<W: Write> McapSink<W> {
                     encoding: String::new(),
                     data: Cow::Borrowed(&[]),
                 });
-                let id = self.create_channel(topic, &schema.name, &schema.encoding, &schema.data, &encoding)?;
-                self.channels_by_index.push(Channel { id, written: 0, sort_key_ns: 0 });
+                let id = self.create_channel(
+                    topic,
+                    &schema.name,
+                    &schema.encoding,
+                    &schema.data,
+                    &encoding,
+                    &BTreeMap::new(),
+                )?;
+                self.channels_by_index.push(Channel::new(id, None));
                 self.derived.push(DerivedChannel { topic, channel: self.channels_by_index.len() - 1 });
                 self.derived.len() - 1
             }
@@ -454,6 +536,11 @@ impl<W: Write> McapSink<W> {
     /// Attaches the run's files and finishes the log: one file carries the run.
     pub fn finish_run(mut self, files: &RunFiles) -> Result<u64, RecordError> {
         self.release(u64::MAX)?;
+        if self.log.reduces() {
+            // Metadata, not only the attachment: the readers that must not recompute it from the
+            // reduced samples (`rig report`) read metadata, which the summary section indexes.
+            self.metadata(SUMMARY_METADATA, BTreeMap::from([("summary".to_string(), files.summary.to_string())]))?;
+        }
         let t = self.last_time_ns;
         self.attach(SCENARIO_ATTACHMENT, "application/toml", t, files.scenario.as_bytes())?;
         self.attach(SUMMARY_ATTACHMENT, "application/json", t, files.summary.as_bytes())?;
@@ -546,6 +633,68 @@ mod tests {
             assert_eq!(a.position_m.map(f64::to_bits), b.position_m.map(f64::to_bits));
             assert_eq!(a.euler_rad.map(f64::to_bits), b.euler_rad.map(f64::to_bits));
         }
+    }
+
+    #[test]
+    fn a_reduced_log_thins_on_log_time_rounds_floats_and_says_so() {
+        let log = rig_contract::scenario::LogConfig {
+            floats: rig_contract::scenario::LogFloats::F32,
+            max_rate_hz: None,
+            topic_max_rate_hz: BTreeMap::from([("plant/state".into(), 250.0), ("attitude/internals".into(), 500.0)]),
+        };
+        let start = 1_700_000_000_000_000_000;
+        let mut buf = Vec::new();
+        {
+            let mut sink = McapSink::new(&mut buf, TimeBase::Sim { start_utc_ns: start }).unwrap().with_log(&log);
+            for i in 0..100u64 {
+                let h = Header { seq: i, sim_time_ns: i * 1_000_000, mono_time_ns: 0 };
+                sink.plant_state(&PlantState {
+                    header: h,
+                    position_m: [i as f64 / 3.0, 0.0, 1.0],
+                    ..Default::default()
+                });
+                sink.attitude_internals(&AttitudeInternals {
+                    header: h,
+                    pitch: AxisInternals { e: 0.1 * i as f64, ..Default::default() },
+                    ..Default::default()
+                });
+                sink.rotor_command(&RotorCommand { header: h, ..Default::default() });
+                if i == 50 {
+                    sink.run_event(&RunEvent::new(h, Role::Plant, 1, 2, "kept"));
+                }
+            }
+            if let Some(e) = sink.take_error() {
+                panic!("{e}");
+            }
+            sink.finish_run(&RunFiles { scenario: "", summary: "{\"the\": \"summary\"}", layout: "{}" }).unwrap();
+        }
+        let reader = read::LogReader::from_source(buf.as_slice(), "the log").unwrap();
+        let mut stream = reader.messages();
+        let mut per_topic: BTreeMap<String, Vec<(u64, u32)>> = BTreeMap::new();
+        for m in stream.by_ref() {
+            per_topic.entry(m.topic.clone()).or_default().push((m.log_time - start, m.sequence));
+        }
+        let ms = |v: &[(u64, u32)]| v.iter().map(|(t, _)| t / 1_000_000).collect::<Vec<_>>();
+        // 250 Hz: the first message of every 4 ms; 500 Hz: of every 2 ms; the rest all.
+        let states = &per_topic["/plant/state"];
+        assert_eq!(ms(states), (0..100).step_by(4).collect::<Vec<_>>());
+        assert_eq!(ms(&per_topic["/attitude/internals"]), (0..100).step_by(2).collect::<Vec<_>>());
+        assert_eq!(per_topic["/attitude/rotor_command"].len(), 100);
+        assert_eq!(per_topic["/run/events"].len(), 1);
+        assert_eq!(per_topic[encode::ATTITUDE_ERROR_TOPIC].len(), 50, "the viewer's copy follows its source");
+        for (topic, v) in &per_topic {
+            let seqs: Vec<u32> = v.iter().map(|(_, s)| *s).collect();
+            assert_eq!(seqs, (0..v.len() as u32).collect::<Vec<_>>(), "{topic}: sequences count what is logged");
+        }
+        let meta = |topic: &str| stream.channel(topic).unwrap().metadata.clone();
+        assert_eq!(meta("/plant/state").get(FLOATS_KEY).map(String::as_str), Some("f32"));
+        assert_eq!(meta("/plant/state").get(MAX_RATE_KEY).map(String::as_str), Some("250"));
+        assert_eq!(meta("/attitude/rotor_command").get(MAX_RATE_KEY), None);
+        assert!(meta(encode::ATTITUDE_ERROR_TOPIC).is_empty(), "Foxglove's own types are never rounded");
+        assert_eq!(reader.metadata()[SUMMARY_METADATA]["summary"], "{\"the\": \"summary\"}");
+        let back: Vec<PlantState> = read_topic(&buf, &topic::PLANT_STATE).unwrap();
+        assert_eq!(back[1].position_m[0], f64::from((4.0f64 / 3.0) as f32), "decoded as the nearest f32");
+        assert_ne!(back[1].position_m[0], 4.0 / 3.0);
     }
 
     /// A file shared with the test, that fills after `room` bytes (`usize::MAX`: never).

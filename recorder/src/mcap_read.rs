@@ -180,6 +180,14 @@ pub struct Channel {
     pub schema_id: u16,
     pub topic: String,
     pub message_encoding: String,
+    pub metadata: BTreeMap<String, String>,
+}
+
+impl Channel {
+    /// Its metadata says its `f64` fields are protobuf `float`s ([`crate::FLOATS_KEY`]).
+    pub fn single_floats(&self) -> bool {
+        self.metadata.get(crate::FLOATS_KEY).is_some_and(|f| f == "f32")
+    }
 }
 
 pub fn channel(body: &[u8]) -> Result<Channel, Malformed> {
@@ -187,14 +195,10 @@ pub fn channel(body: &[u8]) -> Result<Channel, Malformed> {
 }
 
 fn channel_at(c: &mut Cursor<'_>) -> Result<Channel, Malformed> {
-    let ch = Channel {
-        id: c.u16("channel id")?,
-        schema_id: c.u16("channel schema id")?,
-        topic: c.string("channel topic")?,
-        message_encoding: c.string("channel message encoding")?,
-    };
-    c.string_map("channel metadata")?;
-    Ok(ch)
+    let (id, schema_id) = (c.u16("channel id")?, c.u16("channel schema id")?);
+    let (topic, message_encoding) = (c.string("channel topic")?, c.string("channel message encoding")?);
+    let metadata = c.string_map("channel metadata")?;
+    Ok(Channel { id, schema_id, topic, message_encoding, metadata })
 }
 
 #[derive(Debug, Clone, PartialEq)]

@@ -14,6 +14,8 @@
 //! - [`decode`] reads any valid protobuf of the type (fields in any order, packed or not,
 //!   unknown fields skipped) and fails with a message, never a panic, on damaged bytes: every
 //!   length is checked against the bytes there are, and recursion follows the type, not the data.
+//! - [`Floats::Single`] (`[log] floats = "f32"`, decision 0026): the same, with every `f64`
+//!   field a protobuf `float` (the nearest `f32`), in the schema, the bytes and the decoder.
 
 use std::fmt;
 
@@ -25,6 +27,25 @@ use serde::ser::{self, Impossible, Serialize};
 
 /// The package of every rig message's protobuf schema.
 pub const PACKAGE: &str = "rig";
+
+/// How `f64` fields go on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Floats {
+    /// `double`, bit for bit.
+    #[default]
+    Double,
+    /// `float`: rounded to the nearest `f32` (an `f64` past its range becomes an infinity).
+    Single,
+}
+
+impl From<rig_contract::scenario::LogFloats> for Floats {
+    fn from(f: rig_contract::scenario::LogFloats) -> Self {
+        match f {
+            rig_contract::scenario::LogFloats::F64 => Floats::Double,
+            rig_contract::scenario::LogFloats::F32 => Floats::Single,
+        }
+    }
+}
 
 /// Why a message could not be encoded, traced or decoded.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -299,7 +320,12 @@ impl ser::SerializeStruct for StructTracer {
 
 /// The channel schema of a message type: a binary `FileDescriptorSet` with one proto3 file.
 pub fn descriptor_set(shape: &Shape) -> Vec<u8> {
-    let message_type = shape.messages().into_iter().map(descriptor).collect();
+    descriptor_set_with(shape, Floats::Double)
+}
+
+/// [`descriptor_set`], with `f64` fields declared as `floats` writes them.
+pub fn descriptor_set_with(shape: &Shape, floats: Floats) -> Vec<u8> {
+    let message_type = shape.messages().into_iter().map(|m| descriptor(m, floats)).collect();
     let file = FileDescriptorProto {
         name: Some(format!("{PACKAGE}/{}.proto", shape.name)),
         package: Some(PACKAGE.into()),
@@ -310,13 +336,14 @@ pub fn descriptor_set(shape: &Shape) -> Vec<u8> {
     FileDescriptorSet { file: vec![file] }.encode_to_vec()
 }
 
-fn descriptor(shape: &Shape) -> DescriptorProto {
+fn descriptor(shape: &Shape, floats: Floats) -> DescriptorProto {
     let field = shape
         .fields
         .iter()
         .enumerate()
         .map(|(i, f)| {
             let (ty, type_name) = match &f.kind {
+                Kind::Scalar(Scalar::F64) if floats == Floats::Single => (Type::Float, None),
                 Kind::Scalar(s) => (scalar_type(*s), None),
                 Kind::Message(m) => (Type::Message, Some(format!(".{PACKAGE}.{}", m.name))),
             };
@@ -381,12 +408,19 @@ fn close_len(buf: &mut Vec<u8>, start: usize) {
 
 /// Appends `msg`'s protobuf to `buf`.
 pub fn encode<T: Serialize>(msg: &T, buf: &mut Vec<u8>) -> Result<(), ProtoError> {
-    msg.serialize(MessageWriter { buf })
+    encode_with(msg, buf, Floats::Double)
+}
+
+/// [`encode`], with `f64` fields written as `floats` says.
+pub fn encode_with<T: Serialize>(msg: &T, buf: &mut Vec<u8>, floats: Floats) -> Result<(), ProtoError> {
+    msg.serialize(MessageWriter { buf, single: floats == Floats::Single })
 }
 
 /// Writes a struct's fields (the top-level message has no key or length).
 struct MessageWriter<'a> {
     buf: &'a mut Vec<u8>,
+    /// `f64` as `float` ([`Floats::Single`]), here and in what it writes.
+    single: bool,
 }
 
 impl<'a> ser::Serializer for MessageWriter<'a> {
@@ -401,7 +435,7 @@ impl<'a> ser::Serializer for MessageWriter<'a> {
     type SerializeStructVariant = Impossible<(), ProtoError>;
 
     fn serialize_struct(self, _: &'static str, _: usize) -> Result<FieldsWriter<'a>, ProtoError> {
-        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: None })
+        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: None, single: self.single })
     }
 
     fn serialize_bool(self, _: bool) -> Result<(), ProtoError> {
@@ -507,6 +541,7 @@ impl<'a> ser::Serializer for MessageWriter<'a> {
 
 struct FieldsWriter<'a> {
     buf: &'a mut Vec<u8>,
+    single: bool,
     next: u32,
     /// Where a nested message's fields start: its length goes there at the end.
     close_at: Option<usize>,
@@ -518,7 +553,7 @@ impl ser::SerializeStruct for FieldsWriter<'_> {
     fn serialize_field<T: ?Sized + Serialize>(&mut self, _: &'static str, v: &T) -> Result<(), ProtoError> {
         let field = self.next;
         self.next += 1;
-        v.serialize(ValueWriter { buf: self.buf, field: Some(field) })
+        v.serialize(ValueWriter { buf: self.buf, field: Some(field), single: self.single })
     }
     fn end(self) -> Result<(), ProtoError> {
         if let Some(start) = self.close_at {
@@ -532,6 +567,7 @@ impl ser::SerializeStruct for FieldsWriter<'_> {
 struct ValueWriter<'a> {
     buf: &'a mut Vec<u8>,
     field: Option<u32>,
+    single: bool,
 }
 
 impl ValueWriter<'_> {
@@ -592,8 +628,13 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
         Ok(())
     }
     fn serialize_f64(mut self, v: f64) -> Result<(), ProtoError> {
-        self.key(I64);
-        self.buf.extend_from_slice(&v.to_le_bytes());
+        if self.single {
+            self.key(I32);
+            self.buf.extend_from_slice(&(v as f32).to_le_bytes());
+        } else {
+            self.key(I64);
+            self.buf.extend_from_slice(&v.to_le_bytes());
+        }
         Ok(())
     }
     fn serialize_char(self, _: char) -> Result<(), ProtoError> {
@@ -643,7 +684,7 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
     }
     fn serialize_tuple(self, _: usize) -> Result<ArrayWriter<'a>, ProtoError> {
         let Some(field) = self.field else { return unsupported("arrays of arrays") };
-        Ok(ArrayWriter { buf: self.buf, field, packed_start: None })
+        Ok(ArrayWriter { buf: self.buf, field, packed_start: None, single: self.single })
     }
     fn serialize_tuple_struct(self, _: &'static str, _: usize) -> Result<Self::SerializeTupleStruct, ProtoError> {
         unsupported("tuple structs")
@@ -665,7 +706,7 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
         let Some(field) = self.field else { return unsupported("structs in packed arrays") };
         put_key(self.buf, field, LEN);
         let start = self.buf.len();
-        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: Some(start) })
+        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: Some(start), single: self.single })
     }
     fn serialize_struct_variant(
         self,
@@ -682,6 +723,7 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
 struct ArrayWriter<'a> {
     buf: &'a mut Vec<u8>,
     field: u32,
+    single: bool,
     /// Where the packed numbers start, once the first one is written.
     packed_start: Option<usize>,
 }
@@ -695,8 +737,8 @@ impl ser::SerializeTuple for ArrayWriter<'_> {
             self.packed_start = Some(self.buf.len());
         }
         match self.packed_start {
-            Some(_) => v.serialize(ValueWriter { buf: self.buf, field: None }),
-            None => v.serialize(ValueWriter { buf: self.buf, field: Some(self.field) }),
+            Some(_) => v.serialize(ValueWriter { buf: self.buf, field: None, single: self.single }),
+            None => v.serialize(ValueWriter { buf: self.buf, field: Some(self.field), single: self.single }),
         }
     }
     fn end(self) -> Result<(), ProtoError> {
@@ -833,7 +875,13 @@ impl ser::Serializer for KindProbe {
 
 /// Decodes `bytes` as a `T` (see the module docs for what it accepts).
 pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ProtoError> {
-    T::deserialize(MessageReader { bytes })
+    decode_with(bytes, Floats::Double)
+}
+
+/// [`decode`] of bytes whose `f64` fields were written as `floats` says (a `float` reads back
+/// widened, exactly).
+pub fn decode_with<T: DeserializeOwned>(bytes: &[u8], floats: Floats) -> Result<T, ProtoError> {
+    T::deserialize(MessageReader { bytes, single: floats == Floats::Single })
 }
 
 /// One occurrence of a field on the wire.
@@ -904,6 +952,7 @@ fn split_fields<'de>(mut bytes: &'de [u8], n_fields: usize) -> Result<Occurrence
 /// Deserializes a whole message.
 struct MessageReader<'de> {
     bytes: &'de [u8],
+    single: bool,
 }
 
 fn not_a_message<T>() -> Result<T, ProtoError> {
@@ -923,7 +972,7 @@ impl<'de> de::Deserializer<'de> for MessageReader<'de> {
         visitor: V,
     ) -> Result<V::Value, ProtoError> {
         let values = split_fields(self.bytes, fields.len())?;
-        visitor.visit_map(FieldsReader { names: fields, values, next: 0 })
+        visitor.visit_map(FieldsReader { names: fields, values, next: 0, single: self.single })
     }
     fn deserialize_newtype_struct<V: Visitor<'de>>(self, _: &'static str, v: V) -> Result<V::Value, ProtoError> {
         v.visit_newtype_struct(self)
@@ -943,6 +992,7 @@ struct FieldsReader<'de> {
     names: &'static [&'static str],
     values: Occurrences<'de>,
     next: usize,
+    single: bool,
 }
 
 impl<'de> MapAccess<'de> for FieldsReader<'de> {
@@ -960,7 +1010,7 @@ impl<'de> MapAccess<'de> for FieldsReader<'de> {
     fn next_value_seed<V: de::DeserializeSeed<'de>>(&mut self, seed: V) -> Result<V::Value, ProtoError> {
         let (field, name) = (self.next, self.names[self.next]);
         self.next += 1;
-        seed.deserialize(ValueReader { occurrences: &self.values, field })
+        seed.deserialize(ValueReader { occurrences: &self.values, field, single: self.single })
             .map_err(|e| ProtoError(format!("field `{name}`: {e}")))
     }
 }
@@ -969,6 +1019,7 @@ impl<'de> MapAccess<'de> for FieldsReader<'de> {
 struct ValueReader<'a, 'de> {
     occurrences: &'a [(usize, Wire<'de>)],
     field: usize,
+    single: bool,
 }
 
 impl<'de> ValueReader<'_, 'de> {
@@ -1029,8 +1080,9 @@ impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
     }
     fn deserialize_f64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
         match self.last() {
-            Wire::I64(b) => v.visit_f64(f64::from_bits(b)),
-            w => damaged(&format!("expected a double, found {w:?}")),
+            Wire::I64(b) if !self.single => v.visit_f64(f64::from_bits(b)),
+            Wire::I32(b) if self.single => v.visit_f64(f64::from(f32::from_bits(b))),
+            w => damaged(&format!("expected a {}, found {w:?}", if self.single { "float" } else { "double" })),
         }
     }
     fn deserialize_str<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
@@ -1046,7 +1098,20 @@ impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
         self.deserialize_str(v)
     }
     fn deserialize_tuple<V: Visitor<'de>>(self, len: usize, v: V) -> Result<V::Value, ProtoError> {
-        v.visit_seq(Elements { occurrences: self.occurrences, field: self.field, next: 0, packed: &[], left: len })
+        let mut elements = Elements {
+            occurrences: self.occurrences,
+            field: self.field,
+            next: 0,
+            packed: &[],
+            left: len,
+            single: self.single,
+        };
+        let value = v.visit_seq(&mut elements)?;
+        // A longer packed run is another layout (or doubles read as floats): not this array.
+        if !elements.packed.is_empty() {
+            return damaged(&format!("a packed array of more than {len} elements"));
+        }
+        Ok(value)
     }
     fn deserialize_struct<V: Visitor<'de>>(
         self,
@@ -1055,7 +1120,7 @@ impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
         v: V,
     ) -> Result<V::Value, ProtoError> {
         match self.last() {
-            Wire::Len(bytes) => MessageReader { bytes }.deserialize_struct(name, fields, v),
+            Wire::Len(bytes) => MessageReader { bytes, single: self.single }.deserialize_struct(name, fields, v),
             w => damaged(&format!("expected a message, found {w:?}")),
         }
     }
@@ -1081,6 +1146,7 @@ struct Elements<'a, 'de> {
     /// The rest of the packed run being read.
     packed: &'de [u8],
     left: usize,
+    single: bool,
 }
 
 impl<'de> Elements<'_, 'de> {
@@ -1186,7 +1252,11 @@ impl<'de> de::Deserializer<'de> for ElementReader<'_, '_, 'de> {
         v.visit_f32(f32::from_le_bytes(self.fixed::<4>()?))
     }
     fn deserialize_f64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
-        v.visit_f64(f64::from_le_bytes(self.fixed::<8>()?))
+        if self.elements.single {
+            v.visit_f64(f64::from(f32::from_le_bytes(self.fixed::<4>()?)))
+        } else {
+            v.visit_f64(f64::from_le_bytes(self.fixed::<8>()?))
+        }
     }
     fn deserialize_struct<V: Visitor<'de>>(
         self,
@@ -1195,7 +1265,9 @@ impl<'de> de::Deserializer<'de> for ElementReader<'_, '_, 'de> {
         v: V,
     ) -> Result<V::Value, ProtoError> {
         match self.elements.next_occurrence() {
-            Some(Wire::Len(bytes)) => MessageReader { bytes }.deserialize_struct(name, fields, v),
+            Some(Wire::Len(bytes)) => {
+                MessageReader { bytes, single: self.elements.single }.deserialize_struct(name, fields, v)
+            }
             Some(w) => damaged(&format!("expected a message element, found {w:?}")),
             None => damaged("fewer elements than the array holds"),
         }
@@ -1239,6 +1311,50 @@ mod tests {
         assert_eq!(round_trip(&t), t);
         let e = RunEvent::new(Header::default(), Role::Plant, event_kind::WATCHDOG, 2, "held: ünïcode");
         assert_eq!(round_trip(&e), e);
+    }
+
+    #[test]
+    fn single_floats_are_the_nearest_f32_in_nested_messages_and_arrays_and_say_so_in_the_schema() {
+        let third = 1.0 / 3.0;
+        let s = PlantState {
+            header: Header { seq: 9, sim_time_ns: 7, mono_time_ns: 1 << 40 },
+            position_m: [third, -0.0, 1e300],
+            rotor_rpm: [6000.123456789; 4],
+            step: u64::MAX,
+            ..Default::default()
+        };
+        let (mut single, mut double) = (Vec::new(), Vec::new());
+        encode_with(&s, &mut single, Floats::Single).unwrap();
+        encode(&s, &mut double).unwrap();
+        assert!(single.len() < double.len() * 2 / 3, "{} against {} bytes", single.len(), double.len());
+        let back: PlantState = decode_with(&single, Floats::Single).unwrap();
+        let f32_of = |x: f64| f64::from(x as f32);
+        assert_eq!(back.position_m.map(f64::to_bits), [f32_of(third), -0.0, f64::INFINITY].map(f64::to_bits));
+        assert_eq!(back.rotor_rpm, [f32_of(6000.123456789); 4]);
+        assert_eq!((back.header, back.step), (s.header, s.step), "integers untouched");
+        // Nested messages' floats too (the attitude loop's per-axis internals).
+        let i = AttitudeInternals {
+            pitch: AxisInternals { e: third, s: -2.5e-7, ..Default::default() },
+            thrust_n: 14.715,
+            ..Default::default()
+        };
+        let mut buf = Vec::new();
+        encode_with(&i, &mut buf, Floats::Single).unwrap();
+        let back: AttitudeInternals = decode_with(&buf, Floats::Single).unwrap();
+        assert_eq!((back.pitch.e, back.pitch.s, back.thrust_n), (f32_of(third), f32_of(-2.5e-7), f32_of(14.715)));
+        // Read with the wrong width: an error naming the field, never a wrong value or a panic.
+        let e = decode::<PlantState>(&single).unwrap_err().to_string();
+        assert!(e.contains("position_m") || e.contains("rotor_rpm") || e.contains("euler_rad"), "{e}");
+        assert!(decode_with::<PlantState>(&double, Floats::Single).is_err());
+        // The schema declares `float` for every f64, nested ones included, and leaves the rest.
+        let shape = Shape::of::<AttitudeInternals>().unwrap();
+        let set = FileDescriptorSet::decode(descriptor_set_with(&shape, Floats::Single).as_slice()).unwrap();
+        let ty = |m: &str, f: &str| {
+            let m = set.file[0].message_type.iter().find(|d| d.name() == m).unwrap();
+            m.field.iter().find(|d| d.name() == f).unwrap().r#type()
+        };
+        assert_eq!((ty("AxisInternals", "e"), ty("AttitudeInternals", "thrust_n")), (Type::Float, Type::Float));
+        assert_eq!(ty("AttitudeInternals", "source_state_seq"), Type::Uint64);
     }
 
     #[test]

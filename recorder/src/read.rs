@@ -28,6 +28,8 @@ pub fn same_topic(logged: &str, topic: &str) -> bool {
 pub enum MessageEncoding {
     /// Logs from this version on (docs/decisions/0021-log-encoding.md).
     Protobuf,
+    /// Protobuf with every `f64` field a `float` (`[log] floats = "f32"`, decision 0026).
+    ProtobufSingleFloats,
     /// Logs written before the protobuf encoding (encoding version 1): still read.
     Json,
     /// Anything else: a foreign log's own.
@@ -64,6 +66,9 @@ pub struct ChannelInfo {
     pub schema_name: String,
     pub schema_encoding: String,
     pub schema: Vec<u8>,
+    /// The channel's own metadata (what `[log]` did to it: [`crate::FLOATS_KEY`],
+    /// [`crate::MAX_RATE_KEY`]).
+    pub metadata: BTreeMap<String, String>,
 }
 
 /// What a log is, once read.
@@ -771,6 +776,7 @@ impl<'r, S: Source> Messages<'r, S> {
             schema_name: schema.map_or_else(String::new, |s| s.name.clone()),
             schema_encoding: schema.map_or_else(String::new, |s| s.encoding.clone()),
             schema: schema.map_or_else(Vec::new, |s| s.data.clone()),
+            metadata: ch.metadata.clone(),
         });
         self.channels.insert(ch.id, ch);
     }
@@ -927,7 +933,10 @@ impl<'r, S: Source> Messages<'r, S> {
         Some(Logged {
             topic: ch.topic.clone(),
             schema_name: self.schemas.get(&ch.schema_id).map_or_else(String::new, |s| s.name.clone()),
-            encoding: MessageEncoding::of(&ch.message_encoding),
+            encoding: match MessageEncoding::of(&ch.message_encoding) {
+                MessageEncoding::Protobuf if ch.single_floats() => MessageEncoding::ProtobufSingleFloats,
+                e => e,
+            },
             log_time: m.log_time,
             publish_time: m.publish_time,
             sequence: m.sequence,

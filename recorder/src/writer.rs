@@ -39,6 +39,7 @@ enum Op {
         schema: Vec<u8>,
         topic: String,
         message_encoding: String,
+        metadata: BTreeMap<String, String>,
         id: mpsc::Sender<u16>,
     },
     Metadata(mcap::records::Metadata),
@@ -91,10 +92,9 @@ impl<W: Write> Out<W> {
                             // The caller may have gone (it finished); the batch is then dropped.
                             let _ = give_back.send(b);
                         }
-                        Op::Channel { schema_name, schema_encoding, schema, topic, message_encoding, id } => {
+                        Op::Channel { schema_name, schema_encoding, schema, topic, message_encoding, metadata, id } => {
                             let schema_id = writer.add_schema(&schema_name, &schema_encoding, &schema)?;
-                            let _ =
-                                id.send(writer.add_channel(schema_id, &topic, &message_encoding, &BTreeMap::new())?);
+                            let _ = id.send(writer.add_channel(schema_id, &topic, &message_encoding, &metadata)?);
                         }
                         Op::Metadata(m) => writer.write_metadata(&m)?,
                         Op::Attach { time_ns, name, media_type, data } => writer.attach(&mcap::Attachment {
@@ -130,11 +130,12 @@ impl<W: Write> Out<W> {
         schema_encoding: &str,
         schema: &[u8],
         message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
     ) -> Result<u16, RecordError> {
         match self {
             Out::Inline(w) => {
                 let schema_id = w.add_schema(schema_name, schema_encoding, schema)?;
-                Ok(w.add_channel(schema_id, topic, message_encoding, &BTreeMap::new())?)
+                Ok(w.add_channel(schema_id, topic, message_encoding, metadata)?)
             }
             Out::Thread(t) => {
                 let (id, got) = mpsc::channel();
@@ -145,6 +146,7 @@ impl<W: Write> Out<W> {
                     schema: schema.into(),
                     topic: topic.into(),
                     message_encoding: message_encoding.into(),
+                    metadata: metadata.clone(),
                     id,
                 })?;
                 match got.recv() {

@@ -5,7 +5,7 @@ Usage: python check_log.py RUN.mcap  -> prints one JSON object (what tests/reade
 Every message of every channel is decoded with `mcap-protobuf-support` from the channel's own
 FileDescriptorSet (an exception fails the check); per channel it counts messages, distinct log
 times, sequences that go backwards, messages whose publish time differs from their log time,
-and nested messages the decoded message lacks.
+and nested messages the decoded message lacks; and the first `/plant/state`'s position as decoded.
 """
 
 import json
@@ -37,6 +37,8 @@ def main(path):
                     "missing_fields": 0,
                 },
             )
+            if c["messages"] == 0 and channel.topic == "/plant/state":
+                out["first_position_m"] = list(decoded.position_m)
             c["messages"] += 1
             c["log_times"].add(message.log_time)
             if message.sequence <= c["last_sequence"]:

@@ -12,6 +12,7 @@
 //! - `plant`: `[plant]` and `[nominal]`; `disturbance`: `[disturbance]`;
 //! - `laws`: `[attitude]` and `[position]`, their laws and the laws' gains (checked by declaration);
 //! - `reference`: `[reference]`; `rig`: `[rig]`; `remote`: `[remote]`;
+//! - [`log`]: `[log]`, what the log file keeps;
 //! - [`noise`], [`sensors`], [`events`] (with the controller stages), [`verdict`] (`[[verdicts]]`
 //!   and `[golden]`);
 //! - `validate`: [`Scenario::validate`], which runs the parts' checks in a fixed order and checks
@@ -32,6 +33,7 @@ mod error;
 pub mod events;
 mod external;
 mod laws;
+pub mod log;
 pub mod noise;
 mod plant;
 mod reference;
@@ -46,6 +48,7 @@ pub use error::*;
 pub use events::ControllerStage;
 pub use external::*;
 pub use laws::*;
+pub use log::{LogConfig, LogFloats};
 pub use plant::*;
 pub use reference::*;
 pub use remote::*;
@@ -117,6 +120,9 @@ pub struct Scenario {
     /// and the failsafe, which act in every mode).
     #[serde(default)]
     pub rig: RigConfig,
+    /// What `run.mcap` keeps of each message (see [`log`]); absent: every message, bit for bit.
+    #[serde(default, skip_serializing_if = "LogConfig::keeps_everything")]
+    pub log: LogConfig,
 }
 
 /// Settings of the explicit schedule.

@@ -107,6 +107,7 @@ impl Scenario {
             vd.validate(&format!("verdicts.{i}"), &mut v);
         }
         self.golden.validate(&mut v);
+        self.log.validate(&mut v);
         if v.is_clean() { Ok(()) } else { Err(v.errors) }
     }
 
