@@ -138,6 +138,11 @@ fn run_with_baseline_records_the_floor_in_the_log_and_the_report_reproduces_the_
     assert_eq!(log.outcome.state, rig_recorder::read::LogState::Finished, "{}", log.outcome.describe());
     assert!(log.metadata.contains_key("rig.run") && log.metadata.contains_key("rig.end"));
     assert!(log.messages.iter().filter(|m| m.topic == "/plant/state").count() > 500);
+    // The rewrite keeps the run's files attached (it used to drop them).
+    let attached: Vec<&str> = log.attachments.iter().map(|a| a.name.as_str()).collect();
+    assert_eq!(attached, ["scenario.toml", "summary.json", "layout.json"]);
+    let layout = std::fs::read(run.join("layout.json")).unwrap();
+    assert_eq!(log.attachments[2].data, layout);
     let meta = &log.metadata[BASELINE_METADATA];
     let before: Baseline = serde_json::from_str(&meta["before"]).unwrap();
     let after: Baseline = serde_json::from_str(&meta["after"]).unwrap();

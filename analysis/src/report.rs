@@ -473,6 +473,17 @@ fn write_log_to(
         };
         w.write_to_known_channel(&header, &m.data).with_context(cannot)?;
     }
+    // The run's files (scenario, summary, layout) travel with the rewritten log too.
+    for a in messages.attachments() {
+        let attachment = mcap::Attachment {
+            log_time: a.log_time,
+            create_time: a.create_time,
+            name: a.name.clone(),
+            media_type: a.media_type.clone(),
+            data: a.data.as_slice().into(),
+        };
+        w.attach(&attachment).with_context(cannot)?;
+    }
     let read = messages.finish()?;
     let extra = extra(&read);
     for (name, meta) in log.metadata() {

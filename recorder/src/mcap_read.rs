@@ -397,6 +397,33 @@ pub fn metadata(body: &[u8]) -> Result<(String, BTreeMap<String, String>), Malfo
     Ok((name, map))
 }
 
+/// An attachment record (the scenario, summary and layout a run's log carries).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Attachment {
+    pub log_time: u64,
+    pub create_time: u64,
+    pub name: String,
+    pub media_type: String,
+    pub data: Vec<u8>,
+}
+
+/// An attachment record's body, its CRC checked (0: none written).
+pub fn attachment(body: &[u8]) -> Result<Attachment, Malformed> {
+    let mut c = Cursor::new(body);
+    let log_time = c.u64("attachment log time")?;
+    let create_time = c.u64("attachment create time")?;
+    let name = c.string("attachment name")?;
+    let media_type = c.string("attachment media type")?;
+    let n = c.u64("attachment data length")?;
+    let data = c.take(n, "attachment data")?;
+    let covered = c.position();
+    let crc = c.u32("attachment CRC")?;
+    if crc != 0 && crc != crc32fast::hash(&body[..covered]) {
+        return Err(bad(format!("attachment `{name}` fails its CRC")));
+    }
+    Ok(Attachment { log_time, create_time, name, media_type, data: data.to_vec() })
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Footer {
     pub summary_start: u64,

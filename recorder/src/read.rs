@@ -717,6 +717,8 @@ pub struct Messages<'r, S: Source> {
     start_ns: Option<u64>,
     error: Option<io::Error>,
     done: bool,
+    /// The attachments the walk met and could read.
+    attachments: Vec<mr::Attachment>,
 }
 
 impl<'r, S: Source> Messages<'r, S> {
@@ -742,6 +744,7 @@ impl<'r, S: Source> Messages<'r, S> {
             start_ns: None,
             error: None,
             done: false,
+            attachments: vec![],
         };
         if let Some(s) = &reader.outline.summary {
             for (i, c) in s.chunks.iter().enumerate() {
@@ -766,6 +769,12 @@ impl<'r, S: Source> Messages<'r, S> {
     /// Every channel defined so far.
     pub fn channels(&self) -> impl Iterator<Item = &ChannelInfo> {
         self.by_topic.values()
+    }
+
+    /// The attachments the walk has met so far (all of them once it has ended), their CRCs
+    /// checked; an unreadable one is damage of the read instead ([`DamageKind::Metadata`]).
+    pub fn attachments(&self) -> &[mr::Attachment] {
+        &self.attachments
     }
 
     fn define(&mut self, ch: mr::Channel) {
@@ -1021,6 +1030,27 @@ impl<'r, S: Source> Messages<'r, S> {
                         self.hash(body_at, &body)?;
                         self.record(offset, head.opcode, &body);
                     }
+                    op::ATTACHMENT => {
+                        let end = body_at + head.len;
+                        let read = if head.len > MAX_RECORD {
+                            self.hash_to(end)?;
+                            Err(format!("it declares {} bytes; this reader takes at most {MAX_RECORD}", head.len))
+                        } else {
+                            let body = read_vec(src, body_at, head.len)?;
+                            self.hash_to(body_at)?;
+                            self.hash(body_at, &body)?;
+                            mr::attachment(&body).map_err(|e| e.0)
+                        };
+                        match read {
+                            Ok(a) => self.attachments.push(a),
+                            Err(why) => {
+                                // A file of the run is lost, no message: like a metadata record.
+                                let mut d = Damage::new(format!("an attachment is unreadable ({why})"), offset, end);
+                                (d.kind, d.messages_lost) = (DamageKind::Metadata, Some(0));
+                                self.damage.push(d);
+                            }
+                        }
+                    }
                     _ => self.hash_to(body_at + head.len)?,
                 }
             }
@@ -1244,6 +1274,8 @@ pub struct Log {
     /// Whether the file was finished (has its footer): `false` for a recorder that was killed.
     pub finished: bool,
     pub outcome: ReadOutcome,
+    /// The attachments (the run's scenario, summary and layout).
+    pub attachments: Vec<mr::Attachment>,
 }
 
 impl Log {
@@ -1268,8 +1300,10 @@ pub fn read(bytes: &[u8]) -> Result<Log, String> {
         }
         messages.push(m);
     }
+    let attachments = stream.attachments().to_vec();
     let outcome = stream.finish().map_err(|e| e.to_string())?;
-    Ok(Log { messages, channels, metadata: reader.outline.metadata.clone(), finished: reader.finished(), outcome })
+    let metadata = reader.outline.metadata.clone();
+    Ok(Log { messages, channels, metadata, finished: reader.finished(), outcome, attachments })
 }
 
 #[cfg(test)]

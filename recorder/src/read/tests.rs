@@ -223,3 +223,40 @@ fn random_damage_never_panics_and_never_reads_wrong_silently() {
         }
     }
 }
+
+#[test]
+fn attachments_read_back_and_a_damaged_one_is_an_error_not_a_panic() {
+    let mut buf = Vec::new();
+    {
+        let mut sink = McapSink::new(&mut buf, TimeBase::Sim { start_utc_ns: START }).unwrap();
+        sink.plant_state(&PlantState::default());
+        let files = crate::RunFiles { scenario: "name = \"x\"", summary: "{\"duration_s\": 1}", layout: "{}" };
+        sink.finish_run(&files).unwrap();
+    }
+    let log = read(&buf).unwrap();
+    let names: Vec<&str> = log.attachments.iter().map(|a| a.name.as_str()).collect();
+    assert_eq!(names, ["scenario.toml", "summary.json", "layout.json"]);
+    assert_eq!(log.attachments[1].data, b"{\"duration_s\": 1}");
+    assert_eq!(log.attachments[1].media_type, "application/json");
+    // A flipped byte in the summary's text: its CRC says so; the rest still reads.
+    let at = buf.windows(16).position(|w| w == b"{\"duration_s\": 1".as_slice()).unwrap();
+    let damaged = |bytes: &[u8]| {
+        let log = read(bytes).unwrap();
+        assert_eq!(log.outcome.state, LogState::Damaged);
+        let d = &log.outcome.damage[0];
+        assert_eq!((d.kind, d.messages_lost), (DamageKind::Metadata, Some(0)), "{d:?}");
+        assert!(d.drops_data(), "a file of the run is lost");
+        assert_eq!(log.messages.len(), 1, "the messages still read");
+        (d.what.clone(), log.attachments.iter().map(|a| a.name.clone()).collect::<Vec<_>>())
+    };
+    let mut bad = buf.clone();
+    bad[at + 3] ^= 0x20;
+    let (what, left) = damaged(&bad);
+    assert!(what.contains("attachment") && what.contains("CRC"), "{what}");
+    assert_eq!(left, ["scenario.toml", "layout.json"]);
+    // A hostile data length (far past the record): damage, no allocation of it.
+    let mut bad = buf.clone();
+    bad[at - 8..at].copy_from_slice(&u64::MAX.to_le_bytes());
+    let (what, _) = damaged(&bad);
+    assert!(what.contains("attachment data"), "{what}");
+}
