@@ -12,6 +12,11 @@
 //! `RotorCommand`s, interleaved (target: >= 1,000,000 msg/s). Medians, ranges (min to max) and
 //! the ratios. `BLOCKS` sets the number of alternating blocks (default 5); `RIG_BIN` measures
 //! another build of `rig` (an older revision, for before-and-after figures).
+//!
+//! Last, the size of a realtime log (`rig run`, `REALTIME_S` seconds, default 10) per minute of
+//! flight, as a user gets it (target: <= 15 MiB): the default log (every message, bit for bit)
+//! and the reductions `[log]` offers (decision 0026), one run each; sizes, not times, so they
+//! need no alternation.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -57,6 +62,31 @@ fn scenario_file(dir: &Path, log: bool) -> PathBuf {
     let path = dir.join(format!("default-log-{log}.toml"));
     std::fs::write(&path, s.to_toml()).expect("a scenario file");
     path
+}
+
+/// The realtime logs measured: a name and the `[log]` table appended to the default scenario.
+const REALTIME_LOGS: &[(&str, &str)] = &[
+    ("default: every message, bit for bit", ""),
+    ("[log] floats = \"f32\"", "[log]\nfloats = \"f32\"\n"),
+    (
+        "f32, 100 Hz but the loops' timing (jitter soak)",
+        "[log]\nfloats = \"f32\"\nmax_rate_hz = 100\ntopic_max_rate_hz = { \"timing/plant\" = inf, \"timing/attitude-ctl\" = inf }\n",
+    ),
+    ("f32, every topic at 200 Hz (soak)", "[log]\nfloats = \"f32\"\nmax_rate_hz = 200\n"),
+];
+
+/// One realtime run of the default scenario with `log_table` appended: its log's MiB per
+/// minute of flight, and the messages it holds per second.
+fn realtime_log_size(bin: &Path, dir: &Path, i: usize, log_table: &str, seconds: f64) -> (f64, f64) {
+    let scenario = dir.join(format!("realtime-{i}.toml"));
+    std::fs::write(&scenario, format!("{DEFAULT}\n{log_table}")).expect("a scenario file");
+    let out = dir.join(format!("realtime-{i}"));
+    let duration = seconds.to_string();
+    timed(bin, &["run", scenario.to_str().unwrap(), "--duration", &duration, "--out", out.to_str().unwrap()]);
+    let log = out.join("run.mcap");
+    let bytes = std::fs::metadata(&log).expect("the run's log").len() as f64;
+    let read = rig_recorder::read::read(&std::fs::read(&log).unwrap()).expect("the log reads");
+    (bytes / (1u64 << 20) as f64 * 60.0 / seconds, read.messages.len() as f64 / seconds)
 }
 
 /// The default set of plots drawn from a flight's data, s (the flight itself not counted).
@@ -159,6 +189,17 @@ fn main() {
     ratio("ratio: lockstep logged / lockstep unlogged", &lockstep_ratio, "<= 1.5");
     println!("{:<44} {:>7.3} s  (target <= 0.25 s)", "plots alone", plots.median);
     println!("{:<44} {:>7.2} M msg/s  (target >= 1)", "encoder throughput (rig sim's)", encode[encode.len() / 2] / 1e6);
+    let seconds: f64 = std::env::var("REALTIME_S").ok().and_then(|s| s.parse().ok()).unwrap_or(10.0);
+    println!("realtime log of the default scenario, {seconds} s per run (target <= 15 MiB per minute of flight):");
+    let mut full = None;
+    for (i, (what, table)) in REALTIME_LOGS.iter().enumerate() {
+        let (mib_per_min, msg_per_s) = realtime_log_size(&bin, &dir, i, table, seconds);
+        let of_full = full.get_or_insert(mib_per_min);
+        println!(
+            "  {what:<42} {mib_per_min:>6.1} MiB/min  ({:>3.0} % of the default; {msg_per_s:>5.0} msg/s logged)",
+            100.0 * mib_per_min / *of_full
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -289,7 +289,7 @@ fn a_log_section_names_a_bad_topic_rate_or_field() {
     assert!(e.contains("`run/control` is the run's plumbing"), "{e}");
     let e = err(&with("topic_max_rate_hz = { \"run/events\" = 100 }"));
     assert!(e.contains("events are never thinned"), "{e}");
-    for bad in ["0", "-5", "nan", "inf", "2e6"] {
+    for bad in ["0", "-5", "nan", "-inf", "2e6"] {
         let e = err(&with(&format!("max_rate_hz = {bad}")));
         assert!(e.contains("log.max_rate_hz: must be within (0, 1000000] Hz"), "{bad}: {e}");
         let e = err(&with(&format!("topic_max_rate_hz = {{ \"timing/plant\" = {bad} }}")));
@@ -315,4 +315,9 @@ fn a_log_section_survives_the_scenario_as_run_and_is_absent_by_default() {
     assert_eq!(s.log.max_rate_of("timing/attitude-ctl"), Some(1000.0), "a topic's own rate wins");
     assert_eq!(s.log.max_rate_of("run/events"), None, "events are never thinned");
     assert_eq!(s.log.interval_ns("plant/state"), Some(5_000_000));
+    let src = format!("{GOOD}\n[log]\nmax_rate_hz = 100\ntopic_max_rate_hz = {{ \"timing/plant\" = inf }}\n");
+    let s = Scenario::from_toml(&src, "jitter-soak.toml").unwrap();
+    assert_eq!((s.log.max_rate_of("timing/plant"), s.log.max_rate_of("plant/state")), (None, Some(100.0)));
+    assert!(s.log.thins() && s.log.reduces());
+    assert_eq!(Scenario::from_toml(&s.to_toml(), "as run").unwrap().log, s.log, "inf survives the scenario as run");
 }

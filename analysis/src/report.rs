@@ -300,7 +300,7 @@ fn reduced_log_summary(log: &LogReader<FileSource>, scenario: &Scenario, path: &
         Some(text) => Summary::from_json(text).map(Some).ok_or_else(|| {
             anyhow!("{}: its `{}` metadata is not a summary rig reads", path.display(), rig_recorder::SUMMARY_METADATA)
         }),
-        None if cfg.max_rate_hz.is_some() || !cfg.topic_max_rate_hz.is_empty() => bail!(
+        None if cfg.thins() => bail!(
             "{}: its scenario's [log] thins topics, so figures from its samples would be wrong, and the log has no \
              `{}` record (its recorder did not finish it); the run folder's summary.json has the run's figures",
             path.display(),

@@ -36,7 +36,8 @@ pub struct LogConfig {
     /// every message.
     #[serde(default)]
     pub max_rate_hz: Option<f64>,
-    /// The same, per topic (`attitude/internals`, `timing/plant`), over `max_rate_hz`.
+    /// The same, per topic (`attitude/internals`, `timing/plant`), over `max_rate_hz`; `inf`:
+    /// every message of that topic.
     #[serde(default)]
     pub topic_max_rate_hz: BTreeMap<String, f64>,
 }
@@ -61,6 +62,12 @@ impl LogConfig {
             None if topic::EVENTS.matches(name) => None,
             None => self.max_rate_hz,
         }
+        .filter(|hz| hz.is_finite())
+    }
+
+    /// Whether any topic is thinned.
+    pub fn thins(&self) -> bool {
+        self.max_rate_hz.is_some_and(f64::is_finite) || self.topic_max_rate_hz.values().any(|hz| hz.is_finite())
     }
 
     /// The interval of log time `name` is thinned to, ns ([`Self::max_rate_of`]).
@@ -70,8 +77,8 @@ impl LogConfig {
 
     pub(crate) fn validate(&self, v: &mut Validator) {
         let rate = |v: &mut Validator, hz: f64, path: &str| {
-            v.check(hz.is_finite() && hz > 0.0 && hz <= MAX_LOG_RATE_HZ, path, || {
-                format!("must be within (0, {MAX_LOG_RATE_HZ}] Hz (got {hz})")
+            v.check(hz == f64::INFINITY || (hz > 0.0 && hz <= MAX_LOG_RATE_HZ), path, || {
+                format!("must be within (0, {MAX_LOG_RATE_HZ}] Hz, or inf for every message (got {hz})")
             });
         };
         if let Some(hz) = self.max_rate_hz {
