@@ -428,3 +428,34 @@ fn live_beyond_loopback_warns_at_start_naming_what_is_exposed() {
     assert!(o.status.success() && !stderr(&o).contains("no TLS"), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A reduced log's figures come from its `rig.summary` record: `rig report` gives the run's own
+/// summary, and a record that is no summary is a clear error naming the file, never figures
+/// from the thinned samples.
+#[test]
+fn a_reduced_logs_report_is_its_runs_summary_and_a_bad_summary_record_is_named() {
+    let d = fresh_dir("reduced-report");
+    let scenario = d.join("soak.toml");
+    let default = std::fs::read_to_string(scenario_path("default")).unwrap();
+    std::fs::write(&scenario, format!("{default}\n[log]\nmax_rate_hz = 50\n")).unwrap();
+    let out = d.join("run");
+    let o = rig(&["sim", scenario.to_str().unwrap(), "--duration", "2", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let log = out.join("run.mcap");
+    let json = d.join("report.json");
+    let o = rig(&["report", log.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let strip = |p: &Path| {
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        v.as_object_mut().unwrap().remove("wall");
+        v
+    };
+    assert_eq!(strip(&json), strip(&out.join("summary.json")));
+    let meta = std::iter::once(("summary".to_string(), "{\"not\": \"a summary\"}".to_string())).collect();
+    rig_analysis::report::add_metadata(&log, rig_recorder::SUMMARY_METADATA, meta).unwrap();
+    let o = rig(&["report", log.to_str().unwrap()]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains(log.to_str().unwrap()) && e.contains("`rig.summary` metadata is not a summary"), "{e}");
+    let _ = std::fs::remove_dir_all(&d);
+}
