@@ -413,17 +413,20 @@ pub fn encode<T: Serialize>(msg: &T, buf: &mut Vec<u8>) -> Result<(), ProtoError
 
 /// [`encode`], with `f64` fields written as `floats` says.
 pub fn encode_with<T: Serialize>(msg: &T, buf: &mut Vec<u8>, floats: Floats) -> Result<(), ProtoError> {
-    msg.serialize(MessageWriter { buf, single: floats == Floats::Single })
+    match floats {
+        Floats::Double => msg.serialize(MessageWriter::<false> { buf }),
+        Floats::Single => msg.serialize(MessageWriter::<true> { buf }),
+    }
 }
 
-/// Writes a struct's fields (the top-level message has no key or length).
-struct MessageWriter<'a> {
+/// Writes a struct's fields (the top-level message has no key or length). `SINGLE`: `f64` as
+/// `float` ([`Floats::Single`]), here and in what it writes; a constant, so the default path
+/// has no branch for it.
+struct MessageWriter<'a, const SINGLE: bool> {
     buf: &'a mut Vec<u8>,
-    /// `f64` as `float` ([`Floats::Single`]), here and in what it writes.
-    single: bool,
 }
 
-impl<'a> ser::Serializer for MessageWriter<'a> {
+impl<'a, const SINGLE: bool> ser::Serializer for MessageWriter<'a, SINGLE> {
     type Ok = ();
     type Error = ProtoError;
     type SerializeSeq = Impossible<(), ProtoError>;
@@ -431,11 +434,11 @@ impl<'a> ser::Serializer for MessageWriter<'a> {
     type SerializeTupleStruct = Impossible<(), ProtoError>;
     type SerializeTupleVariant = Impossible<(), ProtoError>;
     type SerializeMap = Impossible<(), ProtoError>;
-    type SerializeStruct = FieldsWriter<'a>;
+    type SerializeStruct = FieldsWriter<'a, SINGLE>;
     type SerializeStructVariant = Impossible<(), ProtoError>;
 
-    fn serialize_struct(self, _: &'static str, _: usize) -> Result<FieldsWriter<'a>, ProtoError> {
-        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: None, single: self.single })
+    fn serialize_struct(self, _: &'static str, _: usize) -> Result<FieldsWriter<'a, SINGLE>, ProtoError> {
+        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: None })
     }
 
     fn serialize_bool(self, _: bool) -> Result<(), ProtoError> {
@@ -539,21 +542,20 @@ impl<'a> ser::Serializer for MessageWriter<'a> {
     }
 }
 
-struct FieldsWriter<'a> {
+struct FieldsWriter<'a, const SINGLE: bool> {
     buf: &'a mut Vec<u8>,
-    single: bool,
     next: u32,
     /// Where a nested message's fields start: its length goes there at the end.
     close_at: Option<usize>,
 }
 
-impl ser::SerializeStruct for FieldsWriter<'_> {
+impl<const SINGLE: bool> ser::SerializeStruct for FieldsWriter<'_, SINGLE> {
     type Ok = ();
     type Error = ProtoError;
     fn serialize_field<T: ?Sized + Serialize>(&mut self, _: &'static str, v: &T) -> Result<(), ProtoError> {
         let field = self.next;
         self.next += 1;
-        v.serialize(ValueWriter { buf: self.buf, field: Some(field), single: self.single })
+        v.serialize(ValueWriter::<SINGLE> { buf: self.buf, field: Some(field) })
     }
     fn end(self) -> Result<(), ProtoError> {
         if let Some(start) = self.close_at {
@@ -564,13 +566,12 @@ impl ser::SerializeStruct for FieldsWriter<'_> {
 }
 
 /// Writes one value: a keyed field (`field: Some(n)`) or an element of a packed array (`None`).
-struct ValueWriter<'a> {
+struct ValueWriter<'a, const SINGLE: bool> {
     buf: &'a mut Vec<u8>,
     field: Option<u32>,
-    single: bool,
 }
 
-impl ValueWriter<'_> {
+impl<const SINGLE: bool> ValueWriter<'_, SINGLE> {
     fn key(&mut self, wire: u8) {
         if let Some(f) = self.field {
             put_key(self.buf, f, wire);
@@ -583,15 +584,15 @@ impl ValueWriter<'_> {
     }
 }
 
-impl<'a> ser::Serializer for ValueWriter<'a> {
+impl<'a, const SINGLE: bool> ser::Serializer for ValueWriter<'a, SINGLE> {
     type Ok = ();
     type Error = ProtoError;
     type SerializeSeq = Impossible<(), ProtoError>;
-    type SerializeTuple = ArrayWriter<'a>;
+    type SerializeTuple = ArrayWriter<'a, SINGLE>;
     type SerializeTupleStruct = Impossible<(), ProtoError>;
     type SerializeTupleVariant = Impossible<(), ProtoError>;
     type SerializeMap = Impossible<(), ProtoError>;
-    type SerializeStruct = FieldsWriter<'a>;
+    type SerializeStruct = FieldsWriter<'a, SINGLE>;
     type SerializeStructVariant = Impossible<(), ProtoError>;
 
     fn serialize_bool(self, v: bool) -> Result<(), ProtoError> {
@@ -628,7 +629,7 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
         Ok(())
     }
     fn serialize_f64(mut self, v: f64) -> Result<(), ProtoError> {
-        if self.single {
+        if SINGLE {
             self.key(I32);
             self.buf.extend_from_slice(&(v as f32).to_le_bytes());
         } else {
@@ -682,9 +683,9 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
     fn serialize_seq(self, _: Option<usize>) -> Result<Self::SerializeSeq, ProtoError> {
         unsupported("variable-length sequences")
     }
-    fn serialize_tuple(self, _: usize) -> Result<ArrayWriter<'a>, ProtoError> {
+    fn serialize_tuple(self, _: usize) -> Result<ArrayWriter<'a, SINGLE>, ProtoError> {
         let Some(field) = self.field else { return unsupported("arrays of arrays") };
-        Ok(ArrayWriter { buf: self.buf, field, packed_start: None, single: self.single })
+        Ok(ArrayWriter { buf: self.buf, field, packed_start: None })
     }
     fn serialize_tuple_struct(self, _: &'static str, _: usize) -> Result<Self::SerializeTupleStruct, ProtoError> {
         unsupported("tuple structs")
@@ -701,12 +702,12 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
     fn serialize_map(self, _: Option<usize>) -> Result<Self::SerializeMap, ProtoError> {
         unsupported("maps")
     }
-    fn serialize_struct(self, _: &'static str, _: usize) -> Result<FieldsWriter<'a>, ProtoError> {
+    fn serialize_struct(self, _: &'static str, _: usize) -> Result<FieldsWriter<'a, SINGLE>, ProtoError> {
         // `ArrayWriter` never packs messages, so a nested one always has its field number.
         let Some(field) = self.field else { return unsupported("structs in packed arrays") };
         put_key(self.buf, field, LEN);
         let start = self.buf.len();
-        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: Some(start), single: self.single })
+        Ok(FieldsWriter { buf: self.buf, next: 1, close_at: Some(start) })
     }
     fn serialize_struct_variant(
         self,
@@ -720,15 +721,14 @@ impl<'a> ser::Serializer for ValueWriter<'a> {
 }
 
 /// A fixed array: numbers packed into one length-delimited field, messages one field each.
-struct ArrayWriter<'a> {
+struct ArrayWriter<'a, const SINGLE: bool> {
     buf: &'a mut Vec<u8>,
     field: u32,
-    single: bool,
     /// Where the packed numbers start, once the first one is written.
     packed_start: Option<usize>,
 }
 
-impl ser::SerializeTuple for ArrayWriter<'_> {
+impl<const SINGLE: bool> ser::SerializeTuple for ArrayWriter<'_, SINGLE> {
     type Ok = ();
     type Error = ProtoError;
     fn serialize_element<T: ?Sized + Serialize>(&mut self, v: &T) -> Result<(), ProtoError> {
@@ -737,8 +737,8 @@ impl ser::SerializeTuple for ArrayWriter<'_> {
             self.packed_start = Some(self.buf.len());
         }
         match self.packed_start {
-            Some(_) => v.serialize(ValueWriter { buf: self.buf, field: None, single: self.single }),
-            None => v.serialize(ValueWriter { buf: self.buf, field: Some(self.field), single: self.single }),
+            Some(_) => v.serialize(ValueWriter::<SINGLE> { buf: self.buf, field: None }),
+            None => v.serialize(ValueWriter::<SINGLE> { buf: self.buf, field: Some(self.field) }),
         }
     }
     fn end(self) -> Result<(), ProtoError> {
@@ -881,7 +881,10 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ProtoError> {
 /// [`decode`] of bytes whose `f64` fields were written as `floats` says (a `float` reads back
 /// widened, exactly).
 pub fn decode_with<T: DeserializeOwned>(bytes: &[u8], floats: Floats) -> Result<T, ProtoError> {
-    T::deserialize(MessageReader { bytes, single: floats == Floats::Single })
+    match floats {
+        Floats::Double => T::deserialize(MessageReader::<false> { bytes }),
+        Floats::Single => T::deserialize(MessageReader::<true> { bytes }),
+    }
 }
 
 /// One occurrence of a field on the wire.
@@ -950,16 +953,16 @@ fn split_fields<'de>(mut bytes: &'de [u8], n_fields: usize) -> Result<Occurrence
 }
 
 /// Deserializes a whole message.
-struct MessageReader<'de> {
+/// `SINGLE`: the `f64` fields are `float`s on the wire ([`Floats::Single`]), here and in what it reads.
+struct MessageReader<'de, const SINGLE: bool> {
     bytes: &'de [u8],
-    single: bool,
 }
 
 fn not_a_message<T>() -> Result<T, ProtoError> {
     Err(ProtoError("a protobuf message decodes only into a struct".into()))
 }
 
-impl<'de> de::Deserializer<'de> for MessageReader<'de> {
+impl<'de, const SINGLE: bool> de::Deserializer<'de> for MessageReader<'de, SINGLE> {
     type Error = ProtoError;
 
     fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, ProtoError> {
@@ -972,7 +975,7 @@ impl<'de> de::Deserializer<'de> for MessageReader<'de> {
         visitor: V,
     ) -> Result<V::Value, ProtoError> {
         let values = split_fields(self.bytes, fields.len())?;
-        visitor.visit_map(FieldsReader { names: fields, values, next: 0, single: self.single })
+        visitor.visit_map(FieldsReader::<SINGLE> { names: fields, values, next: 0 })
     }
     fn deserialize_newtype_struct<V: Visitor<'de>>(self, _: &'static str, v: V) -> Result<V::Value, ProtoError> {
         v.visit_newtype_struct(self)
@@ -988,14 +991,13 @@ impl<'de> de::Deserializer<'de> for MessageReader<'de> {
     }
 }
 
-struct FieldsReader<'de> {
+struct FieldsReader<'de, const SINGLE: bool> {
     names: &'static [&'static str],
     values: Occurrences<'de>,
     next: usize,
-    single: bool,
 }
 
-impl<'de> MapAccess<'de> for FieldsReader<'de> {
+impl<'de, const SINGLE: bool> MapAccess<'de> for FieldsReader<'de, SINGLE> {
     type Error = ProtoError;
     fn next_key_seed<K: de::DeserializeSeed<'de>>(&mut self, seed: K) -> Result<Option<K::Value>, ProtoError> {
         // Absent fields are left to serde, which names the one it misses.
@@ -1010,19 +1012,18 @@ impl<'de> MapAccess<'de> for FieldsReader<'de> {
     fn next_value_seed<V: de::DeserializeSeed<'de>>(&mut self, seed: V) -> Result<V::Value, ProtoError> {
         let (field, name) = (self.next, self.names[self.next]);
         self.next += 1;
-        seed.deserialize(ValueReader { occurrences: &self.values, field, single: self.single })
+        seed.deserialize(ValueReader::<SINGLE> { occurrences: &self.values, field })
             .map_err(|e| ProtoError(format!("field `{name}`: {e}")))
     }
 }
 
 /// Deserializes one field from its occurrences (the last wins for a scalar, as protobuf says).
-struct ValueReader<'a, 'de> {
+struct ValueReader<'a, 'de, const SINGLE: bool> {
     occurrences: &'a [(usize, Wire<'de>)],
     field: usize,
-    single: bool,
 }
 
-impl<'de> ValueReader<'_, 'de> {
+impl<'de, const SINGLE: bool> ValueReader<'_, 'de, SINGLE> {
     fn last(&self) -> Wire<'de> {
         let mut of_field = self.occurrences.iter().rev().filter(|(i, _)| *i == self.field);
         of_field.next().expect("fields with no occurrence are skipped").1
@@ -1039,7 +1040,7 @@ fn to<T: TryFrom<u64>>(v: u64, what: &str) -> Result<T, ProtoError> {
     T::try_from(v).map_err(|_| ProtoError(format!("{v} does not fit a {what}")))
 }
 
-impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
+impl<'de, const SINGLE: bool> de::Deserializer<'de> for ValueReader<'_, 'de, SINGLE> {
     type Error = ProtoError;
 
     fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, ProtoError> {
@@ -1080,9 +1081,9 @@ impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
     }
     fn deserialize_f64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
         match self.last() {
-            Wire::I64(b) if !self.single => v.visit_f64(f64::from_bits(b)),
-            Wire::I32(b) if self.single => v.visit_f64(f64::from(f32::from_bits(b))),
-            w => damaged(&format!("expected a {}, found {w:?}", if self.single { "float" } else { "double" })),
+            Wire::I64(b) if !SINGLE => v.visit_f64(f64::from_bits(b)),
+            Wire::I32(b) if SINGLE => v.visit_f64(f64::from(f32::from_bits(b))),
+            w => damaged(&format!("expected a {}, found {w:?}", if SINGLE { "float" } else { "double" })),
         }
     }
     fn deserialize_str<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
@@ -1098,20 +1099,13 @@ impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
         self.deserialize_str(v)
     }
     fn deserialize_tuple<V: Visitor<'de>>(self, len: usize, v: V) -> Result<V::Value, ProtoError> {
-        let mut elements = Elements {
+        v.visit_seq(Elements::<SINGLE> {
             occurrences: self.occurrences,
             field: self.field,
             next: 0,
             packed: &[],
             left: len,
-            single: self.single,
-        };
-        let value = v.visit_seq(&mut elements)?;
-        // A longer packed run is another layout (or doubles read as floats): not this array.
-        if !elements.packed.is_empty() {
-            return damaged(&format!("a packed array of more than {len} elements"));
-        }
-        Ok(value)
+        })
     }
     fn deserialize_struct<V: Visitor<'de>>(
         self,
@@ -1120,7 +1114,7 @@ impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
         v: V,
     ) -> Result<V::Value, ProtoError> {
         match self.last() {
-            Wire::Len(bytes) => MessageReader { bytes, single: self.single }.deserialize_struct(name, fields, v),
+            Wire::Len(bytes) => MessageReader::<SINGLE> { bytes }.deserialize_struct(name, fields, v),
             w => damaged(&format!("expected a message, found {w:?}")),
         }
     }
@@ -1138,7 +1132,7 @@ impl<'de> de::Deserializer<'de> for ValueReader<'_, 'de> {
 }
 
 /// The elements of a repeated field: packed runs of numbers, or one occurrence per element.
-struct Elements<'a, 'de> {
+struct Elements<'a, 'de, const SINGLE: bool> {
     occurrences: &'a [(usize, Wire<'de>)],
     field: usize,
     /// The next occurrence to look at (of any field).
@@ -1146,10 +1140,9 @@ struct Elements<'a, 'de> {
     /// The rest of the packed run being read.
     packed: &'de [u8],
     left: usize,
-    single: bool,
 }
 
-impl<'de> Elements<'_, 'de> {
+impl<'de, const SINGLE: bool> Elements<'_, 'de, SINGLE> {
     /// The next occurrence of this field, moving past it.
     fn next_occurrence(&mut self) -> Option<Wire<'de>> {
         while let Some((i, w)) = self.occurrences.get(self.next) {
@@ -1179,25 +1172,30 @@ enum Number<'p, 'de> {
     Packed(&'p mut &'de [u8]),
 }
 
-impl<'de> SeqAccess<'de> for Elements<'_, 'de> {
+impl<'de, const SINGLE: bool> SeqAccess<'de> for Elements<'_, 'de, SINGLE> {
     type Error = ProtoError;
     fn next_element_seed<T: de::DeserializeSeed<'de>>(&mut self, seed: T) -> Result<Option<T::Value>, ProtoError> {
         if self.left == 0 {
             return Ok(None);
         }
         self.left -= 1;
-        seed.deserialize(ElementReader { elements: self }).map(Some)
+        let value = seed.deserialize(ElementReader { elements: &mut *self })?;
+        // A longer packed run is another layout (or doubles read as floats): not this array.
+        if self.left == 0 && !self.packed.is_empty() {
+            return damaged("a packed array of more elements than its type's");
+        }
+        Ok(Some(value))
     }
     fn size_hint(&self) -> Option<usize> {
         Some(self.left)
     }
 }
 
-struct ElementReader<'e, 'a, 'de> {
-    elements: &'e mut Elements<'a, 'de>,
+struct ElementReader<'e, 'a, 'de, const SINGLE: bool> {
+    elements: &'e mut Elements<'a, 'de, SINGLE>,
 }
 
-impl<'de> ElementReader<'_, '_, 'de> {
+impl<'de, const SINGLE: bool> ElementReader<'_, '_, 'de, SINGLE> {
     fn varint(self) -> Result<u64, ProtoError> {
         match self.elements.number()? {
             Number::Packed(bytes) => read_varint(bytes),
@@ -1215,7 +1213,7 @@ impl<'de> ElementReader<'_, '_, 'de> {
     }
 }
 
-impl<'de> de::Deserializer<'de> for ElementReader<'_, '_, 'de> {
+impl<'de, const SINGLE: bool> de::Deserializer<'de> for ElementReader<'_, '_, 'de, SINGLE> {
     type Error = ProtoError;
 
     fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, ProtoError> {
@@ -1252,7 +1250,7 @@ impl<'de> de::Deserializer<'de> for ElementReader<'_, '_, 'de> {
         v.visit_f32(f32::from_le_bytes(self.fixed::<4>()?))
     }
     fn deserialize_f64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, ProtoError> {
-        if self.elements.single {
+        if SINGLE {
             v.visit_f64(f64::from(f32::from_le_bytes(self.fixed::<4>()?)))
         } else {
             v.visit_f64(f64::from_le_bytes(self.fixed::<8>()?))
@@ -1265,9 +1263,7 @@ impl<'de> de::Deserializer<'de> for ElementReader<'_, '_, 'de> {
         v: V,
     ) -> Result<V::Value, ProtoError> {
         match self.elements.next_occurrence() {
-            Some(Wire::Len(bytes)) => {
-                MessageReader { bytes, single: self.elements.single }.deserialize_struct(name, fields, v)
-            }
+            Some(Wire::Len(bytes)) => MessageReader::<SINGLE> { bytes }.deserialize_struct(name, fields, v),
             Some(w) => damaged(&format!("expected a message element, found {w:?}")),
             None => damaged("fewer elements than the array holds"),
         }
