@@ -321,3 +321,14 @@ fn a_log_section_survives_the_scenario_as_run_and_is_absent_by_default() {
     assert!(s.log.thins() && s.log.reduces());
     assert_eq!(Scenario::from_toml(&s.to_toml(), "as run").unwrap().log, s.log, "inf survives the scenario as run");
 }
+
+#[test]
+fn thousands_of_problems_are_a_screenful_not_megabytes() {
+    let mut src = format!("{GOOD}\n[log.topic_max_rate_hz]\n");
+    for i in 0..5_000 {
+        src += &format!("\"nothing/{i}\" = 1\n");
+    }
+    let e = err(&src);
+    assert!(e.lines().count() <= 25 && e.len() < 20_000, "{} lines, {} bytes", e.lines().count(), e.len());
+    assert!(e.contains("nothing/0") && e.ends_with("and 4979 more problems"), "{}", &e[e.len() - 200..]);
+}

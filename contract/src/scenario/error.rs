@@ -54,14 +54,22 @@ impl ScenarioError {
         }
     }
 
-    /// The values are out of range: the first problem located in the file, every other one listed.
+    /// The values are out of range: the first problem located in the file, the next
+    /// [`MAX_LISTED`] listed, the rest counted (a hostile file's thousands stay a screenful).
     pub(crate) fn invalid(src: &str, origin: &str, mut errors: Vec<FieldError>) -> Self {
         let first = errors.remove(0);
         let line = locate(src, &first.path);
-        let more = errors.iter().map(|e| format!("\n  also {}: {}", e.path, e.message)).collect::<String>();
+        let mut more =
+            errors.iter().take(MAX_LISTED).map(|e| format!("\n  also {}: {}", e.path, e.message)).collect::<String>();
+        if errors.len() > MAX_LISTED {
+            more += &format!("\n  and {} more problems", errors.len() - MAX_LISTED);
+        }
         Self { origin: origin.to_string(), line, field: Some(first.path), message: format!("{}{more}", first.message) }
     }
 }
+
+/// The most problems an invalid scenario's error lists after the first.
+const MAX_LISTED: usize = 20;
 
 /// The key of the `key = value` line at `offset`, to name the field of a value that does not
 /// parse (out of its type's range, say).
