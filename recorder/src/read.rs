@@ -238,6 +238,8 @@ pub struct Outline {
 const MAX_SUMMARY: u64 = 64 << 20;
 /// The most metadata read, all records together.
 const MAX_METADATA: u64 = 64 << 20;
+/// The most attachment bytes a read keeps, all together (a run's are tens of kB).
+const MAX_ATTACHMENTS: u64 = 64 << 20;
 
 /// One step of a walk over the data section's records.
 #[derive(Debug, Clone, PartialEq)]
@@ -1032,9 +1034,13 @@ impl<'r, S: Source> Messages<'r, S> {
                     }
                     op::ATTACHMENT => {
                         let end = body_at + head.len;
-                        let read = if head.len > MAX_RECORD {
+                        let kept: u64 = self.attachments.iter().map(|a| a.data.len() as u64).sum();
+                        let read = if kept.saturating_add(head.len) > MAX_ATTACHMENTS {
                             self.hash_to(end)?;
-                            Err(format!("it declares {} bytes; this reader takes at most {MAX_RECORD}", head.len))
+                            Err(format!(
+                                "it declares {} bytes, past what this reader keeps ({MAX_ATTACHMENTS} bytes of attachments in all)",
+                                head.len
+                            ))
                         } else {
                             let body = read_vec(src, body_at, head.len)?;
                             self.hash_to(body_at)?;
