@@ -338,7 +338,7 @@ fn a_live_client_gets_the_logs_bytes_while_the_loops_keep_their_timing() {
     assert!(live.sent as usize >= w.sdk.messages.len().max(node.messages.len()), "{live:?}");
     assert_eq!(live.offered, live.unwatched + live.dropped + live.sent, "{live:?}");
     // Off the loops' core: the server's threads ran on the recorder's core (0) only.
-    assert!(live.threads.contains("on cores [0], SCHED_OTHER"), "{}", live.threads);
+    assert!(live.threads.contains("on core 0, SCHED_OTHER"), "{}", live.threads);
 
     // AND the recorder lost nothing, and the attitude loop missed no more deadlines than noise
     assert_eq!(on_t.messages_lost_total, 0, "{:?}", on_t.messages_lost);

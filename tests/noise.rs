@@ -198,7 +198,7 @@ fn a_fifo_hog_above_the_attitude_loop_shows_in_its_timing() {
     let said = |kind: u32, what: &str| ev.iter().any(|e| e.kind == kind && e.text().contains(what));
     assert!(said(event_kind::WARNING, warning), "{ev:?}");
     assert!(said(event_kind::STARTED, "cpu noise: core 1 fifo 90 duty 0.3 burst 5 ms periodic"), "{ev:?}");
-    assert!(said(event_kind::STARTED, "noise.cpu.0 in effect: SCHED_FIFO priority 90 on cores [1]"), "{ev:?}");
+    assert!(said(event_kind::STARTED, "noise.cpu.0 in effect: SCHED_FIFO priority 90 on core 1"), "{ev:?}");
     assert!(said(event_kind::STOPPING, "noise.cpu.0: "), "{ev:?}");
     // 5 ms bursts every 16.7 ms for 2 s: ~120 preemptions. The first release inside a burst waits
     // for its end (4 to 5 ms late); each burst is one stall of the loop.

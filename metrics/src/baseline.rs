@@ -21,7 +21,7 @@ pub struct Floor {
     pub core: usize,
     /// SCHED_FIFO priority asked for (`None`: SCHED_OTHER).
     pub priority: Option<u8>,
-    /// What the kernel granted the probe (`SCHED_FIFO priority 80 on cores [1], ...`).
+    /// What the kernel granted the probe (`SCHED_FIFO priority 80 on core 1, ...`).
     pub in_effect: String,
     pub period_us: f64,
     /// Pooled over every block.

@@ -82,7 +82,7 @@ impl Ctx {
             self.event(event_kind::WARNING, 2, w);
         }
         let settings = format!(
-            "{}; wake {:?}; miss policy {:?}; requested {:?}",
+            "{}; wake: {}; miss policy: {}; asked for: {}",
             report.in_effect.describe(),
             self.placement.wake,
             self.placement.miss,

@@ -133,7 +133,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     let mut bus = LauncherBus::open(&run_id, folder.external.clone())?;
     bus.names = folder.external.iter().map(|&r| (r, who(s, r, &req.out_dir))).collect();
     if req.verbose {
-        eprintln!("rig: run {run_id} ({:?}) in {}", s.rig.mode, req.out_dir.display());
+        eprintln!("rig: run {run_id} ({}) in {}", s.rig.mode.name(), req.out_dir.display());
     }
     // PM QoS: the request holds while the file stays open (the kernel drops it when we exit).
     let _pm_qos = hold_cpu_dma_latency(s, &mut bus);
@@ -512,12 +512,12 @@ fn spawn_external(
         );
     }
     Ok(format!(
-        "started the external {} loop `{}` (pid {pid}; {} priority {} on cores {:?}; output in {})",
+        "started the external {} loop `{}` (pid {pid}; {} priority {} on {}; output in {})",
         r.key(),
         command.join(" "),
         granted.policy,
         granted.priority,
-        granted.cores,
+        rig_runtime::rt::cores_text(&granted.cores),
         log_path.display()
     ))
 }
@@ -588,7 +588,7 @@ fn start_run(
         t0_utc_ns,
         ..Default::default()
     })?;
-    bus.event(event_kind::STARTED, 1, &format!("run {run_id} started, {:?} mode", s.rig.mode));
+    bus.event(event_kind::STARTED, 1, &format!("run {run_id} started, {} mode", s.rig.mode.name()));
     Ok(noise_proc)
 }
 

@@ -102,17 +102,22 @@ fn explain(e: &LiveStartError) -> String {
     format!("{e}; {hint}")
 }
 
-/// `2 threads on cores [0], SCHED_OTHER`, or each thread when they differ.
+/// `2 threads on core 0, SCHED_OTHER`, or each thread when they differ.
 fn describe_threads(threads: &[rig_live::ThreadInEffect]) -> String {
     let mut kinds: Vec<(Vec<usize>, &str)> = threads.iter().map(|t| (t.cores.clone(), t.policy.as_str())).collect();
     kinds.sort();
     kinds.dedup();
     match kinds.as_slice() {
         [] => "no thread found".to_string(),
-        [(cores, policy)] => format!("{} thread(s) on cores {cores:?}, {policy}", threads.len()),
+        [(cores, policy)] => {
+            let n = threads.len();
+            format!("{n} thread{} on {}, {policy}", if n == 1 { "" } else { "s" }, rig_runtime::rt::cores_text(cores))
+        }
         _ => {
-            let each: Vec<String> =
-                threads.iter().map(|t| format!("thread {} on cores {:?}, {}", t.tid, t.cores, t.policy)).collect();
+            let each: Vec<String> = threads
+                .iter()
+                .map(|t| format!("thread {} on {}, {}", t.tid, rig_runtime::rt::cores_text(&t.cores), t.policy))
+                .collect();
             each.join("; ")
         }
     }
@@ -171,8 +176,8 @@ mod tests {
     #[test]
     fn threads_are_described_once_when_alike() {
         let t = |tid, core| rig_live::ThreadInEffect { tid, cores: vec![core], policy: "SCHED_OTHER".into() };
-        assert_eq!(describe_threads(&[t(1, 0), t(2, 0)]), "2 thread(s) on cores [0], SCHED_OTHER");
-        assert!(describe_threads(&[t(1, 0), t(2, 1)]).contains("thread 2 on cores [1]"));
+        assert_eq!(describe_threads(&[t(1, 0), t(2, 0)]), "2 threads on core 0, SCHED_OTHER");
+        assert!(describe_threads(&[t(1, 0), t(2, 1)]).contains("thread 2 on core 1"));
     }
 }
 

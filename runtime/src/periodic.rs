@@ -23,6 +23,26 @@ pub enum MissPolicy {
     Skip,
 }
 
+/// As the scenario spells it: "sleep", "hybrid (spin the last 50 us)".
+impl std::fmt::Display for WakeMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            WakeMode::Sleep => write!(f, "sleep"),
+            WakeMode::Hybrid { spin_ns } => write!(f, "hybrid (spin the last {} us)", spin_ns / 1000),
+        }
+    }
+}
+
+/// As the scenario spells it: `run_late`, `skip`.
+impl std::fmt::Display for MissPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            MissPolicy::RunLate => "run_late",
+            MissPolicy::Skip => "skip",
+        })
+    }
+}
+
 /// A periodic schedule of absolute releases: `start + n * period`.
 #[derive(Debug, Clone)]
 pub struct Periodic {

@@ -4,8 +4,6 @@
 //! refusal never stops a run: it becomes a warning that says what was refused and how to allow
 //! it, and [`RtReport::in_effect`] records what the kernel reports afterwards.
 
-use std::fmt::Write as _;
-
 /// What a process asks for.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RtRequest {
@@ -32,9 +30,45 @@ pub struct InEffect {
 }
 
 impl InEffect {
-    /// One line for logs and summaries.
+    /// One line for logs and summaries: "SCHED_FIFO priority 80 on core 1, 2048 KiB locked".
     pub fn describe(&self) -> String {
-        format!("{} priority {} on cores {:?}, {} KiB locked", self.policy, self.priority, self.cores, self.locked_kib)
+        let priority =
+            if self.policy == "SCHED_OTHER" { String::new() } else { format!(" priority {}", self.priority) };
+        format!("{}{priority} on {}, {} KiB locked", self.policy, cores_text(&self.cores), self.locked_kib)
+    }
+}
+
+/// "core 1", "cores 0 and 1", "cores 0, 1 and 3", "no core" (a list as people write it).
+pub fn cores_text(cores: &[usize]) -> String {
+    match cores {
+        [] => "no core".into(),
+        [one] => format!("core {one}"),
+        [init @ .., last] => {
+            let init: Vec<String> = init.iter().map(|c| c.to_string()).collect();
+            format!("cores {} and {last}", init.join(", "))
+        }
+    }
+}
+
+/// What was asked, as a sentence part: "core 1, SCHED_FIFO 80, memory locked, 256 KiB of stack
+/// pre-faulted" (each part only when asked; "no real-time settings" when nothing was).
+impl std::fmt::Display for RtRequest {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut parts = vec![];
+        if let Some(c) = self.core {
+            parts.push(format!("core {c}"));
+        }
+        parts.push(match self.fifo_priority {
+            Some(p) => format!("SCHED_FIFO {p}"),
+            None => "SCHED_OTHER".into(),
+        });
+        if self.lock_memory {
+            parts.push("memory locked".into());
+        }
+        if self.prefault_stack_kib > 0 {
+            parts.push(format!("{} KiB of stack pre-faulted", self.prefault_stack_kib));
+        }
+        write!(f, "{}", parts.join(", "))
     }
 }
 
@@ -77,8 +111,8 @@ pub fn apply(req: &RtRequest) -> RtReport {
         let policy = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
         let value = ThreadPriorityValue::try_from(prio.min(99)).map(ThreadPriority::Crossplatform);
         let result = value
-            .map_err(|e| format!("{e:?}"))
-            .and_then(|v| set_thread_priority_and_policy(thread_native_id(), v, policy).map_err(|e| format!("{e:?}")));
+            .map_err(|e| e.to_string())
+            .and_then(|v| set_thread_priority_and_policy(thread_native_id(), v, policy).map_err(priority_error));
         if let Err(e) = result {
             let rtprio = rlimit(libc::RLIMIT_RTPRIO);
             warnings.push(format!(
@@ -224,16 +258,12 @@ pub fn hold_cpu_dma_latency(us: u32) -> std::io::Result<std::fs::File> {
     Ok(f)
 }
 
-/// A human summary of the machine's real-time limits (used by `rig doctor`).
-pub fn limits_report() -> String {
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "RLIMIT_RTPRIO {:?}, RLIMIT_MEMLOCK {:?} bytes",
-        rlimit(libc::RLIMIT_RTPRIO),
-        rlimit(libc::RLIMIT_MEMLOCK)
-    );
-    s
+/// The kernel's refusal as its errno reads ("Operation not permitted (os error 1)").
+fn priority_error(e: thread_priority::Error) -> String {
+    match e {
+        thread_priority::Error::OS(code) => std::io::Error::from_raw_os_error(code).to_string(),
+        e => e.to_string(),
+    }
 }
 
 #[cfg(test)]

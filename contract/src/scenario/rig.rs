@@ -93,6 +93,16 @@ pub enum RunMode {
     Lockstep,
 }
 
+impl RunMode {
+    /// The name the scenario spells it with.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Realtime => "realtime",
+            Self::Lockstep => "lockstep",
+        }
+    }
+}
+
 /// What releases a loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

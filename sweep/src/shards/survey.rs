@@ -111,7 +111,10 @@ pub fn survey(dir: &Path) -> Result<Survey> {
     ns.sort_unstable();
     ns.dedup();
     if ns.len() > 1 {
-        problems.push(format!("shards of different splits: N = {ns:?}"));
+        problems.push(format!(
+            "shards of different splits: N = {}",
+            ns.iter().map(usize::to_string).collect::<Vec<_>>().join(", ")
+        ));
     }
     let plan = dir.join("slurm").join("plan.json");
     let shards = ns.last().copied().or_else(|| {
