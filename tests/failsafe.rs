@@ -99,8 +99,8 @@ fn a_stalled_attitude_loop_is_caught_the_vehicle_recovers_and_the_run_fails_by_d
         assert!(has(event_kind::FAILSAFE, "failsafe engaged: recover"), "{events:?}");
         assert!(has(event_kind::WATCHDOG, "commands are back"), "{events:?}");
         // the attitude loop says what it did on resuming (the default miss policy catches up)
-        assert!(has(event_kind::DEADLINE_MISS, "attitude loop resumed"), "{events:?}");
-        assert!(has(event_kind::DEADLINE_MISS, "catches up"), "{events:?}");
+        assert!(has(event_kind::DEADLINE_MISS, "attitude loop woke"), "{events:?}");
+        assert!(has(event_kind::DEADLINE_MISS, "runs them now"), "{events:?}");
         let log = std::fs::read(run.join("run.mcap")).unwrap();
         let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
         let flagged = states.iter().filter(|s| s.flags & state_flags::FAILSAFE != 0).count();

@@ -452,15 +452,28 @@ impl<'de> Deserialize<'de> for RunEvent {
 }
 
 impl RunEvent {
-    /// An event with `text` cut to fit (on a character boundary).
+    /// An event with `text`; one too long to fit is cut at a word (a character boundary when it
+    /// has no space) and ends in `…`, so a reader sees that it was cut. Texts the rig writes fit.
     pub fn new(header: Header, role: Role, kind: u32, level: u32, text: &str) -> Self {
-        let mut cut = text.len().min(EVENT_TEXT_BYTES);
-        while !text.is_char_boundary(cut) {
-            cut -= 1;
-        }
         let mut buf = [0u8; EVENT_TEXT_BYTES];
-        buf[..cut].copy_from_slice(&text.as_bytes()[..cut]);
-        Self { header, role: role as u32, kind, level, text_len: cut as u32, text: buf }
+        let len = if text.len() <= EVENT_TEXT_BYTES {
+            buf[..text.len()].copy_from_slice(text.as_bytes());
+            text.len()
+        } else {
+            const ELLIPSIS: &str = " …";
+            let mut cut = EVENT_TEXT_BYTES - ELLIPSIS.len();
+            while !text.is_char_boundary(cut) {
+                cut -= 1;
+            }
+            if let Some(space) = text[..cut].rfind(' ').filter(|&i| i > cut / 2) {
+                cut = space;
+            }
+            let kept = text[..cut].trim_end();
+            buf[..kept.len()].copy_from_slice(kept.as_bytes());
+            buf[kept.len()..kept.len() + ELLIPSIS.len()].copy_from_slice(ELLIPSIS.as_bytes());
+            kept.len() + ELLIPSIS.len()
+        };
+        Self { header, role: role as u32, kind, level, text_len: len as u32, text: buf }
     }
 
     pub fn text(&self) -> &str {
@@ -661,6 +674,21 @@ mod tests {
     fn event_text_is_cut_on_a_char_boundary() {
         let long = "é".repeat(150);
         let e = RunEvent::new(Header::default(), Role::Plant, event_kind::WARNING, 2, &long);
-        assert!(e.text().len() <= EVENT_TEXT_BYTES && e.text().chars().all(|c| c == 'é'));
+        assert!(e.text().len() <= EVENT_TEXT_BYTES && e.text().ends_with(" …"), "{}", e.text());
+        assert!(e.text().trim_end_matches(" …").chars().all(|c| c == 'é'));
+    }
+
+    #[test]
+    fn a_long_event_text_is_cut_at_a_word_and_says_so() {
+        let long = "the plant saw a gap ".repeat(20);
+        let e = RunEvent::new(Header::default(), Role::Plant, event_kind::WARNING, 2, &long);
+        assert!(e.text().len() <= EVENT_TEXT_BYTES, "{}", e.text().len());
+        assert!(e.text().ends_with("gap …") || e.text().ends_with("a …") || e.text().ends_with(" …"), "{}", e.text());
+        assert!(!e.text().trim_end_matches(" …").ends_with(' '));
+        // A text that fits is kept whole, and reads back whole.
+        let short = "plant started";
+        assert_eq!(RunEvent::new(Header::default(), Role::Plant, 1, 1, short).text(), short);
+        let exactly = "x".repeat(EVENT_TEXT_BYTES);
+        assert_eq!(RunEvent::new(Header::default(), Role::Plant, 1, 1, &exactly).text(), exactly);
     }
 }

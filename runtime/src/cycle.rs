@@ -545,21 +545,17 @@ impl Stalls {
         if self.stalls > STALLS_TOLD && !self.stalls.is_power_of_two() {
             return None;
         }
+        // Short enough that the whole sentence fits an event (`EVENT_TEXT_BYTES`) at any count.
         let policy = match self.miss {
-            MissPolicy::RunLate => {
-                "miss policy `run_late`: it catches up, running each missed release now, late and back \
-                                    to back on the newest inputs, then keeps its grid"
-            }
-            MissPolicy::Skip => {
-                "miss policy `skip`: it skips ahead, every release already past its deadline skipped \
-                                 (no output, counted), up to the first on time"
-            }
+            MissPolicy::RunLate => "run_late: it runs them now, back to back on the newest inputs, then keeps its grid",
+            MissPolicy::Skip => "skip: it skips the releases past their deadline (counted, no output)",
         };
         Some(format!(
-            "{} loop resumed {:.1} ms after release {}: {passed} later release(s) had passed; {policy} (stall {})",
+            "{} loop woke {:.1} ms late at release {}: {passed} later release{} had passed; {policy} (stall {})",
             self.loop_name,
             late_ns as f64 * 1e-6,
             c.cycle,
+            if passed == 1 { "" } else { "s" },
             self.stalls
         ))
     }
@@ -767,9 +763,8 @@ mod tests {
             shell.events,
             [
                 "attitude deadline missed (1 so far), slack -1500 us",
-                "attitude loop resumed 1.5 ms after release 1: 1 later release(s) had passed; miss policy \
-                 `run_late`: it catches up, running each missed release now, late and back to back on the \
-                 newest inputs, then keeps its grid (stall 1)",
+                "attitude loop woke 1.5 ms late at release 1: 1 later release had passed; run_late: it runs \
+                 them now, back to back on the newest inputs, then keeps its grid (stall 1)",
                 "attitude deadline missed (2 so far), slack -3000 us",
                 "attitude deadline missed (4 so far), slack -6000 us",
             ]
@@ -862,12 +857,17 @@ mod tests {
 
     #[test]
     fn a_stall_is_told_once_with_the_releases_missed_and_the_policy() {
-        for (miss, says) in [(MissPolicy::RunLate, "catches up"), (MissPolicy::Skip, "skips ahead")] {
+        for (miss, says) in [(MissPolicy::RunLate, "runs them now"), (MissPolicy::Skip, "skips the releases")] {
             let mut r = Stalls::new("attitude", MS, miss);
             // On time, then a 300 ms stall after release 10, caught up one release per 10 us.
             assert_eq!(r.on_wake(&at(9, 9 * MS, 9 * MS + 40_000)), None);
             let text = r.on_wake(&at(10, 10 * MS, 310 * MS + 5_000)).expect("the stall is told");
-            assert!(text.contains("300 later release(s)") && text.contains(says), "{text}");
+            assert!(text.contains("300 later releases") && text.contains(says), "{text}");
+            // The whole sentence fits an event with the widest numbers a run can have: release 1e9
+            // (1e6 s at 1 kHz), an hour's stall, the millionth stall.
+            let mut wide = Stalls { stalls: (1 << 20) - 1, ..Stalls::new("position", MS, miss) };
+            let worst = wide.on_wake(&at(999_999_999, 0, 3_600_000 * MS)).expect("a power of two is told");
+            assert!(worst.len() <= rig_contract::msg::EVENT_TEXT_BYTES, "{} bytes: {worst}", worst.len());
             for n in 11..310 {
                 assert_eq!(r.on_wake(&at(n, n * MS, 310 * MS + (n - 10) * 10_000)), None, "cycle {n}");
             }
