@@ -418,7 +418,7 @@ fn doctor_reports_what_the_machine_allows() {
     for line in [
         "cores:",
         "preemption:",
-        "SCHED_FIFO 80:",
+        "SCHED_FIFO priority 80:",
         "RT throttling:",
         "mlock limit:",
         "/dev/shm free:",

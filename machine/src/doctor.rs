@@ -16,6 +16,61 @@ fn fmt_limit(v: u64) -> String {
     if v == libc::RLIM_INFINITY { "unlimited".into() } else { v.to_string() }
 }
 
+/// A byte limit as a person reads it: `8 MiB`, `64 KiB`, `unlimited`.
+fn fmt_bytes(v: u64) -> String {
+    match v {
+        libc::RLIM_INFINITY => "unlimited".into(),
+        v if v >= 1 << 30 && v % (1 << 30) == 0 => format!("{} GiB", v >> 30),
+        v if v >= 1 << 20 && v % (1 << 20) == 0 => format!("{} MiB", v >> 20),
+        v if v >= 1 << 10 && v % (1 << 10) == 0 => format!("{} KiB", v >> 10),
+        v => format!("{v} bytes"),
+    }
+}
+
+/// Whether this process holds CAP_SYS_NICE (bit 23 of CapEff), which lets it take SCHED_FIFO
+/// whatever RLIMIT_RTPRIO says; `None` when /proc/self/status cannot tell.
+fn cap_sys_nice() -> Option<bool> {
+    let status = read("/proc/self/status")?;
+    let hex = status.lines().find_map(|l| l.strip_prefix("CapEff:"))?.trim();
+    let caps = u64::from_str_radix(hex, 16).ok()?;
+    Some(caps & (1 << 23) != 0)
+}
+
+/// The SCHED_FIFO line: what the try found, and why, read from the limit and the capability.
+fn fifo_text(allowed: bool, rtprio: Option<(u64, u64)>, cap_sys_nice: Option<bool>) -> String {
+    let limit = rtprio.map_or("unknown".into(), |(c, m)| format!("{} (hard {})", fmt_limit(c), fmt_limit(m)));
+    let why = match (allowed, cap_sys_nice) {
+        (true, Some(true)) => format!(
+            "this process holds CAP_SYS_NICE (root, or `setcap cap_sys_nice+ep`), which overrides RLIMIT_RTPRIO {limit}"
+        ),
+        (true, _) => format!("RLIMIT_RTPRIO {limit} allows priority 80"),
+        (false, _) => format!(
+            "RLIMIT_RTPRIO {limit} and no CAP_SYS_NICE: run as root, `setcap cap_sys_nice+ep` the binary, or raise rtprio in /etc/security/limits.conf"
+        ),
+    };
+    format!("SCHED_FIFO priority 80: {}; {why}", if allowed { "allowed" } else { "REFUSED" })
+}
+
+/// The RT throttling line for `sched_rt_runtime_us` `runtime` of `sched_rt_period_us` `period`:
+/// the kernel stalls every SCHED_FIFO thread of a core once they used `runtime` of a `period`,
+/// until the period ends; at -1, or a runtime equal to the period, it never does.
+fn throttling_text(runtime: i64, period: i64) -> String {
+    let head = format!("RT throttling: sched_rt_runtime_us {runtime} us of sched_rt_period_us {period} us");
+    if runtime < 0 || runtime >= period {
+        format!(
+            "{head}: off; a SCHED_FIFO thread that never sleeps is never throttled and can starve everything else on its core, the rig's other loops included"
+        )
+    } else {
+        let share = 100.0 * runtime as f64 / period as f64;
+        format!(
+            "{head} ({share:.0} %): once SCHED_FIFO threads have run {} ms of a {} ms period on a core, they are all stalled, the loops with them, for the remaining {} ms",
+            runtime as f64 / 1e3,
+            period as f64 / 1e3,
+            (period - runtime) as f64 / 1e3
+        )
+    }
+}
+
 /// The report.
 pub fn report() -> String {
     let mut o = String::new();
@@ -46,31 +101,17 @@ pub fn report() -> String {
     .join()
     .unwrap_or(false);
     let rtprio = rlimit(libc::RLIMIT_RTPRIO);
-    let _ = writeln!(
-        o,
-        "SCHED_FIFO 80: {}  (RLIMIT_RTPRIO {})",
-        if fifo {
-            "allowed"
-        } else {
-            "REFUSED: run as root, `setcap cap_sys_nice+ep` the binary, or raise rtprio in /etc/security/limits.conf"
-        },
-        rtprio.map_or("?".into(), |(c, m)| format!("{} / {}", fmt_limit(c), fmt_limit(m)))
-    );
+    let _ = writeln!(o, "{}", fifo_text(fifo, rtprio, cap_sys_nice()));
     let runtime = read("/proc/sys/kernel/sched_rt_runtime_us").and_then(|v| v.parse::<i64>().ok());
     let period = read("/proc/sys/kernel/sched_rt_period_us").and_then(|v| v.parse::<i64>().ok());
     if let (Some(r), Some(p)) = (runtime, period) {
-        let share = if r < 0 { 100.0 } else { 100.0 * r as f64 / p as f64 };
-        let _ = writeln!(
-            o,
-            "RT throttling: sched_rt_runtime_us {r} of {p} ({share:.0} %): a SCHED_FIFO hog above the loops gets stalled, with them, for the rest of each period{}",
-            if r < 0 { " (disabled)" } else { "" }
-        );
+        let _ = writeln!(o, "{}", throttling_text(r, p));
     }
     let memlock = rlimit(libc::RLIMIT_MEMLOCK);
     let _ = writeln!(
         o,
         "mlock limit: {}{}",
-        memlock.map_or("?".into(), |(c, _)| fmt_limit(c)),
+        memlock.map_or("?".into(), |(c, _)| fmt_bytes(c)),
         match memlock {
             Some((c, _)) if c != libc::RLIM_INFINITY && c < 64 << 20 =>
                 "  (low: raise it with `ulimit -l unlimited` or memlock in limits.conf)",
@@ -155,5 +196,38 @@ mod tests {
         let line = "stress-ng, version 0.15.06 (gcc 12.2.0, x86_64 Linux 6.1.0) \u{1f4bb}\n";
         assert_eq!(super::stress_ng_version(line), Some("0.15.06"));
         assert_eq!(super::stress_ng_version("stress-ng"), None);
+    }
+
+    /// Issue 25: at 100 % (or -1) the kernel never throttles, so a hog is not "stalled for the
+    /// rest of each period": it starves its core.
+    #[test]
+    fn throttling_is_told_as_the_kernel_applies_it() {
+        let off = super::throttling_text(-1, 1_000_000);
+        assert!(off.contains(": off;") && off.contains("never throttled"), "{off}");
+        let full = super::throttling_text(1_000_000, 1_000_000);
+        assert!(full.contains(": off;") && !full.contains("stalled"), "{full}");
+        let on = super::throttling_text(950_000, 1_000_000);
+        assert!(
+            on.contains("(95 %)") && on.contains("run 950 ms of a 1000 ms period") && on.contains("remaining 50 ms"),
+            "{on}"
+        );
+    }
+
+    #[test]
+    fn fifo_says_what_allowed_it() {
+        let root = super::fifo_text(true, Some((0, 0)), Some(true));
+        assert!(root.contains("CAP_SYS_NICE") && root.contains("overrides RLIMIT_RTPRIO 0 (hard 0)"), "{root}");
+        let limit = super::fifo_text(true, Some((99, 99)), Some(false));
+        assert!(limit.contains("RLIMIT_RTPRIO 99 (hard 99) allows priority 80"), "{limit}");
+        let refused = super::fifo_text(false, Some((0, 0)), Some(false));
+        assert!(refused.starts_with("SCHED_FIFO priority 80: REFUSED;") && refused.contains("setcap"), "{refused}");
+    }
+
+    #[test]
+    fn byte_limits_carry_units() {
+        assert_eq!(super::fmt_bytes(8_388_608), "8 MiB");
+        assert_eq!(super::fmt_bytes(65_536), "64 KiB");
+        assert_eq!(super::fmt_bytes(1000), "1000 bytes");
+        assert_eq!(super::fmt_bytes(libc::RLIM_INFINITY), "unlimited");
     }
 }
