@@ -719,7 +719,7 @@ enum Command {
         #[arg(long, num_args = 2.., value_name = "RUN.mcap")]
         compare: Vec<PathBuf>,
         /// With --compare: where the table and plots go (default: the current folder).
-        #[arg(long)]
+        #[arg(short = 'o', long)]
         out: Option<PathBuf>,
         /// Report a damaged log anyway, from what could be read (marked partial; exit 0).
         #[arg(long)]
@@ -731,7 +731,7 @@ enum Command {
         /// The unfinished or damaged run.mcap.
         input: PathBuf,
         /// Where to write it (default: <input>.recovered.mcap).
-        #[arg(short, long)]
+        #[arg(short = 'o', long = "out", visible_alias = "output", value_name = "FILE")]
         output: Option<PathBuf>,
     },
     /// Write the Foxglove / Lichtblick layout of a log: panels for the topics it has, the rotor
@@ -743,7 +743,7 @@ enum Command {
         #[arg(long)]
         scenario: Option<PathBuf>,
         /// Where to write it (default: layout.json beside the log).
-        #[arg(short, long)]
+        #[arg(short = 'o', long = "out", visible_alias = "output", value_name = "FILE")]
         output: Option<PathBuf>,
     },
     /// The plant process (started by `rig run`; can be started by hand with a run's id).
@@ -789,7 +789,7 @@ struct RunArgs {
     duration: Option<f64>,
     /// Run folder (default: runs/<UTC time>-<scenario name>, a new one for every run); refused
     /// when it holds a run already, unless --force.
-    #[arg(long)]
+    #[arg(short = 'o', long)]
     out: Option<PathBuf>,
     /// With --out: write into the folder even if it holds a run already (its files are replaced).
     #[arg(long)]
@@ -913,7 +913,7 @@ struct SweepArgs {
     sweep: Option<PathBuf>,
     /// Output folder (default: runs/<UTC time>-sweep-<name>, a new one for every sweep); refused
     /// when it holds a sweep or a run already, unless --force.
-    #[arg(long)]
+    #[arg(short = 'o', long)]
     out: Option<PathBuf>,
     /// With --out: write into the folder even if it holds a run already (its files are replaced).
     #[arg(long)]
@@ -1226,7 +1226,7 @@ struct SimArgs {
     scenario: Option<PathBuf>,
     /// Run folder for the summary (default: runs/<UTC time>-<scenario name>, a new one for every
     /// run); refused when it holds a run already, unless --force.
-    #[arg(long)]
+    #[arg(short = 'o', long)]
     out: Option<PathBuf>,
     /// With --out: write into the folder even if it holds a run already (its files are replaced).
     #[arg(long)]

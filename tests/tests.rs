@@ -26,3 +26,4 @@ mod slurm;
 mod sweep;
 mod thesis;
 mod verdicts;
+mod words;
