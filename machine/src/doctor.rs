@@ -27,13 +27,34 @@ fn fmt_bytes(v: u64) -> String {
     }
 }
 
-/// Whether this process holds CAP_SYS_NICE (bit 23 of CapEff), which lets it take SCHED_FIFO
-/// whatever RLIMIT_RTPRIO says; `None` when /proc/self/status cannot tell.
-fn cap_sys_nice() -> Option<bool> {
+/// Whether this process holds the capability numbered `bit` in CapEff; `None` when
+/// /proc/self/status cannot tell.
+fn has_capability(bit: u32) -> Option<bool> {
     let status = read("/proc/self/status")?;
     let hex = status.lines().find_map(|l| l.strip_prefix("CapEff:"))?.trim();
     let caps = u64::from_str_radix(hex, 16).ok()?;
-    Some(caps & (1 << 23) != 0)
+    Some(caps & (1 << bit) != 0)
+}
+
+/// CAP_SYS_NICE lets a process take SCHED_FIFO whatever RLIMIT_RTPRIO says.
+fn cap_sys_nice() -> Option<bool> {
+    has_capability(23)
+}
+
+/// The mlock line: the limit, and whether it binds (CAP_IPC_LOCK lifts it).
+fn mlock_text(limit: Option<u64>, cap_ipc_lock: Option<bool>) -> String {
+    let shown = limit.map_or("unknown".into(), fmt_bytes);
+    match (limit, cap_ipc_lock) {
+        (Some(_), Some(true)) => {
+            format!(
+                "mlock limit: {shown}, which does not bind: this process holds CAP_IPC_LOCK (root), so a run locks all it maps"
+            )
+        }
+        (Some(c), _) if c != libc::RLIM_INFINITY && c < 64 << 20 => format!(
+            "mlock limit: {shown}  (low: a realtime run locks about 115 MiB in each process; raise it with `ulimit -l unlimited` or memlock in limits.conf)"
+        ),
+        _ => format!("mlock limit: {shown}"),
+    }
 }
 
 /// The SCHED_FIFO line: what the try found, and why, read from the limit and the capability.
@@ -108,16 +129,7 @@ pub fn report() -> String {
         let _ = writeln!(o, "{}", throttling_text(r, p));
     }
     let memlock = rlimit(libc::RLIMIT_MEMLOCK);
-    let _ = writeln!(
-        o,
-        "mlock limit: {}{}",
-        memlock.map_or("?".into(), |(c, _)| fmt_bytes(c)),
-        match memlock {
-            Some((c, _)) if c != libc::RLIM_INFINITY && c < 64 << 20 =>
-                "  (low: raise it with `ulimit -l unlimited` or memlock in limits.conf)",
-            _ => "",
-        }
-    );
+    let _ = writeln!(o, "{}", mlock_text(memlock.map(|(c, _)| c), has_capability(14)));
     let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
     let shm = std::ffi::CString::new("/dev/shm").expect("no NUL");
     // SAFETY: valid path and out-pointer.
@@ -229,5 +241,10 @@ mod tests {
         assert_eq!(super::fmt_bytes(65_536), "64 KiB");
         assert_eq!(super::fmt_bytes(1000), "1000 bytes");
         assert_eq!(super::fmt_bytes(libc::RLIM_INFINITY), "unlimited");
+        let root = super::mlock_text(Some(8 << 20), Some(true));
+        assert!(root.starts_with("mlock limit: 8 MiB, which does not bind"), "{root}");
+        let user = super::mlock_text(Some(8 << 20), Some(false));
+        assert!(user.contains("8 MiB  (low:"), "{user}");
+        assert_eq!(super::mlock_text(Some(libc::RLIM_INFINITY), Some(false)), "mlock limit: unlimited");
     }
 }
