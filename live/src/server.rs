@@ -189,10 +189,6 @@ impl Hub {
         Some((id, hello))
     }
 
-    fn clients_now(&self) -> usize {
-        self.state().clients.len()
-    }
-
     /// The client is gone: its subscriptions no longer count.
     fn leave(&self, id: u64) {
         let mut s = self.state();
@@ -326,12 +322,24 @@ pub(crate) async fn accept(
     mut stop: tokio::sync::watch::Receiver<bool>,
 ) {
     let mut sessions = tokio::task::JoinSet::new();
+    let connections = Arc::new(AtomicUsize::new(0));
+    let refusing = Arc::new(AtomicUsize::new(0));
     loop {
         tokio::select! {
             accepted = listener.accept() => match accepted {
-                Ok((stream, peer)) => {
-                    sessions.spawn(session(stream, peer, hub.clone(), shared.clone(), rules.clone()));
-                }
+                // An accepted connection holds its place from here, before its handshake: a
+                // burst of handshakes cannot all pass a check made after them (issue 26).
+                Ok((stream, peer)) => match Place::take(&connections, rules.max_clients) {
+                    Some(place) => {
+                        sessions.spawn(session(stream, peer, hub.clone(), shared.clone(), rules.clone(), place));
+                    }
+                    None => {
+                        if let Some(place) = Place::take(&refusing, MAX_REFUSING) {
+                            sessions.spawn(refuse_full(stream, rules.max_clients, place));
+                        }
+                        // Past that even the refusal is not written: the connection just closes.
+                    }
+                },
                 // Out of file descriptors, or a connection reset before it was taken: wait a
                 // little rather than spin.
                 Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
@@ -345,6 +353,51 @@ pub(crate) async fn accept(
     sessions.abort_all();
 }
 
+/// At most this many connections past the limit are told so at once; more are closed unanswered.
+const MAX_REFUSING: usize = 64;
+
+/// A place among the connections counted against a limit, freed when dropped.
+pub(crate) struct Place(Arc<AtomicUsize>);
+
+impl Place {
+    /// A place if fewer than `limit` are taken.
+    pub(crate) fn take(taken: &Arc<AtomicUsize>, limit: usize) -> Option<Self> {
+        taken.fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| (n < limit).then_some(n + 1)).ok()?;
+        Some(Self(taken.clone()))
+    }
+}
+
+impl Drop for Place {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// A connection past the limit: a fixed HTTP 503 written without reading or parsing anything
+/// (no handshake work), then what the client sent is read away for a moment, so that closing does
+/// not reset the connection before the client read the answer.
+async fn refuse_full(mut stream: TcpStream, max_clients: usize, _place: Place) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let body = format!("this live view serves at most {max_clients} clients at once: close one and retry");
+    let response = format!(
+        "HTTP/1.1 503 Service Unavailable\r\nContent-Type: text/plain\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    let _ = stream.try_write(response.as_bytes());
+    let _ = stream.shutdown().await;
+    let mut sink = [0u8; 4096];
+    let _ = tokio::time::timeout(Duration::from_millis(200), async {
+        let mut left = 16 * 1024;
+        while left > 0 {
+            match stream.read(&mut sink).await {
+                Ok(0) | Err(_) => break,
+                Ok(n) => left -= n.min(left),
+            }
+        }
+    })
+    .await;
+}
+
 /// Why a client's connection ended, when it was the client's doing.
 enum Ending {
     /// It closed, or the server did.
@@ -355,7 +408,14 @@ enum Ending {
 
 /// One client: the handshake (one of [`Subprotocol::ALL`], or HTTP 400 saying which), then
 /// its requests and what is queued for it, until either side closes.
-async fn session(stream: TcpStream, _peer: SocketAddr, hub: Arc<Hub>, shared: Arc<Shared>, rules: Arc<SessionRules>) {
+async fn session(
+    stream: TcpStream,
+    _peer: SocketAddr,
+    hub: Arc<Hub>,
+    shared: Arc<Shared>,
+    rules: Arc<SessionRules>,
+    _place: Place,
+) {
     let _ = stream.set_nodelay(true);
     let config = WebSocketConfig::default()
         .max_message_size(Some(MAX_CLIENT_MESSAGE))
@@ -363,17 +423,11 @@ async fn session(stream: TcpStream, _peer: SocketAddr, hub: Arc<Hub>, shared: Ar
         .write_buffer_size(64 * 1024)
         // Past this the writes fail: the stall limit drops such a client before.
         .max_write_buffer_size(16 << 20);
-    let full = hub.clients_now() >= rules.max_clients;
-    let max_clients = rules.max_clients;
     let negotiate = move |req: &HttpRequest, mut res: Response| -> Result<Response, ErrorResponse> {
         let offered = req.headers().get_all("sec-websocket-protocol").iter().filter_map(|v| v.to_str().ok());
         let Some(chosen) = Subprotocol::negotiate(offered) else {
             return Err(refuse(StatusCode::BAD_REQUEST, protocol::refusal_text()));
         };
-        if full {
-            let text = format!("this live view serves at most {max_clients} clients at once: close one and retry");
-            return Err(refuse(StatusCode::SERVICE_UNAVAILABLE, text));
-        }
         res.headers_mut().insert("sec-websocket-protocol", HeaderValue::from_static(chosen.name()));
         Ok(res)
     };

@@ -259,6 +259,47 @@ fn clients_past_the_limit_are_refused_until_one_leaves() {
     assert_eq!(server.stop().clients_seen, 2);
 }
 
+/// Issue 26: 50 handshakes at once got 28 served against a limit of 8 (the limit was checked after
+/// the handshake): 50 connections opened first, then their 50 handshakes sent together. An
+/// accepted connection now takes its place before any handshake.
+#[test]
+fn a_burst_of_handshakes_gets_no_more_than_the_limit() {
+    use std::io::{Read, Write};
+    const LIMIT: usize = 8;
+    const BURST: usize = 50;
+    let server = LiveServer::start(ephemeral(), &LiveOptions::default().with_max_clients(LIMIT)).expect("starts");
+    let mut streams: Vec<std::net::TcpStream> = (0..BURST)
+        .map(|_| std::net::TcpStream::connect_timeout(&server.addr(), Duration::from_secs(5)).expect("connects"))
+        .collect();
+    // Every connection accepted and waiting for its handshake.
+    std::thread::sleep(Duration::from_millis(200));
+    let request = format!(
+        "GET / HTTP/1.1\r\nHost: {}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: {}\r\n\r\n",
+        server.addr(),
+        rig_live::client::SUBPROTOCOL
+    );
+    for s in &mut streams {
+        // A connection closed unanswered may refuse the write: it is not served either.
+        let _ = s.write_all(request.as_bytes());
+    }
+    let mut served = 0;
+    for s in &mut streams {
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        let mut head = [0u8; 12];
+        if s.read_exact(&mut head).is_ok() && head.starts_with(b"HTTP/1.1 101") {
+            served += 1;
+        } else if head.starts_with(b"HTTP/1.1 503") {
+            let mut rest = String::new();
+            let _ = s.read_to_string(&mut rest);
+            assert!(rest.contains("at most 8 clients"), "{rest}");
+        }
+    }
+    assert!(served <= LIMIT, "{served} of {BURST} handshakes served against a limit of {LIMIT}");
+    assert!(served >= 1, "none of {BURST} handshakes was served");
+    drop(streams);
+    server.stop();
+}
+
 #[test]
 fn a_client_that_stops_reading_loses_messages_then_is_dropped_while_offers_never_wait() {
     // GIVEN a client that subscribes and then never reads, with a small backlog and stall limit
