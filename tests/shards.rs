@@ -214,6 +214,16 @@ fn a_merge_names_missing_duplicate_foreign_and_other_sweeps_shards_and_writes_no
             "foreign: shards/1-of-3/README is not an attempt folder",
         ],
     );
+    // Issue 26: a digit edited in a shard's results.json was merged.
+    let v = variant("edited");
+    let p = v.join("shards/1-of-3/attempt-1/results.json");
+    let text_before = std::fs::read_to_string(&p).unwrap();
+    let at = text_before.find("\"rms_error\": ").unwrap() + "\"rms_error\": ".len();
+    let digit = text_before[at..].find(|c: char| c.is_ascii_digit() && c != '0').unwrap() + at;
+    let mut edited = text_before.clone().into_bytes();
+    edited[digit] = if edited[digit] == b'9' { b'8' } else { edited[digit] + 1 };
+    std::fs::write(&p, edited).unwrap();
+    refused(&v, &["shards/1-of-3/attempt-1 (shard 1-of-3): results.json does not match its digest"]);
     // A shard of another split.
     let v = variant("split");
     copy_dir(&v.join("shards/0-of-3"), &v.join("shards/0-of-2"));
@@ -328,7 +338,10 @@ fn failed_runs_of_a_complete_shard_are_rows_of_the_merged_sweep() {
     }
     run["status"] = "failed".into();
     run["error"] = "the plant process died".into();
-    std::fs::write(&p, r.to_string()).unwrap();
+    // Sealed again as the shard would have written it: a merge checks the digest.
+    let mut sealed: rig_sweep::shards::stored::ResultsFile = serde_json::from_value(r).unwrap();
+    sealed.digest = sealed.digest_of();
+    std::fs::write(&p, serde_json::to_string(&sealed).unwrap()).unwrap();
     let o = merge(&dir);
     let t = text(&o);
     assert!(o.status.success(), "{t}");

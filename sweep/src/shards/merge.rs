@@ -285,7 +285,13 @@ fn check(dir: &Path) -> Result<Result<Checked, Vec<String>>> {
                 problems.push(format!("{at}: results.json is not of this attempt's shard.json (another shard's?)"));
                 vec![]
             }
-            Ok(r) => r.results.into_iter().map(CellResult::from).collect(),
+            Ok(r) => match r.verify() {
+                Ok(()) => r.results.into_iter().map(CellResult::from).collect(),
+                Err(e) => {
+                    problems.push(format!("{at} (shard {}): {e}", manifest.spec()));
+                    vec![]
+                }
+            },
             Err(e) => {
                 problems.push(format!("{at}: {e:#}"));
                 vec![]

@@ -145,13 +145,13 @@ fn fly_owned(
     let done: Vec<(matrix::Cell, CellResult)> =
         mine.into_iter().zip(results).filter_map(|(c, r)| r.map(|r| (c, r))).collect();
     let (mine, results): (Vec<_>, Vec<_>) = done.into_iter().unzip();
-    let stored = ResultsFile {
-        format: FORMAT,
-        shard: spec.k,
-        shards: spec.n,
-        fingerprint: fingerprint.to_string(),
-        results: results.iter().map(StoredResult::from).collect(),
-    };
+    let stored = ResultsFile::new(
+        FORMAT,
+        spec.k,
+        spec.n,
+        fingerprint.to_string(),
+        results.iter().map(StoredResult::from).collect(),
+    );
     super::write_json(&attempt_dir.join("results.json"), &stored)?;
     if fly_dir != runs_dir && fly_dir.exists() {
         copy_runs(&fly_dir, &runs_dir)?;

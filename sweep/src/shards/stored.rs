@@ -187,7 +187,43 @@ pub struct ResultsFile {
     pub shards: usize,
     /// The sweep's fingerprint, as in `shard.json`.
     pub fingerprint: String,
+    /// SHA-256 of the shard, its fingerprint and its results as JSON ([`ResultsFile::digest_of`]):
+    /// a merge refuses a file edited or damaged after the shard wrote it.
+    pub digest: String,
     pub results: Vec<StoredResult>,
+}
+
+impl ResultsFile {
+    /// The file of shard `shard` of `shards`, its digest computed.
+    pub fn new(format: u32, shard: usize, shards: usize, fingerprint: String, results: Vec<StoredResult>) -> Self {
+        let mut f = Self { format, shard, shards, fingerprint, digest: String::new(), results };
+        f.digest = f.digest_of();
+        f
+    }
+
+    /// What the digest of this content is. Every f64 is stored so that it reads back bit for bit
+    /// and serde_json writes each in one shortest form, so a file read back hashes as written;
+    /// an edited value (a digit, a status, a run's index) does not.
+    pub fn digest_of(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let mut h = Sha256::new();
+        h.update(format!("{} {} {} {}\n", self.format, self.shard, self.shards, self.fingerprint));
+        h.update(serde_json::to_vec(&self.results).expect("stored results encode as JSON"));
+        super::hex(&h.finalize())
+    }
+
+    /// Whether the content is what was written: an error saying so when not.
+    pub fn verify(&self) -> Result<(), String> {
+        let got = self.digest_of();
+        if got != self.digest {
+            return Err(format!(
+                "results.json does not match its digest (written {}, content now {}): the file was edited or damaged after its shard wrote it; run the shard again",
+                super::short(&self.digest),
+                super::short(&got)
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -258,6 +294,37 @@ mod tests {
         }
         for bad in ["\"nan\"", "\"NaN:0x1\"", "\"NaN:zz\"", "null", "\"1.0\""] {
             assert!(serde_json::from_str::<F64>(bad).is_err(), "{bad}");
+        }
+    }
+
+    /// Issue 26: an edited results.json was merged; its digest now reads back as written, and
+    /// an edited value, status or index does not.
+    #[test]
+    fn the_digest_holds_through_the_file_and_catches_an_edit() {
+        let r = |index: usize, x: f64| CellResult {
+            index,
+            status: Status::Ok,
+            diverged_at_s: None,
+            rms_error: x,
+            steady_state_error: -0.0,
+            chattering_rpm: f64::NAN,
+            saturation_share: 0.1 + 0.2,
+            deadline_misses: 3,
+            deadline_miss_share: f64::from_bits(0x7ff8_0000_0000_0001),
+            dropped_cycles: 0,
+            wall_s: 1e-320,
+            error: None,
+            checks: vec![],
+        };
+        let file = ResultsFile::new(1, 1, 3, "f".repeat(64), [r(4, 0.123), r(5, 7.0)].iter().map(Into::into).collect());
+        let text = serde_json::to_string_pretty(&file).unwrap();
+        let back: ResultsFile = serde_json::from_str(&text).unwrap();
+        back.verify().unwrap();
+        for (from, to) in [("0.123", "0.124"), ("\"ok\"", "\"failed\""), ("\"index\": 5", "\"index\": 6")] {
+            assert!(text.contains(from), "{from} in {text}");
+            let edited: ResultsFile = serde_json::from_str(&text.replacen(from, to, 1)).unwrap();
+            let e = edited.verify().unwrap_err();
+            assert!(e.contains("does not match its digest"), "{from}: {e}");
         }
     }
 }
