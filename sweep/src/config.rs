@@ -269,7 +269,15 @@ impl SweepFile {
             if a.values.is_empty() {
                 return Err(format!("axis.{i}.values: `{}` has no values", a.name));
             }
+            let mut value_names = std::collections::BTreeSet::new();
             for (j, v) in a.values.iter().enumerate() {
+                // The name is the row label: two values under one label would read as one.
+                if !value_names.insert(v.name.as_str()) {
+                    return Err(format!(
+                        "axis.{i}.values.{j}.name: `{}` names two values of axis `{}`",
+                        v.name, a.name
+                    ));
+                }
                 if v.from.is_none() && !v.take.is_empty() {
                     return Err(format!("axis.{i}.values.{j}.take: needs `from`, the file to take from"));
                 }
@@ -348,5 +356,22 @@ impl SweepFile {
         let series =
             self.plot.series.as_deref().and_then(find).or_else(|| (0..self.axis.len()).find(|i| Some(*i) != x));
         (x, series)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// Issue 26: two different values with the same name appeared as one row label.
+    #[test]
+    fn two_values_of_an_axis_under_one_name_are_refused() {
+        let file = |second: &str| {
+            format!(
+                "name = \"n\"\nbase = \"b.toml\"\n[[axis]]\nname = \"gain\"\n[[axis.values]]\nname = \"x\"\nlevel = 1\n[[axis.values]]\nname = \"{second}\"\nlevel = 2\n"
+            )
+        };
+        let f: super::SweepFile = toml::from_str(&file("x")).unwrap();
+        assert_eq!(f.check().unwrap_err(), "axis.0.values.1.name: `x` names two values of axis `gain`");
+        let f: super::SweepFile = toml::from_str(&file("y")).unwrap();
+        f.check().unwrap();
     }
 }
