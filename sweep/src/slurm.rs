@@ -313,15 +313,53 @@ fn sbatch_line(l: &str) -> Result<String> {
     if !opt.starts_with('-') || opt.len() < 2 {
         bail!("extra sbatch line `{l}`: give an option, `#SBATCH --qos=long` or `--qos=long`");
     }
-    // A short option may have its value attached (`-o/tmp/x`); a long one may be abbreviated
-    // (sbatch takes `--arr` for `--array`).
-    let name =
-        if opt.starts_with("--") { opt.split(['=', ' ']).next().unwrap_or(opt) } else { opt.get(..2).unwrap_or(opt) };
-    let own = OWN_OPTIONS.iter().find(|o| **o == name || (name.len() > 3 && o.starts_with(name)));
-    if let Some(own) = own {
+    // sbatch splits the line into words and takes every option in it (`--qos=a --array=0-99`).
+    if let Some(own) = sbatch_words(opt).iter().find_map(|w| own_option(w)) {
         bail!("extra sbatch line `{l}`: {own} is set by rig itself (shards, logs, the merge's dependency, CPUs)");
     }
     Ok(format!("#SBATCH {opt}"))
+}
+
+/// The words of an `#SBATCH` line as sbatch splits them: at blanks, except inside quotes.
+fn sbatch_words(opt: &str) -> Vec<String> {
+    let (mut words, mut word, mut quote) = (vec![], String::new(), None);
+    let mut chars = opt.chars();
+    while let Some(c) = chars.next() {
+        match (quote, c) {
+            (None, ' ') => words.extend((!word.is_empty()).then(|| std::mem::take(&mut word))),
+            (None, '"' | '\'') => quote = Some(c),
+            (Some(q), c) if c == q => quote = None,
+            (_, '\\') => word.extend(chars.next()),
+            (_, c) => word.push(c),
+        }
+    }
+    words.extend((!word.is_empty()).then_some(word));
+    words
+}
+
+/// Short options of sbatch that take no value, so another may follow in the same word (`-Qa`).
+const FLAGS: &str = "HhIkOQsuVvW";
+
+/// Which of [`OWN_OPTIONS`] the word `w` sets, if it is an option that sets one: a long option
+/// also abbreviated (sbatch takes `--arr` for `--array`), a short one with its value attached
+/// (`-o/tmp/x`) or after flags in one word (`-Qa0-99`).
+fn own_option(w: &str) -> Option<&'static str> {
+    if let Some(long) = w.strip_prefix("--") {
+        let name = long.split('=').next().unwrap_or(long);
+        return OWN_OPTIONS
+            .iter()
+            .copied()
+            .find(|o| o.strip_prefix("--").is_some_and(|o| o == name || (name.len() > 1 && o.starts_with(name))));
+    }
+    for c in w.strip_prefix('-')?.chars() {
+        if let Some(own) = OWN_OPTIONS.iter().copied().find(|o| o.len() == 2 && o.ends_with(c)) {
+            return Some(own);
+        }
+        if !FLAGS.contains(c) {
+            return None;
+        }
+    }
+    None
 }
 
 /// `s` as one sh word: single quotes, each `'` as `'\''`.
@@ -989,6 +1027,32 @@ name = "again"
         bad(SlurmOptions { extra_sbatch: vec!["-o/tmp/x".into()], ..opts() }, "-o is set by rig itself");
         bad(SlurmOptions { extra_sbatch: vec!["--arr=1".into()], ..opts() }, "--array is set by rig itself");
         bad(SlurmOptions { extra_sbatch: vec!["#SBATCH -c 8".into()], ..opts() }, "-c is set by rig itself");
+        // Issue 26: every spelling of what the rig sets, however the line puts it, by name.
+        for (line, own) in [
+            ("--array=0-99", "--array"),
+            ("--array 0-99", "--array"),
+            ("#SBATCH   --array 0-99", "--array"),
+            ("-a 0-99", "-a"),
+            ("-a0-99", "-a"),
+            ("-Qa0-99", "-a"),
+            ("--qos=long --array=0-99", "--array"),
+            ("--qos=\"a b\" -a 3", "-a"),
+            ("--dep=afterok:1", "--dependency"),
+            ("-d afterok:1", "-d"),
+            ("--chdir=/", "--chdir"),
+            ("-D /", "-D"),
+            ("--output=/tmp/o", "--output"),
+            ("-o /tmp/o", "-o"),
+            ("--error /tmp/e", "--error"),
+            ("-e/tmp/e", "-e"),
+            ("--wrap=true", "--wrap"),
+        ] {
+            bad(SlurmOptions { extra_sbatch: vec![line.into()], ..opts() }, &format!("{own} is set by rig itself"));
+        }
+        // Values are no options, and options of the rig's only in a quoted value are no options.
+        for line in ["--qos=long", "--comment=\"-a --array\"", "-J a-d", "--exclusive", "-Q", "--mem=4G"] {
+            plan(&SlurmOptions { extra_sbatch: vec![line.into()], ..opts() }).unwrap();
+        }
         bad(SlurmOptions { duration_s: Some(-1.0), ..opts() }, "--duration");
         for t in ["30", "1:30", "1:30:00", "2-12", "2-12:30", "2-12:30:00", "UNLIMITED"] {
             time_limit(t).unwrap();
