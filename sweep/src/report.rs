@@ -114,7 +114,8 @@ pub fn write_runs_csv(
     results: &[CellResult],
     path: &Path,
 ) -> Result<()> {
-    let mut w = csv::Writer::from_path(path).with_context(|| format!("cannot write {}", path.display()))?;
+    // Written whole (beside, then renamed): a full disk leaves the old file, never half a new one.
+    let mut w = csv::Writer::from_writer(vec![]);
     let mut head: Vec<String> = vec!["run".into()];
     for a in &f.axis {
         head.push(a.name.clone());
@@ -165,7 +166,8 @@ pub fn write_runs_csv(
         ]);
         w.write_record(&row).map_err(csv_err)?;
     }
-    w.flush().with_context(|| format!("cannot write {}", path.display()))
+    let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("cannot encode {}: {e}", path.display()))?;
+    rig_contract::files::replace_file(path, &bytes).with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn g3(x: f64) -> String {
@@ -189,7 +191,7 @@ pub fn write_tables(f: &SweepFile, groups: &[Group], runs_per_group: usize, dir:
     let (csv, md) = tables(f, groups, runs_per_group)?;
     for (name, bytes) in [("table.csv", csv.as_slice()), ("table.md", md.as_bytes())] {
         let p = dir.join(name);
-        std::fs::write(&p, bytes).with_context(|| format!("cannot write {}", p.display()))?;
+        rig_contract::files::replace_file(&p, bytes).with_context(|| format!("cannot write {}", p.display()))?;
     }
     Ok(md)
 }
@@ -355,7 +357,13 @@ pub fn write_plots(f: &SweepFile, groups: &[Group], dir: &Path) -> Result<Vec<st
     for (i, (_, gs)) in facets.iter().enumerate() {
         let title = facet_name(f, gs[0]);
         let file = dir.join(if facets.len() == 1 { "sweep.png".to_string() } else { format!("sweep-{i}.png") });
-        draw(f, x, series, gs, &title, &file).with_context(|| format!("cannot draw {}", file.display()))?;
+        let part = rig_contract::files::part_path(&file);
+        draw(f, x, series, gs, &title, &part)
+            .and_then(|()| Ok(rig_contract::files::commit(&part, &file)?))
+            .inspect_err(|_| {
+                let _ = std::fs::remove_file(&part);
+            })
+            .with_context(|| format!("cannot draw {}", file.display()))?;
         written.push(file);
     }
     Ok(written)
