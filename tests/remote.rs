@@ -126,7 +126,20 @@ fn the_attitude_loop_on_another_host_flies_and_a_cut_link_trips_the_watchdog() {
     // goes down for 1.2 s. (Cut while the vehicle manoeuvres, the command held until the 200 ms
     // watchdog spins it up, and it tumbles; that is the failsafe's limit, not the link's.)
     let fc = join(&h, "remote-a", &dir.join("password"), "20").spawn().unwrap();
-    std::thread::sleep(Duration::from_secs(8));
+    // Issue 26: a second authorized join mid-run was accepted, and the run lost 26,054 messages
+    // and named no second joiner. It is refused now, told why, and named by the run.
+    std::thread::sleep(Duration::from_secs(4));
+    let t = Instant::now();
+    let second = join(&h, "remote-a", &dir.join("password"), "5").output().unwrap();
+    let said = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        !second.status.success()
+            && said.contains("run remote-a at tcp/")
+            && said.contains("refused this join: the remote attitude-ctl of this run is taken: user fc on host ")
+            && said.contains("already flies it (one joiner per role)"),
+        "{said}"
+    );
+    std::thread::sleep(Duration::from_secs(4).saturating_sub(t.elapsed()));
     h.link(false);
     std::thread::sleep(Duration::from_millis(1200));
     h.link(true);
@@ -153,6 +166,15 @@ fn the_attitude_loop_on_another_host_flies_and_a_cut_link_trips_the_watchdog() {
         link.outages
     );
     assert!(link.rtt_p50_us > 0.0 && link.pongs_received > 100);
+    assert_eq!(link.refused_joins.len(), 1, "{:?}", link.refused_joins);
+    assert!(
+        link.refused_joins[0]
+            .starts_with("refused a second rig join for the remote attitude-ctl from user fc on host "),
+        "{:?}",
+        link.refused_joins
+    );
+    let warnings = &summary.timing.as_ref().expect("the run's timing").warnings;
+    assert!(warnings.iter().any(|w| w.contains("refused a second rig join")), "{warnings:?}");
     // The remote host's clock estimate is in the log: both namespaces read one CLOCK_MONOTONIC,
     // so the offset is within a round trip of zero.
     let log = std::fs::read(dir.join("run").join("run.mcap")).unwrap();
@@ -167,6 +189,7 @@ fn the_attitude_loop_on_another_host_flies_and_a_cut_link_trips_the_watchdog() {
     let has =
         |kind: u32, level: u32, text: &str| ev.iter().any(|(k, l, t)| *k == kind && *l == level && t.contains(text));
     assert!(has(event_kind::LINK, 3, "link to the remote attitude-ctl lost"), "{ev:?}");
+    assert!(has(event_kind::LINK, 2, "refused a second rig join for the remote attitude-ctl"), "{ev:?}");
     assert!(has(event_kind::WATCHDOG, 3, "no rotor command for 200 ms"), "{ev:?}");
     assert!(has(event_kind::LINK, 1, "back after"), "{ev:?}");
     assert!(has(event_kind::WATCHDOG, 1, "commands are back"), "{ev:?}");

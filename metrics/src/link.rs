@@ -21,4 +21,7 @@ pub struct LinkReport {
     pub late_commands: u64,
     /// `(at, seconds)` of every period without a heartbeat longer than the link timeout.
     pub outages: Vec<(f64, f64)>,
+    /// Every `rig join` refused because the role was taken, with who asked and who flies it.
+    #[serde(default)]
+    pub refused_joins: Vec<String>,
 }

@@ -30,6 +30,8 @@ use zenoh::qos::{CongestionControl, Priority};
 
 use crate::common::{Ctx, ProcessArgs};
 
+pub mod seat;
+
 /// `rig bridge` arguments (the launcher passes them).
 #[derive(clap::Args, Debug, Clone)]
 pub struct BridgeArgs {
@@ -447,22 +449,35 @@ pub fn count_peers(text: &str) -> Result<usize, String> {
     Ok(n)
 }
 
-/// A secret's text: a regular file that neither its group nor others can read or write (as ssh
-/// asks of a private key); the error says the `chmod` to run.
+/// A secret's text: a regular file owned by the user running the rig that neither its group nor
+/// others can read or write (as ssh asks of a private key); the error says what to run.
 pub fn read_secret(path: &std::path::Path, what: &str) -> Result<String> {
-    use std::os::unix::fs::PermissionsExt as _;
+    use std::os::unix::fs::MetadataExt as _;
     let text =
         rig_contract::files::read_text(path).with_context(|| format!("{what} {}: cannot read it", path.display()))?;
-    let mode = std::fs::metadata(path).with_context(|| format!("{what} {}", path.display()))?.permissions().mode();
-    if mode & 0o077 != 0 {
-        bail!(
-            "{what} {} is open to its group or others (mode {:03o}): a secret must be its owner's only. Run `chmod 600 {}`",
-            path.display(),
-            mode & 0o777,
-            path.display()
-        );
+    let meta = std::fs::metadata(path).with_context(|| format!("{what} {}", path.display()))?;
+    // SAFETY: getuid cannot fail.
+    let me = unsafe { libc::getuid() };
+    if let Some(problem) = secret_problem(&path.display().to_string(), meta.uid(), me, meta.mode()) {
+        bail!("{what} {problem}");
     }
     Ok(text)
+}
+
+/// What is wrong with the secret file `path` owned by `owner` with `mode`, read by user `me`:
+/// owned by another user (ssh refuses such a file: its owner may change it), or open to others.
+fn secret_problem(path: &str, owner: u32, me: u32, mode: u32) -> Option<String> {
+    if owner != me {
+        return Some(format!(
+            "{path} is owned by user {owner}, not by the user running rig ({me}): a secret must be the rig user's own. Copy it into a file of your own (chmod 600)"
+        ));
+    }
+    (mode & 0o077 != 0).then(|| {
+        format!(
+            "{path} is open to its group or others (mode {:03o}): a secret must be its owner's only. Run `chmod 600 {path}`",
+            mode & 0o777
+        )
+    })
 }
 
 /// `rig join`'s credentials: both or neither; a password file that only its owner can read and
@@ -506,7 +521,8 @@ pub fn main(args: BridgeArgs) -> Result<()> {
     let session = open_session(std::slice::from_ref(&remote.listen), &[], &auth)?;
     let run_id = ctx.bus.run_id().to_string();
     let shared = Arc::new(Shared::default());
-    let _hello = serve_hello(&session, &run_id, &args)?;
+    let seat = Arc::new(seat::Seat::new(role.name()));
+    let _hello = serve_hello(&session, &run_id, &args, seat.clone())?;
     let topics =
         rig_bridge::topics_for(role, topic::loop_state(&s)).ok_or_else(|| anyhow!("no topics for {role:?}"))?;
     let mut threads = vec![];
@@ -526,7 +542,7 @@ pub fn main(args: BridgeArgs) -> Result<()> {
     threads.push(heartbeat.ping(shared.clone())?);
     ctx.ready_and_wait_start()?;
     ctx.report_machine_stats();
-    let ended = watch_link(&mut ctx, role, &remote, &shared, &heartbeat.last_pong);
+    let ended = watch_link(&mut ctx, role, &remote, &shared, &heartbeat.last_pong, &seat);
     shared.stop.store(true, Ordering::SeqCst);
     // A lost link that ends the run ends it now: joining the forwarders and closing the Zenoh
     // session wait on a peer that is gone, for seconds, while the rest of the rig flies on.
@@ -551,8 +567,14 @@ pub fn main(args: BridgeArgs) -> Result<()> {
     Ok(())
 }
 
-/// Answers a joining peer with the run: layouts to check and the scenario to fly.
-fn serve_hello(session: &zenoh::Session, run_id: &str, args: &BridgeArgs) -> Result<zenoh::query::Queryable<()>> {
+/// Answers the joining peer with the run: layouts to check and the scenario to fly; another
+/// joiner once the role is taken gets an error reply saying who flies it.
+fn serve_hello(
+    session: &zenoh::Session,
+    run_id: &str,
+    args: &BridgeArgs,
+    seat: Arc<seat::Seat>,
+) -> Result<zenoh::query::Queryable<()>> {
     let hello = Hello {
         run_id: run_id.to_string(),
         role: args.role.clone(),
@@ -565,7 +587,12 @@ fn serve_hello(session: &zenoh::Session, run_id: &str, args: &BridgeArgs) -> Res
     session
         .declare_queryable(rig_bridge::key(run_id, "bridge/hello"))
         .callback(move |q| {
-            let _ = q.reply(q.key_expr().clone(), hello_json.clone()).wait();
+            let payload = q.payload().map(|p| p.to_bytes());
+            let joiner = seat::JoinRequest::from_payload(payload.as_deref());
+            let _ = match seat.claim(&joiner) {
+                Ok(()) => q.reply(q.key_expr().clone(), hello_json.clone()).wait(),
+                Err(refusal) => q.reply_err(refusal).wait(),
+            };
         })
         .wait()
         .map_err(|e| anyhow!("cannot declare the run's hello: {e}"))
@@ -652,6 +679,7 @@ fn watch_link(
     remote: &RemoteConfig,
     shared: &Shared,
     last_pong: &AtomicU64,
+    seat: &seat::Seat,
 ) -> Option<String> {
     let timeout_ns = remote.link_timeout_ms * 1_000_000;
     let mut lost_since: Option<u64> = None;
@@ -660,7 +688,15 @@ fn watch_link(
     let outage = |since: u64, out_s: f64| {
         shared.report.lock().expect("not poisoned").outages.push(((since.saturating_sub(t0)) as f64 * 1e-9, out_s));
     };
+    let tell_refusals = |ctx: &mut Ctx| {
+        for text in seat.take_refusals() {
+            eprintln!("rig bridge: {text}");
+            ctx.event_at(event_kind::LINK, 2, &text, monotonic_ns().saturating_sub(t0));
+            shared.report.lock().expect("not poisoned").refused_joins.push(text);
+        }
+    };
     while !ctx.should_stop() && !shared.stopping() {
+        tell_refusals(ctx);
         let now = monotonic_ns();
         let heard = last_pong.load(Ordering::Relaxed).max(start);
         let silent = now.saturating_sub(heard);
@@ -696,6 +732,7 @@ fn watch_link(
     if let Some(since) = lost_since {
         outage(since, (monotonic_ns() - since) as f64 * 1e-9);
     }
+    tell_refusals(ctx);
     None
 }
 
@@ -754,17 +791,29 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
 /// hosts speak the same message layouts.
 fn ask_for_run(session: &zenoh::Session, args: &JoinArgs) -> Result<Hello> {
     let until = Instant::now() + Duration::from_secs(args.timeout_s);
+    let me = serde_json::to_vec(&seat::JoinRequest::for_this_process(args.user.as_deref()))?;
     let hello: Hello = loop {
         let replies = session
             .get(rig_bridge::key(&args.run_id, "bridge/hello"))
+            .payload(me.clone())
             .timeout(Duration::from_millis(500))
             .wait()
             .map_err(|e| anyhow!("cannot ask for run {}: {e}", args.run_id))?;
-        if let Ok(reply) = replies.recv()
-            && let Ok(sample) = reply.result()
-        {
-            let text = sample.payload().try_to_string().map_err(|e| anyhow!("the run's hello is not text: {e}"))?;
-            break serde_json::from_str(&text).context("the run's hello does not decode")?;
+        if let Ok(reply) = replies.recv() {
+            match reply.result() {
+                Ok(sample) => {
+                    let text =
+                        sample.payload().try_to_string().map_err(|e| anyhow!("the run's hello is not text: {e}"))?;
+                    break serde_json::from_str(&text).context("the run's hello does not decode")?;
+                }
+                // The role is taken: refused, before anything of this host joined the run.
+                Err(refusal) => bail!(
+                    "run {} at {} refused this join: {}",
+                    args.run_id,
+                    args.connect,
+                    refusal.payload().try_to_string().unwrap_or_else(|_| "(an answer that is not text)".into())
+                ),
+            }
         }
         if Instant::now() > until {
             bail!(
@@ -1015,6 +1064,38 @@ mod auth_tests {
             assert!(check_remote(&remote(listen, all, Some(good.clone()))).is_ok(), "{listen}");
         }
         let _ = std::fs::remove_dir_all(&d);
+    }
+
+    /// Issue 26: a peers file owned by another user with mode 0600 was accepted.
+    #[test]
+    fn a_secret_owned_by_another_user_is_refused() {
+        // (owner, mode; the problem says)
+        let cases: [(u32, u32, Option<&str>); 5] = [
+            (1000, 0o100600, None),
+            (1000, 0o100400, None),
+            (0, 0o100600, Some("owned by user 0, not by the user running rig (1000)")),
+            (1001, 0o100600, Some("owned by user 1001")),
+            (1000, 0o100640, Some("mode 640")),
+        ];
+        for (owner, mode, says) in cases {
+            match (secret_problem("f", owner, 1000, mode), says) {
+                (None, None) => {}
+                (Some(p), Some(s)) => assert!(p.contains(s), "{owner} {mode:o}: {p}"),
+                (p, s) => panic!("{owner} {mode:o}: {p:?}, expected {s:?}"),
+            }
+        }
+        // As root, a real file given to another user: refused by both the bridge and `rig join`.
+        // SAFETY: getuid cannot fail.
+        if unsafe { libc::getuid() } == 0 {
+            let d = temp("owner");
+            let p = secret(&d, "peers", "fc:s3cret\n", 0o600);
+            std::os::unix::fs::chown(&p, Some(65534), None).unwrap();
+            let e = format!("{:#}", check_remote(&remote("tcp/127.0.0.1:7447", false, Some(p.clone()))).unwrap_err());
+            assert!(e.contains("owned by user 65534") && e.contains(&p.display().to_string()), "{e}");
+            let e = format!("{:#}", join_auth(Some("fc"), Some(&p)).unwrap_err());
+            assert!(e.contains("--password-file") && e.contains("owned by user 65534"), "{e}");
+            let _ = std::fs::remove_dir_all(&d);
+        }
     }
 
     #[test]
