@@ -309,7 +309,7 @@ fn print_plots(drawn: Result<Vec<PathBuf>>) {
 
 fn role(role: Role, args: ProcessArgs, out: Option<PathBuf>) -> Result<ExitCode> {
     rig_processes::run_role(role, args, out).map_err(|e| e.context(format!("{} process", role.name())))?;
-    Ok(ExitCode::SUCCESS)
+    Ok(rig_processes::common::ended_by_signal().map_or(ExitCode::SUCCESS, |sig| ExitCode::from(128 + sig as u8)))
 }
 
 fn run_rig(args: RunArgs) -> Result<ExitCode> {

@@ -363,3 +363,86 @@ set = {{ "noise.attitude.drop.pattern" = {{ probability = 0.1 }} }}
     assert_ne!(figures(&rows[0]), figures(&rows[1]), "the drops changed nothing: {csv}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A loop command (a shell script) that leaves a `sleep` in its process group and one in a
+/// session of its own, prints more than its log keeps, then runs the example (`exec`) or
+/// fails (`exit 7`) before joining. The sleeps are told apart by a duration of this test's own.
+fn careless_loop(dir: &Path, then: &str) -> (PathBuf, [String; 2]) {
+    let pid = std::process::id();
+    let sleeps = [format!("300.{pid}1"), format!("300.{pid}2")];
+    let script = dir.join("careless-loop.sh");
+    std::fs::write(
+        &script,
+        format!("#!/bin/sh\nsleep {} &\nsetsid sleep {} &\nhead -c 17000000 /dev/zero\n{then}\n", sleeps[0], sleeps[1]),
+    )
+    .unwrap();
+    std::fs::set_permissions(&script, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    (script, sleeps)
+}
+
+fn left_running(sleeps: &[String; 2]) -> Vec<i32> {
+    sleeps.iter().flat_map(|s| pids_with(&["sleep", s])).collect()
+}
+
+/// Issue 26: a child the loop forked (`sleep 300`), in its own session or in the loop's process
+/// group, survived the run, and the loop's output was unbounded.
+#[test]
+fn what_an_external_loop_starts_ends_with_the_run_and_its_output_is_capped() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = fresh_dir("external-careless");
+    let (script, sleeps) = careless_loop(&dir, &format!("exec {} \"$@\"", example().display()));
+    let o = dir.join("run");
+    let out = rig(&[
+        "run",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "1",
+        "--out",
+        o.to_str().unwrap(),
+        "--external",
+        "attitude",
+        "--external-cmd",
+        script.to_str().unwrap(),
+    ]);
+    let err = stderr(&out);
+    let survivors = left_running(&sleeps);
+    for pid in &survivors {
+        // SAFETY: a process this test's loop started.
+        unsafe { libc::kill(*pid, libc::SIGKILL) };
+    }
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    assert!(survivors.is_empty(), "left running: {survivors:?}\n{err}");
+    assert!(err.contains("ended 1 process the run's processes left running"), "{err}");
+    let note = "the external attitude loop wrote 16.21 MiB of output: ";
+    assert!(
+        err.contains(note) && err.contains("keeps the first 16.00 MiB, the other 222784 bytes were dropped"),
+        "{err}"
+    );
+    assert_eq!(std::fs::metadata(o.join("external-attitude.log")).unwrap().len(), 16 << 20);
+    let summary: rig_metrics::Summary =
+        serde_json::from_str(&std::fs::read_to_string(o.join("summary.json")).unwrap()).unwrap();
+    let warnings = &summary.timing.expect("the run's timing").warnings;
+    assert!(warnings.iter().any(|w| w.contains(note)), "{warnings:?}");
+    // A loop that fails before it joins leaves nothing behind either.
+    let (script, sleeps) = careless_loop(&dir, "exit 7");
+    let out = rig(&[
+        "run",
+        "--out",
+        dir.join("failed").to_str().unwrap(),
+        "--external",
+        "attitude",
+        "--external-cmd",
+        script.to_str().unwrap(),
+    ]);
+    let err = stderr(&out);
+    let survivors = left_running(&sleeps);
+    for pid in &survivors {
+        // SAFETY: as above.
+        unsafe { libc::kill(*pid, libc::SIGKILL) };
+    }
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("exited before the run started: exit code 7"), "{err}");
+    assert!(survivors.is_empty(), "left running: {survivors:?}\n{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -188,6 +188,46 @@ fn rig_message_as_json(m: &rig_recorder::read::Logged) -> Option<serde_json::Val
     rig_contract::topic::visit(&m.topic, AsJson(m))
 }
 
+/// Issue 26: `kill -TERM` of the plant ended a 3 s run after 1.56 s with exit 0 and no word that it
+/// was cut short.
+#[test]
+fn a_plant_a_sigterm_cut_short_fails_the_run_saying_how_far_it_got() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("term");
+    let scenario = write_scenario(&dir, "default", "");
+    let child = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .args(["run", scenario.to_str().unwrap(), "--duration", "3", "--out", dir.join("run").to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut victim = None;
+    for _ in 0..200 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let scenario_arg = dir.join("run").join("scenario.toml").display().to_string();
+        if let Some(pid) = pids_with(&["plant", "--run-id", &scenario_arg]).first().copied()
+            && dir.join("run").join("run.mcap").exists()
+        {
+            std::thread::sleep(std::time::Duration::from_millis(700));
+            victim = Some(pid);
+            break;
+        }
+    }
+    let pid = victim.expect("the plant process appeared");
+    // SAFETY: signalling a process this test's rig started.
+    unsafe { libc::kill(pid, libc::SIGTERM) };
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("plant ended by SIGTERM at ") && stderr.contains(" s of 3.00 s"), "{stderr}");
+    let log = mcap(&dir.join("run"));
+    let events: Vec<RunEvent> = rig_recorder::read_topic(&log, &topic::EVENTS).unwrap();
+    assert!(
+        events.iter().any(|e| e.kind == event_kind::PROCESS_EXIT && e.text().contains("plant ended by SIGTERM")),
+        "{events:?}"
+    );
+}
+
 #[test]
 fn killed_attitude_trips_the_watchdog_and_fails_the_run_naming_it() {
     let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());

@@ -3,6 +3,7 @@
 //! from a thread of its own, its machine statistics, and stop cleanly.
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicI32, AtomicU64, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -40,12 +41,63 @@ pub struct Ctx {
     event_seq: u64,
     timing_seq: u64,
     stop: bool,
+    /// The newest sim time this process reached (its timing records set it).
+    sim_time_ns: AtomicU64,
     pub start: RunControl,
+}
+
+/// The newest SIGINT or SIGTERM this process received (0: none).
+static LAST_SIGNAL: AtomicI32 = AtomicI32::new(0);
+/// The signal that stopped this process's run before the launcher's STOP (0: none did).
+static ENDED_BY: AtomicI32 = AtomicI32::new(0);
+
+extern "C" fn note_signal(sig: libc::c_int) {
+    LAST_SIGNAL.store(sig, Ordering::Relaxed);
+}
+
+/// Notes which stop signal arrives. Installed before the runtime's handlers, which chain to it.
+fn note_stop_signals() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        for sig in [libc::SIGINT, libc::SIGTERM] {
+            // SAFETY: a zeroed sigaction with an async-signal-safe handler (one atomic store).
+            unsafe {
+                let mut sa: libc::sigaction = std::mem::zeroed();
+                sa.sa_sigaction = note_signal as extern "C" fn(libc::c_int) as usize;
+                sa.sa_flags = libc::SA_RESTART;
+                libc::sigemptyset(&mut sa.sa_mask);
+                libc::sigaction(sig, &sa, std::ptr::null_mut());
+            }
+        }
+    });
+}
+
+/// The signal that cut this process's run short (a SIGTERM or SIGINT that came before the
+/// launcher's STOP), if one did: the process then exits with 128 + its number, as a shell
+/// reports a process a signal ended, and the launcher counts the run failed.
+pub fn ended_by_signal() -> Option<i32> {
+    Some(ENDED_BY.load(Ordering::Relaxed)).filter(|&s| s > 0)
+}
+
+/// The name of a stop signal, as people write it.
+pub fn signal_name(sig: i32) -> String {
+    match sig {
+        libc::SIGINT => "SIGINT".into(),
+        libc::SIGTERM => "SIGTERM".into(),
+        libc::SIGKILL => "SIGKILL".into(),
+        libc::SIGHUP => "SIGHUP".into(),
+        libc::SIGQUIT => "SIGQUIT".into(),
+        libc::SIGSEGV => "SIGSEGV".into(),
+        libc::SIGABRT => "SIGABRT".into(),
+        libc::SIGBUS => "SIGBUS".into(),
+        other => format!("signal {other}"),
+    }
 }
 
 impl Ctx {
     /// Joins the run: fails with a clear message if no launcher started it.
     pub fn join(role: Role, args: &ProcessArgs) -> Result<Self> {
+        note_stop_signals();
         signal::install();
         let scenario = Scenario::load(&args.scenario)?;
         rig_sim::check_plugins(&scenario).map_err(|e| anyhow::anyhow!("{}: {e}", args.scenario.display()))?;
@@ -69,6 +121,7 @@ impl Ctx {
             event_seq: 0,
             timing_seq: 0,
             stop: false,
+            sim_time_ns: AtomicU64::new(0),
             start: RunControl::default(),
         })
     }
@@ -137,11 +190,36 @@ impl Ctx {
     /// Whether to stop: a signal, or the launcher's STOP.
     pub fn should_stop(&mut self) -> bool {
         if !self.stop {
-            let mut stop = signal::stop_requested();
-            let _ = self.control.drain(|c| stop |= c.command == control::STOP);
-            self.stop = stop;
+            let signalled = signal::stop_requested();
+            let mut told = false;
+            let _ = self.control.drain(|c| told |= c.command == control::STOP);
+            self.stop = signalled || told;
+            // The launcher publishes STOP before it signals anything: a signal without it came
+            // from elsewhere and cut the run short.
+            if signalled && !told && self.start.command == control::START {
+                self.cut_short();
+            }
         }
         self.stop
+    }
+
+    /// A signal stopped the run before its end: said, logged, and this process's exit status.
+    fn cut_short(&mut self) {
+        let sig = match LAST_SIGNAL.load(Ordering::Relaxed) {
+            0 => libc::SIGTERM,
+            s => s,
+        };
+        ENDED_BY.store(sig, Ordering::Relaxed);
+        let sim_time_ns = self.sim_time_ns.load(Ordering::Relaxed);
+        let text = format!(
+            "{} ended by {} at {:.2} s of {:.2} s: the run is cut short",
+            self.role.name(),
+            signal_name(sig),
+            sim_time_ns as f64 * 1e-9,
+            self.scenario.duration_s
+        );
+        eprintln!("rig {}: {text}", self.role.name());
+        self.event_at(event_kind::PROCESS_EXIT, 3, &text, sim_time_ns);
     }
 
     /// Publishes a run event (and counts nothing: events are rare).
@@ -163,6 +241,7 @@ impl Ctx {
         self.timing_seq += 1;
         let _ = self.timing.publish(&t);
         self.stats.set_sim_time(sim_time_ns);
+        self.sim_time_ns.store(sim_time_ns, Ordering::Relaxed);
     }
 
     /// Starts publishing the machine statistics, once a second from their own thread (realtime
@@ -174,6 +253,7 @@ impl Ctx {
     /// The sim time the machine statistics are stamped with (a loop's timing records set it).
     pub fn note_sim_time(&self, sim_time_ns: u64) {
         self.stats.set_sim_time(sim_time_ns);
+        self.sim_time_ns.store(sim_time_ns, Ordering::Relaxed);
     }
 
     /// This process's release grid from `first_release_ns`: every `period_ns`, with its

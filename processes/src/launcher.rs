@@ -69,6 +69,8 @@ impl RunReport {
 }
 
 const START_ORDER: [Role; 3] = [Role::Plant, Role::Position, Role::Attitude];
+/// The environment variable that marks every process a run started, and what those start.
+const RUN_MARK: &str = "RIG_RUN_MARK";
 /// Producers first, then the recorder drains.
 const STOP_ORDER: [Role; 5] = [Role::Attitude, Role::Position, Role::Plant, Role::Bridge, Role::Recorder];
 
@@ -142,7 +144,14 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         Some(seconds) => Some(rig_machine::baseline::before_flight(s, seconds, req.verbose)?),
         None => None,
     };
-    let mut sup = Supervisor::default();
+    // What an external loop starts and leaves behind, even in a session of its own, is found
+    // and ended with the run (docs/decisions/0029-contained-loops-and-joiners.md).
+    if !rig_runtime::supervise::become_subreaper() && folder.scenario.external.is_some() {
+        eprintln!(
+            "rig: warning: cannot become the reaper of what the external loops start (PR_SET_CHILD_SUBREAPER): a process one starts in a session of its own may outlive the run"
+        );
+    }
+    let mut sup = Supervisor::marked(RUN_MARK, &format!("{}-{run_id}", std::process::id()));
     let startup = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 2);
     let mut report = RunReport {
         summary: None,
@@ -301,6 +310,11 @@ struct LauncherBus {
     external: Vec<Role>,
     /// What the external loops the launcher starts are called when they fail.
     names: Vec<(Role, String)>,
+    /// The output of the external loops the launcher started.
+    logs: Vec<crate::external_log::ExternalLog>,
+    /// The plant's states, read only when a process fails: how far the run got.
+    states: Sub<PlantState>,
+    flown_ns: u64,
     // The ports' node: it must outlive them.
     _bus: Bus,
 }
@@ -316,8 +330,18 @@ impl LauncherBus {
             ready_roles: BTreeSet::new(),
             external,
             names: vec![],
+            logs: vec![],
+            states: bus.subscriber(&topic::PLANT_STATE, 1)?,
+            flown_ns: 0,
             _bus: bus,
         })
+    }
+
+    /// The sim time of the plant's newest state, s: how far the run got.
+    fn flown_s(&mut self) -> f64 {
+        let flown = &mut self.flown_ns;
+        let _ = self.states.drain(|st| *flown = (*flown).max(st.header.sim_time_ns));
+        self.flown_ns as f64 * 1e-9
     }
 
     fn event(&mut self, kind: u32, level: u32, text: &str) {
@@ -435,7 +459,7 @@ fn start_processes(
             );
             bus.event(event_kind::STARTED, 1, &format!("{} is external: waiting for it to join", role.name()));
         } else {
-            let what = spawn_external(req, folder, run_id, sup, r, &l.command)?;
+            let what = spawn_external(req, folder, run_id, sup, bus, r, &l.command)?;
             if req.verbose {
                 eprintln!("rig: {what}");
             }
@@ -474,12 +498,15 @@ fn spawn_external(
     folder: &RunFolder,
     run_id: &str,
     sup: &mut Supervisor,
+    bus: &mut LauncherBus,
     r: ExternalRole,
     command: &[String],
 ) -> Result<String> {
     let role = external_role(r);
     let log_path = external_log(&req.out_dir, r);
-    let log = std::fs::File::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
+    let (log, output) = crate::external_log::ExternalLog::start(&log_path, &format!("the external {} loop", r.key()))
+        .with_context(|| format!("cannot create {}", log_path.display()))?;
+    bus.logs.push(log);
     let mut cmd = Command::new(&command[0]);
     cmd.args(&command[1..])
         .arg("--run-id")
@@ -489,8 +516,8 @@ fn spawn_external(
         .env("RIG_RUN_ID", run_id)
         .env("RIG_SCENARIO", &folder.scenario_path)
         .stdin(std::process::Stdio::null())
-        .stdout(log.try_clone().with_context(|| format!("cannot write {}", log_path.display()))?)
-        .stderr(log);
+        .stdout(output.try_clone().with_context(|| format!("cannot write {}", log_path.display()))?)
+        .stderr(output);
     let placement = rig_runtime::placement::resolve(&folder.scenario, role, rig_runtime::placement::cores());
     rig_runtime::rt::apply_to_child(&mut cmd, &placement.rt);
     let pid = sup.spawn(role, cmd).with_context(|| {
@@ -620,7 +647,7 @@ fn supervise(
             if role == Role::Plant && status.success() {
                 plant_done = true;
             } else {
-                let what = format!("{} exited: {}", who(s, role, out_dir), describe(status));
+                let what = ended(&who(s, role, out_dir), status, bus.flown_s(), s.duration_s);
                 eprintln!("rig: {what}");
                 bus.event(event_kind::PROCESS_EXIT, 3, &what);
                 report.failures.push(what);
@@ -647,6 +674,21 @@ fn supervise(
             report.failures.push(format!("the run did not end within {} s", budget.as_secs()));
             return None;
         }
+    }
+}
+
+/// How a process that ended during the flight ended, in words. A signal is named with how far
+/// the run got: a rig process a SIGTERM or SIGINT cut short exits with 128 + its number
+/// (`common::ended_by_signal`), one killed outright has the signal in its status.
+fn ended(who: &str, status: std::process::ExitStatus, flown_s: f64, duration_s: f64) -> String {
+    use std::os::unix::process::ExitStatusExt as _;
+    let at = format!("at {flown_s:.2} s of {duration_s:.2} s: the run was cut short");
+    match (status.code(), status.signal()) {
+        (Some(c), _) if c == 128 + libc::SIGTERM || c == 128 + libc::SIGINT => {
+            format!("{who} ended by {} {at}", crate::common::signal_name(c - 128))
+        }
+        (None, Some(_)) => format!("{who} exited: {} {at}", describe(status)),
+        _ => format!("{who} exited: {}", describe(status)),
     }
 }
 
@@ -686,6 +728,28 @@ fn stop_processes(
             if st.code().is_some() {
                 report.failures.push(format!("{} exited: {}", role.name(), describe(st)));
             }
+        }
+    }
+    // While the recorder still logs: what the loops left running, and what their output lost.
+    let strays = sup.end_strays();
+    if strays > 0 {
+        let what = format!(
+            "ended {strays} process{} the run's processes left running (started in a session of their own)",
+            if strays == 1 { "" } else { "es" }
+        );
+        eprintln!("rig: {what}");
+        bus.event(event_kind::STOPPING, 2, &what);
+    }
+    for log in std::mem::take(&mut bus.logs) {
+        let (notes, error) = log.finish(Duration::from_secs(2));
+        for note in notes {
+            eprintln!("rig: warning: {note}");
+            bus.event(event_kind::WARNING, 2, &note);
+        }
+        if let Some(e) = error {
+            eprintln!("rig: {e}");
+            bus.event(event_kind::PROCESS_EXIT, 3, &e);
+            report.failures.push(e);
         }
     }
     let rec = sup

@@ -5,6 +5,7 @@
 //! - [`common`]: what every shell shares (joining a run, Ready, stop, events, timing and stats);
 //! - [`inject`]: the scenario's timing faults (`[noise.<loop>]`) applied by a realtime loop;
 //! - [`launcher`]: `rig run` (placement, start order, supervision, the summary);
+//! - [`external_log`]: an external loop's output, kept in the run folder up to a size;
 //! - [`noise`]: the CPU burners a scenario's `[noise.cpu]` starts beside the loops (a process of
 //!   the run, started and stopped by the launcher);
 //! - [`bridge`]: `rig bridge` and `rig join`, the two ends of a run with a remote role;
@@ -19,6 +20,7 @@
 pub mod bridge;
 pub mod common;
 pub mod controller;
+pub mod external_log;
 pub mod inject;
 pub mod launcher;
 pub mod live_view;
@@ -59,7 +61,8 @@ pub fn standalone_main(role: Role) -> ExitCode {
     use clap::Parser;
     let args = StandaloneArgs::parse();
     match run_role(role, args.process, args.out) {
-        Ok(()) => ExitCode::SUCCESS,
+        // Cut short by a signal: the status a shell gives a process that signal ended.
+        Ok(()) => common::ended_by_signal().map_or(ExitCode::SUCCESS, |sig| ExitCode::from(128 + sig as u8)),
         Err(e) => {
             eprintln!("rig-{}: {e:#}", role.name());
             ExitCode::from(2)

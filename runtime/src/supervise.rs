@@ -4,6 +4,13 @@
 //! stops the children in order) and gets a parent-death signal (it dies with the launcher, even if
 //! the launcher is killed). Every child is reaped: an unreaped child stays a zombie, which
 //! iceoryx2's dead-node detection cannot see as dead.
+//!
+//! A child is ended with its whole group: what it started in its group (an external loop's
+//! `sleep 300 &`) goes with it, when it is stopped and when it exits by itself (the group is
+//! killed while the child is still an unreaped zombie, so its number cannot have been reused).
+//! What left the group (`setsid`) is found through [`become_subreaper`]: once its parent is gone it
+//! is the launcher's child, and [`Supervisor::end_strays`] kills and reaps every child of the
+//! launcher whose environment carries the run's mark (docs/decisions/0029).
 
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::process::{Child, Command, ExitStatus};
@@ -32,6 +39,52 @@ impl Supervised {
 #[derive(Default)]
 pub struct Supervisor {
     children: Vec<Supervised>,
+    /// `KEY=VALUE` in the environment of what this run started: strays carrying it are ended.
+    mark: Option<String>,
+}
+
+/// Makes this process the reaper of its orphaned descendants (`PR_SET_CHILD_SUBREAPER`): a
+/// process a child started in a session of its own becomes this process's child when its parent
+/// exits, instead of init's, so [`Supervisor::end_strays`] can find it. False if the kernel refused.
+pub fn become_subreaper() -> bool {
+    // SAFETY: prctl with integer arguments.
+    unsafe { libc::prctl(libc::PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0 }
+}
+
+/// Whether `pid` (a child) exited and waits to be reaped, without reaping it.
+fn exited_unreaped(pid: u32) -> bool {
+    // SAFETY: a zeroed siginfo_t for waitid to fill; WNOWAIT leaves the child waitable.
+    unsafe {
+        let mut info: libc::siginfo_t = std::mem::zeroed();
+        let r = libc::waitid(libc::P_PID, pid as libc::id_t, &mut info, libc::WEXITED | libc::WNOHANG | libc::WNOWAIT);
+        r == 0 && info.si_pid() != 0
+    }
+}
+
+/// Signals the process group `pid` leads (ESRCH, an empty group, is fine).
+fn signal_group(pid: u32, sig: libc::c_int) {
+    // SAFETY: signalling a group this supervisor's child leads (the child is not yet reaped).
+    unsafe { libc::kill(-(pid as libc::pid_t), sig) };
+}
+
+/// The children of this process whose environment holds `mark`, from /proc.
+fn marked_children(mark: &str) -> Vec<libc::pid_t> {
+    let me = std::process::id() as libc::pid_t;
+    let mut found = vec![];
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<libc::pid_t>() else { continue };
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else { continue };
+        // `pid (comm) state ppid ...`: comm may hold spaces and parentheses, so from the last `)`.
+        let ppid = stat.rsplit_once(')').and_then(|(_, rest)| rest.split_whitespace().nth(1)?.parse().ok());
+        if ppid != Some(me) {
+            continue;
+        }
+        let Ok(env) = std::fs::read(e.path().join("environ")) else { continue };
+        if env.split(|b| *b == 0).any(|kv| kv == mark.as_bytes()) {
+            found.push(pid);
+        }
+    }
+    found
 }
 
 /// How a process ended, in words: `exit code 3`, `killed by SIGKILL`.
@@ -78,8 +131,44 @@ pub fn tie_to_parent(cmd: &mut Command) {
 }
 
 impl Supervisor {
+    /// A supervisor whose children carry `key=value` in their environment, and so do what they
+    /// start: [`Supervisor::end_strays`] ends those.
+    pub fn marked(key: &str, value: &str) -> Self {
+        Self { children: vec![], mark: Some(format!("{key}={value}")) }
+    }
+
+    /// Kills and reaps every child of this process that carries the mark and is no supervised
+    /// child: what a child started and left behind (in a session of its own, reparented here by
+    /// [`become_subreaper`]). Rounds until none is left, as each one's own children come here in
+    /// turn. Returns how many were ended.
+    pub fn end_strays(&mut self) -> usize {
+        let Some(mark) = self.mark.clone() else { return 0 };
+        let mut ended = 0;
+        for _ in 0..100 {
+            let ours: Vec<libc::pid_t> =
+                self.children.iter().filter(|c| c.status.is_none()).map(|c| c.child.id() as libc::pid_t).collect();
+            let strays: Vec<libc::pid_t> = marked_children(&mark).into_iter().filter(|p| !ours.contains(p)).collect();
+            if strays.is_empty() {
+                break;
+            }
+            for pid in strays {
+                // SAFETY: signalling and reaping a child of this process (the stray is ours).
+                unsafe {
+                    libc::kill(-pid, libc::SIGKILL);
+                    libc::kill(pid, libc::SIGKILL);
+                    libc::waitpid(pid, std::ptr::null_mut(), 0);
+                }
+                ended += 1;
+            }
+        }
+        ended
+    }
+
     /// Starts `cmd` as `role`.
     pub fn spawn(&mut self, role: Role, mut cmd: Command) -> std::io::Result<u32> {
+        if let Some((key, value)) = self.mark.as_deref().and_then(|m| m.split_once('=')) {
+            cmd.env(key, value);
+        }
         tie_to_parent(&mut cmd);
         let child = cmd.spawn()?;
         let pid = child.id();
@@ -91,11 +180,13 @@ impl Supervisor {
     pub fn poll(&mut self) -> Vec<(Role, ExitStatus)> {
         let mut ended = vec![];
         for c in &mut self.children {
-            if c.status.is_none()
-                && let Ok(Some(s)) = c.child.try_wait()
-            {
-                c.status = Some(s);
-                ended.push((c.role, s));
+            if c.status.is_none() && exited_unreaped(c.child.id()) {
+                // What it left in its group goes with it, while its number is still taken.
+                signal_group(c.child.id(), libc::SIGKILL);
+                if let Ok(Some(s)) = c.child.try_wait() {
+                    c.status = Some(s);
+                    ended.push((c.role, s));
+                }
             }
         }
         ended
@@ -116,20 +207,15 @@ impl Supervisor {
     pub fn stop(&mut self, role: Role, grace: Duration) -> Option<ExitStatus> {
         let c = self.children.iter_mut().find(|c| c.role == role)?;
         if c.status.is_none() {
-            // SAFETY: signalling our own child.
-            unsafe { libc::kill(c.child.id() as libc::pid_t, libc::SIGTERM) };
+            let pid = c.child.id();
+            signal_group(pid, libc::SIGTERM);
             let until = Instant::now() + grace;
-            while Instant::now() < until {
-                if let Ok(Some(s)) = c.child.try_wait() {
-                    c.status = Some(s);
-                    break;
-                }
+            while Instant::now() < until && !exited_unreaped(pid) {
                 std::thread::sleep(Duration::from_millis(5));
             }
-            if c.status.is_none() {
-                let _ = c.child.kill();
-                c.status = c.child.wait().ok();
-            }
+            // Exited or not, the group ends now, before the child is reaped.
+            signal_group(pid, libc::SIGKILL);
+            c.status = c.child.wait().ok();
         }
         c.status
     }
@@ -147,23 +233,26 @@ impl Supervisor {
         }
     }
 
-    /// Stops everything still running, in the given order.
+    /// Stops everything still running, in the given order, and what they left behind.
     pub fn stop_all(&mut self, order: &[Role], grace: Duration) {
         for r in order {
             self.stop(*r, grace);
         }
+        self.end_strays();
     }
 }
 
 impl Drop for Supervisor {
     fn drop(&mut self) {
-        // Never leave a child behind, nor a zombie.
+        // Never leave a child behind, nor a zombie, nor what it started.
         for c in &mut self.children {
             if c.status.is_none() {
+                signal_group(c.child.id(), libc::SIGKILL);
                 let _ = c.child.kill();
                 let _ = c.child.wait();
             }
         }
+        self.end_strays();
     }
 }
 
