@@ -284,6 +284,11 @@ impl PlotData {
         Ok(d)
     }
 
+    /// Leaves the spectrum out: a log thinned below the loop's rate has none worth drawing.
+    pub fn drop_spectrum(&mut self) {
+        self.spectra = Default::default();
+    }
+
     fn state(&mut self, s: &PlantState) {
         for i in 0..3 {
             self.position[i].push(t(&s.header), s.position_m[i]);
@@ -516,7 +521,7 @@ fn write_png(path: &Path, size: (u32, u32), rgb: &[u8]) -> Result<()> {
     ihdr.extend_from_slice(&size.1.to_be_bytes());
     // 8 bits per channel, RGB, deflate, filtered per row, not interlaced.
     ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
-    let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut out = Vec::with_capacity(idat.len() + 64);
     out.write_all(b"\x89PNG\r\n\x1a\n")?;
     for (kind, data) in [(b"IHDR", &ihdr[..]), (b"IDAT", &idat[..]), (b"IEND", &[][..])] {
         out.write_all(&(data.len() as u32).to_be_bytes())?;
@@ -527,8 +532,8 @@ fn write_png(path: &Path, size: (u32, u32), rgb: &[u8]) -> Result<()> {
         crc.update(data);
         out.write_all(&crc.finalize().to_be_bytes())?;
     }
-    out.flush()?;
-    Ok(())
+    // Whole or not at all, and never through a link in its place.
+    Ok(rig_contract::files::replace_file(path, &out)?)
 }
 
 /// The plots the data allows, in the order [`draw`] lists their files.

@@ -5,6 +5,9 @@
 //!
 //! And files a command rewrites in place (a finished log, a summary) are replaced whole: a new
 //! file, synced, then renamed over the old one, so a crash leaves the old file or the new one.
+//! Every file the rig writes is created without following a symbolic link (`O_EXCL`,
+//! `O_NOFOLLOW`), and a rename replaces a link itself, never the file it points to: what a run
+//! writes stays in its folder (docs/decisions/0028-files-stay-in-their-folder.md).
 
 use std::io::{Read as _, Write as _};
 use std::path::{Path, PathBuf};
@@ -57,11 +60,39 @@ fn not_regular(kind: std::fs::FileType) -> std::io::Error {
     std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("{what}: only regular files are read"))
 }
 
+/// Linux's `O_NOFOLLOW`: opening a symbolic link fails (`ELOOP`) instead of opening its target.
+const O_NOFOLLOW: i32 = 0o400000;
+
+/// Creates `path` for writing, which must not exist: not even as a symbolic link (a link, even a
+/// dangling one, is never followed). One exception: a link to a character device (the full-disk
+/// tests put `/dev/full` in a log's place) is opened as the device it is, which holds no file.
+pub fn create_new(path: &Path) -> std::io::Result<std::fs::File> {
+    use std::os::unix::fs::{FileTypeExt as _, OpenOptionsExt as _};
+    match std::fs::OpenOptions::new().write(true).create_new(true).custom_flags(O_NOFOLLOW).open(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            let link = std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink());
+            if link && std::fs::metadata(path).is_ok_and(|m| m.file_type().is_char_device()) {
+                return std::fs::OpenOptions::new().write(true).open(path);
+            }
+            let what = if link { "a symbolic link is in its place (never followed)" } else { "it exists already" };
+            Err(std::io::Error::new(e.kind(), format!("cannot create {}: {what}", path.display())))
+        }
+        Err(e) => Err(context(e, format!("cannot create {}", path.display()))),
+        Ok(f) => Ok(f),
+    }
+}
+
 /// Writes `bytes` to `path` whole: beside it first, synced, then renamed over it ([`commit`]).
+/// Neither the file beside nor `path` is followed when a symbolic link: the link is replaced.
 pub fn replace_file(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let part = part_path(path);
     let written = (|| -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&part)?;
+        // A `.part` left by a crash (or planted as a link) goes first: it is never written through.
+        match std::fs::remove_file(&part) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+            _ => {}
+        }
+        let mut f = create_new(&part)?;
         f.write_all(bytes)?;
         f.sync_all()
     })();
@@ -147,6 +178,34 @@ mod tests {
         // A folder that cannot take the new file keeps the old one whole.
         let missing = d.join("no-such-folder").join("summary.json");
         assert!(replace_file(&missing, b"new").is_err());
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn no_write_follows_a_symbolic_link() {
+        let d = std::env::temp_dir().join(format!("rig-files-links-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        let outside = d.join("outside.txt");
+        std::fs::write(&outside, "theirs").unwrap();
+        // GIVEN links in a file's place and in its `.part`'s, one dangling
+        for (name, target) in [("a.json", &outside), ("b.json", &d.join("missing"))] {
+            std::os::unix::fs::symlink(target, d.join(name)).unwrap();
+            // WHEN the file is created anew: refused, naming the link
+            let e = create_new(&d.join(name)).unwrap_err().to_string();
+            assert!(e.contains("symbolic link"), "{e}");
+            // WHEN it is replaced: the link is, its target is not
+            replace_file(&d.join(name), b"ours").unwrap();
+            assert_eq!(std::fs::read_to_string(d.join(name)).unwrap(), "ours");
+        }
+        std::os::unix::fs::symlink(&outside, part_path(&d.join("c.json"))).unwrap();
+        replace_file(&d.join("c.json"), b"ours").unwrap();
+        // THEN the file outside is as it was, and nothing dangles where the links were
+        assert_eq!(std::fs::read_to_string(&outside).unwrap(), "theirs");
+        assert!(!d.join("missing").exists());
+        // A link to a device is the device (the full-disk tests' /dev/full).
+        std::os::unix::fs::symlink("/dev/null", d.join("run.mcap")).unwrap();
+        create_new(&d.join("run.mcap")).unwrap();
         let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -108,7 +108,7 @@ pub fn write_cells<'a>(dir: &Path, cells: impl IntoIterator<Item = (&'a str, &'a
     std::fs::create_dir_all(&cell_dir).with_context(|| format!("cannot create {}", cell_dir.display()))?;
     for (name, toml) in cells {
         let p = cell_dir.join(format!("{name}.toml"));
-        std::fs::write(&p, toml).with_context(|| format!("cannot write {}", p.display()))?;
+        rig_contract::files::replace_file(&p, toml).with_context(|| format!("cannot write {}", p.display()))?;
     }
     Ok(())
 }
@@ -132,17 +132,24 @@ pub fn write_outputs(
     Ok((table_md, files))
 }
 
-/// Runs the sweep in `file`.
-pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync)) -> Result<SweepOutcome> {
-    // Its runs.csv would sit beside shards a merge is meant to assemble (and the merge refuse it).
-    if let Some(k) = shards::layout::shard_folders(&opts.out_dir).first() {
+/// Refuses `dir` when it holds shards of a sharded sweep: an unsharded sweep's runs.csv would sit
+/// beside shards a merge is meant to assemble (and the merge refuse it). Checked before `--force`
+/// clears an earlier sweep's files too: shards are never the rig's to delete.
+pub fn refuse_shards(dir: &Path) -> Result<()> {
+    if let Some(k) = shards::layout::shard_folders(dir).first() {
         anyhow::bail!(
             "{} holds shards of a sharded sweep ({}): merge them with `rig sweep-merge {}`, or choose another --out",
-            opts.out_dir.display(),
+            dir.display(),
             k.display(),
-            opts.out_dir.display()
+            dir.display()
         );
     }
+    Ok(())
+}
+
+/// Runs the sweep in `file`.
+pub fn sweep(file: &Path, opts: &SweepOptions, stop: &(dyn Fn() -> bool + Sync)) -> Result<SweepOutcome> {
+    refuse_shards(&opts.out_dir)?;
     let Prepared { file: f, cells, cases, jobs } = prepare(file, opts)?;
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("cannot create the sweep folder {}", opts.out_dir.display()))?;

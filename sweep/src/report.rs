@@ -114,7 +114,7 @@ pub fn write_runs_csv(
     results: &[CellResult],
     path: &Path,
 ) -> Result<()> {
-    let mut w = csv::Writer::from_path(path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut w = csv::Writer::from_writer(vec![]);
     let mut head: Vec<String> = vec!["run".into()];
     for a in &f.axis {
         head.push(a.name.clone());
@@ -165,7 +165,9 @@ pub fn write_runs_csv(
         ]);
         w.write_record(&row).map_err(csv_err)?;
     }
-    w.flush().with_context(|| format!("cannot write {}", path.display()))
+    // Whole, and through no link in its place.
+    let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("cannot write {}: {}", path.display(), e.error()))?;
+    rig_contract::files::replace_file(path, &bytes).with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn g3(x: f64) -> String {
@@ -189,7 +191,7 @@ pub fn write_tables(f: &SweepFile, groups: &[Group], runs_per_group: usize, dir:
     let (csv, md) = tables(f, groups, runs_per_group)?;
     for (name, bytes) in [("table.csv", csv.as_slice()), ("table.md", md.as_bytes())] {
         let p = dir.join(name);
-        std::fs::write(&p, bytes).with_context(|| format!("cannot write {}", p.display()))?;
+        rig_contract::files::replace_file(&p, bytes).with_context(|| format!("cannot write {}", p.display()))?;
     }
     Ok(md)
 }

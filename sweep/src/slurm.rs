@@ -509,7 +509,7 @@ pub fn write_files(plan: &Plan) -> Result<(PathBuf, PathBuf)> {
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
     let write = |name: &str, text: &[u8]| {
         let p = dir.join(name);
-        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
+        rig_contract::files::replace_file(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
         Ok::<_, anyhow::Error>(p)
     };
     write("plan.json", &serde_json::to_vec_pretty(plan)?)?;
@@ -547,7 +547,7 @@ pub fn submit(client: &Client, plan: &Plan) -> Result<Jobs> {
             }
         };
     let jobs = Jobs { array_job_id, merge_job_id, shards: plan.shards, submitted_unix_s, cluster };
-    std::fs::write(&jobs_file, serde_json::to_vec_pretty(&jobs)?).with_context(|| {
+    rig_contract::files::replace_file(&jobs_file, &serde_json::to_vec_pretty(&jobs)?).with_context(|| {
         format!("cannot write {} (jobs {array_job_id} and {merge_job_id} are submitted)", jobs_file.display())
     })?;
     Ok(jobs)
