@@ -244,10 +244,28 @@ fn report_log(
             log.display()
         );
     }
-    if let Some(json) = json {
-        std::fs::write(json, r.to_json()? + "\n").with_context(|| format!("cannot write {}", json.display()))?;
+    if let Some(how) = &r.reduced {
+        println!(
+            "REDUCED: this log keeps less than every message ({how}): the figures above are the run's own \
+             (its rig.summary record, from every message); the plots below are drawn from the kept samples"
+        );
     }
-    print_plots(report::plots(&log));
+    if let Some(json) = json {
+        rig_contract::files::replace_file(json, (r.to_json()? + "\n").as_bytes())
+            .with_context(|| format!("cannot write {}", json.display()))?;
+        println!("summary: {}", json.display());
+    }
+    match report::plots(&log) {
+        Ok(p) => {
+            for why in &p.refused {
+                println!("{why}");
+            }
+            // Beside the run's own plots, never over them: they were drawn from every message.
+            print_plots(Ok(p.files));
+            println!("plots written to {} (the run's own plots beside the log are left as they are)", p.dir.display());
+        }
+        Err(e) => print_plots(Err(e)),
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -258,7 +276,8 @@ fn write_layout(log: &Path, scenario: Option<&Path>, output: Option<PathBuf>) ->
     let layout = rig_analysis::layout::for_log(log, scenario)?;
     let output =
         output.unwrap_or_else(|| log.parent().unwrap_or(Path::new(".")).join(rig_analysis::layout::LAYOUT_FILE));
-    std::fs::write(&output, serde_json::to_string_pretty(&layout)? + "\n")
+    // Whole, and through no link in its place.
+    rig_contract::files::replace_file(&output, (serde_json::to_string_pretty(&layout)? + "\n").as_bytes())
         .with_context(|| format!("cannot write the layout to {}", output.display()))?;
     println!(
         "layout of {} written to {} (import it in Foxglove or Lichtblick: docs/foxglove.md)",
@@ -274,11 +293,25 @@ fn recover_log(input: &Path, output: Option<PathBuf>) -> Result<ExitCode> {
     let output = output.unwrap_or_else(|| input.with_extension("recovered.mcap"));
     let r = report::recover(input, &output)?;
     println!("{} messages recovered into {}", r.messages, output.display());
+    if r.dropped() {
+        println!(
+            "{} records what was dropped (its rig.losses metadata): `rig report` of it is partial, as of the original",
+            output.display()
+        );
+    }
     if r.read.state == rig_recorder::read::LogState::Damaged {
         let damaged = report::DamagedLog::new(input, &r.read);
         if r.dropped() {
             eprintln!("rig: {damaged}");
-            eprintln!("rig: recover skipped those regions; everything else is in {}", output.display());
+            if damaged.rewritten {
+                eprintln!(
+                    "rig: those were lost before {} was rewritten; {} names them too",
+                    input.display(),
+                    output.display()
+                );
+            } else {
+                eprintln!("rig: recover skipped those regions; everything else is in {}", output.display());
+            }
             return Ok(ExitCode::from(EXIT_DAMAGED));
         }
         eprintln!("rig: warning: {damaged}");
@@ -453,7 +486,7 @@ fn judge(s: &Scenario, summary: &rig_metrics::Summary, a: &VerdictArgs) -> Resul
     }
     print!("{}", verdict::render(&checks));
     if let Some(path) = &a.junit {
-        std::fs::write(path, verdict::junit("rig", &[(s.name.clone(), checks.clone())]))
+        rig_contract::files::replace_file(path, verdict::junit("rig", &[(s.name.clone(), checks.clone())]).as_bytes())
             .with_context(|| format!("cannot write {}", path.display()))?;
         println!("junit: {}", path.display());
     }
@@ -490,23 +523,32 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         eprintln!("rig: note: {note}");
     }
     check_plugins(&scenario, &scenario.name.clone())?;
-    let out_dir = run_folder(args.out.as_deref(), args.force, &scenario.name)?;
-    let json_path = args.json.clone().unwrap_or_else(|| out_dir.join("summary.json"));
+    // `--no-log --json FILE` writes nothing into a run folder: it gets none (unless --out names one).
+    let (out_dir, json_path) = match &args.json {
+        Some(j) if args.no_log && args.out.is_none() => (None, j.clone()),
+        j => {
+            let d = run_folder(args.out.as_deref(), args.force, &scenario.name)?;
+            let p = j.clone().unwrap_or_else(|| d.join("summary.json"));
+            (Some(d), p)
+        }
+    };
 
     let started = Instant::now();
     let mut builder = SummaryBuilder::new(&scenario);
     // With a log, the plots: drawn from what the flight hands them, on threads of their own while
     // the log is finished and the summary written, instead of from the log read back.
-    let (outcome, logged) = if args.no_log {
-        (fly(&scenario, replay.take(), &mut builder), None)
-    } else {
-        let path = out_dir.join("run.mcap");
-        let file = std::fs::File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
-        let drawer = plots::Drawer::start(out_dir.clone(), report::pitch_slope(&scenario))?;
-        let (outcome, log) =
-            fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file), Some(&drawer))
-                .map_err(|e| log_write_error(e, &path))?;
-        (outcome, Some((log, path, drawer)))
+    let (outcome, logged) = match out_dir.as_ref().filter(|_| !args.no_log) {
+        None => (fly(&scenario, replay.take(), &mut builder), None),
+        Some(out_dir) => {
+            let path = out_dir.join("run.mcap");
+            // Never through a link in its place (the folder was emptied of any earlier run).
+            let file = rig_contract::files::create_new(&path)?;
+            let drawer = plots::Drawer::start(out_dir.clone(), report::pitch_slope(&scenario))?;
+            let (outcome, log) =
+                fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file), Some(&drawer))
+                    .map_err(|e| log_write_error(e, &path))?;
+            (outcome, Some((log, path, drawer, out_dir)))
+        }
     };
     let replay_ended = outcome.schedule_ended.as_ref().map(|why| {
         format!(
@@ -521,24 +563,25 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
 
     let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")? + "\n";
     let logged = match logged {
-        Some((log, path, drawer)) => {
-            let layout = run_layout(&scenario, log.channels(), &out_dir)?;
+        Some((log, path, drawer, out_dir)) => {
+            let layout = run_layout(&scenario, log.channels(), out_dir)?;
             let files = rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json, layout: &layout };
             log.finish_run(&files).map_err(|e| log_write_error(e, &path))?;
-            Some((path, drawer))
+            Some((path, drawer, out_dir))
         }
         None => None,
     };
-    std::fs::write(&json_path, json).with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
+    rig_contract::files::replace_file(&json_path, json.as_bytes())
+        .with_context(|| format!("cannot write the summary to {}", json_path.display()))?;
     print!("{}", rig_metrics::render::render(&summary));
     if let Some(note) = &replay_ended {
         println!("{note}");
         eprintln!("rig: {note}");
     }
     let verdicts_failed = judge(&scenario, &summary, &args.verdicts)?;
-    if let Some((p, drawer)) = logged {
+    if let Some((p, drawer, out_dir)) = logged {
         println!("log: {}", p.display());
-        print_layout(&out_dir);
+        print_layout(out_dir);
         print_plots(drawer.finish());
     }
     println!("summary: {}", json_path.display());
@@ -555,7 +598,8 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
 fn run_layout(scenario: &Scenario, channels: &[(String, String)], out_dir: &Path) -> Result<String> {
     let text = serde_json::to_string_pretty(&rig_analysis::layout::for_run(scenario, channels))? + "\n";
     let path = out_dir.join(rig_analysis::layout::LAYOUT_FILE);
-    std::fs::write(&path, &text).with_context(|| format!("cannot write the layout {}", path.display()))?;
+    rig_contract::files::replace_file(&path, text.as_bytes())
+        .with_context(|| format!("cannot write the layout {}", path.display()))?;
     Ok(text)
 }
 
@@ -1026,6 +1070,9 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
         );
     }
     let name = rig_sweep::SweepFile::load(sweep_file(&a)?)?.name;
+    if let Some(out) = &a.out {
+        rig_sweep::refuse_shards(out)?;
+    }
     let out_dir = run_folder(a.out.as_deref(), a.force, &format!("sweep-{name}"))?;
     let opts = rig_sweep::SweepOptions { out_dir: out_dir.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
     // The first Ctrl-C starts no new run and lets those in flight finish; the second stops them.
@@ -1063,8 +1110,11 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
         println!("verdicts: {} of {} runs failed one (column verdicts_failed of runs.csv)", o.verdicts_failed, o.runs);
     }
     if let Some(path) = &a.junit {
-        std::fs::write(path, rig_metrics::verdict::junit(&format!("rig sweep {name}"), &o.checks))
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        rig_contract::files::replace_file(
+            path,
+            rig_metrics::verdict::junit(&format!("rig sweep {name}"), &o.checks).as_bytes(),
+        )
+        .with_context(|| format!("cannot write {}", path.display()))?;
         println!("junit: {}", path.display());
     }
     Ok(sweep_exit(&o))
@@ -1160,8 +1210,11 @@ fn sweep_shard(a: SweepArgs, spec: rig_sweep::shards::ShardSpec) -> Result<ExitC
     println!("wrote {}", s.attempt_dir.display());
     println!("merge the shards, once all {} are done: rig sweep-merge {}", spec.n, out.display());
     if let Some(path) = &a.junit {
-        std::fs::write(path, rig_metrics::verdict::junit(&format!("rig sweep {name} shard {spec}"), &o.checks))
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        rig_contract::files::replace_file(
+            path,
+            rig_metrics::verdict::junit(&format!("rig sweep {name} shard {spec}"), &o.checks).as_bytes(),
+        )
+        .with_context(|| format!("cannot write {}", path.display()))?;
         println!("junit: {}", path.display());
     }
     Ok(sweep_exit(o))

@@ -24,6 +24,19 @@ fn short_log() -> &'static (PathBuf, Vec<u8>) {
     })
 }
 
+/// A default run's log (10 s: several chunks, where the short one has one), made once.
+fn full_log() -> &'static (PathBuf, Vec<u8>) {
+    static LOG: OnceLock<(PathBuf, Vec<u8>)> = OnceLock::new();
+    LOG.get_or_init(|| {
+        let dir = fresh_dir("damaged-full-source");
+        let out = rig(&["sim", "--out", dir.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let path = dir.join("run.mcap");
+        let bytes = std::fs::read(&path).unwrap();
+        (path, bytes)
+    })
+}
+
 /// `(opcode, offset, body length)` of every top-level record of a clean log.
 fn records(bytes: &[u8]) -> Vec<(u8, usize, usize)> {
     let mut out = vec![];
@@ -64,8 +77,9 @@ enum Expect {
     NotMcap,
     /// Damaged: report 5; recover 5 when it drops something (`drops`), else 0 with a warning.
     Damaged { drops: bool },
-    /// Unfinished (cut at a record boundary): report 0 saying so, recover 0.
-    Unfinished,
+    /// Unfinished (cut at a record boundary): report 0 saying so, recover 0; or, when the cut
+    /// leaves no chunk (`empty`), recover 2: there is nothing to recover (issue 26).
+    Unfinished { empty: bool },
     /// A valid MCAP file that is no rig log: report and replay refuse it (2).
     Foreign,
 }
@@ -101,18 +115,34 @@ fn check(case: &str, bytes: &[u8], expect: Expect, dir: &Path) {
             assert_eq!(cmp.status.code(), Some(DAMAGED), "{case}: compare: {}", text(&cmp));
             assert_eq!(replay.status.code(), Some(2), "{case}: replay: {pt}");
             assert!(pt.contains("is damaged"), "{case}: replay: {pt}");
+            if ct.contains("no message could be recovered") {
+                // Nothing readable is no log: an error, and no file (issue 26).
+                assert!(drops && cc == Some(2) && !out.exists(), "{case}: recover: {ct}");
+                return;
+            }
             assert_eq!(cc, Some(if drops { DAMAGED } else { 0 }), "{case}: recover: {ct}");
             assert!(ct.contains("is damaged"), "{case}: recover: {ct}");
-            // What recover wrote is itself a clean, finished log.
-            if out.exists() {
-                let again = rig(&["recover", out.to_str().unwrap(), "-o", dir.join("again.mcap").to_str().unwrap()]);
-                assert!(again.status.success() && !text(&again).contains("is damaged"), "{case}: {}", text(&again));
+            // What recover wrote is a finished file; what it dropped makes it partial still.
+            let again_path = dir.join(format!("{case}.again.mcap"));
+            let again = rig(&["recover", out.to_str().unwrap(), "-o", again_path.to_str().unwrap()]);
+            let at = text(&again);
+            if drops {
+                assert_eq!(again.status.code(), Some(DAMAGED), "{case}: {at}");
+                assert!(at.contains("is incomplete (rewritten without what it lost)"), "{case}: {at}");
+            } else {
+                assert!(again.status.success() && !at.contains("is damaged"), "{case}: {at}");
             }
         }
-        Expect::Unfinished => {
+        Expect::Unfinished { empty } => {
             assert_eq!(rc, Some(0), "{case}: report: {rt}");
             assert!(rt.contains("was not finished"), "{case}: report: {rt}");
-            assert_eq!(cc, Some(0), "{case}: recover: {ct}");
+            if empty {
+                assert_eq!(cc, Some(2), "{case}: recover: {ct}");
+                assert!(ct.contains("no message could be recovered (the file holds none)"), "{case}: recover: {ct}");
+                assert!(!out.exists(), "{case}: recover wrote {}", out.display());
+            } else {
+                assert_eq!(cc, Some(0), "{case}: recover: {ct}");
+            }
         }
         Expect::Foreign => {
             assert_eq!(rc, Some(2), "{case}: report: {rt}");
@@ -179,9 +209,10 @@ fn every_kind_of_damage_ends_in_its_message_and_exit_code() {
         ("cut-in-magic", clean[..5].to_vec(), Expect::NotMcap),
         ("cut-in-header", clean[..12].to_vec(), damaged),
         ("cut-mid-first-chunk", clean[..chunk0 + chunk0_len / 2].to_vec(), damaged),
-        ("cut-at-second-chunk", clean[..chunk1].to_vec(), Expect::Unfinished),
+        // A short log may be one chunk: then a cut at its "second" leaves none.
+        ("cut-at-second-chunk", clean[..chunk1].to_vec(), Expect::Unfinished { empty: chunk1 == chunk0 }),
         ("cut-mid-second-chunk", clean[..chunk1 + chunk1_len / 3].to_vec(), damaged),
-        ("cut-at-last-chunk", clean[..last_chunk].to_vec(), Expect::Unfinished),
+        ("cut-at-last-chunk", clean[..last_chunk].to_vec(), Expect::Unfinished { empty: last_chunk == chunk0 }),
         ("cut-mid-summary", clean[..(data_end + footer) / 2].to_vec(), intact),
         ("cut-in-footer", clean[..n - 20].to_vec(), intact),
         ("cut-last-byte", clean[..n - 1].to_vec(), intact),
@@ -234,10 +265,8 @@ fn every_kind_of_damage_ends_in_its_message_and_exit_code() {
 #[test]
 fn one_flipped_bit_mid_file_is_named_by_report_and_recover() {
     let dir = fresh_dir("damaged-flip");
-    let out = rig(&["sim", "--out", dir.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let clean = std::fs::read(dir.join("run.mcap")).unwrap();
-    let total = rig_recorder::read::read(&clean).unwrap().messages.len() as u64;
+    let clean = &full_log().1;
+    let total = rig_recorder::read::read(clean).unwrap().messages.len() as u64;
     // The chunk around the middle of the file, a bit in the middle of it.
     let (at, len) = records(&clean)
         .into_iter()
@@ -246,7 +275,7 @@ fn one_flipped_bit_mid_file_is_named_by_report_and_recover() {
         .find(|(o, l)| o + 9 + l > clean.len() / 2)
         .unwrap();
     let bad_path = dir.join("flipped.mcap");
-    std::fs::write(&bad_path, flip(&clean, at + 9 + len / 2)).unwrap();
+    std::fs::write(&bad_path, flip(clean, at + 9 + len / 2)).unwrap();
     let bad = bad_path.to_str().unwrap();
 
     let rep = rig(&["report", bad]);
@@ -274,9 +303,78 @@ fn one_flipped_bit_mid_file_is_named_by_report_and_recover() {
         "{t}"
     );
     let again = rig_recorder::read::read(&std::fs::read(&fixed).unwrap()).unwrap();
-    assert_eq!(again.outcome.state, rig_recorder::read::LogState::Finished);
+    assert!(again.finished);
     assert_eq!(again.messages.len() as u64, total - lost);
     assert!(again.metadata["rig.recovered"]["damage"].contains("chunk"));
+    // What it lost travels with it (issue 26): the recovered log reads as partial.
+    assert_eq!(again.outcome.state, rig_recorder::read::LogState::Damaged);
+    assert_eq!(again.outcome.lost(), (lost, false));
+    assert_eq!(again.outcome.damage[0].kind, rig_recorder::read::DamageKind::Dropped);
+}
+
+/// Issue 26, point 1: a recovered log read as complete. Every reader treats it as the damaged
+/// log it came from: report and compare exit 5 (PARTIAL with --allow-partial), a timing replay
+/// refuses it naming the gap's time; and recovering nothing is an error.
+#[test]
+fn a_recovered_log_carries_its_losses_to_every_reader() {
+    let (log, clean) = full_log();
+    let dir = fresh_dir("damaged-recovered");
+    // GIVEN the middle chunk flipped, and recovered
+    let chunks: Vec<(usize, usize)> =
+        records(clean).into_iter().filter(|r| r.0 == 0x06).map(|(_, o, l)| (o, l)).collect();
+    assert!(chunks.len() >= 3, "{} chunks", chunks.len());
+    let (at, len) = chunks[chunks.len() / 2];
+    let bad = dir.join("bad.mcap");
+    std::fs::write(&bad, flip(clean, at + 9 + len / 2)).unwrap();
+    let fixed = dir.join("fixed.mcap");
+    let rec = rig(&["recover", bad.to_str().unwrap(), "-o", fixed.to_str().unwrap()]);
+    assert_eq!(rec.status.code(), Some(DAMAGED), "{}", text(&rec));
+    assert!(text(&rec).contains("rig.losses"), "{}", text(&rec));
+    let f = fixed.to_str().unwrap();
+    // WHEN it is reported: exit 5, naming the chunk it lost and when
+    let rep = rig(&["report", f]);
+    let t = text(&rep);
+    assert_eq!(rep.status.code(), Some(DAMAGED), "{t}");
+    let chunk = chunks.len() / 2;
+    assert!(
+        t.contains("is incomplete (rewritten without what it lost)")
+            && t.contains(&format!("chunk {chunk} of the log it was rewritten from"))
+            && t.contains("s into the log")
+            && !t.contains("s simulated"),
+        "{t}"
+    );
+    let rep = rig(&["report", f, "--allow-partial"]);
+    assert!(rep.status.success() && text(&rep).contains("PARTIAL"), "{}", text(&rep));
+    let cmp = rig(&["report", "--compare", f, log.to_str().unwrap(), "--out", dir.to_str().unwrap()]);
+    assert_eq!(cmp.status.code(), Some(DAMAGED), "{}", text(&cmp));
+    // AND replayed: refused, naming the lost span, nothing flown
+    let replay = rig(&["sim", "--schedule-from", f, "--no-log", "--json", dir.join("r.json").to_str().unwrap()]);
+    let t = text(&replay);
+    assert_eq!(replay.status.code(), Some(2), "{t}");
+    assert!(t.contains("is incomplete") && t.contains(" s to ") && !t.contains("DIVERGED"), "{t}");
+    assert!(!dir.join("r.json").exists());
+
+    // GIVEN every chunk damaged: nothing to recover, an error naming why, and no file
+    let mut all = clean.clone();
+    for (o, l) in &chunks {
+        all[o + 9 + l / 2] ^= 0x08;
+    }
+    // And an 8-byte file that is the magic alone.
+    let magic = clean[..8].to_vec();
+    for (case, bytes) in [("every-chunk", all), ("magic-only", magic)] {
+        let input = dir.join(format!("{case}.mcap"));
+        std::fs::write(&input, bytes).unwrap();
+        let out = dir.join(format!("{case}.recovered.mcap"));
+        let rec = rig(&["recover", input.to_str().unwrap(), "-o", out.to_str().unwrap()]);
+        let t = text(&rec);
+        assert_eq!(rec.status.code(), Some(2), "{case}: {t}");
+        assert!(t.contains("no message could be recovered") && t.contains(input.to_str().unwrap()), "{case}: {t}");
+        assert!(!out.exists(), "{case}: recover wrote {}", out.display());
+    }
+    // An existing output is never written over.
+    let rec = rig(&["recover", bad.to_str().unwrap(), "-o", fixed.to_str().unwrap()]);
+    assert!(rec.status.code() == Some(2) && text(&rec).contains("exists already"), "{}", text(&rec));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `rig recover -o` onto a full disk leaves no partial file (the file size limit stands in for

@@ -25,15 +25,13 @@ fn read_plots(dir: &Path, names: &[String]) -> BTreeMap<String, Vec<u8>> {
         .collect()
 }
 
-/// `rig report` on the run's log lists the same plots and redraws them identically.
+/// `rig report` on the run's log lists the same plots and redraws them identically (into its
+/// `report/` folder: never over the run's own).
 fn report_redraws_the_same(dir: &Path, drawn: &BTreeMap<String, Vec<u8>>, names: &[String]) {
-    for n in names {
-        std::fs::remove_file(dir.join(n)).unwrap();
-    }
     let rep = rig(&["report", dir.join("run.mcap").to_str().unwrap()]);
     assert!(rep.status.success(), "{}", String::from_utf8_lossy(&rep.stderr));
     assert_eq!(listed(&rep.stdout), names);
-    for (n, bytes) in read_plots(dir, names) {
+    for (n, bytes) in read_plots(&dir.join("report"), names) {
         assert!(bytes == drawn[&n], "{n}: the run's plot and the report's differ");
     }
 }
@@ -56,9 +54,11 @@ fn a_sims_plots_are_the_reports_plots_of_its_log() {
 fn a_lockstep_runs_plots_come_from_its_recorder_and_equal_the_reports() {
     let _one = crate::rig::ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = fresh_dir("plots-lockstep");
-    // An earlier run's plot this run does not draw (no [sensors]): removed, not listed.
+    // An earlier run's plot this run does not draw (no [sensors]): removed with that run
+    // (--force), not listed.
+    std::fs::write(dir.join("summary.json"), b"{}").unwrap();
     std::fs::write(dir.join("estimation_position.png"), b"stale").unwrap();
-    let out = rig(&["run", "--mode", "lockstep", "--duration", "2", "--out", dir.to_str().unwrap()]);
+    let out = rig(&["run", "--mode", "lockstep", "--duration", "2", "--out", dir.to_str().unwrap(), "--force"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let names = listed(&out.stdout);
     for n in ["position.png", "attitude.png", "rotors.png", "phase_pitch.png", "spectrum.png"] {

@@ -18,6 +18,7 @@ mod python_attitude;
 mod readers;
 mod remote;
 mod rig;
+mod run_folders;
 mod scenario_errors;
 mod schedule;
 mod sensors;

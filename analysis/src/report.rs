@@ -28,6 +28,10 @@ pub struct Report {
     pub finished: bool,
     /// Finished, unfinished or damaged, and what could not be read.
     pub read: ReadOutcome,
+    /// What the run's `[log]` left out of the file (thinned topics, rounded floats), when it
+    /// did: the figures are then the run's own record, and plots from the samples are the
+    /// thinned samples'.
+    pub reduced: Option<String>,
 }
 
 impl Report {
@@ -78,6 +82,9 @@ pub struct DamagedLog {
     pub damage: String,
     /// Messages known lost, and whether an unknown number more were.
     pub lost: (u64, bool),
+    /// All of it was lost before the file was rewritten (`rig recover`'s `rig.losses`): the file
+    /// itself reads whole.
+    pub rewritten: bool,
 }
 
 impl std::fmt::Display for DamagedLog {
@@ -89,7 +96,8 @@ impl std::fmt::Display for DamagedLog {
             (0, true) => "an unknown number of messages could not be read".to_string(),
             (n, true) => format!("at least {n} messages (and an unknown number more) could not be read"),
         };
-        write!(f, "{} is damaged: {lost}:\n{}", self.path.display(), self.damage.trim_end())
+        let is = if self.rewritten { "is incomplete (rewritten without what it lost)" } else { "is damaged" };
+        write!(f, "{} {is}: {lost}:\n{}", self.path.display(), self.damage.trim_end())
     }
 }
 
@@ -97,7 +105,8 @@ impl std::error::Error for DamagedLog {}
 
 impl DamagedLog {
     pub fn new(path: &Path, read: &ReadOutcome) -> Self {
-        Self { path: path.to_path_buf(), damage: read.describe(), lost: read.lost() }
+        let rewritten = read.damage.iter().all(|d| d.kind == rig_recorder::read::DamageKind::Dropped);
+        Self { path: path.to_path_buf(), damage: read.describe(), lost: read.lost(), rewritten }
     }
 }
 
@@ -284,7 +293,22 @@ pub fn report(path: &Path) -> Result<Report> {
     {
         s.baseline = s.timing.as_ref().map(|t| rig_metrics::baseline::compare(&floors, t));
     }
-    Ok(Report { summary: s, finished: log.finished(), read })
+    Ok(Report { summary: s, finished: log.finished(), read, reduced: reduction(&scenario.log) })
+}
+
+/// What `[log]` did to the file, as a person reads it; `None`: every message, bit for bit.
+fn reduction(cfg: &rig_contract::scenario::LogConfig) -> Option<String> {
+    let mut parts = vec![];
+    if let Some(hz) = cfg.max_rate_hz.filter(|hz| hz.is_finite()) {
+        parts.push(format!("every topic kept at most {hz} Hz"));
+    }
+    for (topic, hz) in &cfg.topic_max_rate_hz {
+        parts.push(if hz.is_finite() { format!("{topic} at most {hz} Hz") } else { format!("{topic} whole") });
+    }
+    if cfg.floats != rig_contract::scenario::LogFloats::F64 {
+        parts.push("floats rounded to f32".to_string());
+    }
+    cfg.reduces().then(|| parts.join(", "))
 }
 
 /// The summary of a log that `[log]` reduced: the one its run computed from every message and
@@ -325,22 +349,64 @@ pub fn pitch_slope(s: &Scenario) -> Option<f64> {
     }
 }
 
-/// Draws the report's plots next to the log; returns the files.
-pub fn plots(path: &Path) -> Result<Vec<std::path::PathBuf>> {
+/// The folder beside a log that `rig report` draws its plots into: never the run's own plots,
+/// which the run drew from every message.
+pub const REPORT_DIR: &str = "report";
+
+/// What [`plots`] drew.
+#[derive(Debug)]
+pub struct ReportPlots {
+    /// The folder they are in ([`REPORT_DIR`] beside the log).
+    pub dir: std::path::PathBuf,
+    pub files: Vec<std::path::PathBuf>,
+    /// Figures not drawn, each with why.
+    pub refused: Vec<String>,
+}
+
+/// Draws the report's plots into [`REPORT_DIR`] beside the log (created; refused when it is a
+/// symbolic link). A figure the log's thinning makes meaningless is not drawn: the spectrum,
+/// when a topic it is drawn from was kept below the attitude loop's rate (its Nyquist would be
+/// below the band where chattering shows).
+pub fn plots(path: &Path) -> Result<ReportPlots> {
     let log = open_log(path)?;
-    let slope = log
+    let scenario = log
         .metadata()
         .get(RUN_METADATA)
         .and_then(|m| m.get("scenario"))
-        .and_then(|t| Scenario::from_toml(t, "log").ok())
-        .as_ref()
-        .and_then(pitch_slope);
+        .and_then(|t| Scenario::from_toml(t, "log").ok());
+    let slope = scenario.as_ref().and_then(pitch_slope);
     let mut messages = log.messages();
-    let data = crate::plots::PlotData::from_messages(&mut messages)?;
+    let mut data = crate::plots::PlotData::from_messages(&mut messages)?;
     // Damage is the report's to tell; the plots show what could be read.
     messages.finish()?;
-    let dir = path.parent().unwrap_or(Path::new("."));
-    crate::plots::draw(data, dir, slope).with_context(|| format!("cannot draw the plots into {}", dir.display()))
+    let mut refused = vec![];
+    if let Some(s) = &scenario {
+        let loop_hz = 1e9 / s.timing().attitude_period_ns.max(1) as f64;
+        let thinned = [topic::ROTOR_COMMAND.name(), topic::ATTITUDE_INTERNALS.name()]
+            .into_iter()
+            .filter_map(|t| s.log.max_rate_of(&t).filter(|hz| *hz < loop_hz).map(|hz| (t, hz)))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        if let Some((t, hz)) = thinned {
+            data.drop_spectrum();
+            refused.push(format!(
+                "spectrum.png: not drawn: the log keeps {t} at most {hz} Hz, so its spectrum would end at {} Hz, \
+                 below the attitude loop's Nyquist ({} Hz) where chattering shows",
+                hz / 2.0,
+                loop_hz / 2.0
+            ));
+        }
+    }
+    let dir = path.parent().unwrap_or(Path::new(".")).join(REPORT_DIR);
+    match std::fs::symlink_metadata(&dir) {
+        Ok(m) if m.file_type().is_symlink() => {
+            bail!("{} is a symbolic link: the report's plots are written into a real folder only", dir.display())
+        }
+        Ok(_) => {}
+        Err(_) => std::fs::create_dir(&dir).with_context(|| format!("cannot create {}", dir.display()))?,
+    }
+    let files = crate::plots::draw(data, &dir, slope)
+        .with_context(|| format!("cannot draw the plots into {}", dir.display()))?;
+    Ok(ReportPlots { dir, files, refused })
 }
 
 /// What `rig recover` wrote.
@@ -359,16 +425,47 @@ impl Recovered {
 
 /// Rewrites the readable part of a log (a killed recorder's, or a damaged one: its damaged
 /// chunks are skipped) as a complete, indexed file. The output appears whole or not at all.
+/// What it dropped travels with it: a [`rig_recorder::read::LOSSES_METADATA`] record, so every
+/// reader of the output treats it as partial, as the input was. Recovering no message is an
+/// error (nothing is written), and so is an output that exists already (it is never replaced).
 pub fn recover(input: &Path, output: &Path) -> Result<Recovered> {
+    use rig_recorder::read::{LOSSES_METADATA, losses_metadata};
+    if std::fs::symlink_metadata(output).is_ok() {
+        bail!(
+            "{} exists already: `rig recover` never writes over a file; remove it or give another -o",
+            output.display()
+        );
+    }
     let log = open_log(input)?;
     let was_finished = log.finished();
     let read = write_log(&log, output, concat!("rig ", env!("CARGO_PKG_VERSION"), " (recovered)"), |read| {
+        if read.messages == 0 {
+            bail!(
+                "{}: no message could be recovered ({}), so there is no log to write{}",
+                input.display(),
+                match read.state {
+                    LogState::Damaged => "every chunk is damaged or missing",
+                    _ => "the file holds none",
+                },
+                if read.damage.is_empty() { String::new() } else { format!(":\n{}", read.describe().trim_end()) }
+            );
+        }
+        let state = match read.state {
+            LogState::Finished => "finished",
+            LogState::Unfinished => "unfinished",
+            LogState::Damaged => "damaged",
+        };
         let mut note = BTreeMap::new();
         note.insert("from".into(), input.display().to_string());
         note.insert("was_finished".into(), was_finished.to_string());
-        note.insert("state".into(), format!("{:?}", read.state).to_lowercase());
+        note.insert("state".into(), state.into());
         note.insert("damage".into(), read.describe());
-        vec![("rig.recovered".to_string(), note)]
+        let mut extra = vec![("rig.recovered".to_string(), note)];
+        let lost: Vec<_> = read.damage.iter().filter(|d| d.drops_data()).cloned().collect();
+        if !lost.is_empty() {
+            extra.push((LOSSES_METADATA.to_string(), losses_metadata(&lost, read.start_ns)));
+        }
+        Ok(extra)
     })?;
     Ok(Recovered { messages: read.messages, read })
 }
@@ -387,11 +484,11 @@ pub fn add_metadata(path: &Path, name: &str, entries: BTreeMap<String, String>) 
     }
     if !log.outline().damage.is_empty() {
         let text: String = log.outline().damage.iter().map(|d| format!("  {}\n", d.describe(None))).collect();
-        return Err(DamagedLog { path: path.to_path_buf(), damage: text, lost: (0, true) }.into());
+        return Err(DamagedLog { path: path.to_path_buf(), damage: text, lost: (0, true), rewritten: false }.into());
     }
     let part = path.with_extension("mcap.part");
     let read =
-        write_log(&log, &part, concat!("rig ", env!("CARGO_PKG_VERSION")), |_| vec![(name.to_string(), entries)])?;
+        write_log(&log, &part, concat!("rig ", env!("CARGO_PKG_VERSION")), |_| Ok(vec![(name.to_string(), entries)]))?;
     if read.state == LogState::Damaged {
         let _ = std::fs::remove_file(&part);
         return Err(DamagedLog::new(path, &read).into());
@@ -408,16 +505,17 @@ fn part_path(output: &Path) -> std::path::PathBuf {
 
 /// Writes what can be read of `log` to `output`: its channels, messages and metadata, then the
 /// records `extra` makes from how the read went (they replace the log's records of the same
-/// name). Written beside `output` first and renamed once complete and synced: a full disk or a
-/// failure leaves no partial output.
+/// name; an error from it writes nothing). Written beside `output` first and renamed once
+/// complete and synced: a full disk or a failure leaves no partial output.
 fn write_log(
     log: &LogReader<FileSource>,
     output: &Path,
     library: &str,
-    extra: impl FnOnce(&ReadOutcome) -> Vec<(String, BTreeMap<String, String>)>,
+    extra: impl FnOnce(&ReadOutcome) -> Result<Vec<(String, BTreeMap<String, String>)>>,
 ) -> Result<ReadOutcome> {
     let part = part_path(output);
     let written = write_log_to(log, &part, library, extra).and_then(|read| {
+        // A rename replaces a link in `output`'s place, never the file it points to.
         std::fs::rename(&part, output)
             .with_context(|| format!("cannot rename {} to {}", part.display(), output.display()))?;
         Ok(read)
@@ -432,10 +530,10 @@ fn write_log_to(
     log: &LogReader<FileSource>,
     part: &Path,
     library: &str,
-    extra: impl FnOnce(&ReadOutcome) -> Vec<(String, BTreeMap<String, String>)>,
+    extra: impl FnOnce(&ReadOutcome) -> Result<Vec<(String, BTreeMap<String, String>)>>,
 ) -> Result<ReadOutcome> {
     let cannot = || format!("cannot write {}", part.display());
-    let file = std::fs::File::create(part).with_context(|| format!("cannot create {}", part.display()))?;
+    let file = rig_contract::files::create_new(part)?;
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .library(library)
@@ -485,7 +583,7 @@ fn write_log_to(
         w.attach(&attachment).with_context(cannot)?;
     }
     let read = messages.finish()?;
-    let extra = extra(&read);
+    let extra = extra(&read)?;
     for (name, meta) in log.metadata() {
         if !extra.iter().any(|(n, _)| n == name) {
             w.write_metadata(&mcap::records::Metadata { name: name.clone(), metadata: meta.clone() })
@@ -562,7 +660,8 @@ pub fn compare(logs: &[std::path::PathBuf], out: &Path, allow_partial: bool) -> 
         s.timing.as_ref().map_or("-".into(), |t| format!("{:.1}", t.sensor_to_actuator.p99_us))
     });
     row(&mut t, "diverged", &|s| s.divergence.as_ref().map_or("no".into(), |d| format!("at {:.2} s", d.at_s)));
-    std::fs::write(out.join("compare.md"), &t)
+    // Whole, and through no link in its place.
+    rig_contract::files::replace_file(&out.join("compare.md"), t.as_bytes())
         .with_context(|| format!("cannot write {}", out.join("compare.md").display()))?;
     // Overlaid plots: x position and the pitch error of every run.
     let mut series = vec![];

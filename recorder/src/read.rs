@@ -93,6 +93,88 @@ pub enum DamageKind {
     Metadata,
     /// The data section's CRC fails where no chunk does: metadata may be wrong.
     Unlocated,
+    /// Lost before this file was written: a log rewritten without its damage (`rig recover`)
+    /// names each span it dropped in its [`LOSSES_METADATA`] record, and reads as partial.
+    Dropped,
+}
+
+/// The metadata record of a rewritten log naming what it lost (each span: kind, what, chunk,
+/// bytes and times in the log it was rewritten from, messages lost). A reader turns it back into
+/// [`Damage`] of kind [`DamageKind::Dropped`], so the log reads as partial as the damaged one did.
+pub const LOSSES_METADATA: &str = "rig.losses";
+
+/// The [`LOSSES_METADATA`] record for `damage` (of a log whose first time was `start_ns`).
+pub fn losses_metadata(damage: &[Damage], start_ns: Option<u64>) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::from([("spans".to_string(), damage.len().to_string())]);
+    if let Some(t) = start_ns {
+        m.insert("log_start_ns".into(), t.to_string());
+    }
+    let opt = |v: Option<u64>| v.map_or_else(|| "unknown".to_string(), |v| v.to_string());
+    for (i, d) in damage.iter().enumerate() {
+        let kind = match d.kind {
+            DamageKind::Data => "data",
+            DamageKind::Metadata => "metadata",
+            DamageKind::Unlocated => "unlocated",
+            DamageKind::Dropped => "dropped",
+        };
+        for (k, v) in [
+            ("kind", kind.to_string()),
+            ("what", d.what.clone()),
+            ("offset", d.offset.to_string()),
+            ("end_offset", d.end_offset.to_string()),
+            ("chunk", opt(d.chunk)),
+            ("start_ns", opt(d.start_ns)),
+            ("end_ns", opt(d.end_ns)),
+            ("messages_lost", opt(d.messages_lost)),
+        ] {
+            m.insert(format!("{i}.{k}"), v);
+        }
+    }
+    m
+}
+
+/// The spans a [`LOSSES_METADATA`] record names, as damage, and the first time of the log they
+/// were lost from. A record that cannot be read is one span of unknown size: what the log lost
+/// is then unknown, never nothing.
+pub fn losses(record: &BTreeMap<String, String>) -> (Vec<Damage>, Option<u64>) {
+    let parsed = (|| -> Result<Vec<Damage>, String> {
+        let get = |k: &str| record.get(k).ok_or_else(|| format!("no `{k}`"));
+        let num = |k: &str| get(k)?.parse::<u64>().map_err(|_| format!("`{k}` is not a count"));
+        let opt = |k: &str| match get(k)?.as_str() {
+            "unknown" => Ok(None),
+            v => v.parse::<u64>().map(Some).map_err(|_| format!("`{k}` is not a number")),
+        };
+        let spans = num("spans")?;
+        // Each span has 8 keys: more spans than keys is a record that lies about its size.
+        if spans > record.len() as u64 {
+            return Err(format!("it claims {spans} spans in {} entries", record.len()));
+        }
+        (0..spans)
+            .map(|i| {
+                let mut d = Damage::new(get(&format!("{i}.what"))?.clone(), num(&format!("{i}.offset"))?, 0);
+                d.end_offset = num(&format!("{i}.end_offset"))?;
+                d.chunk = opt(&format!("{i}.chunk"))?;
+                d.start_ns = opt(&format!("{i}.start_ns"))?;
+                d.end_ns = opt(&format!("{i}.end_ns"))?;
+                d.messages_lost = opt(&format!("{i}.messages_lost"))?;
+                d.kind = DamageKind::Dropped;
+                Ok(d)
+            })
+            .collect()
+    })();
+    let start = record.get("log_start_ns").and_then(|v| v.parse().ok());
+    match parsed {
+        Ok(d) => (d, start),
+        Err(why) => {
+            let mut d = Damage::new(
+                format!("its `{LOSSES_METADATA}` record cannot be read ({why}): what the log lost is unknown"),
+                0,
+                0,
+            );
+            d.kind = DamageKind::Dropped;
+            (vec![d], start)
+        }
+    }
 }
 
 /// A region of a log that could not be read, or a part of it that disagrees with another.
@@ -135,9 +217,16 @@ impl Damage {
 
     /// One line: where, when (seconds after `t0_ns`, the log's first time), what, how much.
     pub fn describe(&self, t0_ns: Option<u64>) -> String {
-        let place = match self.chunk {
-            Some(c) => format!("chunk {c} (bytes {}..{})", self.offset, self.end_offset),
-            None => format!("bytes {}..{}", self.offset, self.end_offset),
+        let place = match (self.chunk, self.kind) {
+            (Some(c), DamageKind::Dropped) => {
+                format!("chunk {c} of the log it was rewritten from (its bytes {}..{})", self.offset, self.end_offset)
+            }
+            (None, DamageKind::Dropped) if self.end_offset == 0 => "the log".to_string(),
+            (None, DamageKind::Dropped) => {
+                format!("bytes {}..{} of the log it was rewritten from", self.offset, self.end_offset)
+            }
+            (Some(c), _) => format!("chunk {c} (bytes {}..{})", self.offset, self.end_offset),
+            (None, _) => format!("bytes {}..{}", self.offset, self.end_offset),
         };
         let at = |t: Option<u64>, none: &str| match (t, t0_ns) {
             (Some(t), Some(t0)) => format!("{:.3} s", t.saturating_sub(t0) as f64 * 1e-9),
@@ -154,7 +243,8 @@ impl Damage {
             Some(n) => format!("{n} messages lost"),
             None => "an unknown number of messages lost".to_string(),
         };
-        format!("{place}{span}: {}; {lost}", self.what)
+        let when = if self.kind == DamageKind::Dropped { " (dropped when it was rewritten)" } else { "" };
+        format!("{place}{span}: {}; {lost}{when}", self.what)
     }
 }
 
@@ -1228,6 +1318,16 @@ impl<'r, S: Source> Messages<'r, S> {
         let mut damage = self.reader.outline.damage.clone();
         damage.append(&mut self.damage);
         damage.sort_by_key(|d| d.offset);
+        // A rewritten log lost what its record names: partial as the damaged one was.
+        let mut start_ns = self.start_ns;
+        if let Some(record) = self.reader.outline.metadata.get(LOSSES_METADATA) {
+            let (dropped, from_start) = losses(record);
+            damage.extend(dropped);
+            start_ns = match (start_ns, from_start) {
+                (Some(a), Some(b)) => Some(a.min(b)),
+                (a, b) => a.or(b),
+            };
+        }
         let state = if !damage.is_empty() {
             LogState::Damaged
         } else if self.reader.outline.finished {
@@ -1235,7 +1335,7 @@ impl<'r, S: Source> Messages<'r, S> {
         } else {
             LogState::Unfinished
         };
-        Ok(ReadOutcome { state, damage, messages: self.read, start_ns: self.start_ns })
+        Ok(ReadOutcome { state, damage, messages: self.read, start_ns })
     }
 
     fn step(&mut self) {
