@@ -166,7 +166,7 @@ pub fn write_runs_csv(
         ]);
         w.write_record(&row).map_err(csv_err)?;
     }
-    let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("cannot encode {}: {e}", path.display()))?;
+    let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("cannot encode {}: {}", path.display(), e.error()))?;
     rig_contract::files::replace_file(path, &bytes).with_context(|| format!("cannot write {}", path.display()))
 }
 
