@@ -45,12 +45,20 @@ impl ScenarioError {
 
     /// The TOML does not parse into the schema (syntax, type, unknown field): toml's message at
     /// its place, with the key of that line unless the message already names it.
+    /// A type error on a field whose name carries a unit (`step_ns`, `at_s`) also says what the
+    /// unit is and gives an example (decision 0027).
     pub(crate) fn unparsable(src: &str, origin: &str, e: &toml::de::Error) -> Self {
+        let key = e.span().and_then(|s| key_at(src, s.start));
+        let mut message = e.message().trim().to_string();
+        if let Some(unit) = key.as_deref().filter(|_| is_type_error(&message)).and_then(|k| unit_sentence(k, &message))
+        {
+            message = format!("{message} ({unit})");
+        }
         Self {
             origin: origin.to_string(),
             line: e.span().map(|s| line_of(src, s.start)),
-            field: e.span().and_then(|s| key_at(src, s.start)).filter(|k| !e.message().contains(&format!("`{k}`"))),
-            message: e.message().trim().to_string(),
+            field: key.filter(|k| !e.message().contains(&format!("`{k}`"))),
+            message,
         }
     }
 
@@ -66,6 +74,54 @@ impl ScenarioError {
         }
         Self { origin: origin.to_string(), line, field: Some(first.path), message: format!("{}{more}", first.message) }
     }
+}
+
+/// Whether toml's message is about the value's type (not syntax or an unknown field).
+fn is_type_error(message: &str) -> bool {
+    message.starts_with("invalid type")
+        || message.starts_with("invalid value")
+        || message.contains("expected u")
+        || message.contains("expected i")
+}
+
+/// What the unit suffix of `key` means, with an example: `step_ns: integer nanoseconds, e.g.
+/// 100_000 for 0.1 ms`. `message` is toml's, which says whether an integer was expected.
+fn unit_sentence(key: &str, message: &str) -> Option<String> {
+    let key = key.rsplit('.').next().unwrap_or(key).trim().trim_matches('"');
+    let integer = ["expected u8", "expected u16", "expected u32", "expected u64", "expected usize", "expected i"]
+        .iter()
+        .any(|t| message.contains(t));
+    const UNITS: [(&str, &str, &str, &str); 14] = [
+        ("_per_sqrt_s", "a noise density per square root of a second", "0.002", ""),
+        ("_rad_s", "radians per second", "0.5", "1 rad/s is 57 deg/s"),
+        ("_m_s2", "metres per second squared", "0.2", ""),
+        ("_m_s", "metres per second", "1.5", ""),
+        ("_ns", "nanoseconds", "100_000", "0.1 ms"),
+        ("_us", "microseconds", "500", "0.5 ms"),
+        ("_ms", "milliseconds", "50", "0.05 s"),
+        ("_hz", "hertz (per second)", "1000", "a 1 ms period"),
+        ("_rad", "radians", "0.1745", "10 deg"),
+        ("_deg", "degrees", "80", ""),
+        ("_kg", "kilograms", "1.5", "1500 g"),
+        ("_rpm", "revolutions per minute", "7000", ""),
+        ("_steps", "plant steps", "10", "1 ms of 0.1 ms steps"),
+        ("_s", "seconds", "2.5", ""),
+    ];
+    let (_, unit, example, meaning) = UNITS
+        .iter()
+        .find(|(suffix, ..)| key.ends_with(suffix))
+        .copied()
+        .or_else(|| key.ends_with("_m").then_some(("_m", "metres", "0.25", "")))?;
+    let kind = if integer { "integer " } else { "" };
+    let example = if integer {
+        example.to_string()
+    } else if example.contains('.') {
+        example.to_string()
+    } else {
+        format!("{example}.0")
+    };
+    let meaning = if meaning.is_empty() { String::new() } else { format!(" for {meaning}") };
+    Some(format!("{key}: {kind}{unit}, e.g. {example}{meaning}"))
 }
 
 /// The most problems an invalid scenario's error lists after the first.

@@ -15,6 +15,9 @@
 //! - [`log`]: `[log]`, what the log file keeps;
 //! - [`noise`], [`sensors`], [`events`] (with the controller stages), [`verdict`] (`[[verdicts]]`
 //!   and `[golden]`);
+//! - `domain`: the checks that know the domain (decision 0027): the errors [`Scenario::validate`]
+//!   runs last, and the warnings of [`Scenario::lint`];
+//! - [`schema`]: dotted paths against the schema, and the did-you-mean of a name;
 //! - `validate`: [`Scenario::validate`], which runs the parts' checks in a fixed order and checks
 //!   what spans parts; `error`: [`ScenarioError`], which places a problem in the file.
 //!
@@ -29,6 +32,7 @@ use validate::Validator;
 use verdict::{GoldenConfig, Verdict};
 
 mod disturbance;
+mod domain;
 mod error;
 pub mod events;
 mod external;
@@ -39,11 +43,13 @@ mod plant;
 mod reference;
 mod remote;
 mod rig;
+pub mod schema;
 pub mod sensors;
 mod validate;
 pub mod verdict;
 
 pub use disturbance::*;
+pub use domain::{FieldWarning, MANY_STEPS, SIM_NS_PER_STEP};
 pub use error::*;
 pub use events::ControllerStage;
 pub use external::*;

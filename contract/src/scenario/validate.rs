@@ -108,6 +108,10 @@ impl Scenario {
         }
         self.golden.validate(&mut v);
         self.log.validate(&mut v);
+        // What the domain rules out, once every value is valid on its own (decision 0027).
+        if v.is_clean() {
+            self.check_domain(&mut v);
+        }
         if v.is_clean() { Ok(()) } else { Err(v.errors) }
     }
 
