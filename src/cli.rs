@@ -79,18 +79,18 @@ fn run(cli: Cli) -> Result<ExitCode> {
             print!("{}", rig_machine::doctor::report());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Check { scenarios } => Ok(check_files(&scenarios)),
+        Command::Check { scenarios, strict } => Ok(check_files(&scenarios, strict)),
     }
 }
 
 /// `rig check`: every file checked and reported (an error does not hide the files after it);
 /// exit 2 when any fails. Settings that depend on this machine (a core it does not have) are
 /// warnings, the same a run gives.
-fn check_files(paths: &[PathBuf]) -> ExitCode {
+fn check_files(paths: &[PathBuf], strict: bool) -> ExitCode {
     let mut failed = 0;
     for path in paths {
         if rig_sweep::is_sweep_file(path) {
-            match check_sweep(path) {
+            match check_sweep(path, strict) {
                 Ok(()) => {}
                 Err(e) => {
                     eprintln!("rig: {e:#}");
@@ -114,6 +114,11 @@ fn check_files(paths: &[PathBuf]) -> ExitCode {
                 // relative peers_file is relative to where rig runs).
                 if let Some(Err(e)) = s.remote.as_ref().map(rig_processes::bridge::check_remote) {
                     eprintln!("rig: {}: {e:#}", path.display());
+                    failed += 1;
+                    continue;
+                }
+                if let Err(e) = domain_checks(&s, &path.display().to_string(), strict) {
+                    eprintln!("rig: {e:#}");
                     failed += 1;
                     continue;
                 }
@@ -144,9 +149,8 @@ fn load(path: Option<&Path>) -> Result<Scenario> {
 
 /// `rig check SWEEP.toml`: the whole matrix expanded and every cell validated as the sweep would,
 /// then what it would run: the cells, the mode, and each external loop's command with its cells.
-fn check_sweep(path: &Path) -> Result<()> {
-    let opts = rig_sweep::SweepOptions { out_dir: PathBuf::new(), jobs: None, mode: None, duration_s: None };
-    let p = rig_sweep::prepare(path, &opts)?;
+fn check_sweep(path: &Path, strict: bool) -> Result<()> {
+    let p = sweep_checks(path, None, None, strict)?;
     println!("{}: ok (sweep `{}`: {} runs, {} mode)", path.display(), p.file.name, p.cells.len(), p.file.mode.name());
     let mut commands: Vec<(String, Vec<&str>)> = vec![];
     for c in &p.cells {
@@ -167,6 +171,83 @@ fn check_sweep(path: &Path) -> Result<()> {
         println!("  {line} ({span})");
     }
     Ok(())
+}
+
+/// The checks of decision 0027 that the scenario's own validation cannot make, run by `rig check`
+/// and before every run: a verdict metric the run's summary will not have is an error (the run
+/// would fly, then fail on it); a value that is legal but probably a mistake is a warning, printed
+/// to stderr, or with `strict` an error.
+fn domain_checks(s: &Scenario, origin: &str, strict: bool) -> Result<()> {
+    let mut errors: Vec<String> =
+        rig_metrics::verdict::unknown_metrics(s).into_iter().map(|(field, m)| format!("{field}: {m}")).collect();
+    for w in s.lint() {
+        if strict {
+            errors.push(format!("{}: {} (a warning; --strict makes it an error)", w.path, w.message));
+        } else {
+            eprintln!("rig: warning: {origin}: {}: {}", w.path, w.message);
+        }
+    }
+    match errors.as_slice() {
+        [] => Ok(()),
+        [one] => anyhow::bail!("{origin}: {one}"),
+        many => anyhow::bail!("{origin}: {} problems:\n  {}", many.len(), many.join("\n  ")),
+    }
+}
+
+/// A sweep expanded and each cell given [`domain_checks`], each finding said once with the cells
+/// it holds for (a sweep of 96 cells would otherwise say one warning 96 times).
+fn sweep_checks(
+    path: &Path,
+    mode: Option<rig_sweep::SweepMode>,
+    duration_s: Option<f64>,
+    strict: bool,
+) -> Result<rig_sweep::Prepared> {
+    let opts = rig_sweep::SweepOptions { out_dir: PathBuf::new(), jobs: None, mode, duration_s };
+    let p = rig_sweep::prepare(path, &opts)?;
+    // (is an error, field and message) -> the cells it holds for, in cell order.
+    let mut found: Vec<((bool, String), Vec<String>)> = vec![];
+    for c in &p.cells {
+        let errors = rig_metrics::verdict::unknown_metrics(&c.scenario).into_iter().map(|(f, m)| (true, f, m));
+        let warnings = c.scenario.lint().into_iter().map(|w| {
+            let message =
+                if strict { format!("{} (a warning; --strict makes it an error)", w.message) } else { w.message };
+            (strict, w.path, message)
+        });
+        let label: Vec<String> = c
+            .values
+            .iter()
+            .enumerate()
+            .map(|(a, v)| format!("{}={}", p.file.axis[a].name, p.file.axis[a].values[*v].name))
+            .collect();
+        let cell = if label.is_empty() { c.name.clone() } else { format!("{} ({})", c.name, label.join(", ")) };
+        for (error, field, message) in errors.chain(warnings) {
+            let key = (error, format!("{field}: {message}"));
+            match found.iter_mut().find(|(k, _)| *k == key) {
+                Some((_, cells)) => cells.push(cell.clone()),
+                None => found.push((key, vec![cell.clone()])),
+            }
+        }
+    }
+    let total = p.cells.len();
+    let which = |cells: &[String]| match cells {
+        [one] if total > 1 => format!("cell {one}"),
+        _ if cells.len() == total => "every cell".to_string(),
+        [first, ..] => format!("{} of {total} cells, the first {first}", cells.len()),
+        [] => unreachable!("a finding comes with its cell"),
+    };
+    let mut errors = vec![];
+    for ((error, text), cells) in &found {
+        if *error {
+            errors.push(format!("{}: {text}", which(cells)));
+        } else {
+            eprintln!("rig: warning: {}: {}: {text}", path.display(), which(cells));
+        }
+    }
+    match errors.as_slice() {
+        [] => Ok(p),
+        [one] => anyhow::bail!("{}: {one}", path.display()),
+        many => anyhow::bail!("{}: {} problems:\n  {}", path.display(), many.len(), many.join("\n  ")),
+    }
 }
 
 /// An argv as a user would type it (each word quoted when it needs it).
@@ -324,6 +405,7 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
     // Overrides are validated like the file.
     let origin = args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
     let scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with command-line overrides)"))?;
+    domain_checks(&scenario, &origin, args.strict)?;
     if args.baseline {
         seconds_arg("--baseline-seconds (seconds per part)", args.baseline_seconds, MAX_BASELINE_SECONDS)?;
     }
@@ -486,6 +568,11 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with --duration {d})"))?;
     }
     rig_sim::refuse_external(&scenario).map_err(|e| anyhow::anyhow!("{}: {e}", scenario.name))?;
+    domain_checks(
+        &scenario,
+        &args.scenario.as_ref().map_or(scenario.name.clone(), |p| p.display().to_string()),
+        args.strict,
+    )?;
     if let Some(note) = rig_processes::noise::ignored_note(&scenario, "rig sim") {
         eprintln!("rig: note: {note}");
     }
@@ -774,6 +861,9 @@ enum Command {
         /// Scenario files.
         #[arg(required = true)]
         scenarios: Vec<PathBuf>,
+        /// Warnings (values that are legal but probably a mistake) are errors too.
+        #[arg(long)]
+        strict: bool,
     },
 }
 
@@ -828,6 +918,9 @@ struct RunArgs {
     /// after; the log and the summary get it and each loop's wake latency as a ratio to it.
     #[arg(long)]
     baseline: bool,
+    /// Refuse to run on a warning of `rig check` (a value that is legal but probably a mistake).
+    #[arg(long)]
+    strict: bool,
     /// With --baseline: seconds per part of each block.
     #[arg(long, default_value_t = 3.0, requires = "baseline")]
     baseline_seconds: f64,
@@ -921,6 +1014,9 @@ struct SweepArgs {
     /// Runs in flight at once (default: the file's `jobs`, 0 = one per core; realtime: always 1).
     #[arg(long)]
     jobs: Option<usize>,
+    /// Refuse to run on a warning of `rig check` (a value that is legal but probably a mistake).
+    #[arg(long)]
+    strict: bool,
     /// `sim`, `lockstep` or `realtime`; overrides the file's.
     #[arg(long, value_parser = parse_sweep_mode)]
     mode: Option<rig_sweep::SweepMode>,
@@ -1025,7 +1121,7 @@ fn sweep(a: SweepArgs) -> Result<ExitCode> {
             "--scratch goes with --shard (a shard's rig runs on node-local storage); a sweep writes its runs into --out"
         );
     }
-    let name = rig_sweep::SweepFile::load(sweep_file(&a)?)?.name;
+    let name = sweep_checks(sweep_file(&a)?, a.mode, a.duration, a.strict)?.file.name;
     let out_dir = run_folder(a.out.as_deref(), a.force, &format!("sweep-{name}"))?;
     let opts = rig_sweep::SweepOptions { out_dir: out_dir.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
     // The first Ctrl-C starts no new run and lets those in flight finish; the second stops them.
@@ -1082,6 +1178,7 @@ fn sweep_slurm(a: SweepArgs) -> Result<ExitCode> {
     if a.shard.is_some() || a.scratch.is_some() {
         anyhow::bail!("--shard and --scratch are the array tasks' own: --slurm writes them into the batch script");
     }
+    sweep_checks(file, a.mode, a.duration, a.strict)?;
     let shards = a.shards.unwrap_or(1);
     let opts = rig_sweep::slurm::SlurmOptions {
         shards,
@@ -1135,7 +1232,7 @@ fn sweep_shard(a: SweepArgs, spec: rig_sweep::shards::ShardSpec) -> Result<ExitC
             "--force does nothing with --shard: a shard never writes over one (a re-run is a new attempt folder)"
         );
     }
-    let name = rig_sweep::SweepFile::load(sweep_file(&a)?)?.name;
+    let name = sweep_checks(sweep_file(&a)?, a.mode, a.duration, a.strict)?.file.name;
     let opts = rig_sweep::SweepOptions { out_dir: out.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
     rig_runtime::signal::install();
     rig_runtime::signal::stop_after(2);
@@ -1237,6 +1334,9 @@ struct SimArgs {
     /// Do not write run.mcap (the summary only).
     #[arg(long)]
     no_log: bool,
+    /// Refuse to run on a warning of `rig check` (a value that is legal but probably a mistake).
+    #[arg(long)]
+    strict: bool,
     /// Simulated duration, s; overrides the scenario's.
     #[arg(long)]
     duration: Option<f64>,

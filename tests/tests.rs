@@ -11,6 +11,7 @@ mod faults;
 mod hostile;
 mod live;
 mod log;
+mod mistakes;
 mod noise;
 mod plots;
 mod plugins;

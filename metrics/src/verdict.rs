@@ -7,7 +7,10 @@ use std::fmt::Write as _;
 use rig_contract::scenario::verdict::{GoldenConfig, Verdict};
 use serde::{Deserialize, Serialize};
 
-use crate::Summary;
+use crate::{Summary, SummaryBuilder};
+use rig_contract::run_end::RunEnd;
+use rig_contract::scenario::Scenario;
+use rig_contract::scenario::schema::did_you_mean;
 
 /// What one check found.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -64,6 +67,79 @@ pub fn lookup(v: &serde_json::Value, path: &str) -> Option<f64> {
         serde_json::Value::Number(n) => n.as_f64(),
         serde_json::Value::Bool(b) => Some(f64::from(u8::from(*b))),
         _ => None,
+    }
+}
+
+/// Every verdict metric and golden tolerance of `s` that no run of it can have in its summary:
+/// `(field path, message)`, the message naming the valid names there and the closest one
+/// (decision 0027). Checked against the summary of an empty run of `s` (which has the run's axes,
+/// its estimator when it has sensors); a part that only a run fills (`timing`, a per-rotor list,
+/// `divergence`) accepts any path below it.
+pub fn unknown_metrics(s: &Scenario) -> Vec<(String, String)> {
+    if s.verdicts.is_empty() && s.golden.tolerance.is_empty() {
+        return vec![];
+    }
+    let end = RunEnd { end_ns: 0, steps: 0, divergence: None, rejected_commands: 0 };
+    let shape = figures(&SummaryBuilder::new(s).finish(&end));
+    // Left out of the summary when absent, so not in the empty run's: `rig run --remote` fills it.
+    let late: &[&str] = if s.remote.is_some() { &["remote"] } else { &[] };
+    let listed = s.verdicts.iter().enumerate().map(|(i, v)| (format!("verdicts.{i}.metric"), &v.metric));
+    let golden = s.golden.tolerance.keys().map(|k| (format!("golden.tolerance.{k}"), k));
+    listed.chain(golden).filter_map(|(field, metric)| resolve(&shape, metric, late).err().map(|m| (field, m))).collect()
+}
+
+/// Whether `path` can name a number of a summary shaped like `shape`.
+fn resolve(shape: &serde_json::Value, path: &str, late: &[&str]) -> Result<(), String> {
+    use serde_json::Value;
+    let segs: Vec<&str> = path.split('.').collect();
+    let mut cur = shape;
+    for (i, seg) in segs.iter().enumerate() {
+        let here = if i == 0 { "the summary".to_string() } else { format!("`{}`", segs[..i].join(".")) };
+        cur = match cur {
+            Value::Object(o) => match o.get(*seg) {
+                Some(x) => x,
+                None if i == 0 && late.contains(seg) => return Ok(()),
+                // A map the run fills (zero crossings per surface, say).
+                None if o.is_empty() => return Ok(()),
+                None => {
+                    let names: Vec<&str> =
+                        o.keys().map(String::as_str).chain(if i == 0 { late.to_vec() } else { vec![] }).collect();
+                    return Err(format!(
+                        "no figure `{path}`: {here} has no `{seg}`{}; the names there: {} (README#the-summary-summaryjson)",
+                        did_you_mean(seg, names.iter().copied()),
+                        names.join(", ")
+                    ));
+                }
+            },
+            Value::Array(a) => match seg.parse::<usize>() {
+                Ok(_) if a.is_empty() => return Ok(()),
+                Ok(k) if k < a.len() => &a[k],
+                Ok(k) => {
+                    return Err(format!(
+                        "no figure `{path}`: {here} has {} entries, 0 to {} (got {k})",
+                        a.len(),
+                        a.len() - 1
+                    ));
+                }
+                Err(_) => {
+                    return Err(format!(
+                        "no figure `{path}`: {here} is a list; name an entry by its index (`{}.0`)",
+                        segs[..i].join(".")
+                    ));
+                }
+            },
+            Value::Null => return Ok(()),
+            _ => return Err(format!("no figure `{path}`: {here} is a single value, with nothing below it")),
+        };
+    }
+    match cur {
+        Value::Number(_) | Value::Bool(_) | Value::Null => Ok(()),
+        Value::String(_) => Err(format!("`{path}` is text, not a number a verdict can bound")),
+        Value::Object(o) => {
+            let names: Vec<&str> = o.keys().map(String::as_str).collect();
+            Err(format!("`{path}` is a table, not a number; the figures in it: {}", names.join(", ")))
+        }
+        Value::Array(_) => Err(format!("`{path}` is a list, not a number; name an entry by its index (`{path}.0`)")),
     }
 }
 
@@ -233,6 +309,24 @@ mod tests {
 
     fn v(metric: &str, max: Option<f64>, abs_max: Option<f64>) -> Verdict {
         Verdict { name: None, metric: metric.into(), min: None, max, abs_max }
+    }
+
+    #[test]
+    fn metrics_resolve_against_the_runs_summary() {
+        let mut s = Scenario::from_toml(include_str!("../../scenarios/default.toml"), "default").unwrap();
+        let metric = |m: &str| Verdict { name: None, metric: m.into(), min: None, max: Some(1.0), abs_max: None };
+        let good = ["axes.x.rms_error", "diverged", "saturation.per_rotor.2.share", "failsafe.engagements"];
+        let good = good.iter().chain(&["timing.processes.attitude-ctl.deadline_miss_share", "divergence.at_s"]);
+        s.verdicts = good.map(|m| metric(m)).collect();
+        assert_eq!(unknown_metrics(&s), vec![]);
+        s.verdicts = vec![metric("axes.x.rms_eror"), metric("axes.roll"), metric("mode"), metric("axis.x.rms_error")];
+        let found = unknown_metrics(&s);
+        assert_eq!(found.len(), 4, "{found:?}");
+        assert!(found[0].1.contains("`axes.x` has no `rms_eror` (did you mean `rms_error`?)"), "{}", found[0].1);
+        assert!(found[1].1.contains("is a table, not a number"), "{}", found[1].1);
+        assert!(found[2].1.contains("is text"), "{}", found[2].1);
+        assert!(found[3].1.contains("(did you mean `axes`?)"), "{}", found[3].1);
+        assert_eq!(found[3].0, "verdicts.3.metric");
     }
 
     #[test]

@@ -235,7 +235,34 @@ impl SweepFile {
             }
         })?;
         s.check().map_err(err)?;
+        // A base that cannot be read is named by the expansion, with its own context.
+        if let Some(base) = rig_contract::files::read_text(&path.parent().unwrap_or(Path::new("")).join(&s.base))
+            .ok()
+            .and_then(|b| toml::from_str::<toml::Table>(&b).ok())
+        {
+            s.check_names(&base).map_err(err)?;
+        }
         Ok(s)
+    }
+
+    /// Every path a value edits (`take`, `set`) names a field of the scenario schema, given the
+    /// base's table (which decides, say, which law's gains exist), or is an error naming the
+    /// valid names and the closest (decision 0027): a typo (`take = ["atitude"]`) would otherwise
+    /// copy nothing, and the value's runs would fly the base while labelled as that value.
+    pub fn check_names(&self, base: &toml::Table) -> Result<(), String> {
+        use rig_contract::scenario::schema::check_path;
+        for (i, a) in self.axis.iter().enumerate() {
+            for (j, v) in a.values.iter().enumerate() {
+                let at = |field: String, e: String| format!("{field} (axis `{}`, value `{}`): {e}", a.name, v.name);
+                for (k, p) in v.take.iter().enumerate() {
+                    check_path(base, p).map_err(|e| at(format!("axis.{i}.values.{j}.take.{k}"), e))?;
+                }
+                for p in v.set.keys() {
+                    check_path(base, p).map_err(|e| at(format!("axis.{i}.values.{j}.set.\"{p}\""), e))?;
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Checks a sweep (also after command-line overrides).
@@ -287,11 +314,21 @@ impl SweepFile {
             if let Some(n) = name
                 && !names.contains(n.as_str())
             {
-                return Err(format!("{what}: no axis is called `{n}`"));
+                return Err(format!(
+                    "{what}: no axis is called `{n}`{}; the axes: {}",
+                    rig_contract::scenario::schema::did_you_mean(n, self.axis.iter().map(|a| a.name.as_str())),
+                    self.axis.iter().map(|a| a.name.as_str()).collect::<Vec<_>>().join(", ")
+                ));
             }
         }
         if !["x", "y", "z", "roll", "pitch", "yaw"].contains(&self.track.as_str()) {
-            return Err(format!("track: `{}` is not a plant axis (x, y, z, roll, pitch, yaw)", self.track));
+            let axes = ["x", "y", "z", "roll", "pitch", "yaw"];
+            return Err(format!(
+                "track: `{}` is not a plant axis{}; the axes: {}",
+                self.track,
+                rig_contract::scenario::schema::did_you_mean(&self.track, axes),
+                axes.join(", ")
+            ));
         }
         Ok(())
     }

@@ -113,9 +113,8 @@ fn unit_sentence(key: &str, message: &str) -> Option<String> {
         .copied()
         .or_else(|| key.ends_with("_m").then_some(("_m", "metres", "0.25", "")))?;
     let kind = if integer { "integer " } else { "" };
-    let example = if integer {
-        example.to_string()
-    } else if example.contains('.') {
+    // A float field's example reads as one (`10.0`, not `10`).
+    let example = if integer || example.contains('.') {
         example.to_string()
     } else {
         format!("{example}.0")

@@ -93,7 +93,8 @@ impl LogConfig {
                 _ => v.fail(
                     &path,
                     format!(
-                        "no recorded topic is called `{name}`; the recorded topics: {} (a family as `timing/plant`)",
+                        "no recorded topic is called `{name}`{}; the recorded topics: {} (a family as `timing/plant`)",
+                        super::schema::did_you_mean(name, topic::RECORDED.iter().copied()),
                         topic::RECORDED.join(", ")
                     ),
                 ),

@@ -38,6 +38,8 @@ pub mod events;
 mod external;
 mod laws;
 pub mod log;
+#[cfg(test)]
+mod mistakes;
 pub mod noise;
 mod plant;
 mod reference;
