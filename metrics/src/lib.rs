@@ -19,7 +19,9 @@ pub mod baseline;
 pub mod estimation;
 pub mod link;
 pub mod render;
+pub mod segments;
 pub mod spill;
+pub mod step;
 pub mod timing;
 pub mod verdict;
 
@@ -48,6 +50,16 @@ impl Summary {
     pub fn from_json(text: &str) -> Option<Self> {
         serde_json::from_str(text).ok()
     }
+
+    /// The laws that flew, with each segment's times when they changed mid-run:
+    /// `ch7 / csmc`, or `ch7 / csmc (0-7 s), pid / csmc (7-10 s)` (see [`segments::label`]).
+    pub fn laws_label(&self) -> String {
+        if self.segments.is_empty() {
+            // An older summary: only the laws it started with.
+            return format!("{} / {}", self.attitude_law, self.position_law.as_deref().unwrap_or("-"));
+        }
+        segments::label(&self.segments)
+    }
 }
 
 /// The whole summary of a run.
@@ -62,6 +74,10 @@ pub struct Summary {
     /// Sim time flown, s.
     pub duration_s: f64,
     pub plant_steps: u64,
+    /// The stretches flown by one set of laws on one plant: one, or one more per controller or
+    /// rotor event (absent in older summaries). `attitude_law` and the others are the first's.
+    #[serde(default)]
+    pub segments: Vec<segments::Segment>,
     /// Per axis: `x`, `y`, `z` (m) and `roll`, `pitch`, `yaw` (rad) as the plant has them.
     pub axes: BTreeMap<String, AxisMetrics>,
     pub saturation: Saturation,
@@ -127,6 +143,26 @@ pub struct AxisMetrics {
     pub steady_state_error: f64,
     /// RMS of `reference - value` over the whole run.
     pub rms_error: f64,
+    /// How many times the reference changed (absent in older summaries).
+    #[serde(default)]
+    pub reference_changes: usize,
+    /// The response to each step of the reference, in its own window, against the reference
+    /// (empty when the reference never stepped or changed more than [`step::MAX_STEPS`] times;
+    /// absent in older summaries). The fields above read the last step against the final value.
+    #[serde(default)]
+    pub steps: Vec<step::StepResponse>,
+}
+
+impl AxisMetrics {
+    /// The response to the last step of the reference, if it stepped.
+    pub fn last_step(&self) -> Option<&step::StepResponse> {
+        self.steps.last()
+    }
+}
+
+/// The unit of an axis's values in the summary: `m` for x, y and z, `rad` for the angles.
+pub fn axis_unit(axis: &str) -> &'static str {
+    if matches!(axis, "x" | "y" | "z") { "m" } else { "rad" }
 }
 
 /// Time the rotors spend at a speed bound (in the command in effect).
@@ -219,6 +255,7 @@ pub struct SummaryBuilder {
     position_law: Option<String>,
     altitude_law: Option<String>,
     axes: Vec<(&'static str, Source)>,
+    segments: Vec<segments::Start>,
     /// `(t_ns, position, euler)` of every state (on disk past the first few thousand).
     states: spill::Samples,
     /// `(t_ns, position, euler)` of every reference sample.
@@ -307,14 +344,15 @@ impl SummaryBuilder {
             PlantConfig::SingleAxis(p) => vec![(p.axis.name(), Source::Euler(p.axis.index()))],
             PlantConfig::Example(_) => vec![("x", Source::Position(0))],
         };
-        let position = s.position.as_ref().filter(|_| s.reference.is_position());
+        let (attitude_law, position_law, altitude_law) = segments::laws_of(s);
         Self {
             scenario: s.name.clone(),
             plant: s.plant.kind(),
-            attitude_law: s.attitude.law.display_name(),
-            position_law: position.map(|p| p.law.display_name()),
-            altitude_law: position.and_then(|p| p.altitude.as_ref()).map(|a| a.name().to_string()),
+            attitude_law,
+            position_law,
+            altitude_law,
             axes,
+            segments: segments::plan(s),
             states: spill::Samples::default(),
             references: spill::Samples::default(),
             pending: VecDeque::new(),
@@ -419,7 +457,11 @@ impl SummaryBuilder {
                 .collect(),
         };
         let srcs: Vec<Source> = self.axes.iter().map(|(_, src)| *src).collect();
-        let axes = self.axes.iter().zip(self.all_axes(&srcs)).map(|((name, _), m)| (name.to_string(), m)).collect();
+        let mut figures = self.all_axes(&srcs);
+        for (m, (changes, steps)) in figures.iter_mut().zip(step::responses(&self, &srcs, end.end_ns)) {
+            (m.reference_changes, m.steps) = (changes, steps);
+        }
+        let axes = self.axes.iter().zip(figures).map(|((name, _), m)| (name.to_string(), m)).collect();
         Summary {
             schema: SUMMARY_SCHEMA.to_string(),
             scenario: self.scenario,
@@ -429,6 +471,7 @@ impl SummaryBuilder {
             altitude_law: self.altitude_law.clone(),
             duration_s,
             plant_steps: end.steps,
+            segments: segments::finish(&self.segments, end.end_ns),
             axes,
             saturation,
             chattering,
@@ -612,6 +655,8 @@ impl SummaryBuilder {
                 final_reference,
                 steady_state_error: final_reference - final_value,
                 rms_error,
+                reference_changes: 0,
+                steps: vec![],
             });
             let Some((t0, y0, r0)) = window_start.filter(|_| piecewise_constant && window_len >= 2) else { continue };
             let change = final_value - y0;
@@ -760,6 +805,8 @@ impl SummaryBuilder {
             final_reference,
             steady_state_error: final_reference - final_value,
             rms_error,
+            reference_changes: 0,
+            steps: vec![],
         };
         let Some((t0, y0, r0)) = window_start.filter(|_| piecewise_constant && window_len >= 2) else {
             return m;

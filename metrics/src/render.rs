@@ -5,6 +5,7 @@ use std::fmt::Write as _;
 
 use crate::baseline::BaselineComparison;
 use crate::timing::{Percentiles, ProcessTiming, TimingSummary};
+use crate::step::Settling;
 use crate::{AxisMetrics, FailsafeSummary, Summary};
 
 fn opt(v: Option<f64>, unit: &str) -> String {
@@ -56,27 +57,83 @@ fn title(o: &mut String, s: &Summary) {
         s.duration_s,
         if s.mode == "sim" { "simulated".to_string() } else { format!("flown ({})", s.mode) }
     );
+    if s.segments.len() > 1 {
+        let _ = writeln!(o, "the laws or the plant changed: {} segments (figures below span them all)", s.segments.len());
+        for seg in &s.segments {
+            let _ = writeln!(
+                o,
+                "  {:>7.3}-{:.3} s  attitude {}{}  ({})",
+                seg.from_s,
+                seg.to_s,
+                seg.attitude_law,
+                seg.position_law.as_ref().map_or(String::new(), |p| format!(
+                    ", position {p}, altitude {}",
+                    seg.altitude_law.as_deref().unwrap_or("-")
+                )),
+                seg.change
+            );
+        }
+    }
 }
 
-/// The step-response table, one row per axis.
+/// An axis's value as printed: metres for x, y and z, degrees for the angles (the summary's
+/// JSON keeps radians).
+fn value(axis: &str, v: f64, decimals: usize) -> String {
+    if crate::axis_unit(axis) == "m" { format!("{v:.decimals$} m") } else { format!("{:.decimals$} deg", v.to_degrees()) }
+}
+
+/// The step-response table, one row per axis: where it ended against the reference, then its
+/// response to the reference's last step (in that step's window, against the reference).
 fn axes(o: &mut String, axes: &BTreeMap<String, AxisMetrics>) {
     let _ = writeln!(
         o,
-        "{:<6} {:>10} {:>10} {:>10} {:>12} {:>12}",
-        "axis", "rise", "settle", "overshoot", "ss error", "rms error"
+        "{:<6} {:>12} {:>12} {:>13} {:>12} {:>14} {:>10} {:>10} {:>10}  settling (2 % of the step around the reference)",
+        "axis", "reference", "final", "error", "rms error", "step at", "rise", "overshoot", "past final"
     );
     for (name, a) in axes {
+        let _ = write!(
+            o,
+            "{:<6} {:>12} {:>12} {:>13} {:>12} ",
+            name,
+            value(name, a.final_reference, 3),
+            value(name, a.final_value, 3),
+            value(name, a.steady_state_error, 4),
+            value(name, a.rms_error, 4)
+        );
+        let Some(step) = a.last_step() else {
+            let why = if a.reference_changes > crate::step::MAX_STEPS {
+                format!("the reference moves ({} changes): no step figures", a.reference_changes)
+            } else {
+                "no step of the reference".to_string()
+            };
+            let _ = writeln!(o, "{:>14} {:>10} {:>10} {:>10}  {why}", "-", "-", "-", "-");
+            continue;
+        };
+        let at = if a.steps.len() > 1 {
+            format!("{:.3} s (of {})", step.at_s, a.steps.len())
+        } else {
+            format!("{:.3} s", step.at_s)
+        };
+        let settling = match step.settling {
+            Settling::Settled => opt(step.settling_time_s, " s"),
+            Settling::OffReference => {
+                format!("settles {} off the reference", value(name, step.final_error.abs(), 4))
+            }
+            Settling::NotSettled => Settling::NotSettled.words().to_string(),
+        };
         let _ = writeln!(
             o,
-            "{:<6} {:>10} {:>10} {:>10} {:>12.6} {:>12.6}",
-            name,
-            opt(a.rise_time_s, " s"),
-            opt(a.settling_time_s, " s"),
-            opt(a.overshoot_pct, " %"),
-            a.steady_state_error,
-            a.rms_error
+            "{at:>14} {:>10} {:>10} {:>10}  {settling}",
+            step.rise_time_s.map_or_else(|| "not 90 %".into(), |v| format!("{v:.3} s")),
+            format!("{:.1} %", step.overshoot_pct),
+            format!("{:.1} %", step.overshoot_vs_final_value_pct),
         );
     }
+    let _ = writeln!(
+        o,
+        "  (angles in deg, rad in summary.json; error = reference - final; rise 10-90 % of the step; overshoot past \
+         the reference and past the final value, % of the step)"
+    );
 }
 
 /// Rotor saturation, chattering and the commands the plant refused.
@@ -182,10 +239,20 @@ fn process_timing(o: &mut String, name: &str, p: &ProcessTiming) {
     let _ = writeln!(o, "  period jitter  {}", pct(&p.period_jitter));
     let _ = writeln!(o, "  compute        {}", pct(&p.compute));
     let _ = writeln!(o, "  input age      {}", pct(&p.input_age));
+    let missed = if p.inputs_skipped_by_design + p.inputs_lost != p.inputs_missed {
+        // An older summary, without the split.
+        format!("inputs missed {}", p.inputs_missed)
+    } else if p.inputs_per_cycle > 1 {
+        format!(
+            "inputs skipped by design {} (reads one in {}), lost {}",
+            p.inputs_skipped_by_design, p.inputs_per_cycle, p.inputs_lost
+        )
+    } else {
+        format!("inputs lost {}", p.inputs_lost)
+    };
     let _ = writeln!(
         o,
-        "  inputs missed {}, repeated {}; involuntary switches {}; host steal up to {:.1} %, machine busy up to {:.0} %",
-        p.inputs_missed,
+        "  {missed}, repeated {}; involuntary switches {}; host steal up to {:.1} %, machine busy up to {:.0} %",
         p.inputs_repeated,
         p.involuntary_switches,
         100.0 * p.max_steal_share,

@@ -112,7 +112,22 @@ pub struct ProcessTiming {
     pub spin_overruns: u64,
     /// Age at wake of the main input (state for the loops, command for the plant).
     pub input_age: Percentiles,
+    /// Inputs that arrived but were never used: `inputs_skipped_by_design + inputs_lost`.
     pub inputs_missed: u64,
+    /// Of those, the ones the loop leaves by design: a loop slower than its input reads one in
+    /// `inputs_per_cycle` (the position loop, one state in ten), so up to `inputs_per_cycle - 1`
+    /// a cycle (absent in older summaries).
+    #[serde(default)]
+    pub inputs_skipped_by_design: u64,
+    /// The rest: inputs a cycle should have read and did not, a newer one having come first (the
+    /// loop woke late, or its input came early): a cycle that drained more than `inputs_per_cycle`
+    /// lost one for each further `inputs_per_cycle` begun (absent in older summaries).
+    #[serde(default)]
+    pub inputs_lost: u64,
+    /// Inputs arriving per cycle by design: the loop's period over its input's (1 when it runs at
+    /// its input's rate; 0 in older summaries).
+    #[serde(default)]
+    pub inputs_per_cycle: u64,
     pub inputs_repeated: u64,
     /// From the once-a-second machine statistics.
     pub involuntary_switches: u64,
@@ -229,6 +244,8 @@ struct PerProcess {
     skipped: u64,
     overruns: u64,
     missed: u64,
+    /// Cycles by how many inputs they left unused: bounded by the input's queue.
+    missed_per_cycle: BTreeMap<u32, u64>,
     repeated: u64,
     stats: Option<MachineStats>,
     max_steal: f64,
@@ -332,7 +349,11 @@ impl TimingBuilder {
         if m.flags & timing_flags::SPIN_OVERRUN != 0 {
             p.overruns += 1;
         }
-        p.missed += u64::from(m.inputs_missed[0]) + u64::from(m.inputs_missed[1]);
+        let missed = m.inputs_missed[0].saturating_add(m.inputs_missed[1]);
+        p.missed += u64::from(missed);
+        if missed > 0 {
+            *p.missed_per_cycle.entry(missed).or_default() += 1;
+        }
         p.repeated += u64::from(m.inputs_repeated[0]);
         p.dropped += u64::from(m.flags & timing_flags::FAULT_DROPPED != 0);
         p.stale += u64::from(m.flags & timing_flags::FAULT_STALE != 0);
@@ -391,6 +412,21 @@ impl TimingBuilder {
         }
     }
 
+    /// Inputs arriving per cycle of `role`'s loop by design: the loops read the plant's states,
+    /// the plant the attitude loop's commands; 1 when a period is unknown or the loop is faster.
+    fn inputs_per_cycle(&self, role: u32) -> u64 {
+        let period = |r: Role| self.processes.get(&(r as u32)).and_then(|p| p.period_ns);
+        let (own, input) = match Role::from_u32(role) {
+            Some(r @ (Role::Attitude | Role::Position)) => (period(r), period(Role::Plant)),
+            Some(Role::Plant) => (period(Role::Plant), period(Role::Attitude)),
+            _ => (None, None),
+        };
+        match (own, input) {
+            (Some(own), Some(input)) if input > 0 => (own / input).max(1),
+            _ => 1,
+        }
+    }
+
     pub fn finish(&self) -> TimingSummary {
         let processes = self
             .processes
@@ -398,6 +434,15 @@ impl TimingBuilder {
             .filter(|(_, p)| p.cycles > 0 || p.stats.is_some())
             .map(|(role, p)| {
                 let name = Role::from_u32(*role).map_or("?", Role::name);
+                let per_cycle = self.inputs_per_cycle(*role);
+                // A cycle that drained `n + 1` inputs spans `ceil((n + 1) / per_cycle)` of its
+                // input's grids: it should have read one of each, and read one.
+                let lost: u64 = p
+                    .missed_per_cycle
+                    .iter()
+                    .map(|(&n, &cycles)| (u64::from(n) + 1).div_ceil(per_cycle).saturating_sub(1) * cycles)
+                    .sum();
+                let by_design = p.missed - lost;
                 let t = ProcessTiming {
                     cycles: p.cycles,
                     wake_latency: p.wake.percentiles(),
@@ -411,6 +456,9 @@ impl TimingBuilder {
                     spin_overruns: p.overruns,
                     input_age: p.age.percentiles(),
                     inputs_missed: p.missed,
+                    inputs_skipped_by_design: by_design,
+                    inputs_lost: lost,
+                    inputs_per_cycle: per_cycle,
                     inputs_repeated: p.repeated,
                     involuntary_switches: p.stats.map_or(0, |s| s.involuntary_switches),
                     cpu_time_s: p.stats.map_or(0.0, |s| s.cpu_time_ns as f64 * 1e-9),
@@ -523,6 +571,39 @@ mod tests {
         let p = a.percentiles();
         assert_eq!((p.count, a.count_above(1_000_000)), (100, 10));
         assert!((p.p50_us - 10.0).abs() < 0.1 && (p.max_us - 2000.0).abs() < 2.0, "{p:?}");
+    }
+
+    #[test]
+    fn a_decimating_loop_skips_inputs_by_design_and_loses_only_the_rest() {
+        // GIVEN states at 1 kHz, the position loop at 100 Hz and the attitude loop at 1 kHz.
+        let mut b = TimingBuilder::default();
+        b.set_period(Role::Plant, 1_000_000);
+        b.set_period(Role::Attitude, 1_000_000);
+        b.set_period(Role::Position, 10_000_000);
+        let cycle = |role: Role, missed: u32| LoopTiming {
+            role: role as u32,
+            inputs_missed: [missed, 0],
+            inputs_repeated: [u32::from(missed == 0), 0],
+            ..Default::default()
+        };
+        // WHEN the position loop drains ten states a cycle for 1000 cycles, one cycle takes
+        // twenty (it woke late: one state it should have read was overwritten) and the next none;
+        for _ in 0..1000 {
+            b.loop_timing(&cycle(Role::Position, 9));
+        }
+        b.loop_timing(&cycle(Role::Position, 19));
+        b.loop_timing(&cycle(Role::Position, 0));
+        // and the attitude loop, at its input's rate, leaves two states unread in one cycle.
+        b.loop_timing(&cycle(Role::Attitude, 0));
+        b.loop_timing(&cycle(Role::Attitude, 2));
+        let t = b.finish();
+        // THEN the position loop skipped nine in ten by design and lost the one state of the
+        // late cycle's first period.
+        let p = &t.processes["position-ctl"];
+        assert_eq!((p.inputs_missed, p.inputs_skipped_by_design, p.inputs_lost), (9019, 9018, 1));
+        assert_eq!((p.inputs_per_cycle, p.inputs_repeated), (10, 1));
+        let a = &t.processes["attitude-ctl"];
+        assert_eq!((a.inputs_missed, a.inputs_skipped_by_design, a.inputs_lost, a.inputs_per_cycle), (2, 0, 2, 1));
     }
 
     #[test]
