@@ -204,6 +204,12 @@ fn report_compare_puts_runs_side_by_side() {
         table.contains("ch7-csmc-worst") && table.contains("pid-table-7.3-worst") && table.contains("| x rms error |"),
         "{table}"
     );
+    // Every figure with its unit, and the step read against the reference.
+    let row = |label: &str| table.lines().find(|l| l.starts_with(&format!("| {label} |"))).unwrap_or_default();
+    let (error, roll) = (row("x final error"), row("roll rms error"));
+    assert!(error.matches(" m |").count() == 2 && roll.matches(" deg |").count() == 2, "{table}");
+    assert!(row("x overshoot past the reference").ends_with(" % |"), "{table}");
+    assert!(!row("x settling (2 % around the reference)").is_empty(), "{table}");
     for png in ["compare_x.png", "compare_pitch_error.png"] {
         assert!(std::fs::read(cmp.join(png)).unwrap().starts_with(b"\x89PNG"));
     }

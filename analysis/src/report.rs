@@ -531,18 +531,36 @@ pub fn compare(logs: &[std::path::PathBuf], out: &Path, allow_partial: bool) -> 
         let _ = writeln!(t, "| {label} | {} |", reports.iter().map(|r| f(&r.summary)).collect::<Vec<_>>().join(" | "));
     };
     row(&mut t, "mode", &|s| s.mode.clone());
-    row(&mut t, "laws", &|s| format!("{} / {}", s.attitude_law, s.position_law.as_deref().unwrap_or("-")));
-    let axes: std::collections::BTreeSet<String> =
-        reports.iter().flat_map(|r| r.summary.axes.keys().cloned()).collect();
+    // Each segment's laws and times when they changed mid-run (a switch at 7 s is not `ch7`).
+    row(&mut t, "laws (attitude / position)", &|s| s.laws_label());
+    let mut axes: Vec<String> = reports.iter().flat_map(|r| r.summary.axes.keys().cloned()).collect();
+    // The plant's order (positions, then angles), each axis once.
+    let order = ["x", "y", "z", "roll", "pitch", "yaw"];
+    axes.sort_by_key(|a| (order.iter().position(|o| *o == a.as_str()).unwrap_or(order.len()), a.clone()));
+    axes.dedup();
+    // Values with their units (m, or deg for the angles), errors as reference - final.
+    let value = rig_metrics::render::axis_value;
     for a in &axes {
-        row(&mut t, &format!("{a} rms error"), &|s| {
-            s.axes.get(a).map_or("-".into(), |m| format!("{:.5}", m.rms_error))
+        row(&mut t, &format!("{a} reference / final"), &|s| {
+            s.axes
+                .get(a)
+                .map_or("-".into(), |m| format!("{} / {}", value(a, m.final_reference, 3), value(a, m.final_value, 3)))
         });
-        row(&mut t, &format!("{a} steady-state error"), &|s| {
-            s.axes.get(a).map_or("-".into(), |m| format!("{:.5}", m.steady_state_error))
+        row(&mut t, &format!("{a} final error"), &|s| {
+            s.axes.get(a).map_or("-".into(), |m| value(a, m.steady_state_error, 5))
         });
-        row(&mut t, &format!("{a} settling time (s)"), &|s| {
-            s.axes.get(a).and_then(|m| m.settling_time_s).map_or("-".into(), |v| format!("{v:.3}"))
+        row(&mut t, &format!("{a} rms error"), &|s| s.axes.get(a).map_or("-".into(), |m| value(a, m.rms_error, 5)));
+        row(&mut t, &format!("{a} overshoot past the reference"), &|s| {
+            s.axes.get(a).and_then(|m| m.last_step()).map_or("-".into(), |st| format!("{:.1} %", st.overshoot_pct))
+        });
+        row(&mut t, &format!("{a} overshoot past the final value (final-value reading)"), &|s| {
+            s.axes
+                .get(a)
+                .and_then(|m| m.last_step())
+                .map_or("-".into(), |st| format!("{:.1} %", st.overshoot_vs_final_value_pct))
+        });
+        row(&mut t, &format!("{a} settling (2 % around the reference)"), &|s| {
+            s.axes.get(a).map_or("-".into(), |m| rig_metrics::render::settling_words(a, m))
         });
     }
     row(&mut t, "rotor saturation (% of run)", &|s| format!("{:.2}", 100.0 * s.saturation.share));

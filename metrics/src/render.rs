@@ -4,8 +4,8 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use crate::baseline::BaselineComparison;
-use crate::timing::{Percentiles, ProcessTiming, TimingSummary};
 use crate::step::Settling;
+use crate::timing::{Percentiles, ProcessTiming, TimingSummary};
 use crate::{AxisMetrics, FailsafeSummary, Summary};
 
 fn opt(v: Option<f64>, unit: &str) -> String {
@@ -58,7 +58,8 @@ fn title(o: &mut String, s: &Summary) {
         if s.mode == "sim" { "simulated".to_string() } else { format!("flown ({})", s.mode) }
     );
     if s.segments.len() > 1 {
-        let _ = writeln!(o, "the laws or the plant changed: {} segments (figures below span them all)", s.segments.len());
+        let _ =
+            writeln!(o, "the laws or the plant changed: {} segments (figures below span them all)", s.segments.len());
         for seg in &s.segments {
             let _ = writeln!(
                 o,
@@ -76,10 +77,14 @@ fn title(o: &mut String, s: &Summary) {
     }
 }
 
-/// An axis's value as printed: metres for x, y and z, degrees for the angles (the summary's
-/// JSON keeps radians).
-fn value(axis: &str, v: f64, decimals: usize) -> String {
-    if crate::axis_unit(axis) == "m" { format!("{v:.decimals$} m") } else { format!("{:.decimals$} deg", v.to_degrees()) }
+/// An axis's value as printed, with its unit: metres for x, y and z, degrees for the angles (the
+/// summary's JSON keeps radians).
+pub fn axis_value(axis: &str, v: f64, decimals: usize) -> String {
+    if crate::axis_unit(axis) == "m" {
+        format!("{v:.decimals$} m")
+    } else {
+        format!("{:.decimals$} deg", v.to_degrees())
+    }
 }
 
 /// The step-response table, one row per axis: where it ended against the reference, then its
@@ -90,15 +95,20 @@ fn axes(o: &mut String, axes: &BTreeMap<String, AxisMetrics>) {
         "{:<6} {:>12} {:>12} {:>13} {:>12} {:>14} {:>10} {:>10} {:>10}  settling (2 % of the step around the reference)",
         "axis", "reference", "final", "error", "rms error", "step at", "rise", "overshoot", "past final"
     );
-    for (name, a) in axes {
+    // The plant's order, not the map's: positions, then angles.
+    let order = ["x", "y", "z", "roll", "pitch", "yaw"];
+    let rank = |n: &str| order.iter().position(|o| *o == n).unwrap_or(order.len());
+    let mut sorted: Vec<(&String, &AxisMetrics)> = axes.iter().collect();
+    sorted.sort_by_key(|(n, _)| rank(n));
+    for (name, a) in sorted {
         let _ = write!(
             o,
             "{:<6} {:>12} {:>12} {:>13} {:>12} ",
             name,
-            value(name, a.final_reference, 3),
-            value(name, a.final_value, 3),
-            value(name, a.steady_state_error, 4),
-            value(name, a.rms_error, 4)
+            axis_value(name, a.final_reference, 3),
+            axis_value(name, a.final_value, 3),
+            axis_value(name, a.steady_state_error, 4),
+            axis_value(name, a.rms_error, 4)
         );
         let Some(step) = a.last_step() else {
             let why = if a.reference_changes > crate::step::MAX_STEPS {
@@ -114,13 +124,7 @@ fn axes(o: &mut String, axes: &BTreeMap<String, AxisMetrics>) {
         } else {
             format!("{:.3} s", step.at_s)
         };
-        let settling = match step.settling {
-            Settling::Settled => opt(step.settling_time_s, " s"),
-            Settling::OffReference => {
-                format!("settles {} off the reference", value(name, step.final_error.abs(), 4))
-            }
-            Settling::NotSettled => Settling::NotSettled.words().to_string(),
-        };
+        let settling = settling_words(name, a);
         let _ = writeln!(
             o,
             "{at:>14} {:>10} {:>10} {:>10}  {settling}",
@@ -131,8 +135,8 @@ fn axes(o: &mut String, axes: &BTreeMap<String, AxisMetrics>) {
     }
     let _ = writeln!(
         o,
-        "  (angles in deg, rad in summary.json; error = reference - final; rise 10-90 % of the step; overshoot past \
-         the reference and past the final value, % of the step)"
+        "  (angles in deg, rad in summary.json; error = reference - final; rise 10-90 % of the step; overshoot: \
+         peak past the reference; past final: the final-value reading, peak past the final value; both % of the step)"
     );
 }
 
@@ -320,5 +324,21 @@ fn ending(o: &mut String, s: &Summary) {
     }
     if let Some(w) = &s.wall {
         let _ = writeln!(o, "wall time {:.3} s, {:.0}x real time", w.elapsed_s, w.real_time_factor);
+    }
+}
+
+/// How the last step of an axis ended, in a few words: `1.234 s` (settled), `settles 0.0800 m
+/// off the reference`, `not settled by the end`, or `no step`.
+pub fn settling_words(axis: &str, a: &AxisMetrics) -> String {
+    match a.last_step() {
+        None if a.reference_changes > crate::step::MAX_STEPS => "moving reference".into(),
+        None => "no step".into(),
+        Some(step) => match step.settling {
+            Settling::Settled => opt(step.settling_time_s, " s"),
+            Settling::OffReference => {
+                format!("settles {} off the reference", axis_value(axis, step.final_error.abs(), 4))
+            }
+            Settling::NotSettled => Settling::NotSettled.words().to_string(),
+        },
     }
 }

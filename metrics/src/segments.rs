@@ -77,7 +77,7 @@ pub(crate) fn plan(s: &Scenario) -> Vec<Start> {
     for e in s.events.iter().filter(|e| e.rotor.is_some()) {
         let at_ns = (e.at_s.max(0.0) * 1e9).round() as u64;
         // The laws in effect then: the last controller stage at or before it.
-        let laws = changes.iter().filter(|c| c.at_ns <= at_ns).next_back().map_or(&first, |c| &c.segment);
+        let laws = changes.iter().rfind(|c| c.at_ns <= at_ns).map_or(&first, |c| &c.segment);
         let segment = Segment { change: e.describe(), ..laws.clone() };
         changes.push(Start { at_ns, segment });
     }

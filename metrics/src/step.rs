@@ -212,7 +212,7 @@ pub(crate) fn responses(b: &SummaryBuilder, srcs: &[Source], end_ns: u64) -> Vec
             let steps = ws
                 .iter()
                 .filter(|w| (w.change.r - w.change.y).abs() >= MIN_STEP && w.end - w.change.index >= 2)
-                .map(|w| figures(w))
+                .map(figures)
                 .collect();
             (c.count, steps)
         })
@@ -330,9 +330,13 @@ mod tests {
         assert!((s.final_value - 0.85).abs() < 0.02, "{s:?}");
         // The final-value figures read it as settled onto its own last value.
         assert!(m.settling_time_s.is_some());
-        let text = crate::render::render(&flown(2.0, |t| f64::from(u8::from(t >= 1.0)), |t| {
-            if t >= 1.0 { 1.0 - (-(t - 1.0) / 0.5).exp() } else { 0.0 }
-        }));
+        let text = crate::render::render(&flown(
+            2.0,
+            |t| f64::from(u8::from(t >= 1.0)),
+            |t| {
+                if t >= 1.0 { 1.0 - (-(t - 1.0) / 0.5).exp() } else { 0.0 }
+            },
+        ));
         assert!(text.contains("not settled by the end") && text.contains("not 90 %"), "{text}");
     }
 
@@ -346,9 +350,13 @@ mod tests {
         assert!((s.final_error - 0.1).abs() < 1e-6, "{s:?}");
         // Against its own final value it overshoots nothing and settles (the old reading).
         assert!(m.settling_time_s.unwrap() < 1.0 && s.overshoot_pct == 0.0, "{m:?}");
-        let text = crate::render::render(&flown(10.0, |t| f64::from(u8::from(t >= 1.0)), |t| {
-            if t >= 1.0 { 0.9 * (1.0 - (-(t - 1.0) / 0.2).exp()) } else { 0.0 }
-        }));
+        let text = crate::render::render(&flown(
+            10.0,
+            |t| f64::from(u8::from(t >= 1.0)),
+            |t| {
+                if t >= 1.0 { 0.9 * (1.0 - (-(t - 1.0) / 0.2).exp()) } else { 0.0 }
+            },
+        ));
         // 0.1 rad is 5.7296 deg.
         assert!(text.contains("settles 5.7296 deg off the reference"), "{text}");
     }
