@@ -7,6 +7,7 @@
 //! duration_s = 10.0                      # optional: overrides the base's
 //! seeds = 3                              # seeds 1..=3, or a list: [1, 7, 42]
 //! jobs = 0                               # parallel runs; 0: one per core (realtime: always 1)
+//! off_tolerance = { position_m = 0.05, attitude_rad = 0.02 }   # an axis ending farther off: the run is off
 //!
 //! [uncertainty]                          # the notes' corners, or Monte Carlo in Table 7.1's box
 //! corners = ["nominal", "worst"]         # or: monte_carlo = { draws = 16, seed = 7 }
@@ -75,6 +76,70 @@ pub struct SweepFile {
     /// The plant axis whose tracking the table reports (`x`, `y`, `z`, `roll`, `pitch`, `yaw`).
     #[serde(default = "default_track")]
     pub track: String,
+    /// How far from its reference any axis may end before a run counts as off.
+    #[serde(default)]
+    pub off_tolerance: OffTolerance,
+}
+
+/// `off_tolerance = { position_m = 0.05, attitude_rad = 0.02 }`: a run that did not diverge is
+/// off when any axis ends farther than this from its reference (`|final error|`, the mean of the
+/// last 10 % of its last step's window).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OffTolerance {
+    /// x, y and z, m (default 0.05: a tenth of the default 0.5 m step).
+    #[serde(default = "default_position_tolerance")]
+    pub position_m: f64,
+    /// roll, pitch and yaw, rad (default 0.02, about 1.1 deg).
+    #[serde(default = "default_attitude_tolerance")]
+    pub attitude_rad: f64,
+}
+
+fn default_position_tolerance() -> f64 {
+    0.05
+}
+fn default_attitude_tolerance() -> f64 {
+    0.02
+}
+
+impl Default for OffTolerance {
+    fn default() -> Self {
+        Self { position_m: default_position_tolerance(), attitude_rad: default_attitude_tolerance() }
+    }
+}
+
+impl OffTolerance {
+    /// The tolerance of a plant axis, in its unit.
+    pub fn of(&self, axis: &str) -> f64 {
+        if matches!(axis, "x" | "y" | "z") { self.position_m } else { self.attitude_rad }
+    }
+
+    /// A tolerance that must be positive and finite, and one that cannot be meant (an attitude in
+    /// degrees, a position larger than any flight here), named with the likely fix.
+    fn check(&self) -> Result<(), String> {
+        for (field, v) in [("position_m", self.position_m), ("attitude_rad", self.attitude_rad)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("off_tolerance.{field}: must be a finite number > 0 (got {v})"));
+            }
+        }
+        if self.attitude_rad >= std::f64::consts::PI {
+            return Err(format!(
+                "off_tolerance.attitude_rad: {} rad is half a turn or more, so no attitude would ever be off; \
+                 is it in degrees? {} deg is {:.4} rad",
+                self.attitude_rad,
+                self.attitude_rad,
+                self.attitude_rad.to_radians()
+            ));
+        }
+        if self.position_m > 100.0 {
+            return Err(format!(
+                "off_tolerance.position_m: {} m is more than 100 m, so no run would ever be off; is it in \
+                 centimetres or millimetres? (the field is in metres)",
+                self.position_m
+            ));
+        }
+        Ok(())
+    }
 }
 
 fn default_track() -> String {
@@ -293,7 +358,7 @@ impl SweepFile {
         if !["x", "y", "z", "roll", "pitch", "yaw"].contains(&self.track.as_str()) {
             return Err(format!("track: `{}` is not a plant axis (x, y, z, roll, pitch, yaw)", self.track));
         }
-        Ok(())
+        self.off_tolerance.check()
     }
 
     /// Uncertainty cases per combination of axis values: the corners and the draws, or the base.
@@ -348,5 +413,35 @@ impl SweepFile {
         let series =
             self.plot.series.as_deref().and_then(find).or_else(|| (0..self.axis.len()).find(|i| Some(*i) != x));
         (x, series)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parsed(extra: &str) -> Result<SweepFile, String> {
+        let src = format!("name = \"t\"\nbase = \"b.toml\"\n{extra}");
+        let f: SweepFile = toml::from_str(&src).map_err(|e| e.message().to_string())?;
+        f.check().map(|_| f)
+    }
+
+    #[test]
+    fn the_off_tolerance_defaults_and_can_be_set() {
+        assert_eq!(parsed("").unwrap().off_tolerance, OffTolerance { position_m: 0.05, attitude_rad: 0.02 });
+        let f = parsed("off_tolerance = { position_m = 0.1 }").unwrap();
+        assert_eq!((f.off_tolerance.of("z"), f.off_tolerance.of("pitch")), (0.1, 0.02));
+    }
+
+    #[test]
+    fn an_off_tolerance_that_cannot_be_meant_is_refused_with_the_fix() {
+        let e = parsed("off_tolerance = { attitude_rad = 5.0 }").unwrap_err();
+        assert!(e.contains("off_tolerance.attitude_rad") && e.contains("5 deg is 0.0873 rad"), "{e}");
+        let e = parsed("off_tolerance = { position_m = 0.0 }").unwrap_err();
+        assert!(e.starts_with("off_tolerance.position_m: must be a finite number > 0"), "{e}");
+        let e = parsed("off_tolerance = { position_m = 500.0 }").unwrap_err();
+        assert!(e.contains("more than 100 m"), "{e}");
+        let e = parsed("off_tolerance = { position = 0.1 }").unwrap_err();
+        assert!(e.contains("unknown field `position`"), "{e}");
     }
 }

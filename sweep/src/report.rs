@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use plotters::prelude::*;
 
-use crate::config::SweepFile;
+use crate::config::{OffTolerance, SweepFile};
 use crate::matrix::{Case, Place};
 use crate::run::{CellResult, Status};
 
@@ -40,6 +40,29 @@ pub struct Group {
     pub chattering: Stat,
     pub saturation: Stat,
     pub miss_share: Stat,
+    /// Each run that did not diverge or fail: every axis's final error, for the `off` count.
+    pub ends: Vec<BTreeMap<String, f64>>,
+}
+
+/// The axes of a run that end farther from their reference than `tolerance` allows, in the
+/// plant's order.
+pub fn off_axes(tolerance: &OffTolerance, ends: &BTreeMap<String, f64>) -> Vec<&'static str> {
+    AXES.into_iter().filter(|a| ends.get(*a).is_some_and(|e| e.abs() > tolerance.of(a))).collect()
+}
+
+/// The plant's axes, in the order columns list them.
+const AXES: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
+
+/// Runs of a group ending off (see [`off_axes`]), and the axes that were off in any of them.
+fn off_runs(tolerance: &OffTolerance, g: &Group) -> (usize, Vec<&'static str>) {
+    let mut axes = std::collections::BTreeSet::new();
+    let mut runs = 0;
+    for e in &g.ends {
+        let off = off_axes(tolerance, e);
+        runs += usize::from(!off.is_empty());
+        axes.extend(off);
+    }
+    (runs, AXES.into_iter().filter(|a| axes.contains(a)).collect())
 }
 
 impl Group {
@@ -93,6 +116,7 @@ pub fn groups(cells: &[Place], results: &[CellResult]) -> Vec<Group> {
                         .filter(|r| matches!(r.status, Status::Ok | Status::Diverged))
                         .map(|r| r.deadline_miss_share),
                 ),
+                ends: ok().map(|r| r.axes.iter().map(|(a, e)| (a.clone(), e.final_error)).collect()).collect(),
             }
         })
         .collect()
@@ -139,6 +163,14 @@ pub fn write_runs_csv(
         ]
         .map(String::from),
     );
+    // Every axis any run has, each error in its unit.
+    let axes: Vec<&str> = AXES.into_iter().filter(|a| results.iter().any(|r| r.axes.contains_key(*a))).collect();
+    for a in &axes {
+        let unit = rig_metrics::axis_unit(a);
+        head.push(format!("{a}_final_error_{unit}"));
+        head.push(format!("{a}_rms_error_{unit}"));
+    }
+    head.push("off_axes".into());
     w.write_record(&head).map_err(csv_err)?;
     for (c, r) in cells.iter().zip(results) {
         let mut row = vec![c.index.to_string()];
@@ -163,6 +195,14 @@ pub fn write_runs_csv(
             r.failed_verdicts().join("; "),
             r.error.clone().unwrap_or_default(),
         ]);
+        for a in &axes {
+            let end = r.axes.get(*a);
+            row.push(end.map_or(String::new(), |e| e.final_error.to_string()));
+            row.push(end.map_or(String::new(), |e| e.rms_error.to_string()));
+        }
+        let ends: BTreeMap<String, f64> = r.axes.iter().map(|(a, e)| (a.clone(), e.final_error)).collect();
+        let off = if r.status == Status::Ok { off_axes(&f.off_tolerance, &ends) } else { vec![] };
+        row.push(off.join("; "));
         w.write_record(&row).map_err(csv_err)?;
     }
     w.flush().with_context(|| format!("cannot write {}", path.display()))
@@ -209,6 +249,8 @@ pub fn tables(f: &SweepFile, groups: &[Group], runs_per_group: usize) -> Result<
         "chattering_mean",
         "saturation_mean",
         "deadline_miss_share_mean",
+        "off",
+        "off_axes",
     ];
     head.extend(cols.map(String::from));
     w.write_record(&head).map_err(csv_err)?;
@@ -217,20 +259,26 @@ pub fn tables(f: &SweepFile, groups: &[Group], runs_per_group: usize) -> Result<
     if !f.description.is_empty() {
         let _ = writeln!(md, "{}\n", f.description);
     }
+    let tol = &f.off_tolerance;
+    let unit = rig_metrics::axis_unit(&f.track);
     let _ = writeln!(
         md,
         "Mode `{}`; runs per row: {runs_per_group} (uncertainty cases x seeds). Tracking figures are means \
-         (and worst) over the runs that did not diverge; `{}` is the tracked axis.\n",
+         (and worst) over the runs that did not diverge; `{}` is the tracked axis ({unit}). A run is off when \
+         any axis ends farther from its reference than {} m (x, y, z) or {} rad (roll, pitch, yaw) \
+         (`off_tolerance`); the off column names the axes.\n",
         f.mode.name(),
-        f.track
+        f.track,
+        tol.position_m,
+        tol.attitude_rad
     );
     let names: Vec<&str> = f.axis.iter().map(|a| a.name.as_str()).collect();
     let _ = writeln!(
         md,
-        "| {} | diverged | RMS error (worst) | \\|ss error\\| (worst) | chattering RPM | saturation | deadline misses |",
+        "| {} | diverged | off | RMS error, {unit} (worst) | \\|ss error\\|, {unit} (worst) | chattering RPM | saturation | deadline misses |",
         names.join(" | ")
     );
-    let _ = writeln!(md, "|{}", "---|".repeat(names.len() + 6));
+    let _ = writeln!(md, "|{}", "---|".repeat(names.len() + 7));
     for g in groups {
         let labels: Vec<String> = g.values.iter().enumerate().map(|(a, v)| f.axis[a].values[*v].name.clone()).collect();
         let mut row = labels.clone();
@@ -246,11 +294,15 @@ pub fn tables(f: &SweepFile, groups: &[Group], runs_per_group: usize) -> Result<
             g.saturation.mean.to_string(),
             g.miss_share.mean.to_string(),
         ]);
+        let (off, off_names) = off_runs(tol, g);
+        row.extend([off.to_string(), off_names.join("; ")]);
         w.write_record(&row).map_err(csv_err)?;
         let failed = if g.failed > 0 { format!(" ({} failed)", g.failed) } else { String::new() };
+        let off_cell =
+            if off == 0 { format!("0/{}", g.runs) } else { format!("**{off}/{}** ({})", g.runs, off_names.join(", ")) };
         let _ = writeln!(
             md,
-            "| {} | {}/{}{failed} | {} ({}) | {} ({}) | {} | {} | {} |",
+            "| {} | {}/{}{failed} | {off_cell} | {} ({}) | {} ({}) | {} | {} | {} |",
             labels.join(" | "),
             g.diverged,
             g.runs,
@@ -428,4 +480,70 @@ fn panels(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::AxisEnd;
+
+    fn result(index: usize, status: Status, ends: &[(&str, f64)]) -> CellResult {
+        CellResult {
+            index,
+            status,
+            diverged_at_s: None,
+            rms_error: 0.1,
+            steady_state_error: 0.01,
+            chattering_rpm: 1.0,
+            saturation_share: 0.0,
+            deadline_misses: 0,
+            deadline_miss_share: 0.0,
+            dropped_cycles: 0,
+            wall_s: 0.5,
+            error: None,
+            checks: vec![],
+            axes: ends.iter().map(|(a, e)| (a.to_string(), AxisEnd { final_error: *e, rms_error: 2.0 * e })).collect(),
+        }
+    }
+
+    #[test]
+    fn a_run_ending_off_in_any_axis_is_counted_off_and_the_table_names_the_axis() {
+        // GIVEN one axis of two values, x tracked, and the default tolerances (0.05 m, 0.02 rad).
+        let f: SweepFile = toml::from_str(
+            "name = \"t\"\nbase = \"b.toml\"\n[[axis]]\nname = \"law\"\n[[axis.values]]\nname = \"a\"\n[[axis.values]]\nname = \"b\"\n",
+        )
+        .unwrap();
+        let place = |index, value| Place { index, values: vec![value], uncertainty: 0, seed: 1 };
+        let cells = [place(0, 0), place(1, 0), place(2, 1), place(3, 1)];
+        let results = [
+            // x on its reference but 1.77 m off in z: off, though the tracked axis is fine.
+            result(0, Status::Ok, &[("x", 0.001), ("z", -1.77), ("pitch", 0.001)]),
+            result(1, Status::Ok, &[("x", 0.001), ("z", 0.0), ("pitch", 0.03)]),
+            result(2, Status::Ok, &[("x", 0.04), ("z", 0.0), ("pitch", -0.019)]),
+            // A diverged run is counted diverged, not off.
+            result(3, Status::Diverged, &[("x", 9.0), ("z", 9.0), ("pitch", 1.0)]),
+        ];
+        let groups = groups(&cells, &results);
+        assert_eq!(off_runs(&f.off_tolerance, &groups[0]), (2, vec!["z", "pitch"]));
+        assert_eq!(off_runs(&f.off_tolerance, &groups[1]), (0, vec![]));
+        let (csv, md) = tables(&f, &groups, 2).unwrap();
+        assert!(md.contains("| a | 0/2 | **2/2** (z, pitch) |") && md.contains("| b | 1/2 | 0/2 |"), "{md}");
+        assert!(md.contains("0.05 m (x, y, z) or 0.02 rad"), "{md}");
+        let csv = String::from_utf8(csv).unwrap();
+        assert!(csv.lines().nth(1).unwrap().ends_with(",2,z; pitch"), "{csv}");
+        // runs.csv: every axis's final and RMS error in its unit, and the axes off.
+        let dir = std::env::temp_dir().join(format!("rig-sweep-off-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cases = [crate::matrix::Case { name: "base".into(), plant: None }];
+        write_runs_csv(&f, &cells, &cases, &results, &dir.join("runs.csv")).unwrap();
+        let runs = std::fs::read_to_string(dir.join("runs.csv")).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        let head = runs.lines().next().unwrap();
+        assert!(
+            head.ends_with("x_final_error_m,x_rms_error_m,z_final_error_m,z_rms_error_m,pitch_final_error_rad,pitch_rms_error_rad,off_axes"),
+            "{head}"
+        );
+        assert!(runs.lines().nth(1).unwrap().ends_with(",0.001,0.002,-1.77,-3.54,0.001,0.002,z"), "{runs}");
+        assert!(runs.lines().nth(4).unwrap().ends_with(",1,2,"), "{runs}");
+    }
 }

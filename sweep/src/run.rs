@@ -1,6 +1,7 @@
 //! Flying the cells: in-process (`sim`, in parallel), or as rig runs (lockstep in parallel,
 //! realtime one at a time), with a progress bar and an estimate of the time left.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -53,6 +54,18 @@ pub struct CellResult {
     pub error: Option<String>,
     /// The scenario's verdicts on this run.
     pub checks: Vec<rig_metrics::verdict::Check>,
+    /// How every axis of the plant ended, by name (absent in older shard results).
+    #[serde(default)]
+    pub axes: BTreeMap<String, AxisEnd>,
+}
+
+/// How one axis ended, in its unit (m for x, y, z; rad for roll, pitch, yaw).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AxisEnd {
+    /// `reference - final value` at the end.
+    pub final_error: f64,
+    /// RMS of `reference - value` over the run.
+    pub rms_error: f64,
 }
 
 impl CellResult {
@@ -85,6 +98,11 @@ fn from_summary(cell: &Cell, s: &Summary, track: &str, misses: (u64, u64, u64), 
         wall_s,
         error: None,
         checks: rig_metrics::verdict::evaluate(s, &cell.scenario.verdicts),
+        axes: s
+            .axes
+            .iter()
+            .map(|(name, a)| (name.clone(), AxisEnd { final_error: a.steady_state_error, rms_error: a.rms_error }))
+            .collect(),
     }
 }
 
@@ -103,6 +121,7 @@ fn failed(index: usize, error: String, wall_s: f64) -> CellResult {
         wall_s,
         error: Some(error),
         checks: vec![],
+        axes: BTreeMap::new(),
     }
 }
 

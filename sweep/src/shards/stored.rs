@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::run::{CellResult, Status};
+use crate::run::{AxisEnd, CellResult, Status};
 use rig_metrics::verdict::{Check, Outcome};
 
 /// An f64 stored exactly.
@@ -84,6 +84,9 @@ pub struct StoredResult {
     pub wall_s: F64,
     pub error: Option<String>,
     pub checks: Vec<StoredCheck>,
+    /// Each axis's `(final error, rms error)` (absent in results of older shards).
+    #[serde(default)]
+    pub axes: std::collections::BTreeMap<String, (F64, F64)>,
 }
 
 /// One verdict as stored (its measured value may be NaN too).
@@ -115,6 +118,7 @@ impl From<&CellResult> for StoredResult {
             wall_s,
             error,
             checks,
+            axes,
         } = r;
         Self {
             index: *index,
@@ -143,6 +147,7 @@ impl From<&CellResult> for StoredResult {
                     }
                 })
                 .collect(),
+            axes: axes.iter().map(|(k, a)| (k.clone(), (F64(a.final_error), F64(a.rms_error)))).collect(),
         }
     }
 }
@@ -174,6 +179,7 @@ impl From<StoredResult> for CellResult {
                     detail: c.detail,
                 })
                 .collect(),
+            axes: r.axes.into_iter().map(|(k, (e, rms))| (k, AxisEnd { final_error: e.0, rms_error: rms.0 })).collect(),
         }
     }
 }
@@ -205,6 +211,7 @@ mod tests {
             r.diverged_at_s.map_or(1, f64::to_bits),
         ];
         v.extend(r.checks.iter().map(|c| c.value.map_or(1, f64::to_bits)));
+        v.extend(r.axes.values().flat_map(|a| [a.final_error.to_bits(), a.rms_error.to_bits()]));
         v
     }
 
@@ -249,6 +256,7 @@ mod tests {
                     outcome: Outcome::Failed,
                     detail: None,
                 }],
+                axes: [("z".to_string(), AxisEnd { final_error: y, rms_error: x })].into(),
             };
             let text = serde_json::to_string(&StoredResult::from(&r)).unwrap();
             let back: CellResult = serde_json::from_str::<StoredResult>(&text).unwrap().into();
