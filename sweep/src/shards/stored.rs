@@ -323,6 +323,7 @@ mod tests {
             wall_s: 1e-320,
             error: None,
             checks: vec![],
+            axes: [("z".to_string(), crate::run::AxisEnd { final_error: -x, rms_error: x })].into(),
         };
         let file = ResultsFile::new(1, 1, 3, "f".repeat(64), [r(4, 0.123), r(5, 7.0)].iter().map(Into::into).collect());
         let text = serde_json::to_string_pretty(&file).unwrap();
