@@ -95,7 +95,7 @@ fn plots_alone(dir: &Path) -> f64 {
     let mut data = plots::PlotData::default();
     rig_sim::Simulation::new(&s).run(&mut data);
     let started = Instant::now();
-    let files = plots::draw(data, dir, report::pitch_slope(&s)).expect("the plots");
+    let files = plots::draw(data, dir, &plots::RunSetup::of(&s)).expect("the plots");
     let wall = started.elapsed().as_secs_f64();
     assert!(files.len() >= 5, "{files:?}");
     wall

@@ -502,7 +502,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
     } else {
         let path = out_dir.join("run.mcap");
         let file = std::fs::File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?;
-        let drawer = plots::Drawer::start(out_dir.clone(), report::pitch_slope(&scenario))?;
+        let drawer = plots::Drawer::start(out_dir.clone(), plots::RunSetup::of(&scenario))?;
         let (outcome, log) =
             fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file), Some(&drawer))
                 .map_err(|e| log_write_error(e, &path))?;

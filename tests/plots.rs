@@ -71,3 +71,19 @@ fn a_lockstep_runs_plots_come_from_its_recorder_and_equal_the_reports() {
     report_redraws_the_same(&dir, &drawn, &names);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_single_axis_runs_plots_draw_its_axis_only_and_equal_the_reports() {
+    let dir = fresh_dir("plots-single-axis");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-sat-eps-0.1.toml");
+    let out = rig(&["sim", scenario, "--duration", "1", "--out", dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let names = listed(&out.stdout);
+    // A pitch-only plant has no position to plot; its attitude plot is one panel and the error.
+    assert_eq!(names, ["attitude.png", "phase_pitch.png", "spectrum.png"]);
+    let drawn = read_plots(&dir, &names);
+    let height = |png: &[u8]| u32::from_be_bytes(png[20..24].try_into().unwrap());
+    assert!(height(&drawn["attitude.png"]) < 600, "attitude.png: {} px high", height(&drawn["attitude.png"]));
+    report_redraws_the_same(&dir, &drawn, &names);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -35,17 +35,33 @@ const COLORS: [RGBColor; 6] = [
     RGBColor(148, 103, 189),
     RGBColor(140, 86, 75),
 ];
+/// Scenario events and loop marks: drawn under the data, never in a series' colour.
+const MARK_COLOR: RGBColor = RGBColor(90, 90, 90);
+/// Rotor saturation, shaded under the data.
+const SHADE_COLOR: RGBColor = RGBColor(255, 205, 205);
 
-/// A line to draw: label, points, dashed (a reference).
+/// How a line is drawn: measured solid, references dashed, single points as markers.
+#[derive(Clone, Copy, PartialEq, Debug)]
+enum Stroke {
+    Solid,
+    Dashed,
+    /// A filled circle at each point (a phase portrait's start).
+    Circle,
+    /// A filled square at each point (its end).
+    Square,
+}
+
+/// A line to draw: label, points (a non-finite point breaks the line), colour, stroke.
 struct Line {
     label: String,
     points: Vec<(f64, f64)>,
     color: RGBColor,
-    reference: bool,
+    stroke: Stroke,
 }
 
-fn bounds(lines: &[Line]) -> ((f64, f64), (f64, f64)) {
-    let pts = lines.iter().flat_map(|l| l.points.iter());
+/// The smallest and largest finite x and y of `lines`, if any.
+fn extent(lines: &[Line]) -> Option<((f64, f64), (f64, f64))> {
+    let pts = lines.iter().flat_map(|l| l.points.iter()).filter(|(x, y)| x.is_finite() && y.is_finite());
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for (x, y) in pts {
         x0 = x0.min(*x);
@@ -53,89 +69,291 @@ fn bounds(lines: &[Line]) -> ((f64, f64), (f64, f64)) {
         y0 = y0.min(*y);
         y1 = y1.max(*y);
     }
-    if x0 > x1 {
-        return ((0.0, 1.0), (0.0, 1.0));
-    }
-    let pad = ((y1 - y0) * 0.05).max(1e-9);
-    ((x0, x1.max(x0 + 1e-9)), (y0 - pad, y1 + pad))
+    (x0 <= x1).then_some(((x0, x1), (y0, y1)))
 }
 
-fn line_chart(
-    root: &Root,
-    title: &str,
-    x_desc: &str,
-    y_desc: &str,
-    lines: &[Line],
-    shade: &[(f64, f64)],
-    hlines: &[f64],
-) -> Result<()> {
-    line_chart_marked(root, title, x_desc, y_desc, lines, shade, hlines, &[])
+/// A y range around `(lo, hi)` at least `min_span` wide: a flat or nearly flat signal is drawn
+/// inside a range of its unit's scale (ticks that differ), not blown up to fill the panel.
+fn y_range(lo: f64, hi: f64, min_span: f64) -> (f64, f64) {
+    let span = hi - lo;
+    if span < min_span {
+        let mid = 0.5 * (lo + hi);
+        (mid - 0.5 * min_span, mid + 0.5 * min_span)
+    } else {
+        (lo - 0.06 * span, hi + 0.06 * span)
+    }
 }
 
-/// A line chart with the times of scenario events (`marks`, s) drawn as grey vertical lines.
-#[allow(clippy::too_many_arguments)]
-fn line_chart_marked(
-    root: &Root,
-    title: &str,
-    x_desc: &str,
-    y_desc: &str,
-    lines: &[Line],
-    shade: &[(f64, f64)],
-    hlines: &[f64],
-    marks: &[f64],
-) -> Result<()> {
-    let ((x0, x1), (mut y0, mut y1)) = bounds(lines);
-    for h in hlines {
-        y0 = y0.min(*h);
-        y1 = y1.max(*h);
+/// Decimals that tell ticks over `span` apart (ticks are about a tenth of it).
+fn decimals(span: f64) -> usize {
+    if !(span.is_finite() && span > 0.0) {
+        return 1;
     }
-    let mut chart = ChartBuilder::on(root)
-        .caption(title, ("sans-serif", 22))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(70)
+    (1.0 - span.log10().floor()).clamp(0.0, 6.0) as usize
+}
+
+/// A tick label with `decimals`; a value that rounds to zero reads 0, never -0.0.
+fn tick(v: f64, decimals: usize) -> String {
+    let text = format!("{v:.decimals$}");
+    match text.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => text,
+    }
+}
+
+/// The line's points split where they are not finite.
+fn pieces(points: &[(f64, f64)]) -> impl Iterator<Item = &[(f64, f64)]> {
+    points.split(|(x, y)| !(x.is_finite() && y.is_finite())).filter(|p| !p.is_empty())
+}
+
+/// A reference as the loops see it: each sample held until the next (a step stays a step).
+fn held(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut out = Vec::with_capacity(points.len() * 2);
+    for (i, p) in points.iter().enumerate() {
+        if let Some(prev) = i.checked_sub(1).map(|j| points[j])
+            && prev.1 != p.1
+        {
+            out.push((p.0, prev.1));
+        }
+        out.push(*p);
+    }
+    out
+}
+
+/// A scenario event, a failsafe action or a divergence: a labelled vertical line on time plots.
+#[derive(Clone, Debug)]
+struct Mark {
+    at_s: f64,
+    text: String,
+}
+
+/// Events named in a plot's key at most; the rest are counted.
+const MAX_KEY_EVENTS: usize = 8;
+/// Heights, pixels: the title, one panel of a stacked plot, one line of a plot's key.
+const TITLE_H: u32 = 44;
+const PANEL_H: u32 = 230;
+const KEY_LINE_H: u32 = 20;
+const WIDTH: u32 = 1200;
+/// A plot of one chart (histograms, rotors, spectrum, phase portrait) before its key.
+const SINGLE_H: u32 = 600;
+
+/// The key under a plot: each event's number, time and text, then `notes`.
+fn key_lines(marks: &[Mark], notes: &[String]) -> Vec<String> {
+    let mut lines: Vec<String> = marks
+        .iter()
+        .take(MAX_KEY_EVENTS)
+        .enumerate()
+        .map(|(i, m)| {
+            // Scenario events' texts start with their time; it is in the key once.
+            let text = m.text.split_once(" s: ").filter(|(t, _)| t.parse::<f64>().is_ok()).map_or(&m.text[..], |p| p.1);
+            format!("E{}  at {:.3} s: {text}", i + 1, m.at_s)
+        })
+        .collect();
+    if marks.len() > MAX_KEY_EVENTS {
+        lines.push(format!(
+            "and {} more events (numbered on the plot; all in the run's log)",
+            marks.len() - MAX_KEY_EVENTS
+        ));
+    }
+    lines.extend(notes.iter().cloned());
+    lines.iter().flat_map(|l| wrapped(l, KEY_LINE_CHARS)).collect()
+}
+
+/// Characters of a key line at most: the key's font fits about this many across the plot.
+const KEY_LINE_CHARS: usize = 130;
+
+/// `text` broken at spaces into lines of at most `width` characters (a longer word stands
+/// alone), the lines after the first indented: a key line is never cut off at the plot's edge.
+fn wrapped(text: &str, width: usize) -> Vec<String> {
+    let mut lines: Vec<String> = vec![];
+    let mut line = String::new();
+    for word in text.split(' ') {
+        if !line.trim().is_empty() && line.chars().count() + 1 + word.chars().count() > width {
+            lines.push(std::mem::take(&mut line));
+            line.push_str("      ");
+        } else if !line.is_empty() && !line.ends_with("      ") {
+            line.push(' ');
+        }
+        line.push_str(word);
+    }
+    lines.push(line);
+    lines
+}
+
+fn key_height(lines: &[String]) -> u32 {
+    if lines.is_empty() { 0 } else { 10 + KEY_LINE_H * lines.len() as u32 }
+}
+
+/// Titles `root` and draws the key at its foot; returns the area left for the charts.
+fn frame<'b>(root: &Root<'b>, title: &str, key: &[String]) -> Result<Root<'b>> {
+    let body = root.titled(title, ("sans-serif", 22)).map_err(|e| anyhow!("{e}"))?;
+    let (_, h) = body.dim_in_pixel();
+    let (charts, foot) = body.split_vertically(h.saturating_sub(key_height(key)));
+    for (i, line) in key.iter().enumerate() {
+        foot.draw(&Text::new(line.clone(), (70, 4 + KEY_LINE_H as i32 * i as i32), ("sans-serif", 15)))
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    Ok(charts)
+}
+
+/// One chart of a plot.
+struct Panel {
+    lines: Vec<Line>,
+    x_desc: String,
+    y_desc: String,
+    /// The y range is at least this wide, in the y unit (see [`y_range`]).
+    min_span: f64,
+    /// Horizontal lines (bounds, zero), black, not in the legend.
+    hlines: Vec<f64>,
+    /// The x range, when panels share one; else the lines'.
+    x_range: Option<(f64, f64)>,
+    /// Vertical marks with their labels (events `E1`...; loop harmonics).
+    marks: Vec<(f64, String)>,
+    /// Saturation stretches (x from, x to), shaded; labelled once in the legend when `shade_label`.
+    shade: Vec<(f64, f64)>,
+    shade_label: bool,
+}
+
+impl Panel {
+    fn new(x_desc: &str, y_desc: &str, min_span: f64, lines: Vec<Line>) -> Self {
+        Self {
+            lines,
+            x_desc: x_desc.into(),
+            y_desc: y_desc.into(),
+            min_span,
+            hlines: vec![],
+            x_range: None,
+            marks: vec![],
+            shade: vec![],
+            shade_label: false,
+        }
+    }
+}
+
+/// The numbered event marks of a time plot.
+fn event_marks(marks: &[Mark]) -> Vec<(f64, String)> {
+    marks.iter().enumerate().map(|(i, m)| (m.at_s, format!("E{}", i + 1))).collect()
+}
+
+/// Width of the legend beside each chart, pixels: the legend never covers the data.
+const LEGEND_W: u32 = 280;
+
+/// One legend entry's swatch: how its line is drawn, or a shaded stretch.
+#[derive(Clone, Copy)]
+enum Swatch {
+    Line(Stroke),
+    Shade,
+}
+
+/// The legend beside a chart: a swatch drawn as the data is (solid, dashed, marker, shade) and its
+/// label, one entry a line.
+fn draw_legend(area: &Root, entries: &[(String, RGBColor, Swatch)]) -> Result<()> {
+    let e = |e: &dyn std::fmt::Display| anyhow!("{e}");
+    for (i, (label, c, swatch)) in entries.iter().enumerate() {
+        let (x, y) = (6, 24 + 22 * i as i32);
+        let style = c.stroke_width(2);
+        match swatch {
+            Swatch::Line(Stroke::Solid) => area.draw(&PathElement::new(vec![(x, y), (x + 26, y)], style)),
+            Swatch::Line(Stroke::Dashed) => area
+                .draw(&PathElement::new(vec![(x, y), (x + 8, y)], style))
+                .and_then(|_| area.draw(&PathElement::new(vec![(x + 13, y), (x + 21, y)], style))),
+            Swatch::Line(Stroke::Circle) => area.draw(&Circle::new((x + 13, y), 6, c.filled())),
+            Swatch::Line(Stroke::Square) => area.draw(&Rectangle::new([(x + 7, y - 6), (x + 19, y + 6)], c.filled())),
+            Swatch::Shade => area.draw(&Rectangle::new([(x, y - 7), (x + 26, y + 7)], c.filled())),
+        }
+        .map_err(|x| e(&x))?;
+        area.draw(&Text::new(label.clone(), (x + 34, y - 8), ("sans-serif", 14))).map_err(|x| e(&x))?;
+    }
+    Ok(())
+}
+
+fn draw_panel(area: &Root, p: &Panel) -> Result<()> {
+    let e = |e: &dyn std::fmt::Display| anyhow!("{e}");
+    let (w, _) = area.dim_in_pixel();
+    let (area, legend) = area.split_horizontally(w.saturating_sub(LEGEND_W));
+    let ((lx0, lx1), (ly0, ly1)) = extent(&p.lines).unwrap_or(((0.0, 1.0), (0.0, 0.0)));
+    let (x0, x1) = p.x_range.unwrap_or((lx0, lx1));
+    let x1 = x1.max(x0 + 1e-9);
+    let (y0, y1) = p.hlines.iter().fold((ly0, ly1), |(a, b), h| (a.min(*h), b.max(*h)));
+    let (y0, y1) = y_range(y0, y1, p.min_span);
+    let (xd, yd) = (decimals(x1 - x0), decimals(y1 - y0));
+    let mut chart = ChartBuilder::on(&area)
+        .margin(10)
+        .x_label_area_size(42)
+        .y_label_area_size(84)
         .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(|x| e(&x))?;
     chart
         .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .label_style(("sans-serif", 14))
+        .x_desc(p.x_desc.as_str())
+        .y_desc(p.y_desc.as_str())
+        .x_label_formatter(&|v| tick(*v, xd))
+        .y_label_formatter(&|v| tick(*v, yd))
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 16))
         .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    for (a, b) in shade {
+        .map_err(|x| e(&x))?;
+    let mut entries = vec![];
+    if p.shade_label && !p.shade.is_empty() {
+        entries.push(("rotor at a bound (shaded)".to_string(), SHADE_COLOR, Swatch::Shade));
+    }
+    for (a, b) in &p.shade {
         chart
-            .draw_series(std::iter::once(Rectangle::new(
-                [(*a, y0), (*b, y1)],
-                RGBColor(255, 200, 200).mix(0.5).filled(),
-            )))
-            .map_err(|e| anyhow!("{e}"))?;
+            .draw_series(std::iter::once(Rectangle::new([(*a, y0), (*b, y1)], SHADE_COLOR.filled())))
+            .map_err(|x| e(&x))?;
     }
-    for h in hlines {
-        chart.draw_series(LineSeries::new([(x0, *h), (x1, *h)], BLACK.stroke_width(1))).map_err(|e| anyhow!("{e}"))?;
+    for h in &p.hlines {
+        chart.draw_series(LineSeries::new([(x0, *h), (x1, *h)], BLACK.stroke_width(1))).map_err(|x| e(&x))?;
     }
-    for m in marks.iter().filter(|m| (x0..=x1).contains(*m)) {
+    for (at, label) in p.marks.iter().filter(|(m, _)| (x0..=x1).contains(m)) {
+        let style = MARK_COLOR.stroke_width(1);
+        chart.draw_series(DashedLineSeries::new([(*at, y0), (*at, y1)], 6, 4, style)).map_err(|x| e(&x))?;
+        let font = ("sans-serif", 14).into_font().color(&MARK_COLOR);
         chart
-            .draw_series(LineSeries::new([(*m, y0), (*m, y1)], RGBColor(90, 90, 90).stroke_width(2)))
-            .map_err(|e| anyhow!("{e}"))?;
+            .draw_series(std::iter::once(EmptyElement::at((*at, y1)) + Text::new(label.clone(), (3, 2), font)))
+            .map_err(|x| e(&x))?;
     }
-    for l in lines {
-        let style = if l.reference { l.color.mix(0.6).stroke_width(1) } else { l.color.stroke_width(2) };
+    for l in &p.lines {
         let c = l.color;
-        chart
-            .draw_series(LineSeries::new(l.points.iter().copied(), style))
-            .map_err(|e| anyhow!("{e}"))?
-            .label(l.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        let finite = || l.points.iter().filter(|(x, y)| x.is_finite() && y.is_finite());
+        match l.stroke {
+            Stroke::Solid => {
+                for piece in pieces(&l.points) {
+                    chart.draw_series(LineSeries::new(piece.iter().copied(), c.stroke_width(2))).map_err(|x| e(&x))?;
+                }
+            }
+            Stroke::Dashed => {
+                for piece in pieces(&l.points) {
+                    let dashes = DashedLineSeries::new(piece.iter().copied(), 7, 5, c.stroke_width(2));
+                    chart.draw_series(dashes).map_err(|x| e(&x))?;
+                }
+            }
+            Stroke::Circle => {
+                chart.draw_series(finite().map(|p| Circle::new(*p, 6, c.filled()))).map_err(|x| e(&x))?;
+            }
+            Stroke::Square => {
+                let square = |p: &(f64, f64)| EmptyElement::at(*p) + Rectangle::new([(-6, -6), (6, 6)], c.filled());
+                chart.draw_series(finite().map(square)).map_err(|x| e(&x))?;
+            }
+        }
+        entries.push((l.label.clone(), c, Swatch::Line(l.stroke)));
     }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
+    draw_legend(&legend, &entries)
+}
+
+/// Draws `panels` stacked, one above the next, under `title` with `key` at the foot.
+fn stacked(root: &Root, title: &str, key: &[String], panels: &[Panel]) -> Result<()> {
+    let charts = frame(root, title, key)?;
+    for (area, p) in charts.split_evenly((panels.len().max(1), 1)).iter().zip(panels) {
+        draw_panel(area, p)?;
+    }
     Ok(())
+}
+
+/// The size of a plot of `panels` stacked charts with a key of `key` lines.
+fn stacked_size(panels: usize, key: &[String]) -> (u32, u32) {
+    let charts = if panels == 1 { SINGLE_H - TITLE_H } else { PANEL_H * panels as u32 };
+    (WIDTH, TITLE_H + charts + key_height(key))
 }
 
 fn t(h: &Header) -> f64 {
@@ -185,8 +403,12 @@ impl Thinned {
         self.points.is_empty()
     }
 
-    fn line(&self, label: impl Into<String>, color: RGBColor, reference: bool) -> Line {
-        Line { label: label.into(), points: self.points.clone(), color, reference }
+    fn line(&self, label: impl Into<String>, color: RGBColor, stroke: Stroke) -> Line {
+        Line { label: label.into(), points: self.points.clone(), color, stroke }
+    }
+
+    fn span(&self) -> Option<(f64, f64)> {
+        Some((self.points.first()?.0, self.points.last()?.0))
     }
 }
 
@@ -249,8 +471,8 @@ pub struct PlotData {
     attitude_samples: u64,
     attitude_times: Vec<u64>,
     spectra: [Tail; 3],
-    /// Sim times (s) of scenario events.
-    marks: Vec<f64>,
+    /// Scenario events (faults, gusts, controller changes), failsafe actions and a divergence.
+    marks: Vec<Mark>,
     /// Estimate minus truth (attitude in mrad, position in mm), paired by sequence number.
     estimation_attitude: [Thinned; 3],
     estimation_position: [Thinned; 3],
@@ -299,6 +521,12 @@ impl PlotData {
             }
             self.unpaired_truth.push_back((seq, s.position_m, s.euler_rad));
         }
+    }
+
+    /// The run's time span (s), which every time plot's panels share.
+    fn time_range(&self) -> Option<(f64, f64)> {
+        let spans = self.position.iter().chain(&self.euler).chain(&self.rotors).filter_map(Thinned::span);
+        spans.reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)))
     }
 
     fn has_estimates(&self) -> bool {
@@ -377,35 +605,109 @@ pub const FILE_NAMES: [&str; 10] = [
     "spectrum.png",
 ];
 
-/// The area a plot is drawn on: an RGB buffer of [`SIZE`].
+/// The area a plot is drawn on: an RGB buffer of its size.
 pub type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
-
-/// Every plot's size in pixels.
-const SIZE: (u32, u32) = (1200, 600);
 
 /// How one plot is drawn, on any thread.
 type DrawFn<'a> = Box<dyn Fn(&Root) -> Result<()> + Send + Sync + 'a>;
 
-/// One plot to draw: its file and how to draw it.
+/// One plot to draw: its file, its size in pixels and how to draw it.
 struct Plot<'a> {
     name: &'static str,
+    size: (u32, u32),
     draw: DrawFn<'a>,
 }
 
 impl<'a> Plot<'a> {
-    fn new(name: &'static str, draw: impl Fn(&Root) -> Result<()> + Send + Sync + 'a) -> Self {
-        Self { name, draw: Box::new(draw) }
+    fn new(name: &'static str, size: (u32, u32), draw: impl Fn(&Root) -> Result<()> + Send + Sync + 'a) -> Self {
+        Self { name, size, draw: Box::new(draw) }
+    }
+}
+
+/// What the plots say of a run that its messages do not carry, from its scenario: whose run it
+/// is and which laws flew (in every title), the axes its plant has (one panel each), its loops'
+/// rates (marked on the spectrum) and its rotors' bound.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunSetup {
+    /// The scenario's name.
+    pub scenario: String,
+    /// "attitude law / position law", then each mid-run switch: "ch7 / csmc, then pid / csmc from 7 s".
+    pub laws: String,
+    /// The slope `a` of the pitch sliding line (see [`crate::report::pitch_slope`]).
+    pub pitch_slope: Option<f64>,
+    pub attitude_hz: Option<f64>,
+    pub position_hz: Option<f64>,
+    pub rotor_max_rpm: Option<f64>,
+    /// The position axes (0 x, 1 y, 2 z) and Euler axes (0 roll, 1 pitch, 2 yaw) the plant has.
+    pub position_axes: Vec<usize>,
+    pub euler_axes: Vec<usize>,
+}
+
+/// A log that does not carry its scenario: every axis, no rates, and titles that say so.
+impl Default for RunSetup {
+    fn default() -> Self {
+        Self {
+            scenario: "scenario not in the log".into(),
+            laws: "laws unknown".into(),
+            pitch_slope: None,
+            attitude_hz: None,
+            position_hz: None,
+            rotor_max_rpm: None,
+            position_axes: vec![0, 1, 2],
+            euler_axes: vec![0, 1, 2],
+        }
+    }
+}
+
+impl RunSetup {
+    pub fn of(s: &rig_contract::scenario::Scenario) -> Self {
+        use rig_contract::scenario::PlantConfig;
+        let laws =
+            |s: &rig_contract::scenario::Scenario| match s.position.as_ref().filter(|_| s.reference.is_position()) {
+                Some(p) => format!("{} / {}", s.attitude.law.display_name(), p.law.display_name()),
+                None => s.attitude.law.display_name(),
+            };
+        let mut text = laws(s);
+        let mut flying = text.clone();
+        // A scenario whose controller events do not build is refused before it flies.
+        for stage in s.controller_stages().unwrap_or_default() {
+            let next = laws(&stage.scenario);
+            if next != flying {
+                text.push_str(&format!(", then {next} from {} s", stage.at_ns as f64 / 1e9));
+                flying = next;
+            }
+        }
+        let (position_axes, euler_axes, rotor_max_rpm) = match &s.plant {
+            PlantConfig::Quadrotor(q) => (vec![0, 1, 2], vec![0, 1, 2], Some(q.rotor_max_rpm)),
+            PlantConfig::SingleAxis(a) => (vec![], vec![a.axis.index()], None),
+            PlantConfig::Example(_) => (vec![0], vec![], None),
+        };
+        Self {
+            scenario: s.name.clone(),
+            laws: text,
+            pitch_slope: crate::report::pitch_slope(s),
+            attitude_hz: Some(s.attitude.rate_hz as f64),
+            position_hz: s.position.as_ref().map(|p| p.rate_hz as f64),
+            rotor_max_rpm,
+            position_axes,
+            euler_axes,
+        }
+    }
+
+    /// A plot's title: what it shows, whose run, which laws.
+    fn title(&self, what: &str) -> String {
+        format!("{what} | {}, {}", self.scenario, self.laws)
     }
 }
 
 /// Draws every plot the run's data allows into `dir`, on as many threads as there are cores (at
 /// most one per plot); returns the files written, in a fixed order.
-pub fn draw(mut data: PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<Vec<PathBuf>> {
+pub fn draw(mut data: PlotData, dir: &Path, setup: &RunSetup) -> Result<Vec<PathBuf>> {
     // A run that ended with a rotor at its bound: shade up to its last command.
     if let (Some(s), Some(last)) = (data.shade_from.take(), data.last_command_s) {
         data.push_shade(s, last);
     }
-    let plots = plan(&data, pitch_slope);
+    let plots = plan(&data, setup);
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, plots.len().max(1));
     // Workers take the next plot until none is left: the slow plots do not wait on each other.
     let next = AtomicUsize::new(0);
@@ -420,7 +722,8 @@ pub fn draw(mut data: PlotData, dir: &Path, pitch_slope: Option<f64>) -> Result<
                         let path = dir.join(plot.name);
                         done.push((
                             i,
-                            render(&path, &plot.draw).with_context(|| format!("cannot draw {}", path.display())),
+                            render_sized(&path, plot.size, &plot.draw)
+                                .with_context(|| format!("cannot draw {}", path.display())),
                         ));
                     }
                 })
@@ -445,14 +748,13 @@ pub struct Drawer {
 }
 
 impl Drawer {
-    /// Starts the thread that will draw into `dir`, with the phase portrait's sliding line of slope
-    /// `pitch_slope` (see [`crate::report::pitch_slope`]).
-    pub fn start(dir: PathBuf, pitch_slope: Option<f64>) -> Result<Self> {
+    /// Starts the thread that will draw into `dir` the plots of a run of `setup`.
+    pub fn start(dir: PathBuf, setup: RunSetup) -> Result<Self> {
         let (data, taken) = std::sync::mpsc::sync_channel(1);
         let thread = std::thread::Builder::new()
             .name("plots".into())
             .spawn(move || match taken.recv() {
-                Ok(d) => draw(d, &dir, pitch_slope),
+                Ok(d) => draw(d, &dir, &setup),
                 // The run ended without handing its data over (it failed): nothing to draw.
                 Err(_) => Ok(vec![]),
             })
@@ -471,11 +773,6 @@ impl Drawer {
         drop(self.data);
         self.thread.join().map_err(|_| anyhow!("the thread drawing the plots panicked"))?
     }
-}
-
-/// Draws one plot into memory and writes it as a PNG at `path`.
-fn render(path: &Path, draw: &dyn Fn(&Root) -> Result<()>) -> Result<()> {
-    render_sized(path, SIZE, draw)
 }
 
 /// Draws a `size` (width, height) plot into memory and writes it as a PNG at `path`, as the
@@ -532,107 +829,235 @@ fn write_png(path: &Path, size: (u32, u32), rgb: &[u8]) -> Result<()> {
 }
 
 /// The plots the data allows, in the order [`draw`] lists their files.
-fn plan(d: &PlotData, pitch_slope: Option<f64>) -> Vec<Plot<'_>> {
-    // Scenario events ([[events]]) as vertical lines on the time plots.
-    let ev = if d.marks.is_empty() { "" } else { " (grey: scenario events)" };
-    let mut plots = vec![
-        Plot::new("position.png", move |root| {
-            let position = tracking(["x", "y", "z"], &d.position, &d.position_ref);
-            let title = format!("Position vs reference{ev}");
-            line_chart_marked(root, &title, "t (s)", "m", &position, &[], &[], &d.marks)
-        }),
-        Plot::new("attitude.png", move |root| {
-            let attitude = tracking(["roll", "pitch", "yaw"], &d.euler, &d.euler_ref);
-            let title = format!("Euler angles vs references{ev}");
-            line_chart_marked(root, &title, "t (s)", "rad", &attitude, &[], &[], &d.marks)
-        }),
-    ];
+fn plan<'a>(d: &'a PlotData, setup: &'a RunSetup) -> Vec<Plot<'a>> {
+    let events = key_lines(&d.marks, &[]);
+    let mut plots = vec![];
+    let position: Vec<usize> = setup.position_axes.iter().copied().filter(|i| !d.position[*i].is_empty()).collect();
+    if !position.is_empty() {
+        let size = stacked_size(position.len() + 1, &events);
+        let events = events.clone();
+        plots.push(Plot::new("position.png", size, move |root| {
+            let axes = position.iter().map(|i| Tracked {
+                name: ["x", "y", "z"][*i],
+                color: COLORS[*i],
+                measured: &d.position[*i],
+                reference: &d.position_ref[*i],
+            });
+            let panels =
+                tracking(d, &axes.collect::<Vec<_>>(), &Unit { name: "m", span: 0.1, error_span: 0.01 }, false);
+            stacked(root, &setup.title("Position against its reference"), &events, &panels)
+        }));
+    }
+    let euler: Vec<usize> = setup.euler_axes.iter().copied().filter(|i| !d.euler[*i].is_empty()).collect();
+    if !euler.is_empty() {
+        let size = stacked_size(euler.len() + 1, &events);
+        let events = events.clone();
+        plots.push(Plot::new("attitude.png", size, move |root| {
+            let axes = euler.iter().map(|i| Tracked {
+                name: ["roll", "pitch", "yaw"][*i],
+                color: COLORS[*i],
+                measured: &d.euler[*i],
+                reference: &d.euler_ref[*i],
+            });
+            let panels =
+                tracking(d, &axes.collect::<Vec<_>>(), &Unit { name: "rad", span: 0.02, error_span: 0.002 }, true);
+            stacked(root, &setup.title("Euler angles against their references"), &events, &panels)
+        }));
+    }
+    let single = stacked_size(1, &events);
     // `[sensors]`: the estimator's error against the truth, paired by the state's sequence number.
     if d.has_estimates() {
-        let error = |names: [&str; 3], series: &[Thinned; 3]| -> Vec<Line> {
-            (0..3).map(|i| series[i].line(names[i], COLORS[i], false)).collect()
+        let estimate_error = move |names: [&str; 3], series: &'a [Thinned; 3], unit: &str| -> Panel {
+            let lines = (0..3).map(|i| series[i].line(names[i], COLORS[i], Stroke::Solid)).collect();
+            time_panel(d, &format!("estimate - truth ({unit})"), 1.0, lines)
         };
-        plots.push(Plot::new("estimation_attitude.png", move |root| {
-            let att = error(["roll", "pitch", "yaw"], &d.estimation_attitude);
-            let title = format!("Attitude estimate minus truth{ev}");
-            line_chart_marked(root, &title, "t (s)", "mrad", &att, &[], &[], &d.marks)
+        let (e1, e2) = (events.clone(), events.clone());
+        plots.push(Plot::new("estimation_attitude.png", single, move |root| {
+            let p = estimate_error(["roll", "pitch", "yaw"], &d.estimation_attitude, "mrad");
+            stacked(root, &setup.title("Attitude estimate minus truth"), &e1, &[p])
         }));
-        plots.push(Plot::new("estimation_position.png", move |root| {
-            let pos = error(["x", "y", "z"], &d.estimation_position);
-            let title = format!("Position estimate minus truth{ev}");
-            line_chart_marked(root, &title, "t (s)", "mm", &pos, &[], &[], &d.marks)
+        plots.push(Plot::new("estimation_position.png", single, move |root| {
+            let p = estimate_error(["x", "y", "z"], &d.estimation_position, "mm");
+            stacked(root, &setup.title("Position estimate minus truth"), &e2, &[p])
         }));
     }
     if d.rotors_spin {
-        plots.push(Plot::new("rotors.png", move |root| {
-            let lines: Vec<Line> =
-                (0..4).map(|i| d.rotors[i].line(format!("rotor {}", i + 1), COLORS[i], false)).collect();
-            line_chart_marked(
-                root,
-                &format!("Rotor speeds (saturation shaded; bounds 0 and 7000 RPM){ev}"),
-                "t (s)",
-                "RPM",
-                &lines,
-                &d.shade,
-                &[0.0, 7000.0],
-                &d.marks,
-            )
+        let events = events.clone();
+        plots.push(Plot::new("rotors.png", single, move |root| {
+            let lines =
+                (0..4).map(|i| d.rotors[i].line(format!("rotor {}", i + 1), COLORS[i], Stroke::Solid)).collect();
+            let mut p = time_panel(d, "rotor speed (rpm)", 100.0, lines);
+            p.hlines = std::iter::once(0.0).chain(setup.rotor_max_rpm).collect();
+            let bounds = setup.rotor_max_rpm.map_or("bound 0 rpm".to_string(), |m| format!("bounds 0 and {m:.0} rpm"));
+            stacked(root, &setup.title(&format!("Rotor speed commands ({bounds}, black)")), &events, &[p])
         }));
     }
     if d.attitude_samples > 0 {
-        plots.push(Plot::new("phase_pitch.png", move |root| draw_phase(d, root, pitch_slope)));
+        let notes = key_lines(&[], &phase_notes(d));
+        plots.push(Plot::new("phase_pitch.png", stacked_size(1, &notes), move |root| {
+            draw_phase(d, setup, &notes, root)
+        }));
     }
-    plan_timing(d, &mut plots);
+    plan_timing(d, setup, &mut plots);
     // Spectra: rotor 1's command and the pitch sliding surface, at the attitude rate.
     if d.attitude_samples >= 256 && d.spectra.iter().any(has_spectrum) {
-        plots.push(Plot::new("spectrum.png", move |root| draw_spectra(d, root)));
+        let notes = key_lines(&[], &spectrum_notes(d, setup));
+        plots
+            .push(Plot::new("spectrum.png", stacked_size(1, &notes), move |root| draw_spectra(d, setup, &notes, root)));
     }
     plots
 }
 
-/// Each measured series beside its reference, dashed.
-fn tracking(names: [&str; 3], measured: &[Thinned; 3], reference: &[Thinned; 3]) -> Vec<Line> {
-    (0..3)
-        .flat_map(|i| {
-            [
-                measured[i].line(names[i], COLORS[i], false),
-                reference[i].line(format!("{} ref", names[i]), COLORS[i], true),
-            ]
-        })
-        .collect()
+/// One axis of a tracking plot.
+struct Tracked<'a> {
+    name: &'static str,
+    color: RGBColor,
+    measured: &'a Thinned,
+    reference: &'a Thinned,
 }
 
-fn draw_phase(d: &PlotData, root: &Root, pitch_slope: Option<f64>) -> Result<()> {
-    let mut lines = vec![d.phase.line("pitch (e, e_dot)", COLORS[0], false)];
-    if let Some(a) = pitch_slope {
-        let ((e0, e1), _) = bounds(&lines);
+/// A tracking plot's unit, and the narrowest ranges its panels and its error panel draw.
+struct Unit {
+    name: &'static str,
+    span: f64,
+    error_span: f64,
+}
+
+/// A panel against the run's time, with its events marked and saturation shaded.
+fn time_panel(d: &PlotData, y_desc: &str, min_span: f64, lines: Vec<Line>) -> Panel {
+    let mut p = Panel::new("t (s)", y_desc, min_span, lines);
+    p.x_range = d.time_range();
+    p.marks = event_marks(&d.marks);
+    p.shade = d.shade.clone();
+    p.shade_label = !d.shade.is_empty();
+    p
+}
+
+/// A panel per axis, its measured line solid and its reference dashed (held between samples),
+/// in the axis's colour; then one panel of every axis's reference minus measured.
+fn tracking(d: &PlotData, axes: &[Tracked], unit: &Unit, angles: bool) -> Vec<Panel> {
+    let mut panels: Vec<Panel> = axes
+        .iter()
+        .map(|a| {
+            let mut lines = vec![a.measured.line(format!("{} measured", a.name), a.color, Stroke::Solid)];
+            if !a.reference.is_empty() {
+                let mut r = a.reference.line(format!("{} reference", a.name), a.color, Stroke::Dashed);
+                // A reference logged when it changes holds its last value to the end of the run.
+                if let (Some(last), Some((_, end))) = (r.points.last().copied(), d.time_range())
+                    && end > last.0
+                {
+                    r.points.push((end, last.1));
+                }
+                r.points = held(&r.points);
+                lines.push(r);
+            }
+            time_panel(d, &format!("{} ({})", a.name, unit.name), unit.span, lines)
+        })
+        .collect();
+    let errors: Vec<Line> = axes
+        .iter()
+        .filter(|a| !a.reference.is_empty())
+        .map(|a| Line {
+            label: format!("{0} reference - {0}", a.name),
+            points: error(&a.reference.points, &a.measured.points, angles),
+            color: a.color,
+            stroke: Stroke::Solid,
+        })
+        .collect();
+    let mut p = time_panel(d, &format!("tracking error ({})", unit.name), unit.error_span, errors);
+    p.hlines = vec![0.0];
+    panels.push(p);
+    panels
+}
+
+/// Reference minus measured at each measured sample, the reference held from its last sample
+/// (none before the first); angles wrapped to (-pi, pi].
+fn error(reference: &[(f64, f64)], measured: &[(f64, f64)], angles: bool) -> Vec<(f64, f64)> {
+    let mut k = 0;
+    let mut out = Vec::with_capacity(measured.len());
+    for (t, y) in measured {
+        while k < reference.len() && reference[k].0 <= *t {
+            k += 1;
+        }
+        if let Some((_, r)) = k.checked_sub(1).map(|i| reference[i]) {
+            let e = r - y;
+            out.push((*t, if angles { rig_contract::angle::wrap(e) } else { e }));
+        }
+    }
+    out
+}
+
+/// The phase portrait of the pitch loop: its start and end marked, and broken where the error
+/// jumps (a reference step moves `e` at once, which is no trajectory of the loop).
+fn draw_phase(d: &PlotData, setup: &RunSetup, notes: &[String], root: &Root) -> Result<()> {
+    let points = broken_at_jumps(&d.phase.points);
+    let mut lines = vec![Line { label: "pitch (e, e_dot)".into(), points, color: COLORS[0], stroke: Stroke::Solid }];
+    if let (Some(first), Some(last)) = (d.phase.points.first(), d.phase.points.last()) {
+        lines.push(Line { label: "start".into(), points: vec![*first], color: COLORS[2], stroke: Stroke::Circle });
+        lines.push(Line { label: "end".into(), points: vec![*last], color: COLORS[1], stroke: Stroke::Square });
+    }
+    if let (Some(a), Some(((e0, e1), _))) = (setup.pitch_slope, extent(&lines)) {
         lines.push(Line {
-            label: format!("sliding line s = 0 (e_dot = -{a} e)"),
+            label: format!("sliding line e_dot = -{a} e"),
             points: vec![(e0, -a * e0), (e1, -a * e1)],
-            color: COLORS[1],
-            reference: true,
+            color: COLORS[4],
+            stroke: Stroke::Dashed,
         });
     }
-    line_chart(root, "Phase portrait, pitch", "e (rad)", "e_dot (rad/s)", &lines, &[], &[])
+    let p = Panel::new("e, pitch error (rad)", "e_dot, its rate (rad/s)", 0.01, lines);
+    stacked(root, &setup.title("Phase portrait, pitch"), notes, &[p])
+}
+
+/// The phase portrait's key: what its gaps are, when it has any.
+fn phase_notes(d: &PlotData) -> Vec<String> {
+    if broken_at_jumps(&d.phase.points).iter().any(|p| p.0.is_nan()) {
+        vec!["Gaps: a reference step moved the error at once (not a trajectory of the loop, not drawn).".to_string()]
+    } else {
+        vec![]
+    }
+}
+
+/// The points with a break (NaN) wherever one coordinate moves more than a fifth of its range
+/// in one sample: a loop's state moves a little per sample, a reference step all at once.
+fn broken_at_jumps(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let Some(((x0, x1), (y0, y1))) =
+        extent(&[Line { label: String::new(), points: points.to_vec(), color: BLACK, stroke: Stroke::Solid }])
+    else {
+        return vec![];
+    };
+    let (jx, jy) = (0.2 * (x1 - x0), 0.2 * (y1 - y0));
+    let mut out = Vec::with_capacity(points.len() + 8);
+    for (i, p) in points.iter().enumerate() {
+        if let Some(prev) = i.checked_sub(1).map(|j| points[j])
+            && ((p.0 - prev.0).abs() > jx && jx > 0.0 || (p.1 - prev.1).abs() > jy && jy > 0.0)
+        {
+            out.push((f64::NAN, f64::NAN));
+        }
+        out.push(*p);
+    }
+    out
 }
 
 /// Rig runs: each process's wake latency and compute time, and the sensor-to-actuator latency.
-fn plan_timing<'a>(d: &'a PlotData, plots: &mut Vec<Plot<'a>>) {
+fn plan_timing<'a>(d: &'a PlotData, setup: &'a RunSetup, plots: &mut Vec<Plot<'a>>) {
     if d.timings.iter().all(|b| b.cycles == 0) {
         return;
     }
     let timed = move || TIMED_ROLES.iter().zip(&d.timings).filter(|(_, b)| b.cycles > 0).map(|(r, b)| (r.name(), b));
-    plots.push(Plot::new("wake_latency.png", move |root| {
+    let single = (WIDTH, SINGLE_H);
+    plots.push(Plot::new("wake_latency.png", single, move |root| {
         let wake: Vec<(&str, &LogBins)> = timed().map(|(n, b)| (n, &b.wake)).collect();
-        log_histogram(root, "Wake latency per process (log scales)", "wake latency (us)", &wake)
+        log_histogram(root, &setup.title("Wake latency per process (log scales)"), "wake latency (us)", &wake)
     }));
-    plots.push(Plot::new("compute_time.png", move |root| {
+    plots.push(Plot::new("compute_time.png", single, move |root| {
         let compute: Vec<(&str, &LogBins)> = timed().map(|(n, b)| (n, &b.compute)).collect();
-        log_histogram(root, "Compute time per process (log scales)", "compute time (us)", &compute)
+        log_histogram(root, &setup.title("Compute time per process (log scales)"), "compute time (us)", &compute)
     }));
-    plots.push(Plot::new("sensor_to_actuator.png", move |root| {
-        let lines = vec![d.sensor_to_actuator.line("sensor to actuator", COLORS[0], false)];
-        line_chart(root, "Sensor-to-actuator latency", "t (s)", "us", &lines, &[], &[])
+    let events = key_lines(&d.marks, &[]);
+    plots.push(Plot::new("sensor_to_actuator.png", stacked_size(1, &events), move |root| {
+        let lines = vec![d.sensor_to_actuator.line("sensor to actuator", COLORS[0], Stroke::Solid)];
+        let p = time_panel(d, "latency (us)", 1.0, lines);
+        stacked(root, &setup.title("Sensor-to-actuator latency"), &events, &[p])
     }));
 }
 
@@ -643,33 +1068,104 @@ fn has_spectrum(tail: &Tail) -> bool {
     v.len() >= 256 && v.iter().any(|x| *x != v[0])
 }
 
-fn draw_spectra(d: &PlotData, root: &Root) -> Result<()> {
-    let rate = match d.attitude_times[..] {
+/// The rate the spectra's samples came at: the attitude loop's, as measured, else as set.
+fn spectrum_rate(d: &PlotData, setup: &RunSetup) -> f64 {
+    match d.attitude_times[..] {
         [a, b, ..] => 1e9 / (b.saturating_sub(a).max(1) as f64),
-        _ => 1000.0,
-    };
-    let names = ["rotor 1 command (RPM)", "pitch command u", "pitch sliding surface s"];
-    let lines: Vec<Line> = names
+        _ => setup.attitude_hz.unwrap_or(1000.0),
+    }
+}
+
+/// Frequencies (Hz) of the position loop's rate and its harmonics up to Nyquist.
+fn loop_harmonics(setup: &RunSetup, rate: f64) -> Vec<f64> {
+    match setup.position_hz {
+        Some(p) if p > 0.0 && p < rate / 2.0 => (1..).map(|k| k as f64 * p).take_while(|f| *f <= rate / 2.0).collect(),
+        _ => vec![],
+    }
+}
+
+/// Names of the spectra, in [`PlotData::spectra`]'s order.
+const SPECTRUM_NAMES: [&str; 3] = ["rotor 1 command", "pitch command u", "pitch sliding surface s"];
+
+/// The series drawn, each with its spectrum.
+fn spectra(d: &PlotData, rate: f64) -> Vec<(&'static str, Vec<(f64, f64)>)> {
+    SPECTRUM_NAMES
         .iter()
         .zip(&d.spectra)
         .filter(|(_, tail)| has_spectrum(tail))
-        .enumerate()
-        .map(|(i, (name, tail))| Line {
-            label: name.to_string(),
-            points: spectrum(&tail.0.iter().copied().collect::<Vec<f64>>(), rate),
-            color: COLORS[i],
-            reference: false,
+        .map(|(name, tail)| (*name, spectrum(&tail.0.iter().copied().collect::<Vec<f64>>(), rate)))
+        .collect()
+}
+
+/// The largest peak of `s` (Hz, log10 amplitude) in the upper half of the band and clear of the
+/// loop harmonics `h` (a tenth of the harmonics' spacing either side, their skirts): where a law's
+/// own chattering shows (it switches within a few samples), rather than the flight's dynamics
+/// (low) or the outer loop's updates. A peak is the largest value within 2 Hz either side.
+fn peak_off_harmonics(s: &[(f64, f64)], h: &[f64], rate: f64) -> Option<(f64, f64)> {
+    let bin = s.first().map_or(1.0, |p| p.0).max(1e-9);
+    let clear = h.first().map_or(0.0, |f| 0.1 * f).max(3.0 * bin);
+    let near = |f: f64| h.iter().any(|x| (f - x).abs() <= clear);
+    let reach = (2.0 / bin).ceil().max(1.0) as usize;
+    let is_peak = |i: usize| {
+        let (lo, hi) = (i.saturating_sub(reach), (i + reach).min(s.len() - 1));
+        s[lo..=hi].iter().all(|q| q.1 <= s[i].1)
+    };
+    (0..s.len())
+        .filter(|&i| s[i].0 >= rate / 4.0 && !near(s[i].0) && is_peak(i))
+        .map(|i| s[i])
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+}
+
+/// What the spectrum's key says: where the samples come from, what the dashed lines are, and
+/// where each series' largest peak off them lies.
+fn spectrum_notes(d: &PlotData, setup: &RunSetup) -> Vec<String> {
+    let rate = spectrum_rate(d, setup);
+    let harmonics = loop_harmonics(setup, rate);
+    let mut notes = vec![format!(
+        "Sampled once per attitude-loop cycle ({rate:.0} Hz; Nyquist {:.0} Hz): that loop's rate and harmonics fold onto 0 Hz.",
+        rate / 2.0
+    )];
+    if let (Some(p), false) = (setup.position_hz, harmonics.is_empty()) {
+        notes.push(format!(
+            "Dashed: the {p:.0} Hz position loop and its harmonics (its new setpoint every {:.0} ms); they are not chattering.",
+            1e3 / p
+        ));
+    }
+    let peaks: Vec<String> = spectra(d, rate)
+        .iter()
+        .filter_map(|(name, s)| {
+            peak_off_harmonics(s, &harmonics, rate)
+                .map(|(f, a)| format!("{name} {f:.0} Hz ({:.1} decades below its top)", -a))
         })
         .collect();
-    line_chart(
-        root,
-        &format!("Amplitude spectra (normalised; Nyquist {:.0} Hz: chattering shows at the right)", rate / 2.0),
-        "frequency (Hz)",
-        "log10 amplitude / peak",
-        &lines,
-        &[],
-        &[],
-    )
+    if !peaks.is_empty() {
+        notes.push(format!(
+            "Chattering shows off those lines in the upper half of the band; largest peak there (dots): {}.",
+            peaks.join("; ")
+        ));
+    }
+    notes
+}
+
+fn draw_spectra(d: &PlotData, setup: &RunSetup, notes: &[String], root: &Root) -> Result<()> {
+    let rate = spectrum_rate(d, setup);
+    let harmonics = loop_harmonics(setup, rate);
+    let mut lines = vec![];
+    for (i, (name, s)) in spectra(d, rate).into_iter().enumerate() {
+        if let Some(peak) = peak_off_harmonics(&s, &harmonics, rate) {
+            lines.push(Line {
+                label: format!("peak of {name}"),
+                points: vec![peak],
+                color: COLORS[i],
+                stroke: Stroke::Circle,
+            });
+        }
+        lines.insert(i, Line { label: name.to_string(), points: s, color: COLORS[i], stroke: Stroke::Solid });
+    }
+    let mut p = Panel::new("frequency (Hz)", "log10 (amplitude / largest)", 1.0, lines);
+    p.x_range = Some((0.0, rate / 2.0));
+    p.marks = harmonics.iter().map(|f| (*f, format!("{f:.0} Hz"))).collect();
+    stacked(root, &setup.title("Amplitude spectra at the attitude rate"), notes, &[p])
 }
 
 /// The amplitude spectrum of `x` sampled at `rate_hz` (mean removed, Hann window), as
@@ -694,8 +1190,8 @@ fn spectrum(x: &[f64], rate_hz: f64) -> Vec<(f64, f64)> {
 /// A histogram per series on log-spaced bins from 1 us to 100 ms, counts on a log axis.
 fn log_histogram(root: &Root, title: &str, x_desc: &str, series: &[(&str, &LogBins)]) -> Result<()> {
     let bins: Vec<f64> = (0..=50).map(LogBins::edge).collect();
-    let mut chart = ChartBuilder::on(root)
-        .caption(title, ("sans-serif", 22))
+    let area = frame(root, title, &[])?;
+    let mut chart = ChartBuilder::on(&area)
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(70)
@@ -704,8 +1200,9 @@ fn log_histogram(root: &Root, title: &str, x_desc: &str, series: &[(&str, &LogBi
     chart
         .configure_mesh()
         .x_desc(x_desc)
-        .y_desc("cycles")
-        .label_style(("sans-serif", 14))
+        .y_desc("cycles (count)")
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 16))
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
     for (k, (name, counts)) in series.iter().enumerate() {
@@ -721,7 +1218,7 @@ fn log_histogram(root: &Root, title: &str, x_desc: &str, series: &[(&str, &LogBi
     }
     chart
         .configure_series_labels()
-        .label_font(("sans-serif", 14))
+        .label_font(("sans-serif", 15))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()
@@ -731,15 +1228,16 @@ fn log_histogram(root: &Root, title: &str, x_desc: &str, series: &[(&str, &LogBi
 
 /// Overlaid plots of several runs: x position and pitch error against time (`(name, x, pitch e)`).
 pub(crate) fn compare(runs: &[(String, Thinned, Thinned)], dir: &Path) -> Result<()> {
-    let pos: Vec<Line> =
-        runs.iter().enumerate().map(|(i, (n, x, _))| x.line(n.clone(), COLORS[i % COLORS.len()], false)).collect();
-    render(&dir.join("compare_x.png"), &|root| {
-        line_chart(root, "x position, runs overlaid", "t (s)", "m", &pos, &[], &[])
+    let color = |i: usize| COLORS[i % COLORS.len()];
+    let x: Vec<Line> = runs.iter().enumerate().map(|(i, r)| r.1.line(&r.0, color(i), Stroke::Solid)).collect();
+    let x = Panel::new("t (s)", "x (m)", 0.1, x);
+    render_sized(&dir.join("compare_x.png"), (WIDTH, SINGLE_H), &|root| {
+        stacked(root, "x position, runs overlaid", &[], std::slice::from_ref(&x))
     })?;
-    let err: Vec<Line> =
-        runs.iter().enumerate().map(|(i, (n, _, e))| e.line(n.clone(), COLORS[i % COLORS.len()], false)).collect();
-    render(&dir.join("compare_pitch_error.png"), &|root| {
-        line_chart(root, "Pitch error e, runs overlaid", "t (s)", "rad", &err, &[], &[])
+    let e: Vec<Line> = runs.iter().enumerate().map(|(i, r)| r.2.line(&r.0, color(i), Stroke::Solid)).collect();
+    let e = Panel::new("t (s)", "pitch error e (rad)", 0.02, e);
+    render_sized(&dir.join("compare_pitch_error.png"), (WIDTH, SINGLE_H), &|root| {
+        stacked(root, "Pitch error e, runs overlaid", &[], std::slice::from_ref(&e))
     })
 }
 
@@ -773,8 +1271,9 @@ impl MessageSink for PlotData {
         }
     }
     fn run_event(&mut self, e: &RunEvent) {
-        if e.kind == event_kind::SCENARIO_EVENT {
-            self.marks.push(e.header.sim_time_ns as f64 * 1e-9);
+        use event_kind::*;
+        if [SCENARIO_EVENT, FAILSAFE, WATCHDOG, DIVERGED].contains(&e.kind) {
+            self.marks.push(Mark { at_s: t(&e.header), text: e.text().to_string() });
         }
     }
     fn loop_timing(&mut self, c: &LoopTiming) {
@@ -837,8 +1336,10 @@ mod tests {
         for k in 0..1000u64 {
             let h = Header { seq: k, sim_time_ns: k * 1_000_000, mono_time_ns: 0 };
             let x = (k as f64 * 0.01).sin();
-            d.plant_state(&PlantState { header: h, position_m: [x, 0.0, 10.0], ..Default::default() });
-            d.estimated_state(&PlantState { header: h, position_m: [x + 1e-3, 0.0, 10.0], ..Default::default() });
+            let position_m = [x, 0.3 * x, 10.0 + 0.1 * x];
+            d.plant_state(&PlantState { header: h, position_m, ..Default::default() });
+            let estimate = [x + 1e-3, 0.3 * x, 10.0 + 0.1 * x];
+            d.estimated_state(&PlantState { header: h, position_m: estimate, ..Default::default() });
             d.reference(&Reference { header: h, position_m: [0.5, 0.0, 10.0], ..Default::default() });
             d.attitude_setpoint(&AttitudeSetpoint { header: h, ..Default::default() });
             let rpm = 4000.0 + 3000.0 * x;
@@ -859,19 +1360,193 @@ mod tests {
         d
     }
 
+    fn setup() -> RunSetup {
+        RunSetup {
+            scenario: "unit".into(),
+            laws: "ch7 / csmc".into(),
+            pitch_slope: Some(6.0),
+            attitude_hz: Some(1000.0),
+            position_hz: Some(100.0),
+            rotor_max_rpm: Some(7000.0),
+            ..RunSetup::default()
+        }
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("rig-plots-unit-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// A PNG's width, height and RGB pixels.
+    fn decode(path: &Path) -> (u32, u32, Vec<u8>) {
+        let mut png = png::Decoder::new(std::fs::File::open(path).unwrap()).read_info().unwrap();
+        let mut buf = vec![0; png.output_buffer_size()];
+        let info = png.next_frame(&mut buf).unwrap();
+        assert_eq!(info.color_type, png::ColorType::Rgb, "{}", path.display());
+        (info.width, info.height, buf)
+    }
+
+    /// The colours of the middle half (in height) of stacked panel `k`, with their pixel counts.
+    fn panel_colours(png: &(u32, u32, Vec<u8>), k: u32) -> std::collections::HashMap<[u8; 3], usize> {
+        let (w, _, px) = png;
+        let top = TITLE_H + k * PANEL_H;
+        let mut seen = std::collections::HashMap::new();
+        for y in top + PANEL_H / 4..top + 3 * PANEL_H / 4 {
+            for x in 0..*w {
+                let i = 3 * (y * w + x) as usize;
+                *seen.entry([px[i], px[i + 1], px[i + 2]]).or_insert(0) += 1;
+            }
+        }
+        seen
+    }
+
+    fn has(c: &std::collections::HashMap<[u8; 3], usize>, color: RGBColor) -> bool {
+        c.get(&[color.0, color.1, color.2]).is_some_and(|n| *n > 20)
+    }
+
     #[test]
     fn every_plot_is_drawn_in_the_listed_order_at_its_size() {
-        let dir = std::env::temp_dir().join(format!("rig-plots-unit-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let files = draw(every_plots_data(), &dir, Some(6.0)).unwrap();
+        let dir = scratch("all");
+        let data = every_plots_data();
+        let sizes: Vec<(u32, u32)> = plan(&data, &setup()).iter().map(|p| p.size).collect();
+        let files = draw(every_plots_data(), &dir, &setup()).unwrap();
         let names: Vec<String> = files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
         assert_eq!(names, FILE_NAMES);
-        for f in &files {
-            let png = png::Decoder::new(std::fs::File::open(f).unwrap()).read_info().unwrap();
-            let info = png.info();
-            assert_eq!((info.width, info.height, info.color_type), (SIZE.0, SIZE.1, png::ColorType::Rgb), "{f:?}");
+        for (f, size) in files.iter().zip(sizes) {
+            let (w, h, px) = decode(f);
+            assert_eq!((w, h), size, "{}", f.display());
+            assert!(w == WIDTH && h >= SINGLE_H, "{}: {w} x {h}", f.display());
+            assert!(px.chunks(3).any(|p| p != [255, 255, 255]), "{} is blank", f.display());
         }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_tracking_plot_has_a_panel_per_axis_in_its_colour_then_the_error_panel() {
+        let dir = scratch("tracking");
+        draw(every_plots_data(), &dir, &setup()).unwrap();
+        let png = decode(&dir.join("position.png"));
+        assert_eq!(png.1, stacked_size(4, &[]).1, "x, y, z and the error: four panels");
+        for k in 0..3 {
+            let c = panel_colours(&png, k);
+            assert!(c.len() > 8, "panel {k} is flat: {} colours", c.len());
+            for (j, color) in COLORS[..3].iter().enumerate() {
+                assert_eq!(has(&c, *color), j == k as usize, "panel {k}, colour of axis {j}");
+            }
+        }
+        let error = panel_colours(&png, 3);
+        assert!(COLORS[..3].iter().all(|c| has(&error, *c)), "the error panel draws every axis");
+        // A single-axis plant: its axis and the error, no position plot.
+        let single = RunSetup { position_axes: vec![], euler_axes: vec![1], ..setup() };
+        let files = draw(every_plots_data(), &dir, &single).unwrap();
+        assert!(!files.iter().any(|f| f.ends_with("position.png")), "{files:?}");
+        let png = decode(&dir.join("attitude.png"));
+        assert_eq!(png.1, stacked_size(2, &[]).1);
+        let pitch = panel_colours(&png, 0);
+        assert!(has(&pitch, COLORS[1]) && !has(&pitch, COLORS[0]) && !has(&pitch, COLORS[2]));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn events_are_numbered_on_the_plots_and_told_in_their_key() {
+        let mut d = every_plots_data();
+        let event = |at_ns: u64, kind: u32, text: &str| {
+            RunEvent::new(Header { seq: 0, sim_time_ns: at_ns, mono_time_ns: 0 }, Role::Plant, kind, 1, text)
+        };
+        d.run_event(&event(400_000_000, event_kind::SCENARIO_EVENT, "0.400 s: controller: attitude.law set"));
+        d.run_event(&event(600_000_000, event_kind::FAILSAFE, "failsafe engaged: hover"));
+        d.run_event(&event(700_000_000, event_kind::STARTED, "not a mark"));
+        let key = key_lines(&d.marks, &[]);
+        assert_eq!(key, ["E1  at 0.400 s: controller: attitude.law set", "E2  at 0.600 s: failsafe engaged: hover"]);
+        let dir = scratch("events");
+        draw(d, &dir, &setup()).unwrap();
+        assert_eq!(decode(&dir.join("position.png")).1, stacked_size(4, &key).1, "the key is under the panels");
+        std::fs::remove_dir_all(&dir).unwrap();
+        let many: Vec<Mark> = (0..12).map(|i| Mark { at_s: i as f64, text: format!("gust {i}") }).collect();
+        let key = key_lines(&many, &[]);
+        assert_eq!(key.len(), MAX_KEY_EVENTS + 1);
+        assert!(key[MAX_KEY_EVENTS].starts_with("and 4 more events"), "{key:?}");
+    }
+
+    #[test]
+    fn a_long_key_line_wraps_at_spaces_and_keeps_every_word() {
+        let text = "E2  at 7.000 s: controller: attitude.law = { pid = { pitch = { kp = -2.0 } } } (blend 0.3 s)";
+        let lines = wrapped(text, 30);
+        assert!(lines.len() > 2 && lines.iter().all(|l| l.chars().count() <= 30), "{lines:?}");
+        assert!(lines[1..].iter().all(|l| l.starts_with("      ")), "{lines:?}");
+        let words: Vec<&str> = lines.iter().flat_map(|l| l.split_whitespace()).collect();
+        assert_eq!(words, text.split_whitespace().collect::<Vec<_>>());
+        assert_eq!(wrapped("short", 30), ["short"]);
+    }
+
+    #[test]
+    fn a_flat_signal_gets_a_range_of_its_unit_whose_ticks_differ() {
+        let (lo, hi) = y_range(10.0, 10.0, 0.1);
+        assert!((lo - 9.95).abs() < 1e-12 && (hi - 10.05).abs() < 1e-12, "{lo} {hi}");
+        for (span, min) in [(0.1, 0.1), (1e-9, 0.02), (7000.0, 100.0), (0.5, 0.1)] {
+            let (lo, hi) = y_range(0.0, span, min);
+            let d = decimals(hi - lo);
+            let ticks: Vec<String> = (0..=10).map(|k| format!("{:.d$}", lo + (hi - lo) * k as f64 / 10.0)).collect();
+            let distinct: std::collections::BTreeSet<&String> = ticks.iter().collect();
+            assert_eq!(distinct.len(), ticks.len(), "span {span}: {ticks:?}");
+        }
+        assert_eq!((tick(-0.001, 1), tick(-0.25, 1), tick(3.0, 0)), ("0.0".into(), "-0.2".into(), "3".into()));
+        // A signal that moves keeps its own range, padded.
+        assert_eq!(y_range(0.0, 1.0, 0.1), (-0.06, 1.06));
+    }
+
+    #[test]
+    fn a_reference_is_held_between_its_samples_and_the_error_uses_the_held_value() {
+        let r = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.5), (3.0, 0.5)];
+        assert_eq!(held(&r), [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (2.0, 0.5), (3.0, 0.5)]);
+        let measured = [(-0.5, 9.0), (0.5, 0.1), (2.5, 0.4)];
+        let e = error(&r, &measured, false);
+        assert_eq!(e.len(), 2, "no error before the first reference: {e:?}");
+        assert!((e[0].1 + 0.1).abs() < 1e-12 && (e[1].1 - 0.1).abs() < 1e-12, "{e:?}");
+        let wrapped = error(&[(0.0, 3.1)], &[(0.0, -3.1)], true);
+        assert!((wrapped[0].1 - (6.2 - std::f64::consts::TAU)).abs() < 1e-12, "{wrapped:?}");
+    }
+
+    #[test]
+    fn the_phase_portrait_breaks_at_a_jump_only() {
+        let smooth: Vec<(f64, f64)> = (0..100).map(|k| ((k as f64 * 0.1).cos(), (k as f64 * 0.1).sin())).collect();
+        assert!(broken_at_jumps(&smooth).iter().all(|p| p.0.is_finite()));
+        let mut stepped = smooth.clone();
+        stepped.extend(smooth.iter().map(|(e, v)| (e + 5.0, *v)));
+        let broken = broken_at_jumps(&stepped);
+        assert_eq!(broken.iter().filter(|p| p.0.is_nan()).count(), 1);
+        assert_eq!(pieces(&broken).count(), 2);
+    }
+
+    #[test]
+    fn the_spectrum_marks_the_position_loop_and_finds_the_peak_off_its_harmonics() {
+        assert_eq!(loop_harmonics(&setup(), 1000.0), [100.0, 200.0, 300.0, 400.0, 500.0]);
+        assert!(loop_harmonics(&RunSetup { position_hz: None, ..setup() }, 1000.0).is_empty());
+        // The 100 Hz loop's harmonics strong, a 437 Hz tone weaker: the tone is the peak found.
+        let x: Vec<f64> = (0..4096)
+            .map(|k| {
+                let t = k as f64 / 1000.0;
+                let tone = |f: f64, a: f64| a * (std::f64::consts::TAU * f * t).sin();
+                tone(100.0, 5.0) + tone(200.0, 3.0) + tone(437.0, 0.5)
+            })
+            .collect();
+        let s = spectrum(&x, 1000.0);
+        let (f, _) = peak_off_harmonics(&s, &[100.0, 200.0, 300.0, 400.0, 500.0], 1000.0).unwrap();
+        assert!((f - 437.0).abs() < 1.0, "{f} Hz");
+    }
+
+    #[test]
+    fn titles_name_the_scenario_and_every_law_flown() {
+        let text = include_str!("../../scenarios/events-law-switch.toml");
+        let s = rig_contract::scenario::Scenario::from_toml(text, "events-law-switch.toml").unwrap();
+        let setup = RunSetup::of(&s);
+        assert_eq!(setup.laws, "ch7 / csmc, then pid / csmc from 7 s");
+        assert_eq!(setup.title("Position"), "Position | events-law-switch, ch7 / csmc, then pid / csmc from 7 s");
+        assert_eq!(
+            (setup.attitude_hz, setup.position_hz, setup.rotor_max_rpm),
+            (Some(1000.0), Some(100.0), Some(7000.0))
+        );
     }
 
     #[test]

@@ -328,19 +328,18 @@ pub fn pitch_slope(s: &Scenario) -> Option<f64> {
 /// Draws the report's plots next to the log; returns the files.
 pub fn plots(path: &Path) -> Result<Vec<std::path::PathBuf>> {
     let log = open_log(path)?;
-    let slope = log
+    let setup = log
         .metadata()
         .get(RUN_METADATA)
         .and_then(|m| m.get("scenario"))
         .and_then(|t| Scenario::from_toml(t, "log").ok())
-        .as_ref()
-        .and_then(pitch_slope);
+        .map_or_else(crate::plots::RunSetup::default, |s| crate::plots::RunSetup::of(&s));
     let mut messages = log.messages();
     let data = crate::plots::PlotData::from_messages(&mut messages)?;
     // Damage is the report's to tell; the plots show what could be read.
     messages.finish()?;
     let dir = path.parent().unwrap_or(Path::new("."));
-    crate::plots::draw(data, dir, slope).with_context(|| format!("cannot draw the plots into {}", dir.display()))
+    crate::plots::draw(data, dir, &setup).with_context(|| format!("cannot draw the plots into {}", dir.display()))
 }
 
 /// What `rig recover` wrote.

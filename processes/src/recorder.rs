@@ -264,7 +264,7 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     };
     // Before the placement too: the plots are drawn on every core at normal priority.
     let drawer = if logging {
-        Some(rig_analysis::plots::Drawer::start(args.out.clone(), rig_analysis::report::pitch_slope(&ctx.scenario))?)
+        Some(rig_analysis::plots::Drawer::start(args.out.clone(), rig_analysis::plots::RunSetup::of(&ctx.scenario))?)
     } else {
         None
     };

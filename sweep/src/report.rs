@@ -48,15 +48,31 @@ impl Group {
     }
 }
 
-/// The figures plotted, with their axis labels.
-pub const FIGURES: [(&str, &str); 6] = [
-    ("rms", "tracking RMS error"),
-    ("ss", "|steady-state error|"),
-    ("chattering", "chattering, RPM/sample"),
-    ("saturation", "rotor saturation share"),
-    ("misses", "deadline-miss share"),
-    ("diverged", "share of runs diverged"),
+/// The figures plotted: name, panel caption, y axis with its unit (`{axis}` and `{unit}`: the
+/// tracked axis and its unit), and the factor from the figure to the y axis.
+pub const FIGURES: [(&str, &str, &str, f64); 6] = [
+    ("rms", "tracking RMS error of {axis}", "RMS error ({unit})", 1.0),
+    ("ss", "|steady-state error| of {axis}", "|final error| ({unit})", 1.0),
+    ("chattering", "chattering: rotor command change", "RMS change per sample (rpm)", 1.0),
+    ("saturation", "rotor saturation", "share of the run at a bound (%)", 100.0),
+    ("misses", "deadline misses", "share of loop cycles missed (%)", 100.0),
+    ("diverged", "runs diverged", "share of the runs (%)", 100.0),
 ];
+
+/// The unit of the tracked axis's errors.
+fn track_unit(track: &str) -> &'static str {
+    if ["x", "y", "z"].contains(&track) { "m" } else { "rad" }
+}
+
+/// For each curve, the earlier curve it lies on (every point within a thousandth of the panel's
+/// y range of that curve's, at the same x), if any: drawn on top of each other, the legend says so.
+fn overlaps(curves: &[Vec<(f64, f64)>], y_span: f64) -> Vec<Option<usize>> {
+    let tol = 1e-3 * y_span.abs().max(1e-12);
+    let same = |a: &[(f64, f64)], b: &[(f64, f64)]| {
+        !a.is_empty() && a.len() == b.len() && a.iter().zip(b).all(|(p, q)| p.0 == q.0 && (p.1 - q.1).abs() <= tol)
+    };
+    (0..curves.len()).map(|i| (0..i).find(|j| same(&curves[i], &curves[*j]))).collect()
+}
 
 fn figure(g: &Group, name: &str) -> f64 {
     match name {
@@ -178,6 +194,11 @@ fn g3(x: f64) -> String {
     } else {
         format!("{x:.4}")
     }
+}
+
+/// Decimals that tell a panel's ticks over `span` apart.
+fn decimals(span: f64) -> usize {
+    if span.is_finite() && span > 0.0 { (1.0 - span.log10().floor()).clamp(0.0, 6.0) as usize } else { 1 }
 }
 
 fn percent(x: f64) -> String {
@@ -382,50 +403,95 @@ fn panels(
     let (x0, x1) = levels.iter().fold((f64::MAX, f64::MIN), |(a, b), l| (a.min(*l), b.max(*l)));
     let pad = ((x1 - x0) * 0.05).max(0.05);
     let n_series = series.map_or(1, |s| f.axis[s].values.len());
-    for (panel, (name, label)) in panels.iter().zip(FIGURES) {
-        let curves: Vec<(String, Vec<(f64, f64)>)> = (0..n_series)
+    let unit = track_unit(&f.track);
+    for (panel, (name, caption, y_desc, scale)) in panels.iter().zip(FIGURES) {
+        let (names, curves): (Vec<String>, Vec<Vec<(f64, f64)>>) = (0..n_series)
             .map(|s| {
                 let mut pts: Vec<(f64, f64)> = gs
                     .iter()
                     .filter(|g| series.is_none_or(|sa| g.values[sa] == s))
-                    .map(|g| (level(f, x, g.values[x]), figure(g, name)))
+                    .map(|g| (level(f, x, g.values[x]), scale * figure(g, name)))
                     .filter(|(_, y)| y.is_finite())
                     .collect();
                 pts.sort_by(|a, b| a.0.total_cmp(&b.0));
                 (series.map_or(String::new(), |sa| f.axis[sa].values[s].name.clone()), pts)
             })
-            .collect();
-        let ys = curves.iter().flat_map(|(_, p)| p.iter().map(|(_, y)| *y));
+            .unzip();
+        let ys = curves.iter().flat_map(|p| p.iter().map(|(_, y)| *y));
         let (y0, y1) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
+        // A flat figure (all zero: no misses) gets a range of its own scale, so its ticks differ.
         let (y0, y1) = if y0 > y1 { (0.0, 1.0) } else { (y0.min(0.0), if y1 > y0 { y1 * 1.08 } else { y0 + 1.0 }) };
+        let on = overlaps(&curves, y1 - y0);
+        let yd = decimals(y1 - y0);
         let mut chart = ChartBuilder::on(panel)
-            .caption(label, ("sans-serif", 17))
+            .caption(caption.replace("{axis}", &f.track), ("sans-serif", 17))
             .margin(8)
-            .x_label_area_size(38)
-            .y_label_area_size(70)
+            .x_label_area_size(40)
+            .y_label_area_size(74)
             .build_cartesian_2d(x0 - pad..x1 + pad, y0..y1)?;
         chart
             .configure_mesh()
-            .x_desc(format!("{} level", f.axis[x].name))
+            .x_desc(format!("{} (level set in the sweep file)", f.axis[x].name))
+            .y_desc(y_desc.replace("{unit}", unit))
             .x_labels(levels.len().min(10))
-            .label_style(("sans-serif", 13))
+            .y_label_formatter(&|v| format!("{v:.yd$}"))
+            .label_style(("sans-serif", 14))
+            .axis_desc_style(("sans-serif", 15))
             .draw()?;
-        for (i, (name, pts)) in curves.iter().enumerate() {
+        let n = curves.len();
+        for (i, pts) in curves.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
-            chart
-                .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))?
-                .label(name.as_str())
-                .legend(move |(lx, ly)| PathElement::new(vec![(lx, ly), (lx + 18, ly)], color.stroke_width(2)));
-            chart.draw_series(pts.iter().map(|p| Circle::new(*p, 3, color.filled())))?;
+            // Earlier curves carry larger markers and later ones are drawn over them, so curves
+            // that coincide stay visible as rings of their colours.
+            let r = 3 + 2 * (n - 1 - i).min(4) as i32;
+            let label = match on[i] {
+                Some(j) => format!("{} (on {}: same values)", names[i], names[j]),
+                None => names[i].clone(),
+            };
+            chart.draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))?.label(label).legend(
+                move |(lx, ly)| {
+                    EmptyElement::at((lx, ly))
+                        + PathElement::new(vec![(0, 0), (22, 0)], color.stroke_width(2))
+                        + Circle::new((11, 0), r, color.stroke_width(2))
+                },
+            );
+            chart.draw_series(pts.iter().map(|p| Circle::new(*p, r, color.stroke_width(2))))?;
         }
         if series.is_some() {
             chart
                 .configure_series_labels()
                 .background_style(WHITE.mix(0.8))
                 .border_style(BLACK)
-                .label_font(("sans-serif", 13))
+                .label_font(("sans-serif", 14))
                 .draw()?;
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn curves_on_top_of_each_other_are_found_and_distinct_ones_are_not() {
+        let a = vec![(0.0, 1.0), (1.0, 2.0)];
+        let near = vec![(0.0, 1.0 + 1e-6), (1.0, 2.0)];
+        let apart = vec![(0.0, 1.0), (1.0, 2.5)];
+        let short = vec![(0.0, 1.0)];
+        assert_eq!(
+            overlaps(&[a, near, apart.clone(), short, apart, vec![]], 2.0),
+            [None, Some(0), None, None, Some(2), None]
+        );
+    }
+
+    #[test]
+    fn every_figure_has_a_unit_and_errors_take_the_tracked_axis_unit() {
+        for (name, _, y_desc, _) in FIGURES {
+            assert!(y_desc.ends_with(')') && y_desc.contains(" ("), "{name}: {y_desc}");
+        }
+        assert_eq!((track_unit("z"), track_unit("pitch")), ("m", "rad"));
+        let ticks: Vec<String> = (0..=10).map(|k| format!("{:.d$}", 0.01 * k as f64, d = decimals(0.1))).collect();
+        assert_eq!(ticks.iter().collect::<std::collections::BTreeSet<_>>().len(), 11, "{ticks:?}");
+    }
 }
