@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
-use rig_analysis::{plots, report};
+use rig_analysis::plots;
 use rig_contract::msg::*;
 use rig_contract::scenario::Scenario;
 use rig_contract::sink::MessageSink;
