@@ -630,7 +630,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
             let path = out_dir.join("run.mcap");
             // Never through a link in its place (the folder was emptied of any earlier run).
             let file = rig_contract::files::create_new(&path)?;
-            let drawer = plots::Drawer::start(out_dir.clone(), report::pitch_slope(&scenario))?;
+            let drawer = plots::Drawer::start(out_dir.clone(), plots::RunSetup::of(&scenario))?;
             let (outcome, log) =
                 fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file), Some(&drawer))
                     .map_err(|e| log_write_error(e, &path))?;

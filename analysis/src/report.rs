@@ -374,7 +374,7 @@ pub fn plots(path: &Path) -> Result<ReportPlots> {
         .get(RUN_METADATA)
         .and_then(|m| m.get("scenario"))
         .and_then(|t| Scenario::from_toml(t, "log").ok());
-    let slope = scenario.as_ref().and_then(pitch_slope);
+    let setup = scenario.as_ref().map_or_else(crate::plots::RunSetup::default, crate::plots::RunSetup::of);
     let mut messages = log.messages();
     let mut data = crate::plots::PlotData::from_messages(&mut messages)?;
     // Damage is the report's to tell; the plots show what could be read.
@@ -404,7 +404,7 @@ pub fn plots(path: &Path) -> Result<ReportPlots> {
         Ok(_) => {}
         Err(_) => std::fs::create_dir(&dir).with_context(|| format!("cannot create {}", dir.display()))?,
     }
-    let files = crate::plots::draw(data, &dir, slope)
+    let files = crate::plots::draw(data, &dir, &setup)
         .with_context(|| format!("cannot draw the plots into {}", dir.display()))?;
     Ok(ReportPlots { dir, files, refused })
 }
