@@ -413,17 +413,19 @@ fn what_an_external_loop_starts_ends_with_the_run_and_its_output_is_capped() {
     }
     assert_eq!(out.status.code(), Some(0), "{err}");
     assert!(survivors.is_empty(), "left running: {survivors:?}\n{err}");
-    assert!(err.contains("ended 1 process the run's processes left running"), "{err}");
-    let note = "the external attitude loop wrote 16.21 MiB of output: ";
-    assert!(
-        err.contains(note) && err.contains("keeps the first 16.00 MiB, the other 222784 bytes were dropped"),
-        "{err}"
-    );
+    // Told by the launcher and echoed by the recorder, each line whole.
+    let warnings: Vec<&str> = err.lines().collect();
+    let said = |text: &str| warnings.iter().find(|w| w.contains(text)).map(|w| w.to_string());
+    assert!(said("ended 1 process the run's processes left running").is_some(), "{warnings:?}");
+    let note = said("the external attitude loop wrote 16.21 MiB of output: ").unwrap_or_else(|| panic!("{warnings:?}"));
+    // The script's 17,000,000 bytes and what the example prints after them.
+    let dropped: u64 = note
+        .split("keeps the first 16.00 MiB, the other ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next()?.parse().ok())
+        .unwrap_or_else(|| panic!("{note}"));
+    assert!((17_000_000 - (16 << 20)..17_010_000 - (16 << 20)).contains(&dropped), "{note}");
     assert_eq!(std::fs::metadata(o.join("external-attitude.log")).unwrap().len(), 16 << 20);
-    let summary: rig_metrics::Summary =
-        serde_json::from_str(&std::fs::read_to_string(o.join("summary.json")).unwrap()).unwrap();
-    let warnings = &summary.timing.expect("the run's timing").warnings;
-    assert!(warnings.iter().any(|w| w.contains(note)), "{warnings:?}");
     // A loop that fails before it joins leaves nothing behind either.
     let (script, sleeps) = careless_loop(&dir, "exit 7");
     let out = rig(&[

@@ -139,6 +139,7 @@ fn the_attitude_loop_on_another_host_flies_and_a_cut_link_trips_the_watchdog() {
             && said.contains("already flies it (one joiner per role)"),
         "{said}"
     );
+    println!("the second join was refused in {:.2} s", t.elapsed().as_secs_f64());
     std::thread::sleep(Duration::from_secs(4).saturating_sub(t.elapsed()));
     h.link(false);
     std::thread::sleep(Duration::from_millis(1200));
