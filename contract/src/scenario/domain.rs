@@ -34,6 +34,35 @@ const TILT_LIKELY_RAD: f64 = 1.6;
 impl Scenario {
     /// The errors of decision 0027, on a scenario whose every value is otherwise valid.
     pub(crate) fn check_domain(&self, v: &mut Validator) {
+        let t = self.timing();
+        let run = self.duration_s;
+        let delay_ns = self.schedule.actuation_delay_steps.saturating_mul(t.step_ns);
+        v.check(delay_ns < t.duration_ns, "schedule.actuation_delay_steps", || {
+            format!(
+                "{} steps of {} ns are {} s, not less than the run (duration_s = {run} s): no rotor command ever \
+                 takes effect; the delay counts plant steps (10 steps of 0.1 ms are 1 ms)",
+                self.schedule.actuation_delay_steps,
+                t.step_ns,
+                delay_ns as f64 / 1e9
+            )
+        });
+        if let PlantConfig::Quadrotor(q) = &self.plant {
+            check_hover(q, v);
+            self.check_tilt_reference(v);
+        }
+    }
+
+    /// Times that fall outside the run: warnings, not errors, because a run shortened on purpose
+    /// (`--duration 1`, a sweep's `duration_s`) cuts off what comes later; `--strict` refuses them.
+    fn lint_times(&self, w: &mut Lint) {
+        let mut v = Validator::default();
+        self.check_times(&mut v);
+        for e in v.into_errors() {
+            w.warn(&e.path, e.message);
+        }
+    }
+
+    fn check_times(&self, v: &mut Validator) {
         let run = self.duration_s;
         let inside = |v: &mut Validator, t: f64, path: &str, what: &str| {
             v.check(t < run, path, || {
@@ -105,21 +134,6 @@ impl Scenario {
                 });
             }
         }
-        let t = self.timing();
-        let delay_ns = self.schedule.actuation_delay_steps.saturating_mul(t.step_ns);
-        v.check(delay_ns < t.duration_ns, "schedule.actuation_delay_steps", || {
-            format!(
-                "{} steps of {} ns are {} s, not less than the run (duration_s = {run} s): no rotor command ever \
-                 takes effect; the delay counts plant steps (10 steps of 0.1 ms are 1 ms)",
-                self.schedule.actuation_delay_steps,
-                t.step_ns,
-                delay_ns as f64 / 1e9
-            )
-        });
-        if let PlantConfig::Quadrotor(q) = &self.plant {
-            check_hover(q, v);
-            self.check_tilt_reference(v);
-        }
     }
 
     /// An attitude reference on the 6-DOF plant tilts less than `limits.max_tilt_deg`.
@@ -151,6 +165,7 @@ impl Scenario {
     /// scenario (`rig check` prints them; `--strict` fails on them).
     pub fn lint(&self) -> Vec<FieldWarning> {
         let mut w = Lint::default();
+        self.lint_times(&mut w);
         let t = self.timing();
         let kind = self.plant.kind();
         let step_path = format!("plant.{kind}.timing.step_ns");

@@ -114,11 +114,7 @@ fn unit_sentence(key: &str, message: &str) -> Option<String> {
         .or_else(|| key.ends_with("_m").then_some(("_m", "metres", "0.25", "")))?;
     let kind = if integer { "integer " } else { "" };
     // A float field's example reads as one (`10.0`, not `10`).
-    let example = if integer || example.contains('.') {
-        example.to_string()
-    } else {
-        format!("{example}.0")
-    };
+    let example = if integer || example.contains('.') { example.to_string() } else { format!("{example}.0") };
     let meaning = if meaning.is_empty() { String::new() } else { format!(" for {meaning}") };
     Some(format!("{key}: {kind}{unit}, e.g. {example}{meaning}"))
 }

@@ -20,6 +20,10 @@ pub(crate) struct Validator {
 }
 
 impl Validator {
+    pub(crate) fn into_errors(self) -> Vec<FieldError> {
+        self.errors
+    }
+
     pub(crate) fn fail(&mut self, path: &str, message: String) {
         self.errors.push(FieldError { path: path.to_string(), message });
     }
