@@ -117,7 +117,7 @@ fn check_files(paths: &[PathBuf], strict: bool) -> ExitCode {
                     failed += 1;
                     continue;
                 }
-                if let Err(e) = domain_checks(&s, &path.display().to_string(), strict) {
+                if let Err(e) = domain_checks(&s, &path.display().to_string(), strict, false) {
                     eprintln!("rig: {e:#}");
                     failed += 1;
                     continue;
@@ -177,11 +177,15 @@ fn check_sweep(path: &Path, strict: bool) -> Result<()> {
 /// and before every run: a verdict metric the run's summary will not have is an error (the run
 /// would fly, then fail on it); a value that is legal but probably a mistake is a warning, printed
 /// to stderr, or with `strict` an error.
-fn domain_checks(s: &Scenario, origin: &str, strict: bool) -> Result<()> {
+/// `shortened`: the run's duration was cut on purpose (`--duration`), so a time past its end is
+/// a warning; in the scenario as written it is an error (decision 0027).
+fn domain_checks(s: &Scenario, origin: &str, strict: bool, shortened: bool) -> Result<()> {
     let mut errors: Vec<String> =
         rig_metrics::verdict::unknown_metrics(s).into_iter().map(|(field, m)| format!("{field}: {m}")).collect();
     for w in s.lint() {
-        if strict {
+        if w.outside_run && !shortened {
+            errors.push(format!("{}: {}", w.path, w.message));
+        } else if strict {
             errors.push(format!("{}: {} (a warning; --strict makes it an error)", w.path, w.message));
         } else {
             eprintln!("rig: warning: {origin}: {}: {}", w.path, w.message);
@@ -208,7 +212,12 @@ fn sweep_checks(
     let mut found: Vec<((bool, String), Vec<String>)> = vec![];
     for c in &p.cells {
         let errors = rig_metrics::verdict::unknown_metrics(&c.scenario).into_iter().map(|(f, m)| (true, f, m));
+        // A sweep that sets its own duration shortens its runs on purpose (decision 0027).
+        let shortened = duration_s.is_some() || p.file.duration_s.is_some();
         let warnings = c.scenario.lint().into_iter().map(|w| {
+            if w.outside_run && !shortened {
+                return (true, w.path, w.message);
+            }
             let message =
                 if strict { format!("{} (a warning; --strict makes it an error)", w.message) } else { w.message };
             (strict, w.path, message)
@@ -438,7 +447,7 @@ fn run_rig(args: RunArgs) -> Result<ExitCode> {
     // Overrides are validated like the file.
     let origin = args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
     let scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with command-line overrides)"))?;
-    domain_checks(&scenario, &origin, args.strict)?;
+    domain_checks(&scenario, &origin, args.strict, args.duration.is_some())?;
     if args.baseline {
         seconds_arg("--baseline-seconds (seconds per part)", args.baseline_seconds, MAX_BASELINE_SECONDS)?;
     }
@@ -605,6 +614,7 @@ fn sim(args: SimArgs) -> Result<ExitCode> {
         &scenario,
         &args.scenario.as_ref().map_or(scenario.name.clone(), |p| p.display().to_string()),
         args.strict,
+        args.duration.is_some(),
     )?;
     if let Some(note) = rig_processes::noise::ignored_note(&scenario, "rig sim") {
         eprintln!("rig: note: {note}");

@@ -180,3 +180,19 @@ fn every_shipped_scenario_and_sweep_passes_strict() {
     assert!(err.is_empty(), "{err}");
     assert_eq!(out.lines().filter(|l| l.contains(": ok")).count(), files.len(), "{out}");
 }
+
+/// Issue 25: a step at 1000 s of a 10 s run passed `rig check` and never happened. In the
+/// scenario as written it is an error; a run shortened on purpose (`--duration 1`, which cuts off
+/// the default's step at 1 s) only warns, and flies.
+#[test]
+fn a_time_past_the_end_is_an_error_as_written_and_a_warning_when_shortened() {
+    let d = fresh_dir("mistakes-late-step");
+    let late = scenario_with(&d, "late-step", "at_s = 1.0", "at_s = 1000.0", "");
+    let (ok, out, err) = check(&[&late], false);
+    assert!(!ok && !out.contains("ok"), "{out}{err}");
+    assert!(err.contains("reference.step.at_s: 1000 s is not inside the run (duration_s = 10 s)"), "{err}");
+    let o = rig(&["sim", "--duration", "1", "--no-log"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("rig: warning: ") && err.contains("reference.step.at_s: 1 s is not inside the run"), "{err}");
+}

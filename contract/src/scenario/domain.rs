@@ -15,6 +15,9 @@ use crate::scenario::{NominalParams, QuadrotorPlant};
 pub struct FieldWarning {
     pub path: String,
     pub message: String,
+    /// A time past the end of the run: an error in a scenario as written, a warning only in a
+    /// run shortened on purpose (`--duration`, a sweep's `duration_s`), which cuts it off.
+    pub outside_run: bool,
 }
 
 /// Plant steps above which a run's cost is worth a warning (about 15 to 40 s of `rig sim`).
@@ -58,7 +61,7 @@ impl Scenario {
         let mut v = Validator::default();
         self.check_times(&mut v);
         for e in v.into_errors() {
-            w.warn(&e.path, e.message);
+            w.0.push(FieldWarning { path: e.path, message: e.message, outside_run: true });
         }
     }
 
@@ -453,6 +456,6 @@ struct Lint(Vec<FieldWarning>);
 
 impl Lint {
     fn warn(&mut self, path: &str, message: String) {
-        self.0.push(FieldWarning { path: path.to_string(), message });
+        self.0.push(FieldWarning { path: path.to_string(), message, outside_run: false });
     }
 }
