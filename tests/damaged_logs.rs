@@ -268,7 +268,7 @@ fn one_flipped_bit_mid_file_is_named_by_report_and_recover() {
     let clean = &full_log().1;
     let total = rig_recorder::read::read(clean).unwrap().messages.len() as u64;
     // The chunk around the middle of the file, a bit in the middle of it.
-    let (at, len) = records(&clean)
+    let (at, len) = records(clean)
         .into_iter()
         .filter(|r| r.0 == 0x06)
         .map(|(_, o, l)| (o, l))

@@ -260,3 +260,42 @@ fn attachments_read_back_and_a_damaged_one_is_an_error_not_a_panic() {
     let (what, _) = damaged(&bad);
     assert!(what.contains("attachment data"), "{what}");
 }
+
+/// Issue 26: what a rewritten log lost is read back as it was written, and a record that cannot
+/// be read means "lost an unknown amount", never "lost nothing".
+#[test]
+fn a_losses_record_reads_back_as_the_spans_it_names() {
+    let mut lost = Damage::new("the chunk's CRC fails", 2709, 388_192);
+    lost.chunk = Some(3);
+    lost.start_ns = Some(START + 2_000_000_000);
+    lost.end_ns = Some(START + 3_000_000_000);
+    lost.messages_lost = Some(12_345);
+    let mut unknown = Damage::new("the data section's CRC fails", 9, 10);
+    unknown.kind = DamageKind::Unlocated;
+    let record = losses_metadata(&[lost.clone(), unknown.clone()], Some(START));
+    let (spans, start) = losses(&record);
+    assert_eq!(start, Some(START));
+    // Each comes back as a span dropped when the log was rewritten, with every figure it had.
+    for (back, sent) in spans.iter().zip([&lost, &unknown]) {
+        assert_eq!(back.kind, DamageKind::Dropped);
+        assert_eq!(Damage { kind: sent.kind, ..back.clone() }, *sent);
+    }
+    assert_eq!(spans.len(), 2);
+    let line = spans[0].describe(Some(START));
+    assert!(
+        line.contains("chunk 3 of the log it was rewritten from") && line.contains("12345 messages lost"),
+        "{line}"
+    );
+    // A record with a span missing, a field that is no number, or more spans than entries.
+    let mut missing = record.clone();
+    missing.remove("1.offset");
+    let mut garbled = record.clone();
+    garbled.insert("0.messages_lost".into(), "many".into());
+    let lying = BTreeMap::from([("spans".to_string(), u64::MAX.to_string())]);
+    for (case, bad) in [("missing", missing), ("garbled", garbled), ("lying", lying)] {
+        let (spans, _) = losses(&bad);
+        assert_eq!(spans.len(), 1, "{case}");
+        assert_eq!((spans[0].kind, spans[0].messages_lost), (DamageKind::Dropped, None), "{case}");
+        assert!(spans[0].describe(None).contains("what the log lost is unknown"), "{case}");
+    }
+}
