@@ -95,9 +95,15 @@ fn a_small_sweep_runs_end_to_end_and_its_table_has_every_cell() {
         assert!(md.contains(c), "missing `{c}`:\n{md}");
     }
     assert!(std::fs::metadata(out.join("sweep.png")).unwrap().len() > 10_000);
-    // Each run's scenario is kept, and flies alone to the same figures.
+    // Each run's scenario is kept, and flies alone to the same figures. The sweep's 1 s cut off
+    // the default's step at 1 s: as written that is an error, and `--duration` says it is meant.
     let cell = out.join("cells").join("0003.toml");
     let o = rig(&["sim", cell.to_str().unwrap(), "--no-log", "--out", d.join("again").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("reference.step.at_s: 1 s is not inside the run"));
+    let again =
+        ["sim", cell.to_str().unwrap(), "--duration", "1", "--no-log", "--out", d.join("again").to_str().unwrap()];
+    let o = rig(&again);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let again =
         rig_metrics::Summary::from_json(&std::fs::read_to_string(d.join("again").join("summary.json")).unwrap())

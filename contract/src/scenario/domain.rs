@@ -71,7 +71,7 @@ impl Scenario {
             v.check(t < run, path, || {
                 format!(
                     "{t} s is not inside the run (duration_s = {run} s): {what} never happens; make it less than \
-                     {run} s or lengthen duration_s"
+                     {run} s or lengthen duration_s (a run cut short on purpose with --duration only warns)"
                 )
             });
         };
