@@ -587,7 +587,7 @@ impl PlotData {
 
     fn attitude(&mut self, a: &AttitudeInternals) {
         self.phase.push(a.pitch.e, a.pitch.e_dot);
-        if self.attitude_times.len() < 2 {
+        if self.attitude_times.len() < RATE_SAMPLES {
             self.attitude_times.push(a.header.sim_time_ns);
         }
         self.attitude_samples += 1;
@@ -1073,10 +1073,18 @@ fn has_spectrum(tail: &Tail) -> bool {
     v.len() >= 256 && v.iter().any(|x| *x != v[0])
 }
 
-/// The rate the spectra's samples came at: the attitude loop's, as measured, else as set.
+/// Attitude-loop samples whose spacing gives the spectra's rate.
+const RATE_SAMPLES: usize = 65;
+
+/// The rate the spectra's samples came at: the attitude loop's, as measured (the median spacing
+/// of its first samples), else as set. Two samples alone do not do: a realtime loop that catches
+/// up runs twice on one state, 0 ns apart, which read as 1 GHz and drew five million harmonics.
 fn spectrum_rate(d: &PlotData, setup: &RunSetup) -> f64 {
-    match d.attitude_times[..] {
-        [a, b, ..] => 1e9 / (b.saturating_sub(a).max(1) as f64),
+    let mut gaps: Vec<u64> =
+        d.attitude_times.windows(2).map(|w| w[1].saturating_sub(w[0])).filter(|g| *g > 0).collect();
+    gaps.sort_unstable();
+    match gaps.get(gaps.len() / 2) {
+        Some(g) if gaps.len() >= 8 || setup.attitude_hz.is_none() => 1e9 / *g as f64,
         _ => setup.attitude_hz.unwrap_or(1000.0),
     }
 }
@@ -1084,7 +1092,10 @@ fn spectrum_rate(d: &PlotData, setup: &RunSetup) -> f64 {
 /// Frequencies (Hz) of the position loop's rate and its harmonics up to Nyquist.
 fn loop_harmonics(setup: &RunSetup, rate: f64) -> Vec<f64> {
     match setup.position_hz {
-        Some(p) if p > 0.0 && p < rate / 2.0 => (1..).map(|k| k as f64 * p).take_while(|f| *f <= rate / 2.0).collect(),
+        // At most 50 lines: more would be a wall, not marks (and a wrong rate must not cost millions).
+        Some(p) if p > 0.0 && p < rate / 2.0 => {
+            (1..=50).map(|k| k as f64 * p).take_while(|f| *f <= rate / 2.0).collect()
+        }
         _ => vec![],
     }
 }
@@ -1107,10 +1118,17 @@ fn spectra(d: &PlotData, rate: f64) -> Vec<(&'static str, Vec<(f64, f64)>)> {
 /// own chattering shows (it switches within a few samples), rather than the flight's dynamics
 /// (low) or the outer loop's updates. A peak is the largest value within 2 Hz either side.
 fn peak_off_harmonics(s: &[(f64, f64)], h: &[f64], rate: f64) -> Option<(f64, f64)> {
-    let bin = s.first().map_or(1.0, |p| p.0).max(1e-9);
+    // The bins' spacing, from two neighbours: the first bin alone is no spacing when the spectrum
+    // starts at 0 Hz, and 2 Hz / 1e-9 Hz made every peak test scan the whole spectrum (a
+    // realtime run's recorder stalled on it for minutes).
+    let bin = match s {
+        [a, b, ..] => (b.0 - a.0).abs(),
+        _ => 1.0,
+    }
+    .max(1e-6);
     let clear = h.first().map_or(0.0, |f| 0.1 * f).max(3.0 * bin);
     let near = |f: f64| h.iter().any(|x| (f - x).abs() <= clear);
-    let reach = (2.0 / bin).ceil().max(1.0) as usize;
+    let reach = ((2.0 / bin).ceil() as usize).clamp(1, s.len().max(1));
     let is_peak = |i: usize| {
         let (lo, hi) = (i.saturating_sub(reach), (i + reach).min(s.len() - 1));
         s[lo..=hi].iter().all(|q| q.1 <= s[i].1)
@@ -1522,6 +1540,20 @@ mod tests {
         let broken = broken_at_jumps(&stepped);
         assert_eq!(broken.iter().filter(|p| p.0.is_nan()).count(), 1);
         assert_eq!(pieces(&broken).count(), 2);
+    }
+
+    #[test]
+    /// A realtime recorder stalled for minutes: its loop's first two samples were 0 ns apart (a
+    /// catch-up), which read as a 1 GHz rate with five million harmonics to mark.
+    #[test]
+    fn the_spectrum_rate_is_the_loops_median_spacing_and_survives_a_catch_up() {
+        let mut d = PlotData::default();
+        d.attitude_times = [0u64, 0, 1_000_000, 2_000_000, 2_000_000, 3_000_000].into();
+        d.attitude_times.extend((4..70).map(|k| k * 1_000_000 + (k % 3) * 1000));
+        d.attitude_times.truncate(RATE_SAMPLES);
+        let rate = spectrum_rate(&d, &setup());
+        assert!((rate - 1000.0).abs() < 5.0, "{rate}");
+        assert!(loop_harmonics(&setup(), 1e9).len() <= 50);
     }
 
     #[test]

@@ -752,9 +752,10 @@ fn stop_processes(
             report.failures.push(e);
         }
     }
-    let rec = sup
-        .wait_for(Role::Recorder, Duration::from_secs(10))
-        .or_else(|| sup.stop(Role::Recorder, Duration::from_secs(2)));
+    let rec = sup.wait_for(Role::Recorder, Duration::from_secs(10)).or_else(|| {
+        eprintln!("rig: the recorder had not exited 10 s after the run ended (its log, summary or plots unfinished): stopping it");
+        sup.stop(Role::Recorder, Duration::from_secs(2))
+    });
     if let Some(st) = rec
         && !st.success()
     {
