@@ -101,9 +101,8 @@ fn a_small_sweep_runs_end_to_end_and_its_table_has_every_cell() {
     let o = rig(&["sim", cell.to_str().unwrap(), "--no-log", "--out", d.join("again").to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stderr).contains("reference.step.at_s: 1 s is not inside the run"));
-    let again =
-        ["sim", cell.to_str().unwrap(), "--duration", "1", "--no-log", "--out", d.join("again").to_str().unwrap()];
-    let o = rig(&again);
+    let again_dir = d.join("again");
+    let o = rig(&["sim", cell.to_str().unwrap(), "--duration", "1", "--no-log", "--out", again_dir.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let again =
         rig_metrics::Summary::from_json(&std::fs::read_to_string(d.join("again").join("summary.json")).unwrap())

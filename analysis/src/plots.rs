@@ -1545,10 +1545,11 @@ mod tests {
     #[test]
     /// A realtime recorder stalled for minutes: its loop's first two samples were 0 ns apart (a
     /// catch-up), which read as a 1 GHz rate with five million harmonics to mark.
-    #[test]
     fn the_spectrum_rate_is_the_loops_median_spacing_and_survives_a_catch_up() {
-        let mut d = PlotData::default();
-        d.attitude_times = [0u64, 0, 1_000_000, 2_000_000, 2_000_000, 3_000_000].into();
+        let mut d = PlotData {
+            attitude_times: vec![0u64, 0, 1_000_000, 2_000_000, 2_000_000, 3_000_000],
+            ..Default::default()
+        };
         d.attitude_times.extend((4..70).map(|k| k * 1_000_000 + (k % 3) * 1000));
         d.attitude_times.truncate(RATE_SAMPLES);
         let rate = spectrum_rate(&d, &setup());
