@@ -80,11 +80,14 @@ fn title(o: &mut String, s: &Summary) {
 /// An axis's value as printed, with its unit: metres for x, y and z, degrees for the angles (the
 /// summary's JSON keeps radians).
 pub fn axis_value(axis: &str, v: f64, decimals: usize) -> String {
-    if crate::axis_unit(axis) == "m" {
-        format!("{v:.decimals$} m")
-    } else {
-        format!("{:.decimals$} deg", v.to_degrees())
-    }
+    let (v, unit) = if crate::axis_unit(axis) == "m" { (v, "m") } else { (v.to_degrees(), "deg") };
+    let text = format!("{v:.decimals$}");
+    // A value that rounds to zero reads 0, not -0.0000.
+    let text = match text.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => text,
+    };
+    format!("{text} {unit}")
 }
 
 /// The step-response table, one row per axis: where it ended against the reference, then its
@@ -340,5 +343,15 @@ pub fn settling_words(axis: &str, a: &AxisMetrics) -> String {
             }
             Settling::NotSettled => Settling::NotSettled.words().to_string(),
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_value_that_rounds_to_zero_has_no_sign() {
+        assert_eq!(super::axis_value("yaw", -1e-9, 4), "0.0000 deg");
+        assert_eq!(super::axis_value("x", -0.00004, 4), "0.0000 m");
+        assert_eq!(super::axis_value("x", -0.0803, 4), "-0.0803 m");
     }
 }
