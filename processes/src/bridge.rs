@@ -61,7 +61,7 @@ pub struct JoinArgs {
     #[arg(long)]
     pub password_file: Option<PathBuf>,
     /// Where this host keeps the run's scenario (default: a folder under the system's temp dir).
-    #[arg(long)]
+    #[arg(short = 'o', long)]
     pub out: Option<PathBuf>,
     /// How long to keep trying to reach the simulator host, s.
     #[arg(long, default_value_t = 30)]
