@@ -66,6 +66,9 @@ pub(crate) struct WriterThread {
     spare: mpsc::Receiver<Batch>,
     batch: Batch,
     thread: Option<std::thread::JoinHandle<McapResult<()>>>,
+    /// The kind and text of the error that ended the thread, once returned: every later call
+    /// says the same (a full disk stays a full disk, whichever call meets it first).
+    first_error: Option<(std::io::ErrorKind, String)>,
 }
 
 impl<W: Write> Out<W> {
@@ -119,7 +122,13 @@ impl<W: Write> Out<W> {
                 Ok(())
             })
             .map_err(|e| RecordError::Mcap(McapError::Io(e)))?;
-        Ok(Out::Thread(WriterThread { ops: Some(ops), spare, batch: Batch::default(), thread: Some(thread) }))
+        Ok(Out::Thread(WriterThread {
+            ops: Some(ops),
+            spare,
+            batch: Batch::default(),
+            thread: Some(thread),
+            first_error: None,
+        }))
     }
 
     /// A channel on `topic` with its schema; its MCAP id.
@@ -254,10 +263,22 @@ impl WriterThread {
     fn ended(&mut self) -> RecordError {
         self.ops = None;
         match self.join() {
-            Err(e) => e,
-            Ok(()) => RecordError::Mcap(McapError::Io(std::io::Error::other(
-                "the log's writer thread stopped after an earlier error",
-            ))),
+            Err(e) => {
+                let kind = std::iter::successors(Some(&e as &dyn std::error::Error), |e| e.source())
+                    .find_map(|e| e.downcast_ref::<std::io::Error>())
+                    .map_or(std::io::ErrorKind::Other, std::io::Error::kind);
+                self.first_error = Some((kind, e.to_string()));
+                e
+            }
+            Ok(()) => {
+                let (kind, first) = self.first_error.clone().unwrap_or((std::io::ErrorKind::Other, String::new()));
+                let text = if first.is_empty() {
+                    "the log's writer thread stopped after an earlier error".to_string()
+                } else {
+                    format!("the log's writer thread stopped after an earlier error: {first}")
+                };
+                RecordError::Mcap(McapError::Io(std::io::Error::new(kind, text)))
+            }
         }
     }
 
