@@ -426,6 +426,18 @@ fn what_an_external_loop_starts_ends_with_the_run_and_its_output_is_capped() {
         .unwrap_or_else(|| panic!("{note}"));
     assert!((17_000_000 - (16 << 20)..17_010_000 - (16 << 20)).contains(&dropped), "{note}");
     assert_eq!(std::fs::metadata(o.join("external-attitude.log")).unwrap().len(), 16 << 20);
+    // Said in the summary, and in the log's events: the recorder finishes after the launcher spoke.
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(o.join("summary.json")).unwrap()).unwrap();
+    let left = &summary["leftovers"];
+    assert_eq!(left["processes_ended"], 1, "{summary}");
+    assert_eq!(left["output_dropped"][0]["file"], "external-attitude.log", "{summary}");
+    assert_eq!(left["output_dropped"][0]["kept_bytes"], 16u64 << 20, "{summary}");
+    assert_eq!(left["output_dropped"][0]["dropped_bytes"], dropped, "{summary}");
+    let events = rig_recorder::read_topic(&std::fs::read(o.join("run.mcap")).unwrap(), &topic::EVENTS).unwrap();
+    let texts: Vec<&str> = events.iter().map(|e| e.text()).collect();
+    assert!(texts.iter().any(|t| t.contains("ended 1 process the run's processes left running")), "{texts:?}");
+    assert!(texts.iter().any(|t| t.contains("the external attitude loop wrote 16.21 MiB of output")), "{texts:?}");
     // A loop that fails before it joins leaves nothing behind either.
     let (script, sleeps) = careless_loop(&dir, "exit 7");
     let out = rig(&[

@@ -410,18 +410,22 @@ fn ctrl_c_stops_every_process_cleanly() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    while !dir.join("run.mcap").exists() {
+    // The recorder creates its log before the other processes start, and the flight begins 0.4 s
+    // to a few seconds later on a loaded 2-core VM: wait for flight data in the log (it flushes
+    // each second), then leave some more flight to interrupt.
+    let log = dir.join("run.mcap");
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while std::fs::metadata(&log).map_or(0, |m| m.len()) < 64 << 10 && std::time::Instant::now() < until {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    // The recorder creates its log before the other processes start: the flight begins 0.4 to
-    // 0.8 s later on a loaded 2-core VM, so 2 s leaves over a second of flight to interrupt.
-    std::thread::sleep(std::time::Duration::from_millis(2000));
+    std::thread::sleep(std::time::Duration::from_millis(500));
     // SAFETY: signalling the launcher this test started.
     unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
     // The recorder finished its files, and nothing of the run is left running.
-    assert!(summary(&dir).duration_s > 0.5);
+    let flown = summary(&dir).duration_s;
+    assert!(flown > 0.2 && flown < 60.0, "{flown} s flown");
     let left = pids_with(&["--run-id", &run_id]);
     assert!(left.is_empty(), "left running: {left:?}");
 }

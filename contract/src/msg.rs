@@ -487,6 +487,10 @@ pub mod control {
     pub const START: u32 = 1;
     /// Stop at the next cycle and exit cleanly.
     pub const STOP: u32 = 2;
+    /// To the recorder, after every producer has stopped and the launcher has said what it found
+    /// at the end (processes left running, output dropped): take what is left and finish the log.
+    /// The recorder ignores STOP, so the run's last words reach the log.
+    pub const FINISH_LOG: u32 = 3;
 }
 
 /// A remote host's clock against the simulator host's, from the bridges' heartbeat (`rig join`,

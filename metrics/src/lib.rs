@@ -104,6 +104,32 @@ pub struct Summary {
     /// The plant's watchdog and failsafe (absent in older summaries).
     #[serde(default)]
     pub failsafe: Option<FailsafeSummary>,
+    /// `rig run`: what the launcher found and dealt with after the loops stopped (absent when it
+    /// found nothing).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub leftovers: Option<Leftovers>,
+}
+
+/// What a run's processes left behind, found by the launcher as it ended the run: processes they
+/// started and did not end (the launcher ended them), and external loops' output past its cap
+/// (counted and dropped, so a chatty loop cannot fill the disk).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Leftovers {
+    /// Processes still running after the run's own had stopped, ended by the launcher.
+    pub processes_ended: u64,
+    /// Per external loop whose output went past the cap.
+    pub output_dropped: Vec<DroppedOutput>,
+}
+
+/// An external loop's output past the cap of its log file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct DroppedOutput {
+    /// Whose output: `the external attitude loop`.
+    pub process: String,
+    /// The file that keeps its first `kept_bytes`, relative to the run folder.
+    pub file: String,
+    pub kept_bytes: u64,
+    pub dropped_bytes: u64,
 }
 
 /// What the plant's watchdog saw and how long its failsafe flew the vehicle (from the states'
@@ -487,6 +513,7 @@ impl SummaryBuilder {
             estimation: self.estimation.as_ref().map(|e| e.finish()),
             remote: None,
             failsafe: Some(self.failsafe.finish()),
+            leftovers: None,
         }
     }
 

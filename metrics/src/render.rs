@@ -38,6 +38,9 @@ pub fn render(s: &Summary) -> String {
     if let Some(b) = &s.baseline {
         baseline(&mut o, b);
     }
+    if let Some(l) = &s.leftovers {
+        leftovers(&mut o, l);
+    }
     ending(&mut o, s);
     o
 }
@@ -165,6 +168,31 @@ fn actuators(o: &mut String, s: &Summary) {
         let _ = writeln!(o, "rejected non-finite commands: {}", s.rejected_commands);
     }
 }
+
+/// What the run's processes left behind and the launcher dealt with.
+fn leftovers(o: &mut String, l: &crate::Leftovers) {
+    if l.processes_ended > 0 {
+        let n = l.processes_ended;
+        let _ = writeln!(
+            o,
+            "left behind: {n} process{} still running after the run's own had stopped, ended by the launcher",
+            if n == 1 { "" } else { "es" }
+        );
+    }
+    for d in &l.output_dropped {
+        let _ = writeln!(
+            o,
+            "output dropped: {} wrote {:.2} MiB; {} keeps the first {:.2} MiB, {} bytes after them were dropped",
+            d.process,
+            (d.kept_bytes + d.dropped_bytes) as f64 / MIB,
+            d.file,
+            d.kept_bytes as f64 / MIB,
+            d.dropped_bytes
+        );
+    }
+}
+
+const MIB: f64 = (1u64 << 20) as f64;
 
 /// The watchdog's longest command gap and whether the failsafe flew.
 fn failsafe(o: &mut String, f: &FailsafeSummary) {

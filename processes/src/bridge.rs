@@ -554,7 +554,7 @@ pub fn main(args: BridgeArgs) -> Result<()> {
     let mut report = shared.report.lock().expect("not poisoned").clone();
     heartbeat.round_trips(&mut report);
     let path = args.out.join("link.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
+    rig_contract::files::replace_file(&path, (serde_json::to_string_pretty(&report)? + "\n").as_bytes())
         .with_context(|| format!("cannot write {}", path.display()))?;
     if let Some(text) = ended {
         eprintln!("rig: bridge process: {text}");
@@ -841,6 +841,23 @@ fn ask_for_run(session: &zenoh::Session, args: &JoinArgs) -> Result<Hello> {
     Ok(hello)
 }
 
+/// `dir` is a folder of this user's, not a link to one: the default sits in the shared temporary
+/// folder, where anyone could have planted `rig-join-<run id>` first.
+fn own_folder(dir: &std::path::Path) -> Result<()> {
+    use std::os::unix::fs::MetadataExt as _;
+    let m = std::fs::symlink_metadata(dir).with_context(|| format!("cannot read {}", dir.display()))?;
+    // SAFETY: geteuid has no failure and no side effect.
+    let me = unsafe { libc::geteuid() };
+    if !m.is_dir() || m.uid() != me {
+        bail!(
+            "{} is not a folder of this user's (a link, or owned by uid {}): remove it, or give `rig join --out DIR`",
+            dir.display(),
+            m.uid()
+        );
+    }
+    Ok(())
+}
+
 /// The run's scenario as this host flies it, written where the role reads it.
 fn write_scenario(hello: &Hello, args: &JoinArgs) -> Result<(Scenario, PathBuf)> {
     let mut scenario = Scenario::from_toml(&hello.scenario, &format!("run {}'s scenario", hello.run_id))?;
@@ -849,8 +866,9 @@ fn write_scenario(hello: &Hello, args: &JoinArgs) -> Result<(Scenario, PathBuf)>
     scenario.rig.attitude_trigger = Trigger::Data;
     let dir = args.out.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("rig-join-{}", hello.run_id)));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    own_folder(&dir)?;
     let scenario_path = dir.join("scenario.toml");
-    std::fs::write(&scenario_path, scenario.to_toml())
+    rig_contract::files::replace_file(&scenario_path, scenario.to_toml().as_bytes())
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;
     Ok((scenario, scenario_path))
 }

@@ -187,12 +187,14 @@ impl Ctx {
         }
     }
 
-    /// Whether to stop: a signal, or the launcher's STOP.
+    /// Whether to stop: a signal, or the launcher's STOP (the recorder's: FINISH_LOG, which the
+    /// launcher sends once the producers have ended and their last words are on the bus).
     pub fn should_stop(&mut self) -> bool {
         if !self.stop {
             let signalled = signal::stop_requested();
             let mut told = false;
-            let _ = self.control.drain(|c| told |= c.command == control::STOP);
+            let ends_me = if self.role == Role::Recorder { control::FINISH_LOG } else { control::STOP };
+            let _ = self.control.drain(|c| told |= c.command == ends_me);
             self.stop = signalled || told;
             // The launcher publishes STOP before it signals anything: a signal without it came
             // from elsewhere and cut the run short.

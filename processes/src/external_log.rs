@@ -68,7 +68,7 @@ impl ExternalLog {
     /// Creates `path` and starts copying into it; the pipe's end to give the loop as its stdout
     /// and stderr.
     pub fn start(path: &Path, whose: &str) -> std::io::Result<(Self, std::io::PipeWriter)> {
-        let mut file = std::fs::File::create(path)?;
+        let mut file = rig_contract::files::create_new(path)?;
         let (mut reader, writer) = std::io::pipe()?;
         let copier = std::thread::Builder::new()
             .name("external-log".into())
@@ -77,23 +77,34 @@ impl ExternalLog {
     }
 
     /// Waits up to `wait` for the copy to end (the loop and all it started are gone, so the pipe
-    /// closed); what to tell: notes (output dropped past the cap), and a failed write as an error.
-    pub fn finish(self, wait: Duration) -> (Vec<String>, Option<String>) {
+    /// closed); what to tell: notes (output dropped past the cap), a failed write as an error, and
+    /// what was dropped, for the summary.
+    pub fn finish(self, wait: Duration) -> Finished {
         let until = Instant::now() + wait;
         while !self.copier.is_finished() && Instant::now() < until {
             std::thread::sleep(Duration::from_millis(5));
         }
         let path = self.path.display();
+        let mut done = Finished::default();
         if !self.copier.is_finished() {
             // Someone still holds the pipe open: what it writes from now on is not kept.
-            return (vec![format!("{path}: {} still had its output open at the end of the run", self.whose)], None);
+            done.notes.push(format!("{path}: {} still had its output open at the end of the run", self.whose));
+            return done;
         }
         let Ok(c) = self.copier.join() else {
-            return (vec![], Some(format!("{path}: the copy of {}'s output failed", self.whose)));
+            done.error = Some(format!("{path}: the copy of {}'s output failed", self.whose));
+            return done;
         };
-        let mut notes = vec![];
+        if c.dropped > 0 {
+            done.dropped = Some(rig_metrics::DroppedOutput {
+                process: self.whose.clone(),
+                file: self.path.file_name().unwrap_or_default().to_string_lossy().into_owned(),
+                kept_bytes: c.kept,
+                dropped_bytes: c.dropped,
+            });
+        }
         if c.dropped > 0 && c.error.is_none() {
-            notes.push(format!(
+            done.notes.push(format!(
                 "{} wrote {} of output: {path} keeps the first {}, the other {} bytes were dropped",
                 self.whose,
                 mib(c.kept + c.dropped),
@@ -101,14 +112,25 @@ impl ExternalLog {
                 c.dropped
             ));
         }
-        let error = c.error.map(|e| {
+        done.error = c.error.map(|e| {
             format!(
                 "cannot write {path}, the output of {}: {e} ({} bytes kept, {} bytes after them lost)",
                 self.whose, c.kept, c.dropped
             )
         });
-        (notes, error)
+        done
     }
+}
+
+/// How the copy of a loop's output ended.
+#[derive(Debug, Default)]
+pub struct Finished {
+    /// What to say as warnings.
+    pub notes: Vec<String>,
+    /// A write that failed: the run failed.
+    pub error: Option<String>,
+    /// Output not kept, for the summary.
+    pub dropped: Option<rig_metrics::DroppedOutput>,
 }
 
 fn mib(bytes: u64) -> String {

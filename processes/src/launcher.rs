@@ -51,6 +51,8 @@ pub struct RunReport {
     pub out_dir: PathBuf,
     /// The plots the recorder drew into the run folder as it finished the log, in their order.
     pub plots: Vec<PathBuf>,
+    /// What the run's processes left behind, for the summary.
+    pub leftovers: Option<rig_metrics::Leftovers>,
 }
 
 impl RunReport {
@@ -160,6 +162,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         run_id: run_id.clone(),
         out_dir: req.out_dir.clone(),
         plots: vec![],
+        leftovers: None,
     };
     let started = start_processes(req, &folder, &run_id, &mut sup, &mut bus, startup)
         .and_then(|()| start_noise(req, &noise, &folder.scenario_path, &mut bus, startup))
@@ -272,7 +275,7 @@ fn write_run_folder(req: &RunRequest) -> Result<RunFolder> {
         external.push(role);
     }
     let scenario_path = req.out_dir.join("scenario.toml");
-    std::fs::write(&scenario_path, scenario.to_toml())
+    rig_contract::files::replace_file(&scenario_path, scenario.to_toml().as_bytes())
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;
     // An earlier run's plots (`--force`): the plots listed after this run are this run's.
     for plot in plot_files(&req.out_dir).filter(|p| p.is_file()) {
@@ -730,8 +733,10 @@ fn stop_processes(
             }
         }
     }
-    // While the recorder still logs: what the loops left running, and what their output lost.
+    // While the recorder still logs (it ends on FINISH_LOG, below): what the loops left running,
+    // and what their output lost, into the log's events and the summary.
     let strays = sup.end_strays();
+    let mut leftovers = rig_metrics::Leftovers { processes_ended: strays as u64, output_dropped: vec![] };
     if strays > 0 {
         let what = format!(
             "ended {strays} process{} the run's processes left running (started in a session of their own)",
@@ -741,17 +746,23 @@ fn stop_processes(
         bus.event(event_kind::STOPPING, 2, &what);
     }
     for log in std::mem::take(&mut bus.logs) {
-        let (notes, error) = log.finish(Duration::from_secs(2));
-        for note in notes {
+        let finished = log.finish(Duration::from_secs(2));
+        for note in finished.notes {
             eprintln!("rig: warning: {note}");
             bus.event(event_kind::WARNING, 2, &note);
         }
-        if let Some(e) = error {
+        if let Some(e) = finished.error {
             eprintln!("rig: {e}");
             bus.event(event_kind::PROCESS_EXIT, 3, &e);
             report.failures.push(e);
         }
+        leftovers.output_dropped.extend(finished.dropped);
     }
+    if leftovers != rig_metrics::Leftovers::default() {
+        report.leftovers = Some(leftovers);
+    }
+    let finish = RunControl { command: control::FINISH_LOG, layout_version: LAYOUT_VERSION, ..Default::default() };
+    let _ = bus.control.publish(&finish);
     let rec = sup.wait_for(Role::Recorder, Duration::from_secs(10)).or_else(|| {
         eprintln!("rig: the recorder had not exited 10 s after the run ended (its log, summary or plots unfinished): stopping it");
         sup.stop(Role::Recorder, Duration::from_secs(2))
@@ -776,6 +787,13 @@ fn finish_summary(req: &RunRequest, report: &mut RunReport, loop_s: Option<f64>)
             let text = serde_json::to_string_pretty(summary)? + "\n";
             rig_contract::files::replace_file(&summary_path, text.as_bytes())?;
         }
+        if let Some(summary) = &mut report.summary
+            && report.leftovers.is_some()
+        {
+            summary.leftovers = report.leftovers.clone();
+            let text = serde_json::to_string_pretty(summary)? + "\n";
+            rig_contract::files::replace_file(&summary_path, text.as_bytes())?;
+        }
         // The wall time of the flight itself (start to the plant's end), not the process startup.
         if let (Some(summary), Some(wall)) = (&mut report.summary, loop_s) {
             summary.wall =
@@ -785,7 +803,8 @@ fn finish_summary(req: &RunRequest, report: &mut RunReport, loop_s: Option<f64>)
         }
     }
     if let (Some(json), Ok(text)) = (&req.json, std::fs::read_to_string(&summary_path)) {
-        std::fs::write(json, text).with_context(|| format!("cannot write {}", json.display()))?;
+        rig_contract::files::replace_file(json, text.as_bytes())
+            .with_context(|| format!("cannot write {}", json.display()))?;
     }
     Ok(())
 }

@@ -3,7 +3,6 @@
 //! control path waits for it in realtime; in lockstep it acknowledges each step.
 
 use std::collections::HashMap;
-use std::fs::File;
 use std::io::BufWriter;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -258,7 +257,10 @@ pub fn main(args: RecorderArgs) -> Result<()> {
     // unless the live view needs it (then it is encoded for the view, and no file is written).
     let logging = ctx.scenario.rig.log;
     let file: Box<dyn std::io::Write> = if logging {
-        Box::new(File::create(&path).with_context(|| format!("cannot create the log {}", path.display()))?)
+        Box::new(
+            rig_contract::files::create_new(&path)
+                .with_context(|| format!("cannot create the log {}", path.display()))?,
+        )
     } else {
         Box::new(std::io::sink())
     };
@@ -393,14 +395,16 @@ fn finish(
     timing.live = live.map(crate::live_view::LiveView::finish);
     summary.timing = Some(timing);
     let json = serde_json::to_string_pretty(&summary)? + "\n";
-    std::fs::write(out.join("summary.json"), &json).context("cannot write summary.json")?;
+    rig_contract::files::replace_file(&out.join("summary.json"), json.as_bytes())
+        .context("cannot write summary.json")?;
     mcap.metadata(rig_analysis::report::END_METADATA, rig_analysis::report::end_metadata(&end))?;
     let settings =
         summary.timing.as_ref().map(|t| t.realtime_settings.clone().into_iter().collect()).unwrap_or_default();
     mcap.metadata("rig.realtime", settings)?;
     let layout = serde_json::to_string_pretty(&rig_analysis::layout::for_run(scenario, mcap.channels()))? + "\n";
     let layout_path = out.join(rig_analysis::layout::LAYOUT_FILE);
-    std::fs::write(&layout_path, &layout).with_context(|| format!("cannot write {}", layout_path.display()))?;
+    rig_contract::files::replace_file(&layout_path, layout.as_bytes())
+        .with_context(|| format!("cannot write {}", layout_path.display()))?;
     let files = rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json, layout: &layout };
     let written = mcap.finish_run(&files)?;
     if let Some(d) = drawer {
