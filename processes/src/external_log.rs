@@ -193,17 +193,27 @@ mod tests {
         let (log, mut writer) = ExternalLog::start(&path, "the external attitude loop").unwrap();
         writer.write_all(&vec![b'x'; 1000]).unwrap();
         drop(writer);
-        let (notes, error) = log.finish(Duration::from_secs(10));
-        assert!(notes.is_empty() && error.is_none(), "{notes:?} {error:?}");
+        let done = log.finish(Duration::from_secs(10));
+        assert!(done.notes.is_empty() && done.error.is_none() && done.dropped.is_none(), "{done:?}");
         assert_eq!(std::fs::metadata(&path).unwrap().len(), 1000);
-        let _ = std::fs::remove_dir_all(&d);
-        // /dev/full: every write fails as on a full disk.
-        let (log, mut writer) = ExternalLog::start(Path::new("/dev/full"), "the external attitude loop").unwrap();
+        // An earlier file in its place is never written through or over.
+        assert!(ExternalLog::start(&path, "the external attitude loop").is_err());
+        // /dev/full in the log's place: every write fails as on a full disk.
+        let full = d.join("external-position.log");
+        std::os::unix::fs::symlink("/dev/full", &full).unwrap();
+        let (log, mut writer) = ExternalLog::start(&full, "the external position loop").unwrap();
         writer.write_all(&vec![b'x'; 200_000]).unwrap();
         drop(writer);
-        let (_, error) = log.finish(Duration::from_secs(10));
-        let e = error.expect("the full disk is told");
-        assert!(e.starts_with("cannot write /dev/full, the output of the external attitude loop: "), "{e}");
+        let done = log.finish(Duration::from_secs(10));
+        let e = done.error.expect("the full disk is told");
+        let want = format!("cannot write {}, the output of the external position loop: ", full.display());
+        assert!(e.starts_with(&want), "{e}");
         assert!(e.contains("No space left on device") && e.contains("200000 bytes after them lost"), "{e}");
+        let dropped = done.dropped.expect("for the summary");
+        assert_eq!(
+            (dropped.kept_bytes, dropped.dropped_bytes, dropped.file.as_str()),
+            (0, 200_000, "external-position.log")
+        );
+        let _ = std::fs::remove_dir_all(&d);
     }
 }
