@@ -45,37 +45,13 @@ pub struct Ping {
     pub last_rtt_ns: u64,
 }
 
-/// Direction of a bridged topic.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Direction {
-    /// From the simulator host to the remote role.
-    ToRemote,
-    /// From the remote role to the simulator host.
-    FromRemote,
-}
+/// Direction of a bridged topic: declared with the run's graph.
+pub use rig_contract::graph::Direction;
 
-/// The topics a remote role needs, each with its direction. Only the attitude loop can be
-/// remote for now: `state_topic` is what it flies on (`topic::loop_state`).
-pub fn topics_for(
-    role: Role,
-    state_topic: topic::Topic<rig_contract::msg::PlantState>,
-) -> Option<Vec<(String, Direction)>> {
-    use Direction::*;
-    match role {
-        Role::Attitude => Some(vec![
-            (state_topic.name(), ToRemote),
-            (topic::ATTITUDE_SETPOINT.name(), ToRemote),
-            (topic::CONTROL.name(), ToRemote),
-            (topic::ROTOR_COMMAND.name(), FromRemote),
-            (topic::ATTITUDE_INTERNALS.name(), FromRemote),
-            (topic::TIMING.of(Role::Attitude).name(), FromRemote),
-            (topic::STATS.of(Role::Attitude).name(), FromRemote),
-            (topic::READY.name(), FromRemote),
-            (topic::EVENTS.name(), FromRemote),
-            (topic::CLOCK_OFFSET.name(), FromRemote),
-        ]),
-        _ => None,
-    }
+/// The topics a remote role needs, each with its direction, from the run's graph
+/// ([`rig_contract::graph::Graph::bridged`]); `None` for a role that cannot be remote.
+pub fn topics_for(role: Role, s: &rig_contract::scenario::Scenario) -> Option<Vec<(String, Direction)>> {
+    rig_contract::graph::Graph::of(s, Some(role)).bridged(role)
 }
 
 /// The Zenoh configuration of a bridge: no scouting, no gossip (a rig connects to exactly the

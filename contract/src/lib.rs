@@ -22,6 +22,7 @@ pub mod catalogue;
 pub mod edit;
 pub mod endpoint;
 pub mod files;
+pub mod graph;
 pub mod msg;
 pub mod rng;
 pub mod run_end;

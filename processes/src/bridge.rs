@@ -523,8 +523,8 @@ pub fn main(args: BridgeArgs) -> Result<()> {
     let shared = Arc::new(Shared::default());
     let seat = Arc::new(seat::Seat::new(role.name()));
     let _hello = serve_hello(&session, &run_id, &args, seat.clone())?;
-    let topics =
-        rig_bridge::topics_for(role, topic::loop_state(&s)).ok_or_else(|| anyhow!("no topics for {role:?}"))?;
+    let topics = rig_bridge::topics_for(role, &s)
+        .ok_or_else(|| anyhow!("the {} cannot run on another host: the run has no such loop", role.name()))?;
     let mut threads = vec![];
     for (t, dir) in &topics {
         threads.push(forward(t, *dir, Side::Simulator, &run_id, &run_id, &session, &shared)?);
@@ -754,8 +754,8 @@ pub fn join(args: JoinArgs, process_bin: Option<PathBuf>) -> Result<u8> {
     // This host's services carry their own run id: another run on this machine never mixes in.
     let local_run = format!("{}-{}", hello.run_id, role.name());
     let shared = Arc::new(Shared::default());
-    let topics =
-        rig_bridge::topics_for(role, topic::loop_state(&scenario)).ok_or_else(|| anyhow!("no topics for {role:?}"))?;
+    let topics = rig_bridge::topics_for(role, &scenario)
+        .ok_or_else(|| anyhow!("the {} cannot run on another host: the run has no such loop", role.name()))?;
     // The control channel first (this bridge owns it here), then everything else.
     let mut threads = vec![];
     for (t, dir) in topics

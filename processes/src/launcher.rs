@@ -70,11 +70,13 @@ impl RunReport {
     }
 }
 
-const START_ORDER: [Role; 3] = [Role::Plant, Role::Position, Role::Attitude];
 /// The environment variable that marks every process a run started, and what those start.
 const RUN_MARK: &str = "RIG_RUN_MARK";
-/// Producers first, then the recorder drains.
-const STOP_ORDER: [Role; 5] = [Role::Attitude, Role::Position, Role::Plant, Role::Bridge, Role::Recorder];
+
+/// The run's graph: which processes it has, the order they start and stop in.
+fn graph(req: &RunRequest) -> rig_contract::graph::Graph {
+    rig_contract::graph::Graph::of(&req.scenario, req.remote)
+}
 
 fn command_for(req: &RunRequest, role: Role, scenario_path: &Path, run_id: &str) -> Result<Command> {
     let mut cmd = match &req.process_bin {
@@ -154,7 +156,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
         );
     }
     let mut sup = Supervisor::marked(RUN_MARK, &format!("{}-{run_id}", std::process::id()));
-    let startup = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 2);
+    let startup = s.rig.startup_wait();
     let mut report = RunReport {
         summary: None,
         failures: vec![],
@@ -170,7 +172,7 @@ pub fn run(req: &RunRequest) -> Result<RunReport> {
     let mut noise_proc = match started {
         Ok(noise_proc) => noise_proc,
         Err(e) => {
-            sup.stop_all(&STOP_ORDER, Duration::from_millis(500));
+            sup.stop_all(&graph(req).stop_order(), Duration::from_millis(500));
             return Err(e);
         }
     };
@@ -422,7 +424,7 @@ fn start_processes(
     sup.spawn(Role::Recorder, command_for(req, Role::Recorder, scenario_path, run_id)?)
         .context("cannot start the recorder")?;
     bus.wait_ready(&[Role::Recorder], sup, startup)?;
-    let mut ours: Vec<Role> = START_ORDER.into_iter().filter(|r| !external.contains(r)).collect();
+    let mut ours: Vec<Role> = graph(req).start_order().into_iter().filter(|r| !external.contains(r)).collect();
     for &role in &ours {
         sup.spawn(role, command_for(req, role, scenario_path, run_id)?)
             .with_context(|| format!("cannot start {}", role.name()))?;
@@ -721,7 +723,8 @@ fn stop_processes(
     }
     let stop = RunControl { command: control::STOP, layout_version: LAYOUT_VERSION, ..Default::default() };
     let _ = bus.control.publish(&stop);
-    for role in [Role::Attitude, Role::Position, Role::Plant, Role::Bridge] {
+    // Producers first, innermost loop first; the recorder ends last, on FINISH_LOG below.
+    for role in graph(req).stop_order().into_iter().filter(|r| *r != Role::Recorder) {
         if let Some(st) = sup.stop(role, Duration::from_secs(2))
             && !st.success()
             && !report.failures.iter().any(|f| f.starts_with(role.name()))
