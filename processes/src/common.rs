@@ -149,7 +149,7 @@ impl Ctx {
             pid: std::process::id() as u64,
             ..Default::default()
         };
-        let timeout = Duration::from_millis(self.scenario.rig.startup_timeout_ms.max(1000) * 4);
+        let timeout = self.scenario.rig.peer_wait();
         let until = monotonic_ns() + timeout.as_nanos() as u64;
         loop {
             ready.publish(&me)?;
@@ -272,7 +272,7 @@ impl Ctx {
 pub fn lockstep_wait(s: &Scenario, peer: ExternalRole, what: &str) -> (Duration, String) {
     match s.external.as_ref().filter(|e| e.get(peer).is_some()) {
         Some(e) => (Duration::from_secs_f64(e.timeout_s), format!("{what} from the external {} loop", peer.key())),
-        None => (Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4), what.to_string()),
+        None => (s.rig.peer_wait(), what.to_string()),
     }
 }
 

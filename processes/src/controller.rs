@@ -147,7 +147,7 @@ fn attitude_lockstep(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
     let s = ctx.scenario.clone();
     let t = s.timing();
     let mut schedule = FaultSchedule::new(&s);
-    let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
+    let timeout = s.rig.peer_wait();
     let mut releases: Vec<Release> = Vec::new();
     let steps = t.duration_ns / t.step_ns;
     let publish_every = t.plant_period_ns / t.step_ns;
@@ -157,10 +157,7 @@ fn attitude_lockstep(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNo
     let mut next_setpoint = 0;
     let mut k = 0;
     while k < steps {
-        releases.clear();
-        for j in k..k + publish_every {
-            schedule.releases(j, &mut releases);
-        }
+        schedule.releases_of_period(k, publish_every, &mut releases);
         if releases.is_empty() {
             k += publish_every;
             continue;
@@ -323,17 +320,14 @@ fn position_lockstep(ctx: &mut Ctx, ports: &PositionPorts, node: &mut PositionNo
     let s = ctx.scenario.clone();
     let t = s.timing();
     let mut schedule = FaultSchedule::new(&s);
-    let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
+    let timeout = s.rig.peer_wait();
     let steps = t.duration_ns / t.step_ns;
     let publish_every = t.plant_period_ns / t.step_ns;
     let mut states = StateHistory::new(&schedule, publish_every);
     let mut releases = Vec::new();
     let mut k = 0;
     while k < steps {
-        releases.clear();
-        for j in k..k + publish_every {
-            schedule.releases(j, &mut releases);
-        }
+        schedule.releases_of_period(k, publish_every, &mut releases);
         let mine: Vec<Release> = releases.iter().filter(|r| r.loop_id == LoopId::Position).copied().collect();
         if !mine.is_empty() {
             if !states.wait_until(ctx, &ports.states, k, timeout)? {

@@ -216,7 +216,7 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
     let mut schedule = FaultSchedule::new(&s);
     let steps = t.duration_ns / t.step_ns;
     let publish_every = t.plant_period_ns / t.step_ns;
-    let timeout = Duration::from_millis(s.rig.startup_timeout_ms.max(1000) * 4);
+    let timeout = s.rig.peer_wait();
     let (command_timeout, command_what) = lockstep_wait(&s, ExternalRole::Attitude, "rotor command");
     let mut releases: Vec<Release> = Vec::new();
     let mut releaser = Releaser::new(t.step_ns, publish_every);
@@ -236,10 +236,7 @@ fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
         if k == steps {
             break;
         }
-        releases.clear();
-        for j in k..k + publish_every {
-            schedule.releases(j, &mut releases);
-        }
+        schedule.releases_of_period(k, publish_every, &mut releases);
         // Each loop told its releases (the rig's own loops compute the same ones; an external
         // loop follows these).
         for r in &releases {

@@ -215,10 +215,7 @@ impl Acknowledger {
             // The releases of this state's plant period, counted once per state.
             if self.window_of != Some(st.step) {
                 self.window_of = Some(st.step);
-                self.releases.clear();
-                for j in st.step..st.step + self.publish_every {
-                    self.schedule.releases(j, &mut self.releases);
-                }
+                self.schedule.releases_of_period(st.step, self.publish_every, &mut self.releases);
                 self.want_commands += self.releases.iter().filter(|r| r.loop_id == LoopId::Attitude).count() as u64;
                 self.want_setpoints += self.releases.iter().filter(|r| r.loop_id == LoopId::Position).count() as u64;
             }

@@ -128,10 +128,7 @@ mod tests {
         let (mut stale, mut dropped) = (0, 0);
         let mut releases = vec![];
         for k in (0..t.duration_ns / t.step_ns).step_by(every as usize) {
-            releases.clear();
-            for j in k..k + every {
-                schedule.releases(j, &mut releases);
-            }
+            schedule.releases_of_period(k, every, &mut releases);
             for r in &releases {
                 let told = releaser.tell(r, 0);
                 assert_eq!(told.state_seq, state_of(r.input_step).header.seq, "{r:?}");

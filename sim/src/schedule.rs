@@ -40,6 +40,15 @@ pub trait Schedule {
     /// Appends the releases at `step` to `out`, in execution order.
     fn releases(&mut self, step: u64, out: &mut Vec<Release>);
 
+    /// Replaces `out` with the releases of the plant period that starts at step `first` and
+    /// spans `steps` plant steps (what one published state covers on the rig), in order.
+    fn releases_of_period(&mut self, first: u64, steps: u64, out: &mut Vec<Release>) {
+        out.clear();
+        for j in first..first + steps {
+            self.releases(j, out);
+        }
+    }
+
     /// How many plant steps before a release's own step its input can be (stale inputs).
     fn history_steps(&self) -> u64 {
         0

@@ -177,6 +177,18 @@ pub enum MissConfig {
 }
 
 impl RigConfig {
+    /// How long a launcher waits for its processes to be ready: twice the startup timeout, at
+    /// least 2 s (a loaded machine starts processes slowly).
+    pub fn startup_wait(&self) -> std::time::Duration {
+        std::time::Duration::from_millis(self.startup_timeout_ms.max(1000) * 2)
+    }
+
+    /// How long a process of the run waits for the launcher's start or a peer's message before it
+    /// calls that peer gone: four times the startup timeout, at least 4 s.
+    pub fn peer_wait(&self) -> std::time::Duration {
+        std::time::Duration::from_millis(self.startup_timeout_ms.max(1000) * 4)
+    }
+
     /// The four processes by their names in `[rig]`.
     fn processes(&self) -> [(&'static str, &ProcessConfig); 4] {
         [
