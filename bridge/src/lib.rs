@@ -13,7 +13,6 @@
 pub mod wire;
 
 use rig_contract::msg::Role;
-use rig_contract::topic;
 use serde::{Deserialize, Serialize};
 
 /// Zenoh key of a rig topic of a run: `rig/<run id>/<topic>`.
