@@ -399,3 +399,59 @@ fn a_scenario_after_a_bare_live_flag_gets_a_hint() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("put the scenario first"), "{err}");
 }
+
+/// Issue 28: `/tf_static` is sent once, as the flight starts, so a client that joined later
+/// never got it and the 3D view said "Missing transform from frame <rotor_1>" for every rotor.
+/// A client that connects a second into the flight gets it now, naming the four rotor frames.
+#[test]
+fn a_late_live_client_gets_the_static_transforms() {
+    let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = fresh_dir("live-late");
+    let child = Command::new(env!("CARGO_BIN_EXE_rig"))
+        .args(["run", "--duration", "4", "--out", dir.join("run").to_str().unwrap(), "--live", "127.0.0.1:0"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("rig runs");
+    let mut child = Reaped(child);
+    let mut lines = std::io::BufReader::new(child.0.stderr.take().unwrap()).lines().map_while(Result::ok);
+    let addr: SocketAddr = lines
+        .by_ref()
+        .find_map(|l| l.split("live view: ws://").nth(1).and_then(|r| r.split(' ').next()?.parse().ok()))
+        .expect("the live view's address");
+    // Read the rest on a thread, so the run never blocks on a full pipe.
+    let rest = std::thread::spawn(move || lines.collect::<Vec<_>>().join("\n"));
+    // Late: once the flight has flown a while (the transforms went out as it started).
+    let log = dir.join("run").join("run.mcap");
+    let until = Instant::now() + Duration::from_secs(60);
+    while std::fs::metadata(&log).map_or(0, |m| m.len()) < 64 << 10 && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let mut client = LiveClient::connect(addr, Duration::from_millis(100)).expect("the live view accepts a client");
+    let mut static_id = None;
+    let mut got = None;
+    let until = Instant::now() + Duration::from_secs(20);
+    while got.is_none() && Instant::now() < until {
+        match client.read() {
+            Ok(Event::Advertise(channels)) => {
+                if let Some(c) = channels.iter().find(|c| c.topic == "/tf_static") {
+                    static_id = Some(c.id);
+                    client.subscribe(&[c.id]).unwrap();
+                }
+            }
+            Ok(Event::Message { channel, payload, .. }) if Some(channel) == static_id => got = Some(payload),
+            Ok(Event::Closed) | Err(_) => break,
+            Ok(_) => {}
+        }
+    }
+    client.close();
+    let _ = child.0.wait();
+    let stderr = rest.join().unwrap();
+    let payload = got.unwrap_or_else(|| panic!("no /tf_static for a late client\n{stderr}"));
+    // A foxglove.FrameTransforms in protobuf: the frame names travel as strings.
+    let text = String::from_utf8_lossy(&payload);
+    for rotor in ["rotor_1", "rotor_2", "rotor_3", "rotor_4"] {
+        assert!(text.contains(rotor), "{rotor} not in /tf_static: {text:?}");
+    }
+}

@@ -18,6 +18,8 @@
 //!   [`LiveServer::threads`] says what the kernel reports for them.
 //! - [`LiveTap::channel`] announces a channel (topic, encodings, schema: any encoding, advertised
 //!   as given); clients see it advertised and may subscribe. [`LiveTap::remove`] unadvertises it.
+//!   [`LiveTap::latched_channel`] keeps a channel's newest message for clients that subscribe
+//!   later (a late client gets `/tf_static`, which is sent once).
 //! - [`LiveServer::stop`] hands over what is queued, closes the connections and returns the
 //!   counters ([`LiveStats`]).
 //!
@@ -382,6 +384,17 @@ impl LiveTap {
     /// (announcements have their own unbounded queue: channels are few). Fails only for a text
     /// schema encoding whose schema is not UTF-8.
     pub fn channel(&self, spec: &ChannelSpec) -> Result<LiveChannel, ChannelError> {
+        self.announce(spec, false)
+    }
+
+    /// Announces a latched channel: as [`LiveTap::channel`], and its newest message is kept and
+    /// sent to each client the moment it subscribes, however late (ROS's latched topics). For
+    /// what is sent once and holds for the whole run, such as `/tf_static`.
+    pub fn latched_channel(&self, spec: &ChannelSpec) -> Result<LiveChannel, ChannelError> {
+        self.announce(spec, true)
+    }
+
+    fn announce(&self, spec: &ChannelSpec, latched: bool) -> Result<LiveChannel, ChannelError> {
         let id = self.shared.next_channel.fetch_add(1, Ordering::Relaxed);
         let entry = protocol::ChannelEntry {
             id,
@@ -392,7 +405,12 @@ impl LiveTap {
             schema: spec.schema,
         }
         .to_json()?;
-        let slot = Arc::new(Slot { id, topic: spec.topic.to_string(), watchers: AtomicUsize::new(0) });
+        let slot = Arc::new(Slot {
+            id,
+            topic: spec.topic.to_string(),
+            watchers: AtomicUsize::new(0),
+            latched: latched.then(|| Mutex::new(None)),
+        });
         let _ = self.announcements.send(Announcement::Add(slot.clone(), entry));
         Ok(LiveChannel(slot))
     }
@@ -408,6 +426,10 @@ impl LiveTap {
         let s = &self.shared;
         s.offered.fetch_add(1, Ordering::Relaxed);
         s.newest_log_time_ns.fetch_max(log_time_ns, Ordering::Relaxed);
+        if let Some(latest) = &channel.0.latched {
+            // Rare (a latched channel holds what is sent once): a lock is fine here.
+            *latest.lock().unwrap_or_else(|e| e.into_inner()) = Some((log_time_ns, Arc::from(payload)));
+        }
         if channel.0.watchers.load(Ordering::Relaxed) == 0 {
             s.unwatched.fetch_add(1, Ordering::Relaxed);
             return Offered::Unwatched;

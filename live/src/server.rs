@@ -30,6 +30,19 @@ pub(crate) struct Slot {
     pub(crate) id: u64,
     pub(crate) topic: String,
     pub(crate) watchers: AtomicUsize,
+    /// A latched channel's newest message (log time, bytes), sent to each client as it
+    /// subscribes; `None` for a channel that is not latched.
+    pub(crate) latched: Option<Mutex<Option<Latched>>>,
+}
+
+/// A latched channel's newest message: its log time and bytes.
+pub(crate) type Latched = (u64, Arc<[u8]>);
+
+impl Slot {
+    /// The newest message of a latched channel, if it has one yet.
+    fn latest(&self) -> Option<Latched> {
+        self.latched.as_ref()?.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
 }
 
 /// A change to the channel list, from the producer.
@@ -236,6 +249,11 @@ impl Hub {
                     } else if let std::collections::hash_map::Entry::Vacant(free) = c.subscriptions.entry(channel) {
                         free.insert(subscription);
                         slot.watchers.fetch_add(1, Ordering::Relaxed);
+                        // A latched channel's message was sent before this client came: now.
+                        if let Some((log_time_ns, payload)) = slot.latest() {
+                            c.advance_clock(log_time_ns);
+                            c.push(Out::Message { subscription, log_time_ns, payload });
+                        }
                     } else {
                         replies.push(protocol::status(
                             Level::Warning,

@@ -431,3 +431,48 @@ fn a_text_schema_that_is_not_utf8_is_refused_naming_the_topic() {
     assert!(err.contains("/test/bad") && err.contains("jsonschema"), "{err}");
     server.stop();
 }
+
+/// Issue 28: `/tf_static` is sent once, at the run's start; a client that came later never got
+/// it, so no rotor frame resolved. A latched channel hands its newest message to each client as
+/// it subscribes; a channel that is not latched does not.
+#[test]
+fn a_latched_channel_reaches_a_client_that_subscribes_after_it_was_sent() {
+    let server = LiveServer::start(ephemeral(), &LiveOptions::default()).expect("starts");
+    let tap = server.tap();
+    let spec = |topic| ChannelSpec {
+        topic,
+        message_encoding: "json",
+        schema_name: "test.Sample",
+        schema_encoding: "jsonschema",
+        schema: SCHEMA,
+    };
+    let latched = tap.latched_channel(&spec("/test/static")).unwrap();
+    let plain = tap.channel(&spec("/test/plain")).unwrap();
+    let t0 = 1_700_000_000_000_000_000u64;
+    // GIVEN both offered before any client (the second latched offer replaces the first)
+    assert_eq!(tap.offer(&latched, t0, br#"{"seq":0}"#), Offered::Unwatched);
+    assert_eq!(tap.offer(&latched, t0 + 1, br#"{"seq":1}"#), Offered::Unwatched);
+    assert_eq!(tap.offer(&plain, t0 + 1, br#"{"seq":9}"#), Offered::Unwatched);
+    // WHEN a client connects later and subscribes to both
+    let (mut client, stat) = connect_and_find(server.addr(), "/test/static");
+    let plain_id = until(&mut client, Duration::from_secs(5), |c, _| c.channel("/test/plain").map(|a| a.id));
+    client.subscribe(&[stat.id, plain_id]).unwrap();
+    // THEN it gets the latched channel's newest message at once, and nothing of the other
+    let (channel, t, payload) = until(&mut client, Duration::from_secs(5), |_, e| match e {
+        Event::Message { channel, log_time_ns, payload } => Some((channel, log_time_ns, payload)),
+        _ => None,
+    });
+    assert_eq!((channel, t, payload.as_slice()), (stat.id, t0 + 1, &br#"{"seq":1}"#[..]));
+    // A second client too, however late.
+    let (mut second, stat2) = connect_and_find(server.addr(), "/test/static");
+    second.subscribe(&[stat2.id]).unwrap();
+    let got = until(&mut second, Duration::from_secs(5), |_, e| match e {
+        Event::Message { log_time_ns, .. } => Some(log_time_ns),
+        _ => None,
+    });
+    assert_eq!(got, t0 + 1);
+    client.close();
+    second.close();
+    let s = server.stop();
+    assert_eq!(s.offered, 3);
+}

@@ -143,7 +143,12 @@ impl rig_recorder::live::LiveTap for Feed {
             schema: info.schema,
         };
         // A channel the protocol cannot carry is left out of the view, said once; the log keeps it.
-        self.channels[i] = match self.tap.channel(&spec) {
+        let announced = if rig_recorder::scene::LATCHED_TOPICS.contains(&info.topic) {
+            self.tap.latched_channel(&spec)
+        } else {
+            self.tap.channel(&spec)
+        };
+        self.channels[i] = match announced {
             Ok(channel) => Some(channel),
             Err(e) => {
                 eprintln!("rig recorder: {e}; the log has it");

@@ -55,6 +55,10 @@ use rig_contract::topic;
 pub const TF_TOPIC: &str = "/tf";
 /// `foxglove.FrameTransforms`: the frames fixed on the vehicle, once at start.
 pub const TF_STATIC_TOPIC: &str = "/tf_static";
+
+/// Topics sent once that hold for the whole run: a live view latches them, so a client that
+/// subscribes late still gets them (without `/tf_static`, no rotor frame resolves).
+pub const LATCHED_TOPICS: &[&str] = &[TF_STATIC_TOPIC];
 /// `foxglove.PoseInFrame`: the vehicle's pose in `world`, one per frame.
 pub const POSE_TOPIC: &str = "/pose";
 /// `foxglove.SceneUpdate`: the whole scene, one per frame.
@@ -400,7 +404,8 @@ fn rotor_offset(i: usize, arm_m: f64) -> [f64; 3] {
     [SIGNS[i][0] * arm_m, SIGNS[i][1] * arm_m, 0.0]
 }
 
-fn rotor_frame(i: usize) -> String {
+/// The frame of rotor `i` (0-based): `rotor_1` .. `rotor_4`.
+pub fn rotor_frame(i: usize) -> String {
     format!("rotor_{}", i + 1)
 }
 
