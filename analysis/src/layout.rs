@@ -209,7 +209,8 @@ impl Plot {
             "lichtblickPanelTitle": self.title,
             "paths": paths,
             "showLegend": true,
-            "legendDisplay": "floating",
+            // Above the plot: a floating legend covers the first second of each transient.
+            "legendDisplay": "top",
             "showXAxisLabels": true,
             "showYAxisLabels": true,
             "isSynced": true,
@@ -435,19 +436,31 @@ fn scene_panel(log: &Channels) -> Option<Value> {
         topics.insert(t.to_string(), json!({ "visible": true }));
     }
     let title = "Vehicle (3D, following base_link)";
+    // Per frame (`frame:<id>`, as the viewers key them): the rotor frames' axes sit on the arms
+    // and would hide the thrust arrows, and the world frame's link to the vehicle reads as a
+    // trail; the Transforms entry of the panel's settings shows them again.
+    let mut frames = Map::new();
+    for i in 0..4 {
+        frames.insert(format!("frame:{}", rig_recorder::scene::rotor_frame(i)), json!({ "visible": false }));
+    }
+    frames.insert(format!("frame:{}", rig_recorder::scene::WORLD_FRAME), json!({ "visible": false }));
     Some(json!({
         "foxglovePanelTitle": title,
         "lichtblickPanelTitle": title,
-        "followMode": "follow-pose",
+        // The camera follows the position only: the vehicle's attitude shows against the grid,
+        // and its motion against the grid, which stays in the world frame.
+        "followMode": "follow-position",
         "followTf": rig_recorder::scene::VEHICLE_FRAME,
-        "scene": {},
-        // Frame names would cover the vehicle (the rotor frames sit on its arms).
-        "transforms": { "showLabel": false },
+        // Frame names would cover the vehicle (the rotor frames sit on its arms). The viewers
+        // read the labels' switch under `scene.transforms`, not a top-level `transforms`.
+        "scene": { "transforms": { "showLabel": false } },
+        "transforms": frames,
         "topics": topics,
         "layers": {
             "grid": {
                 "visible": true,
                 "frameLocked": true,
+                "frameId": rig_recorder::scene::WORLD_FRAME,
                 "label": "Grid",
                 "instanceId": "grid",
                 "layerId": "foxglove.Grid",
@@ -716,7 +729,21 @@ mod tests {
         let layout: Value = serde_json::from_str(&text).unwrap();
         let view = &layout["configById"]["3D!vehicle"];
         assert_eq!(view["followTf"], "base_link");
-        assert_eq!(view["followMode"], "follow-pose");
+        // Setting names as Lichtblick's 3D panel reads them (FrameAxes.ts: `scene.transforms.showLabel`,
+        // per-frame `transforms["frame:<id>"].visible`; the grid layer's `frameId`;
+        // `followMode` one of follow-pose, follow-position, follow-none).
+        assert_eq!(view["followMode"], "follow-position");
+        assert_eq!(view["scene"]["transforms"]["showLabel"], false);
+        assert!(view.get("transforms").is_some_and(|t| t.get("showLabel").is_none()), "a key no viewer reads");
+        for frame in ["rotor_1", "rotor_2", "rotor_3", "rotor_4", "world"] {
+            assert_eq!(view["transforms"][format!("frame:{frame}")]["visible"], false, "{frame}");
+        }
+        assert_eq!(view["layers"]["grid"]["frameId"], "world");
+        for (_, p) in panels(&layout) {
+            if p.get("paths").is_some() {
+                assert_eq!(p["legendDisplay"], "top", "legends off the data");
+            }
+        }
         assert_eq!(view["topics"]["/scene"]["visible"], true);
         assert_eq!(layout["configById"]["RosOut!log"]["topicToRender"], "/log");
         for (_, p) in panels(&layout) {
