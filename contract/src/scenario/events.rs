@@ -89,7 +89,8 @@ impl Event {
                 format!("rotor {} at {:.0} % efficiency", r.index, 100.0 * r.efficiency)
             }
         } else if let Some(g) = &self.gust {
-            format!("1-cosine gust, peak {:?} m/s^2 over {} s", g.peak_m_s2, g.duration_s)
+            let [x, y, z] = g.peak_m_s2;
+            format!("1-cosine gust, peak ({x}, {y}, {z}) m/s^2 (x, y, z) over {} s", g.duration_s)
         } else if let Some(t) = &self.turbulence {
             format!(
                 "turbulence, {} m/s^2 rms, time constant {} s{}",
@@ -104,8 +105,8 @@ impl Event {
             };
             format!("{} {what}{}", e.name.name(), e.duration_s.map_or(String::new(), |d| format!(" for {d} s")))
         } else if let Some(c) = &self.controller {
-            let set: Vec<String> = c.set.iter().map(|(k, v)| format!("{k} = {v}")).collect();
-            let mut text = format!("controller: {}", set.join(", "));
+            let set: Vec<String> = c.set.iter().map(|(k, v)| format!("{k} -> {}", value_words(v))).collect();
+            let mut text = format!("controller: {}", set.join("; "));
             if c.blend_s > 0.0 {
                 text += &format!(" (blend {} s)", c.blend_s);
             }
@@ -113,6 +114,45 @@ impl Event {
         } else {
             "nothing".into()
         }
+    }
+}
+
+/// A value of a controller event in words, short enough for the run log: a law by name with
+/// its gains (`pid (kp -2, ki -0.5, kd -1 on roll, pitch and yaw)`), axes that share their
+/// values said once, a number as written, a string bare. Never TOML syntax.
+pub fn value_words(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        toml::Value::Table(t) if t.len() == 1 && t.values().all(|v| v.is_table()) => {
+            let (name, inner) = t.iter().next().expect("one entry");
+            format!("{name} ({})", value_words(inner))
+        }
+        toml::Value::Table(t) => {
+            // Axes with the same values: said once, with the axes they hold for.
+            let first = t.values().next();
+            let same = t.len() > 1 && t.values().all(|v| v.is_table() && Some(v) == first);
+            if same && let Some(first) = first {
+                let keys: Vec<&str> = t.keys().map(String::as_str).collect();
+                let (last, rest) = keys.split_last().expect("more than one");
+                return format!("{} on {} and {last}", value_words(first), rest.join(", "));
+            }
+            let parts: Vec<String> =
+                t.iter()
+                    .map(|(k, v)| {
+                        if v.is_table() {
+                            format!("{k}: {}", value_words(v))
+                        } else {
+                            format!("{k} {}", value_words(v))
+                        }
+                    })
+                    .collect();
+            parts.join(if t.values().any(|v| v.is_table()) { "; " } else { ", " })
+        }
+        toml::Value::Array(a) => {
+            let parts: Vec<String> = a.iter().map(value_words).collect();
+            format!("({})", parts.join(", "))
+        }
+        other => other.to_string(),
     }
 }
 
@@ -352,5 +392,47 @@ impl Scenario {
             });
         }
         Ok(stages)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn controller(set: &str) -> String {
+        let e: Event =
+            toml::from_str(&format!("at_s = 7.0\ncontroller = {{ blend_s = 0.3, set = {{ {set} }} }}\n")).unwrap();
+        e.describe()
+    }
+
+    /// Issue 28: a law switch read as a TOML dump cut at 200 bytes ("attitude.law = { pid = {
+    /// pitch = { error_sign = ..."). It reads as words now, whole, axes with one set of gains once.
+    #[test]
+    fn a_controller_event_reads_in_words() {
+        let pid = "kp = -2.0, ki = -0.5, kd = -1.0, error_sign = \"measured_minus_reference\"";
+        let text = controller(&format!(
+            "\"attitude.law\" = {{ pid = {{ roll = {{ {pid} }}, pitch = {{ {pid} }}, yaw = {{ {pid} }} }} }}"
+        ));
+        assert_eq!(
+            text,
+            "controller: attitude.law -> pid (error_sign measured_minus_reference, kd -1.0, ki -0.5, kp -2.0 on \
+             pitch, roll and yaw) (blend 0.3 s)"
+        );
+        assert!(text.len() < crate::msg::EVENT_TEXT_BYTES, "fits a run event whole: {} bytes", text.len());
+        let text = controller("\"attitude.law.ch7.roll.k1\" = 14.0, \"attitude.law.ch7.pitch.k1\" = 14.0");
+        assert_eq!(
+            text,
+            "controller: attitude.law.ch7.pitch.k1 -> 14.0; attitude.law.ch7.roll.k1 -> 14.0 (blend 0.3 s)"
+        );
+        // Different gains per axis: each said with its axis.
+        let text = controller("\"attitude.law\" = { pid = { roll = { kp = 1.0 }, pitch = { kp = 2.0 } } }");
+        assert_eq!(text, "controller: attitude.law -> pid (pitch: kp 2.0; roll: kp 1.0) (blend 0.3 s)");
+    }
+
+    #[test]
+    fn a_gust_has_no_debug_formatting() {
+        let e: Event =
+            toml::from_str("at_s = 1.0\ngust = { peak_m_s2 = [3.0, 0.0, 0.0], duration_s = 0.5 }\n").unwrap();
+        assert_eq!(e.describe(), "1-cosine gust, peak (3, 0, 0) m/s^2 (x, y, z) over 0.5 s");
     }
 }
