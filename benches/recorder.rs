@@ -77,7 +77,7 @@ fn main() {
         let t = Instant::now();
         for s in &states {
             buf.clear();
-            rig_recorder::proto::encode(s, &mut buf).unwrap();
+            rig_recorder::proto::encode(s, &mut buf);
             all.push(buf.clone());
         }
         enc.push(n as f64 / t.elapsed().as_secs_f64());

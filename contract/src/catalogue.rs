@@ -22,8 +22,8 @@ use crate::msg::*;
 /// ([`ENCODING`]); the recorder implements each variant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Encoding {
-    /// Protobuf from the message's serde derive, a FileDescriptorSet per channel
-    /// (docs/decisions/0021-log-encoding.md; floats round-trip bit for bit).
+    /// Protobuf from the message's [`crate::fields::Fields`], a FileDescriptorSet per channel
+    /// (docs/decisions/0021-log-encoding.md, 0033; floats round-trip bit for bit).
     Protobuf,
 }
 
@@ -42,6 +42,7 @@ pub unsafe trait Message:
     + Copy
     + std::fmt::Debug
     + PartialEq
+    + crate::fields::Fields
     + serde::Serialize
     + serde::de::DeserializeOwned
     + Send

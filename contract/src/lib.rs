@@ -5,6 +5,8 @@
 //!   `ZeroCopySend`), the same values `rig sim` passes in-process;
 //! - [`catalogue`]: every message and topic declared once, and what is derived from that: the
 //!   typed topics ([`topic`]), the sink trait ([`sink::MessageSink`]), each message's names;
+//! - [`fields`]: each message's fields listed at compile time (`#[derive(Fields)]`), what the
+//!   log's codec walks;
 //! - [`scenario`]: the typed TOML schema of a run, one module per part of the file (plant,
 //!   laws, reference, rig, noise, sensors, events, verdicts, ...) each with its checks, run in
 //!   order by [`scenario::Scenario::validate`];
@@ -17,10 +19,14 @@
 //! assert!(err.to_string().starts_with("x.toml:"));
 //! ```
 
+// `#[derive(Fields)]` names its trait by the crate's name, here as in any crate that uses it.
+extern crate self as rig_contract;
+
 pub mod angle;
 pub mod catalogue;
 pub mod edit;
 pub mod endpoint;
+pub mod fields;
 pub mod files;
 pub mod msg;
 pub mod rng;

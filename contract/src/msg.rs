@@ -12,12 +12,14 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
+use crate::fields::{self, FieldReader, FieldType, FieldWriter, Fields};
+
 /// Bumped whenever any layout below changes; processes refuse peers with another version.
 pub const LAYOUT_VERSION: u32 = 5;
 
 /// Common header of every message.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::Header")]
 pub struct Header {
     /// Producer's sequence number, counting from 0 for each topic.
@@ -48,7 +50,7 @@ pub mod state_flags {
 /// axis's entry of `euler_rad` and `body_rate_rad_s`; the chapter 4.2 example plant its scalar
 /// state in `position_m[0]`. Every other field is zero.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::PlantState")]
 pub struct PlantState {
     pub header: Header,
@@ -86,7 +88,7 @@ pub mod setpoint_flags {
 /// The position loop owns the reference and differentiates it (backward difference at its own
 /// rate, zero on its first sample): the attitude loop never differentiates a reference.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::AttitudeSetpoint")]
 pub struct AttitudeSetpoint {
     pub header: Header,
@@ -106,7 +108,7 @@ pub struct AttitudeSetpoint {
 
 /// What the attitude loop hands the plant.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::RotorCommand")]
 pub struct RotorCommand {
     pub header: Header,
@@ -137,7 +139,7 @@ pub struct RotorCommand {
 /// N m (yaw). Position axes: `e` = reference - position (m), `e_dot` in m/s, `u` dimensionless
 /// (an angle reference in rad for x and y, a fractional collective for z).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::AxisInternals")]
 pub struct AxisInternals {
     pub e: f64,
@@ -152,7 +154,7 @@ pub struct AxisInternals {
 
 /// Attitude law internals, published with every rotor command.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::AttitudeInternals")]
 pub struct AttitudeInternals {
     pub header: Header,
@@ -167,7 +169,7 @@ pub struct AttitudeInternals {
 
 /// Position law internals, published with every attitude setpoint.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::PositionInternals")]
 pub struct PositionInternals {
     pub header: Header,
@@ -179,7 +181,7 @@ pub struct PositionInternals {
 
 /// The reference the controllers follow, as sampled by the loop that owns it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::Reference")]
 pub struct Reference {
     pub header: Header,
@@ -195,7 +197,7 @@ pub struct Reference {
 /// Published once per command, at the step it took effect. A command that was superseded before
 /// it took effect is published with `effect_step = u64::MAX`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::Actuation")]
 pub struct Actuation {
     pub header: Header,
@@ -226,7 +228,7 @@ pub mod sensor_flags {
 /// `header.sim_time_ns` is when it was delivered (measured plus the sensor's latency);
 /// `measured_step` the plant step whose true state it measured.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::ImuSample")]
 pub struct ImuSample {
     pub header: Header,
@@ -242,7 +244,7 @@ pub struct ImuSample {
 
 /// One position fix (motion capture or GPS), as the sensor delivers it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::PositionFix")]
 pub struct PositionFix {
     pub header: Header,
@@ -321,7 +323,7 @@ pub mod timing_flags {
 /// Times are CLOCK_MONOTONIC nanoseconds. Wake latency in cyclictest's sense is
 /// `wake_ns - release_ns`; slack is `deadline_ns - end of compute` (negative on a miss).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::LoopTiming")]
 pub struct LoopTiming {
     pub header: Header,
@@ -364,7 +366,7 @@ pub struct LoopTiming {
 
 /// What the machine did to a process, published once a second.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::MachineStats")]
 pub struct MachineStats {
     pub header: Header,
@@ -451,6 +453,34 @@ impl<'de> Deserialize<'de> for RunEvent {
     }
 }
 
+/// The log's fields of an event, as its serde form has them: the text as a string.
+impl Fields for RunEvent {
+    const SCHEMA: fields::Schema = fields::Schema {
+        name: "RunEvent",
+        fields: &[
+            fields::Field { name: "header", kind: <Header as FieldType>::KIND, array: None },
+            fields::Field { name: "role", kind: <u32 as FieldType>::KIND, array: None },
+            fields::Field { name: "kind", kind: <u32 as FieldType>::KIND, array: None },
+            fields::Field { name: "level", kind: <u32 as FieldType>::KIND, array: None },
+            fields::Field { name: "text", kind: fields::Kind::Scalar(fields::Scalar::Str), array: None },
+        ],
+    };
+    fn write_fields<W: FieldWriter>(&self, w: &mut W) {
+        w.message(1, &self.header);
+        w.u32(2, self.role);
+        w.u32(3, self.kind);
+        w.u32(4, self.level);
+        w.str(5, self.text());
+    }
+    fn read_fields<R: FieldReader>(r: &mut R) -> Result<Self, R::Error> {
+        let (header, role) = (r.message(1, "header")?, r.u32(2, "role")?);
+        let (kind, level) = (r.u32(3, "kind")?, r.u32(4, "level")?);
+        let mut e = RunEvent::new(header, Role::Launcher, kind, level, r.str(5, "text")?);
+        e.role = role;
+        Ok(e)
+    }
+}
+
 impl RunEvent {
     /// An event with `text`; one too long to fit is cut at a word (a character boundary when it
     /// has no space) and ends in `…`, so a reader sees that it was cut. Texts the rig writes fit.
@@ -493,7 +523,7 @@ pub mod control {
 /// every heartbeat): the estimate that maps that host's monotonic stamps onto this one's. Its
 /// `header.mono_time_ns` is already on the simulator host's clock.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::ClockOffset")]
 pub struct ClockOffset {
     pub header: Header,
@@ -508,7 +538,7 @@ pub struct ClockOffset {
 
 /// From the launcher to every process of a run.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::RunControl")]
 pub struct RunControl {
     pub header: Header,
@@ -524,7 +554,7 @@ pub struct RunControl {
 
 /// From each process to the launcher once its ports are open.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::Ready")]
 pub struct Ready {
     pub header: Header,
@@ -537,7 +567,7 @@ pub struct Ready {
 
 /// Lockstep: the recorder has taken every message derived from plant state `state_seq`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::StepAck")]
 pub struct StepAck {
     pub header: Header,
@@ -556,7 +586,7 @@ pub mod release_flags {
 /// cycle is a release whose output does not take effect, a delayed one a later `step`, a stale
 /// input an older `state_seq`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::LoopRelease")]
 pub struct LoopRelease {
     /// `seq` counts this loop's releases from 0; `sim_time_ns` is `step`'s sim time.

@@ -113,7 +113,7 @@ mod tests {
     fn both_encodings_decode_and_a_foreign_one_is_named() {
         let s = PlantState { position_m: [1.0, -0.0, 1.0 / 3.0], ..Default::default() };
         let mut pb = Vec::new();
-        crate::proto::encode(&s, &mut pb).unwrap();
+        crate::proto::encode(&s, &mut pb);
         let back: PlantState = decode(&logged("/plant/state", MessageEncoding::Protobuf, pb)).unwrap();
         assert_eq!(back, s);
         // A version-1 log's JSON, with the `header.stamp` it carried.

@@ -1,7 +1,7 @@
 //! The recorder's library: every message of a run to one MCAP file.
 //!
 //! [`McapSink`] is a [`MessageSink`]: `rig sim` hands it messages in-process, the recorder process
-//! hands it what it receives. Rig messages are protobuf ([`proto`], from their serde derive; floats
+//! hands it what it receives. Rig messages are protobuf ([`proto`], from their `#[derive(Fields)]`; floats
 //! round-trip bit for bit), Foxglove's own types (`/log`, and the 3D view's) protobuf through the
 //! `foxglove` crate's schemas; one channel per topic, in zstd chunks written whole: the writer does
 //! not seek, so a killed recorder leaves only whole chunks behind, and [`McapSink::flush`] closes a
@@ -22,6 +22,8 @@ pub mod encode;
 pub mod live;
 pub mod mcap_read;
 pub mod proto;
+#[cfg(test)]
+mod proto_serde;
 pub mod read;
 pub mod scene;
 mod writer;
@@ -385,11 +387,7 @@ impl<W: Write> McapSink<W> {
             None => {
                 let name = format!("/{}", topic.name());
                 let (schema, message_encoding) = match T::ENCODING {
-                    Encoding::Protobuf => {
-                        let shape = proto::Shape::of_value(msg)
-                            .map_err(|e| RecordError::Encode { topic: name.clone(), reason: e.to_string() })?;
-                        (proto::descriptor_set_with(&shape, self.floats), "protobuf")
-                    }
+                    Encoding::Protobuf => (proto::descriptor_set_with::<T>(self.floats), "protobuf"),
                 };
                 let interval_ns = self.log.interval_ns(&name);
                 let mut metadata = BTreeMap::new();
@@ -411,8 +409,7 @@ impl<W: Write> McapSink<W> {
         if kept {
             self.buf.clear();
             match T::ENCODING {
-                Encoding::Protobuf => proto::encode_with(msg, &mut self.buf, self.floats)
-                    .map_err(|e| RecordError::Encode { topic: topic.name(), reason: e.to_string() })?,
+                Encoding::Protobuf => proto::encode_with(msg, &mut self.buf, self.floats),
             }
             let one_producer = topic.sequence() == rig_contract::catalogue::Sequence::PerTopic;
             self.put(channel, time_ns, one_producer)?;
