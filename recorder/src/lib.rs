@@ -22,8 +22,6 @@ pub mod encode;
 pub mod live;
 pub mod mcap_read;
 pub mod proto;
-#[cfg(test)]
-mod proto_serde;
 pub mod read;
 pub mod scene;
 mod writer;

@@ -513,36 +513,13 @@ impl<'de, const SINGLE: bool> FieldReader for Reader<'de, SINGLE> {
 mod tests {
     use super::*;
     use prost_types::FileDescriptorSet;
-    use rig_contract::catalogue::{Message, from_bytes, to_bytes};
+    use rig_contract::catalogue::{Message, from_bytes};
     use rig_contract::msg::*;
 
     fn round_trip<T: Fields + PartialEq + std::fmt::Debug>(m: &T) -> T {
         let mut buf = Vec::new();
         encode(m, &mut buf);
         decode(&buf).unwrap()
-    }
-
-    /// Calls `$f::<T>()` for every message type of the catalogue.
-    macro_rules! every_message {
-        ($f:ident) => {
-            $f::<PlantState>();
-            $f::<Actuation>();
-            $f::<RotorCommand>();
-            $f::<AttitudeInternals>();
-            $f::<AttitudeSetpoint>();
-            $f::<PositionInternals>();
-            $f::<Reference>();
-            $f::<ImuSample>();
-            $f::<PositionFix>();
-            $f::<LoopTiming>();
-            $f::<MachineStats>();
-            $f::<RunEvent>();
-            $f::<RunControl>();
-            $f::<Ready>();
-            $f::<StepAck>();
-            $f::<LoopRelease>();
-            $f::<ClockOffset>();
-        };
     }
 
     /// Messages of type `T` with edge values in every field (every bit pattern is a valid
@@ -579,58 +556,6 @@ mod tests {
                 from_bytes::<T>(&bytes).expect("the type's size")
             })
             .collect()
-    }
-
-    fn same<T: Message>(a: &Result<T, ProtoError>, b: &Result<T, ProtoError>) -> bool {
-        match (a, b) {
-            (Ok(a), Ok(b)) => to_bytes(a) == to_bytes(b),
-            (Err(a), Err(b)) => a == b,
-            _ => false,
-        }
-    }
-
-    /// The serde-traced codec this one replaced gives the same bytes, schemas and decodings
-    /// (damaged bytes included), for every message type and both float widths.
-    #[test]
-    fn the_generated_codec_is_the_traced_one_byte_for_byte() {
-        fn check<T: Message>() {
-            use crate::proto_serde as old;
-            let mut messages = edge_messages::<T>(400);
-            if let Some(e) = (&mut messages[0] as &mut dyn std::any::Any).downcast_mut::<RunEvent>() {
-                *e = RunEvent::new(Header { seq: 1, ..Default::default() }, Role::Plant, 3, 2, "held: ünïcode");
-            }
-            for floats in [Floats::Double, Floats::Single] {
-                let old_floats = match floats {
-                    Floats::Double => old::Floats::Double,
-                    Floats::Single => old::Floats::Single,
-                };
-                let shape = old::Shape::of_value(&messages[0]).unwrap();
-                assert_eq!(descriptor_set_with::<T>(floats), old::descriptor_set_with(&shape, old_floats));
-                for m in &messages {
-                    let mut new_bytes = Vec::new();
-                    encode_with(m, &mut new_bytes, floats);
-                    let mut old_bytes = Vec::new();
-                    old::encode_with(m, &mut old_bytes, old_floats).unwrap();
-                    assert_eq!(new_bytes, old_bytes, "{} {floats:?}: {m:?}", T::TYPE_NAME);
-                    // Decoding, of these bytes and of every truncation and a few corruptions.
-                    let decode_both = |b: &[u8]| {
-                        let new = decode_with::<T>(b, floats);
-                        let old = old::decode_with::<T>(b, old_floats).map_err(|e| ProtoError(e.0));
-                        assert!(same(&new, &old), "{} {floats:?} of {b:?}: {new:?} against {old:?}", T::TYPE_NAME);
-                    };
-                    decode_both(&new_bytes);
-                    for n in (0..new_bytes.len()).step_by(7) {
-                        decode_both(&new_bytes[..n]);
-                        for flip in [0x00u8, 0xff, 0x80, 0x07, 0x02] {
-                            let mut b = new_bytes.clone();
-                            b[n] = flip;
-                            decode_both(&b);
-                        }
-                    }
-                }
-            }
-        }
-        every_message!(check);
     }
 
     #[test]
