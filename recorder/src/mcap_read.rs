@@ -1,7 +1,13 @@
 //! MCAP records parsed from bytes without trusting them: every declared length (record, string,
 //! map, array, chunk, uncompressed size) is checked against the bytes present and a cap before
-//! anything is sliced or allocated, so no input can panic, abort or exhaust memory here. The mcap
-//! crate still writes logs; it never reads one (its reader panics on hostile lengths).
+//! anything is sliced or allocated, so no input can panic, abort or exhaust memory here.
+//!
+//! The mcap crate writes logs; of its reading, only `mcap::parse_record` of a message record is
+//! used (a fixed header, the data borrowed): its other records' strings reserve the length they
+//! declare before looking at the bytes (binrw's `count`, up to 4 GiB from a u32), its attachment
+//! slices `body.len() - 4` unchecked, its message index does not check that the entries fill their
+//! array, and its readers stop at the first bad record without saying where it was, where rig's
+//! walk names each lost region and resumes after it (docs/decisions/0033).
 
 use std::collections::BTreeMap;
 use std::io::Read;
@@ -210,14 +216,20 @@ pub struct Message<'a> {
     pub data: &'a [u8],
 }
 
+/// A message record's body, by the mcap crate's own parser: a fixed 22-byte header and the bytes
+/// after it, borrowed, so nothing a length declares is allocated.
 pub fn message(body: &[u8]) -> Result<Message<'_>, Malformed> {
-    let mut c = Cursor::new(body);
-    let channel_id = c.u16("message channel id")?;
-    let sequence = c.u32("message sequence")?;
-    let log_time = c.u64("message log time")?;
-    let publish_time = c.u64("message publish time")?;
-    let data = c.take(c.remaining() as u64, "message data")?;
-    Ok(Message { channel_id, sequence, log_time, publish_time, data })
+    match mcap::parse_record(op::MESSAGE, body) {
+        Ok(mcap::records::Record::Message { header, data: std::borrow::Cow::Borrowed(data) }) => Ok(Message {
+            channel_id: header.channel_id,
+            sequence: header.sequence,
+            log_time: header.log_time,
+            publish_time: header.publish_time,
+            data,
+        }),
+        Ok(_) => Err(bad("a message record that parses as something else")),
+        Err(e) => Err(bad(format!("a message of {} bytes, short of its 22-byte header ({e})", body.len()))),
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
