@@ -171,8 +171,11 @@ fn a_switch_of_law_is_bumpless_and_a_gain_change_takes_effect() {
     assert!(bumpless <= 2.0 * usual + 1.0, "{bumpless:.0} RPM vs {usual:.0} RPM before the switch");
     // Both events are on the timeline.
     let texts: Vec<String> = rec.events.iter().map(|e| e.text().to_string()).collect();
-    assert!(texts.iter().any(|t| t.starts_with("4.000 s: controller: attitude.law.ch7.pitch.k1 = 14")), "{texts:?}");
-    assert!(texts.iter().any(|t| t.starts_with("7.000 s: controller: attitude.law = ")), "{texts:?}");
+    assert!(texts.iter().any(|t| t.starts_with("4.000 s: controller: attitude.law.ch7.pitch.k1 -> 14")), "{texts:?}");
+    // In words, whole (issue 28): the law by name and its gains, not its TOML cut at 200 bytes.
+    let switch =
+        texts.iter().find(|t| t.starts_with("7.000 s: controller: attitude.law -> pid (")).expect("the switch");
+    assert!(switch.ends_with("on pitch, roll and yaw) (blend 0.3 s)") && !switch.contains('{'), "{switch}");
 }
 
 #[test]

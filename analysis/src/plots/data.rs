@@ -43,14 +43,25 @@ impl Thinned {
                 });
                 self.stride = stride * 2;
                 if self.seen.is_multiple_of(self.stride) {
-                    self.points.push((x, y));
+                    self.keep((x, y));
                 }
             } else {
                 self.stride = stride;
-                self.points.push((x, y));
+                self.keep((x, y));
             }
         }
         self.seen += 1;
+    }
+
+    /// Appends a kept point, growing as a `Vec` does but never past [`MAX_POINTS`]: a doubling
+    /// from 16,384 would hold 32,768 points' room, 200 kB a series, that is never used.
+    fn keep(&mut self, p: (f64, f64)) {
+        if self.points.len() == self.points.capacity() {
+            let room = MAX_POINTS.saturating_sub(self.points.len()).max(1);
+            let more = self.points.len().max(64).min(room);
+            self.points.reserve_exact(more);
+        }
+        self.points.push(p);
     }
 
     pub(super) fn is_empty(&self) -> bool {

@@ -99,7 +99,9 @@ pub(super) fn pieces(points: &[(f64, f64)]) -> impl Iterator<Item = &[(f64, f64)
 
 /// A reference as the loops see it: each sample held until the next (a step stays a step).
 pub(super) fn held(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
-    let mut out = Vec::with_capacity(points.len() * 2);
+    // Sized exactly (a point per change, one for the end of the run): not twice the series.
+    let changes = points.windows(2).filter(|w| w[0].1 != w[1].1).count();
+    let mut out = Vec::with_capacity(points.len() + changes + 1);
     for (i, p) in points.iter().enumerate() {
         if let Some(prev) = i.checked_sub(1).map(|j| points[j])
             && prev.1 != p.1

@@ -28,6 +28,7 @@ fn a_long_series_stays_bounded_and_evenly_spaced() {
         s.push(i as f64, 0.0);
     }
     assert!(s.points.len() <= MAX_POINTS && s.points.len() > MAX_POINTS / 4, "{}", s.points.len());
+    assert!(s.points.capacity() <= MAX_POINTS, "room for {} points, not flat in flight time", s.points.capacity());
     let gap = s.points[1].0 - s.points[0].0;
     assert_eq!(gap, s.stride as f64);
     assert!(s.points.windows(2).all(|w| w[1].0 - w[0].0 == gap), "uneven spacing");
@@ -217,6 +218,7 @@ fn a_flat_signal_gets_a_range_of_its_unit_whose_ticks_differ() {
 fn a_reference_is_held_between_its_samples_and_the_error_uses_the_held_value() {
     let r = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.5), (3.0, 0.5)];
     assert_eq!(held(&r), [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (2.0, 0.5), (3.0, 0.5)]);
+    assert!(held(&r).capacity() <= r.len() + 2, "a point per change and the run's end, not twice the series");
     let measured = [(-0.5, 9.0), (0.5, 0.1), (2.5, 0.4)];
     let e = error(&r, &measured, false);
     assert_eq!(e.len(), 2, "no error before the first reference: {e:?}");

@@ -86,15 +86,16 @@ pub(super) fn tracking(d: &PlotData, axes: &[Tracked], unit: &Unit, angles: bool
         .map(|a| {
             let mut lines = vec![a.measured.line(format!("{} measured", a.name), a.color, Stroke::Solid)];
             if !a.reference.is_empty() {
-                let mut r = a.reference.line(format!("{} reference", a.name), a.color, Stroke::Dashed);
+                // Held straight from the series (no copy of it first).
+                let mut points = held(&a.reference.points);
                 // A reference logged when it changes holds its last value to the end of the run.
-                if let (Some(last), Some((_, end))) = (r.points.last().copied(), d.time_range())
+                if let (Some(last), Some((_, end))) = (points.last().copied(), d.time_range())
                     && end > last.0
                 {
-                    r.points.push((end, last.1));
+                    points.push((end, last.1));
                 }
-                r.points = held(&r.points);
-                lines.push(r);
+                let label = format!("{} reference", a.name);
+                lines.push(Line { label, points, color: a.color, stroke: Stroke::Dashed });
             }
             time_panel(d, &format!("{} ({})", a.name, unit.name), unit.span, lines)
         })
