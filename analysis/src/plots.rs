@@ -108,7 +108,9 @@ fn pieces(points: &[(f64, f64)]) -> impl Iterator<Item = &[(f64, f64)]> {
 
 /// A reference as the loops see it: each sample held until the next (a step stays a step).
 fn held(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
-    let mut out = Vec::with_capacity(points.len() * 2);
+    // Sized exactly (a point per change, one for the end of the run): not twice the series.
+    let changes = points.windows(2).filter(|w| w[0].1 != w[1].1).count();
+    let mut out = Vec::with_capacity(points.len() + changes + 1);
     for (i, p) in points.iter().enumerate() {
         if let Some(prev) = i.checked_sub(1).map(|j| points[j])
             && prev.1 != p.1
@@ -389,14 +391,25 @@ impl Thinned {
                 });
                 self.stride = stride * 2;
                 if self.seen.is_multiple_of(self.stride) {
-                    self.points.push((x, y));
+                    self.keep((x, y));
                 }
             } else {
                 self.stride = stride;
-                self.points.push((x, y));
+                self.keep((x, y));
             }
         }
         self.seen += 1;
+    }
+
+    /// Appends a kept point, growing as a `Vec` does but never past [`MAX_POINTS`]: a doubling
+    /// from 16,384 would hold 32,768 points' room, 200 kB a series, that is never used.
+    fn keep(&mut self, p: (f64, f64)) {
+        if self.points.len() == self.points.capacity() {
+            let room = MAX_POINTS.saturating_sub(self.points.len()).max(1);
+            let more = self.points.len().max(64).min(room);
+            self.points.reserve_exact(more);
+        }
+        self.points.push(p);
     }
 
     fn is_empty(&self) -> bool {
@@ -946,15 +959,16 @@ fn tracking(d: &PlotData, axes: &[Tracked], unit: &Unit, angles: bool) -> Vec<Pa
         .map(|a| {
             let mut lines = vec![a.measured.line(format!("{} measured", a.name), a.color, Stroke::Solid)];
             if !a.reference.is_empty() {
-                let mut r = a.reference.line(format!("{} reference", a.name), a.color, Stroke::Dashed);
+                // Held straight from the series (no copy of it first).
+                let mut points = held(&a.reference.points);
                 // A reference logged when it changes holds its last value to the end of the run.
-                if let (Some(last), Some((_, end))) = (r.points.last().copied(), d.time_range())
+                if let (Some(last), Some((_, end))) = (points.last().copied(), d.time_range())
                     && end > last.0
                 {
-                    r.points.push((end, last.1));
+                    points.push((end, last.1));
                 }
-                r.points = held(&r.points);
-                lines.push(r);
+                let label = format!("{} reference", a.name);
+                lines.push(Line { label, points, color: a.color, stroke: Stroke::Dashed });
             }
             time_panel(d, &format!("{} ({})", a.name, unit.name), unit.span, lines)
         })
@@ -1334,6 +1348,7 @@ mod tests {
             s.push(i as f64, 0.0);
         }
         assert!(s.points.len() <= MAX_POINTS && s.points.len() > MAX_POINTS / 4, "{}", s.points.len());
+        assert!(s.points.capacity() <= MAX_POINTS, "room for {} points, not flat in flight time", s.points.capacity());
         let gap = s.points[1].0 - s.points[0].0;
         assert_eq!(gap, s.stride as f64);
         assert!(s.points.windows(2).all(|w| w[1].0 - w[0].0 == gap), "uneven spacing");
@@ -1523,6 +1538,7 @@ mod tests {
     fn a_reference_is_held_between_its_samples_and_the_error_uses_the_held_value() {
         let r = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.5), (3.0, 0.5)];
         assert_eq!(held(&r), [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (2.0, 0.5), (3.0, 0.5)]);
+        assert!(held(&r).capacity() <= r.len() + 2, "a point per change and the run's end, not twice the series");
         let measured = [(-0.5, 9.0), (0.5, 0.1), (2.5, 0.4)];
         let e = error(&r, &measured, false);
         assert_eq!(e.len(), 2, "no error before the first reference: {e:?}");
