@@ -55,21 +55,6 @@ pub struct RunReport {
     pub leftovers: Option<rig_metrics::Leftovers>,
 }
 
-impl RunReport {
-    /// 0 clean, 1 diverged, 3 a process failed, 130 interrupted.
-    pub fn exit_code(&self) -> u8 {
-        if self.interrupted {
-            130
-        } else if !self.failures.is_empty() {
-            3
-        } else if self.summary.as_ref().is_some_and(|s| s.divergence.is_some()) {
-            1
-        } else {
-            0
-        }
-    }
-}
-
 /// The environment variable that marks every process a run started, and what those start.
 const RUN_MARK: &str = "RIG_RUN_MARK";
 
