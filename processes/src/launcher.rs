@@ -768,26 +768,28 @@ fn finish_summary(req: &RunRequest, report: &mut RunReport, loop_s: Option<f64>)
     let summary_path = req.out_dir.join("summary.json");
     if let Ok(text) = std::fs::read_to_string(&summary_path) {
         report.summary = rig_metrics::Summary::from_json(&text);
-        // The bridge's view of the link, in the summary.
-        if let (Some(summary), Ok(link)) = (&mut report.summary, std::fs::read_to_string(req.out_dir.join("link.json")))
-        {
-            summary.remote = serde_json::from_str(&link).ok();
-            let text = serde_json::to_string_pretty(summary)? + "\n";
-            rig_contract::files::replace_file(&summary_path, text.as_bytes())?;
-        }
-        if let Some(summary) = &mut report.summary
-            && report.leftovers.is_some()
-        {
-            summary.leftovers = report.leftovers.clone();
-            let text = serde_json::to_string_pretty(summary)? + "\n";
-            rig_contract::files::replace_file(&summary_path, text.as_bytes())?;
-        }
-        // The wall time of the flight itself (start to the plant's end), not the process startup.
-        if let (Some(summary), Some(wall)) = (&mut report.summary, loop_s) {
-            summary.wall =
-                Some(rig_metrics::Wall { elapsed_s: wall, real_time_factor: summary.duration_s / wall.max(1e-9) });
-            let text = serde_json::to_string_pretty(summary)? + "\n";
-            rig_contract::files::replace_file(&summary_path, text.as_bytes())?;
+        if let Some(summary) = &mut report.summary {
+            let mut changed = false;
+            // The bridge's view of the link.
+            if let Ok(link) = std::fs::read_to_string(req.out_dir.join("link.json")) {
+                summary.remote = serde_json::from_str(&link).ok();
+                changed = true;
+            }
+            // What the run's processes left behind, found after the recorder wrote its summary.
+            if report.leftovers.is_some() {
+                summary.leftovers = report.leftovers.clone();
+                changed = true;
+            }
+            // The wall time of the flight itself (start to the plant's end), not the process startup.
+            if let Some(wall) = loop_s {
+                summary.wall =
+                    Some(rig_metrics::Wall { elapsed_s: wall, real_time_factor: summary.duration_s / wall.max(1e-9) });
+                changed = true;
+            }
+            if changed {
+                let text = serde_json::to_string_pretty(summary)? + "\n";
+                rig_contract::files::replace_file(&summary_path, text.as_bytes())?;
+            }
         }
     }
     if let (Some(json), Ok(text)) = (&req.json, std::fs::read_to_string(&summary_path)) {
