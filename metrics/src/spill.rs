@@ -12,8 +12,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// `(t_ns, position, euler)`.
 pub type Sample = (u64, [f64; 3], [f64; 3]);
 
-/// Samples held in memory before the rest goes to disk (56 bytes each: 16 s of 1 kHz states).
-pub const MEMORY_SAMPLES: usize = 16_384;
+/// Samples held in memory before the rest goes to disk (56 bytes each: 4.1 s of 1 kHz states,
+/// 41 s of 100 Hz references). Every buffer spills within the first minute of flight, so an hour
+/// holds what a minute does (decision 0037); a spill is one write of 229 kB.
+pub const MEMORY_SAMPLES: usize = 4096;
 const RECORD: usize = 8 + 6 * 8;
 /// Samples per read back from the file.
 const READ_BATCH: usize = 1024;

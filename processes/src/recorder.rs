@@ -365,7 +365,9 @@ fn start_log(sinks: &mut Sinks, s: &Scenario, lockstep: bool, run_id: &str) -> R
     Ok(())
 }
 
-/// Writes `summary.json` and finishes the log with its end records, while the plots are drawn.
+/// Writes `summary.json` and finishes the log with its end records, then draws the plots (after:
+/// the log's compressor and the summary's samples are freed before the drawing's buffers are
+/// taken, so the peak does not grow with the run's length; decision 0037).
 fn finish(
     sinks: Sinks,
     scenario: &Scenario,
@@ -375,9 +377,6 @@ fn finish(
     live: Option<crate::live_view::LiveView>,
 ) -> Result<()> {
     let Sinks { mut mcap, summary, timing, progress, rejected, plots, .. } = sinks;
-    if let (Some(d), Some(data)) = (&drawer, plots) {
-        d.begin(data);
-    }
     let end_ns = progress.last_state.map_or(0, |st| st.header.sim_time_ns);
     let end = RunEnd {
         end_ns,
@@ -404,6 +403,9 @@ fn finish(
         .with_context(|| format!("cannot write {}", layout_path.display()))?;
     let files = rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json, layout: &layout };
     let written = mcap.finish_run(&files)?;
+    if let (Some(d), Some(data)) = (&drawer, plots) {
+        d.begin(data);
+    }
     if let Some(d) = drawer {
         eprintln!("rig recorder: {written} messages in {}", out.join("run.mcap").display());
         // The run and its log are safe: a plot that cannot be drawn is a warning.

@@ -68,8 +68,10 @@ pub(super) fn sim(args: SimArgs) -> Result<Exit> {
 
     let started = Instant::now();
     let mut builder = SummaryBuilder::new(&scenario);
-    // With a log, the plots: drawn from what the flight hands them, on threads of their own while
-    // the log is finished and the summary written, instead of from the log read back.
+    // With a log, the plots: drawn from what the flight hands them, instead of from the log read
+    // back. They start once the summary is written and the log closed (their buffers, the log's
+    // compressor and the summary's samples are never in memory at once: a peak that does not grow
+    // with the flight's length, decision 0037).
     let (outcome, logged) = match out_dir.as_ref().filter(|_| !args.no_log) {
         None => (fly(&scenario, replay.take(), &mut builder), None),
         Some(out_dir) => {
@@ -77,10 +79,10 @@ pub(super) fn sim(args: SimArgs) -> Result<Exit> {
             // Never through a link in its place (the folder was emptied of any earlier run).
             let file = rig_contract::files::create_new(&path)?;
             let drawer = plots::Drawer::start(out_dir.clone(), plots::RunSetup::of(&scenario))?;
-            let (outcome, log) =
-                fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file), Some(&drawer))
+            let (outcome, log, data) =
+                fly_logged(&scenario, replay.take(), &mut builder, std::io::BufWriter::new(file))
                     .map_err(|e| log_write_error(e, &path))?;
-            (outcome, Some((log, path, drawer, out_dir)))
+            (outcome, Some((log, path, drawer, data, out_dir)))
         }
     };
     let replay_ended = outcome.schedule_ended.as_ref().map(|why| {
@@ -96,10 +98,11 @@ pub(super) fn sim(args: SimArgs) -> Result<Exit> {
 
     let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")? + "\n";
     let logged = match logged {
-        Some((log, path, drawer, out_dir)) => {
+        Some((log, path, drawer, data, out_dir)) => {
             let layout = run_layout(&scenario, log.channels(), out_dir)?;
             let files = rig_recorder::RunFiles { scenario: &scenario.to_toml(), summary: &json, layout: &layout };
             log.finish_run(&files).map_err(|e| log_write_error(e, &path))?;
+            drawer.begin(data);
             Some((path, drawer, out_dir))
         }
         None => None,
@@ -131,7 +134,7 @@ fn run_layout(scenario: &Scenario, channels: &[(String, String)], out_dir: &Path
 }
 
 /// Flies with a log written to `w`: the same channels and schemas as a rig run, on sim time from
-/// now; the plots' data goes to `drawer` as the flight ends; the log is left open for the run's
+/// now; returns the plots' data with the log, which is left open for the run's
 /// files ([`McapSink::finish_run`]). The first write that failed is the error (not a later write
 /// the writer then refused).
 fn fly_logged<W: std::io::Write + Send + 'static>(
@@ -139,8 +142,7 @@ fn fly_logged<W: std::io::Write + Send + 'static>(
     schedule: Option<report::Replay>,
     builder: &mut SummaryBuilder,
     w: W,
-    drawer: Option<&plots::Drawer>,
-) -> Result<(rig_sim::Outcome, McapSink<W>), rig_recorder::RecordError> {
+) -> Result<(rig_sim::Outcome, McapSink<W>, plots::PlotData), rig_recorder::RecordError> {
     let start_utc_ns =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
     // The MCAP framing and zstd in a thread beside the flight (the messages' own encoding stays
@@ -155,9 +157,6 @@ fn fly_logged<W: std::io::Write + Send + 'static>(
     let mut data = plots::PlotData::default();
     let taken = &mut rig_contract::sink::Tee(builder, &mut data);
     let outcome = fly(scenario, schedule, &mut rig_contract::sink::Tee(taken, &mut log));
-    if let Some(d) = drawer {
-        d.begin(data);
-    }
     if let Some(e) = log.take_error() {
         return Err(e);
     }
@@ -172,7 +171,7 @@ fn fly_logged<W: std::io::Write + Send + 'static>(
         ));
     }
     log.metadata(report::END_METADATA, report::end_metadata(&outcome.clone().into()))?;
-    Ok((outcome, log))
+    Ok((outcome, log, data))
 }
 
 /// A failed write of the log at `path`, naming it, and saying so plainly when the disk is full.
@@ -254,7 +253,7 @@ mod tests {
 
     /// The whole of `rig sim`'s logging, the run's files included.
     fn log_run<W: std::io::Write + Send + 'static>(s: &Scenario, w: W) -> Result<(), rig_recorder::RecordError> {
-        let (_, log) = fly_logged(s, None, &mut SummaryBuilder::new(s), w, None)?;
+        let (_, log, _) = fly_logged(s, None, &mut SummaryBuilder::new(s), w)?;
         log.finish_run(&rig_recorder::RunFiles { scenario: &s.to_toml(), summary: "{}", layout: "{}" }).map(|_| ())
     }
 

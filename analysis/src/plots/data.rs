@@ -14,24 +14,138 @@ pub(super) fn t(h: &Header) -> f64 {
     h.sim_time_ns as f64 * 1e-9
 }
 
-/// Points a plotted series keeps at most: a plot is 1200 pixels wide, so a 10 s run at 1 kHz is
-/// drawn whole and a long run is thinned instead of held whole in memory.
+/// Buckets a series against time keeps at most (two points each, its lowest and its highest): a
+/// plot is 1200 pixels wide and a series never has fewer than half this many buckets once it has
+/// that many samples, so every pixel column holds at least one whole bucket.
+pub(super) const MAX_BUCKETS: usize = 4096;
+/// Points the phase portrait keeps at most (thinned evenly in samples: see [`Strided`]).
 pub(super) const MAX_POINTS: usize = 20_000;
-/// Samples kept for a spectrum: the FFT takes at most the last 2^16 (see [`super::spectrum::spectrum`]).
+/// Samples kept for a spectrum: it averages segments of the last 2^16 (see [`super::spectrum::spectrum`]).
 pub(super) const SPECTRUM_SAMPLES: usize = 1 << 16;
 /// Saturation stretches kept for shading; past this, neighbours merge (the gap between is shaded).
 pub(super) const MAX_SHADES: usize = 10_000;
 
-/// A series in bounded memory: every sample until [`MAX_POINTS`], then every second point of
-/// those and every 2^k-th sample from then on, so the points stay evenly spaced in samples.
-#[derive(Clone, Debug, Default)]
+/// A series against time in bounded memory, as its envelope: the samples fall into buckets of
+/// `width` consecutive samples (a power of two), and each bucket keeps its lowest and its highest
+/// sample (the first of equals), in time order. Past [`MAX_BUCKETS`], neighbouring buckets merge
+/// and the width doubles. Every kept point is a sample as it was (its time, its value), and
+/// every extreme survives at the plot's resolution: chattering draws as the band it spans, a
+/// spike as tall as it was, however long the flight (thinning by taking every k-th sample
+/// drew an aliased few; decision 0037).
+#[derive(Clone, Debug)]
 pub(crate) struct Thinned {
+    /// Two per bucket (lowest and highest, earlier first; one sample twice when they are one);
+    /// the last two are the open bucket's.
+    pub(super) points: Vec<(f64, f64)>,
+    /// Samples per bucket.
+    pub(super) width: u64,
+    /// Samples in the open bucket (0: none open).
+    filled: u64,
+    /// The first and the latest sample: where the line starts and ends (a bucket keeps them
+    /// only when they are its extremes).
+    first: Option<(f64, f64)>,
+    last: Option<(f64, f64)>,
+}
+
+impl Default for Thinned {
+    fn default() -> Self {
+        Self { points: Vec::new(), width: 1, filled: 0, first: None, last: None }
+    }
+}
+
+/// The lowest and the highest of `points` (in time order; the earliest of equals), skipping
+/// NaNs; the first point twice when all are NaN (a gap in the line).
+fn extremes(points: &[(f64, f64)]) -> [(f64, f64); 2] {
+    let mut low: Option<(f64, f64)> = None;
+    let mut high: Option<(f64, f64)> = None;
+    for p in points.iter().filter(|p| !p.1.is_nan()) {
+        if low.is_none_or(|l| p.1 < l.1) {
+            low = Some(*p);
+        }
+        if high.is_none_or(|h| p.1 > h.1) {
+            high = Some(*p);
+        }
+    }
+    match (low, high) {
+        (Some(l), Some(h)) if l.0 <= h.0 => [l, h],
+        (Some(l), Some(h)) => [h, l],
+        _ => [points[0], points[0]],
+    }
+}
+
+impl Thinned {
+    pub(crate) fn push(&mut self, x: f64, y: f64) {
+        let p = (x, y);
+        if self.filled == 0 {
+            if self.points.len() == 2 * MAX_BUCKETS {
+                self.merge_neighbours();
+            }
+            if self.points.len() == self.points.capacity() {
+                // Grown as a `Vec` does but never past its bound (no doubling into unused room).
+                let more = self.points.len().max(64).min(2 * MAX_BUCKETS - self.points.len());
+                self.points.reserve_exact(more);
+            }
+            self.points.extend([p, p]);
+        } else {
+            let n = self.points.len();
+            let [a, b] = extremes(&[self.points[n - 2], self.points[n - 1], p]);
+            self.points[n - 2] = a;
+            self.points[n - 1] = b;
+        }
+        self.first.get_or_insert(p);
+        self.last = Some(p);
+        self.filled += 1;
+        if self.filled == self.width {
+            self.filled = 0;
+        }
+    }
+
+    /// Each pair of neighbouring buckets becomes one of twice the width.
+    fn merge_neighbours(&mut self) {
+        // In place: bucket i is written at 2i, after its four points at 4i were read.
+        let buckets = self.points.len() / 4;
+        for i in 0..buckets {
+            let [low_or_high, other] = extremes(&self.points[4 * i..4 * i + 4]);
+            self.points[2 * i] = low_or_high;
+            self.points[2 * i + 1] = other;
+        }
+        self.points.truncate(2 * buckets);
+        self.width *= 2;
+    }
+
+    pub(super) fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// The points drawn: the envelope from the first sample to the latest.
+    pub(super) fn drawn(&self) -> Vec<(f64, f64)> {
+        let mut out = Vec::with_capacity(self.points.len() + 2);
+        out.extend(self.first.filter(|f| self.points.first() != Some(f)));
+        out.extend_from_slice(&self.points);
+        out.extend(self.last.filter(|l| self.points.last() != Some(l)));
+        out
+    }
+
+    pub(super) fn line(&self, label: impl Into<String>, color: RGBColor, stroke: Stroke) -> Line {
+        Line { label: label.into(), points: self.drawn(), color, stroke }
+    }
+
+    pub(super) fn span(&self) -> Option<(f64, f64)> {
+        Some((self.first?.0, self.last?.0))
+    }
+}
+
+/// A series whose order is its meaning (the phase portrait's path): every sample until
+/// [`MAX_POINTS`], then every second point of those and every 2^k-th sample from then on, so
+/// the points stay evenly spaced in samples.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Strided {
     pub(super) points: Vec<(f64, f64)>,
     pub(super) stride: u64,
     pub(super) seen: u64,
 }
 
-impl Thinned {
+impl Strided {
     pub(crate) fn push(&mut self, x: f64, y: f64) {
         let stride = self.stride.max(1);
         if self.seen.is_multiple_of(stride) {
@@ -62,18 +176,6 @@ impl Thinned {
             self.points.reserve_exact(more);
         }
         self.points.push(p);
-    }
-
-    pub(super) fn is_empty(&self) -> bool {
-        self.points.is_empty()
-    }
-
-    pub(super) fn line(&self, label: impl Into<String>, color: RGBColor, stroke: Stroke) -> Line {
-        Line { label: label.into(), points: self.points.clone(), color, stroke }
-    }
-
-    pub(super) fn span(&self) -> Option<(f64, f64)> {
-        Some((self.points.first()?.0, self.points.last()?.0))
     }
 }
 
@@ -132,7 +234,7 @@ pub struct PlotData {
     pub(super) shade: Vec<(f64, f64)>,
     pub(super) shade_from: Option<f64>,
     pub(super) last_command_s: Option<f64>,
-    pub(super) phase: Thinned,
+    pub(super) phase: Strided,
     pub(super) attitude_samples: u64,
     pub(super) attitude_times: Vec<u64>,
     pub(super) spectra: [Tail; 3],

@@ -131,21 +131,39 @@ pub(super) fn draw_spectra(d: &PlotData, setup: &RunSetup, notes: &[String], roo
     stacked(root, &setup.title("Amplitude spectra at the attitude rate"), notes, &[p])
 }
 
-/// The amplitude spectrum of `x` sampled at `rate_hz` (mean removed, Hann window), as
-/// `(Hz, log10(amplitude / peak))`.
+/// Samples in each segment the spectrum averages (Welch's method): 16.4 s at 1 kHz, a bin of
+/// 0.061 Hz (a pixel of the plot is 0.4 Hz). A fixed length keeps the work and the memory of a
+/// spectrum the same for a minute's flight and an hour's (decision 0037).
+pub(super) const SEGMENT: usize = 1 << 14;
+
+/// The amplitude spectrum of `x` sampled at `rate_hz`, as `(Hz, log10(amplitude / peak))`: the
+/// root of the mean power of Hann-windowed segments of [`SEGMENT`] samples (each its mean
+/// removed) overlapping by half, the last ones of `x`; a series shorter than a segment is one
+/// segment of the largest power of two it holds.
 pub(super) fn spectrum(x: &[f64], rate_hz: f64) -> Vec<(f64, f64)> {
     use rustfft::{FftPlanner, num_complex::Complex};
-    let n = x.len().min(1 << 16).next_power_of_two() / 2 * 2;
-    let n = if n > x.len() { n / 2 } else { n };
-    let tail = &x[x.len() - n..];
-    let mean = tail.iter().sum::<f64>() / n as f64;
-    let mut buf: Vec<Complex<f64>> = tail
-        .iter()
-        .enumerate()
-        .map(|(i, v)| Complex::new((v - mean) * (0.5 - 0.5 * (std::f64::consts::TAU * i as f64 / n as f64).cos()), 0.0))
-        .collect();
-    FftPlanner::new().plan_fft_forward(n).process(&mut buf);
-    let amp: Vec<f64> = buf[1..n / 2].iter().map(|c| c.norm()).collect();
+    if x.len() < 4 {
+        return vec![];
+    }
+    let n = if x.len() >= SEGMENT { SEGMENT } else { 1 << x.len().ilog2() };
+    let hop = n / 2;
+    let segments = (x.len() - n) / hop + 1;
+    let first = x.len() - (n + (segments - 1) * hop);
+    let fft = FftPlanner::new().plan_fft_forward(n);
+    let hann: Vec<f64> = (0..n).map(|i| 0.5 - 0.5 * (std::f64::consts::TAU * i as f64 / n as f64).cos()).collect();
+    let mut power = vec![0.0; n / 2 - 1];
+    let mut buf: Vec<Complex<f64>> = Vec::with_capacity(n);
+    for k in 0..segments {
+        let segment = &x[first + k * hop..][..n];
+        let mean = segment.iter().sum::<f64>() / n as f64;
+        buf.clear();
+        buf.extend(segment.iter().zip(&hann).map(|(v, w)| Complex::new((v - mean) * w, 0.0)));
+        fft.process(&mut buf);
+        for (p, c) in power.iter_mut().zip(&buf[1..n / 2]) {
+            *p += c.norm_sqr();
+        }
+    }
+    let amp: Vec<f64> = power.iter().map(|p| (p / segments as f64).sqrt()).collect();
     let peak = amp.iter().cloned().fold(1e-300, f64::max);
     amp.iter().enumerate().map(|(k, a)| ((k + 1) as f64 * rate_hz / n as f64, (a / peak).max(1e-12).log10())).collect()
 }

@@ -13,16 +13,61 @@ use super::*;
 #[test]
 fn a_short_series_is_kept_whole() {
     let mut s = Thinned::default();
-    for i in 0..MAX_POINTS {
-        s.push(i as f64, 0.0);
+    for i in 0..MAX_BUCKETS {
+        s.push(i as f64, (i % 7) as f64);
     }
-    assert_eq!(s.points.len(), MAX_POINTS);
-    assert!(s.points.iter().enumerate().all(|(i, p)| p.0 == i as f64));
+    assert_eq!(s.points.len(), 2 * MAX_BUCKETS);
+    assert!(s.points.chunks(2).enumerate().all(|(i, b)| b[0] == b[1] && b[0] == (i as f64, (i % 7) as f64)));
 }
 
 #[test]
-fn a_long_series_stays_bounded_and_evenly_spaced() {
+fn a_long_series_stays_bounded_and_keeps_its_extremes_and_its_ends() {
     let mut s = Thinned::default();
+    let n = 37 * MAX_BUCKETS as u64 + 11;
+    let spike = 123_457;
+    for i in 0..n {
+        let y = if i == spike {
+            9.0
+        } else if i == spike + 3 {
+            -9.0
+        } else {
+            (i % 10) as f64 / 9.0
+        };
+        s.push(i as f64, y);
+    }
+    assert!(s.points.len() <= 2 * MAX_BUCKETS && s.points.len() >= MAX_BUCKETS, "{}", s.points.len());
+    assert!(s.points.capacity() <= 2 * MAX_BUCKETS, "room for {} points, not flat in flight time", s.points.capacity());
+    assert!(s.points.contains(&(spike as f64, 9.0)) && s.points.contains(&((spike + 3) as f64, -9.0)), "spikes kept");
+    assert!(s.points.windows(2).all(|w| w[0].0 <= w[1].0), "in time order");
+    assert_eq!(s.span(), Some((0.0, (n - 1) as f64)), "the whole run is drawn");
+    // Every bucket of a signal that spans [0, 1) many times over keeps nearly that whole span.
+    let full = s.points.chunks(2).rev().skip(1).filter(|b| b[0].1.min(b[1].1) < 0.01 && b[0].1.max(b[1].1) > 0.99);
+    assert!(full.count() >= s.points.len() / 2 - 2, "the band of a chattering signal is its envelope");
+}
+
+#[test]
+fn a_step_stays_at_its_sample_in_a_long_series() {
+    let mut s = Thinned::default();
+    let step = 1_000_003u64;
+    for i in 0..2_000_000u64 {
+        s.push(i as f64 * 1e-3, if i < step { 0.0 } else { 0.5 });
+    }
+    let rises: Vec<f64> = held(&s.drawn()).windows(2).filter(|w| w[1].1 > w[0].1).map(|w| w[1].0).collect();
+    assert_eq!(rises, vec![step as f64 * 1e-3], "the held reference steps once, at the step's own sample");
+}
+
+#[test]
+fn a_nan_in_a_bucket_gives_way_to_a_number() {
+    let mut s = Thinned::default();
+    for i in 0..(4 * MAX_BUCKETS) {
+        s.push(i as f64, if i % 5 == 0 { f64::NAN } else { 1.0 });
+    }
+    assert!(s.points.iter().all(|p| p.1 == 1.0), "a bucket with a number draws it");
+}
+
+#[test]
+fn the_phase_path_stays_bounded_and_evenly_spaced() {
+    let mut s = Strided::default();
     let n = 37 * MAX_POINTS as u64 + 11;
     for i in 0..n {
         s.push(i as f64, 0.0);
@@ -291,6 +336,22 @@ fn estimates_pair_with_their_states_in_either_order() {
     d.estimate(&state(1, 2.002));
     d.state(&state(1, 2.0));
     let p = &d.estimation_position[0].points;
-    assert_eq!(p.len(), 2);
-    assert!((p[0].1 - 1.0).abs() < 1e-9 && (p[1].1 - 2.0).abs() < 1e-9, "{p:?}");
+    assert_eq!(p.len(), 4, "two samples, each its own bucket: {p:?}");
+    assert!((p[0].1 - 1.0).abs() < 1e-9 && (p[2].1 - 2.0).abs() < 1e-9, "{p:?}");
+}
+
+#[test]
+fn a_long_series_spectrum_averages_fixed_segments_and_finds_the_same_tone() {
+    // An hour's tail (2^16 samples) and a minute's (60,000): the same bins, the same peak.
+    let tone =
+        |k: usize| (std::f64::consts::TAU * 289.0 * k as f64 / 1000.0).sin() + 0.3 * ((k * 7919 % 101) as f64 / 101.0);
+    let long: Vec<f64> = (0..SPECTRUM_SAMPLES).map(tone).collect();
+    let minute: Vec<f64> = (0..60_000).map(tone).collect();
+    let (a, b) = (spectrum(&long, 1000.0), spectrum(&minute, 1000.0));
+    assert_eq!(a.len(), SEGMENT / 2 - 1);
+    assert_eq!(a.len(), b.len());
+    let top = |s: &[(f64, f64)]| s.iter().copied().max_by(|x, y| x.1.total_cmp(&y.1)).unwrap().0;
+    assert!((top(&a) - 289.0).abs() < 0.1 && (top(&b) - 289.0).abs() < 0.1, "{} Hz, {} Hz", top(&a), top(&b));
+    // Shorter than a segment: one segment of the largest power of two it holds.
+    assert_eq!(spectrum(&minute[..10_000], 1000.0).len(), 8192 / 2 - 1);
 }

@@ -86,8 +86,8 @@ pub(super) fn tracking(d: &PlotData, axes: &[Tracked], unit: &Unit, angles: bool
         .map(|a| {
             let mut lines = vec![a.measured.line(format!("{} measured", a.name), a.color, Stroke::Solid)];
             if !a.reference.is_empty() {
-                // Held straight from the series (no copy of it first).
-                let mut points = held(&a.reference.points);
+                // Held between its samples (a series is at most 2 x MAX_BUCKETS points).
+                let mut points = held(&a.reference.drawn());
                 // A reference logged when it changes holds its last value to the end of the run.
                 if let (Some(last), Some((_, end))) = (points.last().copied(), d.time_range())
                     && end > last.0
@@ -105,7 +105,7 @@ pub(super) fn tracking(d: &PlotData, axes: &[Tracked], unit: &Unit, angles: bool
         .filter(|a| !a.reference.is_empty())
         .map(|a| Line {
             label: format!("{0} reference - {0}", a.name),
-            points: error(&a.reference.points, &a.measured.points, angles),
+            points: error(&a.reference.drawn(), &a.measured.drawn(), angles),
             color: a.color,
             stroke: Stroke::Solid,
         })
