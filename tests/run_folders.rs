@@ -85,6 +85,31 @@ fn an_out_that_is_a_link_to_a_folder_is_refused_and_the_folder_gets_nothing() {
 }
 
 #[test]
+fn a_comparison_into_a_link_to_a_folder_is_refused_and_the_folder_gets_nothing() {
+    let d = fresh_dir("folders-compare-link");
+    let run = d.join("run");
+    let o = sim(&run, &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    let etc = d.join("etc");
+    std::fs::create_dir_all(&etc).unwrap();
+    std::fs::write(etc.join("hosts"), "127.0.0.1 localhost\n").unwrap();
+    let link = d.join("cmp");
+    std::os::unix::fs::symlink(&etc, &link).unwrap();
+    let log = run.join("run.mcap");
+    let o =
+        rig(&["report", "--compare", log.to_str().unwrap(), log.to_str().unwrap(), "--out", link.to_str().unwrap()]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    assert!(t.contains("is a symbolic link") && t.contains("real folder"), "{t}");
+    assert_eq!(names(&etc), ["hosts"]);
+    // Into the folder itself: written.
+    let o = rig(&["report", "--compare", log.to_str().unwrap(), log.to_str().unwrap(), "--out", etc.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(names(&etc), ["compare.md", "compare_pitch_error.png", "compare_x.png", "hosts"]);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
 fn a_folder_of_a_users_own_plots_and_layout_is_refused_untouched() {
     let d = fresh_dir("folders-users");
     std::fs::write(d.join("position.png"), "my plot").unwrap();

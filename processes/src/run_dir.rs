@@ -102,16 +102,15 @@ fn some_of(names: &[String]) -> String {
     s
 }
 
-/// A folder claimed for one run: it holds an exclusive `flock` on the folder until dropped (the
-/// kernel drops it when the process ends, however it ends), so two runs given the same `--out`
-/// at the same instant cannot both write into it.
-#[derive(Debug)]
-pub struct Claim(#[allow(dead_code)] std::fs::File);
+/// Makes `dir` (a folder the user named for what the rig writes) ready: created if need be,
+/// refused when it is a symbolic link, locked against other runs. A comparison's folder is
+/// claimed this way: what it writes there (`compare.md` and its plots) replaces an earlier
+/// comparison's, through no link.
+pub fn claim_folder(dir: &Path) -> Result<Claim> {
+    Ok(Claim(lock_folder(dir)?))
+}
 
-/// Makes `dir` (a folder the user named) ready for a run: created if need be, locked against
-/// other runs. Refused when it is a symbolic link, when it holds anything but a rig run, and when
-/// it holds a run, unless `force`: then that run's files are removed first.
-pub fn claim(dir: &Path, force: bool) -> Result<Claim> {
+fn lock_folder(dir: &Path) -> Result<std::fs::File> {
     use std::os::fd::AsRawFd as _;
     use std::os::unix::fs::OpenOptionsExt as _;
     if let Ok(m) = std::fs::symlink_metadata(dir)
@@ -139,6 +138,20 @@ pub fn claim(dir: &Path, force: bool) -> Result<Claim> {
         }
         return Err(e).with_context(|| format!("cannot lock the run folder {}", dir.display()));
     }
+    Ok(folder)
+}
+
+/// A folder claimed for one run: it holds an exclusive `flock` on the folder until dropped (the
+/// kernel drops it when the process ends, however it ends), so two runs given the same `--out`
+/// at the same instant cannot both write into it.
+#[derive(Debug)]
+pub struct Claim(#[allow(dead_code)] std::fs::File);
+
+/// Makes `dir` (a folder the user named) ready for a run: created if need be, locked against
+/// other runs. Refused when it is a symbolic link, when it holds anything but a rig run, and when
+/// it holds a run, unless `force`: then that run's files are removed first.
+pub fn claim(dir: &Path, force: bool) -> Result<Claim> {
+    let folder = lock_folder(dir)?;
     // Checked under the lock: a run that finished in it just before is seen.
     let names = entries(dir)?;
     if names.is_empty() {

@@ -33,6 +33,8 @@ pub(super) fn report_log(
 ) -> Result<Exit> {
     if !compare.is_empty() {
         let out = out.unwrap_or_else(|| PathBuf::from("."));
+        // A real folder, never a link to one, and no other run writing into it meanwhile.
+        let _claim = rig_processes::run_dir::claim_folder(&out)?;
         let table = match report::compare(compare, &out, allow_partial) {
             Ok(t) => t,
             Err(e) => return damaged_or(e),

@@ -152,7 +152,9 @@ impl Damage {
         };
         let at = |t: Option<u64>, none: &str| match (t, t0_ns) {
             (Some(t), Some(t0)) => format!("{:.3} s", t.saturating_sub(t0) as f64 * 1e-9),
-            (Some(t), None) => format!("log time {t} ns"),
+            // The log's start was lost with it: a rig log's times are UTC, so say when.
+            (Some(t), None) if t >= 946_684_800 * rig_contract::time::NS_PER_S => rig_contract::time::utc_text(t),
+            (Some(t), None) => format!("{:.3} s of log time", t as f64 * 1e-9),
             (None, _) => none.to_string(),
         };
         let span = if self.start_ns.is_none() && self.end_ns.is_none() && self.messages_lost == Some(0) {

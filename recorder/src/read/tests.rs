@@ -299,3 +299,16 @@ fn a_losses_record_reads_back_as_the_spans_it_names() {
         assert!(spans[0].describe(None).contains("what the log lost is unknown"), "{case}");
     }
 }
+
+#[test]
+fn damage_whose_log_start_was_lost_says_when_in_utc() {
+    let mut d = super::damage::Damage::new("a chunk whose CRC does not match", 100, 900);
+    d.chunk = Some(0);
+    d.start_ns = Some(1_798_193_281_123_456_789);
+    d.end_ns = Some(1_798_193_282_000_000_000);
+    d.messages_lost = Some(12);
+    let line = d.describe(None);
+    assert!(line.contains("2026-12-25 10:08:01.123 UTC"), "{line}");
+    assert!(!line.contains(" ns"), "no raw nanoseconds: {line}");
+    assert!(d.describe(Some(1_798_193_281_000_000_000)).contains("0.123 s"), "{}", d.describe(Some(0)));
+}
