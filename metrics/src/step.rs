@@ -11,7 +11,8 @@
 use rig_contract::time::ns_to_s;
 use serde::{Deserialize, Serialize};
 
-use crate::{FINAL_WINDOW, SETTLING_BAND, Source, SummaryBuilder};
+use crate::builder::Source;
+use crate::{FINAL_WINDOW, SETTLING_BAND, SummaryBuilder};
 
 /// An axis whose reference changes more often than this is tracking a moving reference (a curve,
 /// a ramp), not answering steps: it gets no step figures.
