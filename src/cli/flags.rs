@@ -103,6 +103,9 @@ pub(crate) enum Command {
 }
 
 #[derive(clap::Args)]
+#[command(mut_arg("out", |a| a.help(
+    "Run folder (default: runs/<UTC time>-<scenario name>, a new one for every run); refused when it holds a run already, unless --force"
+)))]
 pub(crate) struct RunArgs {
     /// Scenario file (TOML). Default: the built-in default scenario (scenarios/default.toml).
     pub(super) scenario: Option<PathBuf>,
@@ -112,13 +115,8 @@ pub(crate) struct RunArgs {
     /// Simulated duration, s; overrides the scenario's.
     #[arg(long)]
     pub(super) duration: Option<f64>,
-    /// Run folder (default: runs/<UTC time>-<scenario name>, a new one for every run); refused
-    /// when it holds a run already, unless --force.
-    #[arg(short = 'o', long)]
-    pub(super) out: Option<PathBuf>,
-    /// With --out: write into the folder even if it holds a run already (its files are replaced).
-    #[arg(long)]
-    pub(super) force: bool,
+    #[command(flatten)]
+    pub(super) common: CommonArgs,
     /// Also write the JSON summary here.
     #[arg(long)]
     pub(super) json: Option<PathBuf>,
@@ -153,9 +151,6 @@ pub(crate) struct RunArgs {
     /// after; the log and the summary get it and each loop's wake latency as a ratio to it.
     #[arg(long)]
     pub(super) baseline: bool,
-    /// Refuse to run on a warning of `rig check` (a value that is legal but probably a mistake).
-    #[arg(long)]
-    pub(super) strict: bool,
     /// With --baseline: seconds per part of each block.
     #[arg(long, default_value_t = 3.0, requires = "baseline")]
     pub(super) baseline_seconds: f64,
@@ -233,25 +228,20 @@ fn parse_mode(s: &str) -> Result<RunMode, String> {
 
 #[derive(clap::Args)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+#[command(mut_arg("out", |a| a.help(
+    "Output folder (default: runs/<UTC time>-sweep-<name>, a new one for every sweep); refused when it holds a sweep or a run already, unless --force"
+)))]
 pub(crate) struct SweepArgs {
     #[command(subcommand)]
     pub(super) action: Option<SweepAction>,
     /// The sweep file (TOML): see `sweeps/` and README#sweeps (a file named `status`: `./status`).
     #[arg(required = true)]
     pub(super) sweep: Option<PathBuf>,
-    /// Output folder (default: runs/<UTC time>-sweep-<name>, a new one for every sweep); refused
-    /// when it holds a sweep or a run already, unless --force.
-    #[arg(short = 'o', long)]
-    pub(super) out: Option<PathBuf>,
-    /// With --out: write into the folder even if it holds a run already (its files are replaced).
-    #[arg(long)]
-    pub(super) force: bool,
+    #[command(flatten)]
+    pub(super) common: CommonArgs,
     /// Runs in flight at once (default: the file's `jobs`, 0 = one per core; realtime: always 1).
     #[arg(long)]
     pub(super) jobs: Option<usize>,
-    /// Refuse to run on a warning of `rig check` (a value that is legal but probably a mistake).
-    #[arg(long)]
-    pub(super) strict: bool,
     /// `sim`, `lockstep` or `realtime`; overrides the file's.
     #[arg(long, value_parser = parse_sweep_mode)]
     pub(super) mode: Option<rig_sweep::SweepMode>,
@@ -309,6 +299,22 @@ pub(crate) enum SweepAction {
     },
 }
 
+/// `--out`, `--force` and `--strict`, which `rig run`, `rig sim` and `rig sweep` take alike: where
+/// the command writes, and whether a warning of `rig check` stops it. Each command's `mut_arg`
+/// gives `--out` the help that says what its folder holds.
+#[derive(clap::Args, Default, Clone)]
+pub(crate) struct CommonArgs {
+    /// The folder the command writes (each command says which).
+    #[arg(short = 'o', long)]
+    pub(super) out: Option<PathBuf>,
+    /// With --out: write into the folder even if it holds a run already (its files are replaced).
+    #[arg(long)]
+    pub(super) force: bool,
+    /// Refuse to run on a warning of `rig check` (a value that is legal but probably a mistake).
+    #[arg(long)]
+    pub(super) strict: bool,
+}
+
 /// `--golden` and `--junit`, shared by `rig run` and `rig sim`.
 #[derive(clap::Args, Default, Clone)]
 pub(crate) struct VerdictArgs {
@@ -321,25 +327,20 @@ pub(crate) struct VerdictArgs {
 }
 
 #[derive(clap::Args, Default)]
+#[command(mut_arg("out", |a| a.help(
+    "Run folder for the summary (default: runs/<UTC time>-<scenario name>, a new one for every run); refused when it holds a run already, unless --force"
+)))]
 pub(crate) struct SimArgs {
     /// Scenario file (TOML). Default: the built-in default scenario (scenarios/default.toml).
     pub(super) scenario: Option<PathBuf>,
-    /// Run folder for the summary (default: runs/<UTC time>-<scenario name>, a new one for every
-    /// run); refused when it holds a run already, unless --force.
-    #[arg(short = 'o', long)]
-    pub(super) out: Option<PathBuf>,
-    /// With --out: write into the folder even if it holds a run already (its files are replaced).
-    #[arg(long)]
-    pub(super) force: bool,
+    #[command(flatten)]
+    pub(super) common: CommonArgs,
     /// Write the JSON summary here instead of <run folder>/summary.json.
     #[arg(long)]
     pub(super) json: Option<PathBuf>,
     /// Do not write run.mcap (the summary only).
     #[arg(long)]
     pub(super) no_log: bool,
-    /// Refuse to run on a warning of `rig check` (a value that is legal but probably a mistake).
-    #[arg(long)]
-    pub(super) strict: bool,
     /// Simulated duration, s; overrides the scenario's.
     #[arg(long)]
     pub(super) duration: Option<f64>,
@@ -374,6 +375,6 @@ mod tests {
         let a = RunArgs::defaults();
         assert_eq!(a.external_timeout, None);
         assert!(a.external_cmd.is_empty());
-        assert!(a.scenario.is_none() && a.mode.is_none() && a.out.is_none() && !a.force && !a.baseline);
+        assert!(a.scenario.is_none() && a.mode.is_none() && a.common.out.is_none() && !a.common.force && !a.baseline);
     }
 }

@@ -33,12 +33,12 @@ pub(super) fn run_rig(args: RunArgs) -> Result<Exit> {
     // Overrides are validated like the file.
     let origin = args.scenario.as_ref().map_or("<built-in default scenario>".to_string(), |p| p.display().to_string());
     let scenario = Scenario::from_toml(&scenario.to_toml(), &format!("{origin} (with command-line overrides)"))?;
-    domain_checks(&scenario, &origin, args.strict, args.duration.is_some())?;
+    domain_checks(&scenario, &origin, args.common.strict, args.duration.is_some())?;
     if args.baseline {
         seconds_arg("--baseline-seconds (seconds per part)", args.baseline_seconds, MAX_BASELINE_SECONDS)?;
     }
-    let out_existed = args.out.as_ref().is_some_and(|o| o.exists());
-    let out_dir = run_folder(args.out.as_deref(), args.force, &scenario.name)?;
+    let out_existed = args.common.out.as_ref().is_some_and(|o| o.exists());
+    let out_dir = run_folder(args.common.out.as_deref(), args.common.force, &scenario.name)?;
     let fresh_folder = |dir: &Path| !out_existed && std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_none());
     let req = RunRequest {
         scenario,

@@ -49,7 +49,7 @@ pub(super) fn sim(args: SimArgs) -> Result<Exit> {
     domain_checks(
         &scenario,
         &args.scenario.as_ref().map_or(scenario.name.clone(), |p| p.display().to_string()),
-        args.strict,
+        args.common.strict,
         args.duration.is_some(),
     )?;
     if let Some(note) = rig_processes::noise::ignored_note(&scenario, "rig sim") {
@@ -58,9 +58,9 @@ pub(super) fn sim(args: SimArgs) -> Result<Exit> {
     check_plugins(&scenario, &scenario.name.clone())?;
     // `--no-log --json FILE` writes nothing into a run folder: it gets none (unless --out names one).
     let (out_dir, json_path) = match &args.json {
-        Some(j) if args.no_log && args.out.is_none() => (None, j.clone()),
+        Some(j) if args.no_log && args.common.out.is_none() => (None, j.clone()),
         j => {
-            let d = run_folder(args.out.as_deref(), args.force, &scenario.name)?;
+            let d = run_folder(args.common.out.as_deref(), args.common.force, &scenario.name)?;
             let p = j.clone().unwrap_or_else(|| d.join("summary.json"));
             (Some(d), p)
         }

@@ -44,11 +44,11 @@ pub(super) fn sweep(a: SweepArgs) -> Result<Exit> {
             "--scratch goes with --shard (a shard's rig runs on node-local storage); a sweep writes its runs into --out"
         );
     }
-    let name = sweep_checks(sweep_file(&a)?, a.mode, a.duration, a.strict)?.file.name;
-    if let Some(out) = &a.out {
+    let name = sweep_checks(sweep_file(&a)?, a.mode, a.duration, a.common.strict)?.file.name;
+    if let Some(out) = &a.common.out {
         rig_sweep::refuse_shards(out)?;
     }
-    let out_dir = run_folder(a.out.as_deref(), a.force, &format!("sweep-{name}"))?;
+    let out_dir = run_folder(a.common.out.as_deref(), a.common.force, &format!("sweep-{name}"))?;
     let opts = rig_sweep::SweepOptions { out_dir: out_dir.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
     // The first Ctrl-C starts no new run and lets those in flight finish; the second stops them.
     rig_runtime::signal::install();
@@ -99,7 +99,7 @@ pub(super) fn sweep(a: SweepArgs) -> Result<Exit> {
 /// printed with --dry-run).
 fn sweep_slurm(a: SweepArgs) -> Result<Exit> {
     let file = sweep_file(&a)?;
-    let Some(out) = a.out.as_deref() else {
+    let Some(out) = a.common.out.as_deref() else {
         anyhow::bail!(
             "--slurm needs --out DIR on storage every node sees (the tasks write their shards there, the merge job reads them)"
         );
@@ -107,7 +107,7 @@ fn sweep_slurm(a: SweepArgs) -> Result<Exit> {
     if a.shard.is_some() || a.scratch.is_some() {
         anyhow::bail!("--shard and --scratch are the array tasks' own: --slurm writes them into the batch script");
     }
-    sweep_checks(file, a.mode, a.duration, a.strict)?;
+    sweep_checks(file, a.mode, a.duration, a.common.strict)?;
     let shards = a.shards.unwrap_or(1);
     let opts = rig_sweep::slurm::SlurmOptions {
         shards,
@@ -148,7 +148,7 @@ fn sweep_slurm(a: SweepArgs) -> Result<Exit> {
 
 /// `rig sweep FILE --shard K/N --out DIR`: one shard's runs, its own share of the table.
 fn sweep_shard(a: SweepArgs, spec: rig_sweep::shards::ShardSpec) -> Result<Exit> {
-    let Some(out) = a.out.clone() else {
+    let Some(out) = a.common.out.clone() else {
         anyhow::bail!(
             "--shard {}/{} needs --out DIR: every shard of a sweep writes into the same DIR (DIR/shards/K-of-N/), \
              where `rig sweep-merge DIR` finds them; a default folder would be a new one per shard",
@@ -156,12 +156,12 @@ fn sweep_shard(a: SweepArgs, spec: rig_sweep::shards::ShardSpec) -> Result<Exit>
             spec.n
         );
     };
-    if a.force {
+    if a.common.force {
         anyhow::bail!(
             "--force does nothing with --shard: a shard never writes over one (a re-run is a new attempt folder)"
         );
     }
-    let name = sweep_checks(sweep_file(&a)?, a.mode, a.duration, a.strict)?.file.name;
+    let name = sweep_checks(sweep_file(&a)?, a.mode, a.duration, a.common.strict)?.file.name;
     let opts = rig_sweep::SweepOptions { out_dir: out.clone(), jobs: a.jobs, mode: a.mode, duration_s: a.duration };
     rig_runtime::signal::install();
     rig_runtime::signal::stop_after(2);
