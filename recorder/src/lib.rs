@@ -24,6 +24,7 @@ pub mod mcap_read;
 pub mod proto;
 pub mod read;
 pub mod scene;
+pub mod story;
 mod writer;
 
 use std::borrow::Cow;
@@ -191,6 +192,13 @@ pub struct McapSink<W: Write> {
     /// What the file keeps (`[log]`).
     log: rig_contract::scenario::LogConfig,
     floats: proto::Floats,
+    /// The run log's episodes ([`story`]) and their lines due.
+    story: story::Story,
+    story_due: Vec<story::Line>,
+    /// The live view's share of the run log ([`story::LiveFold`]); `live_mute`: the next
+    /// message goes to the file only.
+    live_fold: story::LiveFold,
+    live_mute: bool,
 }
 
 impl<W: Write> McapSink<W> {
@@ -251,6 +259,10 @@ impl<W: Write> McapSink<W> {
             viewer_due: Vec::new(),
             log: Default::default(),
             floats: proto::Floats::Double,
+            story: story::Story::new(time.origin_ns()),
+            story_due: Vec::new(),
+            live_fold: story::LiveFold::default(),
+            live_mute: false,
         }
     }
 
@@ -328,7 +340,14 @@ impl<W: Write> McapSink<W> {
     /// that read an older state); messages of several producers (events) go in time order.
     fn put(&mut self, channel: usize, time_ns: u64, one_producer: bool) -> Result<(), RecordError> {
         if let Some(tap) = &mut self.live {
-            tap.offer(self.channels_by_index[channel].id, time_ns, &self.buf);
+            if !self.live_mute {
+                tap.offer(self.channels_by_index[channel].id, time_ns, &self.buf);
+            }
+            if self.live_fold.pending() {
+                let mut notes = vec![];
+                self.live_fold.due(time_ns, &mut notes);
+                self.offer_live_notes(&notes);
+            }
         }
         self.written += 1;
         self.last_time_ns = self.last_time_ns.max(time_ns);
@@ -423,6 +442,8 @@ impl<W: Write> McapSink<W> {
                 self.write_viewer(time_ns)?;
             }
         }
+        // The run log's episodes see every sample too.
+        self.observe_story(topic, msg, time_ns)?;
         if !kept {
             return Ok(());
         }
@@ -432,14 +453,70 @@ impl<W: Write> McapSink<W> {
         {
             self.write_foxglove(encode::ATTITUDE_ERROR_TOPIC, time_ns, &encode::attitude_error(internals))?;
         }
-        if let Some(event) = any.downcast_ref::<RunEvent>() {
+        if let Some(event) = any.downcast_ref::<RunEvent>()
+            && self.story.tells_event(event)
+        {
             let name = rig_contract::msg::Role::from_u32(event.role).map_or("rig", |r| r.name());
-            self.write_foxglove(
-                encode::LOG_TOPIC,
-                time_ns,
-                &encode::log_line(name, event.level + 1, event.text(), time_ns),
-            )?;
+            self.log_at(name, event.level + 1, event.text(), time_ns)?;
         }
+        Ok(())
+    }
+
+    /// Hands a sample to the run log's episodes and writes the lines of those it closed.
+    fn observe_story<T: Message>(&mut self, topic: &Topic<T>, msg: &T, time_ns: u64) -> Result<(), RecordError> {
+        let any = msg as &dyn std::any::Any;
+        if let Some(t) = any.downcast_ref::<LoopTiming>() {
+            self.story.timing(time_ns, t, &mut self.story_due);
+        } else if let Some(c) = any.downcast_ref::<RotorCommand>()
+            && topic.is(&rig_contract::topic::ROTOR_COMMAND)
+        {
+            self.story.command(time_ns, c, &mut self.story_due);
+        }
+        for line in std::mem::take(&mut self.story_due) {
+            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+        }
+        Ok(())
+    }
+
+    /// Writes a line of the run's log (`foxglove_level`: 1 debug .. 5 fatal): to the file always,
+    /// to the live view unless [`story::LiveFold`] folds it.
+    fn log_at(&mut self, name: &str, foxglove_level: u32, text: &str, time_ns: u64) -> Result<(), RecordError> {
+        if self.live.is_some() {
+            let mut notes = vec![];
+            self.live_mute = !self.live_fold.pass(name, foxglove_level, time_ns, &mut notes);
+            self.offer_live_notes(&notes);
+        }
+        let line = encode::log_line(name, foxglove_level, text, time_ns);
+        let r = self.write_foxglove(encode::LOG_TOPIC, time_ns, &line);
+        self.live_mute = false;
+        r
+    }
+
+    /// The live view's notes of folded log lines (the file has the lines themselves).
+    fn offer_live_notes(&mut self, notes: &[story::Line]) {
+        let log = self.derived.iter().find(|c| c.topic == encode::LOG_TOPIC);
+        let (Some(log), Some(tap)) = (log, &mut self.live) else { return };
+        let id = self.channels_by_index[log.channel].id;
+        let mut buf = Vec::new();
+        for n in notes {
+            buf.clear();
+            if foxglove::Encode::encode(&encode::log_line(n.name, n.level, &n.text, n.time_ns), &mut buf).is_ok() {
+                tap.offer(id, n.time_ns, &buf);
+            }
+        }
+    }
+
+    /// The end of the log: the lines of episodes still open, and the live view's last notes.
+    fn close_story(&mut self) -> Result<(), RecordError> {
+        let end_ns = self.last_time_ns;
+        let mut lines = vec![];
+        self.story.finish(end_ns, &mut lines);
+        for line in lines {
+            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+        }
+        let mut notes = vec![];
+        self.live_fold.finish(end_ns, &mut notes);
+        self.offer_live_notes(&notes);
         Ok(())
     }
 
@@ -514,7 +591,7 @@ impl<W: Write> McapSink<W> {
     /// the receive time.
     pub fn log(&mut self, foxglove_level: u32, text: &str) -> Result<(), RecordError> {
         let t = self.time.sample_time(&Header::default(), self.receive_mono_ns);
-        self.write_foxglove(encode::LOG_TOPIC, t, &encode::log_line("recorder", foxglove_level, text, t))
+        self.log_at("recorder", foxglove_level, text, t)
     }
 
     /// Writes file-level metadata (the scenario, the revision, the settings in effect).
@@ -530,6 +607,7 @@ impl<W: Write> McapSink<W> {
 
     /// Attaches the run's files and finishes the log: one file carries the run.
     pub fn finish_run(mut self, files: &RunFiles) -> Result<u64, RecordError> {
+        self.close_story()?;
         self.release(u64::MAX)?;
         if self.log.reduces() {
             // Metadata, not only the attachment: the readers that must not recompute it from the
@@ -554,6 +632,7 @@ impl<W: Write> McapSink<W> {
         if let Some(e) = self.error.take() {
             return Err(e);
         }
+        self.close_story()?;
         self.release(u64::MAX)?;
         self.out.finish()?;
         Ok(self.written)
