@@ -20,6 +20,7 @@ mod readers;
 mod remote;
 mod rig;
 mod run_folders;
+mod run_log;
 mod scenario_errors;
 mod schedule;
 mod sensors;

@@ -441,6 +441,37 @@ fn fold_note(w: &Window, time_ns: u64) -> Line {
     }
 }
 
+/// A line of the run's log as read back from a file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LoggedLine {
+    /// Log time, ns.
+    pub time_ns: u64,
+    pub name: String,
+    /// Foxglove's level.
+    pub level: i32,
+    pub text: String,
+}
+
+/// The run log's lines (`/log`) of an MCAP file's bytes, in log-time order; a damaged log is an
+/// error (an unfinished one is read up to where it ends).
+pub fn read_log(mcap_bytes: &[u8]) -> Result<Vec<LoggedLine>, String> {
+    use foxglove::Decode;
+    let reader = crate::read::LogReader::from_source(mcap_bytes, "the log").map_err(|e| e.to_string())?;
+    let mut stream = reader.messages();
+    let mut out = vec![];
+    for m in stream.by_ref().filter(|m| m.topic == crate::encode::LOG_TOPIC) {
+        let l = foxglove::schemas::Log::decode(m.data.as_slice())
+            .map_err(|e| format!("a `{}` message does not decode as foxglove.Log: {e}", m.topic))?;
+        out.push(LoggedLine { time_ns: m.log_time, name: l.name, level: l.level, text: l.message });
+    }
+    let outcome = stream.finish().map_err(|e| e.to_string())?;
+    if outcome.state == crate::read::LogState::Damaged {
+        return Err(format!("the log is damaged:\n{}", outcome.describe()));
+    }
+    out.sort_by_key(|l| l.time_ns);
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -682,5 +713,58 @@ mod tests {
             "{}",
             notes[1].text
         );
+    }
+
+    /// A live view that keeps the `/log` texts it was offered.
+    struct LiveLog(std::sync::Arc<std::sync::Mutex<(Option<u16>, Vec<String>)>>);
+
+    impl crate::live::LiveTap for LiveLog {
+        fn channel(&mut self, id: u16, info: &crate::live::ChannelInfo) {
+            if info.topic == crate::encode::LOG_TOPIC {
+                self.0.lock().unwrap().0 = Some(id);
+            }
+        }
+        fn offer(&mut self, id: u16, _: u64, payload: &[u8]) {
+            use foxglove::Decode;
+            let mut seen = self.0.lock().unwrap();
+            if seen.0 == Some(id) {
+                seen.1.push(foxglove::schemas::Log::decode(payload).unwrap().message);
+            }
+        }
+    }
+
+    #[test]
+    fn the_sink_writes_every_line_to_the_file_and_a_few_with_a_count_to_the_live_view() {
+        use crate::{McapSink, TimeBase};
+        use rig_contract::sink::MessageSink;
+        // GIVEN 40 warnings from the plant in 40 ms, the plant's timing with a miss in the next second
+        let seen = std::sync::Arc::new(std::sync::Mutex::new((None, vec![])));
+        let mut buf = Vec::new();
+        {
+            let time = TimeBase::Sim { start_utc_ns: ORIGIN };
+            let mut sink = McapSink::new(&mut buf, time).unwrap().with_live(Box::new(LiveLog(seen.clone())));
+            for k in 0..1500u64 {
+                let h = Header { seq: k, sim_time_ns: k * MS, mono_time_ns: 0 };
+                if k < 40 {
+                    sink.run_event(&RunEvent::new(h, Role::Plant, event_kind::WARNING, 2, &format!("warning {k}")));
+                }
+                let (_, mut t) = cycle(Role::Plant, k, if k == 1100 { 1800 } else { 0 }, u64::from(k >= 1100));
+                t.header = h;
+                sink.loop_timing(&t);
+            }
+            sink.finish().unwrap();
+        }
+        // THEN the file has every warning and the episode; the live view 5 warnings, a note, the episode
+        let lines = read_log(&buf).unwrap();
+        let texts: Vec<&str> = lines.iter().map(|l| l.text.as_str()).collect();
+        assert_eq!(texts.len(), 41, "{texts:?}");
+        assert_eq!(texts[39], "warning 39");
+        assert_eq!(texts[40], "1.100 s: plant: 1 deadline miss (1.8 ms late; deadline 1.0 ms)");
+        assert_eq!(lines[40].time_ns, ORIGIN + 1100 * MS + QUIET_GAP_NS);
+        let live = seen.lock().unwrap().1.clone();
+        assert_eq!(live.len(), 7, "{live:?}");
+        assert_eq!(live[..5], ["warning 0", "warning 1", "warning 2", "warning 3", "warning 4"]);
+        assert!(live[5].starts_with("35 more lines from plant folded in the last 1.00 s"), "{}", live[5]);
+        assert_eq!(live[6], texts[40]);
     }
 }
