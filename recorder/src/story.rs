@@ -29,7 +29,8 @@ pub const QUIET_GAP_NS: u64 = 100_000_000;
 /// A line of the run's log.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Line {
-    /// When it became known (log time, ns): the episode's close.
+    /// When it became known (log time, ns): the sample that closed the episode, so the log's
+    /// times never go back (a stream can pause longer than the gap: a starved loop's commands).
     pub time_ns: u64,
     /// When what it tells started (log time, ns).
     pub start_ns: u64,
@@ -112,10 +113,10 @@ impl Story {
         let origin = self.origin_ns;
         let s = &mut self.loops[role as usize];
         if let Some(e) = s.misses.take_if(|e| time_ns > e.last_ns + QUIET_GAP_NS) {
-            out.push(miss_line(role, &e, e.last_ns + QUIET_GAP_NS, origin));
+            out.push(miss_line(role, &e, time_ns, origin));
         }
         if let Some(e) = s.faults.take_if(|e| time_ns > e.last_ns + QUIET_GAP_NS) {
-            out.push(fault_line(role, &e, e.last_ns + QUIET_GAP_NS, origin));
+            out.push(fault_line(role, &e, time_ns, origin));
         }
         // Counted from the totals, so records lost on the way still count; the flags for the first.
         let flagged = |bit: u32| u64::from(t.flags & bit != 0);
@@ -163,16 +164,22 @@ impl Story {
         let mask = c.saturated_mask & 0b1111;
         let (previous_ns, previous_saturated) = self.last_command.unwrap_or((time_ns, false));
         self.last_command = Some((time_ns, mask != 0));
-        if let Some(e) = &mut self.saturation {
-            if previous_saturated {
-                e.saturated_ns += time_ns.saturating_sub(previous_ns);
+        let step_ns = time_ns.saturating_sub(previous_ns);
+        if let Some(e) = &mut self.saturation
+            && previous_saturated
+        {
+            if step_ns > QUIET_GAP_NS {
+                // The commands paused (a starved loop): the pause is no time at a bound.
+                e.ended_ns = Some(previous_ns);
+            } else {
+                e.saturated_ns += step_ns;
                 if mask == 0 {
                     e.ended_ns = Some(time_ns);
                 }
             }
         }
-        if let Some(e) = self.saturation.take_if(|e| mask == 0 && time_ns > e.last_saturated_ns + QUIET_GAP_NS) {
-            out.push(saturation_line(&e, e.last_saturated_ns + QUIET_GAP_NS, self.origin_ns));
+        if let Some(e) = self.saturation.take_if(|e| time_ns > e.last_saturated_ns + QUIET_GAP_NS) {
+            out.push(saturation_line(&e, time_ns, self.origin_ns));
         }
         if mask == 0 {
             return;
@@ -520,11 +527,11 @@ mod tests {
         late[2326] = 900;
         let mut story = Story::new(ORIGIN);
         let out = fly(&mut story, Role::Attitude, &late);
-        // THEN one line, told 100 ms after the last miss, from the first
+        // THEN one line, told at the first record 100 ms after the last miss, from the first
         assert_eq!(out.len(), 1, "{out:?}");
         assert_eq!(out[0].text, "2.315 s: attitude: 3 deadline misses in 12 ms (worst 1.8 ms late; deadline 1.0 ms)");
         assert_eq!((out[0].name, out[0].level), ("attitude-ctl", 3));
-        assert_eq!(out[0].time_ns, ORIGIN + 2327 * MS + QUIET_GAP_NS);
+        assert_eq!(out[0].time_ns, ORIGIN + 2428 * MS);
         let mut rest = vec![];
         story.finish(ORIGIN + 3 * 1000 * MS, &mut rest);
         assert!(rest.is_empty(), "nothing open: {rest:?}");
@@ -653,8 +660,26 @@ mod tests {
                 "5.000 s: rotors saturated for 150 ms within 200 ms (rotor 0 at both bounds)",
             ]
         );
-        assert_eq!(out[0].time_ns, ORIGIN + (4369 + 100) * MS, "told once the gap has passed");
+        assert_eq!(out[0].time_ns, ORIGIN + 4470 * MS, "told once the gap has passed");
         assert_eq!(out[0].name, "attitude-ctl");
+    }
+
+    #[test]
+    fn a_pause_of_the_commands_ends_a_saturation_episode_without_counting_as_saturated() {
+        let mut story = Story::new(ORIGIN);
+        let mut out = vec![];
+        for ms in (0..1100).filter(|ms| !(500..800).contains(ms)) {
+            command(&mut story, ms, if (400..900).contains(&ms) { &[3] } else { &[] }, &[], &mut out);
+        }
+        let texts: Vec<&str> = out.iter().map(|l| l.text.as_str()).collect();
+        assert_eq!(
+            texts,
+            [
+                "0.400 s: rotors saturated for 99 ms (rotor 3 at max)",
+                "0.800 s: rotors saturated for 100 ms (rotor 3 at max)"
+            ]
+        );
+        assert_eq!(out[0].time_ns, ORIGIN + 800 * MS, "told when the commands came back");
     }
 
     #[test]
@@ -760,7 +785,7 @@ mod tests {
         assert_eq!(texts.len(), 41, "{texts:?}");
         assert_eq!(texts[39], "warning 39");
         assert_eq!(texts[40], "1.100 s: plant: 1 deadline miss (1.8 ms late; deadline 1.0 ms)");
-        assert_eq!(lines[40].time_ns, ORIGIN + 1100 * MS + QUIET_GAP_NS);
+        assert_eq!(lines[40].time_ns, ORIGIN + 1201 * MS);
         let live = seen.lock().unwrap().1.clone();
         assert_eq!(live.len(), 7, "{live:?}");
         assert_eq!(live[..5], ["warning 0", "warning 1", "warning 2", "warning 3", "warning 4"]);
