@@ -118,12 +118,13 @@ impl Story {
         if let Some(e) = s.faults.take_if(|e| time_ns > e.last_ns + QUIET_GAP_NS) {
             out.push(fault_line(role, &e, time_ns, origin));
         }
-        // Counted from the totals, so records lost on the way still count; the flags for the first.
+        // Counted from the totals, so records lost on the way still count; at least the record's
+        // own flag (a loop of the user's may keep no totals).
         let flagged = |bit: u32| u64::from(t.flags & bit != 0);
-        let (misses, skipped) = match s.totals {
-            Some((m, k)) => (t.misses_total.saturating_sub(m), t.skipped_total.saturating_sub(k)),
-            None => (flagged(timing_flags::DEADLINE_MISSED), flagged(timing_flags::SKIPPED)),
-        };
+        let (since_misses, since_skipped) =
+            s.totals.map_or((0, 0), |(m, k)| (t.misses_total.saturating_sub(m), t.skipped_total.saturating_sub(k)));
+        let misses = since_misses.max(flagged(timing_flags::DEADLINE_MISSED));
+        let skipped = since_skipped.max(flagged(timing_flags::SKIPPED));
         s.totals = Some((t.misses_total, t.skipped_total));
         if misses > 0 {
             let late_ns = u64::try_from(-t.slack_ns).unwrap_or(0);
@@ -580,6 +581,18 @@ mod tests {
     }
 
     #[test]
+    fn a_loop_that_keeps_no_totals_is_counted_by_its_flags() {
+        let mut story = Story::new(ORIGIN);
+        let mut out = vec![];
+        for k in 0..3 {
+            let (t, m) = cycle(Role::Attitude, k, 500, 0);
+            story.timing(t, &m, &mut out);
+        }
+        story.finish(ORIGIN + 10 * MS, &mut out);
+        assert_eq!(out[0].text, "0.001 s: attitude: 3 deadline misses in 2.0 ms (worst 500 us late; deadline 1.0 ms)");
+    }
+
+    #[test]
     fn skipped_cycles_and_injected_faults_are_said() {
         let mut story = Story::new(ORIGIN);
         let mut out = vec![];
@@ -594,8 +607,11 @@ mod tests {
                 m.stale_cycles = 3;
             }
             if (105..108).contains(&k) {
-                m.flags |= timing_flags::DEADLINE_MISSED | timing_flags::SKIPPED;
+                m.flags |= timing_flags::DEADLINE_MISSED;
                 m.slack_ns = -2_000_000;
+            }
+            if (105..107).contains(&k) {
+                m.flags |= timing_flags::SKIPPED;
             }
             m.misses_total = k.clamp(104, 107) - 104;
             m.skipped_total = m.misses_total.min(2);
