@@ -453,70 +453,13 @@ impl<W: Write> McapSink<W> {
         {
             self.write_foxglove(encode::ATTITUDE_ERROR_TOPIC, time_ns, &encode::attitude_error(internals))?;
         }
-        if let Some(event) = any.downcast_ref::<RunEvent>()
-            && self.story.tells_event(event)
-        {
+        if let Some(event) = any.downcast_ref::<RunEvent>() {
             let name = rig_contract::msg::Role::from_u32(event.role).map_or("rig", |r| r.name());
-            self.log_at(name, event.level + 1, event.text(), time_ns)?;
-        }
-        Ok(())
-    }
-
-    /// Hands a sample to the run log's episodes and writes the lines of those it closed.
-    fn observe_story<T: Message>(&mut self, topic: &Topic<T>, msg: &T, time_ns: u64) -> Result<(), RecordError> {
-        let any = msg as &dyn std::any::Any;
-        if let Some(t) = any.downcast_ref::<LoopTiming>() {
-            self.story.timing(time_ns, t, &mut self.story_due);
-        } else if let Some(c) = any.downcast_ref::<RotorCommand>()
-            && topic.is(&rig_contract::topic::ROTOR_COMMAND)
-        {
-            self.story.command(time_ns, c, &mut self.story_due);
-        }
-        for line in std::mem::take(&mut self.story_due) {
-            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
-        }
-        Ok(())
-    }
-
-    /// Writes a line of the run's log (`foxglove_level`: 1 debug .. 5 fatal): to the file always,
-    /// to the live view unless [`story::LiveFold`] folds it.
-    fn log_at(&mut self, name: &str, foxglove_level: u32, text: &str, time_ns: u64) -> Result<(), RecordError> {
-        if self.live.is_some() {
-            let mut notes = vec![];
-            self.live_mute = !self.live_fold.pass(name, foxglove_level, time_ns, &mut notes);
-            self.offer_live_notes(&notes);
-        }
-        let line = encode::log_line(name, foxglove_level, text, time_ns);
-        let r = self.write_foxglove(encode::LOG_TOPIC, time_ns, &line);
-        self.live_mute = false;
-        r
-    }
-
-    /// The live view's notes of folded log lines (the file has the lines themselves).
-    fn offer_live_notes(&mut self, notes: &[story::Line]) {
-        let log = self.derived.iter().find(|c| c.topic == encode::LOG_TOPIC);
-        let (Some(log), Some(tap)) = (log, &mut self.live) else { return };
-        let id = self.channels_by_index[log.channel].id;
-        let mut buf = Vec::new();
-        for n in notes {
-            buf.clear();
-            if foxglove::Encode::encode(&encode::log_line(n.name, n.level, &n.text, n.time_ns), &mut buf).is_ok() {
-                tap.offer(id, n.time_ns, &buf);
+            // A loop's miss events are told by its episodes (`story`).
+            if self.story.tells_event(event) {
+                self.log_at(name, event.level + 1, event.text(), time_ns)?;
             }
         }
-    }
-
-    /// The end of the log: the lines of episodes still open, and the live view's last notes.
-    fn close_story(&mut self) -> Result<(), RecordError> {
-        let end_ns = self.last_time_ns;
-        let mut lines = vec![];
-        self.story.finish(end_ns, &mut lines);
-        for line in lines {
-            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
-        }
-        let mut notes = vec![];
-        self.live_fold.finish(end_ns, &mut notes);
-        self.offer_live_notes(&notes);
         Ok(())
     }
 
@@ -592,6 +535,64 @@ impl<W: Write> McapSink<W> {
     pub fn log(&mut self, foxglove_level: u32, text: &str) -> Result<(), RecordError> {
         let t = self.time.sample_time(&Header::default(), self.receive_mono_ns);
         self.log_at("recorder", foxglove_level, text, t)
+    }
+
+    /// Hands a sample to the run log's episodes and writes the lines of those it closed.
+    fn observe_story<T: Message>(&mut self, topic: &Topic<T>, msg: &T, time_ns: u64) -> Result<(), RecordError> {
+        let any = msg as &dyn std::any::Any;
+        if let Some(t) = any.downcast_ref::<LoopTiming>() {
+            self.story.timing(time_ns, t, &mut self.story_due);
+        } else if let Some(c) = any.downcast_ref::<RotorCommand>()
+            && topic.is(&rig_contract::topic::ROTOR_COMMAND)
+        {
+            self.story.command(time_ns, c, &mut self.story_due);
+        }
+        for line in std::mem::take(&mut self.story_due) {
+            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+        }
+        Ok(())
+    }
+
+    /// Writes a line of the run's log (`foxglove_level`: 1 debug .. 5 fatal): to the file always,
+    /// to the live view unless [`story::LiveFold`] folds it.
+    fn log_at(&mut self, name: &str, foxglove_level: u32, text: &str, time_ns: u64) -> Result<(), RecordError> {
+        if self.live.is_some() {
+            let mut notes = vec![];
+            self.live_mute = !self.live_fold.pass(name, foxglove_level, time_ns, &mut notes);
+            self.offer_live_notes(&notes);
+        }
+        let line = encode::log_line(name, foxglove_level, text, time_ns);
+        let r = self.write_foxglove(encode::LOG_TOPIC, time_ns, &line);
+        self.live_mute = false;
+        r
+    }
+
+    /// The live view's notes of folded log lines (the file has the lines themselves).
+    fn offer_live_notes(&mut self, notes: &[story::Line]) {
+        let log = self.derived.iter().find(|c| c.topic == encode::LOG_TOPIC);
+        let (Some(log), Some(tap)) = (log, &mut self.live) else { return };
+        let id = self.channels_by_index[log.channel].id;
+        let mut buf = Vec::new();
+        for n in notes {
+            buf.clear();
+            if foxglove::Encode::encode(&encode::log_line(n.name, n.level, &n.text, n.time_ns), &mut buf).is_ok() {
+                tap.offer(id, n.time_ns, &buf);
+            }
+        }
+    }
+
+    /// The end of the log: the lines of episodes still open, and the live view's last notes.
+    fn close_story(&mut self) -> Result<(), RecordError> {
+        let end_ns = self.last_time_ns;
+        let mut lines = vec![];
+        self.story.finish(end_ns, &mut lines);
+        for line in lines {
+            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+        }
+        let mut notes = vec![];
+        self.live_fold.finish(end_ns, &mut notes);
+        self.offer_live_notes(&notes);
+        Ok(())
     }
 
     /// Writes file-level metadata (the scenario, the revision, the settings in effect).
