@@ -5,7 +5,9 @@
 //! round-trip bit for bit), Foxglove's own types (`/log`, and the 3D view's) protobuf through the
 //! `foxglove` crate's schemas; one channel per topic, in zstd chunks written whole: the writer does
 //! not seek, so a killed recorder leaves only whole chunks behind, and [`McapSink::flush`] closes a
-//! chunk. docs/decisions/0021-log-encoding.md says why.
+//! chunk. docs/decisions/0021-log-encoding.md says why. The run log (`/log`) has a line per run
+//! event and per episode [`story`] derives from the samples (deadline misses, injected faults,
+//! rotor saturation).
 //!
 //! Time: each message's `log_time` and `publish_time` are its own sample time on the run's UTC
 //! origin: in realtime the producer's CLOCK_MONOTONIC stamp mapped to UTC at run start (a remote
