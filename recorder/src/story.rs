@@ -3,16 +3,18 @@
 //!
 //! - **Deadline misses** of each loop, from its `timing/<role>` records: an episode opens at the
 //!   first miss and closes after [`QUIET_GAP_NS`] of records without one; its line counts the
-//!   misses (from `misses_total`, so records the recorder lost still count), the worst lateness
-//!   and the loop's deadline. The loops' own deadline-miss events (`/run/events` keeps them) are
+//!   misses (from `misses_total`, so records the recorder lost still count), how long they took
+//!   (the first missed cycle's release to the last one's end), the worst lateness and the loop's
+//!   deadline. The loops' own deadline-miss events (`/run/events` keeps them) are
 //!   folded into these lines once the loop's timing is seen.
 //! - **Injected faults** (`[noise.<loop>]`), from the same records' fault flags, grouped the same way.
 //! - **Rotor saturation**, from `attitude/rotor_command` (`saturated_mask`, and the demand before
 //!   the clamp for which bound): an episode closes after [`QUIET_GAP_NS`] of commands with no
 //!   rotor at a bound.
 //!
-//! A line is told when its episode closes (at the end of the log for one still open), at the
-//! time it became known, and starts with the episode's own start ("2.314 s: attitude: ...").
+//! A line is told when its episode closes (at the end of the log for one still open; "so far"
+//! after [`LONGEST_EPISODE_NS`], and the episode goes on as a new one), at the
+//! time it became known, and starts with the episode's own start ("2.315 s: attitude: ...").
 //! Every number carries its unit; rotors are numbered as in the scenario (`rotor = { index = 2 }`)
 //! and the plots (`rotor_rpm[2]`).
 //!
@@ -25,6 +27,10 @@ use rig_contract::msg::{LoopTiming, Role, RotorCommand, RunEvent, event_kind, ti
 /// An episode closes after this long without what opened it (ns of log time): longer than any
 /// stall or chattering burst of one transient, short enough that separate incidents read apart.
 pub const QUIET_GAP_NS: u64 = 100_000_000;
+
+/// An episode still going after this long (ns of log time) is told so far and goes on as a new
+/// one: a live view learns of a loop that keeps missing, a rotor that stays saturated.
+pub const LONGEST_EPISODE_NS: u64 = 10_000_000_000;
 
 /// A line of the run's log.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -51,6 +57,10 @@ struct MissEpisode {
     worst_late_ns: u64,
     /// The deadline after release (ns).
     deadline_ns: u64,
+    /// The first missed cycle's release and the last one's end (the loop's clock, ns): how long
+    /// the misses took, which a catch-up's records published back to back do not show.
+    first_release_ns: u64,
+    last_end_ns: u64,
 }
 
 /// A loop's injected faults since the episode opened.
@@ -113,10 +123,10 @@ impl Story {
         let origin = self.origin_ns;
         let s = &mut self.loops[role as usize];
         if let Some(e) = s.misses.take_if(|e| time_ns > e.last_ns + QUIET_GAP_NS) {
-            out.push(miss_line(role, &e, time_ns, origin));
+            out.push(miss_line(role, &e, time_ns, origin, false));
         }
         if let Some(e) = s.faults.take_if(|e| time_ns > e.last_ns + QUIET_GAP_NS) {
-            out.push(fault_line(role, &e, time_ns, origin));
+            out.push(fault_line(role, &e, time_ns, origin, false));
         }
         // Counted from the totals, so records lost on the way still count; at least the record's
         // own flag (a loop of the user's may keep no totals).
@@ -135,11 +145,17 @@ impl Story {
                 skipped: 0,
                 worst_late_ns: 0,
                 deadline_ns: t.deadline_ns.saturating_sub(t.release_ns),
+                first_release_ns: t.release_ns,
+                last_end_ns: 0,
             });
             e.last_ns = time_ns;
+            e.last_end_ns = t.deadline_ns.saturating_add(late_ns);
             e.misses += misses;
             e.skipped += skipped;
             e.worst_late_ns = e.worst_late_ns.max(late_ns);
+        }
+        if let Some(e) = s.misses.take_if(|e| e.last_ns - e.start_ns >= LONGEST_EPISODE_NS) {
+            out.push(miss_line(role, &e, time_ns, origin, true));
         }
         let fault_bits = timing_flags::FAULT_DROPPED | timing_flags::FAULT_STALE | timing_flags::FAULT_DELAYED;
         if t.flags & fault_bits != 0 {
@@ -157,6 +173,9 @@ impl Story {
                 e.stale += 1;
                 e.worst_stale_cycles = e.worst_stale_cycles.max(t.stale_cycles);
             }
+        }
+        if let Some(e) = s.faults.take_if(|e| e.last_ns - e.start_ns >= LONGEST_EPISODE_NS) {
+            out.push(fault_line(role, &e, time_ns, origin, true));
         }
     }
 
@@ -180,7 +199,7 @@ impl Story {
             }
         }
         if let Some(e) = self.saturation.take_if(|e| time_ns > e.last_saturated_ns + QUIET_GAP_NS) {
-            out.push(saturation_line(&e, time_ns, self.origin_ns));
+            out.push(saturation_line(&e, time_ns, self.origin_ns, false));
         }
         if mask == 0 {
             return;
@@ -207,6 +226,9 @@ impl Story {
                 e.at_min |= 1 << i;
             }
         }
+        if let Some(e) = self.saturation.take_if(|e| time_ns - e.start_ns >= LONGEST_EPISODE_NS) {
+            out.push(saturation_line(&e, time_ns, self.origin_ns, true));
+        }
     }
 
     /// Whether a run event gets its own line: not a loop's deadline-miss event once that loop's
@@ -218,22 +240,23 @@ impl Story {
 
     /// The end of the log at `time_ns`: the lines of the episodes still open.
     pub fn finish(&mut self, time_ns: u64, out: &mut Vec<Line>) {
+        let told = out.len();
         for role in Role::ALL {
             let s = &mut self.loops[role as usize];
             if let Some(e) = s.misses.take() {
-                out.push(miss_line(role, &e, time_ns, self.origin_ns));
+                out.push(miss_line(role, &e, time_ns, self.origin_ns, false));
             }
             if let Some(e) = s.faults.take() {
-                out.push(fault_line(role, &e, time_ns, self.origin_ns));
+                out.push(fault_line(role, &e, time_ns, self.origin_ns, false));
             }
         }
         if let Some(mut e) = self.saturation.take() {
             if let Some((last_ns, true)) = self.last_command {
                 e.saturated_ns += time_ns.saturating_sub(last_ns);
             }
-            out.push(saturation_line(&e, time_ns, self.origin_ns));
+            out.push(saturation_line(&e, time_ns, self.origin_ns, false));
         }
-        out.sort_by_key(|l| (l.time_ns, l.start_ns));
+        out[told..].sort_by_key(|l| (l.time_ns, l.start_ns));
     }
 }
 
@@ -247,7 +270,7 @@ fn loop_name(role: Role) -> &'static str {
     }
 }
 
-/// `2.314 s` since the run's origin.
+/// `2.315 s` since the run's origin.
 fn at(time_ns: u64, origin_ns: u64) -> String {
     format!("{:.3} s", time_ns.saturating_sub(origin_ns) as f64 * 1e-9)
 }
@@ -280,9 +303,16 @@ fn plural(n: u64, one: &str, many: &str) -> String {
     format!("{n} {}", if n == 1 { one } else { many })
 }
 
-fn miss_line(role: Role, e: &MissEpisode, known_ns: u64, origin_ns: u64) -> Line {
+/// ` so far` of an episode told before its end.
+fn so_far(going_on: bool) -> &'static str {
+    if going_on { " so far" } else { "" }
+}
+
+fn miss_line(role: Role, e: &MissEpisode, known_ns: u64, origin_ns: u64, going_on: bool) -> Line {
     let count = plural(e.misses, "deadline miss", "deadline misses");
-    let over = if e.misses > 1 { format!(" in {}", duration_text(e.last_ns - e.start_ns)) } else { String::new() };
+    let took_ns = e.last_end_ns.saturating_sub(e.first_release_ns);
+    let over = if e.misses > 1 { format!(" in {}", duration_text(took_ns)) } else { String::new() };
+    let over = format!("{over}{}", so_far(going_on));
     let skipped = if e.skipped > 0 { format!("; {} skipped", e.skipped) } else { String::new() };
     let worst = if e.misses > 1 { "worst " } else { "" };
     Line {
@@ -300,7 +330,7 @@ fn miss_line(role: Role, e: &MissEpisode, known_ns: u64, origin_ns: u64) -> Line
     }
 }
 
-fn fault_line(role: Role, e: &FaultEpisode, known_ns: u64, origin_ns: u64) -> Line {
+fn fault_line(role: Role, e: &FaultEpisode, known_ns: u64, origin_ns: u64, going_on: bool) -> Line {
     let mut what = vec![];
     if e.delayed > 0 {
         what.push(format!("{} delayed by up to {}", e.delayed, duration_text(e.worst_delay_ns)));
@@ -316,6 +346,7 @@ fn fault_line(role: Role, e: &FaultEpisode, known_ns: u64, origin_ns: u64) -> Li
         ));
     }
     let over = if e.cycles > 1 { format!(" in {}", duration_text(e.last_ns - e.start_ns)) } else { String::new() };
+    let over = format!("{over}{}", so_far(going_on));
     Line {
         time_ns: known_ns,
         start_ns: e.start_ns,
@@ -331,7 +362,7 @@ fn fault_line(role: Role, e: &FaultEpisode, known_ns: u64, origin_ns: u64) -> Li
     }
 }
 
-fn saturation_line(e: &SaturationEpisode, known_ns: u64, origin_ns: u64) -> Line {
+fn saturation_line(e: &SaturationEpisode, known_ns: u64, origin_ns: u64, going_on: bool) -> Line {
     // Still saturated at the end of the log: to the end.
     let span_ns = e.ended_ns.unwrap_or(known_ns).saturating_sub(e.start_ns).max(e.saturated_ns);
     let how_long = if e.saturated_ns >= span_ns {
@@ -339,6 +370,7 @@ fn saturation_line(e: &SaturationEpisode, known_ns: u64, origin_ns: u64) -> Line
     } else {
         format!("for {} within {}", duration_text(e.saturated_ns), duration_text(span_ns))
     };
+    let how_long = format!("{how_long}{}", so_far(going_on));
     let mut bounds = vec![];
     let both = e.at_max & e.at_min;
     if e.at_max & !both != 0 {
@@ -528,9 +560,10 @@ mod tests {
         late[2326] = 900;
         let mut story = Story::new(ORIGIN);
         let out = fly(&mut story, Role::Attitude, &late);
-        // THEN one line, told at the first record 100 ms after the last miss, from the first
+        // THEN one line, told at the first record 100 ms after the last miss, from the first (the
+        // misses took from the first one's release, 2.314 s, to the last one's end, 2.3279 s)
         assert_eq!(out.len(), 1, "{out:?}");
-        assert_eq!(out[0].text, "2.315 s: attitude: 3 deadline misses in 12 ms (worst 1.8 ms late; deadline 1.0 ms)");
+        assert_eq!(out[0].text, "2.315 s: attitude: 3 deadline misses in 14 ms (worst 1.8 ms late; deadline 1.0 ms)");
         assert_eq!((out[0].name, out[0].level), ("attitude-ctl", 3));
         assert_eq!(out[0].time_ns, ORIGIN + 2428 * MS);
         let mut rest = vec![];
@@ -574,8 +607,33 @@ mod tests {
         assert_eq!(
             texts,
             [
-                "0.005 s: attitude: 6 deadline misses in 6.0 ms (worst 1.2 ms late; deadline 1.0 ms)",
+                "0.005 s: attitude: 6 deadline misses in 8.2 ms (worst 1.2 ms late; deadline 1.0 ms)",
                 "0.008 s: position: 1 deadline miss (3.0 ms late; deadline 1.0 ms)",
+            ]
+        );
+    }
+
+    #[test]
+    fn an_episode_longer_than_the_longest_is_told_so_far_and_goes_on() {
+        // GIVEN a loop missing every 10th cycle and a rotor at its bound for 25 s
+        let mut story = Story::new(ORIGIN);
+        let late: Vec<i64> = (0..25_000).map(|k| if k % 10 == 0 { 200 } else { 0 }).collect();
+        let mut out = fly(&mut story, Role::Plant, &late);
+        for ms in 0..25_000 {
+            command(&mut story, ms, &[1], &[], &mut out);
+        }
+        story.finish(ORIGIN + 25_000 * MS, &mut out);
+        let texts: Vec<&str> = out.iter().map(|l| l.text.as_str()).collect();
+        assert_eq!(
+            texts,
+            [
+                "0.001 s: plant: 1001 deadline misses in 10.00 s so far (worst 200 us late; deadline 1.0 ms)",
+                "10.011 s: plant: 1001 deadline misses in 10.00 s so far (worst 200 us late; deadline 1.0 ms)",
+                "0.000 s: rotors saturated for 10.00 s so far (rotor 1 at max)",
+                "10.001 s: rotors saturated for 10.00 s so far (rotor 1 at max)",
+                // the end of the log tells what is open, by when it started
+                "20.002 s: rotors saturated for 5.00 s (rotor 1 at max)",
+                "20.021 s: plant: 498 deadline misses in 4.97 s (worst 200 us late; deadline 1.0 ms)",
             ]
         );
     }
@@ -589,7 +647,7 @@ mod tests {
             story.timing(t, &m, &mut out);
         }
         story.finish(ORIGIN + 10 * MS, &mut out);
-        assert_eq!(out[0].text, "0.001 s: attitude: 3 deadline misses in 2.0 ms (worst 500 us late; deadline 1.0 ms)");
+        assert_eq!(out[0].text, "0.001 s: attitude: 3 deadline misses in 3.5 ms (worst 500 us late; deadline 1.0 ms)");
     }
 
     #[test]
@@ -621,7 +679,7 @@ mod tests {
         assert_eq!(
             texts,
             [
-                "0.106 s: attitude: 3 deadline misses in 2.0 ms (worst 2.0 ms late; deadline 1.0 ms; 2 skipped)",
+                "0.106 s: attitude: 3 deadline misses in 5.0 ms (worst 2.0 ms late; deadline 1.0 ms; 2 skipped)",
                 "0.101 s: attitude: faults injected on 20 cycles in 19 ms (20 delayed by up to 1.5 ms, 1 dropped, 1 on a stale input up to 3 cycles old)",
             ]
         );
