@@ -119,7 +119,10 @@ fn events_are_logged_and_lockstep_feels_them_as_sim_does() {
         .collect();
     assert_eq!(texts.len(), 2, "{texts:?}");
     assert_eq!(texts[0].0, 1_500_000_000);
-    assert!(texts[0].1.contains("1-cosine gust") && texts[1].1.contains("rotor 3 at 80 % efficiency"), "{texts:?}");
+    assert!(
+        texts[0].1.contains("1-cosine gust") && texts[1].1.contains("rotor 4 (index 3) at 80 % efficiency"),
+        "{texts:?}"
+    );
 }
 
 #[test]

@@ -68,7 +68,7 @@ fn a_sim_run_tells_saturation_switches_the_rotor_fault_and_the_failsafe_once_eac
     let words: Vec<&str> = saturated.text.split_whitespace().collect();
     assert!(words[5].parse::<f64>().is_ok() && ["s", "ms"].contains(&words[6]), "{}", saturated.text);
     the_line(&lines, "4.000 s: controller: attitude.law.ch7.pitch.k1 -> 14.0; attitude.law.ch7.roll.k1 -> 14.0", "");
-    the_line(&lines, "5.000 s: rotor 2 at 90 % efficiency", "");
+    the_line(&lines, "5.000 s: rotor 3 (index 2) at 90 % efficiency", "");
     the_line(&lines, "7.000 s: controller: attitude.law -> pid (", "kp -2.0 on pitch, roll and yaw) (blend 0.3 s)");
     the_line(&lines, "no rotor command for", "");
     the_line(&lines, "failsafe engaged: recover", "");

@@ -16,7 +16,7 @@ pub struct Segment {
     pub attitude_law: String,
     pub position_law: Option<String>,
     pub altitude_law: Option<String>,
-    /// What started it: `start`, `controller: attitude.law = pid`, `rotor 1 at 50 % efficiency`.
+    /// What started it: `start`, `controller: attitude.law = pid`, `rotor 2 (index 1) at 50 % efficiency`.
     pub change: String,
 }
 
@@ -176,7 +176,7 @@ mod tests {
             include_str!("../../scenarios/default.toml")
         );
         let s = summary_of(&src, 10);
-        assert_eq!(s.laws_label(), "ch7 / csmc (0-2.5 s), ch7 / csmc, rotor 1 at 50 % efficiency (2.5-10 s)");
+        assert_eq!(s.laws_label(), "ch7 / csmc (0-2.5 s), ch7 / csmc, rotor 2 (index 1) at 50 % efficiency (2.5-10 s)");
     }
 
     #[test]

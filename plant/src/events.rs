@@ -96,7 +96,7 @@ mod tests {
         let at = |t: &mut Timeline, s: f64| t.at((s * 1e9) as u64, (s * 1e4) as u64, 1e-4);
         assert_eq!(at(&mut t, 0.1), ([1.0; 4], [0.0; 3]));
         assert_eq!(at(&mut t, 0.6).0, [1.0, 1.0, 0.0, 1.0]);
-        assert_eq!(t.take_started(), vec![(500_000_000, "rotor 2 fails".to_string())]);
+        assert_eq!(t.take_started(), vec![(500_000_000, "rotor 3 (index 2) fails".to_string())]);
         let (_, d) = at(&mut t, 1.25);
         assert!((d[0] - 2.0).abs() < 1e-12 && (d[2] + 1.0).abs() < 1e-12, "{d:?}");
         assert_eq!(at(&mut t, 1.6).1, [0.0; 3]);

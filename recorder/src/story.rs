@@ -15,8 +15,8 @@
 //! A line is told when its episode closes (at the end of the log for one still open; "so far"
 //! after [`LONGEST_EPISODE_NS`], and the episode goes on as a new one), at the
 //! time it became known, and starts with the episode's own start ("2.315 s: attitude: ...").
-//! Every number carries its unit; rotors are numbered as in the scenario (`rotor = { index = 2 }`)
-//! and the plots (`rotor_rpm[2]`).
+//! Every number carries its unit; rotors are numbered 1 to 4 as the plots and the viewer name them
+//! (rotor 1 is `rotor_rpm[0]`, a scenario's `rotor = { index = 0 }`).
 //!
 //! [`LiveFold`] rate-limits the lines a live view gets, per producer, with a count of what it folded.
 //!
@@ -289,9 +289,10 @@ pub fn duration_text(ns: u64) -> String {
     }
 }
 
-/// `1`, `1 and 3`, `0, 1 and 3` of the set bits of a rotor mask.
+/// `2`, `2 and 4`, `1, 2 and 4` of the set bits of a rotor mask: rotor 1 is bit 0 (`rotor_rpm[0]`),
+/// as the plots and the viewer name them.
 fn rotors_text(mask: u32) -> String {
-    let n: Vec<String> = (0..4).filter(|i| mask & (1 << i) != 0).map(|i: u32| i.to_string()).collect();
+    let n: Vec<String> = (0..4).filter(|i| mask & (1 << i) != 0).map(|i: u32| (i + 1).to_string()).collect();
     match n.as_slice() {
         [] => String::new(),
         [one] => one.clone(),
@@ -629,10 +630,10 @@ mod tests {
             [
                 "0.001 s: plant: 1001 deadline misses in 10.00 s so far (worst 200 us late; deadline 1.0 ms)",
                 "10.011 s: plant: 1001 deadline misses in 10.00 s so far (worst 200 us late; deadline 1.0 ms)",
-                "0.000 s: rotors saturated for 10.00 s so far (rotor 1 at max)",
-                "10.001 s: rotors saturated for 10.00 s so far (rotor 1 at max)",
+                "0.000 s: rotors saturated for 10.00 s so far (rotor 2 at max)",
+                "10.001 s: rotors saturated for 10.00 s so far (rotor 2 at max)",
                 // the end of the log tells what is open, by when it started
-                "20.002 s: rotors saturated for 5.00 s (rotor 1 at max)",
+                "20.002 s: rotors saturated for 5.00 s (rotor 2 at max)",
                 "20.021 s: plant: 498 deadline misses in 4.97 s (worst 200 us late; deadline 1.0 ms)",
             ]
         );
@@ -730,8 +731,8 @@ mod tests {
         assert_eq!(
             texts,
             [
-                "4.020 s: rotors saturated for 350 ms (rotors 1 and 3 at max, 2 at min)",
-                "5.000 s: rotors saturated for 150 ms within 200 ms (rotor 0 at both bounds)",
+                "4.020 s: rotors saturated for 350 ms (rotors 2 and 4 at max, 3 at min)",
+                "5.000 s: rotors saturated for 150 ms within 200 ms (rotor 1 at both bounds)",
             ]
         );
         assert_eq!(out[0].time_ns, ORIGIN + 4470 * MS, "told once the gap has passed");
@@ -749,8 +750,8 @@ mod tests {
         assert_eq!(
             texts,
             [
-                "0.400 s: rotors saturated for 99 ms (rotor 3 at max)",
-                "0.800 s: rotors saturated for 100 ms (rotor 3 at max)"
+                "0.400 s: rotors saturated for 99 ms (rotor 4 at max)",
+                "0.800 s: rotors saturated for 100 ms (rotor 4 at max)"
             ]
         );
         assert_eq!(out[0].time_ns, ORIGIN + 800 * MS, "told when the commands came back");
@@ -766,7 +767,7 @@ mod tests {
         assert!(out.is_empty());
         story.finish(ORIGIN + 1000 * MS, &mut out);
         assert_eq!(out.len(), 1);
-        assert_eq!(out[0].text, "0.900 s: rotors saturated for 100 ms (rotor 2 at max)");
+        assert_eq!(out[0].text, "0.900 s: rotors saturated for 100 ms (rotor 3 at max)");
     }
 
     #[test]
@@ -777,7 +778,7 @@ mod tests {
             assert_eq!(duration_text(ns), text);
         }
         assert_eq!(duration_text(2_345_000_000), "2.35 s");
-        assert_eq!(rotors_text(0b1011), "0, 1 and 3");
+        assert_eq!(rotors_text(0b1011), "1, 2 and 4");
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //!
 //! [[events]]
 //! at_s = 6.0
-//! rotor = { index = 0, efficiency = 0.0 }       # rotor 0 fails
+//! rotor = { index = 0, efficiency = 0.0 }       # rotor 1 (index 0) fails
 //!
 //! [[events]]
 //! at_s = 3.0
@@ -84,9 +84,9 @@ impl Event {
     pub fn describe(&self) -> String {
         if let Some(r) = &self.rotor {
             if r.efficiency == 0.0 {
-                format!("rotor {} fails", r.index)
+                format!("rotor {} (index {}) fails", r.index + 1, r.index)
             } else {
-                format!("rotor {} at {:.0} % efficiency", r.index, 100.0 * r.efficiency)
+                format!("rotor {} (index {}) at {:.0} % efficiency", r.index + 1, r.index, 100.0 * r.efficiency)
             }
         } else if let Some(g) = &self.gust {
             let [x, y, z] = g.peak_m_s2;
