@@ -5,10 +5,16 @@
 //!   JSON, and still read.
 //! - Foxglove's well-known schemas where its panels look for them (`foxglove.Log` for run events,
 //!   the 3D view's in [`crate::scene`]), protobuf through the `foxglove` crate.
+//! - The viewers' own copies of rig figures, derived per message where a Plot panel needs them in
+//!   another shape ([`PHASE_TOPIC`], [`timing_us_topic`], [`ACTUATION_US_TOPIC`]): small rig
+//!   protobuf messages declared here once (`rig.Viewer*`), never rounded to `f32`.
 
 use rig_contract::catalogue::{Message, Topic, TopicVisitor};
+use rig_contract::fields::Fields;
+use rig_contract::msg::{Actuation, AttitudeInternals, AxisInternals, LoopTiming, Role};
 use rig_contract::sink::MessageSink;
 use rig_contract::topic;
+use serde::{Deserialize, Serialize};
 
 use crate::read::MessageEncoding;
 
@@ -20,14 +26,157 @@ pub const ENCODING_VERSION: u32 = 2;
 pub const LOG_TOPIC: &str = "/log";
 
 /// The attitude errors `e` (roll, pitch, yaw as x, y, z; `foxglove.Vector3`), one message per
-/// `/attitude/internals` message at its time: the phase portraits' x axis. A topic of its own
-/// because Lichtblick's XY plot takes x and y from the same topic only for the x axis (the y
-/// series stays empty); from two topics with equal counts it pairs them message by message.
+/// `/attitude/internals` message at its time: a recorded log's phase portraits' x axis.
+///
+/// A topic of its own because Lichtblick (1.28.1) draws no XY plot from a file whose x and y share
+/// a topic: `CustomDatasetsBuilder.handleMessageRange` gives a batch of the x path's topic to the
+/// x axis and returns, so the y series stays empty. From two topics with equal counts it pairs
+/// them message by message. Live (no range source) it reads x and y from each frame's messages
+/// instead, so there one topic is right and two can mismatch ([`PHASE_TOPIC`]).
 pub const ATTITUDE_ERROR_TOPIC: &str = "/viewer/attitude_error";
 
 /// The phase portraits' x-axis message of an attitude loop's internals.
-pub fn attitude_error(i: &rig_contract::msg::AttitudeInternals) -> foxglove::schemas::Vector3 {
+pub fn attitude_error(i: &AttitudeInternals) -> foxglove::schemas::Vector3 {
     foxglove::schemas::Vector3 { x: i.roll.e, y: i.pitch.e, z: i.yaw.e }
+}
+
+/// The phase plane of each attitude axis ([`ViewerPhase`]), one message per
+/// `/attitude/internals` message at its time: the phase portraits' y series (the trajectory and
+/// the switching line), and, live, their x too: x and y from one message never pair samples of
+/// different messages, whatever a lagging client loses.
+pub const PHASE_TOPIC: &str = "/viewer/phase";
+
+/// One axis of the phase plane.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, Fields)]
+pub struct PhaseAxis {
+    /// The error `e`, rad.
+    pub e: f64,
+    /// The error rate `e_dot` the law used, rad/s.
+    pub e_dot: f64,
+    /// The point at this `e` on the switching line `s = 0` of a law whose surface is
+    /// `s = a e + e_dot` (every sliding-mode attitude law): `e_dot - s = -a e`, rad/s. Taken from
+    /// the message, not the scenario, so it follows gain and law switches. NaN when `s` is exactly
+    /// 0: a PID reports no surface (and a sliding-mode law exactly on it is on the line anyway).
+    pub e_dot_on_s0: f64,
+}
+
+/// [`PHASE_TOPIC`]'s message (schema `rig.ViewerPhase`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, Fields)]
+pub struct ViewerPhase {
+    pub roll: PhaseAxis,
+    pub pitch: PhaseAxis,
+    pub yaw: PhaseAxis,
+}
+
+/// The phase plane of an attitude loop's internals.
+pub fn phase(i: &AttitudeInternals) -> ViewerPhase {
+    let axis = |a: &AxisInternals| PhaseAxis {
+        e: a.e,
+        e_dot: a.e_dot,
+        e_dot_on_s0: if a.s == 0.0 { f64::NAN } else { a.e_dot - a.s },
+    };
+    ViewerPhase { roll: axis(&i.roll), pitch: axis(&i.pitch), yaw: axis(&i.yaw) }
+}
+
+/// Topic of a process's loop timing in microseconds ([`ViewerTiming`]), one message per
+/// `/timing/<role>` message at its time. The viewers' Plot panel cannot scale a series, and ns
+/// figures read as "2,000,000" with labels clipped.
+pub fn timing_us_topic(role: Role) -> &'static str {
+    match role {
+        Role::Launcher => "/viewer/timing_us/launcher",
+        Role::Plant => "/viewer/timing_us/plant",
+        Role::Attitude => "/viewer/timing_us/attitude-ctl",
+        Role::Position => "/viewer/timing_us/position-ctl",
+        Role::Recorder => "/viewer/timing_us/recorder",
+        Role::Bridge => "/viewer/timing_us/bridge",
+    }
+}
+
+/// One cycle's timing in µs (schema `rig.ViewerTiming`): [`LoopTiming`]'s figures a person reads.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, Fields)]
+pub struct ViewerTiming {
+    /// Wake minus programmed release, µs.
+    pub wake_latency_us: f64,
+    /// Wake to output published, µs.
+    pub compute_us: f64,
+    /// Deadline minus end of compute, µs (negative on a miss).
+    pub slack_us: f64,
+    /// This wake-to-wake interval minus its release-to-release interval (the period, for a loop
+    /// on its clock), µs, sign kept; NaN on a process's first cycle and after a gap in its cycle
+    /// count. The summary's period jitter is its magnitude against the nominal period.
+    pub period_jitter_us: f64,
+    /// Age at wake of each input used ([`LoopTiming::input_age_ns`]), µs; NaN when the input was
+    /// never received.
+    pub input_age_us: [f64; 2],
+}
+
+/// Turns each process's [`LoopTiming`] into [`ViewerTiming`], remembering its previous cycle for
+/// the period jitter.
+#[derive(Debug, Clone, Default)]
+pub struct TimingMicros {
+    /// `(cycle, wake_ns, release_ns)` of the previous cycle seen, per role.
+    previous: [Option<(u64, u64, u64)>; Role::ALL.len()],
+}
+
+impl TimingMicros {
+    /// The µs figures of `t`, a cycle of `role`. Call it for every cycle, kept in the file or not.
+    pub fn observe(&mut self, role: Role, t: &LoopTiming) -> ViewerTiming {
+        let us = |ns: u64| ns as f64 * 1e-3;
+        let previous = self.previous[role as usize].replace((t.cycle, t.wake_ns, t.release_ns));
+        let period_jitter_us = match previous {
+            Some((cycle, wake, release)) if cycle.checked_add(1) == Some(t.cycle) => {
+                (t.wake_ns as f64 - wake as f64 - (t.release_ns as f64 - release as f64)) * 1e-3
+            }
+            _ => f64::NAN,
+        };
+        ViewerTiming {
+            wake_latency_us: us(t.wake_latency_ns),
+            compute_us: us(t.compute_ns),
+            slack_us: t.slack_ns as f64 * 1e-3,
+            period_jitter_us,
+            input_age_us: t.input_age_ns.map(|a| if a == u64::MAX { f64::NAN } else { us(a) }),
+        }
+    }
+}
+
+/// Topic of the plant's sensor-to-actuator latency in µs ([`ViewerActuation`]), one message per
+/// `/plant/actuation` message.
+pub const ACTUATION_US_TOPIC: &str = "/viewer/actuation_us";
+
+/// [`ACTUATION_US_TOPIC`]'s message (schema `rig.ViewerActuation`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, Fields)]
+pub struct ViewerActuation {
+    /// [`Actuation::latency_ns`] in µs.
+    pub latency_us: f64,
+}
+
+/// The µs figures of an actuation.
+pub fn actuation_us(a: &Actuation) -> ViewerActuation {
+    ViewerActuation { latency_us: a.latency_ns as f64 * 1e-3 }
+}
+
+/// The schema name of a derived rig message (`ViewerPhase` becomes `rig.ViewerPhase`).
+pub fn derived_schema_name<T: Fields>() -> String {
+    format!("{}.{}", crate::proto::PACKAGE, T::SCHEMA.name)
+}
+
+/// A message of a derived rig topic (`/viewer/phase`, `/viewer/timing_us/<role>`,
+/// `/viewer/actuation_us`) as its fields' JSON (the names message paths use); `None` for any
+/// other topic.
+pub fn derived_as_json(topic: &str, data: &[u8]) -> Option<Result<serde_json::Value, String>> {
+    fn json<T: Fields + Serialize>(data: &[u8]) -> Result<serde_json::Value, String> {
+        let m: T = crate::proto::decode(data).map_err(|e| e.to_string())?;
+        serde_json::to_value(m).map_err(|e| e.to_string())
+    }
+    if topic == PHASE_TOPIC {
+        Some(json::<ViewerPhase>(data))
+    } else if topic == ACTUATION_US_TOPIC {
+        Some(json::<ViewerActuation>(data))
+    } else if Role::ALL.into_iter().any(|r| timing_us_topic(r) == topic) {
+        Some(json::<ViewerTiming>(data))
+    } else {
+        None
+    }
 }
 
 /// A Foxglove timestamp of a time in ns (seconds past 2106 saturate).
@@ -123,6 +272,59 @@ mod tests {
         assert_eq!(old.position_m.map(f64::to_bits), s.position_m.map(f64::to_bits));
         let e = decode::<PlantState>(&logged("/plant/state", MessageEncoding::Other, vec![])).unwrap_err();
         assert!(e.contains("/plant/state") && e.contains("protobuf"), "{e}");
+    }
+
+    #[test]
+    fn the_switching_line_point_is_minus_a_e_and_absent_for_a_pid() {
+        // A sliding-mode axis: s = a e + e_dot with a = 6.
+        let (e, e_dot) = (0.2, -0.5);
+        let smc = AxisInternals { e, e_dot, s: 6.0 * e + e_dot, ..Default::default() };
+        let pid = AxisInternals { e, e_dot, s: 0.0, ..Default::default() };
+        let p = phase(&AttitudeInternals { roll: smc, pitch: pid, ..Default::default() });
+        assert_eq!((p.roll.e, p.roll.e_dot), (e, e_dot));
+        assert!((p.roll.e_dot_on_s0 - (-6.0 * e)).abs() < 1e-12, "{}", p.roll.e_dot_on_s0);
+        assert!(p.pitch.e_dot_on_s0.is_nan(), "a PID has no switching line");
+    }
+
+    #[test]
+    fn timing_in_microseconds_with_the_period_jitter_of_consecutive_cycles() {
+        let cycle = |cycle: u64, release_ns: u64, wake_ns: u64| LoopTiming {
+            cycle,
+            release_ns,
+            wake_ns,
+            wake_latency_ns: wake_ns - release_ns,
+            compute_ns: 12_345,
+            slack_ns: -2_500,
+            input_age_ns: [40_000, u64::MAX],
+            ..Default::default()
+        };
+        let mut us = TimingMicros::default();
+        let first = us.observe(Role::Attitude, &cycle(7, 1_000_000, 1_003_000));
+        assert_eq!((first.wake_latency_us, first.compute_us, first.slack_us), (3.0, 12.345, -2.5));
+        assert_eq!(first.input_age_us[0], 40.0);
+        assert!(first.input_age_us[1].is_nan(), "never received");
+        assert!(first.period_jitter_us.is_nan(), "no previous cycle");
+        // Another process's cycles do not disturb this one's.
+        us.observe(Role::Plant, &cycle(1, 5_000_000, 5_000_100));
+        // Woke 3 us late, then 1 us late: the interval was 2 us short of the period.
+        let next = us.observe(Role::Attitude, &cycle(8, 2_000_000, 2_001_000));
+        assert!((next.period_jitter_us - -2.0).abs() < 1e-9, "{}", next.period_jitter_us);
+        // A gap in the cycle count: no interval to compare.
+        assert!(us.observe(Role::Attitude, &cycle(10, 4_000_000, 4_001_000)).period_jitter_us.is_nan());
+    }
+
+    #[test]
+    fn every_role_has_its_timing_topic_and_the_derived_messages_read_back() {
+        for role in Role::ALL {
+            assert_eq!(timing_us_topic(role), format!("/viewer/timing_us/{}", role.name()));
+        }
+        let mut buf = vec![];
+        crate::proto::encode(&ViewerTiming { wake_latency_us: 1.5, ..Default::default() }, &mut buf);
+        let v = derived_as_json(timing_us_topic(Role::Plant), &buf).unwrap().unwrap();
+        assert_eq!(v["wake_latency_us"], 1.5);
+        assert!(derived_as_json("/plant/state", &buf).is_none());
+        assert!(derived_as_json(PHASE_TOPIC, &[0xff, 0xff]).unwrap().is_err(), "damage is an error, not a panic");
+        assert_eq!(derived_schema_name::<ViewerPhase>(), "rig.ViewerPhase");
     }
 
     #[test]

@@ -188,6 +188,8 @@ pub struct McapSink<W: Write> {
     scene: Option<scene::Scene>,
     scene_started: bool,
     viewer_due: Vec<(&'static str, scene::ViewerMessage)>,
+    /// Each process's previous cycle, for its µs timing topic.
+    timing_us: encode::TimingMicros,
     /// What the file keeps (`[log]`).
     log: rig_contract::scenario::LogConfig,
     floats: proto::Floats,
@@ -249,6 +251,7 @@ impl<W: Write> McapSink<W> {
             scene: None,
             scene_started: false,
             viewer_due: Vec::new(),
+            timing_us: Default::default(),
             log: Default::default(),
             floats: proto::Floats::Double,
         }
@@ -423,14 +426,28 @@ impl<W: Write> McapSink<W> {
                 self.write_viewer(time_ns)?;
             }
         }
+        let any = msg as &dyn std::any::Any;
+        // Every cycle, kept or not: the period jitter is between consecutive cycles.
+        let timing_us = any.downcast_ref::<LoopTiming>().and_then(|t| {
+            let role = Role::ALL.into_iter().find(|r| topic.is(&rig_contract::topic::TIMING.of(*r)))?;
+            Some((encode::timing_us_topic(role), self.timing_us.observe(role, t)))
+        });
         if !kept {
             return Ok(());
         }
-        let any = msg as &dyn std::any::Any;
         if let Some(internals) = any.downcast_ref::<AttitudeInternals>()
             && topic.is(&rig_contract::topic::ATTITUDE_INTERNALS)
         {
             self.write_foxglove(encode::ATTITUDE_ERROR_TOPIC, time_ns, &encode::attitude_error(internals))?;
+            self.write_viewer_rig(encode::PHASE_TOPIC, time_ns, &encode::phase(internals))?;
+        }
+        if let Some((us_topic, us)) = timing_us {
+            self.write_viewer_rig(us_topic, time_ns, &us)?;
+        }
+        if let Some(actuation) = any.downcast_ref::<Actuation>()
+            && topic.is(&rig_contract::topic::PLANT_ACTUATION)
+        {
+            self.write_viewer_rig(encode::ACTUATION_US_TOPIC, time_ns, &encode::actuation_us(actuation))?;
         }
         if let Some(event) = any.downcast_ref::<RunEvent>() {
             let name = rig_contract::msg::Role::from_u32(event.role).map_or("rig", |r| r.name());
@@ -456,6 +473,28 @@ impl<W: Write> McapSink<W> {
             || (M::get_schema(), M::get_message_encoding()),
             |buf| msg.encode(buf).map_err(|e| e.to_string()),
         )
+    }
+
+    /// Writes a derived rig message (`encode::ViewerPhase`, ...) on `topic` at `time_ns`, in
+    /// protobuf with its own schema, never rounded: the viewers' copy of figures the file has.
+    fn write_viewer_rig<M: rig_contract::fields::Fields>(
+        &mut self,
+        topic: &'static str,
+        time_ns: u64,
+        msg: &M,
+    ) -> Result<(), RecordError> {
+        let schema = || {
+            let schema = foxglove::Schema {
+                name: encode::derived_schema_name::<M>(),
+                encoding: "protobuf".to_string(),
+                data: Cow::Owned(proto::descriptor_set::<M>()),
+            };
+            (Some(schema), "protobuf".to_string())
+        };
+        self.write_derived(topic, time_ns, schema, |buf| {
+            proto::encode(msg, buf);
+            Ok(())
+        })
     }
 
     /// Writes what `encode` makes on a derived topic, creating its channel with `schema` first.
@@ -690,6 +729,58 @@ mod tests {
         let back: Vec<PlantState> = read_topic(&buf, &topic::PLANT_STATE).unwrap();
         assert_eq!(back[1].position_m[0], f64::from((4.0f64 / 3.0) as f32), "decoded as the nearest f32");
         assert_ne!(back[1].position_m[0], 4.0 / 3.0);
+    }
+
+    #[test]
+    fn the_viewer_copies_follow_their_sources_and_the_jitter_sees_every_cycle() {
+        // Timing thinned to 250 Hz: the µs copy follows what is kept, its jitter every cycle.
+        let log = rig_contract::scenario::LogConfig {
+            topic_max_rate_hz: BTreeMap::from([("timing/attitude-ctl".into(), 250.0)]),
+            ..Default::default()
+        };
+        let start = 1_700_000_000_000_000_000;
+        let mut buf = Vec::new();
+        {
+            let mut sink = McapSink::new(&mut buf, TimeBase::Sim { start_utc_ns: start }).unwrap().with_log(&log);
+            for i in 0..20u64 {
+                let h = Header { seq: i, sim_time_ns: i * 1_000_000, mono_time_ns: 0 };
+                // Wakes alternate 10 us and 30 us late: every interval is 20 us off the period.
+                let late = if i % 2 == 0 { 10_000 } else { 30_000 };
+                let release_ns = i * 1_000_000;
+                sink.loop_timing(&LoopTiming {
+                    header: h,
+                    role: Role::Attitude as u32,
+                    cycle: i,
+                    release_ns,
+                    wake_ns: release_ns + late,
+                    wake_latency_ns: late,
+                    ..Default::default()
+                });
+                let pitch = AxisInternals { e: 0.1, e_dot: 0.3, s: 0.5, ..Default::default() };
+                sink.attitude_internals(&AttitudeInternals { header: h, pitch, ..Default::default() });
+                sink.actuation(&Actuation { header: h, latency_ns: 250_000, ..Default::default() });
+            }
+            sink.finish().unwrap();
+        }
+        let log = read::read(&buf).unwrap();
+        let derived = |topic: &str| -> Vec<serde_json::Value> {
+            let msgs = log.messages.iter().filter(|m| m.topic == topic);
+            msgs.map(|m| encode::derived_as_json(topic, &m.data).unwrap().unwrap()).collect()
+        };
+        let timing = derived(encode::timing_us_topic(Role::Attitude));
+        assert_eq!(timing.len(), 5, "one per kept cycle (every 4 ms)");
+        assert_eq!(timing[1]["wake_latency_us"], 10.0);
+        // Cycle 4 after cycle 3 (not kept): 10 us late after 30 us late.
+        assert_eq!(timing[1]["period_jitter_us"], -20.0);
+        let phase = derived(encode::PHASE_TOPIC);
+        assert_eq!(phase.len(), 20, "one per internals message");
+        assert!((phase[0]["pitch"]["e_dot_on_s0"].as_f64().unwrap() - -0.2).abs() < 1e-12, "e_dot - s");
+        assert_eq!(derived(encode::ACTUATION_US_TOPIC)[0]["latency_us"], 250.0);
+        let reader = read::LogReader::from_source(buf.as_slice(), "the log").unwrap();
+        let mut stream = reader.messages();
+        stream.by_ref().for_each(drop);
+        assert_eq!(stream.channel(encode::PHASE_TOPIC).unwrap().schema_name, "rig.ViewerPhase");
+        assert_eq!(stream.channel("/viewer/timing_us/attitude-ctl").unwrap().schema_name, "rig.ViewerTiming");
     }
 
     /// A file shared with the test, that fills after `room` bytes (`usize::MAX`: never).

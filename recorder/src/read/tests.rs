@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 
-use rig_contract::msg::{Actuation, Header, PlantState, RotorCommand};
+use rig_contract::msg::{Header, PlantState, Reference, RotorCommand};
 use rig_contract::sink::MessageSink;
 
 use super::*;
@@ -10,7 +10,8 @@ use crate::{McapSink, TimeBase};
 
 const START: u64 = 1_700_000_000_000_000_000;
 
-/// A finished log: metadata, `chunks` chunks of `per_chunk` steps (a state, a command and an actuation each), metadata.
+/// A finished log: metadata, `chunks` chunks of `per_chunk` steps (a state, a command and a
+/// reference each: topics the recorder derives no viewer copy from), metadata.
 fn sample(chunks: u64, per_chunk: u64) -> Vec<u8> {
     let mut buf = Vec::new();
     {
@@ -22,7 +23,7 @@ fn sample(chunks: u64, per_chunk: u64) -> Vec<u8> {
                 let header = Header { seq, sim_time_ns: seq * 1_000_000, mono_time_ns: 0 };
                 sink.plant_state(&PlantState { header, position_m: [seq as f64, 0.5, -1.0], ..Default::default() });
                 sink.rotor_command(&RotorCommand { header, rotor_rpm: [seq as f64; 4], ..Default::default() });
-                sink.actuation(&Actuation { header, cmd_seq: seq, ..Default::default() });
+                sink.reference(&Reference { header, ..Default::default() });
             }
             sink.flush().unwrap();
         }
