@@ -37,7 +37,7 @@ die() { echo "viewer-check: $*" >&2; exit 2; }
 if [[ -n "$live" ]]; then
     [[ -z "$run" ]] || die "give either a run folder or --live, not both"
     [[ "$live" == ws://127.0.0.1:* || "$live" == ws://localhost:* ]] || die "--live joins a run on this host only (ws://127.0.0.1:PORT)"
-    [[ -n "$layout" ]] || layout="$repo/layouts/rig.json"
+    [[ -n "$layout" ]] || layout="$repo/layouts/rig-live.json"
     [[ -n "$out" ]] || out="$repo/target/viewer-check/live"
 else
     [[ -n "$run" ]] || die "give a run folder (with run.mcap and layout.json) or --live ws://127.0.0.1:PORT"

@@ -118,7 +118,8 @@ fn realtime_run_tracks_its_reference_and_records_timing() {
 }
 
 /// Checks the layout `rig layout` makes for a recorded log against it: each path's topic is a
-/// channel and the field path resolves in its first message (numbers are reference lines).
+/// channel and the field path resolves in its first message (a viewer copy's, whose figures may
+/// be NaN, in some message; numbers are reference lines).
 fn layout_paths_resolve(log_path: &Path) {
     let layout = rig_analysis::layout::for_log(log_path, None).unwrap();
     let log = rig_recorder::read::read(&std::fs::read(log_path).unwrap()).unwrap();
@@ -151,26 +152,51 @@ fn layout_paths_resolve(log_path: &Path) {
         if field.is_empty() {
             continue;
         }
+        let count = |t: &str| log.messages.iter().filter(|m| m.topic == t).count();
         if topic == rig_recorder::encode::ATTITUDE_ERROR_TOPIC {
             // The recorder's foxglove.Vector3, one per internals message: the phase portrait's x.
             assert!(["x", "y", "z"].contains(&field), "{p}");
-            let count = |t: &str| log.messages.iter().filter(|m| m.topic == t).count();
             assert_eq!(count(topic), count("/attitude/internals"), "{p}: one per /attitude/internals message");
             continue;
         }
-        let mut v = rig_message_as_json(msg).unwrap_or_else(|| panic!("{p}: not a rig topic"));
-        for part in field.split('.').filter(|s| !s.is_empty()) {
-            let (name, index) = match part.split_once('[') {
-                Some((n, i)) => (n, Some(i.trim_end_matches(']').parse::<usize>().unwrap())),
-                None => (part, None),
-            };
-            v = v.get(name).unwrap_or_else(|| panic!("{p}: no `{name}`")).clone();
-            if let Some(i) = index {
-                v = v.get(i).unwrap_or_else(|| panic!("{p}: no index {i}")).clone();
-            }
+        // The recorder's viewer copies: one per source message (the phase portrait pairs by count).
+        let source = match topic.strip_prefix("/viewer/timing_us/") {
+            Some(role) => Some(format!("/timing/{role}")),
+            None if topic == rig_recorder::encode::PHASE_TOPIC => Some("/attitude/internals".into()),
+            None if topic == rig_recorder::encode::ACTUATION_US_TOPIC => Some("/plant/actuation".into()),
+            None => None,
+        };
+        if let Some(source) = &source {
+            assert_eq!(count(topic), count(source), "{p}: one per {source} message");
+            // Their figures may be NaN (no previous cycle, a PID's switching line), which JSON
+            // writes as null: the path holds a number in some message.
+            let numbers = log.messages.iter().filter(|m| m.topic == topic).any(|m| {
+                let v = rig_recorder::encode::derived_as_json(topic, &m.data).unwrap().unwrap();
+                field_value(v, field, p).is_number()
+            });
+            assert!(numbers, "{p} holds no number in any message");
+            continue;
         }
+        let v = rig_message_as_json(msg).unwrap_or_else(|| panic!("{p}: not a rig topic"));
+        let v = field_value(v, field, p);
         assert!(v.is_number(), "{p} is not a number: {v}");
     }
+}
+
+/// The value at `field` (`pitch.e_dot`, `position_m[0]`) of a message's JSON; panics naming
+/// `path` when it is not there.
+fn field_value(mut v: serde_json::Value, field: &str, path: &str) -> serde_json::Value {
+    for part in field.split('.').filter(|s| !s.is_empty()) {
+        let (name, index) = match part.split_once('[') {
+            Some((n, i)) => (n, Some(i.trim_end_matches(']').parse::<usize>().unwrap())),
+            None => (part, None),
+        };
+        v = v.get(name).unwrap_or_else(|| panic!("{path}: no `{name}`")).clone();
+        if let Some(i) = index {
+            v = v.get(i).unwrap_or_else(|| panic!("{path}: no index {i}")).clone();
+        }
+    }
+    v
 }
 
 /// A logged rig message decoded by its catalogue type, as its fields' JSON (the names message

@@ -13,12 +13,18 @@
 //!   message's `log_time`), fields by their Rust names (`/plant/state.position_m[0]`);
 //! - a numeric "message path" (`"7000"`) as a horizontal reference line, and `minYValue` /
 //!   `maxYValue` as the y range: the rotor bounds use both;
-//! - an x-axis path (`xAxisVal: custom`) whose values pair, message by message, with the series'
-//!   (the phase portrait). Lichtblick 1.28.1 draws no such plot from a file when x and y share a
-//!   topic: its XY builder gives the x topic's messages to the x axis only
-//!   (`CustomDatasetsBuilder.handleMessageRange` returns early), so the y series stays empty
-//!   ("Mismatch in the number of elements"). So x comes from the recorder's
-//!   `/viewer/attitude_error`, one message per `/attitude/internals` message;
+//! - axis titles from `xAxisLabel` / `yAxisLabel` (Lichtblick 1.28.1's `PlotConfig`,
+//!   `panels/Plot/utils/config.ts`, drawn by `ChartRenderer.ts`); the units are in the panel
+//!   titles too, for a viewer without them. Timing in µs from the recorder's
+//!   `/viewer/timing_us/<process>` and `/viewer/actuation_us` (a Plot cannot scale a series);
+//! - an x-axis path (`xAxisVal: custom`) whose values pair, by count, with the series' (the
+//!   phase portrait). Lichtblick 1.28.1 (`panels/Plot/builders/CustomDatasetsBuilder.ts`) reads
+//!   them two ways. From a file (a range source) `handleMessageRange` gives a batch of the x
+//!   path's topic to the x axis and returns, so x and y on one topic draw nothing ("Mismatch in
+//!   the number of elements"): [`for_run`] takes x from `/viewer/attitude_error` and y from
+//!   `/viewer/phase`, one message each per `/attitude/internals` message. Live (no range source)
+//!   `handlePlayerState` reads x and y from each frame's messages, where two topics a lagging
+//!   client loses unequally pair different messages: [`for_live`] takes both from `/viewer/phase`;
 //! - the 3D panel following `base_link`; transforms (`/tf`, `/tf_static`) are read by schema,
 //!   scenes and poses only when their topic is listed visible.
 
@@ -26,9 +32,11 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use rig_contract::catalogue::Topic;
+use rig_contract::msg::Role;
+use rig_contract::scenario::AttitudeLawConfig;
 use rig_contract::scenario::{PlantConfig, Scenario};
 use rig_contract::topic;
-use rig_recorder::encode::ATTITUDE_ERROR_TOPIC;
+use rig_recorder::encode::{ACTUATION_US_TOPIC, ATTITUDE_ERROR_TOPIC, PHASE_TOPIC, timing_us_topic};
 use serde_json::{Map, Value, json};
 
 use crate::report;
@@ -47,13 +55,37 @@ const LOG_SCHEMA: &str = "foxglove.Log";
 
 /// Colours of the bound lines: the plots' series take the viewer's palette.
 const BOUND_COLOUR: &str = "#d62728";
+/// The phase portrait's switching line: a neutral grey that reads on both themes, apart from the
+/// palette's colours of the trajectory.
+const SWITCHING_LINE_COLOUR: &str = "#8c8c8c";
+/// The x axis of every plot on the log time (the viewers count it from the log's start).
+const TIME_AXIS: &str = "time (s)";
+
+/// Where the layout is opened: what the phase portrait's XY pairing needs differs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Source {
+    /// A recorded log: x and y from two topics of equal counts.
+    File,
+    /// A live run: x and y from one message.
+    Live,
+}
 
 /// The layout for a run of `scenario` whose log has `channels` (`(topic, schema name)`, topics as
-/// logged: `/plant/state`).
+/// logged: `/plant/state`), opened from its file.
 pub fn for_run(scenario: &Scenario, channels: &[(String, String)]) -> Value {
+    layout(scenario, channels, Source::File)
+}
+
+/// The layout for watching a run of `scenario` live (`rig run --live`) whose channels are
+/// `channels`: [`for_run`]'s, with the phase portrait's x and y from one message.
+pub fn for_live(scenario: &Scenario, channels: &[(String, String)]) -> Value {
+    layout(scenario, channels, Source::Live)
+}
+
+fn layout(scenario: &Scenario, channels: &[(String, String)], source: Source) -> Value {
     let log = Channels(channels);
     let mut panels = Panels::default();
-    flight_panels(scenario, &log, &mut panels);
+    flight_panels(scenario, source, &log, &mut panels);
     sensor_panels(scenario, &log, &mut panels);
     timing_panels(&log, &mut panels);
     let view = scene_panel(&log);
@@ -156,6 +188,8 @@ struct Series {
     value: String,
     label: String,
     reference: bool,
+    /// Its own colour (else the viewer's palette; reference lines take [`BOUND_COLOUR`]).
+    colour: Option<&'static str>,
 }
 
 /// A Plot panel's configuration, built up.
@@ -164,26 +198,39 @@ struct Plot {
     paths: Vec<Series>,
     /// `[min, max]` of the y axis, when it is fixed.
     y_range: Option<[f64; 2]>,
-    /// The x-axis path of an XY plot (values of the same message as the series).
+    /// The x-axis path of an XY plot (values paired by count with the series').
     x_path: Option<String>,
+    /// The axes' titles, with their units.
+    x_label: String,
+    y_label: String,
 }
 
 impl Plot {
-    fn new(title: impl Into<String>) -> Self {
-        Self { title: title.into(), paths: vec![], y_range: None, x_path: None }
+    /// A plot on the log time whose values read in `y_label` (`"position (m)"`).
+    fn new(title: impl Into<String>, y_label: impl Into<String>) -> Self {
+        Self {
+            title: title.into(),
+            paths: vec![],
+            y_range: None,
+            x_path: None,
+            x_label: TIME_AXIS.into(),
+            y_label: y_label.into(),
+        }
     }
 
     /// Adds `field` of `topic` (`position_m[0]`) when the log has the topic.
     fn series(mut self, topic: &Option<String>, field: &str, label: impl Into<String>) -> Self {
         if let Some(topic) = topic {
-            self.paths.push(Series { value: format!("{topic}.{field}"), label: label.into(), reference: false });
+            let value = format!("{topic}.{field}");
+            self.paths.push(Series { value, label: label.into(), reference: false, colour: None });
         }
         self
     }
 
     /// A horizontal line at `value`.
     fn reference_line(mut self, value: f64, label: impl Into<String>) -> Self {
-        self.paths.push(Series { value: format!("{value}"), label: label.into(), reference: true });
+        let value = format!("{value}");
+        self.paths.push(Series { value, label: label.into(), reference: true, colour: Some(BOUND_COLOUR) });
         self
     }
 
@@ -198,8 +245,8 @@ impl Plot {
                     "timestampMethod": "receiveTime",
                     "label": p.label,
                 });
-                if p.reference {
-                    v["color"] = BOUND_COLOUR.into();
+                if let Some(colour) = p.colour {
+                    v["color"] = colour.into();
                 }
                 v
             })
@@ -213,6 +260,8 @@ impl Plot {
             "legendDisplay": "top",
             "showXAxisLabels": true,
             "showYAxisLabels": true,
+            "xAxisLabel": self.x_label,
+            "yAxisLabel": self.y_label,
             "isSynced": true,
             "xAxisVal": "timestamp",
         });
@@ -235,7 +284,7 @@ const AXES: [&str; 3] = ["roll", "pitch", "yaw"];
 
 /// States against references, rotors, sliding surfaces and the phase portrait, as the plant
 /// kind has them.
-fn flight_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
+fn flight_panels(s: &Scenario, source: Source, log: &Channels, panels: &mut Panels) {
     let state = log.topic(topic::PLANT_STATE);
     let reference = log.topic(topic::REFERENCE);
     let setpoint = log.topic(topic::ATTITUDE_SETPOINT);
@@ -243,7 +292,7 @@ fn flight_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
     let position = log.topic(topic::POSITION_INTERNALS);
     match &s.plant {
         PlantConfig::Quadrotor(plant) => {
-            let mut p = Plot::new("Position vs reference (m)");
+            let mut p = Plot::new("Position vs reference (m)", "position (m)");
             for (i, axis) in XYZ.iter().enumerate() {
                 p = p.series(&state, &format!("position_m[{i}]"), *axis).series(
                     &reference,
@@ -252,7 +301,7 @@ fn flight_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
                 );
             }
             panels.plot(false, "position", p);
-            let mut p = Plot::new("Euler angles vs setpoints (rad)");
+            let mut p = Plot::new("Euler angles vs setpoints (rad)", "angle (rad)");
             for (i, axis) in AXES.iter().enumerate() {
                 p = p.series(&state, &format!("euler_rad[{i}]"), *axis).series(
                     &setpoint,
@@ -262,7 +311,8 @@ fn flight_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
             }
             panels.plot(false, "euler", p);
             rotor_panels(s.nominal_or_thesis().rotor_max_rpm, plant.rotor_max_rpm, log, panels);
-            let mut p = Plot::new("Sliding surfaces s");
+            // s = a e + e_dot: rad/s for the attitude axes, m/s for the position axes.
+            let mut p = Plot::new("Sliding surfaces s (rad/s, m/s)", "s (rad/s, m/s)");
             for axis in AXES {
                 p = p.series(&attitude, &format!("{axis}.s"), axis);
             }
@@ -270,61 +320,115 @@ fn flight_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
                 p = p.series(&position, &format!("{axis}.s"), axis);
             }
             panels.plot(false, "surfaces", p);
-            phase_portrait("pitch", &attitude, log, panels);
+            phase_portrait(s, source, "pitch", &attitude, log, panels);
         }
         PlantConfig::SingleAxis(plant) => {
             let (axis, i) = (plant.axis.name(), plant.axis.index());
-            let p = Plot::new(format!("{axis} vs setpoint (rad)"))
+            let p = Plot::new(format!("{axis} vs setpoint (rad)"), "angle (rad)")
                 .series(&state, &format!("euler_rad[{i}]"), axis)
                 .series(&setpoint, &format!("euler_ref_rad[{i}]"), format!("{axis} setpoint"));
             panels.plot(false, "angle", p);
-            control_panels(axis, &attitude, log, panels);
+            let input = if plant.axis.index() == 2 { "u (N m)" } else { "u (N)" };
+            control_panels(s, source, axis, ("s (rad/s)", input), &attitude, log, panels);
         }
         PlantConfig::Example(_) => {
             // The example's x is the state's position_m[0]; its scalar reference the reference's;
             // its law's internals fill the first axis slot (`roll`).
-            let p = Plot::new("x vs reference").series(&state, "position_m[0]", "x").series(
+            let p = Plot::new("x vs reference (dimensionless)", "x").series(&state, "position_m[0]", "x").series(
                 &reference,
                 "position_m[0]",
                 "x ref",
             );
             panels.plot(false, "x", p);
-            control_panels("roll", &attitude, log, panels);
+            control_panels(s, source, "roll", ("s = e", "u"), &attitude, log, panels);
         }
     }
 }
 
-/// A reduced plant's law on its one coordinate: surface, input, phase portrait.
-fn control_panels(axis: &str, attitude: &Option<String>, log: &Channels, panels: &mut Panels) {
-    let p = Plot::new("Sliding surface s and control input u").series(attitude, &format!("{axis}.s"), "s").series(
-        attitude,
-        &format!("{axis}.u"),
-        "u",
-    );
+/// A reduced plant's law on its one coordinate: surface, input (`units`: their labels with
+/// units), phase portrait.
+fn control_panels(
+    s: &Scenario,
+    source: Source,
+    axis: &str,
+    (surface, input): (&str, &str),
+    attitude: &Option<String>,
+    log: &Channels,
+    panels: &mut Panels,
+) {
+    let p = Plot::new(format!("Sliding surface {surface} and control input {input}"), format!("{surface}, {input}"))
+        .series(attitude, &format!("{axis}.s"), surface)
+        .series(attitude, &format!("{axis}.u"), input);
     panels.plot(false, "control", p);
-    phase_portrait(axis, attitude, log, panels);
+    phase_portrait(s, source, axis, attitude, log, panels);
 }
 
-/// The error's rate against the error: `e_dot` from `/attitude/internals`, `e` from the
-/// recorder's `/viewer/attitude_error` (one message per internals message, so the two series pair
-/// message by message; Lichtblick draws no XY plot whose x and y share a topic). A log from before
-/// that topic pairs fields of one message, which Foxglove draws.
-fn phase_portrait(axis: &str, attitude: &Option<String>, log: &Channels, panels: &mut Panels) {
-    let mut p = Plot::new(format!("Phase portrait, {axis} (e_dot vs e)")).series(
-        attitude,
-        &format!("{axis}.e_dot"),
-        format!("{axis} e_dot (rad/s)"),
-    );
+/// The error's rate against the error on one axis, with the law's switching line `s = 0`.
+///
+/// In a log with `/viewer/phase` (one message per `/attitude/internals` message): y is its
+/// `e_dot`, and the line its `e_dot_on_s0` (`-a e` at each sample's `e`: collinear points, so the
+/// line spans the trajectory's `e`), drawn in grey when a law of the run has a surface
+/// `s = a e + e_dot` (the sliding-mode laws; a PID has none). x is `/viewer/attitude_error`'s
+/// `e` from a file, `/viewer/phase`'s own `e` live (see the module's notes on Lichtblick's XY
+/// plot). Older logs: `e_dot` from the internals against `/viewer/attitude_error`, or fields of
+/// one message (which Foxglove draws and Lichtblick does not).
+fn phase_portrait(
+    s: &Scenario,
+    source: Source,
+    axis: &str,
+    attitude: &Option<String>,
+    log: &Channels,
+    panels: &mut Panels,
+) {
+    let example = matches!(s.plant, PlantConfig::Example(_));
+    let (e_unit, e_dot_unit) = if example { ("", " (1/s)") } else { (" (rad)", " (rad/s)") };
+    let mut p = Plot::new(format!("Phase portrait, {axis} (e_dot vs e)"), format!("{axis} e_dot{e_dot_unit}"));
+    p.x_label = format!("{axis} e{e_unit}");
     let component = match axis {
         "roll" => "x",
         "pitch" => "y",
         _ => "z",
     };
-    p.x_path = match log.named(ATTITUDE_ERROR_TOPIC) {
-        Some(errors) if attitude.is_some() => Some(format!("{errors}.{component}")),
-        _ => attitude.as_ref().map(|t| format!("{t}.{axis}.e")),
-    };
+    let phase = log.named(PHASE_TOPIC).filter(|_| attitude.is_some());
+    let errors = log.named(ATTITUDE_ERROR_TOPIC).filter(|_| attitude.is_some());
+    if let Some(phase_topic) = &phase {
+        p = p.series(&phase, &format!("{axis}.e_dot"), format!("{axis} e_dot{e_dot_unit}"));
+        if has_a_sliding_surface(s) {
+            p = p.series(&phase, &format!("{axis}.e_dot_on_s0"), "switching line s = 0 (e_dot = -a e)");
+            if let Some(line) = p.paths.last_mut() {
+                line.colour = Some(SWITCHING_LINE_COLOUR);
+            }
+        }
+        p.x_path = match (source, &errors) {
+            (Source::File, Some(errors)) => Some(format!("{errors}.{component}")),
+            _ => Some(format!("{phase_topic}.{axis}.e")),
+        };
+    } else {
+        p = p.series(attitude, &format!("{axis}.e_dot"), format!("{axis} e_dot{e_dot_unit}"));
+        p.x_path = match &errors {
+            Some(errors) => Some(format!("{errors}.{component}")),
+            None => attitude.as_ref().map(|t| format!("{t}.{axis}.e")),
+        };
+    }
     panels.plot(false, "phase", p);
+}
+
+/// Whether a law the run flies (its own, or one a `controller` event switches to) has a sliding
+/// surface `s = a e + e_dot`, whose `s = 0` line the phase portrait draws: the thesis's sliding-mode
+/// laws. A PID reports `s = 0`; the example plant's law takes `s = e`; a plug-in's is its own.
+fn has_a_sliding_surface(s: &Scenario) -> bool {
+    let sliding = |law: &AttitudeLawConfig| {
+        !matches!(
+            law,
+            AttitudeLawConfig::Pid(_)
+                | AttitudeLawConfig::ExampleSign(_)
+                | AttitudeLawConfig::ExamplePid(_)
+                | AttitudeLawConfig::Plugin(_)
+        )
+    };
+    // A scenario whose events do not build is refused before a run; its layout shows its own law.
+    let stages = s.controller_stages().unwrap_or_default();
+    sliding(&s.attitude.law) || stages.iter().any(|stage| sliding(&stage.scenario.attitude.law))
 }
 
 /// Rotor speeds as applied and as demanded, with the bounds: the lower 0, the upper the
@@ -341,14 +445,14 @@ fn rotor_panels(command_max_rpm: f64, plant_max_rpm: f64, log: &Channels, panels
         p
     };
     let top = command_max_rpm.max(plant_max_rpm);
-    let mut p = Plot::new(format!("Rotor speeds (RPM, bounds 0 and {command_max_rpm})"));
+    let mut p = Plot::new(format!("Rotor speeds (RPM, bounds 0 and {command_max_rpm})"), "rotor speed (RPM)");
     for i in 0..4 {
         p = p.series(&command, &format!("rotor_rpm[{i}]"), format!("rotor {}", i + 1));
     }
     // The bounds a little inside the panel's edges: a rotor at a bound runs along the red line.
     p.y_range = Some([-0.05 * top, 1.05 * top]);
     panels.plot(false, "rotors", bounds(p));
-    let mut p = Plot::new("Rotor demand before the clamp (RPM)");
+    let mut p = Plot::new("Rotor demand before the clamp (RPM)", "rotor speed (RPM)");
     for i in 0..4 {
         p = p.series(&command, &format!("rotor_rpm_unclamped[{i}]"), format!("rotor {} demand", i + 1));
     }
@@ -370,7 +474,7 @@ fn sensor_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
         PlantConfig::SingleAxis(p) => vec![p.axis.index()],
         PlantConfig::Example(_) => vec![],
     };
-    let mut p = Plot::new("Attitude estimate vs truth (rad)");
+    let mut p = Plot::new("Attitude estimate vs truth (rad)", "angle (rad)");
     for &i in &angles {
         p = p.series(&state, &format!("euler_rad[{i}]"), AXES[i]).series(
             &estimate,
@@ -381,7 +485,7 @@ fn sensor_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
     if estimate.is_some() {
         panels.plot(false, "attitude_estimate", p);
     }
-    let mut p = Plot::new("Body rates: gyro vs truth (rad/s)");
+    let mut p = Plot::new("Body rates: gyro vs truth (rad/s)", "body rate (rad/s)");
     for &i in &angles {
         p = p.series(&state, &format!("body_rate_rad_s[{i}]"), AXES[i]).series(
             &imu,
@@ -393,7 +497,7 @@ fn sensor_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
         panels.plot(false, "gyro", p);
     }
     let axes = if quadrotor { 3 } else { 1 };
-    let mut p = Plot::new("Position: fix and estimate vs truth (m)");
+    let mut p = Plot::new("Position: fix and estimate vs truth (m)", "position (m)");
     for (i, axis) in XYZ.iter().enumerate().take(axes) {
         p = p
             .series(&state, &format!("position_m[{i}]"), *axis)
@@ -405,27 +509,67 @@ fn sensor_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
     }
 }
 
-/// The loops' timing, one series per process that logged `timing/<process>` (realtime logs).
+/// The loops' timing, one series per process that logged `timing/<process>` (realtime logs): in
+/// µs from the recorder's `/viewer/timing_us/<process>` when the log has it for every process
+/// (older logs: the ns fields themselves).
 fn timing_panels(log: &Channels, panels: &mut Panels) {
     let prefix = format!("/{}/", topic::TIMING.base());
-    let processes: Vec<(Option<String>, &str)> =
-        log.0.iter().filter_map(|(t, _)| t.strip_prefix(&prefix).map(|role| (Some(t.clone()), role))).collect();
-    if processes.is_empty() {
+    let roles: Vec<&str> = log.0.iter().filter_map(|(t, _)| t.strip_prefix(&prefix)).collect();
+    if roles.is_empty() {
         return;
     }
-    let plot = |title: &str, field: &str| {
-        processes.iter().fold(Plot::new(title), |p, (topic, role)| p.series(topic, field, *role))
+    let micros: Option<Vec<(Option<String>, &str)>> = roles
+        .iter()
+        .map(|role| {
+            let r = Role::ALL.into_iter().find(|r| r.name() == *role)?;
+            log.named(timing_us_topic(r)).map(|t| (Some(t), *role))
+        })
+        .collect();
+    let ns: Vec<(Option<String>, &str)> = roles.iter().map(|r| (Some(format!("{prefix}{r}")), *r)).collect();
+    // `(title, y axis)`: the axis title short, as a vertical axis has room for.
+    let plot = |processes: &[(Option<String>, &str)], (title, axis): (&str, &str), unit: &str, field: &str| {
+        let p = Plot::new(format!("{title} ({unit})"), format!("{axis} ({unit})"));
+        processes.iter().fold(p, |p, (topic, role)| p.series(topic, field, *role))
     };
-    panels.plot(true, "wake_latency", plot("Wake latency (ns)", "wake_latency_ns"));
-    panels.plot(true, "compute", plot("Compute time (ns)", "compute_ns"));
-    panels.plot(true, "slack", plot("Slack to the deadline (ns)", "slack_ns"));
-    panels.plot(true, "misses", plot("Deadline misses (total)", "misses_total"));
-    let actuation = log.topic(topic::PLANT_ACTUATION);
-    panels.plot(
-        true,
-        "actuation_latency",
-        Plot::new("Sensor-to-actuator latency (ns)").series(&actuation, "latency_ns", "state to command in effect"),
-    );
+    let (wake, compute, slack) =
+        (("Wake latency", "wake latency"), ("Compute time", "compute"), ("Slack to the deadline", "slack"));
+    match &micros {
+        Some(us) => {
+            panels.plot(true, "wake_latency", plot(us, wake, "µs", "wake_latency_us"));
+            panels.plot(true, "compute", plot(us, compute, "µs", "compute_us"));
+            panels.plot(true, "slack", plot(us, slack, "µs", "slack_us"));
+            panels.plot(true, "jitter", plot(us, ("Period jitter", "jitter"), "µs", "period_jitter_us"));
+        }
+        None => {
+            panels.plot(true, "wake_latency", plot(&ns, wake, "ns", "wake_latency_ns"));
+            panels.plot(true, "compute", plot(&ns, compute, "ns", "compute_ns"));
+            panels.plot(true, "slack", plot(&ns, slack, "ns", "slack_ns"));
+        }
+    }
+    // The same field in both: from the µs copy when the log has it, so a live client subscribes
+    // to no ns timing topic.
+    let misses = micros
+        .as_ref()
+        .unwrap_or(&ns)
+        .iter()
+        .fold(Plot::new("Deadline misses (total)", "misses (count)"), |p, (topic, role)| {
+            p.series(topic, "misses_total", *role)
+        });
+    panels.plot(true, "misses", misses);
+    let title = "Sensor-to-actuator latency";
+    let latency = match log.named(ACTUATION_US_TOPIC) {
+        Some(t) => Plot::new(format!("{title} (µs)"), "latency (µs)").series(
+            &Some(t),
+            "latency_us",
+            "state to command in effect",
+        ),
+        None => Plot::new(format!("{title} (ns)"), "latency (ns)").series(
+            &log.topic(topic::PLANT_ACTUATION),
+            "latency_ns",
+            "state to command in effect",
+        ),
+    };
+    panels.plot(true, "actuation_latency", latency);
 }
 
 /// The 3D panel following the vehicle, when the log has its frame tree.
@@ -573,9 +717,18 @@ mod tests {
             (rig_recorder::scene::SCENE_TOPIC, SCENE_SCHEMA),
             ("/log", LOG_SCHEMA),
             (ATTITUDE_ERROR_TOPIC, "foxglove.Vector3"),
+            (PHASE_TOPIC, "rig.ViewerPhase"),
+            (ACTUATION_US_TOPIC, "rig.ViewerActuation"),
         ] {
             channels.push((t.into(), schema.into()));
         }
+        // The recorder's µs copy of each process's timing.
+        let timing = format!("/{}/", topic::TIMING.base());
+        let roles: Vec<Role> = channels
+            .iter()
+            .filter_map(|(t, _)| Role::ALL.into_iter().find(|r| t.strip_prefix(&timing) == Some(r.name())))
+            .collect();
+        channels.extend(roles.into_iter().map(|r| (timing_us_topic(r).to_string(), "rig.ViewerTiming".to_string())));
         channels
     }
 
@@ -703,23 +856,129 @@ mod tests {
         assert_ne!(lines, lower_lines);
     }
 
+    /// The phase portrait's x path and y paths.
+    fn phase_paths(layout: &Value) -> (String, Vec<String>) {
+        let p = &layout["configById"]["Plot!phase"];
+        assert_eq!(p["xAxisVal"], "custom");
+        let y = p["paths"].as_array().unwrap().iter().map(|y| y["value"].as_str().unwrap().to_string()).collect();
+        (p["xAxisPath"]["value"].as_str().unwrap().to_string(), y)
+    }
+
     #[test]
     fn the_phase_portrait_takes_x_and_y_from_two_topics_of_equal_counts() {
         let s = scenario("default.toml");
         let mut channels = channels_of_a_run(&s, false);
-        let p = for_run(&s, &channels)["configById"]["Plot!phase"].clone();
-        assert_eq!(p["xAxisVal"], "custom");
-        assert_eq!(p["xAxisPath"]["value"], "/viewer/attitude_error.y", "pitch's e, one message per internals");
-        let y: Vec<&str> = p["paths"].as_array().unwrap().iter().map(|y| y["value"].as_str().unwrap()).collect();
-        assert_eq!(y, ["/attitude/internals.pitch.e_dot"]);
-        // A log from before the derived topic: x and y from fields of one message.
+        // From a file: x on its own topic (Lichtblick gives the x topic's batches to x only).
+        let (x, y) = phase_paths(&for_run(&s, &channels));
+        assert_eq!(x, "/viewer/attitude_error.y", "pitch's e, one message per internals");
+        assert_eq!(y, ["/viewer/phase.pitch.e_dot", "/viewer/phase.pitch.e_dot_on_s0"]);
+        // A log from before /viewer/phase: e_dot from the internals, no switching line.
+        channels.retain(|(t, _)| t != PHASE_TOPIC);
+        assert_eq!(
+            phase_paths(&for_run(&s, &channels)),
+            ("/viewer/attitude_error.y".into(), vec!["/attitude/internals.pitch.e_dot".into()])
+        );
+        // And from before the derived topics: x and y from fields of one message.
         channels.retain(|(t, _)| t != ATTITUDE_ERROR_TOPIC);
-        let p = &for_run(&s, &channels)["configById"]["Plot!phase"];
-        assert_eq!(p["xAxisPath"]["value"], "/attitude/internals.pitch.e");
+        assert_eq!(phase_paths(&for_run(&s, &channels)).0, "/attitude/internals.pitch.e");
         // The example plant's law fills the roll slot: x is the roll component.
         let example = scenario("example-table-4.1-pid.toml");
-        let p = &for_run(&example, &channels_of_a_run(&example, false))["configById"]["Plot!phase"];
-        assert_eq!(p["xAxisPath"]["value"], "/viewer/attitude_error.x");
+        assert_eq!(phase_paths(&for_run(&example, &channels_of_a_run(&example, false))).0, "/viewer/attitude_error.x");
+    }
+
+    #[test]
+    fn live_the_phase_portrait_takes_x_and_y_from_one_message() {
+        // Lichtblick live (no range source) pairs x and y by count within each frame's messages:
+        // on one topic the counts cannot differ, whatever a lagging client loses.
+        let s = scenario("default.toml");
+        let channels = channels_of_a_run(&s, true);
+        let (x, y) = phase_paths(&for_live(&s, &channels));
+        assert_eq!(x, "/viewer/phase.pitch.e");
+        for path in &y {
+            assert!(path.starts_with("/viewer/phase.pitch."), "{path}: the same message as x");
+        }
+        // Everything else is the file's layout.
+        let (mut live, mut file) = (for_live(&s, &channels), for_run(&s, &channels));
+        live["configById"]["Plot!phase"]["xAxisPath"] = Value::Null;
+        file["configById"]["Plot!phase"]["xAxisPath"] = Value::Null;
+        assert_eq!(live, file);
+    }
+
+    #[test]
+    fn the_switching_line_is_drawn_for_sliding_mode_laws_only() {
+        let line = |file: &str| {
+            let s = scenario(file);
+            let layout = for_run(&s, &channels_of_a_run(&s, false));
+            let p = &layout["configById"]["Plot!phase"];
+            p["paths"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|y| y["value"].as_str().unwrap().ends_with(".e_dot_on_s0"))
+                .cloned()
+        };
+        let l = line("default.toml").expect("ch7 has a surface");
+        assert_eq!(l["color"], SWITCHING_LINE_COLOUR, "apart from the trajectory's palette colour");
+        assert!(l["label"].as_str().unwrap().contains("s = 0"));
+        assert!(line("ch4-sign-exact.toml").is_some(), "a reduced plant's sliding-mode law");
+        assert!(line("events-law-switch.toml").is_some(), "ch7 until the switch to PID");
+        assert!(line("pid-table-3.3.toml").is_none(), "a PID has no surface");
+        assert!(line("example-table-4.1-sign.toml").is_none(), "the example's s = e is not e_dot = -a e");
+        // A PID run that switches to a sliding-mode law gets it.
+        let path = format!("{}/../scenarios/pid-table-3.3.toml", env!("CARGO_MANIFEST_DIR"));
+        let gains = "{ a = 6.0, k1 = 10.0, k2 = 2.4, eps = 0.1 }";
+        let text = std::fs::read_to_string(path).unwrap()
+            + &format!(
+                "\n[[events]]\nat_s = 5.0\ncontroller = {{ set = {{ \"attitude.law\" = {{ ch7 = {{ \
+                 roll = {gains}, pitch = {gains}, yaw = {gains} }} }} }} }}\n"
+            );
+        let pid_then_ch7 = Scenario::from_toml(&text, "pid-then-ch7.toml").unwrap();
+        assert!(!has_a_sliding_surface(&scenario("pid-table-3.3.toml")));
+        assert!(has_a_sliding_surface(&pid_then_ch7));
+    }
+
+    #[test]
+    fn timing_in_microseconds_and_every_plot_titles_its_axes() {
+        // Key names as Lichtblick 1.28.1's Plot panel reads them (`PlotConfig` in
+        // packages/suite-base/src/panels/Plot/utils/config.ts: `xAxisLabel`, `yAxisLabel`, drawn as
+        // the axes' titles by ChartRenderer.ts; `legendDisplay` one of floating, top, left, none).
+        let s = scenario("default.toml");
+        let layout = for_run(&s, &channels_of_a_run(&s, true));
+        for (id, p) in panels(&layout) {
+            if p.get("paths").is_none() {
+                continue;
+            }
+            for key in ["xAxisLabel", "yAxisLabel"] {
+                assert!(p[key].as_str().is_some_and(|l| !l.is_empty()), "{id}: {key}");
+            }
+            let title = p["lichtblickPanelTitle"].as_str().unwrap();
+            let y = p["yAxisLabel"].as_str().unwrap();
+            assert!(y.ends_with(')'), "{id}: the y axis says its unit: {y}");
+            assert!(!title.contains("(ns)") && !y.contains("(ns)"), "{id}: {title} / {y}");
+        }
+        let config = &layout["configById"];
+        for id in ["Plot!wake_latency", "Plot!compute", "Plot!slack", "Plot!jitter", "Plot!actuation_latency"] {
+            assert!(config[id]["lichtblickPanelTitle"].as_str().unwrap().ends_with("(µs)"), "{id}");
+            assert!(config[id]["yAxisLabel"].as_str().unwrap().ends_with("(µs)"), "{id}");
+            for path in config[id]["paths"].as_array().unwrap() {
+                let v = path["value"].as_str().unwrap();
+                assert!(v.starts_with("/viewer/") && v.ends_with("_us"), "{id}: {v}");
+            }
+        }
+        assert_eq!(config["Plot!wake_latency"]["paths"][0]["value"], "/viewer/timing_us/plant.wake_latency_us");
+        assert_eq!(config["Plot!misses"]["paths"][0]["value"], "/viewer/timing_us/plant.misses_total");
+        let read = topics_read(&layout);
+        assert!(!read.iter().any(|t| t.starts_with("/timing/") || t == "/plant/actuation"), "only the µs copies");
+        assert_eq!(config["Plot!phase"]["xAxisLabel"], "pitch e (rad)");
+        assert_eq!(config["Plot!phase"]["yAxisLabel"], "pitch e_dot (rad/s)");
+        // A log from before the µs topics: the ns fields, saying so.
+        let mut old = channels_of_a_run(&s, true);
+        old.retain(|(t, _)| !t.starts_with("/viewer/timing_us/") && t != ACTUATION_US_TOPIC);
+        let config = &for_run(&s, &old)["configById"];
+        assert_eq!(config["Plot!wake_latency"]["paths"][0]["value"], "/timing/plant.wake_latency_ns");
+        assert_eq!(config["Plot!wake_latency"]["yAxisLabel"], "wake latency (ns)");
+        assert_eq!(config["Plot!actuation_latency"]["paths"][0]["value"], "/plant/actuation.latency_ns");
+        assert!(config.get("Plot!jitter").is_none(), "no jitter figure in an older log");
     }
 
     #[test]
@@ -753,12 +1012,14 @@ mod tests {
         }
     }
 
-    /// The general layouts in `layouts/`: the default scenario's realtime and sim logs.
+    /// The general layouts in `layouts/`: the default scenario's realtime and sim logs, and its
+    /// realtime run watched live.
     fn general_layouts() -> Vec<(&'static str, Value)> {
         let s = scenario("default.toml");
         vec![
             ("rig.json", for_run(&s, &channels_of_a_run(&s, true))),
             ("rig-sim.json", for_run(&s, &channels_of_a_run(&s, false))),
+            ("rig-live.json", for_live(&s, &channels_of_a_run(&s, true))),
         ]
     }
 

@@ -108,6 +108,9 @@ pub struct ViewerTiming {
     /// Age at wake of each input used ([`LoopTiming::input_age_ns`]), µs; NaN when the input was
     /// never received.
     pub input_age_us: [f64; 2],
+    /// Deadline misses and skipped cycles since the process started ([`LoopTiming::misses_total`]):
+    /// here too, so a viewer's timing panels need no subscription to the ns topic.
+    pub misses_total: u64,
 }
 
 /// Turns each process's [`LoopTiming`] into [`ViewerTiming`], remembering its previous cycle for
@@ -135,6 +138,7 @@ impl TimingMicros {
             slack_us: t.slack_ns as f64 * 1e-3,
             period_jitter_us,
             input_age_us: t.input_age_ns.map(|a| if a == u64::MAX { f64::NAN } else { us(a) }),
+            misses_total: t.misses_total,
         }
     }
 }
@@ -296,12 +300,13 @@ mod tests {
             compute_ns: 12_345,
             slack_ns: -2_500,
             input_age_ns: [40_000, u64::MAX],
+            misses_total: 3,
             ..Default::default()
         };
         let mut us = TimingMicros::default();
         let first = us.observe(Role::Attitude, &cycle(7, 1_000_000, 1_003_000));
         assert_eq!((first.wake_latency_us, first.compute_us, first.slack_us), (3.0, 12.345, -2.5));
-        assert_eq!(first.input_age_us[0], 40.0);
+        assert_eq!((first.input_age_us[0], first.misses_total), (40.0, 3));
         assert!(first.input_age_us[1].is_nan(), "never received");
         assert!(first.period_jitter_us.is_nan(), "no previous cycle");
         // Another process's cycles do not disturb this one's.
