@@ -345,8 +345,8 @@ fn flight_panels(s: &Scenario, source: Source, log: &Channels, panels: &mut Pane
     }
 }
 
-/// A reduced plant's law on its one coordinate: surface, input (`units`: their labels with
-/// units), phase portrait.
+/// A reduced plant's law on its one coordinate: surface and input (`(surface, input)`: their
+/// labels, with units), phase portrait.
 fn control_panels(
     s: &Scenario,
     source: Source,
