@@ -145,6 +145,7 @@ impl RunSetup {
 /// Draws every plot the run's data allows into `dir`, on as many threads as there are cores (at
 /// most one per plot); returns the files written, in a fixed order.
 pub fn draw(mut data: PlotData, dir: &Path, setup: &RunSetup) -> Result<Vec<PathBuf>> {
+    return_freed_memory();
     // A run that ended with a rotor at its bound: shade up to its last command.
     if let (Some(s), Some(last)) = (data.shade_from.take(), data.last_command_s) {
         data.push_shade(s, last);
@@ -178,6 +179,19 @@ pub fn draw(mut data: PlotData, dir: &Path, setup: &RunSetup) -> Result<Vec<Path
         r?;
     }
     Ok(plots.iter().map(|p| dir.join(p.name)).collect())
+}
+
+/// Hands the memory freed so far back to the system before the drawing takes its buffers. The
+/// heap's peak was the same for a 60 s and a 600 s log (heaptrack: 14.5 and 14.1 MB), yet the
+/// resident peak of `rig report` was 33.6 against 38.2 MB: glibc kept what reading the longer log
+/// had freed (its threshold for mapping a block on its own rises with the largest one freed), and
+/// the drawing's pixel buffers came on top. After this one call: 33.8 and 33.2 MB (decision 0037).
+fn return_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only releases free memory of the allocator's own heaps.
+    unsafe {
+        libc::malloc_trim(0);
+    }
 }
 
 /// Plots drawn on a thread started ahead of the run: it keeps the cores and the scheduling of the
