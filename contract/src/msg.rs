@@ -401,8 +401,9 @@ pub mod event_kind {
     pub const LINK: u32 = 12;
 }
 
-/// Room for an event's text.
-pub const EVENT_TEXT_BYTES: usize = 200;
+/// Room for an event's text: a law switch with different gains on each axis, in words, is about
+/// 300 bytes (200 cut it short). Events are rare, so the room costs nothing on a hot path.
+pub const EVENT_TEXT_BYTES: usize = 480;
 
 /// Something that happened in a run, for people: logged, shown in Foxglove's log panel.
 #[repr(C)]
@@ -706,7 +707,7 @@ mod tests {
 
     #[test]
     fn event_text_is_cut_on_a_char_boundary() {
-        let long = "é".repeat(150);
+        let long = "é".repeat(EVENT_TEXT_BYTES);
         let e = RunEvent::new(Header::default(), Role::Plant, event_kind::WARNING, 2, &long);
         assert!(e.text().len() <= EVENT_TEXT_BYTES && e.text().ends_with(" …"), "{}", e.text());
         assert!(e.text().trim_end_matches(" …").chars().all(|c| c == 'é'));
@@ -714,7 +715,7 @@ mod tests {
 
     #[test]
     fn a_long_event_text_is_cut_at_a_word_and_says_so() {
-        let long = "the plant saw a gap ".repeat(20);
+        let long = "the plant saw a gap ".repeat(EVENT_TEXT_BYTES / 10);
         let e = RunEvent::new(Header::default(), Role::Plant, event_kind::WARNING, 2, &long);
         assert!(e.text().len() <= EVENT_TEXT_BYTES, "{}", e.text().len());
         assert!(e.text().ends_with("gap …") || e.text().ends_with("a …") || e.text().ends_with(" …"), "{}", e.text());

@@ -419,6 +419,17 @@ mod tests {
              pitch, roll and yaw) (blend 0.3 s)"
         );
         assert!(text.len() < crate::msg::EVENT_TEXT_BYTES, "fits a run event whole: {} bytes", text.len());
+        // Different gains on each axis: every axis told, and the whole line fits an event.
+        let gains = |kp: &str| format!("kp = {kp}, ki = -0.5, kd = -1.0, error_sign = \"measured_minus_reference\"");
+        let text = controller(&format!(
+            "\"attitude.law\" = {{ pid = {{ roll = {{ {} }}, pitch = {{ {} }}, yaw = {{ {} }} }} }}",
+            gains("-2.0"),
+            gains("-3.5"),
+            gains("-1.25")
+        ));
+        assert!(text.contains("kp -3.5") && text.contains("kp -1.25") && text.ends_with("(blend 0.3 s)"), "{text}");
+        let event = crate::msg::RunEvent::new(Default::default(), crate::msg::Role::Plant, 11, 1, &text);
+        assert_eq!(event.text(), text, "told whole ({} bytes)", text.len());
         let text = controller("\"attitude.law.ch7.roll.k1\" = 14.0, \"attitude.law.ch7.pitch.k1\" = 14.0");
         assert_eq!(
             text,
