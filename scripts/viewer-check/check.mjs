@@ -1,6 +1,6 @@
 // Opens a rig run (or a live run) in a Lichtblick web build in headless Chromium, takes
 // screenshots of the whole layout and of each panel alone, and prints what the app says
-// (alerts, notifications, panel errors, console errors). Started by scripts/viewer-check.sh.
+// (alerts, notifications, panel errors, panel log badges, console errors). Started by scripts/viewer-check.sh.
 //
 // Usage: node check.mjs --app DIR --layout FILE --out DIR (--run DIR | --live ws://HOST:PORT)
 //        [--at FRACTION] [--wait S]
@@ -141,28 +141,59 @@ function alone(layout, id) {
 /// Lines of the page's text that read as a problem.
 const PROBLEM = /error|mismatch|not found|no coordinate frames|detected|failed|unable|invalid|missing/i;
 
-/// What the app says on this page: problem lines shown in the panels, and the content of the
-/// Alerts tab (the lines it adds to the page), with a screenshot of it open when `alertsShot`.
+/// Each panel's log badge: the toolbar's logs button reads "Show logs (N)" when the panel logged
+/// something (the 3D panel's "Frame ... not found"), a dot a person sees but no text on the page
+/// until it is opened. Opens each such list and returns `{ panel, count, lines }`.
+async function panelLogs(page) {
+  const found = [];
+  const panels = page.locator('[data-testid^="panel-mouseenter-container"]');
+  for (let i = 0; i < (await panels.count()); i += 1) {
+    const panel = panels.nth(i);
+    const id = ((await panel.getAttribute("data-testid")) ?? "").replace(/^panel-mouseenter-container\s*/, "");
+    const button = panel.locator('button[title^="Show logs ("]').first();
+    if ((await button.count()) === 0) {
+      continue;
+    }
+    const count = Number(/\((\d+)\)/.exec((await button.getAttribute("title")) ?? "")?.[1] ?? 0);
+    // The toolbar shows on hover only: a forced click opens the list all the same.
+    await button.click({ force: true, timeout: 10000 });
+    await page.waitForTimeout(500);
+    const text = await panel.innerText();
+    const lines = text.split("\n").map((l) => l.trim()).filter((l) => /^\[(ERROR|INFO)\] /.test(l));
+    found.push({ panel: id, count, lines: [...new Set(lines)] });
+    const hide = panel.locator('button[title="Hide logs"]').first();
+    if ((await hide.count()) > 0) {
+      await hide.click({ force: true, timeout: 10000 });
+    }
+  }
+  return found;
+}
+
+/// What the app says on this page: problem lines shown in the panels, each panel's log badge, and
+/// the content of the Alerts tab (the lines it adds to the page), with a screenshot of it open when
+/// `alertsShot`.
 async function appMessages(page, alertsShot) {
   const lines = async () =>
     (await page.evaluate(() => document.body.innerText)).split("\n").map((l) => l.trim()).filter((l) => l !== "");
   const before = await lines();
   const problems = before.filter((l) => PROBLEM.test(l));
+  const logs = await panelLogs(page);
   let alerts = [];
   const tab = page.getByText(/^Alerts/).first();
   if ((await tab.count()) > 0) {
+    const shown = new Set(await lines());
     await tab.click();
     await page.waitForTimeout(1000);
-    const seen = new Set(before);
-    alerts = (await lines()).filter((l) => !seen.has(l));
+    alerts = (await lines()).filter((l) => !shown.has(l));
     if (alertsShot) {
       await page.screenshot({ path: alertsShot, timeout: 180000 });
     }
   }
-  return { problems: [...new Set(problems)], alerts };
+  return { problems: [...new Set(problems)], logs, alerts };
 }
 
-async function open(browser, url, wait, shot, alertsShot, log) {
+/// A page loading `url`, with its console errors collected.
+async function load(browser, url) {
   const context = await browser.newContext({ viewport: { width: 1920, height: 1080 } });
   const page = await context.newPage();
   const consoleErrors = [];
@@ -173,7 +204,11 @@ async function open(browser, url, wait, shot, alertsShot, log) {
   });
   page.on("pageerror", (e) => consoleErrors.push(`page error: ${e.message.slice(0, 300)}`));
   await page.goto(url, { waitUntil: "load" });
-  await page.waitForTimeout(wait * 1000);
+  return { context, page, consoleErrors };
+}
+
+/// Screenshots a loaded page and reports what it says, then closes it.
+async function shoot({ context, page, consoleErrors }, shot, alertsShot, log) {
   // A tiled plot in a headless window repaints once its panel is resized.
   await page.setViewportSize({ width: 1900, height: 1070 });
   await page.waitForTimeout(3000);
@@ -244,23 +279,39 @@ async function main() {
     console.log(`\n== ${name}`);
     for (const l of said.alerts) console.log(`  alert: ${l}`);
     for (const l of said.problems) console.log(`  shown: ${l}`);
+    for (const { panel, count, lines } of said.logs) {
+      console.log(`  panel log: ${panel} has ${count} (badge)`);
+      for (const l of lines) console.log(`    ${l.slice(0, 300)}`);
+    }
     for (const l of [...new Set(consoleErrors)].slice(0, 8)) console.log(`  console: ${l}`);
   };
   try {
     const url = (doc) => `${base}/?${source}&layoutUrl=${encodeURIComponent(`${base}${doc}`)}`;
-    const all = url("/layout/all.json");
-    await open(browser, all, args.wait, path.join(args.out, "layout.png"), path.join(args.out, "alerts.png"), report("whole layout"));
-    for (const id of ids) {
-      const file = `${id.replace(/[^A-Za-z0-9_-]+/g, "_")}.png`;
-      const title = layout.configById[id].lichtblickPanelTitle ?? id;
-      await open(
-        browser,
-        url(`/layout/${encodeURIComponent(id)}.json`),
-        args.wait,
-        path.join(args.out, file),
-        undefined,
-        report(`${id} "${title}" -> ${file}`),
-      );
+    const pages = [
+      { doc: "/layout/all.json", shot: "layout.png", alertsShot: "alerts.png", name: "whole layout" },
+      ...ids.map((id) => {
+        const file = `${id.replace(/[^A-Za-z0-9_-]+/g, "_")}.png`;
+        const title = layout.configById[id].lichtblickPanelTitle ?? id;
+        return { doc: `/layout/${encodeURIComponent(id)}.json`, shot: file, name: `${id} "${title}" -> ${file}` };
+      }),
+    ];
+    const take = (p, loaded) =>
+      shoot(loaded, path.join(args.out, p.shot), p.alertsShot && path.join(args.out, p.alertsShot), report(p.name));
+    if (args.live) {
+      // A live run does not wait: every page joins it at once, so each sees the same run.
+      const loaded = await Promise.all(pages.map((p) => load(browser, url(p.doc))));
+      console.log(`${loaded.length} pages joined ${args.live}`);
+      await new Promise((r) => setTimeout(r, args.wait * 1000));
+      for (const [i, p] of pages.entries()) {
+        await take(p, loaded[i]);
+      }
+    } else {
+      // A file keeps: one page at a time leaves the CPU to the page being drawn.
+      for (const p of pages) {
+        const loaded = await load(browser, url(p.doc));
+        await loaded.page.waitForTimeout(args.wait * 1000);
+        await take(p, loaded);
+      }
     }
   } finally {
     await browser.close();
