@@ -244,6 +244,8 @@ async function main() {
   const base = `http://127.0.0.1:${server.address().port}`;
 
   let source;
+  let logTime;
+  let logPlay = 0;
   if (args.run) {
     const mcap = path.join(args.run, "run.mcap");
     if (!fs.existsSync(mcap)) {
@@ -252,11 +254,14 @@ async function main() {
     source = `ds=remote-file&ds.url=${encodeURIComponent(`${base}/run/run.mcap`)}`;
     const range = logTimeRange(mcap);
     if (range) {
-      const t = range[0] + BigInt(Math.round(Number(range[1] - range[0]) * args.at));
-      const sec = t / 1000000000n;
-      const nsec = String(t % 1000000000n).padStart(9, "0");
-      source += `&time=${sec}.${nsec}`;
-      console.log(`log from ${range[0]} to ${range[1]} ns; opened at ${sec}.${nsec} (${args.at} of the way)`);
+      const stamp = (t) => `${t / 1000000000n}.${String(t % 1000000000n).padStart(9, "0")}`;
+      const at = stamp(range[0] + BigInt(Math.round(Number(range[1] - range[0]) * args.at)));
+      // After a seek the Log panel lists only the latest line; it gathers the lines it plays
+      // through. Alone, it opens at the start and plays the whole log.
+      logTime = `&time=${stamp(range[0])}`;
+      logPlay = Number(range[1] - range[0]) / 1e9;
+      source += `&time=${at}`;
+      console.log(`log from ${range[0]} to ${range[1]} ns; opened at ${at} s (${args.at} of the way), the Log panel at its start, played through`);
     } else {
       console.log("the log has no statistics record: opened at its start");
     }
@@ -286,20 +291,23 @@ async function main() {
     for (const l of [...new Set(consoleErrors)].slice(0, 8)) console.log(`  console: ${l}`);
   };
   try {
-    const url = (doc) => `${base}/?${source}&layoutUrl=${encodeURIComponent(`${base}${doc}`)}`;
+    const url = (doc, time) =>
+      `${base}/?${time ? source.replace(/&time=[0-9.]+/, time) : source}&layoutUrl=${encodeURIComponent(`${base}${doc}`)}`;
     const pages = [
       { doc: "/layout/all.json", shot: "layout.png", alertsShot: "alerts.png", name: "whole layout" },
       ...ids.map((id) => {
         const file = `${id.replace(/[^A-Za-z0-9_-]+/g, "_")}.png`;
         const title = layout.configById[id].lichtblickPanelTitle ?? id;
-        return { doc: `/layout/${encodeURIComponent(id)}.json`, shot: file, name: `${id} "${title}" -> ${file}` };
+        const log = /^RosOut!/.test(id);
+        const [time, play] = log ? [logTime, logPlay] : [undefined, 0];
+        return { doc: `/layout/${encodeURIComponent(id)}.json`, time, play, shot: file, name: `${id} "${title}" -> ${file}` };
       }),
     ];
     const take = (p, loaded) =>
       shoot(loaded, path.join(args.out, p.shot), p.alertsShot && path.join(args.out, p.alertsShot), report(p.name));
     if (args.live) {
       // A live run does not wait: every page joins it at once, so each sees the same run.
-      const loaded = await Promise.all(pages.map((p) => load(browser, url(p.doc))));
+      const loaded = await Promise.all(pages.map((p) => load(browser, url(p.doc, p.time))));
       console.log(`${loaded.length} pages joined ${args.live}`);
       await new Promise((r) => setTimeout(r, args.wait * 1000));
       for (const [i, p] of pages.entries()) {
@@ -308,8 +316,13 @@ async function main() {
     } else {
       // A file keeps: one page at a time leaves the CPU to the page being drawn.
       for (const p of pages) {
-        const loaded = await load(browser, url(p.doc));
+        const loaded = await load(browser, url(p.doc, p.time));
         await loaded.page.waitForTimeout(args.wait * 1000);
+        if (p.play > 0) {
+          await loaded.page.locator('[data-testid="play-button"]').first().click({ timeout: 10000 });
+          // At 1x, with a margin for a page that plays slower than the clock on a loaded machine.
+          await loaded.page.waitForTimeout(Math.min(p.play * 1.5 + 2, 120) * 1000);
+        }
         await take(p, loaded);
       }
     }
