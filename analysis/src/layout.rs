@@ -235,6 +235,7 @@ impl Plot {
     }
 
     fn into_json(self) -> Value {
+        let legend = legend_width(self.paths.iter().map(|p| p.label.as_str()));
         let paths: Vec<Value> = self
             .paths
             .into_iter()
@@ -256,8 +257,11 @@ impl Plot {
             "lichtblickPanelTitle": self.title,
             "paths": paths,
             "showLegend": true,
-            // Above the plot: a floating legend covers the first second of each transient.
-            "legendDisplay": "top",
+            // Beside the plot: a floating legend covers the first second of each transient, and one
+            // on top takes 240 px of height (Lichtblick's default `sidebarDimension`), all of a
+            // small panel's (seen in its screenshots). Sized to the longest label.
+            "legendDisplay": "left",
+            "sidebarDimension": legend,
             "showXAxisLabels": true,
             "showYAxisLabels": true,
             "xAxisLabel": self.x_label,
@@ -581,13 +585,15 @@ fn scene_panel(log: &Channels) -> Option<Value> {
     }
     let title = "Vehicle (3D, following base_link)";
     // Per frame (`frame:<id>`, as the viewers key them): the rotor frames' axes sit on the arms
-    // and would hide the thrust arrows, and the world frame's link to the vehicle reads as a
-    // trail; the Transforms entry of the panel's settings shows them again.
+    // and would hide the thrust arrows, the vehicle's own axes sit over its hub (seen in the
+    // viewer check's screenshots), and the world frame's link to the vehicle reads as a trail; the
+    // Transforms entry of the panel's settings shows them again.
     let mut frames = Map::new();
     for i in 0..4 {
         frames.insert(format!("frame:{}", rig_recorder::scene::rotor_frame(i)), json!({ "visible": false }));
     }
     frames.insert(format!("frame:{}", rig_recorder::scene::WORLD_FRAME), json!({ "visible": false }));
+    frames.insert(format!("frame:{}", rig_recorder::scene::VEHICLE_FRAME), json!({ "visible": false }));
     Some(json!({
         "foxglovePanelTitle": title,
         "lichtblickPanelTitle": title,
@@ -667,6 +673,13 @@ fn grid(ids: &[String], columns: usize) -> Option<Value> {
         .map(|row| (weighted("row", row.iter().map(|id| (Value::from(id.as_str()), 1.0)).collect()), 1.0))
         .collect();
     (!rows.is_empty()).then(|| weighted("column", rows))
+}
+
+/// Width (px) of a plot's side legend: room for its longest label at Lichtblick's legend font
+/// (about 7 px a character) beside the colour swatch, between 90 and 170 px.
+fn legend_width<'a>(labels: impl Iterator<Item = &'a str>) -> u32 {
+    let longest = labels.map(|l| l.chars().count()).max().unwrap_or(0) as u32;
+    (40 + 7 * longest).clamp(90, 170)
 }
 
 #[cfg(test)]
@@ -941,7 +954,7 @@ mod tests {
     fn timing_in_microseconds_and_every_plot_titles_its_axes() {
         // Key names as Lichtblick 1.28.1's Plot panel reads them (`PlotConfig` in
         // packages/suite-base/src/panels/Plot/utils/config.ts: `xAxisLabel`, `yAxisLabel`, drawn as
-        // the axes' titles by ChartRenderer.ts; `legendDisplay` one of floating, top, left, none).
+        // the axes' titles by ChartRenderer.ts; `legendDisplay` one of floating, top, left, none; `sidebarDimension` the legend's px).
         let s = scenario("default.toml");
         let layout = for_run(&s, &channels_of_a_run(&s, true));
         for (id, p) in panels(&layout) {
@@ -994,13 +1007,15 @@ mod tests {
         assert_eq!(view["followMode"], "follow-position");
         assert_eq!(view["scene"]["transforms"]["showLabel"], false);
         assert!(view.get("transforms").is_some_and(|t| t.get("showLabel").is_none()), "a key no viewer reads");
-        for frame in ["rotor_1", "rotor_2", "rotor_3", "rotor_4", "world"] {
+        for frame in ["rotor_1", "rotor_2", "rotor_3", "rotor_4", "world", "base_link"] {
             assert_eq!(view["transforms"][format!("frame:{frame}")]["visible"], false, "{frame}");
         }
         assert_eq!(view["layers"]["grid"]["frameId"], "world");
         for (_, p) in panels(&layout) {
             if p.get("paths").is_some() {
-                assert_eq!(p["legendDisplay"], "top", "legends off the data");
+                assert_eq!(p["legendDisplay"], "left", "legends off the data");
+                let width = p["sidebarDimension"].as_u64().unwrap_or(0);
+                assert!((90..=170).contains(&width), "a side legend sized to its labels: {width} px");
             }
         }
         assert_eq!(view["topics"]["/scene"]["visible"], true);
