@@ -753,7 +753,9 @@ mod tests {
             ("rig::PositionFix", [(0xaf25cb97, 4250), (0x58773078, 3450)]),
             ("rig::LoopTiming", [(0xe1537980, 9502), (0xe1537980, 9502)]),
             ("rig::MachineStats", [(0x0eea7075, 4338), (0x1afaf638, 3938)]),
-            ("rig::RunEvent", [(0xcb934ba5, 2862), (0xcb934ba5, 2862)]),
+            // Re-pinned when an event's text room grew from 200 to 480 bytes: the edge-valued
+            // events carry longer texts; a text's bytes in the log are unchanged.
+            ("rig::RunEvent", [(0xa7d4b23d, 3051), (0xa7d4b23d, 3051)]),
             ("rig::RunControl", [(0x085acf7f, 2825), (0x085acf7f, 2825)]),
             ("rig::Ready", [(0xba4e6b7a, 2412), (0xba4e6b7a, 2412)]),
             ("rig::StepAck", [(0x23e55f74, 1892), (0x23e55f74, 1892)]),
