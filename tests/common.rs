@@ -95,6 +95,16 @@ pub fn tail_max_abs<T>(xs: &[T], time_ns: impl Fn(&T) -> u64, window_s: f64, f: 
 }
 
 /// The bytes of plain `repr(C)` messages, to compare runs bit for bit.
+/// Asserts two message lists are equal bit for bit; on failure names the first message that
+/// differs and shows both (a byte dump of thousands of messages reads as nothing).
+#[track_caller]
+pub fn assert_same_bits<T: Copy + std::fmt::Debug>(what: &str, a: &[T], b: &[T]) {
+    assert_eq!(a.len(), b.len(), "{what}: {} against {} messages", a.len(), b.len());
+    if let Some(i) = (0..a.len()).find(|&i| bits(&a[i..=i]) != bits(&b[i..=i])) {
+        panic!("{what}: message {i} of {} differs:\n  {:?}\n  {:?}", a.len(), a[i], b[i]);
+    }
+}
+
 pub fn bits<T: Copy>(xs: &[T]) -> Vec<u8> {
     // SAFETY: plain repr(C) messages with explicit padding fields, no pointers.
     xs.iter()

@@ -105,14 +105,17 @@ fn lockstep_with_faults_equals_sim_bit_for_bit() {
         c.source_state_mono_time_ns = 0;
         c
     };
-    assert_eq!(commands.len(), rec.commands.len());
-    assert_eq!(
-        bits(&commands.into_iter().map(zc).collect::<Vec<_>>()),
-        bits(&rec.commands.into_iter().map(zc).collect::<Vec<_>>())
+    let commands: Vec<_> = commands.into_iter().map(zc).collect();
+    assert_same_bits(
+        "rotor commands, lockstep against sim",
+        &commands,
+        &rec.commands.into_iter().map(zc).collect::<Vec<_>>(),
     );
-    assert_eq!(
-        bits(&states.into_iter().map(zs).collect::<Vec<_>>()),
-        bits(&rec.states.into_iter().map(zs).collect::<Vec<_>>())
+    let states: Vec<_> = states.into_iter().map(zs).collect();
+    assert_same_bits(
+        "plant states, lockstep against sim",
+        &states,
+        &rec.states.into_iter().map(zs).collect::<Vec<_>>(),
     );
     // The noise and its seed are in the log.
     let meta = rig_recorder::read::read(&log).unwrap().metadata;

@@ -570,7 +570,8 @@ pub struct Ready {
     pub pid: u64,
 }
 
-/// Lockstep: the recorder has taken every message derived from plant state `state_seq`.
+/// Lockstep: the recorder has taken every message derived from plant state `state_seq` and from
+/// every state before it (one acknowledgement may stand for many).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::StepAck")]

@@ -1,11 +1,11 @@
 //! The attitude and position processes: a node of `rig_sim::nodes` on the bus and a clock.
 //!
-//! Realtime: each node's step is a [`PeriodicTask`] of the cycle runtime, which wakes it on its
-//! own absolute release grid (or, for attitude, on each plant state that opens one of its
-//! periods), drains and checks its inputs at the door, injects its faults and publishes its
-//! timing. Lockstep: each runs exactly where the schedule releases it.
+//! Each node's step is a [`PeriodicTask`] of the cycle runtime, one loop in both modes. Realtime,
+//! the runtime wakes it on its own absolute release grid (or, for attitude, on each plant state
+//! that opens one of its periods), drains and checks its inputs at the door, injects its faults
+//! and publishes its timing. Lockstep, it runs on each release the plant tells, on the state the
+//! release names: the explicit schedule of `rig sim`, drawn once, by the plant.
 
-use std::collections::VecDeque;
 use std::time::Duration;
 
 use anyhow::Result;
@@ -13,10 +13,10 @@ use rig_contract::msg::*;
 use rig_contract::scenario::{ExternalRole, RunMode, Trigger};
 use rig_contract::topic;
 use rig_runtime::bus::{LATEST_BUFFER, MAX_BUFFER, Pub, Sub};
-use rig_runtime::clock::{Monotonic, monotonic_ns};
-use rig_runtime::cycle::{self, Input, PeriodicTask, RealtimeLoop, Step, Stepped};
+use rig_runtime::clock::Monotonic;
+use rig_runtime::cycle::{self, CycleLoop, Input, PeriodicTask, Step, Stepped};
 use rig_sim::nodes::{AttitudeNode, AttitudeOut, PositionNode, PositionOut};
-use rig_sim::schedule::{FaultSchedule, LoopId, Release, Schedule};
+use rig_sim::schedule::LoopId;
 
 use crate::common::{Ctx, ProcessArgs, lockstep_wait};
 use crate::inject::PlannedFaults;
@@ -31,6 +31,44 @@ fn state_buffer(ctx: &Ctx) -> usize {
     if ctx.scenario.rig.mode == RunMode::Lockstep { MAX_BUFFER } else { LATEST_BUFFER }
 }
 
+/// Lockstep: the releases the plant tells this loop (`None` in realtime).
+fn releases(ctx: &Ctx, topic: &rig_contract::catalogue::Topic<LoopRelease>) -> Result<Option<Sub<LoopRelease>>> {
+    Ok(match ctx.scenario.rig.mode {
+        RunMode::Lockstep => Some(ctx.bus.subscriber(topic, MAX_BUFFER)?),
+        RunMode::Realtime => None,
+    })
+}
+
+/// The states a lockstep loop keeps: as many as its subscription holds. A release names a state
+/// as stale as its faults make it, and a loop whose output nobody waits for yet (the position
+/// loop, whose setpoint takes effect later) may run some periods behind the plant (realtime reads
+/// the newest, and its stale faults keep their own history).
+fn states_kept(ctx: &Ctx) -> usize {
+    if ctx.scenario.rig.mode == RunMode::Realtime { 0 } else { MAX_BUFFER }
+}
+
+/// A loop's one cycle runtime: realtime on `grid` (its faults injected), lockstep on the
+/// plant's releases (which carry the faults already).
+fn cycle_loop<'a>(
+    ctx: &Ctx,
+    name: &'static str,
+    releases: Option<&'a Sub<LoopRelease>>,
+    realtime: impl FnOnce() -> CycleLoop<'a, Monotonic>,
+) -> CycleLoop<'a, Monotonic> {
+    match releases {
+        Some(r) => CycleLoop::told(name, r, ctx.scenario.rig.peer_wait(), "release from the plant", Monotonic),
+        None => realtime(),
+    }
+}
+
+/// Lockstep loops end with the plant's last release; they exit when the launcher stops the run,
+/// so an exit before that is always a failure.
+fn wait_for_stop(ctx: &mut Ctx) {
+    while !ctx.should_stop() {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 struct AttitudePorts {
     states: Sub<PlantState>,
     setpoints: Sub<AttitudeSetpoint>,
@@ -38,6 +76,7 @@ struct AttitudePorts {
     internals: Pub<AttitudeInternals>,
     direct_setpoint: Option<Pub<AttitudeSetpoint>>,
     direct_reference: Option<Pub<Reference>>,
+    releases: Option<Sub<LoopRelease>>,
 }
 
 /// Runs the attitude loop to the end of the run.
@@ -51,13 +90,11 @@ pub fn attitude_main(args: ProcessArgs) -> Result<()> {
         internals: ctx.bus.publisher(&topic::ATTITUDE_INTERNALS)?.without_wakeup(),
         direct_setpoint: if direct { Some(ctx.bus.publisher(&topic::ATTITUDE_SETPOINT)?) } else { None },
         direct_reference: if direct { Some(ctx.bus.publisher(&topic::REFERENCE)?) } else { None },
+        releases: releases(&ctx, &topic::ATTITUDE_RELEASE)?,
     };
     let start = ctx.ready_and_wait_start()?;
     let mut node = AttitudeNode::new(&ctx.scenario);
-    match ctx.scenario.rig.mode {
-        RunMode::Realtime => attitude_realtime(&mut ctx, &ports, &mut node, start.t0_mono_ns),
-        RunMode::Lockstep => attitude_lockstep(&mut ctx, &ports, &mut node),
-    }
+    attitude_run(&mut ctx, &ports, &mut node, start.t0_mono_ns)
 }
 
 fn publish_attitude(ports: &AttitudePorts, out: &AttitudeOut) -> Result<()> {
@@ -79,6 +116,17 @@ struct AttitudeTask<'a> {
     node: &'a mut AttitudeNode,
     setpoints: Input<AttitudeSetpoint, &'a Sub<AttitudeSetpoint>>,
     warned_output: bool,
+    /// Lockstep: the setpoints, taken by the sequence number each release names.
+    told_setpoints: Option<ToldSetpoints<'a>>,
+}
+
+/// Lockstep: the position loop's setpoints, each taken when a release first names it.
+struct ToldSetpoints<'a> {
+    inbox: Inbox<'a, AttitudeSetpoint>,
+    timeout: Duration,
+    what: String,
+    /// The one in effect.
+    current: u64,
 }
 
 impl PeriodicTask for AttitudeTask<'_> {
@@ -88,19 +136,35 @@ impl PeriodicTask for AttitudeTask<'_> {
     type Error = anyhow::Error;
 
     fn drain_others(&mut self, ctx: &mut Ctx) -> Result<()> {
-        if let Some(sp) = self.setpoints.drain(ctx)?.fresh {
+        if self.told_setpoints.is_none()
+            && let Some(sp) = self.setpoints.drain(ctx)?.fresh
+        {
             self.node.offer_setpoint(sp, 0);
         }
         Ok(())
     }
 
-    fn step(&mut self, _: &mut Ctx, step: &Step<'_, PlantState>) -> Result<Stepped<AttitudeOut>> {
+    fn step(&mut self, ctx: &mut Ctx, step: &Step<'_, PlantState>) -> Result<Stepped<AttitudeOut>> {
         let state = step.input.expect("the cycle runtime steps a controller only with a state");
-        Ok(Stepped::Output(self.node.run(state, step.clock.now_ns())))
+        let (Some(r), Some(told)) = (step.told, &mut self.told_setpoints) else {
+            return Ok(Stepped::Output(self.node.run(state, step.clock.now_ns())));
+        };
+        // The setpoint in effect at the release's step, as the plant's schedule says.
+        if r.setpoint_seq != NO_SEQ && r.setpoint_seq != told.current {
+            let want = r.setpoint_seq;
+            let Some(sp) = told.inbox.wait_for(ctx, told.timeout, |sp| sp.header.seq == want, &told.what)? else {
+                return Ok(Stepped::EndRun);
+            };
+            told.current = want;
+            self.node.offer_setpoint(sp, 0);
+        }
+        Ok(Stepped::Output(self.node.run_at(state, r.step, 0)))
     }
 
     fn publish(&mut self, ctx: &mut Ctx, out: &AttitudeOut) -> Result<()> {
-        if out.command.all_finite() {
+        // Lockstep answers every release, as `rig sim` does: the plant refuses and counts a
+        // non-finite command.
+        if self.told_setpoints.is_some() || out.command.all_finite() {
             publish_attitude(self.ports, out)?;
         } else if !self.warned_output {
             self.warned_output = true;
@@ -118,129 +182,40 @@ impl PeriodicTask for AttitudeTask<'_> {
     }
 }
 
-fn attitude_realtime(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNode, t0: u64) -> Result<()> {
+fn attitude_run(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNode, t0: u64) -> Result<()> {
     let period = ctx.scenario.timing().attitude_period_ns;
-    let trigger = match ctx.scenario.rig.attitude_trigger {
-        Trigger::Clock => cycle::Trigger::Clock,
-        Trigger::Data => cycle::Trigger::Data,
-    };
-    let grid = ctx.release_grid(t0 + ctx.placement.phase_ns, period);
-    let faults = PlannedFaults::new(&ctx.scenario, LoopId::Attitude, period);
+    let (timeout, what) = lockstep_wait(&ctx.scenario, ExternalRole::Position, "attitude setpoint");
     let mut task = AttitudeTask {
         ports,
         node,
         setpoints: Input::new(&ports.setpoints, "attitude setpoint", HELD),
         warned_output: false,
+        told_setpoints: ports.releases.as_ref().map(|_| ToldSetpoints {
+            inbox: Inbox::new(&ports.setpoints),
+            timeout,
+            what,
+            current: NO_SEQ,
+        }),
     };
-    let mut states = Input::new(&ports.states, "plant state", HELD);
-    ctx.report_machine_stats();
-    RealtimeLoop::new("attitude", grid, Monotonic)
-        .triggered_by(trigger)
-        .telling_stalls()
-        .telling_deadline_misses()
-        .with_faults(faults)
-        .run(ctx, &mut task, &mut states)?;
+    let mut states = Input::new(&ports.states, "plant state", HELD).keeping(states_kept(ctx));
+    let cycle = cycle_loop(ctx, "attitude", ports.releases.as_ref(), || {
+        let trigger = match ctx.scenario.rig.attitude_trigger {
+            Trigger::Clock => cycle::Trigger::Clock,
+            Trigger::Data => cycle::Trigger::Data,
+        };
+        let grid = ctx.release_grid(t0 + ctx.placement.phase_ns, period);
+        ctx.report_machine_stats();
+        CycleLoop::realtime("attitude", grid, Monotonic)
+            .triggered_by(trigger)
+            .telling_stalls()
+            .telling_deadline_misses()
+            .with_faults(PlannedFaults::new(&ctx.scenario, LoopId::Attitude, period))
+    });
+    cycle.run(ctx, &mut task, &mut states)?;
+    if ports.releases.is_some() {
+        wait_for_stop(ctx);
+    }
     Ok(())
-}
-
-fn attitude_lockstep(ctx: &mut Ctx, ports: &AttitudePorts, node: &mut AttitudeNode) -> Result<()> {
-    let s = ctx.scenario.clone();
-    let t = s.timing();
-    let mut schedule = FaultSchedule::new(&s);
-    let timeout = s.rig.peer_wait();
-    let mut releases: Vec<Release> = Vec::new();
-    let steps = t.duration_ns / t.step_ns;
-    let publish_every = t.plant_period_ns / t.step_ns;
-    let mut states = StateHistory::new(&schedule, publish_every);
-    let mut setpoints = Inbox::new(&ports.setpoints);
-    let (setpoint_timeout, setpoint_what) = lockstep_wait(&s, ExternalRole::Position, "attitude setpoint");
-    let mut next_setpoint = 0;
-    let mut k = 0;
-    while k < steps {
-        schedule.releases_of_period(k, publish_every, &mut releases);
-        if releases.is_empty() {
-            k += publish_every;
-            continue;
-        }
-        if !states.wait_until(ctx, &ports.states, k, timeout)? {
-            break;
-        }
-        for r in &releases {
-            match r.loop_id {
-                LoopId::Position => {
-                    let want = next_setpoint;
-                    let Some(sp) =
-                        setpoints.wait_for(ctx, setpoint_timeout, |sp| sp.header.seq == want, &setpoint_what)?
-                    else {
-                        break;
-                    };
-                    next_setpoint += 1;
-                    if let Some(effect) = r.effect_step {
-                        node.offer_setpoint(sp, effect);
-                    }
-                }
-                LoopId::Attitude => {
-                    let out = node.run_at(states.at(r.input_step), r.step, 0);
-                    publish_attitude(ports, &out)?;
-                }
-            }
-        }
-        k += publish_every;
-    }
-    wait_for_stop(ctx);
-    Ok(())
-}
-
-/// A lockstep loop's copy of the plant states it may still read (stale inputs reach back).
-struct StateHistory {
-    states: VecDeque<PlantState>,
-    keep: usize,
-}
-
-impl StateHistory {
-    fn new(schedule: &impl Schedule, publish_every: u64) -> Self {
-        let keep = (schedule.history_steps() / publish_every + 2) as usize;
-        Self { states: VecDeque::with_capacity(keep), keep }
-    }
-
-    /// Takes every state that arrived until the one of step `k` is in; `false` when asked to stop.
-    fn wait_until(&mut self, ctx: &mut Ctx, sub: &Sub<PlantState>, k: u64, timeout: Duration) -> Result<bool> {
-        let until = monotonic_ns() + timeout.as_nanos() as u64;
-        while self.states.back().is_none_or(|s| s.step < k) {
-            sub.drain(|st| {
-                if self.states.len() == self.keep {
-                    self.states.pop_front();
-                }
-                self.states.push_back(st);
-            })?;
-            if self.states.back().is_some_and(|s| s.step >= k) {
-                break;
-            }
-            if ctx.should_stop() {
-                return Ok(false);
-            }
-            if monotonic_ns() > until {
-                anyhow::bail!(
-                    "lockstep: no plant state of step {k} within {} s: is the plant stuck or gone?",
-                    timeout.as_secs()
-                );
-            }
-            sub.wait(Duration::from_millis(20));
-        }
-        Ok(true)
-    }
-
-    fn at(&self, step: u64) -> &PlantState {
-        rig_sim::state_at(&self.states, step)
-    }
-}
-
-/// Lockstep loops end with the schedule; they exit when the launcher stops the run, so an exit
-/// before that is always a failure.
-fn wait_for_stop(ctx: &mut Ctx) {
-    while !ctx.should_stop() {
-        std::thread::sleep(Duration::from_millis(10));
-    }
 }
 
 struct PositionPorts {
@@ -248,6 +223,7 @@ struct PositionPorts {
     setpoint: Pub<AttitudeSetpoint>,
     internals: Pub<PositionInternals>,
     reference: Pub<Reference>,
+    releases: Option<Sub<LoopRelease>>,
 }
 
 /// Runs the position loop to the end of the run.
@@ -258,6 +234,7 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
         setpoint: ctx.bus.publisher(&topic::ATTITUDE_SETPOINT)?,
         internals: ctx.bus.publisher(&topic::POSITION_INTERNALS)?.without_wakeup(),
         reference: ctx.bus.publisher(&topic::REFERENCE)?.without_wakeup(),
+        releases: releases(&ctx, &topic::POSITION_RELEASE)?,
     };
     let start = ctx.ready_and_wait_start()?;
     let Some(mut node) = PositionNode::new(&ctx.scenario) else {
@@ -267,10 +244,7 @@ pub fn position_main(args: ProcessArgs) -> Result<()> {
         }
         return Ok(());
     };
-    match ctx.scenario.rig.mode {
-        RunMode::Realtime => position_realtime(&mut ctx, &ports, &mut node, start.t0_mono_ns),
-        RunMode::Lockstep => position_lockstep(&mut ctx, &ports, &mut node),
-    }
+    position_run(&mut ctx, &ports, &mut node, start.t0_mono_ns)
 }
 
 fn publish_position(ports: &PositionPorts, out: &PositionOut) -> Result<()> {
@@ -294,60 +268,36 @@ impl PeriodicTask for PositionTask<'_> {
 
     fn step(&mut self, _: &mut Ctx, step: &Step<'_, PlantState>) -> Result<Stepped<PositionOut>> {
         let state = step.input.expect("the cycle runtime steps a controller only with a state");
-        Ok(Stepped::Output(self.node.run(state, step.clock.now_ns())))
+        // Lockstep stamps no wall time, as `rig sim` does not.
+        let mono_time_ns = if step.told.is_some() { 0 } else { step.clock.now_ns() };
+        Ok(Stepped::Output(self.node.run(state, mono_time_ns)))
     }
 
     fn publish(&mut self, _: &mut Ctx, out: &PositionOut) -> Result<()> {
-        if out.setpoint.all_finite() { publish_position(self.ports, out) } else { Ok(()) }
-    }
-}
-
-fn position_realtime(ctx: &mut Ctx, ports: &PositionPorts, node: &mut PositionNode, t0: u64) -> Result<()> {
-    let period = ctx.scenario.timing().position_period_ns.expect("a position loop");
-    let grid = ctx.release_grid(t0 + ctx.placement.phase_ns, period);
-    let faults = PlannedFaults::new(&ctx.scenario, LoopId::Position, period);
-    let mut states = Input::new(&ports.states, "plant state", HELD);
-    ctx.report_machine_stats();
-    RealtimeLoop::new("position", grid, Monotonic).telling_stalls().with_faults(faults).run(
-        ctx,
-        &mut PositionTask { ports, node },
-        &mut states,
-    )?;
-    Ok(())
-}
-
-fn position_lockstep(ctx: &mut Ctx, ports: &PositionPorts, node: &mut PositionNode) -> Result<()> {
-    let s = ctx.scenario.clone();
-    let t = s.timing();
-    let mut schedule = FaultSchedule::new(&s);
-    let timeout = s.rig.peer_wait();
-    let steps = t.duration_ns / t.step_ns;
-    let publish_every = t.plant_period_ns / t.step_ns;
-    let mut states = StateHistory::new(&schedule, publish_every);
-    let mut releases = Vec::new();
-    let mut k = 0;
-    while k < steps {
-        schedule.releases_of_period(k, publish_every, &mut releases);
-        let mine: Vec<Release> = releases.iter().filter(|r| r.loop_id == LoopId::Position).copied().collect();
-        if !mine.is_empty() {
-            if !states.wait_until(ctx, &ports.states, k, timeout)? {
-                break;
-            }
-            for r in mine {
-                let out = node.run(states.at(r.input_step), 0);
-                publish_position(ports, &out)?;
-            }
+        // Lockstep answers every release, as `rig sim` does.
+        if self.ports.releases.is_some() || out.setpoint.all_finite() {
+            publish_position(self.ports, out)
         } else {
-            // Keep the states a later stale input may read.
-            ports.states.drain(|st| {
-                if states.states.len() == states.keep {
-                    states.states.pop_front();
-                }
-                states.states.push_back(st);
-            })?;
+            Ok(())
         }
-        k += publish_every;
     }
-    wait_for_stop(ctx);
+}
+
+fn position_run(ctx: &mut Ctx, ports: &PositionPorts, node: &mut PositionNode, t0: u64) -> Result<()> {
+    let period = ctx.scenario.timing().position_period_ns.expect("a position loop");
+    let mut states = Input::new(&ports.states, "plant state", HELD).keeping(states_kept(ctx));
+    let cycle = cycle_loop(ctx, "position", ports.releases.as_ref(), || {
+        let grid = ctx.release_grid(t0 + ctx.placement.phase_ns, period);
+        ctx.report_machine_stats();
+        CycleLoop::realtime("position", grid, Monotonic).telling_stalls().with_faults(PlannedFaults::new(
+            &ctx.scenario,
+            LoopId::Position,
+            period,
+        ))
+    });
+    cycle.run(ctx, &mut PositionTask { ports, node }, &mut states)?;
+    if ports.releases.is_some() {
+        wait_for_stop(ctx);
+    }
     Ok(())
 }

@@ -1,7 +1,9 @@
-//! The plant process: steps the model against CLOCK_MONOTONIC (realtime, a [`PeriodicTask`] of
-//! the cycle runtime) or as each step's commands arrive (lockstep), applies the newest rotor
-//! command (zero-order hold), publishes the state every plant period, and records when each
-//! command took effect.
+//! The plant process: one [`PeriodicTask`] of the cycle runtime in both modes. Realtime, its
+//! periods are released by CLOCK_MONOTONIC and it applies the newest rotor command (zero-order
+//! hold); lockstep, it owns the clock: each period follows the last at once, and between
+//! publishing a state and integrating the period it tells each loop its releases (the explicit
+//! schedule of `rig sim`) and takes what they answered. It publishes the state every plant period
+//! and records when each command took effect.
 
 use std::time::Duration;
 
@@ -9,9 +11,10 @@ use anyhow::{Context as _, Result};
 use rig_contract::msg::*;
 use rig_contract::scenario::{ExternalRole, RunMode};
 use rig_contract::topic;
+use rig_runtime::bus::MAX_BUFFER;
 use rig_runtime::bus::{LATEST_BUFFER, Pub, Sub};
 use rig_runtime::clock::{Monotonic, monotonic_ns};
-use rig_runtime::cycle::{Input, Next, PeriodicTask, RealtimeLoop, Step, Stepped};
+use rig_runtime::cycle::{CycleLoop, Input, Next, PeriodicTask, Step, Stepped};
 use rig_sensors::SensorMessage;
 use rig_sim::monitor::DivergenceMonitor;
 use rig_sim::nodes::PlantNode;
@@ -79,11 +82,15 @@ impl Ports {
 /// Runs the plant process to the end of the run.
 pub fn main(args: ProcessArgs) -> Result<()> {
     let mut ctx = Ctx::join(Role::Plant, &args)?;
+    // Lockstep's loops wake on their releases, published after the state they name, and the
+    // recorder polls: a state's wake-up (about 8 us) would be paid every period for no one.
+    let lockstep = ctx.scenario.rig.mode == RunMode::Lockstep;
+    let state_port = |p: Pub<PlantState>| if lockstep { p.without_wakeup() } else { p };
     let ports = Ports {
-        state: ctx.bus.publisher(&topic::PLANT_STATE)?,
+        state: state_port(ctx.bus.publisher(&topic::PLANT_STATE)?),
         sensors: match &ctx.scenario.sensors {
             Some(_) => Some(SensorPorts {
-                estimate: ctx.bus.publisher(&topic::ESTIMATED_STATE)?,
+                estimate: state_port(ctx.bus.publisher(&topic::ESTIMATED_STATE)?),
                 imu: ctx.bus.publisher(&topic::IMU)?.without_wakeup(),
                 fix: ctx.bus.publisher(&topic::POSITION_FIX)?.without_wakeup(),
             }),
@@ -102,14 +109,12 @@ pub fn main(args: ProcessArgs) -> Result<()> {
         },
     };
     let start = ctx.ready_and_wait_start()?;
-    match ctx.scenario.rig.mode {
-        RunMode::Realtime => realtime(&mut ctx, &ports, start.t0_mono_ns),
-        RunMode::Lockstep => lockstep(&mut ctx, &ports),
-    }
+    run(&mut ctx, &ports, start.t0_mono_ns)
 }
 
-/// The plant's period: apply the newest good command, publish the state of its first step, then
-/// (off the measured path) integrate the period.
+/// The plant's period: (realtime) apply the newest good command, publish the state of its first
+/// step, then off the measured path (lockstep: once the releases of the period are answered)
+/// integrate the period.
 struct PlantTask<'a> {
     ports: &'a Ports,
     node: PlantNode,
@@ -117,6 +122,83 @@ struct PlantTask<'a> {
     step_ns: u64,
     steps_per_period: u64,
     periods: u64,
+    /// The first step of the latest period stepped.
+    reached: u64,
+    /// Lockstep: what the plant, which owns the clock, waits for between two periods.
+    lockstep: Option<Answers<'a>>,
+}
+
+/// Lockstep: the releases the plant tells each period and the answers it takes before going on.
+struct Answers<'a> {
+    told: &'a Releases,
+    schedule: FaultSchedule,
+    releases: Vec<Release>,
+    releaser: Releaser,
+    commands: Inbox<'a, RotorCommand>,
+    command_timeout: Duration,
+    command_what: String,
+    next_command: u64,
+    acks: &'a Sub<StepAck>,
+    ack_timeout: Duration,
+    /// The newest state the recorder has taken everything of.
+    acked_through: Option<u64>,
+    /// How many periods the plant may run ahead of the recorder's acknowledgements.
+    ack_window: u64,
+}
+
+/// How many plant periods the plant may run ahead of the recorder: every period waited for is a
+/// wake-up on the step's path, and the recorder, on its own core, keeps up in bursts. Bounded so
+/// that a window of messages of any per-step topic fits the recorder's subscriber buffers.
+fn ack_window(steps_per_period: u64) -> u64 {
+    ((MAX_BUFFER as u64 / 2) / steps_per_period.max(1)).clamp(1, 64)
+}
+
+impl Answers<'_> {
+    /// Tells each loop its releases of the period starting at step `k`, then takes the attitude
+    /// loop's command for each (numbered from 0, one per release: faults may drop releases or
+    /// move them in the period), in release order. `false` when asked to stop.
+    fn collect(&mut self, ctx: &mut Ctx, node: &mut PlantNode, k: u64, step_ns: u64) -> Result<bool> {
+        self.schedule.releases_of_period(k, self.releaser.publish_every(), &mut self.releases);
+        for r in &self.releases {
+            self.told.publish(&self.releaser.tell(r, monotonic_ns()))?;
+        }
+        for r in self.releases.iter().filter(|r| r.loop_id == LoopId::Attitude) {
+            let want = self.next_command;
+            let Some(cmd) = self
+                .commands
+                .wait_for(ctx, self.command_timeout, |c| c.header.seq == want, &self.command_what)
+                .with_context(|| format!("answer {want} to release {want} (step {}) missing", r.step))?
+            else {
+                return Ok(false);
+            };
+            self.next_command += 1;
+            if let Some(effect) = r.effect_step {
+                node.submit(cmd, cmd.source_state_sim_time_ns / step_ns, effect);
+            }
+        }
+        Ok(true)
+    }
+
+    /// Waits until the recorder has taken everything of state `seq`; `false` when asked to stop.
+    fn acknowledged(&mut self, ctx: &mut Ctx, seq: u64) -> Result<bool> {
+        let until = monotonic_ns() + self.ack_timeout.as_nanos() as u64;
+        loop {
+            self.acks.drain(|a| self.acked_through = self.acked_through.max(Some(a.state_seq)))?;
+            if self.acked_through.is_some_and(|a| a >= seq) {
+                return Ok(true);
+            }
+            if ctx.should_stop() {
+                return Ok(false);
+            }
+            if monotonic_ns() > until {
+                anyhow::bail!(
+                    "lockstep: no recorder's step acknowledgement of state {seq} within {} s: is the recorder stuck or gone?",
+                    self.ack_timeout.as_secs()
+                );
+            }
+            self.acks.wait(Duration::from_millis(20));
+        }
+    }
 }
 
 impl PeriodicTask for PlantTask<'_> {
@@ -134,14 +216,17 @@ impl PeriodicTask for PlantTask<'_> {
 
     fn step(&mut self, ctx: &mut Ctx, step: &Step<'_, RotorCommand>) -> Result<Stepped<PlantState>> {
         let k = step.release * self.steps_per_period;
+        self.reached = k;
         let now = step.clock.now_ns();
-        // The newest command; older ones that arrived in the same period never act (counted).
-        if let Some(c) = step.fresh {
-            self.node.failsafe.command_arrived(now, k * self.step_ns);
-            self.node.submit(*c, c.source_state_sim_time_ns / self.step_ns, k);
+        if self.lockstep.is_none() {
+            // The newest command; older ones that arrived in the same period never act (counted).
+            if let Some(c) = step.fresh {
+                self.node.failsafe.command_arrived(now, k * self.step_ns);
+                self.node.submit(*c, c.source_state_sim_time_ns / self.step_ns, k);
+            }
+            self.node.failsafe.watch(now, k * self.step_ns);
+            log_failsafe_notices(ctx, &mut self.node);
         }
-        self.node.failsafe.watch(now, k * self.step_ns);
-        log_failsafe_notices(ctx, &mut self.node);
         let mut state = self.node.publish_state(k, step.clock.now_ns());
         // Every refusal is counted (and told, rate-limited) by the runtime; it flags this state.
         if step.refused {
@@ -160,19 +245,44 @@ impl PeriodicTask for PlantTask<'_> {
 
     fn after(&mut self, ctx: &mut Ctx, step: &Step<'_, RotorCommand>, published: u64) -> Result<Next> {
         let k = step.release * self.steps_per_period;
-        // As on the explicit schedule: the state of step k first, then what takes effect at k
-        // (the failsafe's command, while engaged).
-        self.node.actuate(k, published, |a| {
-            let _ = self.ports.actuation.publish(a);
-        });
+        let Some(answers) = &mut self.lockstep else {
+            // As on the explicit schedule: the state of step k first, then what takes effect at k
+            // (the failsafe's command, while engaged).
+            self.node.actuate(k, published, |a| {
+                let _ = self.ports.actuation.publish(a);
+            });
+            if step.release == self.periods {
+                return Ok(Next::EndRun);
+            }
+            self.node.set_sensor_clock(published);
+            for j in k..k + self.steps_per_period {
+                self.node.step(j);
+            }
+            self.ports.publish_sensors(&mut self.node)?;
+            log_scenario_events(ctx, &mut self.node);
+            return Ok(Next::Continue);
+        };
         if step.release == self.periods {
+            // The log holds the whole run before the plant says it stopped.
+            answers.acknowledged(ctx, step.release)?;
             return Ok(Next::EndRun);
         }
-        self.node.set_sensor_clock(published);
+        if !answers.collect(ctx, &mut self.node, k, self.step_ns)? {
+            return Ok(Next::EndRun);
+        }
+        if let Some(behind) = step.release.checked_sub(answers.ack_window)
+            && !answers.acknowledged(ctx, behind)?
+        {
+            return Ok(Next::EndRun);
+        }
         for j in k..k + self.steps_per_period {
+            self.node.actuate(j, 0, |a| {
+                let _ = self.ports.actuation.publish(a);
+            });
             self.node.step(j);
         }
         self.ports.publish_sensors(&mut self.node)?;
+        log_failsafe_notices(ctx, &mut self.node);
         log_scenario_events(ctx, &mut self.node);
         Ok(Next::Continue)
     }
@@ -182,103 +292,59 @@ impl PeriodicTask for PlantTask<'_> {
     }
 }
 
-fn realtime(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
+/// The plant's one loop: realtime on its grid from the run's t0, lockstep as fast as its
+/// releases are answered.
+fn run(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
     let s = ctx.scenario.clone();
     let t = s.timing();
+    let steps_per_period = t.plant_period_ns / t.step_ns;
+    let (command_timeout, command_what) = lockstep_wait(&s, ExternalRole::Attitude, "rotor command");
     let mut task = PlantTask {
         ports,
         node: PlantNode::new(&s),
         monitor: DivergenceMonitor::new(&s),
         step_ns: t.step_ns,
-        steps_per_period: t.plant_period_ns / t.step_ns,
+        steps_per_period,
         periods: t.duration_ns / t.plant_period_ns,
+        reached: 0,
+        lockstep: ports.releases.as_ref().map(|told| Answers {
+            told,
+            schedule: FaultSchedule::new(&s),
+            releases: Vec::new(),
+            releaser: Releaser::new(t.step_ns, steps_per_period),
+            commands: Inbox::new(&ports.commands),
+            command_timeout,
+            command_what,
+            next_command: 0,
+            acks: &ports.acks,
+            ack_timeout: s.rig.peer_wait(),
+            acked_through: None,
+            ack_window: ack_window(steps_per_period),
+        }),
     };
-    // The watchdog on wall time: what a stalled or lost loop looks like from here.
-    task.node.failsafe.on_wall_clock(t0);
     let mut commands = Input::new(&ports.commands, "rotor command", "the newest good one is applied");
-    ctx.report_machine_stats();
-    // The plant's grid is the run's t0 itself: the loops' phases are offsets from it.
-    let ended = RealtimeLoop::new("plant", ctx.release_grid(t0, t.plant_period_ns), Monotonic).run(
-        ctx,
-        &mut task,
-        &mut commands,
-    )?;
-    ctx.event(event_kind::STOPPING, 1, &format!("plant stopping after {} periods", ended.cycles));
-    Ok(())
-}
-
-/// Lockstep: the explicit schedule of `rig sim`, with the loops in other processes.
-fn lockstep(ctx: &mut Ctx, ports: &Ports) -> Result<()> {
-    let s = ctx.scenario.clone();
-    let t = s.timing();
-    let mut node = PlantNode::new(&s);
-    let mut monitor = DivergenceMonitor::new(&s);
-    let mut schedule = FaultSchedule::new(&s);
-    let steps = t.duration_ns / t.step_ns;
-    let publish_every = t.plant_period_ns / t.step_ns;
-    let timeout = s.rig.peer_wait();
-    let (command_timeout, command_what) = lockstep_wait(&s, ExternalRole::Attitude, "rotor command");
-    let mut releases: Vec<Release> = Vec::new();
-    let mut releaser = Releaser::new(t.step_ns, publish_every);
-    let told = ports.releases.as_ref().expect("lockstep ports");
-    let mut next_command = 0;
-    let mut commands = Inbox::new(&ports.commands);
-    let mut k = 0;
-    while k <= steps {
-        let now = monotonic_ns();
-        ports.references.drain(|r| monitor.reference(&r))?;
-        let state = node.publish_state(k, now);
-        if diverged(ctx, &monitor, &state) {
-            break;
+    let ended = match s.rig.mode {
+        RunMode::Realtime => {
+            // The watchdog on wall time: what a stalled or lost loop looks like from here.
+            task.node.failsafe.on_wall_clock(t0);
+            ctx.report_machine_stats();
+            // The plant's grid is the run's t0 itself: the loops' phases are offsets from it.
+            let grid = ctx.release_grid(t0, t.plant_period_ns);
+            CycleLoop::realtime("plant", grid, Monotonic).run(ctx, &mut task, &mut commands)?
         }
-        ports.publish_sensors(&mut node)?;
-        ports.publish_state(&node, &state)?;
-        if k == steps {
-            break;
+        RunMode::Lockstep => CycleLoop::free("plant", Monotonic).run(ctx, &mut task, &mut commands)?,
+    };
+    match &task.lockstep {
+        None => ctx.event(event_kind::STOPPING, 1, &format!("plant stopping after {} periods", ended.cycles)),
+        Some(answers) => {
+            // No more releases: an external loop stops computing (the launcher's STOP ends it).
+            let k = task.reached;
+            answers.told.publish(&answers.releaser.end(LoopId::Attitude, k, monotonic_ns()))?;
+            answers.told.publish(&answers.releaser.end(LoopId::Position, k, monotonic_ns()))?;
+            // At the sim time it stops: a lockstep log's times are sim times.
+            ctx.event_at(event_kind::STOPPING, 1, "plant stopping (lockstep)", k * t.step_ns);
         }
-        schedule.releases_of_period(k, publish_every, &mut releases);
-        // Each loop told its releases (the rig's own loops compute the same ones; an external
-        // loop follows these).
-        for r in &releases {
-            told.publish(&releaser.tell(r, monotonic_ns()))?;
-        }
-        // The attitude loop's commands of this plant period, in release order (commands are
-        // numbered from 0, one per release: faults may drop releases or move them in the period).
-        for r in releases.iter().filter(|r| r.loop_id == LoopId::Attitude) {
-            let want = next_command;
-            let Some(cmd) = commands
-                .wait_for(ctx, command_timeout, |c| c.header.seq == want, &command_what)
-                .with_context(|| format!("answer {want} to release {want} (step {}) missing", r.step))?
-            else {
-                break;
-            };
-            next_command += 1;
-            if let Some(effect) = r.effect_step {
-                node.submit(cmd, cmd.source_state_sim_time_ns / t.step_ns, effect);
-            }
-        }
-        // The recorder has taken everything of this state.
-        if wait_for(ctx, &ports.acks, timeout, |a| a.state_seq == state.header.seq, "recorder's step acknowledgement")?
-            .is_none()
-        {
-            break;
-        }
-        for j in k..k + publish_every {
-            node.actuate(j, 0, |a| {
-                let _ = ports.actuation.publish(a);
-            });
-            node.step(j);
-        }
-        ports.publish_sensors(&mut node)?;
-        log_failsafe_notices(ctx, &mut node);
-        log_scenario_events(ctx, &mut node);
-        k += publish_every;
     }
-    // No more releases: an external loop stops computing (the launcher's STOP ends it).
-    told.publish(&releaser.end(LoopId::Attitude, k, monotonic_ns()))?;
-    told.publish(&releaser.end(LoopId::Position, k, monotonic_ns()))?;
-    // At the sim time it stops: a lockstep log's times are sim times.
-    ctx.event_at(event_kind::STOPPING, 1, "plant stopping (lockstep)", k * t.step_ns);
     Ok(())
 }
 

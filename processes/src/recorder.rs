@@ -1,6 +1,7 @@
 //! The recorder process: subscribes to every topic before the plant's first sample, writes one
 //! MCAP file per run, computes the run's summary, and counts every message lost. Nothing on the
-//! control path waits for it in realtime; in lockstep it acknowledges each step.
+//! control path waits for it in realtime; in lockstep it acknowledges the states it has taken
+//! everything of, in bursts, and the plant runs at most a window of periods ahead.
 
 use std::collections::HashMap;
 use std::io::BufWriter;
@@ -46,21 +47,13 @@ struct Channel<T: Message> {
 
 /// A recorded topic whose message type the recorder's loop need not know.
 trait Recorded {
-    fn name(&self) -> &str;
     /// Hands every message received so far to the sinks; returns how many.
     fn drain(&self, sinks: &mut Sinks) -> Result<usize, BusError>;
-    fn wait(&self, timeout: Duration) -> bool;
 }
 
 impl<T: Message> Recorded for Channel<T> {
-    fn name(&self) -> &str {
-        &self.name
-    }
     fn drain(&self, sinks: &mut Sinks) -> Result<usize, BusError> {
         self.sub.drain(|m| sinks.take(&self.topic, &self.name, &m))
-    }
-    fn wait(&self, timeout: Duration) -> bool {
-        self.sub.wait(timeout)
     }
 }
 
@@ -187,14 +180,6 @@ fn drain(channels: &[Box<dyn Recorded>], s: &mut Sinks) -> Result<usize> {
     Ok(n)
 }
 
-/// What the oldest unacknowledged lockstep step waits for.
-#[derive(Clone, Copy)]
-enum Missing {
-    State,
-    Command,
-    Setpoint,
-}
-
 /// Lockstep: acknowledges, in order, every state whose outputs have all arrived.
 struct Acknowledger {
     acks: Pub<StepAck>,
@@ -209,8 +194,9 @@ struct Acknowledger {
 }
 
 impl Acknowledger {
-    /// Acknowledges what is complete; returns what the oldest remaining step still lacks.
-    fn acknowledge(&mut self, progress: &mut Progress) -> Result<Missing> {
+    /// Acknowledges, with one message for the newest, every state complete since the last call.
+    fn acknowledge(&mut self, progress: &mut Progress) -> Result<()> {
+        let mut newest = None;
         while let Some(&st) = progress.unacked.front() {
             // The releases of this state's plant period, counted once per state.
             if self.window_of != Some(st.step) {
@@ -223,16 +209,20 @@ impl Acknowledger {
             let have_cmd = progress.commands_through >= self.want_commands;
             let have_sp = progress.setpoints_through >= self.want_setpoints;
             if !(last || have_cmd && have_sp) {
-                return Ok(if have_sp { Missing::Command } else { Missing::Setpoint });
+                break;
             }
+            newest = Some(st);
+            progress.unacked.pop_front();
+        }
+        // The plant needs only the newest: it waits for "everything through state n".
+        if let Some(st) = newest {
             self.acks.publish(&StepAck {
                 header: Header { seq: self.acked, sim_time_ns: st.header.sim_time_ns, mono_time_ns: 0 },
                 state_seq: st.header.seq,
             })?;
-            progress.unacked.pop_front();
             self.acked += 1;
         }
-        Ok(Missing::State)
+        Ok(())
     }
 }
 
@@ -308,24 +298,20 @@ pub fn main(args: RecorderArgs) -> Result<()> {
         releases: Vec::new(),
         acked: 0,
     };
-    let waits_on = |name: &str| channels.iter().position(|c| c.name() == name).expect("a recorded topic");
-    let waits = [
-        waits_on(&topic::PLANT_STATE.name()),
-        waits_on(&topic::ROTOR_COMMAND.name()),
-        waits_on(&topic::ATTITUDE_SETPOINT.name()),
-    ];
     let mut last_flush = monotonic_ns();
-    let mut missing = Missing::State;
     loop {
         let stop = ctx.should_stop();
         if lockstep {
-            // Sleep on what the oldest unacknowledged step still lacks.
-            channels[waits[missing as usize]].wait(Duration::from_millis(20));
+            // The plant runs a window of periods ahead of the acknowledgements: taking them in
+            // bursts spares a wake-up per message, on cores the plant and the loops share.
+            std::thread::sleep(Duration::from_millis(1));
         } else {
             std::thread::sleep(Duration::from_millis(5));
         }
         drain(&channels, &mut sinks)?;
-        missing = if lockstep { acknowledger.acknowledge(&mut sinks.progress)? } else { Missing::State };
+        if lockstep {
+            acknowledger.acknowledge(&mut sinks.progress)?;
+        }
         let now = monotonic_ns();
         ctx.note_sim_time(sinks.progress.last_state.map_or(0, |st| st.header.sim_time_ns));
         if now > last_flush + 1_000_000_000 {

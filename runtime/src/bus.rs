@@ -50,6 +50,13 @@ pub enum BusError {
     Send { service: String, detail: String },
     #[error("receiving on `{service}` failed: {detail}")]
     Receive { service: String, detail: String },
+    #[error("lockstep: no {what} within {waited_s} s: is a peer process stuck or gone?")]
+    Timeout { what: String, waited_s: f64 },
+    #[error(
+        "lockstep: {what} is no longer kept: the loop fell more than {kept} samples behind the release naming it \
+         (a loop far slower than the plant; report it, with the scenario)"
+    )]
+    Lost { what: String, kept: usize },
 }
 
 /// The config every process of a rig uses: the rig prefix, quiet logging.

@@ -1,53 +1,46 @@
-//! The realtime cycle of a periodic task: the runtime owns the sequence, the task supplies only
-//! its step. Every cycle of a [`RealtimeLoop`]:
+//! The cycle of a periodic task, one loop for every mode: the runtime owns the sequence, the task
+//! supplies only its step. What releases a cycle is the loop's [`Pace`]: the wall clock's grid or
+//! a sample that opens a period (realtime), or the plant's told releases (lockstep, as PX4's
+//! lockstep scheduler makes the simulator the clock). Every cycle of a [`CycleLoop`]:
 //!
 //! 1. stop? A signal or the launcher's STOP ([`Shell::should_stop`]), asked before every wait.
-//! 2. Release: the next absolute release of the grid ([`Periodic`]), or for a data-triggered loop
-//!    a sample of the task's input that opens one of its periods. A clock-triggered wake after
-//!    more of its releases passed (SIGSTOP, a host stall) is told once per stall.
+//! 2. Release: the next absolute release of the grid ([`Periodic`]); for a data-triggered loop a
+//!    sample of the task's input that opens one of its periods; in lockstep the next
+//!    [`LoopRelease`] the plant tells, with the input it names by sequence number, or (the plant,
+//!    which owns the clock) at once. A clock-triggered wake after more of its releases passed
+//!    (SIGSTOP, a host stall) is told once per stall.
 //! 3. Drain: the task's [`Input`] (non-finite samples refused, counted and told at the 1st, 2nd,
 //!    4th, ... refusal; the newest good sample kept), then its other inputs
 //!    ([`PeriodicTask::drain_others`], each an [`Input`] too).
 //! 4. Faults: what the shell's [`FaultSource`] injects into this release (`[noise.<loop>]`): a
-//!    dropped cycle, a stale input, compute and publication delays.
+//!    dropped cycle, a stale input, compute and publication delays. In lockstep the plant's
+//!    schedule has drawn them already: the told release names the input and the effect.
 //! 5. Step and publish ([`PeriodicTask::step`], [`PeriodicTask::publish`]), unless the miss policy
 //!    skips the cycle or a fault drops it; the injected delays are spent between the two.
 //! 6. The end stamp, then the rest of the task's cycle off the measured path
-//!    ([`PeriodicTask::after`]: the plant integrates its next period there).
-//! 7. The cycle's [`LoopTiming`]: injected faults, input ages, missed and repeated inputs; a
-//!    deadline miss told at the 1st, 2nd, 4th, ... miss; published ([`Shell::publish_timing`]).
+//!    ([`PeriodicTask::after`]: the plant integrates its next period there; in lockstep it first
+//!    collects what its releases answered).
+//! 7. Realtime: the cycle's [`LoopTiming`] (injected faults, input ages, missed and repeated
+//!    inputs; a deadline miss told at the 1st, 2nd, 4th, ... miss), published
+//!    ([`Shell::publish_timing`]). Lockstep's wall time means nothing to the run: no record.
 //!
 //! Nothing here knows a plant, a law or a topic: the process shell supplies its node and ports
 //! as a [`PeriodicTask`], its events and timing records as a [`Shell`], its fault plan as a
-//! [`FaultSource`]. Lockstep runs are driven by the explicit schedule instead and do not use it.
+//! [`FaultSource`], and in lockstep the source of its releases.
 
 use std::collections::VecDeque;
 use std::time::Duration;
 
 use iceoryx2::prelude::ZeroCopySend;
-use rig_contract::msg::{
-    AllFinite, AttitudeSetpoint, Header, LoopTiming, NO_SEQ, PlantState, RotorCommand, event_kind, timing_flags,
-};
+use rig_contract::msg::{LoopRelease, LoopTiming, NO_SEQ, event_kind, release_flags, timing_flags};
 
 use crate::bus::{BusError, Sub};
 use crate::clock::Clock;
 use crate::periodic::{Cycle, MissPolicy, Periodic};
 
-/// A message a task reads: checked at the door, stamped by its publisher.
-pub trait Sample: AllFinite + Copy {
-    fn header(&self) -> &Header;
-}
-
-macro_rules! samples {
-    ($($t:ty),*) => {$(
-        impl Sample for $t {
-            fn header(&self) -> &Header {
-                &self.header
-            }
-        }
-    )*};
-}
-samples!(PlantState, RotorCommand, AttitudeSetpoint);
+/// A message a task reads: any message of the catalogue, checked at the door (finite) and stamped
+/// by its publisher (its header).
+pub use rig_contract::catalogue::Message as Sample;
 
 /// Where an input's samples come from: a bus subscription, or a test's queue.
 pub trait Source<T> {
@@ -89,6 +82,12 @@ pub struct Input<T, S> {
     instead: &'static str,
     newest: Option<T>,
     rejected: u64,
+    /// Lockstep: the good samples of the last few periods, oldest first, for a told release to
+    /// name one (a stale input reaches back); empty and unused in realtime.
+    kept: VecDeque<T>,
+    keep: usize,
+    /// The highest sequence number that arrived, refused ones included.
+    last_seq: Option<u64>,
 }
 
 /// What one drain of an [`Input`] took.
@@ -106,16 +105,31 @@ impl<T: Sample, S: Source<T>> Input<T, S> {
     /// An input of `source` named `what` in events ("plant state"); `instead` says what the task
     /// does with a refused sample ("the last good one is held").
     pub fn new(source: S, what: &'static str, instead: &'static str) -> Self {
-        Self { source, what, instead, newest: None, rejected: 0 }
+        Self { source, what, instead, newest: None, rejected: 0, kept: VecDeque::new(), keep: 0, last_seq: None }
+    }
+
+    /// Keeps the last `n` good samples, for a lockstep loop whose releases name the one to read.
+    pub fn keeping(mut self, n: usize) -> Self {
+        self.keep = n;
+        self.kept = VecDeque::with_capacity(n);
+        self
     }
 
     /// Takes everything that arrived: keeps the newest finite sample, refuses the others.
     pub fn drain(&mut self, shell: &mut impl Shell) -> Result<Drained<T>, BusError> {
         let mut taken = Drained { fresh: None, good: 0, refused: 0 };
+        let (kept, keep, last_seq) = (&mut self.kept, self.keep, &mut self.last_seq);
         self.source.drain(&mut |m: T| {
+            *last_seq = Some(m.header().seq);
             if m.all_finite() {
                 taken.good += 1;
                 taken.fresh = Some(m);
+                if keep > 0 {
+                    if kept.len() == keep {
+                        kept.pop_front();
+                    }
+                    kept.push_back(m);
+                }
             } else {
                 taken.refused += 1;
             }
@@ -134,6 +148,24 @@ impl<T: Sample, S: Source<T>> Input<T, S> {
     /// The newest good sample received so far.
     pub fn newest(&self) -> Option<&T> {
         self.newest.as_ref()
+    }
+
+    /// The sample a told release names, once it (or a later one) has arrived: the newest kept
+    /// good one at or before `seq` (a refused sample leaves the one before it in effect, as in
+    /// realtime). `None` while `seq` has not arrived; an error when it is no longer kept.
+    fn told(&self, seq: u64) -> Result<Option<T>, BusError> {
+        if self.last_seq.is_none_or(|l| l < seq) {
+            return Ok(None);
+        }
+        match self.kept.iter().rev().find(|m| m.header().seq <= seq) {
+            Some(m) => Ok(Some(*m)),
+            // Older than all kept: the loop fell further behind its releases than it keeps.
+            None if self.kept.front().is_some_and(|f| f.header().seq > seq) => {
+                Err(BusError::Lost { what: format!("{} {seq}", self.what), kept: self.keep })
+            }
+            // Refused, and no good one before it: the first good one (a controller holds it).
+            None => Ok(self.kept.front().copied()),
+        }
     }
 }
 
@@ -182,6 +214,9 @@ pub struct Step<'a, I> {
     pub fresh: Option<&'a I>,
     /// Samples of the input were refused in this cycle.
     pub refused: bool,
+    /// Lockstep: the release the plant told (the step it runs at, the input it reads, where its
+    /// output takes effect); `None` in realtime and for the plant itself.
+    pub told: Option<&'a LoopRelease>,
     pub clock: &'a dyn Clock,
 }
 
@@ -202,7 +237,7 @@ pub enum Next {
     EndRun,
 }
 
-/// A periodic task: what a process supplies to its [`RealtimeLoop`].
+/// A periodic task: what a process supplies to its [`CycleLoop`].
 pub trait PeriodicTask {
     /// The process shell the task runs in (its events).
     type Shell: Shell;
@@ -256,7 +291,7 @@ pub trait PeriodicTask {
     }
 }
 
-/// What releases a loop.
+/// What releases a realtime loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Trigger {
     /// The absolute releases of its grid.
@@ -269,43 +304,88 @@ pub enum Trigger {
 /// How a loop ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Ended {
-    /// Cycles whose timing record was published.
+    /// Cycles run (in realtime: whose timing record was published).
     pub cycles: u64,
 }
 
-/// The realtime loop of one [`PeriodicTask`]: release, drain, faults, step, stamp, timing.
-pub struct RealtimeLoop<'a, C: Clock> {
+/// What releases a loop's cycles: the clock the same loop runs on in each mode.
+enum Pace<'a> {
+    /// Realtime: the grid on the wall clock, or (data-triggered) the samples that open a period.
+    Realtime { periodic: Periodic, trigger: Trigger },
+    /// Lockstep: the releases the plant tells, each naming the input sample to read; a release
+    /// that does not come within `timeout` is an error (a peer stuck or gone).
+    Told {
+        releases: &'a dyn Source<LoopRelease>,
+        timeout: Duration,
+        what: &'static str,
+        pending: VecDeque<LoopRelease>,
+    },
+    /// Lockstep's plant, which owns the clock: each cycle follows the last at once (its `after`
+    /// waits for what its releases answered).
+    Free,
+}
+
+/// The loop of one [`PeriodicTask`], in every mode: release, drain, faults, step, stamp, timing.
+pub struct CycleLoop<'a, C: Clock> {
     name: &'static str,
-    periodic: Periodic,
+    pace: Pace<'a>,
     clock: C,
-    trigger: Trigger,
     tell_stalls: bool,
     tell_deadline_misses: bool,
     faults: Option<Box<dyn FaultSource + 'a>>,
     stalls: Stalls,
     /// The sample a data-triggered loop last ran on: it runs once on each.
     last_trigger_seq: u64,
+    /// Cycles released so far (the lockstep plant's release counter).
+    released: u64,
 }
 
-impl<'a, C: Clock> RealtimeLoop<'a, C> {
-    /// A clock-triggered loop named `name` in events ("attitude"), on `periodic`'s grid; it tells
-    /// nothing of its own timing until asked to.
-    pub fn new(name: &'static str, periodic: Periodic, clock: C) -> Self {
+impl<'a, C: Clock> CycleLoop<'a, C> {
+    /// A realtime clock-triggered loop named `name` in events ("attitude"), on `periodic`'s grid;
+    /// it tells nothing of its own timing until asked to.
+    pub fn realtime(name: &'static str, periodic: Periodic, clock: C) -> Self {
+        let stalls = Stalls::new(name, periodic.period_ns, periodic.miss);
+        Self::with_pace(name, Pace::Realtime { periodic, trigger: Trigger::Clock }, clock, stalls)
+    }
+
+    /// A lockstep loop released by the plant's told `releases` (`attitude/release`), each read
+    /// within `timeout`; `what` names their sender in the error ("the plant's releases"). Its
+    /// input must keep enough samples for the stalest release ([`Input::keeping`]).
+    pub fn told(
+        name: &'static str,
+        releases: &'a dyn Source<LoopRelease>,
+        timeout: Duration,
+        what: &'static str,
+        clock: C,
+    ) -> Self {
+        let pace = Pace::Told { releases, timeout, what, pending: VecDeque::new() };
+        Self::with_pace(name, pace, clock, Stalls::new(name, 1, MissPolicy::RunLate))
+    }
+
+    /// Lockstep's plant: released again as soon as a cycle ends; the task reads its inputs itself.
+    pub fn free(name: &'static str, clock: C) -> Self {
+        Self::with_pace(name, Pace::Free, clock, Stalls::new(name, 1, MissPolicy::RunLate))
+    }
+
+    fn with_pace(name: &'static str, pace: Pace<'a>, clock: C, stalls: Stalls) -> Self {
         Self {
             name,
-            stalls: Stalls::new(name, periodic.period_ns, periodic.miss),
-            periodic,
+            pace,
             clock,
-            trigger: Trigger::Clock,
+            stalls,
             tell_stalls: false,
             tell_deadline_misses: false,
             faults: None,
             last_trigger_seq: NO_SEQ,
+            released: 0,
         }
     }
 
+    /// Realtime: what releases the loop (its grid by default).
     pub fn triggered_by(mut self, trigger: Trigger) -> Self {
-        self.trigger = trigger;
+        if let Pace::Realtime { trigger: t, .. } = &mut self.pace {
+            *t = trigger;
+        }
         self
     }
 
@@ -321,13 +401,15 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
         self
     }
 
-    /// Inject `faults` (none: no fault is injected).
+    /// Inject `faults` (none: no fault is injected). Realtime only: lockstep's faults are in the
+    /// releases the plant tells.
     pub fn with_faults(mut self, faults: impl FaultSource + 'a) -> Self {
         self.faults = Some(Box::new(faults));
         self
     }
 
-    /// Runs `task` on `input` until a stop request or the task ends the run.
+    /// Runs `task` on `input` until a stop request, the task ends the run or (lockstep) the plant
+    /// tells the last release.
     pub fn run<T: PeriodicTask, S: Source<T::Input>>(
         mut self,
         shell: &mut T::Shell,
@@ -337,28 +419,39 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
         let mut history = History::new(self.faults.as_ref().map_or(0, |f| f.max_stale_cycles()));
         let mut ended = Ended { cycles: 0 };
         while !shell.should_stop() {
-            let Some(Released { cycle, release, drained }) = self.release(shell, input)? else { continue };
+            let released = match self.release(shell, input)? {
+                Wake::Cycle(r) => r,
+                Wake::Nothing => continue,
+                Wake::End => return Ok(ended),
+            };
+            let Released { cycle, release, drained, told } = released;
             task.drain_others(shell)?;
             let newest = input.newest().copied();
-            if T::NEEDS_INPUT && newest.is_none() {
+            // Lockstep: the sample the release names; realtime: the newest, or a stale one.
+            let faults =
+                self.faults.as_mut().filter(|_| cycle.is_some()).map_or_else(Injected::default, |f| f.at(release));
+            let used = match &told {
+                Some(r) => Some(self.wait_told(shell, input, r)?),
+                None => newest.map(|s| history.read(s, faults.stale_cycles)),
+            };
+            if T::NEEDS_INPUT && used.is_none() {
                 // Nothing to compute on yet: the cycle has only its timing.
-                let timing = self.periodic.finish(&cycle, self.clock.now_ns());
-                shell.publish_timing(timing, 0);
+                if let (Some(c), Pace::Realtime { periodic, .. }) = (&cycle, &mut self.pace) {
+                    shell.publish_timing(periodic.finish(c, self.clock.now_ns()), 0);
+                }
                 ended.cycles += 1;
                 continue;
             }
-            // Faults, then the step on the input they leave.
-            let faults = self.faults.as_mut().map_or_else(Injected::default, |f| f.at(release));
-            let used = newest.map(|s| history.read(s, faults.stale_cycles));
             let step = Step {
                 release,
                 input: used.as_ref(),
                 fresh: drained.fresh.as_ref(),
                 refused: drained.refused > 0,
+                told: told.as_ref(),
                 clock: &self.clock,
             };
             let mut next = Next::Continue;
-            let end = if (cycle.skip && T::SKIPPABLE) || faults.dropped {
+            let end = if (cycle.is_some_and(|c| c.skip) && T::SKIPPABLE) || faults.dropped {
                 self.clock.now_ns()
             } else {
                 let Stepped::Output(output) = task.step(shell, &step)? else { return Ok(ended) };
@@ -371,10 +464,12 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
                 next = task.after(shell, &step, end)?;
                 end
             };
-            let sim_time_ns = task.timing_sim_time_ns(&step);
-            let published_ns = [used.map(|s| s.header().mono_time_ns), task.second_input_mono_ns()];
-            let timing = self.record(shell, &cycle, end, &faults, &drained, published_ns);
-            shell.publish_timing(timing, sim_time_ns);
+            if let Some(c) = &cycle {
+                let sim_time_ns = task.timing_sim_time_ns(&step);
+                let published_ns = [used.map(|s| s.header().mono_time_ns), task.second_input_mono_ns()];
+                let timing = self.record(shell, c, end, &faults, &drained, published_ns);
+                shell.publish_timing(timing, sim_time_ns);
+            }
             ended.cycles += 1;
             if next == Next::EndRun {
                 return Ok(ended);
@@ -383,37 +478,103 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
         Ok(ended)
     }
 
-    /// Waits for the next release and drains the input: the cycle, the release it serves and
-    /// what the drain took. `None` when there is nothing to run (a signal cut the wait; no new
-    /// sample opened a period of a data-triggered loop).
+    /// Waits for the next release and drains the input: the cycle (realtime), the release it
+    /// serves and what the drain took.
     fn release<I: Sample, S: Source<I>>(
         &mut self,
         shell: &mut impl Shell,
         input: &mut Input<I, S>,
-    ) -> Result<Option<Released<I>>, BusError> {
-        let period_ns = self.periodic.period_ns;
-        match self.trigger {
-            Trigger::Clock => {
-                let Some(c) = self.periodic.wait(&self.clock) else { return Ok(None) };
+    ) -> Result<Wake<I>, BusError> {
+        match &mut self.pace {
+            Pace::Realtime { periodic, trigger: Trigger::Clock } => {
+                let Some(c) = periodic.wait(&self.clock) else { return Ok(Wake::Nothing) };
                 if self.tell_stalls
                     && let Some(text) = self.stalls.on_wake(&c)
                 {
                     shell.event(event_kind::DEADLINE_MISS, 2, &text);
                 }
-                Ok(Some(Released { cycle: c, release: c.cycle, drained: input.drain(shell)? }))
+                let drained = input.drain(shell)?;
+                Ok(Wake::Cycle(Released { cycle: Some(c), release: c.cycle, drained, told: None }))
             }
-            Trigger::Data => {
+            Pace::Realtime { periodic, trigger: Trigger::Data } => {
                 if !input.source.wait(Duration::from_millis(100)) {
-                    return Ok(None);
+                    return Ok(Wake::Nothing);
                 }
                 let drained = input.drain(shell)?;
-                let Some(h) = input.newest().map(|s| *s.header()) else { return Ok(None) };
-                if h.seq == self.last_trigger_seq || h.sim_time_ns % period_ns != 0 {
-                    return Ok(None);
+                let Some(h) = input.newest().map(|s| *s.header()) else { return Ok(Wake::Nothing) };
+                if h.seq == self.last_trigger_seq || h.sim_time_ns % periodic.period_ns != 0 {
+                    return Ok(Wake::Nothing);
                 }
-                let cycle = self.periodic.begin_data(h.mono_time_ns, self.clock.now_ns());
-                Ok(Some(Released { cycle, release: h.sim_time_ns / period_ns, drained }))
+                let cycle = periodic.begin_data(h.mono_time_ns, self.clock.now_ns());
+                let release = h.sim_time_ns / periodic.period_ns;
+                Ok(Wake::Cycle(Released { cycle: Some(cycle), release, drained, told: None }))
             }
+            Pace::Told { releases, timeout, what, pending } => {
+                let until = self.clock.now_ns() + timeout.as_nanos() as u64;
+                let told = loop {
+                    // One release per cycle: the rest wait their turn.
+                    if pending.is_empty() {
+                        releases.drain(&mut |r| pending.push_back(r))?;
+                    }
+                    if let Some(r) = pending.pop_front() {
+                        break Some(r);
+                    }
+                    if shell.should_stop() {
+                        break None;
+                    }
+                    if self.clock.now_ns() > until {
+                        return Err(BusError::Timeout {
+                            what: format!("{what} to the {} loop", self.name),
+                            waited_s: timeout.as_secs_f64(),
+                        });
+                    }
+                    releases.wait(Duration::from_millis(20));
+                };
+                let Some(r) = told else { return Ok(Wake::Nothing) };
+                if r.flags & release_flags::END != 0 {
+                    return Ok(Wake::End);
+                }
+                let drained = input.drain(shell)?;
+                Ok(Wake::Cycle(Released { cycle: None, release: r.header.seq, drained, told: Some(r) }))
+            }
+            Pace::Free => {
+                let release = self.released;
+                self.released += 1;
+                Ok(Wake::Cycle(Released {
+                    cycle: None,
+                    release,
+                    drained: Drained { fresh: None, good: 0, refused: 0 },
+                    told: None,
+                }))
+            }
+        }
+    }
+
+    /// The input a told release names, waiting for it (published before the release, on another
+    /// topic, so it may be a moment behind).
+    fn wait_told<I: Sample, S: Source<I>>(
+        &self,
+        shell: &mut impl Shell,
+        input: &mut Input<I, S>,
+        r: &LoopRelease,
+    ) -> Result<I, BusError> {
+        let Pace::Told { timeout, .. } = &self.pace else { unreachable!("told releases come only from a told pace") };
+        let until = self.clock.now_ns() + timeout.as_nanos() as u64;
+        loop {
+            if let Some(m) = input.told(r.state_seq)? {
+                return Ok(m);
+            }
+            if self.clock.now_ns() > until || shell.should_stop() {
+                return Err(BusError::Timeout {
+                    what: format!(
+                        "{} {} named by release {} of the {} loop",
+                        input.what, r.state_seq, r.header.seq, self.name
+                    ),
+                    waited_s: timeout.as_secs_f64(),
+                });
+            }
+            input.source.wait(Duration::from_millis(20));
+            input.drain(shell)?;
         }
     }
 
@@ -428,11 +589,14 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
         drained: &Drained<I>,
         published_ns: [Option<u64>; 2],
     ) -> LoopTiming {
-        let mut timing = self.periodic.finish(cycle, end_ns);
+        let Pace::Realtime { periodic, trigger } = &mut self.pace else {
+            unreachable!("only a realtime cycle has timing")
+        };
+        let mut timing = periodic.finish(cycle, end_ns);
         stamp(faults, &mut timing);
         timing.input_age_ns = published_ns.map(|p| p.map_or(u64::MAX, |m| cycle.wake_ns.saturating_sub(m)));
         // A data-triggered cycle took the one sample that released it.
-        if self.trigger == Trigger::Clock {
+        if *trigger == Trigger::Clock {
             timing.inputs_missed[0] = drained.good.saturating_sub(1);
             timing.inputs_repeated[0] = u32::from(drained.good == 0);
         }
@@ -452,11 +616,22 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
     }
 }
 
-/// A cycle released, the release it serves and what the drain of the input took.
+/// What a wait for a release brought.
+enum Wake<I> {
+    Cycle(Released<I>),
+    /// Nothing to run (a signal cut the wait; no new sample opened a period).
+    Nothing,
+    /// Lockstep: the plant told the last release.
+    End,
+}
+
+/// A cycle released (its realtime timing, if any), the release it serves, what the drain of the
+/// input took and, in lockstep, the release as told.
 struct Released<I> {
-    cycle: Cycle,
+    cycle: Option<Cycle>,
     release: u64,
     drained: Drained<I>,
+    told: Option<LoopRelease>,
 }
 
 /// The input samples of the last cycles, for a stale fault to read an old one.
@@ -569,6 +744,7 @@ mod tests {
     use super::*;
     use crate::clock::Manual;
     use crate::periodic::WakeMode;
+    use rig_contract::msg::{Header, PlantState};
 
     const MS: u64 = 1_000_000;
 
@@ -711,7 +887,7 @@ mod tests {
         let mut shell = Log::new(vec![vec![nan()], vec![], vec![state(7, 7 * MS)], vec![], vec![]]);
         let mut input = shell.input();
         let mut task = Echo::<false>::default();
-        let ended = RealtimeLoop::new("attitude", grid(&clock, MS, MissPolicy::RunLate), &clock)
+        let ended = CycleLoop::realtime("attitude", grid(&clock, MS, MissPolicy::RunLate), &clock)
             .run(&mut shell, &mut task, &mut input)
             .unwrap();
         assert_eq!(ended, Ended { cycles: 5 });
@@ -731,7 +907,7 @@ mod tests {
         let mut input = shell.input();
         // The first step takes 1.6 ms: the second cycle wakes past its 0.5 ms deadline.
         let mut plant = Echo::<true> { busy: Some((&clock, 1_600_000)), ..Default::default() };
-        RealtimeLoop::new("plant", grid(&clock, MS / 2, MissPolicy::Skip), &clock)
+        CycleLoop::realtime("plant", grid(&clock, MS / 2, MissPolicy::Skip), &clock)
             .run(&mut shell, &mut plant, &mut input)
             .unwrap();
         assert_eq!(plant.stepped, [(0, None), (1, None), (2, None)]);
@@ -741,7 +917,7 @@ mod tests {
         let mut shell = Log::new(vec![vec![state(0, 0)], vec![], vec![]]);
         let mut input = shell.input();
         let mut ctl = Echo::<false> { busy: Some((&clock, 1_600_000)), ..Default::default() };
-        RealtimeLoop::new("attitude", grid(&clock, MS / 2, MissPolicy::Skip), &clock)
+        CycleLoop::realtime("attitude", grid(&clock, MS / 2, MissPolicy::Skip), &clock)
             .run(&mut shell, &mut ctl, &mut input)
             .unwrap();
         assert_eq!(ctl.stepped.iter().map(|s| s.0).collect::<Vec<_>>(), [0, 2]);
@@ -754,7 +930,7 @@ mod tests {
         let mut input = shell.input();
         // Every step takes 2.5 ms of a 1 ms period: every cycle misses, the loop falls behind.
         let mut task = Echo::<false> { busy: Some((&clock, 2_500_000)), ..Default::default() };
-        RealtimeLoop::new("attitude", grid(&clock, MS, MissPolicy::RunLate), &clock)
+        CycleLoop::realtime("attitude", grid(&clock, MS, MissPolicy::RunLate), &clock)
             .telling_stalls()
             .telling_deadline_misses()
             .run(&mut shell, &mut task, &mut input)
@@ -809,7 +985,7 @@ mod tests {
         let mut input = shell.input();
         let mut task = Echo::<false>::default();
         let periodic = Periodic::new(MS, MS, MS, WakeMode::Sleep, MissPolicy::RunLate);
-        RealtimeLoop::new("attitude", periodic, &clock)
+        CycleLoop::realtime("attitude", periodic, &clock)
             .with_faults(Plan)
             .run(&mut shell, &mut task, &mut input)
             .unwrap();
@@ -822,6 +998,55 @@ mod tests {
         assert!(t[4].compute_ns >= 500_000 && t[4].flags & timing_flags::FAULT_DELAYED != 0);
     }
 
+    /// The plant's told releases, for a lockstep loop.
+    #[derive(Default)]
+    struct Releases(RefCell<VecDeque<LoopRelease>>);
+
+    impl Source<LoopRelease> for Releases {
+        fn drain(&self, f: &mut dyn FnMut(LoopRelease)) -> Result<(), BusError> {
+            while let Some(m) = self.0.borrow_mut().pop_front() {
+                f(m);
+            }
+            Ok(())
+        }
+        fn wait(&self, _: Duration) -> bool {
+            !self.0.borrow().is_empty()
+        }
+    }
+
+    fn release(seq: u64, state_seq: u64) -> LoopRelease {
+        LoopRelease { header: Header { seq, ..Default::default() }, state_seq, step: seq, ..Default::default() }
+    }
+
+    #[test]
+    fn a_told_loop_runs_on_each_release_on_the_state_it_names_and_ends_at_the_last() {
+        let clock = Manual::new(0);
+        let mut shell = Log::new(vec![(0..6).map(|k| state(k, k * MS)).collect(), vec![], vec![], vec![], vec![]]);
+        let mut input = shell.input().keeping(8);
+        let end = LoopRelease { flags: release_flags::END, ..release(3, NO_SEQ) };
+        let told = Releases(RefCell::new([release(0, 0), release(1, 2), release(2, 1), end].into()));
+        let mut task = Echo::<false>::default();
+        let ended = CycleLoop::told("attitude", &told, Duration::from_secs(1), "release from the plant", &clock)
+            .run(&mut shell, &mut task, &mut input)
+            .unwrap();
+        // The second release reads state 2 though 5 arrived; the third a stale one.
+        assert_eq!(task.stepped, [(0, Some(0)), (1, Some(2)), (2, Some(1))]);
+        assert_eq!(ended, Ended { cycles: 3 });
+        assert!(shell.timing.is_empty(), "lockstep's wall time is no timing record");
+    }
+
+    #[test]
+    fn a_told_release_naming_a_state_no_longer_kept_is_an_error_not_another_state() {
+        let clock = Manual::new(0);
+        let mut shell = Log::new(vec![(0..6).map(|k| state(k, k * MS)).collect(), vec![]]);
+        let mut input = shell.input().keeping(2);
+        let told = Releases(RefCell::new([release(0, 1)].into()));
+        let err = CycleLoop::told("position", &told, Duration::from_secs(1), "release from the plant", &clock)
+            .run(&mut shell, &mut Echo::<false>::default(), &mut input)
+            .unwrap_err();
+        assert!(err.to_string().contains("plant state 1 is no longer kept"), "{err}");
+    }
+
     #[test]
     fn a_data_triggered_loop_runs_once_on_each_sample_that_opens_one_of_its_periods() {
         let clock = Manual::new(0);
@@ -829,7 +1054,7 @@ mod tests {
         let mut shell = Log::new(arrivals);
         let mut input = shell.input();
         let mut task = Echo::<false> { end_after: Some(9), ..Default::default() };
-        RealtimeLoop::new("attitude", grid(&clock, MS, MissPolicy::RunLate), &clock)
+        CycleLoop::realtime("attitude", grid(&clock, MS, MissPolicy::RunLate), &clock)
             .triggered_by(Trigger::Data)
             .run(&mut shell, &mut task, &mut input)
             .unwrap();
@@ -845,7 +1070,7 @@ mod tests {
         let mut shell = Log::new(vec![vec![]; 10]);
         let mut input = shell.input();
         let mut plant = Echo::<true> { end_after: Some(2), ..Default::default() };
-        let ended = RealtimeLoop::new("plant", grid(&clock, MS, MissPolicy::RunLate), &clock)
+        let ended = CycleLoop::realtime("plant", grid(&clock, MS, MissPolicy::RunLate), &clock)
             .run(&mut shell, &mut plant, &mut input)
             .unwrap();
         assert_eq!((ended, shell.timing.len()), (Ended { cycles: 3 }, 3));

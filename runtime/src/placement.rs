@@ -3,8 +3,10 @@
 //!
 //! Realtime on 2 cores: the attitude loop alone on core 1 (SCHED_FIFO 80); the plant (85), the
 //! position loop (70) and the recorder (SCHED_OTHER) on core 0. Lockstep: every process that hands
-//! off each step on core 0 at SCHED_OTHER (a same-core wake-up costs 5-8 us here, cross-core about
-//! 40 us) and no memory locking. On a 1-core machine everything goes to core 0.
+//! off each step (the plant and the loops) on core 0 at SCHED_OTHER (a same-core wake-up costs
+//! 5-8 us here, cross-core about 40 us) and no memory locking; the recorder, which takes the
+//! steps in bursts a window behind, on the last core, where its encoding runs beside the flight.
+//! On a 1-core machine everything goes to core 0.
 
 use rig_contract::msg::Role;
 use rig_contract::scenario::{MissConfig, ProcessConfig, RunMode, Scenario, WakeConfig};
@@ -39,6 +41,7 @@ pub fn resolve(s: &Scenario, role: Role, cores: usize) -> Placement {
         (RunMode::Realtime, Role::Plant) => (0, 85, true),
         (RunMode::Realtime, Role::Position) => (0, 70, true),
         (RunMode::Realtime, _) => (0, 0, false),
+        (RunMode::Lockstep, Role::Recorder | Role::Launcher | Role::Bridge) => (last, 0, false),
         (RunMode::Lockstep, _) => (0, 0, false),
     };
     let priority = cfg.priority.unwrap_or(prio);
@@ -123,12 +126,15 @@ mod tests {
     }
 
     #[test]
-    fn lockstep_puts_everything_on_one_core_without_fifo() {
+    fn lockstep_puts_the_step_handoff_on_one_core_and_the_recorder_beside_it_without_fifo() {
         let s = scenario("[rig]\nmode = \"lockstep\"\n");
-        for role in [Role::Plant, Role::Attitude, Role::Position, Role::Recorder] {
+        for role in [Role::Plant, Role::Attitude, Role::Position] {
             let p = resolve(&s, role, 2);
             assert_eq!((p.rt.core, p.rt.fifo_priority, p.rt.lock_memory), (Some(0), None, false));
         }
+        let r = resolve(&s, Role::Recorder, 2);
+        assert_eq!((r.rt.core, r.rt.fifo_priority, r.rt.lock_memory), (Some(1), None, false));
+        assert_eq!(resolve(&s, Role::Recorder, 1).rt.core, Some(0));
     }
 
     #[test]

@@ -35,6 +35,11 @@ impl Releaser {
         }
     }
 
+    /// Plant steps per published state.
+    pub fn publish_every(&self) -> u64 {
+        self.publish_every
+    }
+
     /// The message for `r`, the next release of its loop; call for every release in schedule
     /// order (position releases before the attitude releases they feed, as the schedule gives them).
     pub fn tell(&mut self, r: &Release, mono_time_ns: u64) -> LoopRelease {

@@ -140,7 +140,8 @@ impl Failsafe {
 
 /// Placement, priority and timing of one process. Absent fields take the mode's default
 /// (realtime on 2 cores: attitude alone on core 1 at SCHED_FIFO 80; plant at 85, position at 70
-/// and the recorder at SCHED_OTHER on core 0; lockstep: everything on core 0, SCHED_OTHER).
+/// and the recorder at SCHED_OTHER on core 0; lockstep: the plant and the loops on core 0, the
+/// recorder on the last core, SCHED_OTHER).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProcessConfig {
