@@ -124,6 +124,8 @@ struct PlantTask<'a> {
     periods: u64,
     /// The first step of the latest period stepped.
     reached: u64,
+    /// The sequence number of the latest state published.
+    published: Option<u64>,
     /// Lockstep: what the plant, which owns the clock, waits for between two periods.
     lockstep: Option<Answers<'a>>,
 }
@@ -240,6 +242,7 @@ impl PeriodicTask for PlantTask<'_> {
 
     fn publish(&mut self, _: &mut Ctx, state: &PlantState) -> Result<()> {
         self.ports.publish_sensors(&mut self.node)?;
+        self.published = Some(state.header.seq);
         self.ports.publish_state(&self.node, state)
     }
 
@@ -307,6 +310,7 @@ fn run(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
         steps_per_period,
         periods: t.duration_ns / t.plant_period_ns,
         reached: 0,
+        published: None,
         lockstep: ports.releases.as_ref().map(|told| Answers {
             told,
             schedule: FaultSchedule::new(&s),
@@ -334,9 +338,14 @@ fn run(ctx: &mut Ctx, ports: &Ports, t0: u64) -> Result<()> {
         }
         RunMode::Lockstep => CycleLoop::free("plant", Monotonic).run(ctx, &mut task, &mut commands)?,
     };
-    match &task.lockstep {
+    match &mut task.lockstep {
         None => ctx.event(event_kind::STOPPING, 1, &format!("plant stopping after {} periods", ended.cycles)),
         Some(answers) => {
+            // A run that ended early (diverged) too: the log holds every state published, and
+            // what answered it, before the plant says it stopped.
+            if let Some(seq) = task.published {
+                answers.acknowledged(ctx, seq)?;
+            }
             // No more releases: an external loop stops computing (the launcher's STOP ends it).
             let k = task.reached;
             answers.told.publish(&answers.releaser.end(LoopId::Attitude, k, monotonic_ns()))?;
