@@ -1,4 +1,5 @@
-//! Every exit status `rig` gives, decided here (the README's "Exit status" lists the same).
+//! Every exit status `rig` gives, decided here ([`Exit::TABLE`] says each in words;
+//! `docs/reference/cli.md` is generated from it).
 
 use std::process::ExitCode;
 
@@ -17,7 +18,7 @@ pub enum Exit {
     Failed,
     /// 4: a verdict (or the `--golden` comparison) did not hold.
     VerdictFailed,
-    /// 5: `rig report` or `rig recover` met a damaged log (README "Damaged logs").
+    /// 5: `rig report` or `rig recover` met a damaged log (docs/guide/log.md, "Damaged logs").
     DamagedLog,
     /// 130 (128 + SIGINT): interrupted by Ctrl-C; what was made so far is kept.
     Interrupted,
@@ -43,6 +44,32 @@ pub struct Ending {
 }
 
 impl Exit {
+    /// Every status and its meaning, for people: what `docs/reference/cli.md` lists (a test
+    /// keeps it equal to [`Exit::code`]).
+    pub const TABLE: [(&'static str, &'static str); 9] = [
+        ("0", "done: the flight did not diverge and every verdict held (`--help` and `--version` too)"),
+        ("1", "the vehicle diverged (the run itself completed and wrote its files)"),
+        (
+            "2",
+            "an error: a mistake on the command line, a scenario or sweep that fails its checks, a file \
+             that cannot be read or written; nothing flew, or what did is lost",
+        ),
+        (
+            "3",
+            "part of the work failed: a process of a rig run (named, with its exit status or signal), or \
+             a run of a sweep (a row of its table with the error)",
+        ),
+        ("4", "a verdict (or the `--golden` comparison) did not hold"),
+        ("5", "`rig report` or `rig recover` met a damaged log"),
+        ("130", "interrupted by Ctrl-C (128 + SIGINT); what was made so far is kept"),
+        (
+            "128 + N",
+            "a role process (`rig plant`, ...) that signal N stopped before the launcher's STOP, as a shell \
+             reports it",
+        ),
+        ("the joined role's", "`rig join`: the exit status of the role it started on this host (1 when a signal ended it)"),
+    ];
+
     /// The status of a flight or a sweep: the most serious of what happened, in this order
     /// (an interrupted run's other figures are incomplete; a failed process may explain a failed
     /// verdict; a verdict is what CI asked about, a divergence without one is the run's result).
@@ -101,7 +128,7 @@ mod tests {
     }
 
     #[test]
-    fn the_numbers_are_the_readmes() {
+    fn the_numbers_are_the_tables() {
         let codes: Vec<u8> = [
             Exit::Success,
             Exit::Diverged,
@@ -117,5 +144,10 @@ mod tests {
         .map(Exit::code)
         .collect();
         assert_eq!(codes, [0, 1, 2, 3, 4, 5, 130, 143, 7]);
+        // The table people read says the same numbers, in the same order.
+        for (row, code) in Exit::TABLE.iter().zip(&codes[..7]) {
+            assert_eq!(row.0, code.to_string(), "{row:?}");
+        }
+        assert_eq!(Exit::TABLE[7].0, "128 + N");
     }
 }

@@ -9,6 +9,8 @@ use clap::Parser;
 
 mod cli;
 mod exit;
+#[cfg(test)]
+mod reference;
 
 use exit::Exit;
 
