@@ -7,6 +7,7 @@ mod cli;
 mod messages;
 mod rust;
 mod scenario;
+mod summary;
 
 /// The command that rewrites every generated reference.
 const REWRITE: &str = "RIG_WRITE_DOCS=1 cargo test -p rig --lib reference";
