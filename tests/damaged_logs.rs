@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 
 use crate::common::{fresh_dir, rig};
 
-/// `rig report` and `rig recover` on a damaged log (README).
+/// `rig report` and `rig recover` on a damaged log (docs/guide/log.md).
 const DAMAGED: i32 = 5;
 
 /// A finished log of a short default `rig sim` run, made once.

@@ -51,7 +51,7 @@ static VENV: Mutex<Option<PathBuf>> = Mutex::new(None);
 /// The venv's python, with requirements.txt installed: reused when its copy of requirements.txt
 /// is the current one and its packages import; else built beside it and renamed into place (a
 /// venv whose `bin/python` is the only entry point used moves freely).
-fn venv_python() -> PathBuf {
+pub(crate) fn venv_python() -> PathBuf {
     let mut cached = VENV.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(p) = cached.as_ref() {
         return p.clone();

@@ -4,6 +4,7 @@ mod baseline;
 mod common;
 mod damaged_logs;
 mod determinism;
+mod docs;
 mod events;
 mod external;
 mod failsafe;

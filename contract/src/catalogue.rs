@@ -557,9 +557,9 @@ mod tests {
     }
 
     #[test]
-    fn the_readme_lists_every_topic_of_the_catalogue() {
-        let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md")).unwrap();
-        let start = readme.find("- **Topics**").expect("the README's topic list");
+    fn the_rig_guide_lists_every_topic_of_the_catalogue() {
+        let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/guide/rig.md")).unwrap();
+        let start = readme.find("- **Topics**").expect("docs/guide/rig.md's topic list");
         let end = start + readme[start..].find("\n- **").expect("the next bullet");
         let listed: Vec<&str> = readme[start..end].split('`').skip(1).step_by(2).collect();
         let mut listed: Vec<String> = listed.iter().map(|t| t.replace("<process>", "<role>")).collect();
@@ -567,7 +567,7 @@ mod tests {
         let mut catalogue: Vec<String> = topic::RECORDED.iter().chain(topic::PLUMBING).map(|t| t.to_string()).collect();
         listed.sort();
         catalogue.sort();
-        assert_eq!(listed, catalogue, "README.md's topic list differs from the catalogue");
+        assert_eq!(listed, catalogue, "docs/guide/rig.md's topic list differs from the catalogue");
     }
 
     #[test]

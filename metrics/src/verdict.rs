@@ -105,7 +105,7 @@ fn resolve(shape: &serde_json::Value, path: &str, late: &[&str]) -> Result<(), S
                     let names: Vec<&str> =
                         o.keys().map(String::as_str).chain(if i == 0 { late.to_vec() } else { vec![] }).collect();
                     return Err(format!(
-                        "no figure `{path}`: {here} has no `{seg}`{}; the names there: {} (README#the-summary-summaryjson)",
+                        "no figure `{path}`: {here} has no `{seg}`{}; the names there: {} (docs/reference/summary.md)",
                         did_you_mean(seg, names.iter().copied()),
                         names.join(", ")
                     ));
@@ -189,7 +189,7 @@ fn evaluate_listed(summary: &Summary, verdicts: &[Verdict]) -> Vec<Check> {
                 None => (
                     Outcome::Failed,
                     Some(format!(
-                        "the summary has no figure `{}` (see README#the-summary-summaryjson for the paths)",
+                        "the summary has no figure `{}` (see docs/reference/summary.md for the paths)",
                         vd.metric
                     )),
                 ),

@@ -234,7 +234,7 @@ fn parse_mode(s: &str) -> Result<RunMode, String> {
 pub(crate) struct SweepArgs {
     #[command(subcommand)]
     pub(super) action: Option<SweepAction>,
-    /// The sweep file (TOML): see `sweeps/` and README#sweeps (a file named `status`: `./status`).
+    /// The sweep file (TOML): see `sweeps/` and docs/guide/sweeps.md (a file named `status`: `./status`).
     #[arg(required = true)]
     pub(super) sweep: Option<PathBuf>,
     #[command(flatten)]

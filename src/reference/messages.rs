@@ -279,3 +279,35 @@ field names (`_m` metres, `_rad` radians, `_rad_s` rad/s, `_rpm` rotor RPM, `_ns
     }
     out
 }
+
+/// The messages a loop speaks and the constants it compares with, cut from the generated
+/// reference (`docs/contract.md` carries them).
+pub fn for_a_loop(reference: &str) -> String {
+    const MESSAGES: [&str; 8] =
+        ["Header", "PlantState", "AttitudeSetpoint", "RotorCommand", "AttitudeInternals", "AxisInternals", "RunControl", "Ready"];
+    const MORE: [&str; 1] = ["LoopRelease"];
+    let mut out = String::from(
+        "\n<!-- Cut from docs/reference/messages.md by src/reference/messages.rs: do not edit; rewrite with\n     `RIG_WRITE_DOCS=1 cargo test -p rig --lib reference`. -->\n",
+    );
+    for name in MESSAGES.iter().chain(&MORE) {
+        let head = format!("\n### `{name}`\n");
+        let start = reference.find(&head).unwrap_or_else(|| panic!("the reference has no {name}"));
+        let rest = &reference[start + head.len()..];
+        let end = rest.find("\n### ").or_else(|| rest.find("\n## ")).unwrap_or(rest.len());
+        out.push_str(&format!("\n#### `{name}`\n{}", &rest[..end]));
+        if !out.ends_with('\n') {
+            out.push('\n');
+        }
+    }
+    out.push_str("\n#### Constants\n\n| constant | value | meaning |\n| --- | --- | --- |\n");
+    for line in reference.lines().filter(|l| {
+        ["| `control::", "| `release_flags::", "| `NO_SEQ`", "| `LAYOUT_VERSION`", "| `Role::", "| `state_flags::"]
+            .iter()
+            .any(|p| l.starts_with(p))
+    }) {
+        out.push_str(line);
+        out.push('\n');
+    }
+    out.push('\n');
+    out
+}

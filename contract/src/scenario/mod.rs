@@ -3,8 +3,8 @@
 //! Parameters flow one way: TOML, then these typed structs (unknown fields rejected), then
 //! [`Scenario::validate`], then the laws and the plant. Every unit is in the field name. Values
 //! with a thesis default (drag, rotor constants, rates) may be left out; what a run cannot do
-//! without (masses, gains, the reference) is required. See `README.md#scenario-format` for a
-//! walk through the format and `scenarios/` for a file per gain table of the thesis.
+//! without (masses, gains, the reference) is required. See `docs/guide/scenarios.md` for a
+//! walk through the format (`docs/reference/scenario.md`, generated from these types, for every field) and `scenarios/` for a file per gain table of the thesis.
 //!
 //! One module per part of the file, each with the checks of what it holds; every type is
 //! reachable from here (`rig_contract::scenario::PlantConfig`), the sections with a vocabulary
