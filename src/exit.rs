@@ -67,7 +67,10 @@ impl Exit {
             "a role process (`rig plant`, ...) that signal N stopped before the launcher's STOP, as a shell \
              reports it",
         ),
-        ("the joined role's", "`rig join`: the exit status of the role it started on this host (1 when a signal ended it)"),
+        (
+            "the joined role's",
+            "`rig join`: the exit status of the role it started on this host (1 when a signal ended it)",
+        ),
     ];
 
     /// The status of a flight or a sweep: the most serious of what happened, in this order

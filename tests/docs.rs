@@ -206,9 +206,12 @@ fn run_console(block: &Block, dir: &Path) -> Result<(), String> {
         };
         let cmd_with_status = format!("{cmd}\necho \"[exit $?]\"");
         let (_, out) = run_script(&format!("set +e\n{cmd_with_status}"), dir);
-        let Some((out, got)) = out.trim_end().rsplit_once('\n').map(|(o, l)| (o.to_string(), l.to_string())).or_else(|| {
-            out.trim_end().starts_with("[exit ").then(|| (String::new(), out.trim_end().to_string()))
-        }) else {
+        let Some((out, got)) = out
+            .trim_end()
+            .rsplit_once('\n')
+            .map(|(o, l)| (o.to_string(), l.to_string()))
+            .or_else(|| out.trim_end().starts_with("[exit ").then(|| (String::new(), out.trim_end().to_string())))
+        else {
             return Err(format!("`{cmd}`: no exit status in\n{out}"));
         };
         if got != format!("[exit {status}]") {
@@ -278,7 +281,8 @@ fn the_runner_compares_output_as_documented() {
 #[test]
 fn the_contract_skeleton_flies_the_default_scenario_in_lockstep() {
     let page = std::fs::read_to_string(root().join("docs/contract.md")).unwrap();
-    let python_blocks: Vec<Block> = blocks(&root().join("docs/contract.md")).into_iter().filter(|b| b.lang == "python").collect();
+    let python_blocks: Vec<Block> =
+        blocks(&root().join("docs/contract.md")).into_iter().filter(|b| b.lang == "python").collect();
     assert_eq!(python_blocks.len(), 1, "docs/contract.md has one Python block, the skeleton");
     let skeleton = &python_blocks[0].text;
     let lines = skeleton.lines().filter(|l| !l.trim().is_empty()).count();

@@ -61,7 +61,8 @@ fn command(out: &mut String, name: &str, c: &clap::Command) {
             out.push_str(&format!("| {} | {} | {} |\n", cell(&spelling(a)), cell(&default(a)), cell(&help(a))));
         }
     }
-    let subs: Vec<&clap::Command> = c.get_subcommands().filter(|s| !s.is_hide_set() && s.get_name() != "help").collect();
+    let subs: Vec<&clap::Command> =
+        c.get_subcommands().filter(|s| !s.is_hide_set() && s.get_name() != "help").collect();
     for s in subs {
         command(out, &format!("{name} {}", s.get_name()), s);
     }
@@ -109,7 +110,8 @@ fn default(a: &clap::Arg) -> String {
     if a.is_required_set() {
         s = "required".to_string();
     }
-    let choices: Vec<String> = a.get_possible_values().iter().filter(|p| !p.is_hide_set()).map(|p| format!("`{}`", p.get_name())).collect();
+    let choices: Vec<String> =
+        a.get_possible_values().iter().filter(|p| !p.is_hide_set()).map(|p| format!("`{}`", p.get_name())).collect();
     if !choices.is_empty() && a.get_action().takes_values() {
         s.push_str(&format!("{}one of {}", if s.is_empty() { "" } else { "; " }, choices.join(", ")));
     }
@@ -117,7 +119,10 @@ fn default(a: &clap::Arg) -> String {
 }
 
 fn help(a: &clap::Arg) -> String {
-    a.get_long_help().or(a.get_help()).map(|h| h.to_string().split_whitespace().collect::<Vec<_>>().join(" ")).unwrap_or_default()
+    a.get_long_help()
+        .or(a.get_help())
+        .map(|h| h.to_string().split_whitespace().collect::<Vec<_>>().join(" "))
+        .unwrap_or_default()
 }
 
 fn first_line(s: Option<&clap::builder::StyledStr>) -> String {

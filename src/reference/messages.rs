@@ -40,7 +40,9 @@ fn declared() -> (Vec<String>, Vec<Declared>) {
         }
         match block {
             "messages" => {
-                if let Some(name) = line.split_whitespace().next().filter(|n| n.chars().next().is_some_and(char::is_uppercase)) {
+                if let Some(name) =
+                    line.split_whitespace().next().filter(|n| n.chars().next().is_some_and(char::is_uppercase))
+                {
                     messages.push(name.to_string());
                 }
             }
@@ -133,7 +135,10 @@ fn layout_of(t: &syn::Type, items: &Items) -> Option<(usize, String)> {
 }
 
 pub fn generate() -> String {
-    let items = Items::of(&[(rust::root().join("contract/src/msg.rs"), rust::parse_file(&rust::root().join("contract/src/msg.rs")))]);
+    let items = Items::of(&[(
+        rust::root().join("contract/src/msg.rs"),
+        rust::parse_file(&rust::root().join("contract/src/msg.rs")),
+    )]);
     let (messages, topics) = declared();
     let sizes: BTreeMap<&str, usize> = topic::layouts().into_iter().collect();
 
@@ -162,7 +167,12 @@ field names (`_m` metres, `_rad` radians, `_rad_s` rad/s, `_rpm` rotor RPM, `_ns
     );
     out.push_str(&format!(
         "\nLayout version: **{}** (`LAYOUT_VERSION`; a process refuses peers built with another).\n",
-        items.consts.iter().find(|(_, c)| c.ident == "LAYOUT_VERSION").and_then(|(_, c)| items.eval(&c.expr)).expect("LAYOUT_VERSION")
+        items
+            .consts
+            .iter()
+            .find(|(_, c)| c.ident == "LAYOUT_VERSION")
+            .and_then(|(_, c)| items.eval(&c.expr))
+            .expect("LAYOUT_VERSION")
     ));
 
     out.push_str("\n## Topics\n\nIn the recorder's drain order (causes before effects), then the run's plumbing (never logged). ");
@@ -220,9 +230,17 @@ field names (`_m` metres, `_rad` radians, `_rad_s` rad/s, `_rpm` rotor RPM, `_ns
             .unwrap_or_else(|| panic!("{name}: a field of a type the reference cannot size"));
         if messages.contains(name) {
             let compiled = sizes.get(format!("rig::{name}").as_str()).copied().or_else(|| {
-                topics.iter().find(|t| &t.message == name).and_then(|t| topic::visit(&t.name.replace("<role>", "plant"), Size)).map(|(_, n)| n)
+                topics
+                    .iter()
+                    .find(|t| &t.message == name)
+                    .and_then(|t| topic::visit(&t.name.replace("<role>", "plant"), Size))
+                    .map(|(_, n)| n)
             });
-            assert_eq!(compiled, Some(size), "{name}: the source's fields add up to {size} bytes, the compiled layout differs");
+            assert_eq!(
+                compiled,
+                Some(size),
+                "{name}: the source's fields add up to {size} bytes, the compiled layout differs"
+            );
         }
         out.push_str(&format!("\n### `{name}`\n\n"));
         let doc = rust::docs(&s.attrs);
@@ -234,19 +252,17 @@ field names (`_m` metres, `_rad` radians, `_rad_s` rad/s, `_rpm` rotor RPM, `_ns
         let mut offset = 0;
         for f in &s.fields {
             let fname = f.ident.as_ref().map(|i| i.to_string()).unwrap_or_default();
-            let (n, _) = layout_of(&f.ty, &items).unwrap_or_else(|| panic!("{name}.{fname}: a type the reference cannot size"));
+            let (n, _) =
+                layout_of(&f.ty, &items).unwrap_or_else(|| panic!("{name}.{fname}: a type the reference cannot size"));
             let mut doc = rust::first_paragraph(&rust::docs(&f.attrs));
             let ty = rust::text(&f.ty);
             if doc.is_empty() && items.structs.contains_key(&ty) {
                 doc = format!("see [`{ty}`](#{})", ty.to_lowercase());
             }
-            let ty = items
-                .consts
-                .iter()
-                .fold(ty, |t, (_, c)| match items.eval(&c.expr) {
-                    Some(v) if t.contains(&c.ident.to_string()) => t.replace(&c.ident.to_string(), &v.to_string()),
-                    _ => t,
-                });
+            let ty = items.consts.iter().fold(ty, |t, (_, c)| match items.eval(&c.expr) {
+                Some(v) if t.contains(&c.ident.to_string()) => t.replace(&c.ident.to_string(), &v.to_string()),
+                _ => t,
+            });
             out.push_str(&format!(
                 "| {offset} | {n} | `{fname}` | `{ty}` | {} | {} |\n",
                 rust::cell(&super::scenario::unit(&fname, &doc)),
@@ -261,8 +277,17 @@ field names (`_m` metres, `_rad` radians, `_rad_s` rad/s, `_rpm` rotor RPM, `_ns
     for (module, c) in &items.consts {
         let Some(v) = items.eval(&c.expr) else { continue };
         let name = if module.is_empty() { c.ident.to_string() } else { format!("{module}::{}", c.ident) };
-        let value = if rust::text(&c.expr).contains("<<") { format!("{v} (`{}`)", quote::ToTokens::to_token_stream(&c.expr)) } else if v == u64::MAX as u128 { format!("{v} (`u64::MAX`)") } else { v.to_string() };
-        out.push_str(&format!("| `{name}` | {value} | {} |\n", rust::cell(&rust::first_paragraph(&rust::docs(&c.attrs)))));
+        let value = if rust::text(&c.expr).contains("<<") {
+            format!("{v} (`{}`)", quote::ToTokens::to_token_stream(&c.expr))
+        } else if v == u64::MAX as u128 {
+            format!("{v} (`u64::MAX`)")
+        } else {
+            v.to_string()
+        };
+        out.push_str(&format!(
+            "| `{name}` | {value} | {} |\n",
+            rust::cell(&rust::first_paragraph(&rust::docs(&c.attrs)))
+        ));
     }
     // Enums with explicit values (`Role`): the numbers a `role` field holds.
     for (name, e) in &items.enums {
@@ -283,8 +308,16 @@ field names (`_m` metres, `_rad` radians, `_rad_s` rad/s, `_rpm` rotor RPM, `_ns
 /// The messages a loop speaks and the constants it compares with, cut from the generated
 /// reference (`docs/contract.md` carries them).
 pub fn for_a_loop(reference: &str) -> String {
-    const MESSAGES: [&str; 8] =
-        ["Header", "PlantState", "AttitudeSetpoint", "RotorCommand", "AttitudeInternals", "AxisInternals", "RunControl", "Ready"];
+    const MESSAGES: [&str; 8] = [
+        "Header",
+        "PlantState",
+        "AttitudeSetpoint",
+        "RotorCommand",
+        "AttitudeInternals",
+        "AxisInternals",
+        "RunControl",
+        "Ready",
+    ];
     const MORE: [&str; 1] = ["LoopRelease"];
     let mut out = String::from(
         "\n<!-- Cut from docs/reference/messages.md by src/reference/messages.rs: do not edit; rewrite with\n     `RIG_WRITE_DOCS=1 cargo test -p rig --lib reference`. -->\n",

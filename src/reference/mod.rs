@@ -35,8 +35,11 @@ fn check(file: &str, generated: &str) {
 
 #[test]
 fn scenario_reference_is_the_schema() {
-    let (text, _) = scenario::generate();
+    let (text, undocumented) = scenario::generate();
     check("scenario.md", &text);
+    if std::env::var_os("RIG_LIST_UNDOCUMENTED").is_some() {
+        eprintln!("scenario fields without a doc comment:\n{}", undocumented.join("\n"));
+    }
 }
 
 #[test]

@@ -43,6 +43,9 @@ pub struct Items {
     pub fns: BTreeMap<String, syn::ItemFn>,
     /// Constants, with the module path they sit in (`control::START` is `("control", item)`).
     pub consts: Vec<(String, syn::ItemConst)>,
+    /// The rules a gain set declares for its fields (`gain_fields![kp: Finite, ...]` in its
+    /// `DeclaredGains` impl): type name, then field to rule.
+    pub gain_rules: BTreeMap<String, BTreeMap<String, String>>,
 }
 
 impl Items {
@@ -67,9 +70,32 @@ impl Items {
                     self.fns.entry(f.sig.ident.to_string()).or_insert_with(|| f.clone());
                 }
                 syn::Item::Const(c) => self.consts.push((module.to_string(), c.clone())),
+                syn::Item::Impl(i)
+                    if i.trait_
+                        .as_ref()
+                        .is_some_and(|(_, t, _)| t.segments.last().is_some_and(|s| s.ident == "DeclaredGains")) =>
+                {
+                    let ty = text(&i.self_ty);
+                    for item in &i.items {
+                        if let syn::ImplItem::Const(c) = item
+                            && c.ident == "FIELDS"
+                            && let syn::Expr::Macro(m) = &c.expr
+                        {
+                            // `a: Positive, k: NonNegative`: pairs of words around colons.
+                            let tokens = m.mac.tokens.to_string();
+                            let rules = tokens
+                                .split(',')
+                                .filter_map(|pair| pair.split_once(':'))
+                                .map(|(f, r)| (f.trim().to_string(), r.trim().to_string()))
+                                .collect();
+                            self.gain_rules.insert(ty.clone(), rules);
+                        }
+                    }
+                }
                 syn::Item::Mod(m) if !is_cfg_test(&m.attrs) => {
                     if let Some((_, inner)) = &m.content {
-                        let path = if module.is_empty() { m.ident.to_string() } else { format!("{module}::{}", m.ident) };
+                        let path =
+                            if module.is_empty() { m.ident.to_string() } else { format!("{module}::{}", m.ident) };
                         self.add(inner, &path);
                     }
                 }

@@ -240,6 +240,7 @@ impl Walk<'_> {
         }
         body.push_str("| key | type | unit | default | range | meaning |\n| --- | --- | --- | --- | --- | --- |\n");
         let fields: Vec<syn::Field> = s.fields.iter().cloned().collect();
+        let rules = self.items.gain_rules.get(&s.ident.to_string()).cloned().unwrap_or_default();
         for f in fields {
             let Some(ident) = &f.ident else { continue };
             let fserde = Serde::of(&f.attrs);
@@ -266,9 +267,15 @@ impl Walk<'_> {
             body.push_str(&format!(
                 "| `{key}` | {} | {} | {} | {} | {} |\n",
                 rust::cell(&type_cell),
-                rust::cell(&unit(&key, &meaning)),
+                rust::cell(&if is_table(&ty) { String::new() } else { unit(&key, &meaning) }),
                 rust::cell(&default),
-                rust::cell(&range(&meaning)),
+                rust::cell(&match rules.get(&key).map(String::as_str) {
+                    // What the gain set's declaration checks, else what its doc says.
+                    Some("Positive") => "> 0".to_string(),
+                    Some("NonNegative") => ">= 0".to_string(),
+                    Some("Finite") => "finite".to_string(),
+                    _ => range(&meaning),
+                }),
                 rust::cell(&meaning),
             ));
         }
@@ -373,6 +380,15 @@ impl Walk<'_> {
     }
 }
 
+/// Whether a field holds a table or a choice of words (a unit belongs to a table's fields).
+fn is_table(ty: &Ty) -> bool {
+    match ty {
+        Ty::Option(t) => is_table(t),
+        Ty::Named(..) => true,
+        _ => false,
+    }
+}
+
 /// `1000` from `fn f() -> u32 { 1000 }`: a body of one literal (or negated literal, or `true`).
 fn literal_body(f: &syn::ItemFn) -> Option<String> {
     let [syn::Stmt::Expr(e, None)] = f.block.stmts.as_slice() else { return None };
@@ -432,9 +448,8 @@ pub fn unit(key: &str, doc: &str) -> String {
     if let Some((_, u)) = SUFFIXES.iter().find(|(s, _)| named.ends_with(s)) {
         return u.to_string();
     }
-    const UNITS: &[&str] = &[
-        "Hz", "s", "ms", "µs", "us", "ns", "m", "m/s", "m/s^2", "rad", "rad/s", "deg", "RPM", "kg", "N", "N m", "%",
-    ];
+    const UNITS: &[&str] =
+        &["Hz", "s", "ms", "µs", "us", "ns", "m", "m/s", "m/s^2", "rad", "rad/s", "deg", "RPM", "kg", "N", "N m", "%"];
     for u in UNITS {
         for pat in [format!(", {u} ("), format!(", {u}."), format!(", {u};"), format!(", {u},")] {
             if doc.contains(&pat) || doc.ends_with(&format!(", {u}")) {
@@ -468,10 +483,11 @@ pub fn range(doc: &str) -> String {
                 if depth == 0 {
                     for part in doc[start..i].split(';') {
                         let p = part.trim();
-                        let is_range = [">", "<", "≥", "≤", "within", "at most", "at least", "in [", "in ("]
-                            .iter()
-                            .any(|m| p.starts_with(m))
-                            || (p.contains(" to ") && p.chars().next().is_some_and(|c| c.is_ascii_digit()));
+                        let is_range =
+                            [">", "<", "≥", "≤", "within (", "within [", "at most", "at least", "in [", "in ("]
+                                .iter()
+                                .any(|m| p.starts_with(m))
+                                || (p.contains(" to ") && p.chars().next().is_some_and(|c| c.is_ascii_digit()));
                         if is_range {
                             found.push(p.to_string());
                         }

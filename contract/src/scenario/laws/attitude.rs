@@ -46,8 +46,11 @@ pub enum ErrorRate {
 #[serde(deny_unknown_fields)]
 pub struct AxisGains<G> {
     // serde takes a missing `Option` as `None`; no `default` attribute, which would ask `G: Default`.
+    /// Roll's gains; may be left out when the plant has no roll axis (the single-axis model).
     pub roll: Option<G>,
+    /// Pitch's gains.
     pub pitch: Option<G>,
+    /// Yaw's gains; may be left out when the plant has no yaw axis.
     pub yaw: Option<G>,
 }
 
@@ -177,9 +180,13 @@ impl AttitudeLawConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExamplePidGains {
+    /// Proportional gain.
     pub kp: f64,
+    /// Integral gain, per s.
     pub ki: f64,
+    /// Derivative gain, s.
     pub kd: f64,
+    /// Which error the gains act on.
     pub error_sign: ErrorSign,
     /// Nominal linear coefficient (thesis: 1).
     pub a1: f64,
@@ -201,7 +208,9 @@ impl DeclaredGains for ExamplePidGains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SignExactGains {
+    /// Slope of the sliding surface `s = a e + e_dot`, 1/s.
     pub a: f64,
+    /// Switching gain on `sgn(s)`, in the law's output units.
     pub k: f64,
 }
 impl DeclaredGains for SignExactGains {
@@ -211,8 +220,11 @@ impl DeclaredGains for SignExactGains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SignRobustGains {
+    /// Slope of the sliding surface `s = a e + e_dot`, 1/s.
     pub a: f64,
+    /// Constant part of the switching gain `k1 + k2 |e_dot|`, in the law's output units.
     pub k1: f64,
+    /// Rate part of the switching gain, in the law's output units per rad/s.
     pub k2: f64,
 }
 impl DeclaredGains for SignRobustGains {
@@ -222,8 +234,11 @@ impl DeclaredGains for SignRobustGains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SatGains {
+    /// Slope of the sliding surface `s = a e + e_dot`, 1/s.
     pub a: f64,
+    /// Gain on `sat(s/eps)`, in the law's output units.
     pub k: f64,
+    /// Boundary-layer width on `s`, rad/s.
     pub eps: f64,
 }
 impl DeclaredGains for SatGains {
@@ -233,9 +248,13 @@ impl DeclaredGains for SatGains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SatRobustGains {
+    /// Slope of the sliding surface `s = a e + e_dot`, 1/s.
     pub a: f64,
+    /// Constant part of the gain `k1 + k2 |e_dot|` on `sat(s/eps)`, in the law's output units.
     pub k1: f64,
+    /// Rate part of that gain, in the law's output units per rad/s.
     pub k2: f64,
+    /// Boundary-layer width on `s`, rad/s.
     pub eps: f64,
 }
 impl DeclaredGains for SatRobustGains {
@@ -246,8 +265,11 @@ impl DeclaredGains for SatRobustGains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ApproxGains {
+    /// Slope of the sliding surface `s = a e + e_dot`, 1/s.
     pub a: f64,
+    /// Gain on `s / (|s| + eps2)`, in the law's output units.
     pub k: f64,
+    /// Smoothing of the approximate sign, rad/s.
     pub eps2: f64,
 }
 impl DeclaredGains for ApproxGains {
@@ -257,10 +279,15 @@ impl DeclaredGains for ApproxGains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MixedGains {
+    /// Slope of the sliding surface `s = a e + e_dot`, 1/s.
     pub a: f64,
+    /// Gain on `sat(s/eps)`, in the law's output units.
     pub k1a: f64,
+    /// Constant part of the gain `k1b + k2 |e_dot|` on `sgn(s)`, in the law's output units.
     pub k1b: f64,
+    /// Rate part of that gain, in the law's output units per rad/s.
     pub k2: f64,
+    /// Boundary-layer width on `s`, rad/s.
     pub eps: f64,
 }
 impl DeclaredGains for MixedGains {
@@ -271,9 +298,13 @@ impl DeclaredGains for MixedGains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Ch7Gains {
+    /// Slope of the sliding surface `s = a e + e_dot`, 1/s.
     pub a: f64,
+    /// Gain on `sat(s/eps)`, in the law's output units (Table 7.2).
     pub k1: f64,
+    /// Gain on `e_dot`, in the law's output units per rad/s.
     pub k2: f64,
+    /// Boundary-layer width on `s`, rad/s.
     pub eps: f64,
 }
 impl DeclaredGains for Ch7Gains {
@@ -285,7 +316,9 @@ impl DeclaredGains for Ch7Gains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExampleSignGains {
+    /// Gain of the `sgn(s) x^2` term (eq 4.10).
     pub k1: f64,
+    /// Gain of the `sgn(s)` term (eq 4.10).
     pub k2: f64,
     /// The known linear coefficient the law cancels (thesis: 1).
     pub a1: f64,

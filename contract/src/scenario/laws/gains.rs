@@ -64,8 +64,11 @@ pub(crate) use gain_fields;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PidGains {
+    /// Proportional gain, output units per unit of error.
     pub kp: f64,
+    /// Integral gain, output units per unit of error and second.
     pub ki: f64,
+    /// Derivative gain, output units per unit of error rate.
     pub kd: f64,
     /// Which error the gains act on. Tables 3.x: `reference_minus_measured`; Tables 4.x and 7.3
     /// (negative angle gains): `measured_minus_reference`.

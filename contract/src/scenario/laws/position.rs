@@ -69,7 +69,9 @@ impl PositionConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct XyGains<G> {
+    /// The x axis's gains.
     pub x: G,
+    /// The y axis's gains.
     pub y: G,
 }
 
@@ -161,7 +163,9 @@ impl<G: DeclaredGains> AxesOrOneGains for AxesOrOne<G> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CsmcSwitchingGains {
+    /// Slope of the sliding surface `s = a2 e + e_dot`, 1/s.
     pub a2: f64,
+    /// Gain on `s` (eq 6.3).
     pub k3: f64,
     /// `L = max |d1|`, m/s^2.
     pub disturbance_bound: f64,
@@ -174,8 +178,11 @@ impl DeclaredGains for CsmcSwitchingGains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CsmcGains {
+    /// Slope of the sliding surface `s = a2 e + e_dot`, 1/s.
     pub a2: f64,
+    /// Gain on `s` (eqs 6.10/7.3).
     pub k3: f64,
+    /// Gain on `e_dot` (eq 7.3: `(k4/T) e_dot`).
     pub k4: f64,
     /// Documented variant: add 6.3's robust term in boundary-layer form, `(m0/T) L sat(s/eps)`.
     #[serde(default)]
@@ -206,9 +213,13 @@ impl DeclaredGains for RobustTerm {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AgileGains {
+    /// In the surface `s = (1/(|e| + a2) + a3) e + e_dot` (eq 7.4), m: the slope is steep near `e = 0`.
     pub a2: f64,
+    /// The surface's slope far from the reference, 1/s (eq 7.4).
     pub a3: f64,
+    /// In the gain `1/(|s| + k3) + k4` on `s` (eq 7.4).
     pub k3: f64,
+    /// The gain on `s` far from the surface (eq 7.4).
     pub k4: f64,
 }
 impl DeclaredGains for AgileGains {
@@ -219,8 +230,11 @@ impl DeclaredGains for AgileGains {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CsmcIntegralGains {
+    /// Slope of the sliding surface `s = a2 e + e_dot`, 1/s.
     pub a2: f64,
+    /// Gain on `s`, as in `csmc`.
     pub k3: f64,
+    /// Gain on `e_dot`, as in `csmc`.
     pub k4: f64,
     /// Integral gain on `e`, 1/(m s) (>= 0).
     pub ki: f64,
