@@ -320,3 +320,52 @@ fn the_contract_skeleton_flies_the_default_scenario_in_lockstep() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// GitHub's anchor of a heading: lower case, spaces to dashes, other punctuation dropped.
+fn anchor(heading: &str) -> String {
+    heading
+        .trim()
+        .to_lowercase()
+        .chars()
+        .filter_map(|c| match c {
+            ' ' => Some('-'),
+            c if c.is_alphanumeric() || c == '-' || c == '_' => Some(c),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Every relative link of README.md, CHANGELOG.md and docs/ names a file that exists, and an
+/// anchor into a markdown file names one of its headings (pages moved in issue 29 link each other).
+#[test]
+fn the_docs_links_resolve() {
+    let mut files = documents();
+    files.push(root().join("CHANGELOG.md"));
+    let mut broken = vec![];
+    for file in &files {
+        let doc = std::fs::read_to_string(file).unwrap();
+        let name = file.strip_prefix(root()).unwrap().display().to_string();
+        for link in doc.split("](").skip(1).filter_map(|rest| rest.split([')', ' ']).next()) {
+            if link.starts_with("http") || link.starts_with("mailto:") {
+                continue;
+            }
+            let (path, fragment) = link.split_once('#').unwrap_or((link, ""));
+            let target = if path.is_empty() { file.clone() } else { file.parent().unwrap().join(path) };
+            if !target.exists() {
+                broken.push(format!("{name}: {link}: no such file"));
+                continue;
+            }
+            if !fragment.is_empty() && target.extension().is_some_and(|x| x == "md") {
+                let text = std::fs::read_to_string(&target).unwrap();
+                let found = text
+                    .lines()
+                    .filter_map(|l| l.strip_prefix('#').map(|h| h.trim_start_matches('#')))
+                    .any(|h| anchor(h) == fragment);
+                if !found {
+                    broken.push(format!("{name}: {link}: no heading with that anchor"));
+                }
+            }
+        }
+    }
+    assert!(broken.is_empty(), "broken links:\n{}", broken.join("\n"));
+}
