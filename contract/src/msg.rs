@@ -35,8 +35,10 @@ pub mod state_flags {
     /// The vehicle rests on the ground (z = 0 contact active).
     pub const ON_GROUND: u32 = 1 << 0;
     /// The watchdog's failsafe is being applied instead of the newest command.
+    /// The failsafe engaged or let go.
     pub const FAILSAFE: u32 = 1 << 1;
     /// A command was rejected as non-finite since the previous state; the last good one is held.
+    /// A non-finite input was refused.
     pub const INPUT_REJECTED: u32 = 1 << 2;
     /// At least one rotor is at its speed bound in the command in effect.
     pub const ROTOR_SATURATED: u32 = 1 << 3;
@@ -74,6 +76,7 @@ pub struct PlantState {
     pub cmd_effect_step: u64,
     /// [`state_flags`] bits.
     pub flags: u32,
+    /// Padding to a multiple of 8 bytes; 0.
     pub _reserved: u32,
 }
 
@@ -103,6 +106,7 @@ pub struct AttitudeSetpoint {
     pub thrust_vertical_n: f64,
     /// [`setpoint_flags`] bits.
     pub flags: u32,
+    /// Padding to a multiple of 8 bytes; 0.
     pub _reserved: u32,
 }
 
@@ -130,6 +134,7 @@ pub struct RotorCommand {
     pub rotor_rpm: [f64; 4],
     /// Bit i set: rotor i was clamped.
     pub saturated_mask: u32,
+    /// Padding to a multiple of 8 bytes; 0.
     pub _reserved: u32,
 }
 
@@ -142,7 +147,9 @@ pub struct RotorCommand {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
 #[type_name("rig::AxisInternals")]
 pub struct AxisInternals {
+    /// Error, in the axis's unit (the law's sign convention: decision 0002).
     pub e: f64,
+    /// Error rate, the axis's unit per second.
     pub e_dot: f64,
     /// Sliding surface (for PID: 0).
     pub s: f64,
@@ -158,12 +165,14 @@ pub struct AxisInternals {
 #[type_name("rig::AttitudeInternals")]
 pub struct AttitudeInternals {
     pub header: Header,
+    /// `header.seq` of the state the law computed from.
     pub source_state_seq: u64,
     pub roll: AxisInternals,
     pub pitch: AxisInternals,
     pub yaw: AxisInternals,
     /// Collective `u1` demanded after tilt compensation, and as applied after the clamp.
     pub thrust_n: f64,
+    /// Collective `u1` as applied after the clamp, N.
     pub thrust_applied_n: f64,
 }
 
@@ -173,6 +182,7 @@ pub struct AttitudeInternals {
 #[type_name("rig::PositionInternals")]
 pub struct PositionInternals {
     pub header: Header,
+    /// `header.seq` of the state the law computed from.
     pub source_state_seq: u64,
     pub x: AxisInternals,
     pub y: AxisInternals,
@@ -185,7 +195,9 @@ pub struct PositionInternals {
 #[type_name("rig::Reference")]
 pub struct Reference {
     pub header: Header,
+    /// Position reference, earth frame, z up.
     pub position_m: [f64; 3],
+    /// Velocity reference (the reference differentiated by the loop that owns it).
     pub velocity_m_s: [f64; 3],
     /// Attitude reference `[roll, pitch, yaw]`: for position flight only yaw is the reference's
     /// own, the rest come from the position law (see [`AttitudeSetpoint`]).
@@ -201,6 +213,7 @@ pub struct Reference {
 #[type_name("rig::Actuation")]
 pub struct Actuation {
     pub header: Header,
+    /// `header.seq` of the rotor command this record is about.
     pub cmd_seq: u64,
     /// Plant step of the state the command was computed from.
     pub source_state_step: u64,
@@ -239,6 +252,7 @@ pub struct ImuSample {
     pub accel_m_s2: [f64; 3],
     /// [`sensor_flags`] bits.
     pub flags: u32,
+    /// Padding to a multiple of 8 bytes; 0.
     pub _reserved: u32,
 }
 
@@ -253,7 +267,9 @@ pub struct PositionFix {
     pub position_m: [f64; 3],
     /// Heading, when [`sensor_flags::HAS_HEADING`] is set.
     pub yaw_rad: f64,
+    /// `sensor_flags`.
     pub flags: u32,
+    /// Padding to a multiple of 8 bytes; 0.
     pub _reserved: u32,
 }
 
@@ -354,6 +370,7 @@ pub struct LoopTiming {
     pub inputs_repeated: [u32; 2],
     /// Deadline misses and skipped cycles since the process started.
     pub misses_total: u64,
+    /// Cycles skipped so far (miss policy `skip`).
     pub skipped_total: u64,
     /// Injected compute delay of this cycle (`[noise]`), ns: part of `compute_ns`.
     pub injected_compute_ns: u64,
@@ -361,6 +378,7 @@ pub struct LoopTiming {
     pub injected_publication_ns: u64,
     /// Age of the sample read, in cycles of this loop, when `[noise]` made it stale.
     pub stale_cycles: u32,
+    /// Padding to a multiple of 8 bytes; 0.
     pub _reserved: u32,
 }
 
@@ -370,10 +388,13 @@ pub struct LoopTiming {
 #[type_name("rig::MachineStats")]
 pub struct MachineStats {
     pub header: Header,
+    /// `Role` of the process measured, as u32.
     pub role: u32,
+    /// Padding to a multiple of 8 bytes; 0.
     pub _reserved: u32,
     /// Involuntary context switches of the process since it started (getrusage).
     pub involuntary_switches: u64,
+    /// Voluntary context switches of the process so far (it slept or waited).
     pub voluntary_switches: u64,
     /// User plus system CPU time of the process since it started.
     pub cpu_time_ns: u64,
@@ -385,15 +406,23 @@ pub struct MachineStats {
 
 /// Kinds of [`RunEvent`].
 pub mod event_kind {
+    /// A process started.
     pub const STARTED: u32 = 1;
+    /// What real-time settings a process got (in the text).
     pub const REALTIME_SETTINGS: u32 = 2;
+    /// A loop missed its deadline.
     pub const DEADLINE_MISS: u32 = 3;
+    /// The plant's watchdog saw no command in time.
     pub const WATCHDOG: u32 = 4;
     pub const FAILSAFE: u32 = 5;
     pub const INPUT_REJECTED: u32 = 6;
+    /// A process of the run exited (the launcher says how).
     pub const PROCESS_EXIT: u32 = 7;
+    /// Anything else worth a person's attention.
     pub const WARNING: u32 = 8;
+    /// A process is stopping.
     pub const STOPPING: u32 = 9;
+    /// The vehicle passed a `[limits]` bound; the run ends.
     pub const DIVERGED: u32 = 10;
     /// A scenario `[[events]]` entry started (rotor efficiency, gust, turbulence).
     pub const SCENARIO_EVENT: u32 = 11;
@@ -411,6 +440,7 @@ pub const EVENT_TEXT_BYTES: usize = 480;
 #[type_name("rig::RunEvent")]
 pub struct RunEvent {
     pub header: Header,
+    /// `Role` of the process that sent it, as u32.
     pub role: u32,
     /// [`event_kind`].
     pub kind: u32,
@@ -567,6 +597,7 @@ pub struct Ready {
     pub role: u32,
     /// [`LAYOUT_VERSION`] the process was built with.
     pub layout_version: u32,
+    /// The process id.
     pub pid: u64,
 }
 
@@ -576,6 +607,7 @@ pub struct Ready {
 #[type_name("rig::StepAck")]
 pub struct StepAck {
     pub header: Header,
+    /// `header.seq` of the plant state whose messages the recorder has taken.
     pub state_seq: u64,
 }
 
