@@ -172,6 +172,7 @@ pub struct RotorEvent {
 pub struct GustEvent {
     /// Peak acceleration on the earth axes, m/s^2.
     pub peak_m_s2: [f64; 3],
+    /// Length of the `1-cosine` pulse, s.
     pub duration_s: f64,
 }
 

@@ -101,6 +101,7 @@ pub struct QuadrotorInitial {
     /// m, earth frame, z up (z >= 0).
     #[serde(default)]
     pub position_m: [f64; 3],
+    /// Earth frame, z up.
     #[serde(default)]
     pub velocity_m_s: [f64; 3],
     /// ZYX `[roll, pitch, yaw]`, rad.
@@ -145,6 +146,7 @@ pub struct ExamplePlant {
     pub a1: f64,
     /// True quadratic coefficient (thesis: 1 nominal, 1 +- 0.5 uncertain).
     pub a2: f64,
+    /// The state at t = 0 (default 0).
     #[serde(default)]
     pub initial_x: f64,
 }
@@ -179,14 +181,19 @@ pub struct NominalParams {
     pub arm_m: f64,
     /// `[Jx, Jy, Jz]`, kg m^2 (> 0).
     pub inertia_kg_m2: [f64; 3],
+    /// Drag per earth axis the controllers assume, N s/m (default 0.01).
     #[serde(default = "default_drag")]
     pub drag_n_s_m: [f64; 3],
+    /// `KT` the controllers assume, N/RPM^2 (default the thesis's).
     #[serde(default = "default_kt")]
     pub thrust_coeff_n_per_rpm2: f64,
+    /// `KQ` the controllers assume, N m/RPM^2 (default the thesis's).
     #[serde(default = "default_kq")]
     pub torque_coeff_nm_per_rpm2: f64,
+    /// Upper rotor speed bound the mixer clamps to, RPM (default 7000).
     #[serde(default = "default_rotor_max")]
     pub rotor_max_rpm: f64,
+    /// m/s^2 (default 9.81).
     #[serde(default = "default_gravity")]
     pub gravity_m_s2: f64,
 }

@@ -11,42 +11,73 @@ use super::validate::Validator;
 pub enum ReferenceConfig {
     /// Hold one position.
     Hold {
+        /// The position held, earth frame, z up.
         position_m: [f64; 3],
+        /// Yaw held, rad.
         #[serde(default)]
         yaw_rad: f64,
     },
     /// Jump from `from_m` to `to_m` at `at_s`.
     Step {
+        /// The position before the step, earth frame, z up.
         from_m: [f64; 3],
+        /// The position from `at_s` on.
         to_m: [f64; 3],
+        /// When the step happens, s of sim time.
         at_s: f64,
+        /// Yaw held, rad.
         #[serde(default)]
         yaw_rad: f64,
     },
     /// Piecewise-constant positions; each point holds from its `at_s` on (the first at 0).
-    Waypoints { points: Vec<Waypoint> },
+    Waypoints {
+        /// The points, in time order.
+        points: Vec<Waypoint>,
+    },
     /// A horizontal circle starting at `center + (radius, 0, 0)`, counter-clockwise.
     Circle {
+        /// The circle's centre, earth frame, z up.
         center_m: [f64; 3],
+        /// Its radius.
         radius_m: f64,
+        /// The time of one turn.
         period_s: f64,
+        /// Yaw held, rad.
         #[serde(default)]
         yaw_rad: f64,
     },
     /// A horizontal figure-eight (Gerono lemniscate) of half-width `size_m`.
     FigureEight {
+        /// The figure's centre, earth frame, z up.
         center_m: [f64; 3],
+        /// Its half-width.
         size_m: f64,
+        /// The time of one figure.
         period_s: f64,
+        /// Yaw held, rad.
         #[serde(default)]
         yaw_rad: f64,
     },
     /// A direct attitude reference (no position loop): `[roll, pitch, yaw]` from `from_rad` to
     /// `to_rad` at `at_s`. For the single-axis model, or the 6-DOF plant flown on its inner loop
     /// with hover thrust.
-    AttitudeStep { from_rad: [f64; 3], to_rad: [f64; 3], at_s: f64 },
+    AttitudeStep {
+        /// `[roll, pitch, yaw]` before the step.
+        from_rad: [f64; 3],
+        /// `[roll, pitch, yaw]` from `at_s` on.
+        to_rad: [f64; 3],
+        /// When the step happens, s of sim time.
+        at_s: f64,
+    },
     /// The example plant's scalar reference, from `from` to `to` at `at_s`.
-    ScalarStep { from: f64, to: f64, at_s: f64 },
+    ScalarStep {
+        /// The reference before the step, in the example plant's unit.
+        from: f64,
+        /// The reference from `at_s` on.
+        to: f64,
+        /// When the step happens, s of sim time.
+        at_s: f64,
+    },
 }
 
 impl ReferenceConfig {
@@ -56,11 +87,15 @@ impl ReferenceConfig {
     }
 }
 
+/// One point of `[reference.waypoints]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Waypoint {
+    /// From when it holds, s of sim time.
     pub at_s: f64,
+    /// The position, earth frame, z up.
     pub position_m: [f64; 3],
+    /// Yaw, rad.
     #[serde(default)]
     pub yaw_rad: f64,
 }

@@ -114,10 +114,13 @@ pub enum PositionPreset {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PositionSensorConfig {
+    /// The sensor whose figures are the defaults of the fields below.
     #[serde(default)]
     pub preset: PositionPreset,
+    /// Fixes per second (default: the preset's); its period is a whole number of plant steps.
     #[serde(default)]
     pub rate_hz: Option<u32>,
+    /// From measurement to delivery, s (default: the preset's); a whole number of plant steps.
     #[serde(default)]
     pub latency_s: Option<f64>,
     /// Per earth axis, m.

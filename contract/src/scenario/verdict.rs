@@ -35,8 +35,10 @@ pub struct Verdict {
     pub name: Option<String>,
     /// Dotted path into the summary, or a derived figure.
     pub metric: String,
+    /// The figure must be at least this.
     #[serde(default)]
     pub min: Option<f64>,
+    /// The figure must be at most this.
     #[serde(default)]
     pub max: Option<f64>,
     /// Bound on the magnitude (errors of either sign).
