@@ -1,6 +1,8 @@
-//! `docs/reference/summary.md` against a real summary: the default scenario flown (2 s, in
-//! process), its `summary.json` walked, every key looked for in the page, and every name the
-//! page's first column starts with looked for in the file.
+//! `docs/reference/summary.md` against real summaries: the default scenario and one with
+//! `[sensors]` flown (2 s each, in process), their `summary.json` walked, every key looked for in
+//! the page, and every name the page's first column starts with looked for in a file. Sections
+//! only a real-time or remote run writes (`timing`, `remote`, `leftovers`) are checked as far as
+//! a simulated run has them.
 
 use std::collections::BTreeSet;
 
@@ -33,15 +35,24 @@ fn quoted_words(text: &str) -> BTreeSet<String> {
 
 #[test]
 fn summary_reference_names_every_field_of_a_summary() {
-    let mut s = Scenario::from_toml(include_str!("../../scenarios/default.toml"), "scenarios/default.toml").unwrap();
-    s.duration_s = 2.0;
-    let mut builder = rig_metrics::SummaryBuilder::new(&s);
-    let outcome = rig_sim::Simulation::new(&s).run(&mut builder);
-    let mut summary = builder.finish(&outcome.into());
-    summary.wall = Some(rig_metrics::Wall { elapsed_s: 1.0, real_time_factor: 2.0 });
-    let json = serde_json::to_value(&summary).unwrap();
     let mut in_file = BTreeSet::new();
-    keys(&json, &mut in_file);
+    let mut top = BTreeSet::new();
+    for (file, text) in [
+        ("scenarios/default.toml", include_str!("../../scenarios/default.toml")),
+        ("scenarios/sensors-mocap.toml", include_str!("../../scenarios/sensors-mocap.toml")),
+    ] {
+        let mut s = Scenario::from_toml(text, file).unwrap();
+        s.duration_s = 2.0;
+        let mut builder = rig_metrics::SummaryBuilder::new(&s);
+        let outcome = rig_sim::Simulation::new(&s).run(&mut builder);
+        let mut summary = builder.finish(&outcome.into());
+        summary.wall = Some(rig_metrics::Wall { elapsed_s: 1.0, real_time_factor: 2.0 });
+        let json = serde_json::to_value(&summary).unwrap();
+        keys(&json, &mut in_file);
+        top.extend(json.as_object().unwrap().keys().cloned());
+    }
+    // Written only by real-time or remote runs: named on the page, not in a simulated summary.
+    top.extend(["remote", "leftovers"].map(String::from));
 
     let page = std::fs::read_to_string(super::rust::root().join("docs/reference/summary.md")).unwrap();
     let named = quoted_words(&page);
@@ -50,14 +61,14 @@ fn summary_reference_names_every_field_of_a_summary() {
 
     // The first column's top-level names (`saturation.total_time_s` gives `saturation`) are keys
     // of the file.
-    let top: Vec<String> = page
+    let named_top: Vec<String> = page
         .lines()
         .filter_map(|l| l.strip_prefix("| `"))
         .filter_map(|l| l.split(['`', '.', '[', ' ']).next())
         .filter(|w| !w.is_empty())
         .map(str::to_string)
         .collect();
-    assert!(top.len() > 10, "the page's table: {top:?}");
-    let stale: Vec<&String> = top.iter().filter(|w| json.get(w.as_str()).is_none()).collect();
+    assert!(named_top.len() > 10, "the page's table: {named_top:?}");
+    let stale: Vec<&String> = named_top.iter().filter(|w| !top.contains(*w)).collect();
     assert!(stale.is_empty(), "docs/reference/summary.md names fields summary.json does not have: {stale:?}");
 }
