@@ -23,6 +23,8 @@ enum Ty {
 
 struct Walk<'a> {
     items: &'a Items,
+    /// What the validator checks, as (the end of a field's dotted path, the range).
+    checks: Vec<(String, &'static str)>,
     /// The sections written so far, in order: (heading, body).
     sections: Vec<(String, String)>,
     /// A type (with its arguments) already written: the path it was written at.
@@ -35,7 +37,8 @@ struct Walk<'a> {
 pub fn generate() -> (String, Vec<String>) {
     let files = rust::parse_dir("contract/src/scenario");
     let items = Items::of(&files);
-    let mut w = Walk { items: &items, sections: vec![], seen: BTreeMap::new(), undocumented: BTreeSet::new() };
+    let checks = validator_checks(&files);
+    let mut w = Walk { items: &items, checks, sections: vec![], seen: BTreeMap::new(), undocumented: BTreeSet::new() };
     w.table("", "Scenario", &BTreeMap::new(), false);
     let mut out = String::new();
     out.push_str(HEADER);
@@ -146,6 +149,16 @@ impl Walk<'_> {
 
     fn key_of(name: &str, args: &[syn::Type]) -> String {
         format!("{name}<{}>", args.iter().map(rust::text).collect::<Vec<_>>().join(","))
+    }
+
+    /// The range the validator checks for the field at `path`: the check whose path is the
+    /// longest end of it.
+    fn checked(&self, path: &str) -> Option<String> {
+        self.checks
+            .iter()
+            .filter(|(end, _)| path == end || path.ends_with(&format!(".{end}")))
+            .max_by_key(|(end, _)| end.len())
+            .map(|(_, r)| r.to_string())
     }
 
     fn type_doc(&self, name: &str) -> String {
@@ -274,7 +287,10 @@ impl Walk<'_> {
                     Some("Positive") => "> 0".to_string(),
                     Some("NonNegative") => ">= 0".to_string(),
                     Some("Finite") => "finite".to_string(),
-                    _ => range(&meaning),
+                    _ => {
+                        let said = range(&meaning);
+                        if said.is_empty() && !is_table(&ty) { self.checked(&fpath).unwrap_or_default() } else { said }
+                    }
                 }),
                 rust::cell(&meaning),
             ));
@@ -356,6 +372,7 @@ impl Walk<'_> {
                 Ty::Scalar("integer") => "`0`".to_string(),
                 Ty::Scalar("string") => "`\"\"`".to_string(),
                 Ty::Vec(_) => "none".to_string(),
+                Ty::Array(..) => "zeros".to_string(),
                 Ty::Map(_) | Ty::Scalar("table of any keys") => "empty".to_string(),
                 Ty::Named(n, _) => match self.items.enums.get(n) {
                     Some(e) => e
@@ -498,4 +515,47 @@ pub fn range(doc: &str) -> String {
         }
     }
     found.join("; ")
+}
+
+/// The validator's one-field checks in the scenario's source (`v.positive(x, "limits.max_tilt_deg")`,
+/// `v.non_negative(*a, &format!("{p}.varying.noise.amplitude"))`): the path's literal end after
+/// its last `{...}`, and the range the check enforces.
+fn validator_checks(files: &[(std::path::PathBuf, syn::File)]) -> Vec<(String, &'static str)> {
+    const CHECKS: [(&str, &str); 7] = [
+        ("v.positive(", "> 0"),
+        ("v.positive_all(", "each > 0"),
+        ("v.non_negative(", ">= 0"),
+        ("v.non_negative_all(", "each >= 0"),
+        ("v.finite(", "finite"),
+        ("v.finite_all(", "each finite"),
+        ("v.is_clean(", "no control characters"),
+    ];
+    let mut out = vec![];
+    for (path, _) in files {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        for (call, rule) in CHECKS {
+            for (at, _) in text.match_indices(call) {
+                // The call's arguments, to its closing parenthesis.
+                let args = &text[at + call.len()..];
+                let mut depth = 1;
+                let end = args
+                    .char_indices()
+                    .find(|&(_, c)| {
+                        depth += match c {
+                            '(' => 1,
+                            ')' => -1,
+                            _ => 0,
+                        };
+                        depth == 0
+                    })
+                    .map_or(args.len(), |(i, _)| i);
+                let Some(literal) = args[..end].split('"').rev().nth(1) else { continue };
+                let tail = literal.rsplit('}').next().unwrap_or(literal).trim_start_matches('.');
+                if !tail.is_empty() && !tail.contains(' ') {
+                    out.push((tail.to_string(), rule));
+                }
+            }
+        }
+    }
+    out
 }
