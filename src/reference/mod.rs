@@ -37,9 +37,12 @@ fn check(file: &str, generated: &str) {
 fn scenario_reference_is_the_schema() {
     let (text, undocumented) = scenario::generate();
     check("scenario.md", &text);
-    if std::env::var_os("RIG_LIST_UNDOCUMENTED").is_some() {
-        eprintln!("scenario fields without a doc comment:\n{}", undocumented.join("\n"));
-    }
+    // Every field's meaning is its doc comment: a field without one has an empty row.
+    assert!(
+        undocumented.is_empty(),
+        "scenario fields without a doc comment (write one at the field in contract/src/scenario/, then `{REWRITE}`):\n{}",
+        undocumented.join("\n")
+    );
 }
 
 #[test]

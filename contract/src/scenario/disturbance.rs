@@ -74,15 +74,23 @@ pub struct DisturbanceChannel {
 pub enum Varying {
     /// `amplitude sin(2 pi frequency_hz t + phase_rad)`.
     Sinusoid {
+        /// Peak value, in the disturbance's unit (m/s^2 on d1, rad/s^2 on d2).
         amplitude: f64,
+        /// Frequency, Hz.
         frequency_hz: f64,
+        /// Phase at t = 0, rad.
         #[serde(default)]
         phase_rad: f64,
     },
     /// Seeded band-limited noise in `[-amplitude, amplitude]`: random knots every
     /// `1 / (2 bandwidth_hz)`, joined by smoothstep, so it has no energy to speak of above the
     /// bandwidth and never exceeds the bound.
-    Noise { amplitude: f64, bandwidth_hz: f64 },
+    Noise {
+        /// Bound, in the disturbance's unit (m/s^2 on d1, rad/s^2 on d2).
+        amplitude: f64,
+        /// Below this the noise has its energy, Hz (under half the plant's rate).
+        bandwidth_hz: f64,
+    },
 }
 
 impl Disturbances {

@@ -107,10 +107,13 @@ fn default_max_us() -> f64 {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct DropFault {
+    /// Which cycles it affects (default: every cycle of its window).
     #[serde(default)]
     pub pattern: Pattern,
+    /// Active from this sim time, s (default 0).
     #[serde(default)]
     pub from_s: f64,
+    /// Active until this sim time, s (default: the end).
     #[serde(default)]
     pub until_s: Option<f64>,
 }
@@ -121,10 +124,13 @@ pub struct DropFault {
 pub struct StaleFault {
     /// How many of the loop's cycles old the sample is (1..=1000).
     pub cycles: u32,
+    /// Which cycles it affects (default: every cycle of its window).
     #[serde(default)]
     pub pattern: Pattern,
+    /// Active from this sim time, s (default 0).
     #[serde(default)]
     pub from_s: f64,
+    /// Active until this sim time, s (default: the end).
     #[serde(default)]
     pub until_s: Option<f64>,
 }
@@ -133,25 +139,36 @@ pub struct StaleFault {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum Distribution {
+    /// The same delay every time.
     Fixed {
+        /// The delay, us.
         us: f64,
     },
+    /// Uniform between two bounds.
     Uniform {
+        /// The shortest delay, us.
         min_us: f64,
+        /// The longest delay, us.
         max_us: f64,
     },
+    /// Exponential (memoryless).
     Exponential {
+        /// The mean delay, us.
         mean_us: f64,
     },
     /// Heavy-tailed: Pareto with scale `min_us` and tail index `shape` (mean infinite for
     /// shape <= 1; `max_us` of the fault bounds it).
     Pareto {
+        /// The scale: the shortest delay, us.
         min_us: f64,
+        /// The tail index (smaller: heavier tail).
         shape: f64,
     },
     /// Heavy-tailed, all moments finite: `median_us * exp(sigma N(0, 1))`.
     LogNormal {
+        /// The median delay, us.
         median_us: f64,
+        /// The spread of `ln(delay)`.
         sigma: f64,
     },
 }
@@ -166,10 +183,20 @@ pub enum Pattern {
     /// Each cycle independently with this probability.
     Probability(f64),
     /// On for `length_ms` at the start of every `every_ms`.
-    Periodic { every_ms: f64, length_ms: f64 },
+    Periodic {
+        /// The period of the pattern, ms.
+        every_ms: f64,
+        /// How long it is on at the start of each period, ms.
+        length_ms: f64,
+    },
     /// Random bursts: a two-state chain with mean off time `mean_gap_ms` and mean on time
     /// `mean_length_ms` (exponential, drawn per cycle).
-    Bursts { mean_gap_ms: f64, mean_length_ms: f64 },
+    Bursts {
+        /// Mean time between bursts, ms.
+        mean_gap_ms: f64,
+        /// Mean length of a burst, ms.
+        mean_length_ms: f64,
+    },
 }
 
 /// One CPU burner thread.

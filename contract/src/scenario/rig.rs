@@ -166,7 +166,10 @@ pub struct ProcessConfig {
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum WakeConfig {
     Sleep,
-    Hybrid { spin_us: u64 },
+    Hybrid {
+        /// How long before the release the sleep ends and the spin begins, us.
+        spin_us: u64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
