@@ -12,6 +12,7 @@
 //! assert!(plant.state_msg(1, Default::default()).position_m[2] > 9.9);
 //! ```
 
+pub mod battery;
 pub mod disturbance;
 pub mod events;
 pub mod quadrotor;
@@ -63,6 +64,8 @@ pub struct Plant {
     rejected_total: u64,
     /// `[[events]]`: rotor efficiency, gusts, turbulence.
     pub timeline: events::Timeline,
+    /// `[battery]` (quadrotor only): the pack whose voltage bounds the rotors' speed.
+    pub battery: Option<battery::Battery>,
 }
 
 impl Plant {
@@ -105,6 +108,11 @@ impl Plant {
             rejected_since_state: false,
             rejected_total: 0,
             timeline: events::Timeline::new(&s.events, s.seed),
+            battery: s
+                .battery
+                .as_ref()
+                .filter(|_| matches!(s.plant, PlantConfig::Quadrotor(_)))
+                .map(battery::Battery::new),
         }
     }
 
@@ -144,8 +152,15 @@ impl Plant {
             Model::Quadrotor(q) => {
                 let (rotor_efficiency, extra) =
                     if self.timeline.is_empty() { ([1.0; 4], [0.0; 3]) } else { self.timeline.at(t_ns, step, h_s) };
+                let mut rotor_cmd_rpm = self.rotor_cmd_rpm;
+                if let Some(b) = &mut self.battery {
+                    // The sagged pack bounds the speeds; the rotors draw their power over the step.
+                    rotor_cmd_rpm = b.limit(rotor_cmd_rpm, q.params.rotor_max_rpm);
+                    q.set_rotor_speeds_if_instant(rotor_cmd_rpm);
+                    b.draw(battery::shaft_power_w(q.params.torque_coeff, q.rotor_rpm(), rotor_efficiency), h_s);
+                }
                 let inputs = QuadInputs {
-                    rotor_cmd_rpm: self.rotor_cmd_rpm,
+                    rotor_cmd_rpm,
                     d1_m_s2: [d[0] + extra[0], d[1] + extra[1], d[2] + extra[2]],
                     d2_rad_s2: [d[3], d[4], d[5]],
                     rotor_efficiency,

@@ -13,6 +13,7 @@
 //! - `laws`: `[attitude]` and `[position]`, their laws and the laws' gains (checked by declaration);
 //! - `reference`: `[reference]`; `rig`: `[rig]`; `remote`: `[remote]`;
 //! - [`log`]: `[log]`, what the log file keeps;
+//! - `battery`: `[battery]`, the pack that powers the rotors;
 //! - [`noise`], [`sensors`], [`events`] (with the controller stages), [`verdict`] (`[[verdicts]]`
 //!   and `[golden]`);
 //! - `domain`: the checks that know the domain (decision 0027): the errors [`Scenario::validate`]
@@ -31,6 +32,7 @@ use noise::NoiseConfig;
 use validate::Validator;
 use verdict::{GoldenConfig, Verdict};
 
+mod battery;
 mod disturbance;
 mod domain;
 mod error;
@@ -50,6 +52,7 @@ pub mod sensors;
 mod validate;
 pub mod verdict;
 
+pub use battery::*;
 pub use disturbance::*;
 pub use domain::{FieldWarning, MANY_STEPS, SIM_NS_PER_STEP};
 pub use error::*;
@@ -115,6 +118,10 @@ pub struct Scenario {
     /// What the loops measure (see [`sensors`]); absent: they read the true state.
     #[serde(default)]
     pub sensors: Option<sensors::SensorsConfig>,
+    /// The pack that powers the rotors (see `battery`); absent: an ideal supply. Not written when
+    /// absent, so a scenario without one serialises as before.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub battery: Option<BatteryConfig>,
     /// What happens to the vehicle when (see [`events`]).
     #[serde(default)]
     pub events: Vec<events::Event>,

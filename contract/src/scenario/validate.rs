@@ -98,6 +98,10 @@ impl Scenario {
             v.check(quad, "sensors", || "sensors are modelled on the quadrotor plant only".into());
             c.validate(self.plant.timing().step_ns, &mut v);
         }
+        if let Some(b) = &self.battery {
+            v.check(quad, "battery", || "the battery is modelled on the quadrotor plant only".into());
+            b.validate(self.timing().plant_period_ns, &mut v);
+        }
         for (i, e) in self.events.iter().enumerate() {
             e.check_sensor_and_controller(&format!("events.{i}"), self.sensors.as_ref(), &mut v);
         }
