@@ -87,6 +87,7 @@ fn layout(scenario: &Scenario, channels: &[(String, String)], source: Source) ->
     let mut panels = Panels::default();
     flight_panels(scenario, source, &log, &mut panels);
     sensor_panels(scenario, &log, &mut panels);
+    battery_panels(scenario, &log, &mut panels);
     timing_panels(&log, &mut panels);
     let view = scene_panel(&log);
     let log_panel = log_panel(&log);
@@ -513,6 +514,23 @@ fn sensor_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
     }
 }
 
+/// The pack (`[battery]`): its voltages, and its charge beside the rotors' reachable speed, both
+/// fractions (the sag's effect: docs/decisions/0038-battery.md).
+fn battery_panels(s: &Scenario, log: &Channels, panels: &mut Panels) {
+    let battery = log.topic(topic::BATTERY).filter(|_| s.battery.is_some());
+    let p = Plot::new("Battery voltage (V)", "voltage (V)").series(&battery, "voltage_v", "terminal (V)").series(
+        &battery,
+        "open_circuit_v",
+        "open circuit (V)",
+    );
+    panels.plot(false, "battery_voltage", p);
+    let mut p = Plot::new("Battery charge and reachable rotor speed (fraction)", "fraction (0-1)")
+        .series(&battery, "state_of_charge", "state of charge")
+        .series(&battery, "rotor_speed_fraction", "reachable speed / rotor_max_rpm");
+    p.y_range = Some([0.0, 1.05]);
+    panels.plot(false, "battery_charge", p);
+}
+
 /// The loops' timing, one series per process that logged `timing/<process>` (realtime logs): in
 /// µs from the recorder's `/viewer/timing_us/<process>` when the log has it for every process
 /// (older logs: the ns fields themselves).
@@ -721,6 +739,7 @@ mod tests {
         let sensors = [topic::ESTIMATED_STATE.name(), topic::IMU.name(), topic::POSITION_FIX.name()];
         let other = [topic::CLOCK_OFFSET.name()];
         topics.retain(|t| (s.sensors.is_some() || !sensors.contains(t)) && !other.contains(t));
+        topics.retain(|t| s.battery.is_some() || *t != topic::BATTERY.name());
         let mut channels: Vec<(String, String)> =
             topics.iter().map(|t| (format!("/{t}"), topic::visit(t, SchemaName).unwrap().to_string())).collect();
         for (t, schema) in [
@@ -845,6 +864,26 @@ mod tests {
         let example = scenario("example-table-4.1-pid.toml");
         let layout = for_run(&example, &channels_of_a_run(&example, false));
         assert!(!has(&layout, "Plot!rotors") && has(&layout, "Plot!x") && has(&layout, "Plot!phase"));
+        // A pack: its voltages and its charge, each axis with its unit; none without one.
+        assert!(!has(&sim, "Plot!battery_voltage") && !has(&sim, "Plot!battery_charge"));
+        let mut pack = scenario("default.toml");
+        pack.battery = Some(rig_contract::scenario::BatteryConfig {
+            cells_in_series: 4,
+            capacity_mah: 5000.0,
+            internal_resistance_ohm: 0.05,
+            cell_full_v: 4.2,
+            cell_empty_v: 3.3,
+            initial_charge: 1.0,
+            efficiency: 0.7,
+            rate_hz: 100,
+        });
+        let layout = for_run(&pack, &channels_of_a_run(&pack, false));
+        let voltage = &layout["configById"]["Plot!battery_voltage"];
+        assert_eq!(voltage["yAxisLabel"], "voltage (V)");
+        assert_eq!(voltage["paths"][0]["value"], "/battery/state.voltage_v");
+        let charge = &layout["configById"]["Plot!battery_charge"];
+        assert_eq!(charge["paths"][0]["value"], "/battery/state.state_of_charge");
+        assert_eq!(charge["yAxisLabel"], "fraction (0-1)");
     }
 
     /// The rotor plots' bound lines and y range.

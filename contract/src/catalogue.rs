@@ -432,6 +432,7 @@ catalogue! {
         Reference { finite }
         ImuSample { finite }
         PositionFix { finite }
+        BatteryState { finite }
         LoopTiming { producer }
         MachineStats { producer }
         RunEvent { producer }
@@ -457,6 +458,8 @@ catalogue! {
         /// [`PlantState`] as the estimator sees it (`[sensors]`), every plant period, with the
         /// true state's header: what the loops read when the scenario has sensors.
         ESTIMATED_STATE: topic PlantState = "estimator/state", by [Plant], PerTopic, sink estimated_state;
+        /// [`BatteryState`], from the plant's pack (`[battery]`), at its rate.
+        BATTERY: topic BatteryState = "battery/state", by [Plant], PerTopic, sink battery_state;
         /// [`ImuSample`], from the plant's sensors (`[sensors.imu]`), at the IMU's rate.
         IMU: topic ImuSample = "sensors/imu", by [Plant], PerTopic, sink imu_sample;
         /// [`PositionFix`], from the plant's sensors (`[sensors.position]`), at its rate.

@@ -100,6 +100,9 @@ impl Graph {
         if s.sensors.is_some() {
             writes.extend([Edge::of(&topic::ESTIMATED_STATE), Edge::of(&topic::IMU), Edge::of(&topic::POSITION_FIX)]);
         }
+        if s.battery.is_some() {
+            writes.push(Edge::of(&topic::BATTERY));
+        }
         if lockstep {
             reads.push(Edge::of(&topic::STEP_ACK));
             writes.push(Edge::of(&topic::ATTITUDE_RELEASE));
@@ -137,6 +140,11 @@ impl Graph {
         } else {
             // No position loop: the attitude loop flies the reference itself and says so.
             writes.extend([Edge::of(&topic::ATTITUDE_SETPOINT), Edge::of(&topic::REFERENCE)]);
+        }
+        if s.battery.is_some() {
+            // A flight controller's battery telemetry (thrust compensation, a low-battery
+            // failsafe): bridged to a remote loop; the rig's own laws do not read it.
+            reads.push(Edge::of(&topic::BATTERY));
         }
         if lockstep {
             reads.push(Edge::of(&topic::ATTITUDE_RELEASE));
@@ -338,6 +346,21 @@ mod tests {
         let mut g = Graph::of(&scenario(""), None);
         g.nodes.iter_mut().find(|n| n.role == Role::Attitude).unwrap().writes.push(Edge::of(&topic::PLANT_STATE));
         assert_eq!(g.unlawful_writes(), [(Role::Attitude, "plant/state".to_string())]);
+    }
+
+    #[test]
+    fn a_battery_is_written_by_the_plant_recorded_and_bridged_to_a_remote_attitude_loop() {
+        let pack = "[battery]\ncells_in_series = 4\ncapacity_mah = 5000.0\ninternal_resistance_ohm = 0.05\n";
+        let g = Graph::of(&scenario(pack), Some(Role::Attitude));
+        let battery = Edge::of(&topic::BATTERY);
+        assert!(g.node(Role::Plant).unwrap().writes.contains(&battery));
+        assert!(g.node(Role::Recorder).unwrap().reads.contains(&battery));
+        assert!(g.unlawful_writes().is_empty(), "{:?}", g.unlawful_writes());
+        let bridged = g.bridged(Role::Attitude).unwrap();
+        assert!(bridged.contains(&(topic::BATTERY.name(), Direction::ToRemote)), "{bridged:?}");
+        // Without a pack, no edge anywhere.
+        let ideal = Graph::of(&scenario(""), Some(Role::Attitude));
+        assert!(ideal.nodes.iter().all(|n| !n.writes.contains(&battery) && !n.reads.contains(&battery)));
     }
 
     #[test]

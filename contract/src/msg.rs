@@ -257,6 +257,34 @@ pub struct PositionFix {
     pub _reserved: u32,
 }
 
+/// The battery pack's state (`[battery]`), with the plant state of the same step (its header's
+/// times; its own sequence), every `[battery] rate_hz` (docs/decisions/0038-battery.md).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, Fields)]
+#[type_name("rig::BatteryState")]
+pub struct BatteryState {
+    pub header: Header,
+    /// Terminal voltage under the load of the last plant step: `V_oc - I R`.
+    pub voltage_v: f64,
+    /// Open-circuit voltage at the present charge.
+    pub open_circuit_v: f64,
+    /// Current drawn over the last plant step.
+    pub current_a: f64,
+    /// Electrical power drawn over the last plant step.
+    pub power_w: f64,
+    /// State of charge, 0 (empty) to 1 (full).
+    pub state_of_charge: f64,
+    /// Charge drawn since the start.
+    pub consumed_mah: f64,
+    /// The share of the plant's `rotor_max_rpm` the rotors can reach: terminal over full voltage.
+    pub rotor_speed_fraction: f64,
+    /// That reachable speed.
+    pub rotor_limit_rpm: f64,
+    /// Bit i: rotor i's command was cut to the reachable speed in the last plant step.
+    pub limited_mask: u32,
+    pub _reserved: u32,
+}
+
 /// A process of the rig (the `role` of timing, stats and event messages).
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -682,6 +710,20 @@ impl AllFinite for PositionFix {
         finite(self.position_m.iter().chain([&self.yaw_rad]))
     }
 }
+impl AllFinite for BatteryState {
+    fn all_finite(&self) -> bool {
+        finite([
+            &self.voltage_v,
+            &self.open_circuit_v,
+            &self.current_a,
+            &self.power_w,
+            &self.state_of_charge,
+            &self.consumed_mah,
+            &self.rotor_speed_fraction,
+            &self.rotor_limit_rpm,
+        ])
+    }
+}
 impl AllFinite for Reference {
     fn all_finite(&self) -> bool {
         finite(self.position_m.iter().chain(&self.velocity_m_s).chain(&self.euler_rad))
@@ -701,6 +743,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<AxisInternals>(), 40);
         assert_eq!(std::mem::size_of::<ImuSample>(), 24 + 8 + 48 + 8);
         assert_eq!(std::mem::size_of::<PositionFix>(), 24 + 8 + 32 + 8);
+        assert_eq!(std::mem::size_of::<BatteryState>(), 24 + 8 * 8 + 8);
         assert_eq!(std::mem::size_of::<RotorCommand>(), 24 + 32 + 8 * 12 + 8);
         assert_eq!(std::mem::size_of::<LoopTiming>(), 24 + 8 + 8 * 7 + 16 + 16 + 16 + 8 * 2 + 8);
     }

@@ -25,6 +25,7 @@ struct Ports {
     /// `[sensors]`: the estimate, and what the sensors delivered.
     sensors: Option<SensorPorts>,
     actuation: Pub<Actuation>,
+    battery: Option<Pub<BatteryState>>,
     commands: Sub<RotorCommand>,
     references: Sub<Reference>,
     acks: Sub<StepAck>,
@@ -72,6 +73,9 @@ impl Ports {
         if let (Some(p), Some(e)) = (&self.sensors, node.estimate_of(state)) {
             p.estimate.publish(&e)?;
         }
+        if let (Some(p), Some(b)) = (&self.battery, node.battery_of(state)) {
+            p.publish(&b)?;
+        }
         Ok(())
     }
 }
@@ -90,6 +94,7 @@ pub fn main(args: ProcessArgs) -> Result<()> {
             None => None,
         },
         actuation: ctx.bus.publisher(&topic::PLANT_ACTUATION)?.without_wakeup(),
+        battery: ctx.scenario.battery.as_ref().map(|_| ctx.bus.publisher(&topic::BATTERY)).transpose()?,
         commands: ctx.bus.subscriber(&topic::ROTOR_COMMAND, LATEST_BUFFER)?,
         references: ctx.bus.subscriber(&topic::REFERENCE, LATEST_BUFFER)?,
         acks: ctx.bus.subscriber(&topic::STEP_ACK, LATEST_BUFFER)?,

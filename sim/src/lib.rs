@@ -157,6 +157,9 @@ impl<S: Schedule> Simulation<S> {
                 if let Some(e) = &estimate {
                     sink.estimated_state(e);
                 }
+                if let Some(b) = self.plant.battery_of(&state) {
+                    sink.battery_state(&b);
+                }
                 while states.len() >= keep(&self.schedule) {
                     states.pop_front();
                 }

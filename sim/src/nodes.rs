@@ -49,6 +49,8 @@ pub struct PlantNode {
     sensor_mono_ns: u64,
     /// The watchdog on the commands and the failsafe it engages.
     pub failsafe: PlantFailsafe,
+    /// `[battery]`: plant steps between two battery messages.
+    battery_every: u64,
 }
 
 impl PlantNode {
@@ -66,6 +68,7 @@ impl PlantNode {
             sensor_out: Vec::new(),
             sensor_mono_ns: 0,
             failsafe: PlantFailsafe::new(s),
+            battery_every: s.battery.as_ref().map_or(u64::MAX, |b| b.period_ns() / t.step_ns),
         }
     }
 
@@ -86,6 +89,29 @@ impl PlantNode {
     /// added), when the scenario has sensors.
     pub fn estimate_of(&self, truth: &PlantState) -> Option<PlantState> {
         self.sensors.as_ref().map(|s| s.estimate(truth))
+    }
+
+    /// The battery's state that goes with `truth` (the state just published), when the scenario
+    /// has a pack and `truth`'s step is one of its samples: its header's times, its own sequence.
+    pub fn battery_of(&self, truth: &PlantState) -> Option<BatteryState> {
+        let b = self.plant.battery.as_ref().filter(|_| truth.step.is_multiple_of(self.battery_every))?;
+        let max_rpm = match &self.plant.model {
+            rig_plant::Model::Quadrotor(q) => q.params.rotor_max_rpm,
+            _ => 0.0,
+        };
+        Some(BatteryState {
+            header: Header { seq: truth.step / self.battery_every, ..truth.header },
+            voltage_v: b.voltage_v(),
+            open_circuit_v: b.open_circuit_v(),
+            current_a: b.current_a(),
+            power_w: b.power_w(),
+            state_of_charge: b.state_of_charge(),
+            consumed_mah: b.consumed_mah(),
+            rotor_speed_fraction: b.speed_fraction(),
+            rotor_limit_rpm: max_rpm * b.speed_fraction(),
+            limited_mask: b.limited_mask(),
+            _reserved: 0,
+        })
     }
 
     /// What the loops read at this state: the estimate when the sensors feed them, else `truth`.
