@@ -4,8 +4,8 @@
 use std::collections::VecDeque;
 
 use rig_contract::msg::{
-    Actuation, AttitudeInternals, ImuSample, PlantState, PositionFix, PositionInternals, Reference, RotorCommand,
-    state_flags,
+    Actuation, AttitudeInternals, BatteryState, ImuSample, PlantState, PositionFix, PositionInternals, Reference,
+    RotorCommand, state_flags,
 };
 use rig_contract::run_end::RunEnd;
 use rig_contract::scenario::{PlantConfig, Scenario};
@@ -15,7 +15,7 @@ use rig_contract::time::ns_to_s;
 use crate::summary::{
     Chattering, DivergenceInfo, FailsafeSummary, RotorSaturation, SUMMARY_SCHEMA, Saturation, Summary,
 };
-use crate::{estimation, segments, spill, step};
+use crate::{battery, estimation, segments, spill, step};
 
 mod axes;
 
@@ -92,6 +92,7 @@ pub struct SummaryBuilder {
     surface_names: [&'static str; 6],
     has_rotors: bool,
     estimation: Option<estimation::EstimationBuilder>,
+    battery: Option<battery::BatteryBuilder>,
     failsafe: FailsafeBuilder,
     /// The run's end (its duration): outputs the loops computed from the last state or later
     /// never acted (a rig's loops run on the final state until stopped; `rig sim` does not run
@@ -189,6 +190,7 @@ impl SummaryBuilder {
             },
             has_rotors: matches!(s.plant, PlantConfig::Quadrotor(_)),
             estimation: s.sensors.as_ref().map(|_| estimation::EstimationBuilder::default()),
+            battery: s.battery.as_ref().map(|b| battery::BatteryBuilder::new(b.period_ns(), s.timing().duration_ns)),
             failsafe: FailsafeBuilder {
                 summary: FailsafeSummary {
                     mode: s.rig.failsafe.name().to_string(),
@@ -301,6 +303,7 @@ impl SummaryBuilder {
             wall: None,
             baseline: None,
             estimation: self.estimation.as_ref().map(|e| e.finish()),
+            battery: self.battery.as_ref().and_then(|b| b.finish(end.end_ns)),
             remote: None,
             failsafe: Some(self.failsafe.finish()),
             leftovers: None,
@@ -319,6 +322,11 @@ impl MessageSink for SummaryBuilder {
     fn estimated_state(&mut self, m: &PlantState) {
         if let Some(e) = &mut self.estimation {
             e.estimate(m);
+        }
+    }
+    fn battery_state(&mut self, m: &BatteryState) {
+        if let Some(b) = &mut self.battery {
+            b.push(m);
         }
     }
     fn imu_sample(&mut self, m: &ImuSample) {

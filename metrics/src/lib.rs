@@ -20,6 +20,7 @@
 //! ```
 
 pub mod baseline;
+pub mod battery;
 mod builder;
 pub mod estimation;
 pub mod link;

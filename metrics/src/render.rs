@@ -29,6 +29,9 @@ pub fn render(s: &Summary) -> String {
     title(&mut o, s);
     axes(&mut o, &s.axes);
     actuators(&mut o, s);
+    if let Some(b) = &s.battery {
+        battery(&mut o, b);
+    }
     if let Some(f) = &s.failsafe {
         failsafe(&mut o, f);
     }
@@ -167,6 +170,28 @@ fn actuators(o: &mut String, s: &Summary) {
     if s.rejected_commands > 0 {
         let _ = writeln!(o, "rejected non-finite commands: {}", s.rejected_commands);
     }
+}
+
+/// The pack's end state, and how long its sag held the rotors below their commands.
+fn battery(o: &mut String, b: &crate::battery::BatterySummary) {
+    let _ = writeln!(
+        o,
+        "battery: {:.2} V at the end (lowest {:.2} V), {:.1} % charge left, {:.1} mAh drawn, peak {:.1} A",
+        b.final_voltage_v,
+        b.min_voltage_v,
+        100.0 * b.final_state_of_charge,
+        b.consumed_mah,
+        b.max_current_a
+    );
+    let cut = match b.first_limited_at_s {
+        Some(at) => format!(
+            "from {at:.2} s, {:.2} s in all ({:.1} % of the run)",
+            b.rotor_limited_s,
+            100.0 * b.rotor_limited_share
+        ),
+        None => "never".to_string(),
+    };
+    let _ = writeln!(o, "rotors cut to the pack's reachable speed: {cut}");
 }
 
 /// What the run's processes left behind and the launcher dealt with.

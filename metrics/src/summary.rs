@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{baseline, estimation, link, segments, step, timing};
+use crate::{baseline, battery, estimation, link, segments, step, timing};
 
 /// Version of the summary's JSON layout.
 pub const SUMMARY_SCHEMA: &str = "rig.summary.v1";
@@ -62,6 +62,9 @@ pub struct Summary {
     /// `[sensors]` runs: the estimator's error against the truth (absent otherwise).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub estimation: Option<estimation::Estimation>,
+    /// `[battery]` runs: the pack's end state and how long its sag cut the rotors (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub battery: Option<battery::BatterySummary>,
     /// `rig run --remote`: round trips, drops, late commands and outages of the link (absent otherwise).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub remote: Option<link::LinkReport>,
