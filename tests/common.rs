@@ -31,6 +31,7 @@ pub struct Recording {
     pub estimates: Vec<PlantState>,
     pub imu: Vec<ImuSample>,
     pub fixes: Vec<PositionFix>,
+    pub batteries: Vec<BatteryState>,
     pub events: Vec<RunEvent>,
 }
 
@@ -64,6 +65,9 @@ impl MessageSink for Recording {
     }
     fn position_fix(&mut self, m: &PositionFix) {
         self.fixes.push(*m);
+    }
+    fn battery_state(&mut self, m: &BatteryState) {
+        self.batteries.push(*m);
     }
     fn run_event(&mut self, m: &RunEvent) {
         self.events.push(*m);

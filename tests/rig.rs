@@ -68,16 +68,44 @@ fn strip_mono<T: Copy>(xs: &[T], f: impl Fn(&mut T)) -> Vec<T> {
 #[test]
 fn lockstep_equals_sim_bit_for_bit() {
     let _one = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = out_dir("lockstep");
-    let out = rig(&["run", "--mode", "lockstep", "--duration", "2", "--out", dir.to_str().unwrap()]);
+    lockstep_equals_sim("default", 2.0);
+    // With a battery (the whole hover, into saturation): its messages and summary too.
+    let (log, rec, rig_summary, sim_summary) = lockstep_equals_sim("battery-hover", 10.0);
+    let batteries: Vec<BatteryState> = rig_recorder::read_topic(&log, &topic::BATTERY).unwrap();
+    assert_eq!(batteries.len(), 1001, "100 Hz for 10 s");
+    let zb = |b: &mut BatteryState| b.header.mono_time_ns = 0;
+    assert_eq!(bits(&strip_mono(&batteries, zb)), bits(&strip_mono(&rec.batteries, zb)), "battery states differ");
+    assert!(rig_summary.battery.as_ref().is_some_and(|b| b.first_limited_at_s.is_some()), "{:?}", rig_summary.battery);
+    assert_eq!(rig_summary.battery, sim_summary.battery);
+    assert_eq!(rig_summary.saturation, sim_summary.saturation);
+    assert!(rig_summary.saturation.share > 0.1, "{:?}", rig_summary.saturation);
+}
+
+/// `rig run --mode lockstep` of the scenario `name` for `duration_s` against `rig sim`'s flight:
+/// states, commands and setpoints bit for bit, the summaries' tracking figures equal. Returns
+/// the lockstep log, the sim's messages and both summaries.
+fn lockstep_equals_sim(name: &str, duration_s: f64) -> (Vec<u8>, Recording, Summary, Summary) {
+    let dir = out_dir(&format!("lockstep-{name}"));
+    let scenario = scenario_path(name);
+    let duration = duration_s.to_string();
+    let out = rig(&[
+        "run",
+        scenario.to_str().unwrap(),
+        "--mode",
+        "lockstep",
+        "--duration",
+        &duration,
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     let log = mcap(&dir);
     let states: Vec<PlantState> = rig_recorder::read_topic(&log, &topic::PLANT_STATE).unwrap();
     let commands: Vec<RotorCommand> = rig_recorder::read_topic(&log, &topic::ROTOR_COMMAND).unwrap();
     let setpoints: Vec<AttitudeSetpoint> = rig_recorder::read_topic(&log, &topic::ATTITUDE_SETPOINT).unwrap();
 
-    let mut s = preset("default");
-    s.duration_s = 2.0;
+    let mut s = preset(name);
+    s.duration_s = duration_s;
     let (rec, sim_summary, _) = fly(&s);
     assert_eq!(states.len(), rec.states.len());
     assert_eq!(commands.len(), rec.commands.len());
@@ -90,7 +118,8 @@ fn lockstep_equals_sim_bit_for_bit() {
     // And the summaries agree on every tracking figure.
     let rig_summary = summary(&dir);
     assert_eq!(serde_json::to_string(&rig_summary.axes).unwrap(), serde_json::to_string(&sim_summary.axes).unwrap());
-    assert_eq!(rig_summary.timing.unwrap().messages_lost_total, 0);
+    assert_eq!(rig_summary.timing.as_ref().unwrap().messages_lost_total, 0);
+    (log, rec, rig_summary, sim_summary)
 }
 
 #[test]

@@ -1,6 +1,7 @@
 //! Integration tests of the rig, grouped by topic (one target, so they build once).
 
 mod baseline;
+mod battery;
 mod common;
 mod damaged_logs;
 mod determinism;
