@@ -93,12 +93,12 @@ impl BatteryConfig {
         v.check(!(c > 0.0 && c < 10.0), "battery.capacity_mah", || {
             format!("{c} mAh is smaller than any flying pack: the unit is mAh (a 5 Ah pack is 5000), not Ah")
         });
-        v.check(!(c > 200_000.0), "battery.capacity_mah", || {
+        v.check(c <= 200_000.0 || !c.is_finite(), "battery.capacity_mah", || {
             format!("{c} mAh is {} Ah, more than any multirotor carries (the unit is mAh)", c / 1000.0)
         });
         let r = self.internal_resistance_ohm;
         v.non_negative(r, "battery.internal_resistance_ohm");
-        v.check(!(r > 5.0), "battery.internal_resistance_ohm", || {
+        v.check(r <= 5.0 || !r.is_finite(), "battery.internal_resistance_ohm", || {
             format!("{r} ohm would sag any pack to nothing under hover current: the unit is ohm (20 milliohm is 0.02)")
         });
         let (full, empty) = (self.cell_full_v, self.cell_empty_v);
