@@ -28,6 +28,7 @@ struct Ports {
     /// `[sensors]`: the estimate, and what the sensors delivered.
     sensors: Option<SensorPorts>,
     actuation: Pub<Actuation>,
+    battery: Option<Pub<BatteryState>>,
     commands: Sub<RotorCommand>,
     references: Sub<Reference>,
     acks: Sub<StepAck>,
@@ -75,6 +76,9 @@ impl Ports {
         if let (Some(p), Some(e)) = (&self.sensors, node.estimate_of(state)) {
             p.estimate.publish(&e)?;
         }
+        if let (Some(p), Some(b)) = (&self.battery, node.battery_of(state)) {
+            p.publish(&b)?;
+        }
         Ok(())
     }
 }
@@ -97,6 +101,12 @@ pub fn main(args: ProcessArgs) -> Result<()> {
             None => None,
         },
         actuation: ctx.bus.publisher(&topic::PLANT_ACTUATION)?.without_wakeup(),
+        battery: ctx
+            .scenario
+            .battery
+            .as_ref()
+            .map(|_| ctx.bus.publisher(&topic::BATTERY).map(Pub::without_wakeup))
+            .transpose()?,
         commands: ctx.bus.subscriber(&topic::ROTOR_COMMAND, LATEST_BUFFER)?,
         references: ctx.bus.subscriber(&topic::REFERENCE, LATEST_BUFFER)?,
         acks: ctx.bus.subscriber(&topic::STEP_ACK, LATEST_BUFFER)?,

@@ -1,5 +1,5 @@
-//! `docs/reference/summary.md` against real summaries: the default scenario and one with
-//! `[sensors]` flown (2 s each, in process), their `summary.json` walked, every key looked for in
+//! `docs/reference/summary.md` against real summaries: the default scenario, one with
+//! `[sensors]` and one with `[battery]` flown (2 s each, in process), their `summary.json` walked, every key looked for in
 //! the page, and every name the page's first column starts with looked for in a file. Sections
 //! only a real-time or remote run writes (`timing`, `remote`, `leftovers`) are checked as far as
 //! a simulated run has them.
@@ -40,6 +40,7 @@ fn summary_reference_names_every_field_of_a_summary() {
     for (file, text) in [
         ("scenarios/default.toml", include_str!("../../scenarios/default.toml")),
         ("scenarios/sensors-mocap.toml", include_str!("../../scenarios/sensors-mocap.toml")),
+        ("scenarios/battery-hover.toml", include_str!("../../scenarios/battery-hover.toml")),
     ] {
         let mut s = Scenario::from_toml(text, file).unwrap();
         s.duration_s = 2.0;
