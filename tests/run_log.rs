@@ -70,8 +70,9 @@ fn a_sim_run_tells_saturation_switches_the_rotor_fault_and_the_failsafe_once_eac
     the_line(&lines, "4.000 s: controller: attitude.law.ch7.pitch.k1 -> 14.0; attitude.law.ch7.roll.k1 -> 14.0", "");
     the_line(&lines, "5.000 s: rotor 3 (index 2) at 90 % efficiency", "");
     the_line(&lines, "7.000 s: controller: attitude.law -> pid (", "kp -2.0 on pitch, roll and yaw) (blend 0.3 s)");
-    the_line(&lines, "no rotor command for", "");
-    the_line(&lines, "failsafe engaged: recover", "");
+    // the watchdog's cause and the failsafe's action in one line
+    the_line(&lines, "no rotor command for", "): failsafe engaged: recover: ");
+    assert!(!lines.iter().any(|l| l.text.starts_with("failsafe engaged")), "told with its cause:\n{}", listing(&lines));
     the_line(&lines, "commands are back", "");
     // Every line is stamped in the run: its text's seconds are its episode's start, at or before it.
     let start_ns = lines.iter().map(|l| l.time_ns).min().unwrap();

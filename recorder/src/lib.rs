@@ -472,13 +472,6 @@ impl<W: Write> McapSink<W> {
         {
             self.write_viewer_rig(encode::ACTUATION_US_TOPIC, time_ns, &encode::actuation_us(actuation))?;
         }
-        if let Some(event) = any.downcast_ref::<RunEvent>() {
-            let name = rig_contract::msg::Role::from_u32(event.role).map_or("rig", |r| r.name());
-            // A loop's miss events are told by its episodes (`story`).
-            if self.story.tells_event(event) {
-                self.log_at(name, event.level + 1, event.text(), time_ns)?;
-            }
-        }
         Ok(())
     }
 
@@ -587,6 +580,9 @@ impl<W: Write> McapSink<W> {
             && topic.is(&rig_contract::topic::ROTOR_COMMAND)
         {
             self.story.command(time_ns, c, &mut self.story_due);
+        } else if let Some(e) = any.downcast_ref::<RunEvent>() {
+            // A loop's miss events are told by its episodes, a failsafe's cause and action in one line.
+            self.story.event(time_ns, e, &mut self.story_due);
         }
         for line in std::mem::take(&mut self.story_due) {
             self.log_at(line.name, line.level, &line.text, line.time_ns)?;

@@ -108,17 +108,21 @@ pub struct Story {
     saturation: Option<SaturationEpisode>,
     /// The previous command: its time and whether a rotor was at a bound.
     last_command: Option<(u64, bool)>,
+    /// A watchdog's engagement line waiting for the failsafe's line that follows it (its role, its
+    /// sim time): the two are told as one.
+    engagement: Option<(u32, u64, Line)>,
 }
 
 impl Story {
     /// A story of a run whose times count from `origin_ns` (UTC ns: the start the texts' seconds
     /// are counted from).
     pub fn new(origin_ns: u64) -> Self {
-        Self { origin_ns, loops: Default::default(), saturation: None, last_command: None }
+        Self { origin_ns, loops: Default::default(), saturation: None, last_command: None, engagement: None }
     }
 
     /// A loop's timing record, logged at `time_ns`; lines of episodes it closes go to `out`.
     pub fn timing(&mut self, time_ns: u64, t: &LoopTiming, out: &mut Vec<Line>) {
+        self.engagement_overdue(time_ns, out);
         let Some(role) = Role::from_u32(t.role) else { return };
         let origin = self.origin_ns;
         let s = &mut self.loops[role as usize];
@@ -181,6 +185,7 @@ impl Story {
 
     /// An attitude loop's rotor command, logged at `time_ns`.
     pub fn command(&mut self, time_ns: u64, c: &RotorCommand, out: &mut Vec<Line>) {
+        self.engagement_overdue(time_ns, out);
         let mask = c.saturated_mask & 0b1111;
         let (previous_ns, previous_saturated) = self.last_command.unwrap_or((time_ns, false));
         self.last_command = Some((time_ns, mask != 0));
@@ -238,9 +243,49 @@ impl Story {
         !(e.kind == event_kind::DEADLINE_MISS && seen)
     }
 
+    /// A run event logged at `time_ns`: its line to `out`, unless [`Self::tells_event`] says an
+    /// episode tells it. The watchdog's engagement (its cause) and the failsafe's engagement (its
+    /// action) are two events at the same step; they are told as one line.
+    pub fn event(&mut self, time_ns: u64, e: &RunEvent, out: &mut Vec<Line>) {
+        let line = Line {
+            time_ns,
+            start_ns: time_ns,
+            name: Role::from_u32(e.role).map_or("rig", |r| r.name()),
+            // RunEvent levels count from 0 (debug); Foxglove's from 1.
+            level: e.level + 1,
+            text: e.text().to_string(),
+        };
+        let at = e.header.sim_time_ns;
+        if let Some((role, held_at, held)) = self.engagement.take() {
+            if role == e.role && held_at == at && e.kind == event_kind::FAILSAFE && e.text().starts_with(ENGAGED) {
+                out.push(engagement_line(held, &line));
+                return;
+            }
+            out.push(held);
+        }
+        if !self.tells_event(e) {
+            return;
+        }
+        if e.kind == event_kind::WATCHDOG && e.text().starts_with(NO_COMMAND) {
+            self.engagement = Some((e.role, at, line));
+            return;
+        }
+        out.push(line);
+    }
+
+    /// A held watchdog line whose failsafe line never came (within [`QUIET_GAP_NS`] of log time).
+    fn engagement_overdue(&mut self, time_ns: u64, out: &mut Vec<Line>) {
+        if let Some((_, _, held)) = self.engagement.take_if(|(_, _, l)| time_ns > l.time_ns + QUIET_GAP_NS) {
+            out.push(held);
+        }
+    }
+
     /// The end of the log at `time_ns`: the lines of the episodes still open.
     pub fn finish(&mut self, time_ns: u64, out: &mut Vec<Line>) {
         let told = out.len();
+        if let Some((_, _, held)) = self.engagement.take() {
+            out.push(held);
+        }
         for role in Role::ALL {
             let s = &mut self.loops[role as usize];
             if let Some(e) = s.misses.take() {
@@ -270,16 +315,33 @@ fn loop_name(role: Role) -> &'static str {
     }
 }
 
+/// How the watchdog's engagement event starts (`sim/src/failsafe.rs`): "no rotor command for
+/// 50 ms (the last 50.3 ms ago): the `recover` failsafe is in effect (engagement 1)".
+const NO_COMMAND: &str = "no rotor command for ";
+/// How the failsafe's engagement event starts: "failsafe engaged: recover: rate damping, ...".
+const ENGAGED: &str = "failsafe engaged: ";
+
+/// One line of the watchdog's cause and the failsafe's action: "no rotor command for 50 ms (the
+/// last 50.3 ms ago): failsafe engaged: recover: rate damping, ... (engagement 1)". A cause
+/// worded otherwise keeps its whole text, then the action.
+fn engagement_line(cause: Line, action: &Line) -> Line {
+    let text = match (cause.text.split_once("): "), cause.text.rfind(" (engagement ")) {
+        (Some((silent, _)), Some(n)) => format!("{silent}): {}{}", action.text, &cause.text[n..]),
+        _ => format!("{}; {}", cause.text, action.text),
+    };
+    Line { level: cause.level.max(action.level), text, ..cause }
+}
+
 /// `2.315 s` since the run's origin.
 fn at(time_ns: u64, origin_ns: u64) -> String {
     format!("{:.3} s", time_ns.saturating_sub(origin_ns) as f64 * 1e-9)
 }
 
-/// A duration in the unit a person reads it in: `420 us`, `1.8 ms`, `12 ms`, `0.35 s`.
+/// A duration in the unit a person reads it in: `420 µs`, `1.8 ms`, `12 ms`, `0.35 s`.
 pub fn duration_text(ns: u64) -> String {
     let ms = ns as f64 * 1e-6;
     if ns < 1_000_000 {
-        format!("{:.0} us", ns as f64 * 1e-3)
+        format!("{:.0} µs", ns as f64 * 1e-3)
     } else if ms < 10.0 {
         format!("{ms:.1} ms")
     } else if ms < 1000.0 {
@@ -581,11 +643,11 @@ mod tests {
         let mut story = Story::new(ORIGIN);
         let mut out = fly(&mut story, Role::Plant, &late);
         assert_eq!(out.len(), 2, "{out:?}");
-        assert_eq!(out[0].text, "0.011 s: plant: 1 deadline miss (300 us late; deadline 1.0 ms)");
+        assert_eq!(out[0].text, "0.011 s: plant: 1 deadline miss (300 µs late; deadline 1.0 ms)");
         assert_eq!(out[1].text, "0.301 s: plant: 1 deadline miss (2.5 ms late; deadline 1.0 ms)");
         story.finish(ORIGIN + 601 * MS, &mut out);
         assert_eq!(out.len(), 3, "the open one at the end: {out:?}");
-        assert_eq!(out[2].text, "0.600 s: plant: 1 deadline miss (50 us late; deadline 1.0 ms)");
+        assert_eq!(out[2].text, "0.600 s: plant: 1 deadline miss (50 µs late; deadline 1.0 ms)");
         assert_eq!(out[2].time_ns, ORIGIN + 601 * MS);
     }
 
@@ -628,13 +690,13 @@ mod tests {
         assert_eq!(
             texts,
             [
-                "0.001 s: plant: 1001 deadline misses in 10.00 s so far (worst 200 us late; deadline 1.0 ms)",
-                "10.011 s: plant: 1001 deadline misses in 10.00 s so far (worst 200 us late; deadline 1.0 ms)",
+                "0.001 s: plant: 1001 deadline misses in 10.00 s so far (worst 200 µs late; deadline 1.0 ms)",
+                "10.011 s: plant: 1001 deadline misses in 10.00 s so far (worst 200 µs late; deadline 1.0 ms)",
                 "0.000 s: rotors saturated for 10.00 s so far (rotor 2 at max)",
                 "10.001 s: rotors saturated for 10.00 s so far (rotor 2 at max)",
                 // the end of the log tells what is open, by when it started
                 "20.002 s: rotors saturated for 5.00 s (rotor 2 at max)",
-                "20.021 s: plant: 498 deadline misses in 4.97 s (worst 200 us late; deadline 1.0 ms)",
+                "20.021 s: plant: 498 deadline misses in 4.97 s (worst 200 µs late; deadline 1.0 ms)",
             ]
         );
     }
@@ -648,7 +710,7 @@ mod tests {
             story.timing(t, &m, &mut out);
         }
         story.finish(ORIGIN + 10 * MS, &mut out);
-        assert_eq!(out[0].text, "0.001 s: attitude: 3 deadline misses in 3.5 ms (worst 500 us late; deadline 1.0 ms)");
+        assert_eq!(out[0].text, "0.001 s: attitude: 3 deadline misses in 3.5 ms (worst 500 µs late; deadline 1.0 ms)");
     }
 
     #[test]
@@ -695,6 +757,60 @@ mod tests {
         assert!(!story.tells_event(&event(Role::Attitude, event_kind::DEADLINE_MISS)));
         assert!(story.tells_event(&event(Role::Attitude, event_kind::WARNING)), "other events: told");
         assert!(story.tells_event(&event(Role::Position, event_kind::DEADLINE_MISS)), "another loop's: told");
+    }
+
+    #[test]
+    fn a_failsafe_engagement_is_one_line_of_its_cause_and_its_action() {
+        // GIVEN the plant's two events of one engagement (sim/src/failsafe.rs), at the same step,
+        // then its recovery phase and the commands' return
+        let mut story = Story::new(ORIGIN);
+        let event = |ms: u64, kind, level, text: &str| {
+            let h = Header { seq: ms, sim_time_ns: ms * MS, mono_time_ns: 0 };
+            (ORIGIN + ms * MS, RunEvent::new(h, Role::Plant, kind, level, text))
+        };
+        let mut out = vec![];
+        for (t, e) in [
+            event(8050, event_kind::WATCHDOG, 2, "no rotor command for 50 ms (the last 50.3 ms ago): the `recover` failsafe is in effect (engagement 1)"),
+            event(8050, event_kind::FAILSAFE, 2, "failsafe engaged: recover: rate damping, then level and hover, from the plant's own state"),
+            event(8200, event_kind::FAILSAFE, 1, "failsafe recover: level"),
+            event(8310, event_kind::WATCHDOG, 0, "commands are back after 310.0 ms"),
+        ] {
+            story.event(t, &e, &mut out);
+        }
+        story.finish(ORIGIN + 10_000 * MS, &mut out);
+        // THEN the engagement is one line saying both, the others their own, at their times
+        let texts: Vec<(u64, u32, &str)> = out.iter().map(|l| ((l.time_ns - ORIGIN) / MS, l.level, l.text.as_str())).collect();
+        assert_eq!(
+            texts,
+            [
+                (8050, 3, "no rotor command for 50 ms (the last 50.3 ms ago): failsafe engaged: recover: rate damping, then level and hover, from the plant's own state (engagement 1)"),
+                (8200, 2, "failsafe recover: level"),
+                (8310, 1, "commands are back after 310.0 ms"),
+            ]
+        );
+        assert!(out.iter().all(|l| l.name == "plant"));
+    }
+
+    #[test]
+    fn a_watchdog_line_without_its_failsafe_line_is_told_alone() {
+        // GIVEN an engagement event with no failsafe event after it (another wording, or lost)
+        let mut story = Story::new(ORIGIN);
+        let h = Header { seq: 1, sim_time_ns: 5 * MS, mono_time_ns: 0 };
+        let cause = RunEvent::new(h, Role::Plant, event_kind::WATCHDOG, 2, "no rotor command for 50 ms: failsafe on");
+        let mut out = vec![];
+        story.event(ORIGIN + 5 * MS, &cause, &mut out);
+        assert!(out.is_empty(), "held for the failsafe's line");
+        // THEN it is told as it was once the quiet gap has passed, at its own time
+        command(&mut story, 200, &[], &[], &mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!((out[0].time_ns, out[0].text.as_str()), (ORIGIN + 5 * MS, "no rotor command for 50 ms: failsafe on"));
+        // and a different event right after one tells both, in order
+        let mut out = vec![];
+        story.event(ORIGIN + 5 * MS, &cause, &mut out);
+        let other = RunEvent::new(h, Role::Plant, event_kind::WARNING, 2, "something else");
+        story.event(ORIGIN + 5 * MS, &other, &mut out);
+        let texts: Vec<&str> = out.iter().map(|l| l.text.as_str()).collect();
+        assert_eq!(texts, ["no rotor command for 50 ms: failsafe on", "something else"]);
     }
 
     /// A command at `ms` with rotors of `max` clamped down to 7000 rpm and of `min` up to 0.
@@ -773,7 +889,7 @@ mod tests {
     #[test]
     fn durations_read_in_their_unit() {
         let cases =
-            [(0, "0 us"), (420_000, "420 us"), (1_800_000, "1.8 ms"), (12_000_000, "12 ms"), (350_000_000, "350 ms")];
+            [(0, "0 µs"), (420_000, "420 µs"), (1_800_000, "1.8 ms"), (12_000_000, "12 ms"), (350_000_000, "350 ms")];
         for (ns, text) in cases {
             assert_eq!(duration_text(ns), text);
         }
