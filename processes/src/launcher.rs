@@ -380,7 +380,7 @@ fn hold_cpu_dma_latency(s: &Scenario, bus: &mut LauncherBus) -> Option<std::fs::
     let us = s.rig.cpu_dma_latency_us?;
     match rig_runtime::rt::hold_cpu_dma_latency(us) {
         Ok(f) => {
-            bus.event(event_kind::REALTIME_SETTINGS, 1, &format!("holding /dev/cpu_dma_latency at {us} us"));
+            bus.event(event_kind::REALTIME_SETTINGS, 1, &format!("holding /dev/cpu_dma_latency at {us} µs"));
             Some(f)
         }
         Err(e) => {

@@ -441,7 +441,7 @@ impl<'a, C: Clock> RealtimeLoop<'a, C> {
             && crossed_power_of_two(timing.misses_total, 1)
         {
             let text = format!(
-                "{} deadline missed ({} so far), slack {} us",
+                "{} deadline missed ({} so far), slack {} µs",
                 self.name,
                 timing.misses_total,
                 timing.slack_ns / 1000
@@ -762,11 +762,11 @@ mod tests {
         assert_eq!(
             shell.events,
             [
-                "attitude deadline missed (1 so far), slack -1500 us",
+                "attitude deadline missed (1 so far), slack -1500 µs",
                 "attitude loop woke 1.5 ms late at release 1: 1 later release had passed; run_late: it runs \
                  them now, back to back on the newest inputs, then keeps its grid (stall 1)",
-                "attitude deadline missed (2 so far), slack -3000 us",
-                "attitude deadline missed (4 so far), slack -6000 us",
+                "attitude deadline missed (2 so far), slack -3000 µs",
+                "attitude deadline missed (4 so far), slack -6000 µs",
             ]
         );
     }

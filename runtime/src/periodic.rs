@@ -23,12 +23,12 @@ pub enum MissPolicy {
     Skip,
 }
 
-/// As the scenario spells it: "sleep", "hybrid (spin the last 50 us)".
+/// As the scenario spells it: "sleep", "hybrid (spin the last 50 µs)".
 impl std::fmt::Display for WakeMode {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             WakeMode::Sleep => write!(f, "sleep"),
-            WakeMode::Hybrid { spin_ns } => write!(f, "hybrid (spin the last {} us)", spin_ns / 1000),
+            WakeMode::Hybrid { spin_ns } => write!(f, "hybrid (spin the last {} µs)", spin_ns / 1000),
         }
     }
 }
