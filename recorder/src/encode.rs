@@ -78,6 +78,61 @@ pub fn phase(i: &AttitudeInternals) -> ViewerPhase {
     ViewerPhase { roll: axis(&i.roll), pitch: axis(&i.pitch), yaw: axis(&i.yaw) }
 }
 
+/// A jump of `e` in one sample this much above what the previous `e_dot` explains, as a share of
+/// the range of `e` so far, is a reference step, not the loop's motion: the rule the run's
+/// `phase_pitch.png` breaks its line by (a fifth of the range), taken on the range so far.
+pub const PHASE_JUMP_SHARE: f64 = 0.2;
+/// ... and at least this many rad: smaller steps do not show at a plot's scale.
+pub const PHASE_JUMP_MIN_RAD: f64 = 1e-3;
+
+/// Where the viewers' phase portraits break their line (decision 0039): the sample at which a
+/// reference step moved `e` at once is written as NaN (its `e`, `e_dot` and the x message's
+/// `e`), which Lichtblick's and Foxglove's plots draw as a gap; the straight segment from the
+/// point before the step to the one after is no trajectory of the loop. That one sample is not
+/// drawn; the line goes on from the next.
+#[derive(Debug, Clone, Default)]
+pub struct PhaseBreaks {
+    axes: [Option<AxisSeen>; 3],
+}
+
+/// What one axis's previous sample and range were.
+#[derive(Debug, Clone, Copy)]
+struct AxisSeen {
+    time_ns: u64,
+    e: f64,
+    e_dot: f64,
+    e_min: f64,
+    e_max: f64,
+}
+
+impl PhaseBreaks {
+    /// The viewers' phase point and x message of internals `i`, NaN on an axis that jumped.
+    pub fn observe(&mut self, i: &AttitudeInternals) -> (ViewerPhase, foxglove::schemas::Vector3) {
+        let (mut p, mut x) = (phase(i), attitude_error(i));
+        let t = i.header.sim_time_ns;
+        let axes = [(&mut p.roll, &mut x.x), (&mut p.pitch, &mut x.y), (&mut p.yaw, &mut x.z)];
+        for ((point, x), seen) in axes.into_iter().zip(&mut self.axes) {
+            let e = point.e;
+            if !e.is_finite() {
+                continue;
+            }
+            let jumped = seen.as_mut().is_some_and(|s| {
+                (s.e_min, s.e_max) = (s.e_min.min(e), s.e_max.max(e));
+                let dt_s = t.saturating_sub(s.time_ns) as f64 * 1e-9;
+                let unexplained = (e - s.e - s.e_dot * dt_s).abs();
+                unexplained > (PHASE_JUMP_SHARE * (s.e_max - s.e_min)).max(PHASE_JUMP_MIN_RAD)
+            });
+            let (e_min, e_max) = seen.map_or((e, e), |s| (s.e_min, s.e_max));
+            let e_dot = if point.e_dot.is_finite() { point.e_dot } else { 0.0 };
+            *seen = Some(AxisSeen { time_ns: t, e, e_dot, e_min, e_max });
+            if jumped {
+                (point.e, point.e_dot, *x) = (f64::NAN, f64::NAN, f64::NAN);
+            }
+        }
+        (p, x)
+    }
+}
+
 /// Topic of a process's loop timing in microseconds ([`ViewerTiming`]), one message per
 /// `/timing/<role>` message at its time. The viewers' Plot panel cannot scale a series, and ns
 /// figures read as "2,000,000" with labels clipped.
@@ -330,6 +385,43 @@ mod tests {
         assert!(derived_as_json("/plant/state", &buf).is_none());
         assert!(derived_as_json(PHASE_TOPIC, &[0xff, 0xff]).unwrap().is_err(), "damage is an error, not a panic");
         assert_eq!(derived_schema_name::<ViewerPhase>(), "rig.ViewerPhase");
+    }
+
+    /// Pitch internals at `ms` with error `e` and rate `e_dot`.
+    fn pitch_at(ms: u64, e: f64, e_dot: f64) -> AttitudeInternals {
+        let mut i = AttitudeInternals::default();
+        i.header.sim_time_ns = ms * 1_000_000;
+        (i.pitch.e, i.pitch.e_dot, i.pitch.s) = (e, e_dot, e_dot + 3.0 * e);
+        i
+    }
+
+    #[test]
+    fn the_phase_portrait_breaks_at_a_reference_step_only() {
+        // GIVEN pitch at rest, a 0.4 rad reference step at 10 ms, the loop's smooth return
+        // (e_dot explains each sample's move), and the small steps of a 100 Hz reference
+        let mut breaks = PhaseBreaks::default();
+        let mut samples = vec![];
+        for ms in 0..10 {
+            samples.push(pitch_at(ms, 0.0, 0.0));
+        }
+        let mut e = -0.4;
+        for ms in 10..400 {
+            let e_dot = -2.0 * e;
+            // each 10 ms the reference moves 5 mrad: no trajectory either, but a plot's staircase
+            let staircase = if ms % 10 == 0 && ms > 10 { 0.005 } else { 0.0 };
+            samples.push(pitch_at(ms, e + staircase, e_dot));
+            e += e_dot * 1e-3 + staircase;
+        }
+        let out: Vec<_> = samples.iter().map(|i| breaks.observe(i)).collect();
+        // THEN only the step's sample is a gap, in the y and the x messages alike
+        let gaps: Vec<usize> = (0..out.len()).filter(|&k| out[k].0.pitch.e_dot.is_nan()).collect();
+        assert_eq!(gaps, [10]);
+        assert!(out[10].0.pitch.e.is_nan() && out[10].1.y.is_nan());
+        assert!(out[10].0.pitch.e_dot_on_s0.is_finite(), "the switching line's own value stays");
+        assert_eq!(out[11].0.pitch, phase(&samples[11]).pitch, "the line goes on from the next sample");
+        assert_eq!((out[11].1.y, out[11].1.x), (samples[11].pitch.e, 0.0));
+        // and the other axes, at rest, never break
+        assert!(out.iter().all(|(p, x)| p.roll.e == 0.0 && x.x == 0.0 && p.yaw.e_dot == 0.0));
     }
 
     #[test]

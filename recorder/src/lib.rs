@@ -190,9 +190,16 @@ pub struct McapSink<W: Write> {
     /// The 3D view's messages, made from the rig's ([`scene`]).
     scene: Option<scene::Scene>,
     scene_started: bool,
+    /// The scene's start waits for the first message out of the reorder buffer: the earliest of
+    /// the run, whatever arrives first (a realtime log opens with the processes' startup events).
+    scene_start_due: bool,
+    /// The first log time written (the scene's start when messages are written as they come).
+    first_time_ns: Option<u64>,
     viewer_due: Vec<(&'static str, scene::ViewerMessage)>,
     /// Each process's previous cycle, for its µs timing topic.
     timing_us: encode::TimingMicros,
+    /// Where the phase portraits break their line.
+    phase_breaks: encode::PhaseBreaks,
     /// What the file keeps (`[log]`).
     log: rig_contract::scenario::LogConfig,
     floats: proto::Floats,
@@ -260,8 +267,11 @@ impl<W: Write> McapSink<W> {
             live: None,
             scene: None,
             scene_started: false,
+            scene_start_due: false,
+            first_time_ns: None,
             viewer_due: Vec::new(),
             timing_us: Default::default(),
+            phase_breaks: Default::default(),
             log: Default::default(),
             floats: proto::Floats::Double,
             story: story::Story::new(time.origin_ns()),
@@ -356,6 +366,7 @@ impl<W: Write> McapSink<W> {
         }
         self.written += 1;
         self.last_time_ns = self.last_time_ns.max(time_ns);
+        self.first_time_ns = Some(self.first_time_ns.map_or(time_ns, |t| t.min(time_ns)));
         if !self.reorder {
             return Self::write_now(&mut self.out, &mut self.channels_by_index[channel], time_ns, &self.buf);
         }
@@ -391,7 +402,12 @@ impl<W: Write> McapSink<W> {
 
     /// Writes the held messages stamped before `until_ns`, in time order.
     fn release(&mut self, until_ns: u64) -> Result<(), RecordError> {
-        while self.held.peek().is_some_and(|h| h.0.key_ns < until_ns) {
+        while let Some(first_ns) = self.held.peek().filter(|h| h.0.key_ns < until_ns).map(|h| h.0.time_ns) {
+            if std::mem::take(&mut self.scene_start_due) {
+                // Stamped at the log's first message, so a viewer has the frame tree from the start.
+                self.start_scene(first_ns)?;
+                continue;
+            }
             let std::cmp::Reverse(h) = self.held.pop().expect("peeked");
             Self::write_now(&mut self.out, &mut self.channels_by_index[h.channel], h.time_ns, &h.data)?;
         }
@@ -437,11 +453,15 @@ impl<W: Write> McapSink<W> {
             self.put(channel, time_ns, one_producer)?;
         }
         // The 3D view draws from every message, whatever the file keeps of its topic.
-        if let Some(scene) = &mut self.scene {
-            if !self.scene_started {
-                self.scene_started = true;
-                scene.start(time_ns, &mut self.viewer_due);
+        if self.scene.is_some() && !self.scene_started {
+            self.scene_started = true;
+            if self.reorder {
+                self.scene_start_due = true;
+            } else {
+                self.start_scene(self.first_time_ns.unwrap_or(time_ns).min(time_ns))?;
             }
+        }
+        if let Some(scene) = &mut self.scene {
             scene.observe(topic, msg, time_ns, &mut self.viewer_due);
             if !self.viewer_due.is_empty() {
                 self.write_viewer(time_ns)?;
@@ -461,8 +481,10 @@ impl<W: Write> McapSink<W> {
         if let Some(internals) = any.downcast_ref::<AttitudeInternals>()
             && topic.is(&rig_contract::topic::ATTITUDE_INTERNALS)
         {
-            self.write_foxglove(encode::ATTITUDE_ERROR_TOPIC, time_ns, &encode::attitude_error(internals))?;
-            self.write_viewer_rig(encode::PHASE_TOPIC, time_ns, &encode::phase(internals))?;
+            // A reference step's sample as a gap: the jump is no trajectory of the loop.
+            let (phase, error) = self.phase_breaks.observe(internals);
+            self.write_foxglove(encode::ATTITUDE_ERROR_TOPIC, time_ns, &error)?;
+            self.write_viewer_rig(encode::PHASE_TOPIC, time_ns, &phase)?;
         }
         if let Some((us_topic, us)) = timing_us {
             self.write_viewer_rig(us_topic, time_ns, &us)?;
@@ -546,6 +568,25 @@ impl<W: Write> McapSink<W> {
         encode(&mut self.buf).map_err(|reason| RecordError::Encode { topic: topic.to_string(), reason })?;
         // Derived channels follow their sources' times (`/log` has every producer's events).
         self.put(self.derived[i].channel, time_ns, false)
+    }
+
+    /// Writes the scene's first messages (the static frames, the vehicle's first transform) at
+    /// `time_ns`, the log's first time: a viewer opening the log at its start, or seeking to any
+    /// time, has the whole frame tree.
+    fn start_scene(&mut self, time_ns: u64) -> Result<(), RecordError> {
+        let mut start = vec![];
+        if let Some(scene) = &mut self.scene {
+            scene.start(time_ns, &mut start);
+        }
+        for (topic, m) in &start {
+            self.write_derived(
+                topic,
+                time_ns,
+                || (m.schema(), "protobuf".to_string()),
+                |buf| m.encode(buf).map_err(|e| e.to_string()),
+            )?;
+        }
+        Ok(())
     }
 
     /// Writes the 3D view's messages the scene has made.
@@ -745,6 +786,75 @@ mod tests {
             assert_eq!(a.position_m.map(f64::to_bits), b.position_m.map(f64::to_bits));
             assert_eq!(a.euler_rad.map(f64::to_bits), b.euler_rad.map(f64::to_bits));
         }
+    }
+
+    /// The log times of each topic of an MCAP file's bytes.
+    fn times_by_topic(buf: &[u8]) -> BTreeMap<String, Vec<u64>> {
+        let reader = read::LogReader::from_source(buf, "the log").unwrap();
+        let mut by = BTreeMap::<String, Vec<u64>>::new();
+        for m in reader.messages() {
+            by.entry(m.topic.clone()).or_default().push(m.log_time);
+        }
+        by
+    }
+
+    #[test]
+    fn the_frame_tree_is_in_the_log_at_its_first_time_whatever_arrives_first() {
+        // GIVEN a realtime recorder whose first message is a plant state at 5 ms, then the
+        // processes' startup events stamped earlier (1 ms and 3 ms), as a realtime run's are
+        let path = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/default.toml"));
+        let s = rig_contract::scenario::Scenario::load(&path).unwrap();
+        let (t0_mono, t0_utc) = (1_000_000_000, 1_700_000_000_000_000_000);
+        let ms = |k: u64| Header { seq: k, sim_time_ns: k * 1_000_000, mono_time_ns: t0_mono + k * 1_000_000 };
+        let mut buf = Vec::new();
+        {
+            let time = TimeBase::Monotonic { t0_mono_ns: t0_mono, t0_utc_ns: t0_utc };
+            let mut sink = McapSink::new(&mut buf, time).unwrap().with_scene(scene::Scene::for_scenario(&s)).with_reorder();
+            sink.set_receive_time(t0_mono + 6_000_000);
+            sink.plant_state(&PlantState { header: ms(5), attitude_wxyz: [1.0, 0.0, 0.0, 0.0], ..Default::default() });
+            sink.run_event(&RunEvent::new(ms(1), Role::Attitude, 1, 1, "attitude-ctl started"));
+            sink.run_event(&RunEvent::new(ms(3), Role::Plant, 1, 1, "plant started"));
+            sink.set_receive_time(t0_mono + 2_000_000_000);
+            sink.finish().unwrap();
+        }
+        // THEN the static frames and the vehicle's first transform are at the log's first time
+        let by = times_by_topic(&buf);
+        let first = by.values().flatten().min().copied().unwrap();
+        assert_eq!(first, t0_utc + 1_000_000, "the earliest event opens the log");
+        assert_eq!(by["/tf_static"], [first]);
+        assert_eq!(by["/tf"][0], first);
+        assert_eq!(by["/tf"][1], t0_utc + 5_000_000, "then the state's own frame");
+        // and the transforms carry that time too (a viewer looks frames up by their stamp)
+        let reader = read::LogReader::from_source(buf.as_slice(), "the log").unwrap();
+        let tf = reader.messages().find(|m| m.topic == "/tf_static").unwrap();
+        use foxglove::Decode;
+        let tf = foxglove::schemas::FrameTransforms::decode(tf.data.as_slice()).unwrap();
+        assert_eq!(tf.transforms.len(), 4);
+        assert!(tf.transforms.iter().all(|t| t.timestamp.unwrap().total_nanos() == first));
+    }
+
+    #[test]
+    fn a_sim_log_has_its_frame_tree_at_its_first_time() {
+        let path = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/default.toml"));
+        let s = rig_contract::scenario::Scenario::load(&path).unwrap();
+        let start = 1_700_000_000_000_000_000;
+        let mut buf = Vec::new();
+        {
+            let mut sink = McapSink::new(&mut buf, TimeBase::Sim { start_utc_ns: start })
+                .unwrap()
+                .with_scene(scene::Scene::for_scenario(&s));
+            // `rig sim` opens its log with a line, then the first state at its sim time
+            sink.log(2, "rig sim: scenario `default`, 10 s").unwrap();
+            for k in 0..3 {
+                let h = Header { seq: k, sim_time_ns: k * 1_000_000, mono_time_ns: 0 };
+                sink.plant_state(&PlantState { header: h, attitude_wxyz: [1.0, 0.0, 0.0, 0.0], ..Default::default() });
+            }
+            sink.finish().unwrap();
+        }
+        let by = times_by_topic(&buf);
+        assert_eq!(by["/log"], [start]);
+        assert_eq!(by["/tf_static"], [start]);
+        assert_eq!(by["/tf"][0], start);
     }
 
     #[test]
