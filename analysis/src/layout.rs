@@ -36,7 +36,7 @@ use rig_contract::msg::Role;
 use rig_contract::scenario::AttitudeLawConfig;
 use rig_contract::scenario::{PlantConfig, Scenario};
 use rig_contract::topic;
-use rig_recorder::encode::{ACTUATION_US_TOPIC, ATTITUDE_ERROR_TOPIC, PHASE_TOPIC, timing_us_topic};
+use rig_recorder::encode::{ACTUATION_US_TOPIC, ATTITUDE_ERROR_TOPIC, EVENTS_TOPIC, PHASE_TOPIC, timing_us_topic};
 use serde_json::{Map, Value, json};
 
 use crate::report;
@@ -92,7 +92,14 @@ fn layout(scenario: &Scenario, channels: &[(String, String)], source: Source) ->
     let log_panel = log_panel(&log);
 
     let mut config = panels.config;
-    let flight = grid(&panels.flight, 2);
+    // The event timeline under the flight's plots, on their time axis.
+    let flight = match (grid(&panels.flight, 2), events_panel(&log)) {
+        (Some(plots), Some(events)) => {
+            config.insert(EVENTS_PANEL.into(), events);
+            Some(split("column", plots, EVENTS_PANEL.into(), 90.0))
+        }
+        (plots, _) => plots,
+    };
     let mut right = vec![];
     if let Some(view) = view {
         config.insert("3D!vehicle".into(), view);
@@ -598,9 +605,12 @@ fn scene_panel(log: &Channels) -> Option<Value> {
         "foxglovePanelTitle": title,
         "lichtblickPanelTitle": title,
         // The camera follows the position only: the vehicle's attitude shows against the grid,
-        // and its motion against the grid, which stays in the world frame.
+        // and its motion against the grid, which stays in the world frame. No `followTf`: the
+        // viewers follow `base_link` by default (the first of REP-105's frames present,
+        // Lichtblick's `TransformTree.getDefaultFollowFrameId`), and a `followTf` set logs "Frame
+        // base_link not found" each time the panel clears before the log's first transform is
+        // read (`CameraStateSettings.ts`), which a viewer does on opening a file.
         "followMode": "follow-position",
-        "followTf": rig_recorder::scene::VEHICLE_FRAME,
         // Frame names would cover the vehicle (the rotor frames sit on its arms). The viewers
         // read the labels' switch under `scene.transforms`, not a top-level `transforms`.
         "scene": { "transforms": { "showLabel": false } },
@@ -636,10 +646,43 @@ fn scene_panel(log: &Channels) -> Option<Value> {
     }))
 }
 
+/// The event timeline's panel id.
+const EVENTS_PANEL: &str = "StateTransitions!events";
+
+/// The events marked on the plots (decision 0039): the viewers' Plot panel takes no annotations,
+/// so a State Transitions panel draws `/viewer/events` (one short label per run-log event, at the
+/// time it started) as labelled segments on the plots' time axis, its x range synced with theirs
+/// (`isSynced`, Lichtblick 1.28.1's `StateTransitionConfig` in
+/// `packages/suite-base/src/panels/StateTransitions/types.ts`).
+fn events_panel(log: &Channels) -> Option<Value> {
+    let topic = log.named(EVENTS_TOPIC)?;
+    let title = "Events (as the run log tells them)";
+    Some(json!({
+        "foxglovePanelTitle": title,
+        "lichtblickPanelTitle": title,
+        "paths": [{
+            "value": format!("{topic}.message"),
+            "label": "event",
+            "enabled": true,
+            "timestampMethod": "receiveTime",
+        }],
+        "isSynced": true,
+        "showPoints": true,
+        "xAxisLabel": TIME_AXIS,
+    }))
+}
+
 /// The Log panel: the run's events and the recorder's notes. Always there (a run without events
 /// shows an empty log, which is what happened); on the log's `foxglove.Log` topic.
 fn log_panel(log: &Channels) -> Value {
-    let topic = log.with_schema(&[LOG_SCHEMA]).first().copied().unwrap_or(rig_recorder::encode::LOG_TOPIC);
+    let logs = log.with_schema(&[LOG_SCHEMA]);
+    // The run log itself, not the event timeline's labels (also `foxglove.Log`).
+    let topic = logs
+        .iter()
+        .copied()
+        .find(|t| *t == rig_recorder::encode::LOG_TOPIC)
+        .or_else(|| logs.iter().copied().find(|t| *t != EVENTS_TOPIC))
+        .unwrap_or(rig_recorder::encode::LOG_TOPIC);
     let title = "Run log (events)";
     json!({
         "foxglovePanelTitle": title,
@@ -728,6 +771,8 @@ mod tests {
             (rig_recorder::scene::TF_STATIC_TOPIC, "foxglove.FrameTransforms"),
             (rig_recorder::scene::POSE_TOPIC, POSE_SCHEMA),
             (rig_recorder::scene::SCENE_TOPIC, SCENE_SCHEMA),
+            // Before the run log: the Log panel must pick `/log` all the same.
+            (EVENTS_TOPIC, LOG_SCHEMA),
             ("/log", LOG_SCHEMA),
             (ATTITUDE_ERROR_TOPIC, "foxglove.Vector3"),
             (PHASE_TOPIC, "rig.ViewerPhase"),
@@ -958,7 +1003,8 @@ mod tests {
         let s = scenario("default.toml");
         let layout = for_run(&s, &channels_of_a_run(&s, true));
         for (id, p) in panels(&layout) {
-            if p.get("paths").is_none() {
+            // Plots (the event timeline's y is its labels).
+            if !id.starts_with("Plot!") {
                 continue;
             }
             for key in ["xAxisLabel", "yAxisLabel"] {
@@ -995,12 +1041,41 @@ mod tests {
     }
 
     #[test]
+    fn events_are_marked_on_a_timeline_synced_with_the_plots() {
+        let s = scenario("default.toml");
+        let layout = for_run(&s, &channels_of_a_run(&s, true));
+        let config = &layout["configById"];
+        // Keys of Lichtblick 1.28.1's StateTransitionConfig
+        // (packages/suite-base/src/panels/StateTransitions/types.ts).
+        let events = &config["StateTransitions!events"];
+        assert_eq!(events["paths"][0]["value"], "/viewer/events.message");
+        assert_eq!(events["paths"][0]["timestampMethod"], "receiveTime");
+        assert_eq!(events["isSynced"], true);
+        for (id, p) in panels(&layout) {
+            if p.get("xAxisPath").is_none() && id.starts_with("Plot!") {
+                assert_eq!(p["isSynced"], true, "{id}: on the timeline's x range");
+            }
+        }
+        assert_eq!(config["RosOut!log"]["topicToRender"], "/log", "the run log, not the timeline's labels");
+        // Under the flight's plots, in the layout's tree.
+        let tree = layout["layout"].to_string();
+        assert!(tree.contains("\"StateTransitions!events\""), "{tree}");
+        // and none without events
+        let quiet: Vec<_> = channels_of_a_run(&s, true).into_iter().filter(|(t, _)| t != EVENTS_TOPIC).collect();
+        assert!(for_run(&s, &quiet)["configById"].get("StateTransitions!events").is_none());
+    }
+
+    #[test]
     fn the_layout_parses_back_and_the_3d_panel_follows_the_vehicle() {
         let s = scenario("default.toml");
         let text = serde_json::to_string_pretty(&for_run(&s, &channels_of_a_run(&s, true))).unwrap();
         let layout: Value = serde_json::from_str(&text).unwrap();
         let view = &layout["configById"]["3D!vehicle"];
-        assert_eq!(view["followTf"], "base_link");
+        // Followed by default, not named (Lichtblick 1.28.1's `TransformTree.ts`:
+        // `DEFAULT_FRAME_IDS = ["base_link", ...]`; `CameraStateSettings.ts` logs "Frame ... not
+        // found" for a named one at every clear before its first transform).
+        assert!(view.get("followTf").is_none(), "{view}");
+        assert_eq!(rig_recorder::scene::VEHICLE_FRAME, "base_link", "the frame the viewers follow by default");
         // Setting names as Lichtblick's 3D panel reads them (FrameAxes.ts: `scene.transforms.showLabel`,
         // per-frame `transforms["frame:<id>"].visible`; the grid layer's `frameId`;
         // `followMode` one of follow-pose, follow-position, follow-none).
@@ -1011,8 +1086,8 @@ mod tests {
             assert_eq!(view["transforms"][format!("frame:{frame}")]["visible"], false, "{frame}");
         }
         assert_eq!(view["layers"]["grid"]["frameId"], "world");
-        for (_, p) in panels(&layout) {
-            if p.get("paths").is_some() {
+        for (id, p) in panels(&layout) {
+            if id.starts_with("Plot!") {
                 assert_eq!(p["legendDisplay"], "left", "legends off the data");
                 let width = p["sidebarDimension"].as_u64().unwrap_or(0);
                 assert!((90..=170).contains(&width), "a side legend sized to its labels: {width} px");

@@ -25,6 +25,13 @@ pub const ENCODING_VERSION: u32 = 2;
 /// Topic of the run's log (foxglove.Log).
 pub const LOG_TOPIC: &str = "/log";
 
+/// The plots' event timeline (foxglove.Log, decision 0039): one message per run-log line that
+/// tells an event a person looks for on the plots (an episode, a scenario event, the failsafe),
+/// at the time it started, its `message` a short label ("1.000 s saturation"). The viewers' plots
+/// take no annotations; their State Transitions panel draws this as labelled segments on the
+/// same time axis, synced with the plots.
+pub const EVENTS_TOPIC: &str = "/viewer/events";
+
 /// The attitude errors `e` (roll, pitch, yaw as x, y, z; `foxglove.Vector3`), one message per
 /// `/attitude/internals` message at its time: a recorded log's phase portraits' x axis.
 ///

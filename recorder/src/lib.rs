@@ -626,7 +626,18 @@ impl<W: Write> McapSink<W> {
             self.story.event(time_ns, e, &mut self.story_due);
         }
         for line in std::mem::take(&mut self.story_due) {
-            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+            self.tell(&line)?;
+        }
+        Ok(())
+    }
+
+    /// Writes a line of the story: to the run log, and to the plots' event timeline
+    /// ([`encode::EVENTS_TOPIC`]) at the time what it tells started, when it is such an event.
+    fn tell(&mut self, line: &story::Line) -> Result<(), RecordError> {
+        self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+        if let Some(mark) = line.mark(self.time.origin_ns()) {
+            let event = encode::log_line(line.name, line.level, &mark, line.start_ns);
+            self.write_foxglove(encode::EVENTS_TOPIC, line.start_ns, &event)?;
         }
         Ok(())
     }
@@ -665,7 +676,7 @@ impl<W: Write> McapSink<W> {
         let mut lines = vec![];
         self.story.finish(end_ns, &mut lines);
         for line in lines {
-            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+            self.tell(&line)?;
         }
         let mut notes = vec![];
         self.live_fold.finish(end_ns, &mut notes);

@@ -45,6 +45,17 @@ pub struct Line {
     /// Foxglove's level: 2 info, 3 warning.
     pub level: u32,
     pub text: String,
+    /// What the plots' event timeline calls it ([`Line::mark`]), when it is an event a person
+    /// looks for on the plots (not the processes' startup and settings lines).
+    pub mark: Option<&'static str>,
+}
+
+impl Line {
+    /// The event timeline's label (`/viewer/events`, decision 0039): when it started and what,
+    /// "1.000 s saturation", the start the run log's line opens with.
+    pub fn mark(&self, origin_ns: u64) -> Option<String> {
+        self.mark.map(|m| format!("{} {m}", at(self.start_ns, origin_ns)))
+    }
 }
 
 /// A loop's deadline misses since the episode opened.
@@ -254,6 +265,7 @@ impl Story {
             // RunEvent levels count from 0 (debug); Foxglove's from 1.
             level: e.level + 1,
             text: e.text().to_string(),
+            mark: event_mark(e),
         };
         let at = e.header.sim_time_ns;
         if let Some((role, held_at, held)) = self.engagement.take() {
@@ -329,7 +341,22 @@ fn engagement_line(cause: Line, action: &Line) -> Line {
         (Some((silent, _)), Some(n)) => format!("{silent}): {}{}", action.text, &cause.text[n..]),
         _ => format!("{}; {}", cause.text, action.text),
     };
-    Line { level: cause.level.max(action.level), text, ..cause }
+    Line { level: cause.level.max(action.level), text, mark: Some("failsafe engaged"), ..cause }
+}
+
+/// The timeline's word for a run event worth marking on the plots.
+fn event_mark(e: &RunEvent) -> Option<&'static str> {
+    match e.kind {
+        event_kind::SCENARIO_EVENT if e.text().contains(" controller: ") => Some("controller switch"),
+        event_kind::SCENARIO_EVENT => Some("scenario event"),
+        event_kind::WATCHDOG if e.text().starts_with(NO_COMMAND) => Some("failsafe engaged"),
+        event_kind::WATCHDOG => Some("commands back"),
+        event_kind::FAILSAFE if e.text().starts_with(ENGAGED) => Some("failsafe engaged"),
+        event_kind::DIVERGED => Some("diverged"),
+        event_kind::LINK => Some("link"),
+        event_kind::DEADLINE_MISS => Some("deadline miss"),
+        _ => None,
+    }
 }
 
 /// `2.315 s` since the run's origin.
@@ -390,6 +417,7 @@ fn miss_line(role: Role, e: &MissEpisode, known_ns: u64, origin_ns: u64, going_o
             duration_text(e.worst_late_ns),
             duration_text(e.deadline_ns)
         ),
+        mark: Some("deadline misses"),
     }
 }
 
@@ -422,6 +450,7 @@ fn fault_line(role: Role, e: &FaultEpisode, known_ns: u64, origin_ns: u64, going
             plural(e.cycles, "cycle", "cycles"),
             what.join(", ")
         ),
+        mark: Some("faults injected"),
     }
 }
 
@@ -452,6 +481,7 @@ fn saturation_line(e: &SaturationEpisode, known_ns: u64, origin_ns: u64, going_o
         name: Role::Attitude.name(),
         level: 2,
         text: format!("{}: rotors saturated {how_long} ({word} {})", at(e.start_ns, origin_ns), bounds.join(", ")),
+        mark: Some("saturation"),
     }
 }
 
@@ -541,6 +571,7 @@ fn fold_note(w: &Window, time_ns: u64) -> Line {
             w.name,
             duration_text(time_ns - w.start_ns)
         ),
+        mark: None,
     }
 }
 
