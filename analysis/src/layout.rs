@@ -317,7 +317,7 @@ fn flight_panels(s: &Scenario, source: Source, log: &Channels, panels: &mut Pane
                 p = p.series(&state, &format!("euler_rad[{i}]"), *axis).series(
                     &setpoint,
                     &format!("euler_ref_rad[{i}]"),
-                    format!("{axis} setpoint"),
+                    format!("{axis} ref"),
                 );
             }
             panels.plot(false, "euler", p);
@@ -337,7 +337,7 @@ fn flight_panels(s: &Scenario, source: Source, log: &Channels, panels: &mut Pane
             let (axis, i) = (plant.axis.name(), plant.axis.index());
             let p = Plot::new(format!("{axis} vs setpoint (rad)"), "angle (rad)")
                 .series(&state, &format!("euler_rad[{i}]"), axis)
-                .series(&setpoint, &format!("euler_ref_rad[{i}]"), format!("{axis} setpoint"));
+                .series(&setpoint, &format!("euler_ref_rad[{i}]"), format!("{axis} ref"));
             panels.plot(false, "angle", p);
             let input = if plant.axis.index() == 2 { "u (N m)" } else { "u (N)" };
             control_panels(s, source, axis, ("s (rad/s)", input), &attitude, log, panels);
@@ -465,7 +465,7 @@ fn rotor_panels(command_max_rpm: f64, plant_max_rpm: f64, log: &Channels, panels
     panels.plot(false, "rotors", bounds(p));
     let mut p = Plot::new("Rotor demand before the clamp (RPM)", "rotor speed (RPM)");
     for i in 0..4 {
-        p = p.series(&command, &format!("rotor_rpm_unclamped[{i}]"), format!("rotor {} demand", i + 1));
+        p = p.series(&command, &format!("rotor_rpm_unclamped[{i}]"), format!("rotor {}", i + 1));
     }
     panels.plot(false, "rotor_demand", bounds(p));
 }
@@ -540,7 +540,7 @@ fn timing_panels(log: &Channels, panels: &mut Panels) {
     // `(title, y axis)`: the axis title short, as a vertical axis has room for.
     let plot = |processes: &[(Option<String>, &str)], (title, axis): (&str, &str), unit: &str, field: &str| {
         let p = Plot::new(format!("{title} ({unit})"), format!("{axis} ({unit})"));
-        processes.iter().fold(p, |p, (topic, role)| p.series(topic, field, *role))
+        processes.iter().fold(p, |p, (topic, role)| p.series(topic, field, short_name(role)))
     };
     let (wake, compute, slack) =
         (("Wake latency", "wake latency"), ("Compute time", "compute"), ("Slack to the deadline", "slack"));
@@ -564,7 +564,7 @@ fn timing_panels(log: &Channels, panels: &mut Panels) {
         .unwrap_or(&ns)
         .iter()
         .fold(Plot::new("Deadline misses (total)", "misses (count)"), |p, (topic, role)| {
-            p.series(topic, "misses_total", *role)
+            p.series(topic, "misses_total", short_name(role))
         });
     panels.plot(true, "misses", misses);
     let title = "Sensor-to-actuator latency";
@@ -572,12 +572,12 @@ fn timing_panels(log: &Channels, panels: &mut Panels) {
         Some(t) => Plot::new(format!("{title} (µs)"), "latency (µs)").series(
             &Some(t),
             "latency_us",
-            "state to command in effect",
+            "in effect",
         ),
         None => Plot::new(format!("{title} (ns)"), "latency (ns)").series(
             &log.topic(topic::PLANT_ACTUATION),
             "latency_ns",
-            "state to command in effect",
+            "in effect",
         ),
     };
     panels.plot(true, "actuation_latency", latency);
@@ -722,7 +722,15 @@ fn grid(ids: &[String], columns: usize) -> Option<Value> {
 /// (about 7 px a character) beside the colour swatch, between 90 and 170 px.
 fn legend_width<'a>(labels: impl Iterator<Item = &'a str>) -> u32 {
     let longest = labels.map(|l| l.chars().count()).max().unwrap_or(0) as u32;
-    (40 + 7 * longest).clamp(90, 170)
+    // About 8.5 px a character in Lichtblick 1.28.1's legend, and 44 px of swatch and margins
+    // (measured on its screenshots: 7 px a character cut "roll setpoint" to "roll setpoi").
+    (44 + 17 * longest / 2).clamp(90, 170)
+}
+
+/// A process's name in a legend, as short as a small tile's legend has room for: the loops
+/// without their `-ctl`.
+fn short_name(role: &str) -> &str {
+    role.strip_suffix("-ctl").unwrap_or(role)
 }
 
 #[cfg(test)]
