@@ -31,6 +31,11 @@ fn the_line<'a>(lines: &'a [LoggedLine], start: &str, holds: &str) -> &'a Logged
     found[0]
 }
 
+/// The log's first time (ns): where the texts' seconds count from in a `rig sim` log.
+fn start_of(lines: &[LoggedLine]) -> u64 {
+    lines.iter().map(|l| l.time_ns).min().unwrap()
+}
+
 fn listing(lines: &[LoggedLine]) -> String {
     lines.iter().map(|l| format!("  {} [{}] {}", l.name, l.level, l.text)).collect::<Vec<_>>().join("\n")
 }
@@ -74,6 +79,13 @@ fn a_sim_run_tells_saturation_switches_the_rotor_fault_and_the_failsafe_once_eac
     the_line(&lines, "no rotor command for", "): failsafe engaged: recover: ");
     assert!(!lines.iter().any(|l| l.text.starts_with("failsafe engaged")), "told with its cause:\n{}", listing(&lines));
     the_line(&lines, "commands are back", "");
+    // The plots' event timeline marks each event at its start, labelled as its line opens
+    let marks = rig_recorder::story::read_lines(&std::fs::read(run.join("run.mcap")).unwrap(), "/viewer/events").unwrap();
+    let marks: Vec<(u64, &str)> = marks.iter().map(|m| ((m.time_ns - start_of(&lines)) / 1_000_000, m.text.as_str())).collect();
+    for expected in [(1000, "1.000 s saturation"), (4000, "4.000 s controller switch"), (5000, "5.000 s scenario event"), (7000, "7.000 s controller switch")] {
+        assert!(marks.contains(&expected), "{expected:?} among the marks {marks:?}");
+    }
+    assert_eq!(marks.iter().filter(|(_, m)| m.ends_with(" failsafe engaged")).count(), 1, "{marks:?}");
     // Every line is stamped in the run: its text's seconds are its episode's start, at or before it.
     let start_ns = lines.iter().map(|l| l.time_ns).min().unwrap();
     for l in &lines {

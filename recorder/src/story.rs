@@ -589,11 +589,17 @@ pub struct LoggedLine {
 /// The run log's lines (`/log`) of an MCAP file's bytes, in log-time order; a damaged log is an
 /// error (an unfinished one is read up to where it ends).
 pub fn read_log(mcap_bytes: &[u8]) -> Result<Vec<LoggedLine>, String> {
+    read_lines(mcap_bytes, crate::encode::LOG_TOPIC)
+}
+
+/// The lines of a `foxglove.Log` topic (`/log`, `/viewer/events`) of an MCAP file's bytes, in
+/// log-time order.
+pub fn read_lines(mcap_bytes: &[u8], topic: &str) -> Result<Vec<LoggedLine>, String> {
     use foxglove::Decode;
     let reader = crate::read::LogReader::from_source(mcap_bytes, "the log").map_err(|e| e.to_string())?;
     let mut stream = reader.messages();
     let mut out = vec![];
-    for m in stream.by_ref().filter(|m| m.topic == crate::encode::LOG_TOPIC) {
+    for m in stream.by_ref().filter(|m| m.topic == topic) {
         let l = foxglove::schemas::Log::decode(m.data.as_slice())
             .map_err(|e| format!("a `{}` message does not decode as foxglove.Log: {e}", m.topic))?;
         out.push(LoggedLine { time_ns: m.log_time, name: l.name, level: l.level, text: l.message });
