@@ -80,6 +80,13 @@ impl TimeBase {
     }
 }
 
+/// How far the frame tree (`/tf_static`, the first `/tf`) is stamped before the log's first
+/// message, so it opens the log. Lichtblick hands a panel the messages at exactly the time it
+/// opens a file at twice (its backfill at that time, then playing from it): seen as the run log's
+/// first line twice in the Log panel, though the file has it once. A static frame read twice
+/// changes nothing.
+pub const SCENE_LEAD_NS: u64 = 1;
+
 /// Channel metadata key: `"f32"` when the channel's `f64` fields are protobuf `float`s.
 pub const FLOATS_KEY: &str = "rig.floats";
 /// Channel metadata key: the rate (Hz) a thinned channel was logged at, at most.
@@ -404,8 +411,7 @@ impl<W: Write> McapSink<W> {
     fn release(&mut self, until_ns: u64) -> Result<(), RecordError> {
         while let Some(first_ns) = self.held.peek().filter(|h| h.0.key_ns < until_ns).map(|h| h.0.time_ns) {
             if std::mem::take(&mut self.scene_start_due) {
-                // Stamped at the log's first message, so a viewer has the frame tree from the start.
-                self.start_scene(first_ns)?;
+                self.start_scene(first_ns.saturating_sub(SCENE_LEAD_NS))?;
                 continue;
             }
             let std::cmp::Reverse(h) = self.held.pop().expect("peeked");
@@ -458,7 +464,7 @@ impl<W: Write> McapSink<W> {
             if self.reorder {
                 self.scene_start_due = true;
             } else {
-                self.start_scene(self.first_time_ns.unwrap_or(time_ns).min(time_ns))?;
+                self.start_scene(self.first_time_ns.unwrap_or(time_ns).min(time_ns).saturating_sub(SCENE_LEAD_NS))?;
             }
         }
         if let Some(scene) = &mut self.scene {
@@ -571,8 +577,8 @@ impl<W: Write> McapSink<W> {
     }
 
     /// Writes the scene's first messages (the static frames, the vehicle's first transform) at
-    /// `time_ns`, the log's first time: a viewer opening the log at its start, or seeking to any
-    /// time, has the whole frame tree.
+    /// `time_ns`, [`SCENE_LEAD_NS`] before the log's first message: a viewer opening the log at
+    /// its start, or seeking to any time, has the whole frame tree.
     fn start_scene(&mut self, time_ns: u64) -> Result<(), RecordError> {
         let mut start = vec![];
         if let Some(scene) = &mut self.scene {
@@ -828,10 +834,12 @@ mod tests {
             sink.set_receive_time(t0_mono + 2_000_000_000);
             sink.finish().unwrap();
         }
-        // THEN the static frames and the vehicle's first transform are at the log's first time
+        // THEN the static frames and the vehicle's first transform open the log, just before
+        // its earliest event
         let by = times_by_topic(&buf);
         let first = by.values().flatten().min().copied().unwrap();
-        assert_eq!(first, t0_utc + 1_000_000, "the earliest event opens the log");
+        assert_eq!(first, t0_utc + 1_000_000 - SCENE_LEAD_NS);
+        assert_eq!(by["/run/events"][0], t0_utc + 1_000_000, "the earliest event");
         assert_eq!(by["/tf_static"], [first]);
         assert_eq!(by["/tf"][0], first);
         assert_eq!(by["/tf"][1], t0_utc + 5_000_000, "then the state's own frame");
@@ -863,9 +871,9 @@ mod tests {
             sink.finish().unwrap();
         }
         let by = times_by_topic(&buf);
-        assert_eq!(by["/log"], [start]);
-        assert_eq!(by["/tf_static"], [start]);
-        assert_eq!(by["/tf"][0], start);
+        assert_eq!(by["/log"], [start], "the first line after the log's first time, read once");
+        assert_eq!(by["/tf_static"], [start - SCENE_LEAD_NS]);
+        assert_eq!(by["/tf"][0], start - SCENE_LEAD_NS);
     }
 
     #[test]
