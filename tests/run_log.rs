@@ -80,9 +80,16 @@ fn a_sim_run_tells_saturation_switches_the_rotor_fault_and_the_failsafe_once_eac
     assert!(!lines.iter().any(|l| l.text.starts_with("failsafe engaged")), "told with its cause:\n{}", listing(&lines));
     the_line(&lines, "commands are back", "");
     // The plots' event timeline marks each event at its start, labelled as its line opens
-    let marks = rig_recorder::story::read_lines(&std::fs::read(run.join("run.mcap")).unwrap(), "/viewer/events").unwrap();
-    let marks: Vec<(u64, &str)> = marks.iter().map(|m| ((m.time_ns - start_of(&lines)) / 1_000_000, m.text.as_str())).collect();
-    for expected in [(1000, "1.000 s saturation"), (4000, "4.000 s controller switch"), (5000, "5.000 s scenario event"), (7000, "7.000 s controller switch")] {
+    let marks =
+        rig_recorder::story::read_lines(&std::fs::read(run.join("run.mcap")).unwrap(), "/viewer/events").unwrap();
+    let marks: Vec<(u64, &str)> =
+        marks.iter().map(|m| ((m.time_ns - start_of(&lines)) / 1_000_000, m.text.as_str())).collect();
+    for expected in [
+        (1000, "1.000 s saturation"),
+        (4000, "4.000 s controller switch"),
+        (5000, "5.000 s scenario event"),
+        (7000, "7.000 s controller switch"),
+    ] {
         assert!(marks.contains(&expected), "{expected:?} among the marks {marks:?}");
     }
     assert_eq!(marks.iter().filter(|(_, m)| m.ends_with(" failsafe engaged")).count(), 1, "{marks:?}");

@@ -569,11 +569,7 @@ fn timing_panels(log: &Channels, panels: &mut Panels) {
     panels.plot(true, "misses", misses);
     let title = "Sensor-to-actuator latency";
     let latency = match log.named(ACTUATION_US_TOPIC) {
-        Some(t) => Plot::new(format!("{title} (µs)"), "latency (µs)").series(
-            &Some(t),
-            "latency_us",
-            "in effect",
-        ),
+        Some(t) => Plot::new(format!("{title} (µs)"), "latency (µs)").series(&Some(t), "latency_us", "in effect"),
         None => Plot::new(format!("{title} (ns)"), "latency (ns)").series(
             &log.topic(topic::PLANT_ACTUATION),
             "latency_ns",

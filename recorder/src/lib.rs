@@ -826,7 +826,8 @@ mod tests {
         let mut buf = Vec::new();
         {
             let time = TimeBase::Monotonic { t0_mono_ns: t0_mono, t0_utc_ns: t0_utc };
-            let mut sink = McapSink::new(&mut buf, time).unwrap().with_scene(scene::Scene::for_scenario(&s)).with_reorder();
+            let mut sink =
+                McapSink::new(&mut buf, time).unwrap().with_scene(scene::Scene::for_scenario(&s)).with_reorder();
             sink.set_receive_time(t0_mono + 6_000_000);
             sink.plant_state(&PlantState { header: ms(5), attitude_wxyz: [1.0, 0.0, 0.0, 0.0], ..Default::default() });
             sink.run_event(&RunEvent::new(ms(1), Role::Attitude, 1, 1, "attitude-ctl started"));

@@ -807,8 +807,18 @@ mod tests {
         };
         let mut out = vec![];
         for (t, e) in [
-            event(8050, event_kind::WATCHDOG, 2, "no rotor command for 50 ms (the last 50.3 ms ago): the `recover` failsafe is in effect (engagement 1)"),
-            event(8050, event_kind::FAILSAFE, 2, "failsafe engaged: recover: rate damping, then level and hover, from the plant's own state"),
+            event(
+                8050,
+                event_kind::WATCHDOG,
+                2,
+                "no rotor command for 50 ms (the last 50.3 ms ago): the `recover` failsafe is in effect (engagement 1)",
+            ),
+            event(
+                8050,
+                event_kind::FAILSAFE,
+                2,
+                "failsafe engaged: recover: rate damping, then level and hover, from the plant's own state",
+            ),
             event(8200, event_kind::FAILSAFE, 1, "failsafe recover: level"),
             event(8310, event_kind::WATCHDOG, 0, "commands are back after 310.0 ms"),
         ] {
@@ -816,11 +826,16 @@ mod tests {
         }
         story.finish(ORIGIN + 10_000 * MS, &mut out);
         // THEN the engagement is one line saying both, the others their own, at their times
-        let texts: Vec<(u64, u32, &str)> = out.iter().map(|l| ((l.time_ns - ORIGIN) / MS, l.level, l.text.as_str())).collect();
+        let texts: Vec<(u64, u32, &str)> =
+            out.iter().map(|l| ((l.time_ns - ORIGIN) / MS, l.level, l.text.as_str())).collect();
         assert_eq!(
             texts,
             [
-                (8050, 3, "no rotor command for 50 ms (the last 50.3 ms ago): failsafe engaged: recover: rate damping, then level and hover, from the plant's own state (engagement 1)"),
+                (
+                    8050,
+                    3,
+                    "no rotor command for 50 ms (the last 50.3 ms ago): failsafe engaged: recover: rate damping, then level and hover, from the plant's own state (engagement 1)"
+                ),
                 (8200, 2, "failsafe recover: level"),
                 (8310, 1, "commands are back after 310.0 ms"),
             ]
@@ -840,7 +855,10 @@ mod tests {
         // THEN it is told as it was once the quiet gap has passed, at its own time
         command(&mut story, 200, &[], &[], &mut out);
         assert_eq!(out.len(), 1);
-        assert_eq!((out[0].time_ns, out[0].text.as_str()), (ORIGIN + 5 * MS, "no rotor command for 50 ms: failsafe on"));
+        assert_eq!(
+            (out[0].time_ns, out[0].text.as_str()),
+            (ORIGIN + 5 * MS, "no rotor command for 50 ms: failsafe on")
+        );
         // and a different event right after one tells both, in order
         let mut out = vec![];
         story.event(ORIGIN + 5 * MS, &cause, &mut out);
