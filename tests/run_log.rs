@@ -79,18 +79,22 @@ fn a_sim_run_tells_saturation_switches_the_rotor_fault_and_the_failsafe_once_eac
     the_line(&lines, "no rotor command for", "): failsafe engaged: recover: ");
     assert!(!lines.iter().any(|l| l.text.starts_with("failsafe engaged")), "told with its cause:\n{}", listing(&lines));
     the_line(&lines, "commands are back", "");
-    // The plots' event timeline marks each event at its start, labelled as its line opens
+    // The plots' event timeline marks each event, labelled with its start as its line opens, at
+    // its line's time (an episode's when it closed)
     let marks =
         rig_recorder::story::read_lines(&std::fs::read(run.join("run.mcap")).unwrap(), "/viewer/events").unwrap();
     let marks: Vec<(u64, &str)> =
         marks.iter().map(|m| ((m.time_ns - start_of(&lines)) / 1_000_000, m.text.as_str())).collect();
-    for expected in [
-        (1000, "1.000 s saturation"),
-        (4000, "4.000 s controller switch"),
-        (5000, "5.000 s scenario event"),
-        (7000, "7.000 s controller switch"),
+    for (ms, label) in [
+        (None, "1.000 s saturation"),
+        (Some(4000), "4.000 s controller switch"),
+        (Some(5000), "5.000 s scenario event"),
+        (Some(7000), "7.000 s controller switch"),
     ] {
-        assert!(marks.contains(&expected), "{expected:?} among the marks {marks:?}");
+        let at =
+            marks.iter().find(|(_, m)| *m == label).unwrap_or_else(|| panic!("{label} among the marks {marks:?}")).0;
+        assert!(ms.is_none_or(|ms| ms == at), "{label} at {at} ms");
+        assert!(at >= label.split(' ').next().unwrap().parse::<f64>().unwrap() as u64 * 1000, "{label} at {at} ms");
     }
     assert_eq!(marks.iter().filter(|(_, m)| m.ends_with(" failsafe engaged")).count(), 1, "{marks:?}");
     // Every line is stamped in the run: its text's seconds are its episode's start, at or before it.

@@ -27,9 +27,9 @@ pub const LOG_TOPIC: &str = "/log";
 
 /// The plots' event timeline (foxglove.Log, decision 0039): one message per run-log line that
 /// tells an event a person looks for on the plots (an episode, a scenario event, the failsafe),
-/// at the time it started, its `message` a short label ("1.000 s saturation"). The viewers' plots
-/// take no annotations; their State Transitions panel draws this as labelled segments on the
-/// same time axis, synced with the plots.
+/// at that line's time (an episode's when it closed), its `message` a short label of when it
+/// started and what ("1.000 s saturation"). The viewers' plots take no annotations; their State
+/// Transitions panel draws this as labelled segments on the same time axis, synced with the plots.
 pub const EVENTS_TOPIC: &str = "/viewer/events";
 
 /// The attitude errors `e` (roll, pitch, yaw as x, y, z; `foxglove.Vector3`), one message per

@@ -200,8 +200,8 @@ pub struct McapSink<W: Write> {
     /// The scene's start waits for the first message out of the reorder buffer: the earliest of
     /// the run, whatever arrives first (a realtime log opens with the processes' startup events).
     scene_start_due: bool,
-    /// The first log time written (the scene's start when messages are written as they come).
-    first_time_ns: Option<u64>,
+    /// Messages are being held together (the scene's start): `put` releases none meanwhile.
+    holding: bool,
     viewer_due: Vec<(&'static str, scene::ViewerMessage)>,
     /// Each process's previous cycle, for its µs timing topic.
     timing_us: encode::TimingMicros,
@@ -275,7 +275,7 @@ impl<W: Write> McapSink<W> {
             scene: None,
             scene_started: false,
             scene_start_due: false,
-            first_time_ns: None,
+            holding: false,
             viewer_due: Vec::new(),
             timing_us: Default::default(),
             phase_breaks: Default::default(),
@@ -361,6 +361,20 @@ impl<W: Write> McapSink<W> {
     /// `one_producer`: the channel's messages keep their order even if a stamp goes back (a loop
     /// that read an older state); messages of several producers (events) go in time order.
     fn put(&mut self, channel: usize, time_ns: u64, one_producer: bool) -> Result<(), RecordError> {
+        if !self.scene_started && self.scene.is_some() {
+            self.scene_started = true;
+            if self.reorder {
+                // When the first message leaves the reorder buffer, the earliest of the run.
+                self.scene_start_due = true;
+            } else {
+                // Before the first message, which waits in `buf` (log times only grow within a
+                // chunk), for the live view too whatever it mutes of that message.
+                let (waiting, mute) = (std::mem::take(&mut self.buf), std::mem::take(&mut self.live_mute));
+                let started = self.start_scene(time_ns.saturating_sub(SCENE_LEAD_NS));
+                (self.buf, self.live_mute) = (waiting, mute);
+                started?;
+            }
+        }
         if let Some(tap) = &mut self.live {
             if !self.live_mute {
                 tap.offer(self.channels_by_index[channel].id, time_ns, &self.buf);
@@ -373,7 +387,6 @@ impl<W: Write> McapSink<W> {
         }
         self.written += 1;
         self.last_time_ns = self.last_time_ns.max(time_ns);
-        self.first_time_ns = Some(self.first_time_ns.map_or(time_ns, |t| t.min(time_ns)));
         if !self.reorder {
             return Self::write_now(&mut self.out, &mut self.channels_by_index[channel], time_ns, &self.buf);
         }
@@ -383,7 +396,9 @@ impl<W: Write> McapSink<W> {
         c.sort_key_ns = key_ns;
         let held = Held { key_ns, order: self.held_order, time_ns, channel, data: self.buf.clone() };
         self.held.push(std::cmp::Reverse(held));
-        if let TimeBase::Sim { .. } = self.time {
+        if let TimeBase::Sim { .. } = self.time
+            && !self.holding
+        {
             // Lockstep: the newest sim time is how far the run has come.
             self.release(self.last_time_ns.saturating_sub(REORDER_WINDOW_NS))?;
         }
@@ -411,7 +426,12 @@ impl<W: Write> McapSink<W> {
     fn release(&mut self, until_ns: u64) -> Result<(), RecordError> {
         while let Some(first_ns) = self.held.peek().filter(|h| h.0.key_ns < until_ns).map(|h| h.0.time_ns) {
             if std::mem::take(&mut self.scene_start_due) {
-                self.start_scene(first_ns.saturating_sub(SCENE_LEAD_NS))?;
+                // All of the scene's start held before any is written (a lockstep `put`
+                // releases as it goes), so they go out together, first.
+                self.holding = true;
+                let started = self.start_scene(first_ns.saturating_sub(SCENE_LEAD_NS));
+                self.holding = false;
+                started?;
                 continue;
             }
             let std::cmp::Reverse(h) = self.held.pop().expect("peeked");
@@ -459,14 +479,6 @@ impl<W: Write> McapSink<W> {
             self.put(channel, time_ns, one_producer)?;
         }
         // The 3D view draws from every message, whatever the file keeps of its topic.
-        if self.scene.is_some() && !self.scene_started {
-            self.scene_started = true;
-            if self.reorder {
-                self.scene_start_due = true;
-            } else {
-                self.start_scene(self.first_time_ns.unwrap_or(time_ns).min(time_ns).saturating_sub(SCENE_LEAD_NS))?;
-            }
-        }
         if let Some(scene) = &mut self.scene {
             scene.observe(topic, msg, time_ns, &mut self.viewer_due);
             if !self.viewer_due.is_empty() {
@@ -638,12 +650,13 @@ impl<W: Write> McapSink<W> {
     }
 
     /// Writes a line of the story: to the run log, and to the plots' event timeline
-    /// ([`encode::EVENTS_TOPIC`]) at the time what it tells started, when it is such an event.
+    /// ([`encode::EVENTS_TOPIC`]) when it is such an event, at the line's time (an episode's is
+    /// when it closed: log times only grow within a chunk), its label saying when it started.
     fn tell(&mut self, line: &story::Line) -> Result<(), RecordError> {
         self.log_at(line.name, line.level, &line.text, line.time_ns)?;
         if let Some(mark) = line.mark(self.time.origin_ns()) {
-            let event = encode::log_line(line.name, line.level, &mark, line.start_ns);
-            self.write_foxglove(encode::EVENTS_TOPIC, line.start_ns, &event)?;
+            let event = encode::log_line(line.name, line.level, &mark, line.time_ns);
+            self.write_foxglove(encode::EVENTS_TOPIC, line.time_ns, &event)?;
         }
         Ok(())
     }
@@ -851,6 +864,37 @@ mod tests {
         let tf = foxglove::schemas::FrameTransforms::decode(tf.data.as_slice()).unwrap();
         assert_eq!(tf.transforms.len(), 4);
         assert!(tf.transforms.iter().all(|t| t.timestamp.unwrap().total_nanos() == first));
+    }
+
+    #[test]
+    fn a_lockstep_log_opens_with_its_frame_tree_and_its_times_only_grow() {
+        // GIVEN a lockstep recorder (reordering on sim time, releasing as it goes): a note at 0,
+        // then 400 ms of states, whose first ones leave the buffer while later ones come in
+        let path = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/default.toml"));
+        let s = rig_contract::scenario::Scenario::load(&path).unwrap();
+        let start = 1_700_000_000_000_000_000;
+        let mut buf = Vec::new();
+        {
+            let mut sink = McapSink::new(&mut buf, TimeBase::Sim { start_utc_ns: start })
+                .unwrap()
+                .with_scene(scene::Scene::for_scenario(&s))
+                .with_reorder();
+            sink.log(2, "recorder started").unwrap();
+            for k in 0..400 {
+                let h = Header { seq: k, sim_time_ns: k * 1_000_000, mono_time_ns: 0 };
+                sink.plant_state(&PlantState { header: h, attitude_wxyz: [1.0, 0.0, 0.0, 0.0], ..Default::default() });
+            }
+            sink.finish().unwrap();
+        }
+        // THEN in file order the frame tree comes first and no log time goes back (a chunk's
+        // times must only grow: the MCAP doctor's NON_MONOTONIC_LOG_TIME)
+        let in_file: Vec<(String, u64)> = mcap::MessageStream::new(&buf)
+            .unwrap()
+            .map(|m| m.map(|m| (m.channel.topic.clone(), m.log_time)).unwrap())
+            .collect();
+        assert_eq!(in_file[0], ("/tf_static".to_string(), start - SCENE_LEAD_NS));
+        assert_eq!(in_file[1], ("/tf".to_string(), start - SCENE_LEAD_NS));
+        assert!(in_file.windows(2).all(|w| w[0].1 <= w[1].1), "{:?}", &in_file[..12]);
     }
 
     #[test]
