@@ -31,6 +31,11 @@ fn the_line<'a>(lines: &'a [LoggedLine], start: &str, holds: &str) -> &'a Logged
     found[0]
 }
 
+/// The log's first time (ns): where the texts' seconds count from in a `rig sim` log.
+fn start_of(lines: &[LoggedLine]) -> u64 {
+    lines.iter().map(|l| l.time_ns).min().unwrap()
+}
+
 fn listing(lines: &[LoggedLine]) -> String {
     lines.iter().map(|l| format!("  {} [{}] {}", l.name, l.level, l.text)).collect::<Vec<_>>().join("\n")
 }
@@ -70,9 +75,28 @@ fn a_sim_run_tells_saturation_switches_the_rotor_fault_and_the_failsafe_once_eac
     the_line(&lines, "4.000 s: controller: attitude.law.ch7.pitch.k1 -> 14.0; attitude.law.ch7.roll.k1 -> 14.0", "");
     the_line(&lines, "5.000 s: rotor 3 (index 2) at 90 % efficiency", "");
     the_line(&lines, "7.000 s: controller: attitude.law -> pid (", "kp -2.0 on pitch, roll and yaw) (blend 0.3 s)");
-    the_line(&lines, "no rotor command for", "");
-    the_line(&lines, "failsafe engaged: recover", "");
+    // the watchdog's cause and the failsafe's action in one line
+    the_line(&lines, "no rotor command for", "): failsafe engaged: recover: ");
+    assert!(!lines.iter().any(|l| l.text.starts_with("failsafe engaged")), "told with its cause:\n{}", listing(&lines));
     the_line(&lines, "commands are back", "");
+    // The plots' event timeline marks each event, labelled with its start as its line opens, at
+    // its line's time (an episode's when it closed)
+    let marks =
+        rig_recorder::story::read_lines(&std::fs::read(run.join("run.mcap")).unwrap(), "/viewer/events").unwrap();
+    let marks: Vec<(u64, &str)> =
+        marks.iter().map(|m| ((m.time_ns - start_of(&lines)) / 1_000_000, m.text.as_str())).collect();
+    for (ms, label) in [
+        (None, "1.000 s saturation"),
+        (Some(4000), "4.000 s controller switch"),
+        (Some(5000), "5.000 s scenario event"),
+        (Some(7000), "7.000 s controller switch"),
+    ] {
+        let at =
+            marks.iter().find(|(_, m)| *m == label).unwrap_or_else(|| panic!("{label} among the marks {marks:?}")).0;
+        assert!(ms.is_none_or(|ms| ms == at), "{label} at {at} ms");
+        assert!(at >= label.split(' ').next().unwrap().parse::<f64>().unwrap() as u64 * 1000, "{label} at {at} ms");
+    }
+    assert_eq!(marks.iter().filter(|(_, m)| m.ends_with(" failsafe engaged")).count(), 1, "{marks:?}");
     // Every line is stamped in the run: its text's seconds are its episode's start, at or before it.
     let start_ns = lines.iter().map(|l| l.time_ns).min().unwrap();
     for l in &lines {

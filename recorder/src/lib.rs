@@ -80,6 +80,13 @@ impl TimeBase {
     }
 }
 
+/// How far the frame tree (`/tf_static`, the first `/tf`) is stamped before the log's first
+/// message, so it opens the log. Lichtblick hands a panel the messages at exactly the time it
+/// opens a file at twice (its backfill at that time, then playing from it): seen as the run log's
+/// first line twice in the Log panel, though the file has it once. A static frame read twice
+/// changes nothing.
+pub const SCENE_LEAD_NS: u64 = 1;
+
 /// Channel metadata key: `"f32"` when the channel's `f64` fields are protobuf `float`s.
 pub const FLOATS_KEY: &str = "rig.floats";
 /// Channel metadata key: the rate (Hz) a thinned channel was logged at, at most.
@@ -190,9 +197,16 @@ pub struct McapSink<W: Write> {
     /// The 3D view's messages, made from the rig's ([`scene`]).
     scene: Option<scene::Scene>,
     scene_started: bool,
+    /// The scene's start waits for the first message out of the reorder buffer: the earliest of
+    /// the run, whatever arrives first (a realtime log opens with the processes' startup events).
+    scene_start_due: bool,
+    /// Messages are being held together (the scene's start): `put` releases none meanwhile.
+    holding: bool,
     viewer_due: Vec<(&'static str, scene::ViewerMessage)>,
     /// Each process's previous cycle, for its µs timing topic.
     timing_us: encode::TimingMicros,
+    /// Where the phase portraits break their line.
+    phase_breaks: encode::PhaseBreaks,
     /// What the file keeps (`[log]`).
     log: rig_contract::scenario::LogConfig,
     floats: proto::Floats,
@@ -260,8 +274,11 @@ impl<W: Write> McapSink<W> {
             live: None,
             scene: None,
             scene_started: false,
+            scene_start_due: false,
+            holding: false,
             viewer_due: Vec::new(),
             timing_us: Default::default(),
+            phase_breaks: Default::default(),
             log: Default::default(),
             floats: proto::Floats::Double,
             story: story::Story::new(time.origin_ns()),
@@ -344,6 +361,20 @@ impl<W: Write> McapSink<W> {
     /// `one_producer`: the channel's messages keep their order even if a stamp goes back (a loop
     /// that read an older state); messages of several producers (events) go in time order.
     fn put(&mut self, channel: usize, time_ns: u64, one_producer: bool) -> Result<(), RecordError> {
+        if !self.scene_started && self.scene.is_some() {
+            self.scene_started = true;
+            if self.reorder {
+                // When the first message leaves the reorder buffer, the earliest of the run.
+                self.scene_start_due = true;
+            } else {
+                // Before the first message, which waits in `buf` (log times only grow within a
+                // chunk), for the live view too whatever it mutes of that message.
+                let (waiting, mute) = (std::mem::take(&mut self.buf), std::mem::take(&mut self.live_mute));
+                let started = self.start_scene(time_ns.saturating_sub(SCENE_LEAD_NS));
+                (self.buf, self.live_mute) = (waiting, mute);
+                started?;
+            }
+        }
         if let Some(tap) = &mut self.live {
             if !self.live_mute {
                 tap.offer(self.channels_by_index[channel].id, time_ns, &self.buf);
@@ -365,7 +396,9 @@ impl<W: Write> McapSink<W> {
         c.sort_key_ns = key_ns;
         let held = Held { key_ns, order: self.held_order, time_ns, channel, data: self.buf.clone() };
         self.held.push(std::cmp::Reverse(held));
-        if let TimeBase::Sim { .. } = self.time {
+        if let TimeBase::Sim { .. } = self.time
+            && !self.holding
+        {
             // Lockstep: the newest sim time is how far the run has come.
             self.release(self.last_time_ns.saturating_sub(REORDER_WINDOW_NS))?;
         }
@@ -391,7 +424,16 @@ impl<W: Write> McapSink<W> {
 
     /// Writes the held messages stamped before `until_ns`, in time order.
     fn release(&mut self, until_ns: u64) -> Result<(), RecordError> {
-        while self.held.peek().is_some_and(|h| h.0.key_ns < until_ns) {
+        while let Some(first_ns) = self.held.peek().filter(|h| h.0.key_ns < until_ns).map(|h| h.0.time_ns) {
+            if std::mem::take(&mut self.scene_start_due) {
+                // All of the scene's start held before any is written (a lockstep `put`
+                // releases as it goes), so they go out together, first.
+                self.holding = true;
+                let started = self.start_scene(first_ns.saturating_sub(SCENE_LEAD_NS));
+                self.holding = false;
+                started?;
+                continue;
+            }
             let std::cmp::Reverse(h) = self.held.pop().expect("peeked");
             Self::write_now(&mut self.out, &mut self.channels_by_index[h.channel], h.time_ns, &h.data)?;
         }
@@ -438,10 +480,6 @@ impl<W: Write> McapSink<W> {
         }
         // The 3D view draws from every message, whatever the file keeps of its topic.
         if let Some(scene) = &mut self.scene {
-            if !self.scene_started {
-                self.scene_started = true;
-                scene.start(time_ns, &mut self.viewer_due);
-            }
             scene.observe(topic, msg, time_ns, &mut self.viewer_due);
             if !self.viewer_due.is_empty() {
                 self.write_viewer(time_ns)?;
@@ -461,8 +499,10 @@ impl<W: Write> McapSink<W> {
         if let Some(internals) = any.downcast_ref::<AttitudeInternals>()
             && topic.is(&rig_contract::topic::ATTITUDE_INTERNALS)
         {
-            self.write_foxglove(encode::ATTITUDE_ERROR_TOPIC, time_ns, &encode::attitude_error(internals))?;
-            self.write_viewer_rig(encode::PHASE_TOPIC, time_ns, &encode::phase(internals))?;
+            // A reference step's sample as a gap: the jump is no trajectory of the loop.
+            let (phase, error) = self.phase_breaks.observe(internals);
+            self.write_foxglove(encode::ATTITUDE_ERROR_TOPIC, time_ns, &error)?;
+            self.write_viewer_rig(encode::PHASE_TOPIC, time_ns, &phase)?;
         }
         if let Some((us_topic, us)) = timing_us {
             self.write_viewer_rig(us_topic, time_ns, &us)?;
@@ -471,13 +511,6 @@ impl<W: Write> McapSink<W> {
             && topic.is(&rig_contract::topic::PLANT_ACTUATION)
         {
             self.write_viewer_rig(encode::ACTUATION_US_TOPIC, time_ns, &encode::actuation_us(actuation))?;
-        }
-        if let Some(event) = any.downcast_ref::<RunEvent>() {
-            let name = rig_contract::msg::Role::from_u32(event.role).map_or("rig", |r| r.name());
-            // A loop's miss events are told by its episodes (`story`).
-            if self.story.tells_event(event) {
-                self.log_at(name, event.level + 1, event.text(), time_ns)?;
-            }
         }
         Ok(())
     }
@@ -555,6 +588,25 @@ impl<W: Write> McapSink<W> {
         self.put(self.derived[i].channel, time_ns, false)
     }
 
+    /// Writes the scene's first messages (the static frames, the vehicle's first transform) at
+    /// `time_ns`, [`SCENE_LEAD_NS`] before the log's first message: a viewer opening the log at
+    /// its start, or seeking to any time, has the whole frame tree.
+    fn start_scene(&mut self, time_ns: u64) -> Result<(), RecordError> {
+        let mut start = vec![];
+        if let Some(scene) = &mut self.scene {
+            scene.start(time_ns, &mut start);
+        }
+        for (topic, m) in &start {
+            self.write_derived(
+                topic,
+                time_ns,
+                || (m.schema(), "protobuf".to_string()),
+                |buf| m.encode(buf).map_err(|e| e.to_string()),
+            )?;
+        }
+        Ok(())
+    }
+
     /// Writes the 3D view's messages the scene has made.
     fn write_viewer(&mut self, time_ns: u64) -> Result<(), RecordError> {
         let due = std::mem::take(&mut self.viewer_due);
@@ -587,9 +639,24 @@ impl<W: Write> McapSink<W> {
             && topic.is(&rig_contract::topic::ROTOR_COMMAND)
         {
             self.story.command(time_ns, c, &mut self.story_due);
+        } else if let Some(e) = any.downcast_ref::<RunEvent>() {
+            // A loop's miss events are told by its episodes, a failsafe's cause and action in one line.
+            self.story.event(time_ns, e, &mut self.story_due);
         }
         for line in std::mem::take(&mut self.story_due) {
-            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+            self.tell(&line)?;
+        }
+        Ok(())
+    }
+
+    /// Writes a line of the story: to the run log, and to the plots' event timeline
+    /// ([`encode::EVENTS_TOPIC`]) when it is such an event, at the line's time (an episode's is
+    /// when it closed: log times only grow within a chunk), its label saying when it started.
+    fn tell(&mut self, line: &story::Line) -> Result<(), RecordError> {
+        self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+        if let Some(mark) = line.mark(self.time.origin_ns()) {
+            let event = encode::log_line(line.name, line.level, &mark, line.time_ns);
+            self.write_foxglove(encode::EVENTS_TOPIC, line.time_ns, &event)?;
         }
         Ok(())
     }
@@ -628,7 +695,7 @@ impl<W: Write> McapSink<W> {
         let mut lines = vec![];
         self.story.finish(end_ns, &mut lines);
         for line in lines {
-            self.log_at(line.name, line.level, &line.text, line.time_ns)?;
+            self.tell(&line)?;
         }
         let mut notes = vec![];
         self.live_fold.finish(end_ns, &mut notes);
@@ -749,6 +816,109 @@ mod tests {
             assert_eq!(a.position_m.map(f64::to_bits), b.position_m.map(f64::to_bits));
             assert_eq!(a.euler_rad.map(f64::to_bits), b.euler_rad.map(f64::to_bits));
         }
+    }
+
+    /// The log times of each topic of an MCAP file's bytes.
+    fn times_by_topic(buf: &[u8]) -> BTreeMap<String, Vec<u64>> {
+        let reader = read::LogReader::from_source(buf, "the log").unwrap();
+        let mut by = BTreeMap::<String, Vec<u64>>::new();
+        for m in reader.messages() {
+            by.entry(m.topic.clone()).or_default().push(m.log_time);
+        }
+        by
+    }
+
+    #[test]
+    fn the_frame_tree_is_in_the_log_at_its_first_time_whatever_arrives_first() {
+        // GIVEN a realtime recorder whose first message is a plant state at 5 ms, then the
+        // processes' startup events stamped earlier (1 ms and 3 ms), as a realtime run's are
+        let path = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/default.toml"));
+        let s = rig_contract::scenario::Scenario::load(&path).unwrap();
+        let (t0_mono, t0_utc) = (1_000_000_000, 1_700_000_000_000_000_000);
+        let ms = |k: u64| Header { seq: k, sim_time_ns: k * 1_000_000, mono_time_ns: t0_mono + k * 1_000_000 };
+        let mut buf = Vec::new();
+        {
+            let time = TimeBase::Monotonic { t0_mono_ns: t0_mono, t0_utc_ns: t0_utc };
+            let mut sink =
+                McapSink::new(&mut buf, time).unwrap().with_scene(scene::Scene::for_scenario(&s)).with_reorder();
+            sink.set_receive_time(t0_mono + 6_000_000);
+            sink.plant_state(&PlantState { header: ms(5), attitude_wxyz: [1.0, 0.0, 0.0, 0.0], ..Default::default() });
+            sink.run_event(&RunEvent::new(ms(1), Role::Attitude, 1, 1, "attitude-ctl started"));
+            sink.run_event(&RunEvent::new(ms(3), Role::Plant, 1, 1, "plant started"));
+            sink.set_receive_time(t0_mono + 2_000_000_000);
+            sink.finish().unwrap();
+        }
+        // THEN the static frames and the vehicle's first transform open the log, just before
+        // its earliest event
+        let by = times_by_topic(&buf);
+        let first = by.values().flatten().min().copied().unwrap();
+        assert_eq!(first, t0_utc + 1_000_000 - SCENE_LEAD_NS);
+        assert_eq!(by["/run/events"][0], t0_utc + 1_000_000, "the earliest event");
+        assert_eq!(by["/tf_static"], [first]);
+        assert_eq!(by["/tf"][0], first);
+        assert_eq!(by["/tf"][1], t0_utc + 5_000_000, "then the state's own frame");
+        // and the transforms carry that time too (a viewer looks frames up by their stamp)
+        let reader = read::LogReader::from_source(buf.as_slice(), "the log").unwrap();
+        let tf = reader.messages().find(|m| m.topic == "/tf_static").unwrap();
+        use foxglove::Decode;
+        let tf = foxglove::schemas::FrameTransforms::decode(tf.data.as_slice()).unwrap();
+        assert_eq!(tf.transforms.len(), 4);
+        assert!(tf.transforms.iter().all(|t| t.timestamp.unwrap().total_nanos() == first));
+    }
+
+    #[test]
+    fn a_lockstep_log_opens_with_its_frame_tree_and_its_times_only_grow() {
+        // GIVEN a lockstep recorder (reordering on sim time, releasing as it goes): a note at 0,
+        // then 400 ms of states, whose first ones leave the buffer while later ones come in
+        let path = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/default.toml"));
+        let s = rig_contract::scenario::Scenario::load(&path).unwrap();
+        let start = 1_700_000_000_000_000_000;
+        let mut buf = Vec::new();
+        {
+            let mut sink = McapSink::new(&mut buf, TimeBase::Sim { start_utc_ns: start })
+                .unwrap()
+                .with_scene(scene::Scene::for_scenario(&s))
+                .with_reorder();
+            sink.log(2, "recorder started").unwrap();
+            for k in 0..400 {
+                let h = Header { seq: k, sim_time_ns: k * 1_000_000, mono_time_ns: 0 };
+                sink.plant_state(&PlantState { header: h, attitude_wxyz: [1.0, 0.0, 0.0, 0.0], ..Default::default() });
+            }
+            sink.finish().unwrap();
+        }
+        // THEN in file order the frame tree comes first and no log time goes back (a chunk's
+        // times must only grow: the MCAP doctor's NON_MONOTONIC_LOG_TIME)
+        let in_file: Vec<(String, u64)> = mcap::MessageStream::new(&buf)
+            .unwrap()
+            .map(|m| m.map(|m| (m.channel.topic.clone(), m.log_time)).unwrap())
+            .collect();
+        assert_eq!(in_file[0], ("/tf_static".to_string(), start - SCENE_LEAD_NS));
+        assert_eq!(in_file[1], ("/tf".to_string(), start - SCENE_LEAD_NS));
+        assert!(in_file.windows(2).all(|w| w[0].1 <= w[1].1), "{:?}", &in_file[..12]);
+    }
+
+    #[test]
+    fn a_sim_log_has_its_frame_tree_at_its_first_time() {
+        let path = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/default.toml"));
+        let s = rig_contract::scenario::Scenario::load(&path).unwrap();
+        let start = 1_700_000_000_000_000_000;
+        let mut buf = Vec::new();
+        {
+            let mut sink = McapSink::new(&mut buf, TimeBase::Sim { start_utc_ns: start })
+                .unwrap()
+                .with_scene(scene::Scene::for_scenario(&s));
+            // `rig sim` opens its log with a line, then the first state at its sim time
+            sink.log(2, "rig sim: scenario `default`, 10 s").unwrap();
+            for k in 0..3 {
+                let h = Header { seq: k, sim_time_ns: k * 1_000_000, mono_time_ns: 0 };
+                sink.plant_state(&PlantState { header: h, attitude_wxyz: [1.0, 0.0, 0.0, 0.0], ..Default::default() });
+            }
+            sink.finish().unwrap();
+        }
+        let by = times_by_topic(&buf);
+        assert_eq!(by["/log"], [start], "the first line after the log's first time, read once");
+        assert_eq!(by["/tf_static"], [start - SCENE_LEAD_NS]);
+        assert_eq!(by["/tf"][0], start - SCENE_LEAD_NS);
     }
 
     #[test]
