@@ -188,6 +188,13 @@ fn layout_paths_resolve(log_path: &Path) {
             assert_eq!(count(topic), count("/attitude/internals"), "{p}: one per /attitude/internals message");
             continue;
         }
+        if topic == rig_recorder::encode::EVENTS_TOPIC {
+            // The event timeline (decision 0039): a foxglove.Log whose `message` is each label.
+            assert_eq!(field, "message", "{p}");
+            let lines = rig_recorder::story::read_lines(&std::fs::read(log_path).unwrap(), topic).unwrap();
+            assert!(!lines.is_empty() && lines.iter().all(|l| !l.text.is_empty()), "{p}: {} labels", lines.len());
+            continue;
+        }
         // The recorder's viewer copies: one per source message (the phase portrait pairs by count).
         let source = match topic.strip_prefix("/viewer/timing_us/") {
             Some(role) => Some(format!("/timing/{role}")),
@@ -501,8 +508,10 @@ fn a_4_khz_plant_is_decimated_for_a_data_triggered_attitude_loop() {
     let plant = t.processes["plant"].cycles;
     let att = t.processes["attitude-ctl"].cycles;
     assert!(plant > 6000, "a 4 kHz plant over 2 s: {plant}");
-    // Released by states that open its 1 ms periods, never at 4 kHz.
-    assert!(att <= 2001 && att > 1000, "attitude cycles {att}");
+    // Released by states that open its 1 ms periods, never at 4 kHz. Only the bound from above is
+    // exact: a wake later than a plant period (250 us) finds a newer state that opens no period
+    // and that period goes by (913 of 2,000 ran in one CI run beside the docs runner's flights).
+    assert!(att <= 2001 && att > 200, "attitude cycles {att}");
     let timing: Vec<LoopTiming> =
         rig_recorder::read_topic(&mcap(&dir.join("run")), &topic::TIMING.of(Role::Attitude)).unwrap();
     assert!(timing.iter().all(|t| t.flags & timing_flags::DATA_TRIGGERED != 0));
